@@ -1,0 +1,42 @@
+"""hybrid: grid-aware optimisation of ensembles of cycling loads.
+
+The public names are loaded on first use, so that ``import hybrid`` stays fast and the CLI
+starts without importing CasADi or pandapower until a command needs them.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from hybrid.ensemble import Ensemble
+from hybrid.errors import HybridError, InfeasibleTarget, InputError, SolverError
+from hybrid.solution import MDPSolution
+
+__version__ = "0.1.0"
+
+_LAZY = {
+    "solve_mdp": "hybrid.dp",
+    "track": "hybrid.tracking",
+    "solve_convex": "hybrid.reference",
+    "tcl_chain": "hybrid.tcl",
+    "TCLParameters": "hybrid.tcl",
+    "simulate_devices": "hybrid.devices",
+}
+
+__all__ = [
+    "Ensemble",
+    "HybridError",
+    "InfeasibleTarget",
+    "InputError",
+    "MDPSolution",
+    "SolverError",
+    *_LAZY,
+]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'hybrid' has no attribute {name!r}")

@@ -1,0 +1,1 @@
+"""Benchmarks behind ``hybrid bench``; see ``docs/performance.md`` for recorded results."""

@@ -1,0 +1,41 @@
+"""``hybrid bench ...``: benchmarks that print tables (never timed assertions).
+
+Each benchmark is a module of :mod:`hybrid.bench` with a ``run(quick, json_path)`` function that
+prints its tables and returns its rows.
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+
+import click
+
+_JSON = click.option(
+    "--json", "json_path", type=click.Path(dir_okay=False, path_type=Path), default=None,
+    help="Also write the rows as a JSON list to this file.",
+)
+_QUICK = click.option("--quick", is_flag=True, help="Smaller sizes, for a smoke run.")
+
+
+@click.group()
+def bench() -> None:
+    """Benchmarks; each prints a table, timings as medians and ratios within one run."""
+
+
+def _runner(module: str, help_text: str) -> click.Command:
+    @_JSON
+    @_QUICK
+    def command(json_path: Path | None, quick: bool) -> None:
+        importlib.import_module(f"hybrid.bench.{module}").run(quick=quick, json_path=json_path)
+
+    command.__doc__ = help_text
+    return click.command(name=module.replace("_", "-"))(command)
+
+
+for _module, _help in {
+    "engine": "DP regimes, lambda root-finding (Newton vs gradient descent) and tracking.",
+    "networks": "Branch-flow sweep against a loop of pandapower power flows.",
+    "nlp": "The hybrid NLP on ieee33/ieee69: warm vs cold, against a conic baseline.",
+}.items():
+    bench.add_command(_runner(_module, _help))

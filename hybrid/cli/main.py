@@ -1,0 +1,16 @@
+"""Entry point of the ``hybrid`` console script: the command group and its sub-commands."""
+
+from __future__ import annotations
+
+import click
+
+from hybrid.cli.bench import bench
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="hybrid")
+def main() -> None:
+    """Grid-aware optimiser for ensembles of cycling loads."""
+
+
+main.add_command(bench)
