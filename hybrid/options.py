@@ -1,0 +1,48 @@
+"""Settings of the hybrid solve chain, as a documented dataclass (Ipopt's own in
+:class:`hybrid.solver.ipopt.IpoptSettings`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from hybrid.formulation.hybrid_nlp import DEFAULT_ELASTIC_PENALTY
+from hybrid.problem import Formulation
+from hybrid.solver.ipopt import IpoptSettings
+
+Start = Literal["warm", "cold", "soc"]
+
+
+@dataclass
+class HybridOptions:
+    """How :func:`hybrid.solve_hybrid` builds, starts, solves and checks the NLP.
+
+    Attributes
+    ----------
+    formulation:
+        ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation.
+    start:
+        ``"warm"``: per-node DP at the substation price and a power flow at those injections
+        (default: it wins in ``hybrid bench nlp``); ``"soc"``: warm, then the SOC relaxation,
+        then the exact NLP from the relaxation's solution; ``"cold"``: the natural chains and
+        a flat network (all voltages at the root's, no flows).
+    ipopt:
+        Ipopt options; ``ipopt.extra`` passes any other Ipopt option through.
+    diagnose_infeasible:
+        When Ipopt reports infeasibility, re-solve with penalised voltage slacks and report
+        which buses and steps cannot meet their limits, and by how much.
+    elastic_penalty:
+        Money per pu of squared-voltage slack per bus and step in that re-solve.
+    verify:
+        Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
+    expand:
+        Expand the CasADi graph to scalar expressions before solving (faster evaluations).
+    """
+
+    formulation: Formulation = "exact"
+    start: Start = "warm"
+    ipopt: IpoptSettings = field(default_factory=IpoptSettings)
+    diagnose_infeasible: bool = True
+    elastic_penalty: float = DEFAULT_ELASTIC_PENALTY
+    verify: bool = True
+    expand: bool = True

@@ -1,0 +1,210 @@
+"""The hybrid problem's data: a feeder, ensembles at its buses, profiles, limits and the mode.
+
+This module holds data and its consistency checks only; the maths lives in
+:mod:`hybrid.formulation`, the solver settings in :mod:`hybrid.solver`.
+
+Units: powers in MW and Mvar at the feeder level, kW per device inside an ensemble, prices in
+money per MWh, welfare weights in money per nat per device, voltages in pu.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from hybrid.ensemble import Ensemble, as_finite_array
+from hybrid.errors import InputError
+from networks.feeder import Feeder
+
+Mode = Literal["price", "demand_response"]
+Formulation = Literal["exact", "soc"]
+
+KW_PER_MW = 1000.0
+
+
+@dataclass(frozen=True, eq=False)
+class BusEnsemble:
+    """An ensemble of identical devices at one bus of the feeder.
+
+    Parameters
+    ----------
+    name:
+        Label used in results and exports (unique within a problem).
+    bus:
+        pandapower bus index of the bus the devices are connected to.
+    ensemble:
+        The devices' chain; ``ensemble.power`` is the power of one device in each state, kW.
+    n_devices:
+        Number of devices (may be fractional: an expected count).
+    power_factor:
+        Lagging power factor of the devices, ``q = p tan(acos(pf))``; 1 for purely resistive.
+    welfare_weight_per_nat:
+        Money per nat of KL welfare penalty per device: converts the welfare term to money.
+    gamma:
+        Relative KL weights in any form :func:`hybrid.gamma.resolve_gamma` accepts (default 1).
+    """
+
+    name: str
+    bus: int
+    ensemble: Ensemble
+    n_devices: float
+    power_factor: float = 0.95
+    welfare_weight_per_nat: float = 0.05
+    gamma: object = 1.0
+
+    @property
+    def q_per_p(self) -> float:
+        """Reactive power drawn per unit of active power, ``tan(acos(pf))``."""
+        return float(np.tan(np.arccos(self.power_factor)))
+
+
+@dataclass(eq=False)
+class HybridProblem:
+    """Everything the hybrid NLP needs, validated on construction.
+
+    Parameters
+    ----------
+    feeder:
+        The radial feeder.
+    ensembles:
+        The controllable ensembles, any number per bus.
+    step_minutes:
+        Length of one step.
+    price_per_mwh:
+        ``(T,)`` energy price at the substation during steps ``k = 1..T``.
+    base_p_mw, base_q_mvar:
+        ``(T, n)`` uncontrollable load per step and bus (feeder order, consumption positive).
+    v_min_pu, v_max_pu:
+        Voltage limits: a number for every bus or ``(n,)`` per bus. The root is held at its
+        set-point and is not limited.
+    current_limits:
+        Enforce the feeder's branch current ratings (``feeder.i_max_pu``) where they are finite.
+    mode:
+        ``"price"``: minimise energy cost at the substation plus welfare. ``"demand_response"``:
+        the substation import follows ``request_mw`` at least welfare cost.
+    request_mw:
+        ``(T,)`` requested substation import per step in demand-response mode; NaN where free.
+    deviation_penalty_per_mwh:
+        ``None``: the request is a hard constraint. A number: deviations are allowed at this
+        price per MWh of absolute deviation.
+    """
+
+    feeder: Feeder
+    ensembles: list[BusEnsemble]
+    step_minutes: float
+    price_per_mwh: np.ndarray
+    base_p_mw: np.ndarray
+    base_q_mvar: np.ndarray
+    v_min_pu: float | np.ndarray = 0.9
+    v_max_pu: float | np.ndarray = 1.1
+    current_limits: bool = True
+    mode: Mode = "price"
+    request_mw: np.ndarray | None = None
+    deviation_penalty_per_mwh: float | None = None
+    name: str = "problem"
+    bus_of_ensemble: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        feeder = self.feeder
+        n = feeder.n_buses
+        if not (np.isfinite(self.step_minutes) and self.step_minutes > 0):
+            raise InputError(f"step_minutes: expected a positive number, got {self.step_minutes}")
+        self.price_per_mwh = as_finite_array("price_per_mwh", self.price_per_mwh, ndim=1)
+        n_steps = self.price_per_mwh.shape[0]
+        if n_steps == 0:
+            raise InputError("price_per_mwh: expected at least one step")
+        self.base_p_mw = self._profile("base_p_mw", self.base_p_mw, n_steps, n)
+        self.base_q_mvar = self._profile("base_q_mvar", self.base_q_mvar, n_steps, n)
+        self.v_min_pu = self._bus_limit("v_min_pu", self.v_min_pu, n)
+        self.v_max_pu = self._bus_limit("v_max_pu", self.v_max_pu, n)
+        crossed = self.v_min_pu >= self.v_max_pu
+        if crossed.any():
+            j = int(np.flatnonzero(crossed)[0])
+            raise InputError(
+                f"voltage limits at bus {feeder.buses[j]}: v_min_pu {self.v_min_pu[j]} >= "
+                f"v_max_pu {self.v_max_pu[j]}"
+            )
+        self._check_ensembles()
+        self._check_mode(n_steps)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps ``T``."""
+        return int(self.price_per_mwh.shape[0])
+
+    @property
+    def step_hours(self) -> float:
+        """Step length in hours."""
+        return self.step_minutes / 60.0
+
+    def _profile(self, key: str, value, n_steps: int, n_buses: int) -> np.ndarray:
+        array = as_finite_array(key, value, ndim=2)
+        if array.shape != (n_steps, n_buses):
+            raise InputError(
+                f"{key}: expected shape (T={n_steps}, buses={n_buses}) in feeder order, "
+                f"got {array.shape}"
+            )
+        return array
+
+    def _bus_limit(self, key: str, value, n_buses: int) -> np.ndarray:
+        array = as_finite_array(key, value)
+        if array.ndim == 0:
+            array = np.full(n_buses, float(array))
+        if array.shape != (n_buses,):
+            raise InputError(f"{key}: expected a number or shape ({n_buses},), got {array.shape}")
+        if (array <= 0).any():
+            j = int(np.flatnonzero(array <= 0)[0])
+            raise InputError(f"{key}: must be positive, got {array[j]} at bus {self.feeder.buses[j]}")
+        return array
+
+    def _check_ensembles(self) -> None:
+        names = [e.name for e in self.ensembles]
+        duplicated = sorted({name for name in names if names.count(name) > 1})
+        if duplicated:
+            raise InputError(f"ensembles: names must be unique, repeated: {duplicated}")
+        positions = []
+        for item in self.ensembles:
+            try:
+                positions.append(self.feeder.position(item.bus))
+            except KeyError:
+                raise InputError(
+                    f"ensemble {item.name!r}: bus {item.bus} does not exist on feeder "
+                    f"{self.feeder.name!r}"
+                ) from None
+            if not (np.isfinite(item.n_devices) and item.n_devices >= 0):
+                raise InputError(
+                    f"ensemble {item.name!r}: n_devices must be a non-negative number, "
+                    f"got {item.n_devices}"
+                )
+            if not (0 < item.power_factor <= 1):
+                raise InputError(
+                    f"ensemble {item.name!r}: power_factor must be in (0, 1], "
+                    f"got {item.power_factor}"
+                )
+            if not (np.isfinite(item.welfare_weight_per_nat) and item.welfare_weight_per_nat > 0):
+                raise InputError(
+                    f"ensemble {item.name!r}: welfare_weight_per_nat must be positive, "
+                    f"got {item.welfare_weight_per_nat}"
+                )
+        self.bus_of_ensemble = np.asarray(positions, dtype=int)
+
+    def _check_mode(self, n_steps: int) -> None:
+        if self.mode not in ("price", "demand_response"):
+            raise InputError(f"mode: expected 'price' or 'demand_response', got {self.mode!r}")
+        if self.mode == "price":
+            return
+        if self.request_mw is None:
+            raise InputError("request_mw: required in demand_response mode")
+        request = np.asarray(self.request_mw, dtype=float)
+        if request.shape != (n_steps,):
+            raise InputError(f"request_mw: expected shape ({n_steps},), got {request.shape}")
+        if np.isinf(request).any():
+            raise InputError(f"request_mw: inf at step {int(np.flatnonzero(np.isinf(request))[0])}")
+        if np.isnan(request).all():
+            raise InputError("request_mw: every step is NaN (free); request at least one step")
+        self.request_mw = request
+        penalty = self.deviation_penalty_per_mwh
+        if penalty is not None and not (np.isfinite(penalty) and penalty > 0):
+            raise InputError(f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")

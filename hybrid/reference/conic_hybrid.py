@@ -1,0 +1,138 @@
+"""The SOC relaxation of the hybrid problem in cvxpy, solved by a conic solver (Clarabel).
+
+An independent route to the same optimum as ``build_hybrid_nlp(problem, "soc")`` solved by
+Ipopt: the same data, written again in cvxpy's modelling language (exponential cones for the
+welfare, second-order cones for ``P^2 + Q^2 <= l v / tap^2``). Used by the tests and as the
+baseline of ``hybrid bench nlp``. cvxpy and Clarabel are test dependencies
+(``pip install -e ".[test]"``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from hybrid.formulation.ensemble_flows import support_edges
+from hybrid.gamma import resolve_gamma
+from hybrid.problem import KW_PER_MW, HybridProblem
+from networks.residuals import children_sum_matrix
+
+
+@dataclass
+class ConicResult:
+    """Outcome of the conic solve: cvxpy's status, objective (money), timings, and values."""
+
+    status: str
+    objective: float
+    build_seconds: float
+    solve_seconds: float
+    p_head_mw: np.ndarray
+    v_pu: np.ndarray
+    """``(T, n)`` voltage magnitude (root included)."""
+    solver: str = "clarabel"
+
+
+def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: bool = False
+                    ) -> ConicResult:
+    """Solve the SOC relaxation of ``problem`` with cvxpy and ``solver``."""
+    import cvxpy as cp
+
+    started = time.perf_counter()
+    feeder = problem.feeder
+    T, n = problem.n_steps, feeder.n_buses
+    m = n - 1
+    base = feeder.base_mva
+    hours = problem.step_hours
+    out_of = children_sum_matrix(np.asarray(feeder.parent))  # (n, m)
+    parent_pick = sp.csr_array(
+        (np.ones(m), (np.arange(m), np.asarray(feeder.branch_from))), shape=(m, n))
+    inv_tap_sq = 1.0 / np.asarray(feeder.tap, float)[:, None] ** 2
+    r, x = np.asarray(feeder.r_pu)[:, None], np.asarray(feeder.x_pu)[:, None]
+    g, b = np.asarray(feeder.g_pu)[:, None], np.asarray(feeder.b_pu)[:, None]
+    v_root = feeder.v_root_pu**2
+
+    p_head = cp.Variable(T)
+    v = cp.Variable((m, T))
+    l = cp.Variable((m, T), nonneg=True)
+    big_p, big_q = cp.Variable((m, T)), cp.Variable((m, T))
+    v_full = cp.vstack([np.full((1, T), v_root), v])
+
+    constraints = []
+    p_nodes = problem.base_p_mw.T / base
+    q_nodes = problem.base_q_mvar.T / base
+    welfare_terms = []
+    for index, item in enumerate(problem.ensembles):
+        edges = support_edges(item.ensemble.transition)
+        a_src = sp.csr_array((np.ones(edges.n_edges), (edges.src, np.arange(edges.n_edges))),
+                             shape=(edges.n_states, edges.n_edges))
+        a_dst = sp.csr_array((np.ones(edges.n_edges), (edges.dst, np.arange(edges.n_edges))),
+                             shape=(edges.n_states, edges.n_edges))
+        flows = cp.Variable((edges.n_edges, T), nonneg=True)
+        constraints += [a_src @ flows[:, 0] == item.ensemble.initial]
+        if T > 1:
+            constraints += [a_src @ flows[:, 1:] == a_dst @ flows[:, :-1]]
+        gamma = resolve_gamma(item.gamma, T, item.ensemble.support).full
+        weights = item.welfare_weight_per_nat * gamma[:, edges.dst, edges.src].T
+        source_mass = (a_src.T @ a_src) @ flows
+        reference = cp.multiply(edges.pbar[:, None], source_mass)
+        welfare_terms.append(item.n_devices * cp.sum(cp.multiply(weights,
+                                                                 cp.rel_entr(flows, reference))))
+        consumption = item.ensemble.power[edges.dst] @ flows  # (T,) kW per device
+        bus = problem.bus_of_ensemble[index]
+        share = item.n_devices / KW_PER_MW / base
+        unit = np.zeros((n, 1))
+        unit[bus] = share
+        p_nodes = p_nodes + unit @ cp.reshape(consumption, (1, T), order="F")
+        q_nodes = q_nodes + unit * item.q_per_p @ cp.reshape(consumption, (1, T), order="F")
+
+    v_send = cp.multiply(inv_tap_sq, parent_pick @ v_full)
+    constraints += [
+        p_head == p_nodes[0, :] + g[0, 0] * v_root + out_of[[0], :] @ big_p,
+        big_p == p_nodes[1:, :] + cp.multiply(g[1:], v) + out_of[1:, :] @ big_p
+        + cp.multiply(r, l),
+        big_q == q_nodes[1:, :] - cp.multiply(b[1:], v) + out_of[1:, :] @ big_q
+        + cp.multiply(x, l),
+        v == v_send - 2 * (cp.multiply(r, big_p) + cp.multiply(x, big_q))
+        + cp.multiply(r**2 + x**2, l),
+        cp.SOC(cp.vec(l + v_send, order="F"),
+               cp.vstack([cp.vec(2 * big_p, order="F"), cp.vec(2 * big_q, order="F"),
+                          cp.vec(l - v_send, order="F")]), axis=0),
+        v >= problem.v_min_pu[1:, None] ** 2,
+        v <= problem.v_max_pu[1:, None] ** 2,
+    ]
+    if problem.current_limits:
+        i_max = np.asarray(feeder.i_max_pu, float)
+        finite = np.isfinite(i_max)
+        if finite.any():
+            constraints += [l[finite, :] <= (i_max[finite] ** 2)[:, None]]
+
+    objective = sum(welfare_terms) if welfare_terms else 0
+    if problem.mode == "price":
+        objective = objective + base * hours * (problem.price_per_mwh @ p_head)
+    else:
+        requested = np.flatnonzero(~np.isnan(problem.request_mw))
+        target = problem.request_mw[requested] / base
+        if problem.deviation_penalty_per_mwh is None:
+            constraints += [p_head[requested] == target]
+        else:
+            objective = objective + problem.deviation_penalty_per_mwh * hours * base * cp.sum(
+                cp.abs(p_head[requested] - target))
+    program = cp.Problem(cp.Minimize(objective), constraints)
+    build_seconds = time.perf_counter() - started
+
+    started = time.perf_counter()
+    program.solve(solver=solver, verbose=verbose)
+    solve_seconds = time.perf_counter() - started
+    solved = v.value is not None
+    v_pu = (np.sqrt(np.maximum(np.vstack([np.full((1, T), v_root), v.value]), 0.0)).T
+            if solved else np.full((T, n), np.nan))
+    return ConicResult(
+        status=str(program.status),
+        objective=float(program.value) if solved else float("nan"),
+        build_seconds=build_seconds, solve_seconds=solve_seconds,
+        p_head_mw=p_head.value * base if solved else np.full(T, np.nan), v_pu=v_pu,
+        solver=solver.lower(),
+    )

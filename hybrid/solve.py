@@ -1,0 +1,187 @@
+"""The solve chain of the hybrid problem (DESIGN.md section 3): build, start, solve, read, verify.
+
+1. build the NLP (:mod:`hybrid.formulation.hybrid_nlp`);
+2. the initial point (:mod:`hybrid.warm_start`): per-node DP at the substation price and a
+   power flow at those injections, or a cold start;
+3. optionally the SOC relaxation from there, whose solution starts the exact NLP;
+4. Ipopt; its status mapped explicitly (:mod:`hybrid.solver.ipopt`);
+5. when infeasible, an elastic re-solve that says where the voltage limits cannot be met;
+6. the result read back (:mod:`hybrid.results`) and verified (:mod:`hybrid.verify`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+
+from hybrid.formulation.hybrid_nlp import HybridNLP, NLPVariables, build_hybrid_nlp
+from hybrid.objective import welfare as welfare_nats
+from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
+from hybrid.results import Diagnosis, EnsembleResult, HybridResult
+from hybrid.solver.ipopt import SolveReport, SolveStatus, nlpsol_options, solve_nlp
+from hybrid.verify import verify
+from hybrid.warm_start import initial_point
+
+SLACK_REPORT_TOLERANCE = 1e-7
+"""Squared-voltage slack (pu^2) above which the elastic re-solve reports a bus-step."""
+
+
+def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
+                 extra_constraints: Sequence[Callable[[NLPVariables], list]] = ()
+                 ) -> HybridResult:
+    """Solve ``problem`` and return its verified result (never raises for a failed solve:
+    read ``result.status`` and ``result.ok``)."""
+    options = HybridOptions() if options is None else options
+    timings: dict[str, float] = {}
+
+    started = time.perf_counter()
+    built = build_hybrid_nlp(problem, options.formulation, extra_constraints=extra_constraints)
+    timings["build"] = time.perf_counter() - started
+
+    started = time.perf_counter()
+    x0 = initial_point(built, "cold" if options.start == "cold" else "warm")
+    timings["warm_start"] = time.perf_counter() - started
+
+    lam = {}
+    if options.start == "soc" and options.formulation == "exact":
+        relaxed = build_hybrid_nlp(problem, "soc", extra_constraints=extra_constraints)
+        outputs, report, _ = _run(relaxed, x0, options, {})
+        timings["soc_solve"] = report.solve_seconds
+        timings["soc_iterations"] = report.iterations
+        if outputs is not None and report.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
+            x0 = outputs["x"]
+            lam = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
+
+    outputs, report, setup = _run(built, x0, options, lam)
+    timings["setup"] = setup
+    timings["solve"] = report.solve_seconds
+
+    diagnosis = None
+    if report.status is SolveStatus.INFEASIBLE and options.diagnose_infeasible:
+        started = time.perf_counter()
+        diagnosis = diagnose(problem, options, x0, extra_constraints)
+        timings["diagnosis"] = time.perf_counter() - started
+
+    x = outputs["x"] if outputs is not None else x0
+    lam_g = outputs["lam_g"] if outputs is not None else np.zeros(built.g_layout.size)
+    result, extras = read_result(built, x, lam_g, report, options, timings)
+    result.diagnosis = diagnosis
+    if options.verify and report.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
+        started = time.perf_counter()
+        result.checks = verify(result, problem.feeder, *extras)
+        timings["verify"] = time.perf_counter() - started
+    return result
+
+
+def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipliers: dict
+         ) -> tuple[dict | None, SolveReport, float]:
+    settings = options.ipopt
+    solver_options = nlpsol_options(settings)
+    solver_options["expand"] = options.expand
+    if warm_multipliers:
+        solver_options["ipopt"] = {**solver_options["ipopt"], "warm_start_init_point": "yes",
+                                   **solver_options["ipopt"]}
+    started = time.perf_counter()
+    solver = ca.nlpsol("hybrid", "ipopt", built.nlp, solver_options)
+    setup = time.perf_counter() - started
+    outputs, report = solve_nlp(solver, x0=x0, lbx=built.lbx, ubx=built.ubx, lbg=built.lbg,
+                                ubg=built.ubg, **warm_multipliers)
+    return outputs, report, setup
+
+
+def diagnose(problem: HybridProblem, options: HybridOptions, x0: np.ndarray,
+             extra_constraints: Sequence = ()) -> Diagnosis:
+    """Re-solve with penalised voltage slacks; report every bus-step whose limit is missed."""
+    elastic = build_hybrid_nlp(problem, options.formulation, elastic=True,
+                               elastic_penalty=options.elastic_penalty,
+                               extra_constraints=extra_constraints)
+    start = np.zeros(elastic.x_layout.size)
+    start[: x0.size] = x0  # the elastic layout appends its slacks after the same blocks
+    layout = elastic.x_layout
+    v = layout.view(start, "v")
+    layout.fill(start, "v_low", np.maximum(problem.v_min_pu[1:, None] ** 2 - v, 0.0))
+    layout.fill(start, "v_high", np.maximum(v - problem.v_max_pu[1:, None] ** 2, 0.0))
+    outputs, report, _ = _run(elastic, start, options, {})
+    rows = []
+    if outputs is not None:
+        x = outputs["x"]
+        v = layout.view(x, "v")
+        buses = problem.feeder.buses[1:]
+        for name, limit in (("v_low", "v_min"), ("v_high", "v_max")):
+            slack = layout.view(x, name)
+            bus_index, step_index = np.nonzero(slack > SLACK_REPORT_TOLERANCE)
+            limit_pu = (problem.v_min_pu if limit == "v_min" else problem.v_max_pu)[1:][bus_index]
+            reachable = np.sqrt(np.maximum(v[bus_index, step_index], 0.0))
+            rows.append(pd.DataFrame({
+                "step": step_index + 1, "bus": buses[bus_index], "limit": limit,
+                "limit_pu": limit_pu, "reachable_v_pu": reachable,
+                "shortfall_pu": np.abs(limit_pu - reachable),
+            }))
+    violations = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(
+        columns=["step", "bus", "limit", "limit_pu", "reachable_v_pu", "shortfall_pu"])
+    objective = float(outputs["f"][0]) if outputs is not None else float("nan")
+    return Diagnosis(violations.sort_values(["step", "bus"], ignore_index=True),
+                     report.status, objective)
+
+
+def read_result(built: HybridNLP, x: np.ndarray, lam_g: np.ndarray, report: SolveReport,
+                options: HybridOptions, timings: dict) -> tuple[HybridResult, tuple]:
+    """Read the NLP's solution back into a :class:`HybridResult` (and the checks' inputs)."""
+    problem = built.problem
+    feeder = problem.feeder
+    base = feeder.base_mva
+    hours = problem.step_hours
+    xl, gl = built.x_layout, built.g_layout
+    p_nodes, q_nodes, consumption, energy_cost, welfare, request_cost = (
+        np.asarray(value) for value in built.outputs(x))
+
+    v_sq = np.vstack([np.full((1, problem.n_steps), feeder.v_root_pu**2), xl.view(x, "v")])
+    l_pu = xl.view(x, "l")
+    big_p, big_q = xl.view(x, "P"), xl.view(x, "Q")
+    v_send = v_sq[feeder.branch_from] / np.asarray(feeder.tap)[:, None] ** 2
+    soc_gap = float(np.max(l_pu * v_send - big_p**2 - big_q**2, initial=0.0))
+
+    money_per_pu = base * hours
+    dlmp = np.vstack([-gl.view(lam_g, "head"), -gl.view(lam_g, "balance_p")]) / money_per_pu
+
+    ensembles, rho_flows, initial, supports = [], [], [], []
+    for index, (item, block) in enumerate(zip(problem.ensembles, built.ensembles)):
+        flows = np.maximum(xl.view(x, f"flows:{item.name}"), 0.0)
+        rho, transitions = block.path_from_flows(flows)
+        gamma_full = np.ones((problem.n_steps, block.n_states, block.n_states))
+        gamma_full[:, block.edges.dst, block.edges.src] = (
+            built.gammas[index].T / item.welfare_weight_per_nat)
+        nats = welfare_nats(item.ensemble, gamma_full, rho, transitions)
+        power_kw = consumption[index]
+        ensembles.append(EnsembleResult(
+            name=item.name, bus=int(item.bus), n_devices=item.n_devices, rho=rho,
+            transitions=transitions, power_kw=power_kw,
+            p_mw=power_kw * item.n_devices / 1000.0, welfare_nats=nats,
+            welfare_cost=nats * item.welfare_weight_per_nat * item.n_devices,
+        ))
+        rho_flows.append(rho)
+        initial.append(item.ensemble.initial)
+        supports.append(item.ensemble.support)
+
+    result = HybridResult(
+        name=problem.name, status=report.status, return_status=report.return_status,
+        formulation=built.formulation, start=options.start, buses=np.asarray(feeder.buses),
+        objective=float(energy_cost.item() * (problem.mode == "price") + welfare.sum()
+                        + request_cost.item()),
+        energy_cost=float(energy_cost.item()), request_cost=float(request_cost.item()),
+        p_mw=p_nodes.T * base, q_mvar=q_nodes.T * base, v_pu=np.sqrt(np.maximum(v_sq, 0.0)).T,
+        dlmp_per_mwh=dlmp.T, p_head_mw=xl.view(x, "p_head")[0] * base,
+        branch_p_mw=big_p.T * base, branch_q_mvar=big_q.T * base,
+        branch_i_pu=np.sqrt(np.maximum(l_pu, 0.0)).T,
+        branch_losses_mw=(np.asarray(feeder.r_pu)[:, None] * l_pu).T * base,
+        ensembles=ensembles, step_minutes=problem.step_minutes, iterations=report.iterations,
+        timings=timings, v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
+        price_per_mwh=problem.price_per_mwh, request_mw=problem.request_mw,
+        soc_gap_pu=soc_gap, solver_stats=dict(report.as_info()),
+    )
+    return result, (l_pu.T, rho_flows, initial, supports)
