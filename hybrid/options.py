@@ -36,7 +36,14 @@ class HybridOptions:
     verify:
         Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
     expand:
-        Expand the CasADi graph to scalar expressions before solving (faster evaluations).
+        Expand the CasADi graph to scalar expressions before solving. Off: on ieee33 over
+        96 steps expanding took 11 s of set-up against 0.5 s, for function evaluations that
+        are under 10 % of the solve either way.
+    warm_mu_init:
+        Ipopt's initial barrier parameter when starting warm (``mu_init``; Ipopt's default 0.1
+        is kept for cold starts). From the DP and power-flow point, 1e-4 took ieee33 over 96
+        steps from 26 to 14 iterations (48 steps: 18 to 8). An explicit ``mu_init`` in
+        ``ipopt.extra`` wins.
     """
 
     formulation: Formulation = "exact"
@@ -45,4 +52,5 @@ class HybridOptions:
     diagnose_infeasible: bool = True
     elastic_penalty: float = DEFAULT_ELASTIC_PENALTY
     verify: bool = True
-    expand: bool = True
+    expand: bool = False
+    warm_mu_init: float = 1e-4

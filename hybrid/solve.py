@@ -83,9 +83,10 @@ def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipli
     settings = options.ipopt
     solver_options = nlpsol_options(settings)
     solver_options["expand"] = options.expand
+    if options.start != "cold":
+        solver_options["ipopt"] = {"mu_init": options.warm_mu_init, **solver_options["ipopt"]}
     if warm_multipliers:
-        solver_options["ipopt"] = {**solver_options["ipopt"], "warm_start_init_point": "yes",
-                                   **solver_options["ipopt"]}
+        solver_options["ipopt"] = {"warm_start_init_point": "yes", **solver_options["ipopt"]}
     started = time.perf_counter()
     solver = ca.nlpsol("hybrid", "ipopt", built.nlp, solver_options)
     setup = time.perf_counter() - started

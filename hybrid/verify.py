@@ -81,7 +81,7 @@ def verify(result: HybridResult, feeder: Feeder, l_pu: np.ndarray, rho_flows: li
     if pandapower:
         from networks.reference import reference_power_flow
 
-        reference = reference_power_flow(feeder, result.p_mw, result.q_mvar)
+        reference = reference_power_flow(feeder, result.p_mw, result.q_mvar, on_failure="flag")
         tolerance = pandapower_tolerance(feeder)
         if not reference.all_converged:
             checks["pandapower_max_voltage_mismatch_pu"] = Check(

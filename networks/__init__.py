@@ -1,5 +1,26 @@
-"""networks: radial distribution feeders from pandapower, in per unit, with their power flows."""
+"""networks: radial distribution feeders from pandapower, in per unit, with their power flows.
+
+``load(source)`` gives a validated :class:`Feeder`; ``power_flow`` is the fast branch-flow sweep,
+``reference_power_flow`` pandapower's Newton-Raphson at the same injections, and
+``branch_flow_residuals`` evaluates the equations of :mod:`networks.feeder` at given values.
+"""
 
 from networks.feeder import Feeder
+from networks.library import list_feeders
+from networks.load import load
+from networks.reference import reference_power_flow
+from networks.residuals import BranchFlowResiduals, branch_flow_residuals, result_residuals
+from networks.results import PowerFlowResult
+from networks.sweep import power_flow
 
-__all__ = ["Feeder"]
+__all__ = [
+    "BranchFlowResiduals",
+    "Feeder",
+    "PowerFlowResult",
+    "branch_flow_residuals",
+    "list_feeders",
+    "load",
+    "power_flow",
+    "reference_power_flow",
+    "result_residuals",
+]

@@ -1,0 +1,257 @@
+"""The reference power flow: pandapower's Newton-Raphson at the same nodal loads as the sweep.
+
+This is the independent check of every voltage the optimiser reports. It does not use the
+feeder's per-unit data: it runs pandapower on a deep copy of ``feeder.net`` in which every
+injection the feeder's nodal loads stand for (``load``, ``sgen``, ``storage``, ``motor``,
+``asymmetric_load``, ``asymmetric_sgen``) is out of service and one new constant-power load per
+feeder bus (at ``feeder.buses[j]``) carries the step's ``p_mw[t, j]``, ``q_mvar[t, j]``.
+Everything else in the net (lines, transformers in pandapower's default ``"t"`` model, shunts,
+switches and the elements they leave dangling) is pandapower's own.
+
+The branch quantities of the result are read in the variables of the branch-flow equations of
+:mod:`networks.feeder` from pandapower's own branch model (its pi-model of every line and
+transformer, as in its admittance matrix: series admittance ``ys``, ideal ratio ``a`` with phase
+shift on the from side, shunts at both ends that this module does not need) and its
+complex bus voltages: for a branch whose from end is the parent, the series current is
+``I = ys (V_f / a - V_t)``, ``P + jQ = (V_f / a) conj(I)`` and ``l = |I|**2``; for a branch oriented
+the other way (the ratio on the child side) ``P + jQ = V_t conj(-I)`` and ``l = |I / a|**2``, the
+current of the equivalent branch with ratio ``1 / |a|`` on the parent side and series impedance
+``|a|**2 / ys`` in the child's base. So ``P``, ``Q`` are the power entering the series
+element at the parent end after the ideal ratio, and ``l`` its squared current, exactly what the
+sweep computes; their branch-flow residuals measure how far the feeder's per-unit data is from
+pandapower's model.
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import time
+
+import numpy as np
+
+from hybrid.errors import InputError, SolverError
+from networks.residuals import result_residuals
+from networks.results import PowerFlowResult, as_injections
+
+_NUMBA = importlib.util.find_spec("numba") is not None
+_INJECTIONS = ("load", "sgen", "storage", "motor", "asymmetric_load", "asymmetric_sgen")
+"""Element tables whose power the feeder's nodal loads replace (all of them are switched off)."""
+
+
+def _pandapower():
+    import pandapower
+
+    return pandapower
+
+
+def _branch_model(net, feeder) -> dict[str, np.ndarray]:
+    """pandapower's pi-model of each feeder branch (per unit of ``net.sn_mva``), oriented.
+
+    Read from the ``_ppc`` of a solved net: rows of the branch table for each ``(kind, index)``
+    of ``feeder.branch_elements``.
+    """
+    from pandapower.pypower import idx_brch
+
+    branch = net._ppc["branch"]
+    lookup = net._pd2ppc_lookups["branch"]
+    rows = np.empty(feeder.n_branches, dtype=np.intp)
+    forward = np.empty(feeder.n_branches, dtype=bool)
+    end_buses = np.empty((feeder.n_branches, 2), dtype=np.int64)
+    ends = {"line": ("from_bus", "to_bus"), "trafo": ("hv_bus", "lv_bus")}
+    for e, (kind, index) in enumerate(feeder.branch_elements):
+        if kind not in ends or kind not in lookup:
+            raise InputError(
+                f"feeder {feeder.name!r}, branch {e}: element {kind} {index} is not a line or "
+                "a two-winding transformer of the net"
+            )
+        table = net[kind]
+        rows[e] = lookup[kind][0] + table.index.get_loc(index)
+        first, second = (int(table.at[index, column]) for column in ends[kind])
+        end_buses[e] = first, second
+        parent = int(feeder.parent[e + 1])
+        if feeder.position(first) == parent and feeder.position(second) == e + 1:
+            forward[e] = True
+        elif feeder.position(second) == parent and feeder.position(first) == e + 1:
+            forward[e] = False
+        else:
+            raise InputError(
+                f"feeder {feeder.name!r}, branch {e}: {kind} {index} connects buses {first} and "
+                f"{second}, not bus {int(feeder.buses[parent])} and bus {int(feeder.buses[e + 1])}"
+            )
+    rb = branch[rows]
+    asym = [getattr(idx_brch, name, None) for name in ("BR_R_ASYM", "BR_X_ASYM")]
+    if any(col is not None and np.any(rb[:, col].real != 0) for col in asym):
+        raise InputError(f"feeder {feeder.name!r}: asymmetric branch impedances are not supported")
+    ratio = rb[:, idx_brch.TAP].real
+    ratio = np.where(ratio == 0, 1.0, ratio) * np.exp(1j * np.deg2rad(rb[:, idx_brch.SHIFT].real))
+    ys = 1 / (rb[:, idx_brch.BR_R].real + 1j * rb[:, idx_brch.BR_X].real)
+    return {"ys": ys, "ratio": ratio, "forward": forward, "ends": end_buses}
+
+
+def _prepare_net(feeder, p0: np.ndarray, q0: np.ndarray):
+    if feeder.net is None:
+        raise InputError(
+            f"feeder {feeder.name!r} has no pandapower net (feeder.net is None); the reference "
+            "power flow needs the net the feeder was made from"
+        )
+    net = copy.deepcopy(feeder.net)
+    for kind in _INJECTIONS:
+        if kind in net and len(net[kind]):
+            net[kind]["in_service"] = False
+    loads = _pandapower().create_loads(
+        net, buses=[int(bus) for bus in feeder.buses], p_mw=p0, q_mvar=q0,
+        name=[f"reference {int(bus)}" for bus in feeder.buses],
+    )
+    return net, np.asarray(loads)
+
+
+def reference_power_flow(
+    feeder,
+    p_mw,
+    q_mvar,
+    *,
+    tolerance_mva: float = 1e-10,
+    max_iteration: int = 30,
+    recycle: bool = True,
+    trafo_model: str = "t",
+    on_failure: str = "raise",
+) -> PowerFlowResult:
+    """pandapower Newton-Raphson power flows of ``feeder.net`` at ``T`` steps of nodal loads.
+
+    Parameters
+    ----------
+    feeder:
+        A :class:`~networks.feeder.Feeder` with its pandapower ``net``.
+    p_mw, q_mvar:
+        ``(T, n)`` nodal loads in feeder order, consumption positive, MW and Mvar (``(n,)``: one
+        step). They replace every load and static generator of the net.
+    tolerance_mva:
+        pandapower's convergence tolerance on the nodal power mismatch.
+    max_iteration:
+        Newton-Raphson iterations allowed per step.
+    recycle:
+        Reuse pandapower's internal model between steps (only the loads change), starting each
+        step from the previous solution; ``False`` rebuilds it at every step (slower, same
+        results).
+    trafo_model:
+        pandapower's transformer model, ``"t"`` (its default) or ``"pi"``: use the one the feeder
+        was converted with (:func:`networks.load`'s ``trafo_model``).
+    on_failure:
+        ``"raise"`` (default) raises :class:`~hybrid.errors.SolverError` naming the steps where
+        pandapower did not converge; ``"flag"`` returns them as NaN with ``converged`` False.
+
+    Returns
+    -------
+    PowerFlowResult
+        ``method = "pandapower"``; branch quantities as described in the module docstring;
+        ``max_mismatch`` the largest residual of the feeder's branch-flow equations at
+        pandapower's solution (zero up to rounding when the feeder reproduces pandapower's model).
+    """
+    if on_failure not in ("raise", "flag"):
+        raise InputError(f"on_failure: expected 'raise' or 'flag', got {on_failure!r}")
+    pp = _pandapower()
+    started = time.perf_counter()
+    p_load_mw, q_load_mvar = as_injections(feeder, p_mw, q_mvar)
+    n_steps, n = p_load_mw.shape
+    net, loads = _prepare_net(feeder, p_load_mw[0], q_load_mvar[0])
+    load_rows = net.load.index.get_indexer(loads)
+    p_column = net.load.columns.get_loc("p_mw")
+    q_column = net.load.columns.get_loc("q_mvar")
+    options = dict(algorithm="nr", tolerance_mva=tolerance_mva, max_iteration=max_iteration,
+                   trafo_model=trafo_model, numba=_NUMBA)
+
+    model = None
+    bus_rows = None
+    vm = np.full((n_steps, 0), np.nan)
+    va = vm
+    head = np.full((n_steps, 2), np.nan)
+    iterations = np.zeros(n_steps, dtype=int)
+    converged = np.zeros(n_steps, dtype=bool)
+    fresh = True
+    for t in range(n_steps):
+        net.load.iloc[load_rows, p_column] = p_load_mw[t]
+        net.load.iloc[load_rows, q_column] = q_load_mvar[t]
+        try:
+            if fresh:
+                pp.runpp(net, init="auto", **options)
+            elif recycle:
+                pp.runpp(net, recycle={"bus_pq": True, "trafo": False, "gen": False}, **options)
+            else:
+                pp.runpp(net, init="results", **options)
+        except pp.LoadflowNotConverged:
+            fresh = True
+            continue
+        fresh = False
+        if model is None:
+            model = _branch_model(net, feeder)
+            wanted = np.concatenate([np.asarray(feeder.buses, dtype=np.int64),
+                                     model["ends"].ravel()])
+            bus_rows = net.res_bus.index.get_indexer(wanted)
+            vm = np.full((n_steps, wanted.shape[0]), np.nan)
+            va = vm.copy()
+        vm[t] = net.res_bus["vm_pu"].to_numpy()[bus_rows]
+        va[t] = net.res_bus["va_degree"].to_numpy()[bus_rows]
+        head[t] = (net.res_ext_grid["p_mw"].sum(), net.res_ext_grid["q_mvar"].sum())
+        iterations[t] = int(net._ppc.get("iterations", 0))
+        converged[t] = True
+
+    if model is None:
+        arrays = _empty(n_steps, n)
+    else:
+        arrays = _branch_quantities(feeder, net, model, vm, va)
+    arrays["v_pu"][~converged] = np.nan
+    result = PowerFlowResult(
+        **arrays,
+        losses_mw=head[:, 0] - p_load_mw.sum(axis=1),
+        p_head_mw=head[:, 0],
+        q_head_mvar=head[:, 1],
+        p_load_mw=p_load_mw,
+        q_load_mvar=q_load_mvar,
+        converged=converged,
+        iterations=iterations,
+        max_mismatch=float("nan"),
+        method="pandapower",
+        info={"tolerance_mva": tolerance_mva, "recycle": recycle},
+    )
+    if converged.any():
+        object.__setattr__(result, "max_mismatch", result_residuals(feeder, result).max)
+    result.info["seconds"] = time.perf_counter() - started
+    if not converged.all() and on_failure == "raise":
+        steps = np.flatnonzero(~converged)
+        shown = ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
+        raise SolverError(
+            f"pandapower power flow on feeder {feeder.name!r}: {steps.size} of {n_steps} steps "
+            f"did not converge in {max_iteration} iterations (steps {shown}). Pass "
+            "on_failure='flag' to get the converged steps with NaN in the failed ones."
+        )
+    return result
+
+
+def _empty(n_steps: int, n: int) -> dict[str, np.ndarray]:
+    bus = np.full((n_steps, n), np.nan)
+    branch = np.full((n_steps, n - 1), np.nan)
+    return {"v_pu": bus, "p_mw": branch, "q_mvar": branch.copy(), "l_pu": branch.copy()}
+
+
+def _branch_quantities(feeder, net, model, vm, va) -> dict[str, np.ndarray]:
+    """Voltages in the feeder's bases and sending-end series flows from pandapower's solution."""
+    n = feeder.n_buses
+    net_vn_kv = net.bus["vn_kv"].to_numpy()[net.bus.index.get_indexer(feeder.buses)]
+    v_pu = vm[:, :n] * net_vn_kv / feeder.vn_kv
+    voltage = vm[:, n:] * np.exp(1j * np.deg2rad(va[:, n:]))
+    v_first, v_second = voltage[:, 0::2], voltage[:, 1::2]
+    v_first_series = v_first / model["ratio"]
+    current = model["ys"] * (v_first_series - v_second)  # first end -> second end, series
+    forward = model["forward"]
+    s_send = np.where(forward, v_first_series * np.conj(current), v_second * np.conj(-current))
+    # a ratio on the child side moves to the parent side as 1/|a| with the series element seen
+    # from the child: the same power, the current divided by |a|
+    l_series = np.abs(current) ** 2 / np.where(forward, 1.0, np.abs(model["ratio"]) ** 2)
+    sn_mva = float(net.sn_mva)
+    return {
+        "v_pu": v_pu,
+        "p_mw": s_send.real * sn_mva,
+        "q_mvar": s_send.imag * sn_mva,
+        "l_pu": l_series * (sn_mva / float(feeder.base_mva)) ** 2,
+    }

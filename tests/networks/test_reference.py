@@ -1,0 +1,180 @@
+"""The pandapower reference, and the acceptance of issue 3: sweep against pandapower on every
+library feeder."""
+
+from __future__ import annotations
+
+import copy
+import zlib
+
+import numpy as np
+import pandapower as pp
+import pandapower.networks as pn
+import pytest
+from feeder_factory import feeder_from_line_net, random_load_profiles, random_tree_net
+
+import networks.library
+from hybrid.errors import InputError, SolverError
+from networks.convert import ConversionWarning
+from networks.load import load
+from networks.reference import reference_power_flow
+from networks.residuals import result_residuals
+from networks.sweep import power_flow
+
+N_PROFILES = 50
+"""Random load profiles per library feeder (one step each, one call of each power flow)."""
+LINE_FEEDER_DV_PU = 1e-6
+"""Sweep vs pandapower voltages on line-only feeders (the issue's acceptance)."""
+TRAFO_FEEDER_DV_PU = 1e-8
+"""The same on feeders with transformers. The conversion turns pandapower's T model into its
+exact pi equivalent, so nothing is approximated; the measured maximum is about 2e-10 pu, the
+level of pandapower's own tolerance (1e-10 MVA), and 1e-8 leaves a margin of 50."""
+RESIDUAL_PU = 1e-8
+"""Branch-flow residuals at pandapower's solution (required on line-only feeders; the same
+bound holds, and is asserted, on the feeders with transformers)."""
+
+
+@pytest.mark.parametrize("name", sorted(networks.library.list_feeders()))
+def test_library_feeder_sweep_matches_pandapower(name):
+    feeder = load(name)
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    p_mw, q_mvar = random_load_profiles(feeder, N_PROFILES, rng)
+    sweep = power_flow(feeder, p_mw, q_mvar)
+    reference = reference_power_flow(feeder, p_mw, q_mvar)
+    has_trafo = any(kind == "trafo" for kind, _ in feeder.branch_elements)
+    tolerance = TRAFO_FEEDER_DV_PU if has_trafo else LINE_FEEDER_DV_PU
+    dv = np.abs(sweep.v_pu - reference.v_pu).max()
+    assert dv < tolerance, f"{name}: max |dv| = {dv:.3g} pu"
+    residual = result_residuals(feeder, reference)
+    assert residual.max < RESIDUAL_PU, f"{name}: residuals {residual.max_abs}"
+    assert reference.max_mismatch == pytest.approx(residual.max)
+    assert np.allclose(sweep.p_head_mw, reference.p_head_mw, rtol=0, atol=1e-7)
+    assert np.allclose(sweep.losses_mw, reference.losses_mw, rtol=0, atol=1e-7)
+
+
+def test_ieee33_nominal_both_power_flows():
+    feeder = load("ieee33")
+    for result in (power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar),
+                   reference_power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar)):
+        weakest = int(np.argmin(result.v_pu[0]))
+        assert int(feeder.buses[weakest]) == 17, result.method  # bus 18 counting from 1
+        assert result.v_pu[0, weakest] == pytest.approx(0.9131, abs=1e-4), result.method
+
+
+def test_ieee69_published_minimum_voltage_and_losses():
+    """Baran & Wu (1989): minimum voltage 0.9092 pu at bus 65, losses 224.9 kW."""
+    feeder = load("ieee69")
+    for result in (power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar),
+                   reference_power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar)):
+        weakest = int(np.argmin(result.v_pu[0]))
+        assert int(feeder.buses[weakest]) + 1 == 65, result.method
+        assert result.v_pu[0, weakest] == pytest.approx(0.9092, abs=1e-4), result.method
+        assert result.losses_mw[0] * 1e3 == pytest.approx(224.9, abs=0.2), result.method
+
+
+def test_branch_quantities_agree_with_pandapower_line_tables():
+    """P, Q at the sending end of the series element = pandapower's terminal flow minus the
+    line's half shunt there; r l = the line's losses (no conductance)."""
+    rng = np.random.default_rng(21)
+    net = random_tree_net(rng, 15, charging=True)
+    feeder = feeder_from_line_net(net)
+    result = reference_power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar)
+    solved = copy.deepcopy(net)
+    pp.runpp(solved, tolerance_mva=1e-10, numba=False)
+    for e, (kind, index) in enumerate(feeder.branch_elements):
+        assert kind == "line"
+        line, res = solved.line.loc[index], solved.res_line.loc[index]
+        forward = feeder.position(line.from_bus) == feeder.parent[e + 1]
+        end = "from" if forward else "to"
+        bus = line.from_bus if forward else line.to_bus
+        v_kv = solved.res_bus.vm_pu.loc[bus] * solved.bus.vn_kv.loc[bus]
+        b_half = np.pi * solved.f_hz * line.c_nf_per_km * 1e-9 * line.length_km
+        assert result.p_mw[0, e] == pytest.approx(res[f"p_{end}_mw"], abs=1e-9)
+        assert result.q_mvar[0, e] == pytest.approx(res[f"q_{end}_mvar"] + b_half * v_kv**2,
+                                                    abs=1e-9)
+        series_loss = feeder.r_pu[e] * result.l_pu[0, e] * feeder.base_mva
+        assert series_loss == pytest.approx(res.pl_mw, abs=1e-10)
+    assert result.v_pu[0] == pytest.approx(solved.res_bus.vm_pu.loc[feeder.buses].to_numpy(),
+                                           abs=1e-12)
+
+
+def test_heavy_loading_up_to_voltage_collapse():
+    """ieee33 scaled towards its loadability limit (about 3.7 times nominal): both converge up
+    to 3.6 times and agree; beyond, both report the collapse instead of returning numbers."""
+    feeder = load("ieee33")
+    factor = np.array([1.0, 2.0, 3.0, 3.6, 4.0])[:, None]
+    p_mw, q_mvar = factor * feeder.p_load_mw, factor * feeder.q_load_mvar
+    sweep = power_flow(feeder, p_mw, q_mvar, on_failure="flag")
+    reference = reference_power_flow(feeder, p_mw, q_mvar, on_failure="flag")
+    assert sweep.converged.tolist() == reference.converged.tolist() == [True] * 4 + [False]
+    assert np.abs(sweep.v_pu[:4] - reference.v_pu[:4]).max() < 1e-9
+    assert sweep.v_pu[3].min() < 0.5  # far down the nose curve, still the high-voltage solution
+
+
+def test_recycled_and_rebuilt_runs_agree_and_net_is_untouched():
+    feeder = load("cigre-mv")
+    loads_before = feeder.net.load.copy()
+    rng = np.random.default_rng(4)
+    p_mw, q_mvar = random_load_profiles(feeder, 4, rng)
+    recycled = reference_power_flow(feeder, p_mw, q_mvar)
+    rebuilt = reference_power_flow(feeder, p_mw, q_mvar, recycle=False)
+    assert np.abs(recycled.v_pu - rebuilt.v_pu).max() < 1e-10
+    assert np.abs(recycled.p_mw - rebuilt.p_mw).max() < 1e-8
+    assert feeder.net.load.equals(loads_before)
+    assert recycled.converged.all() and np.all(recycled.iterations >= 1)
+
+
+def test_storage_and_sgen_are_replaced():
+    net = pn.case33bw()
+    pp.create_storage(net, bus=10, p_mw=0.3, max_e_mwh=1.0, q_mvar=0.1)
+    pp.create_sgen(net, bus=20, p_mw=0.2, q_mvar=0.0)
+    feeder = load(net, name="ieee33-storage")
+    nominal = reference_power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar)
+    assert np.abs(nominal.v_pu - power_flow(feeder, feeder.p_load_mw,
+                                            feeder.q_load_mvar).v_pu).max() < 1e-9
+    flat = reference_power_flow(feeder, np.zeros(33), np.zeros(33))
+    assert np.abs(flat.v_pu - 1.0).max() < 1e-9 and abs(flat.p_head_mw[0]) < 1e-9
+
+
+def test_fused_buses_open_switches_and_shunts_match():
+    """A closed bus-bus switch (fused buses), a line left dangling by an open switch (its input
+    admittance becomes a bus shunt) and a shunt element: sweep and pandapower still agree."""
+    net = pn.case33bw()
+    fused, far, stub = (pp.create_bus(net, vn_kv=12.66, index=k) for k in (100, 101, 102))
+    pp.create_switch(net, bus=5, element=fused, et="b", closed=True)
+    pp.create_line_from_parameters(net, far, fused, length_km=1.0, r_ohm_per_km=0.3,
+                                   x_ohm_per_km=0.2, c_nf_per_km=100.0, max_i_ka=1.0)
+    pp.create_loads(net, [fused, far], p_mw=0.1, q_mvar=0.05)
+    dangling = pp.create_line_from_parameters(net, 7, stub, length_km=2.0, r_ohm_per_km=0.3,
+                                              x_ohm_per_km=0.2, c_nf_per_km=300.0, max_i_ka=1.0)
+    pp.create_switch(net, bus=stub, element=dangling, et="l", closed=False)
+    pp.create_shunt(net, bus=20, q_mvar=-0.2, p_mw=0.001)
+    with pytest.warns(ConversionWarning, match=r"dropped 1 bus.*\[102\]"):
+        feeder = load(net, name="ieee33-modified")  # the stub's far bus is unreachable
+    assert feeder.position(fused) == feeder.position(5)
+    p_mw, q_mvar = random_load_profiles(feeder, 5, np.random.default_rng(1))
+    sweep = power_flow(feeder, p_mw, q_mvar)
+    reference = reference_power_flow(feeder, p_mw, q_mvar)
+    assert np.abs(sweep.v_pu - reference.v_pu).max() < LINE_FEEDER_DV_PU
+    assert reference.max_mismatch < RESIDUAL_PU
+    assert np.abs(sweep.losses_mw - reference.losses_mw).max() < 1e-8
+
+
+def test_failures_and_bad_inputs():
+    feeder = load("ieee33")
+    p_mw = np.tile(feeder.p_load_mw, (3, 1))
+    q_mvar = np.tile(feeder.q_load_mvar, (3, 1))
+    p_mw[1] *= 10
+    q_mvar[1] *= 10
+    with pytest.raises(SolverError, match=r"1 of 3 steps .*steps 1\)"):
+        reference_power_flow(feeder, p_mw, q_mvar)
+    flagged = reference_power_flow(feeder, p_mw, q_mvar, on_failure="flag")
+    assert flagged.converged.tolist() == [True, False, True]
+    assert np.isnan(flagged.v_pu[1]).all() and np.isnan(flagged.l_pu[1]).all()
+    assert np.abs(flagged.v_pu[2] - flagged.v_pu[0]).max() < 1e-12
+    p_mw[0, 3] = np.inf
+    with pytest.raises(InputError, match=rf"step 0, bus {int(feeder.buses[3])}"):
+        reference_power_flow(feeder, p_mw, q_mvar)
+    without_net = copy.copy(feeder)
+    object.__setattr__(without_net, "net", None)
+    with pytest.raises(InputError, match="has no pandapower net"):
+        reference_power_flow(without_net, feeder.p_load_mw, feeder.q_load_mvar)

@@ -1,0 +1,44 @@
+"""The hybrid NLP on the library feeders: pandapower agreement and the conic relaxation.
+
+Tolerances: pandapower voltages 1e-6 pu on line-only feeders and
+``hybrid.verify.PANDAPOWER_TOLERANCE_TRAFO_PU`` with transformers (the conversion is exact, see
+docs/feeders.md); the SOC relaxation's objective against Clarabel 1e-5 relative.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from hybrid.instances import standard_problem
+from hybrid.options import HybridOptions
+from hybrid.solve import solve_hybrid
+from hybrid.solver.ipopt import SolveStatus
+from networks.library import list_feeders
+from networks.load import load
+
+
+@pytest.mark.parametrize("name", sorted(list_feeders()))
+def test_every_library_feeder_verifies_against_pandapower(name):
+    problem = standard_problem(load(name), n_steps=4, v_min_pu=0.85, v_max_pu=1.15)
+    result = solve_hybrid(problem)
+    assert result.status is SolveStatus.OPTIMAL, result.return_status
+    failed = {key: check for key, check in result.checks.items() if not check.passed}
+    assert not failed
+    assert "pandapower_max_voltage_mismatch_pu" in result.checks
+
+
+def test_ieee33_soc_relaxation_against_clarabel():
+    from hybrid.reference.conic_hybrid import solve_soc_conic
+
+    problem = standard_problem(load("ieee33"), n_steps=24, v_min_pu=0.92)
+    relaxed = solve_hybrid(problem, HybridOptions(formulation="soc", verify=False))
+    assert relaxed.status is SolveStatus.OPTIMAL
+    conic = solve_soc_conic(problem)
+    assert conic.status == "optimal"
+    assert relaxed.objective == pytest.approx(conic.objective, rel=1e-5)
+    exact = solve_hybrid(problem)
+    assert exact.status is SolveStatus.OPTIMAL
+    assert exact.objective >= relaxed.objective * (1 - 1e-8)
+    if relaxed.soc_gap_pu < 1e-6:
+        assert exact.objective == pytest.approx(relaxed.objective, rel=1e-6)
+    assert exact.verified

@@ -1,0 +1,158 @@
+"""The hybrid NLP on small feeders, against the ensemble engine and the conic relaxation.
+
+Tolerances: objectives 1e-7 relative against DP (Ipopt's tol is 1e-8), rho 1e-6; DLMPs of a
+lossless, unconstrained feeder equal the price to 1e-6 money per MWh.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from hybrid.dp import solve_mdp
+from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
+from hybrid.solve import solve_hybrid
+from hybrid.solver.ipopt import SolveStatus
+from tests.hybrid_cases import chain_feeder, cycle_chain, small_problem
+
+OBJECTIVE_RTOL = 1e-7
+RHO_ATOL = 1e-6
+
+
+def per_node_dp(problem: HybridProblem):
+    """Each ensemble alone by DP at the substation price, in money (objective, rho)."""
+    hours = problem.step_hours
+    results = []
+    for item in problem.ensembles:
+        cost = np.outer(problem.price_per_mwh, item.ensemble.power) / 1000.0 * hours
+        sol = solve_mdp(item.ensemble, cost=cost, gamma=item.welfare_weight_per_nat * item.gamma)
+        results.append((item.n_devices * sol.objective, sol.rho))
+    return results
+
+
+def base_energy_cost(problem: HybridProblem) -> float:
+    return float(problem.price_per_mwh @ problem.base_p_mw.sum(axis=1) * problem.step_hours)
+
+
+@pytest.mark.parametrize("start", ["warm", "cold"])
+def test_one_bus_lossless_reproduces_dp(start):
+    feeder = chain_feeder([-1, 0], 0.0, 0.0, [0.0, 0.5])
+    problem = small_problem(feeder, n_steps=12)
+    result = solve_hybrid(problem, HybridOptions(start=start, verify=False))
+    assert result.status is SolveStatus.OPTIMAL
+    (dp_objective, dp_rho), = per_node_dp(problem)
+    expected = base_energy_cost(problem) + dp_objective
+    assert result.objective == pytest.approx(expected, rel=OBJECTIVE_RTOL)
+    np.testing.assert_allclose(result.ensembles[0].rho, dp_rho, atol=RHO_ATOL)
+
+
+@settings(max_examples=6, deadline=None)
+@given(n_buses=st.integers(2, 6), n_steps=st.integers(1, 10), seed=st.integers(0, 10_000))
+def test_lossless_feeder_equals_per_node_dp(n_buses, n_steps, seed):
+    rng = np.random.default_rng(seed)
+    parent = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, n_buses)])
+    feeder = chain_feeder(parent, 0.0, 0.0, np.r_[0.0, rng.uniform(0.1, 0.5, n_buses - 1)])
+    problem = small_problem(feeder, n_steps=n_steps, n_devices=float(rng.uniform(10, 300)))
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    assert result.status is SolveStatus.OPTIMAL
+    dp = per_node_dp(problem)
+    expected = base_energy_cost(problem) + sum(objective for objective, _ in dp)
+    assert result.objective == pytest.approx(expected, rel=OBJECTIVE_RTOL)
+    for ensemble, (_, rho) in zip(result.ensembles, dp):
+        np.testing.assert_allclose(ensemble.rho, rho, atol=RHO_ATOL)
+    # Without losses or binding limits, every bus's marginal price is the substation's.
+    np.testing.assert_allclose(result.dlmp_per_mwh, np.tile(problem.price_per_mwh[:, None],
+                                                            (1, n_buses)), atol=1e-6)
+
+
+def test_lossy_feeder_verifies_against_pandapower():
+    feeder = chain_feeder([-1, 0, 1, 1, 3], [0.02, 0.03, 0.02, 0.04], [0.02, 0.02, 0.01, 0.03],
+                          [0.0, 0.4, 0.3, 0.2, 0.5])
+    feeder = _with_pandapower_net(feeder)
+    result = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.9))
+    assert result.status is SolveStatus.OPTIMAL
+    assert result.verified, {k: c for k, c in result.checks.items() if not c.passed}
+    assert result.checks["pandapower_max_voltage_mismatch_pu"].value <= 1e-6
+
+
+def test_soc_relaxation_matches_conic_solver():
+    from hybrid.reference.conic_hybrid import solve_soc_conic
+
+    feeder = chain_feeder([-1, 0, 1, 2], [0.03, 0.03, 0.03], [0.02, 0.02, 0.02],
+                          [0.0, 0.5, 0.5, 0.5])
+    problem = small_problem(feeder, n_steps=6, v_min_pu=0.905)
+    relaxed = solve_hybrid(problem, HybridOptions(formulation="soc", verify=False))
+    conic = solve_soc_conic(problem)
+    assert conic.status == "optimal"
+    assert relaxed.objective == pytest.approx(conic.objective, rel=1e-5)
+    exact = solve_hybrid(problem, HybridOptions(verify=False))
+    if relaxed.soc_gap_pu < 1e-6:
+        assert exact.objective == pytest.approx(relaxed.objective, rel=1e-6)
+    assert exact.objective >= relaxed.objective * (1 - 1e-7)
+
+
+def test_tightening_lower_voltage_limit_never_lowers_objective():
+    feeder = chain_feeder([-1, 0, 1, 2], [0.03, 0.03, 0.03], [0.02, 0.02, 0.02],
+                          [0.0, 0.5, 0.5, 0.5])
+    objectives = []
+    for v_min in (0.88, 0.895, 0.9, 0.905):
+        result = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=v_min),
+                              HybridOptions(verify=False))
+        assert result.status is SolveStatus.OPTIMAL, v_min
+        objectives.append(result.objective)
+    assert all(b >= a * (1 - 1e-8) for a, b in zip(objectives, objectives[1:])), objectives
+    assert objectives[-1] > objectives[0]
+
+
+def test_unreachable_voltage_limit_is_infeasible_with_diagnosis():
+    feeder = chain_feeder([-1, 0, 1, 2], [0.05, 0.05, 0.05], [0.03, 0.03, 0.03],
+                          [0.0, 0.8, 0.8, 0.8])
+    problem = small_problem(feeder, n_steps=4, v_min_pu=0.985)
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    assert result.status is SolveStatus.INFEASIBLE
+    assert result.diagnosis is not None
+    violations = result.diagnosis.violations
+    assert not violations.empty
+    assert set(violations["limit"]) == {"v_min"}
+    # The far end of the feeder is where the limit fails first.
+    assert 3 in set(violations["bus"])
+    assert (violations["shortfall_pu"] > 0).all()
+
+
+def test_demand_response_request_is_followed_exactly():
+    feeder = chain_feeder([-1, 0, 1], [0.01, 0.01], [0.01, 0.01], [0.0, 0.5, 0.5])
+    problem = small_problem(feeder, n_steps=8)
+    natural = solve_hybrid(problem, HybridOptions(verify=False))
+    request = natural.p_head_mw.copy()
+    request[:] = np.nan
+    request[4:6] = natural.p_head_mw[4:6] - 0.05
+    dr = HybridProblem(problem.feeder, problem.ensembles, problem.step_minutes,
+                       problem.price_per_mwh, problem.base_p_mw, problem.base_q_mvar,
+                       mode="demand_response", request_mw=request)
+    result = solve_hybrid(dr, HybridOptions(verify=False))
+    assert result.status is SolveStatus.OPTIMAL
+    np.testing.assert_allclose(result.p_head_mw[4:6], request[4:6], atol=1e-7)
+
+
+def _with_pandapower_net(feeder):
+    """Attach an equivalent pandapower net to a hand-made line-only feeder."""
+    import dataclasses
+
+    import pandapower as pp
+
+    net = pp.create_empty_network(sn_mva=feeder.base_mva)
+    vn = float(feeder.vn_kv[0])
+    z_base = vn**2 / feeder.base_mva
+    for j in range(feeder.n_buses):
+        pp.create_bus(net, vn_kv=vn, index=j)
+    pp.create_ext_grid(net, 0, vm_pu=feeder.v_root_pu)
+    for e in range(feeder.n_branches):
+        pp.create_line_from_parameters(
+            net, int(feeder.parent[e + 1]), e + 1, length_km=1.0,
+            r_ohm_per_km=feeder.r_pu[e] * z_base, x_ohm_per_km=feeder.x_pu[e] * z_base,
+            c_nf_per_km=0.0, max_i_ka=10.0)
+    return dataclasses.replace(feeder, net=net)
+
