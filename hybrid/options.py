@@ -32,7 +32,12 @@ class HybridOptions:
         When Ipopt reports infeasibility, re-solve with penalised voltage slacks and report
         which buses and steps cannot meet their limits, and by how much.
     elastic_penalty:
-        Money per pu of squared-voltage slack per bus and step in that re-solve.
+        Money per pu of squared-voltage slack per bus and step in the elastic problem.
+    elastic_first:
+        Solve the elastic problem straight away: one solve answers both "is it feasible"
+        and "where not". On ieee33 over 96 steps: feasible 20 iterations against 14 strict;
+        infeasible 33 iterations (7 s) against 81 strict iterations plus the re-solve (23 s).
+        Studies that expect infeasible variants should turn it on.
     verify:
         Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
     expand:
@@ -51,6 +56,7 @@ class HybridOptions:
     ipopt: IpoptSettings = field(default_factory=IpoptSettings)
     diagnose_infeasible: bool = True
     elastic_penalty: float = DEFAULT_ELASTIC_PENALTY
+    elastic_first: bool = False
     verify: bool = True
     expand: bool = False
     warm_mu_init: float = 1e-4

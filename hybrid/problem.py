@@ -156,7 +156,8 @@ class HybridProblem:
             raise InputError(f"{key}: expected a number or shape ({n_buses},), got {array.shape}")
         if (array <= 0).any():
             j = int(np.flatnonzero(array <= 0)[0])
-            raise InputError(f"{key}: must be positive, got {array[j]} at bus {self.feeder.buses[j]}")
+            raise InputError(
+                f"{key}: must be positive, got {array[j]} at bus {self.feeder.buses[j]}")
         return array
 
     def _check_ensembles(self) -> None:
@@ -207,4 +208,5 @@ class HybridProblem:
         self.request_mw = request
         penalty = self.deviation_penalty_per_mwh
         if penalty is not None and not (np.isfinite(penalty) and penalty > 0):
-            raise InputError(f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")
+            raise InputError(
+                f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from hybrid.solver.ipopt import SolveStatus
+from networks.feeder import Feeder
 
 
 @dataclass
@@ -55,7 +56,8 @@ class Diagnosis:
         steps = sorted(self.violations["step"].unique().tolist())
         return (
             f"{len(self.violations)} bus-steps cannot meet their voltage limits "
-            f"(buses {buses[:12]}{'...' if len(buses) > 12 else ''}, steps {steps[0]}..{steps[-1]}); "
+            f"(buses {buses[:12]}{'...' if len(buses) > 12 else ''}, "
+            f"steps {steps[0]}..{steps[-1]}); "
             f"worst: bus {int(worst['bus'])} at step {int(worst['step'])} reaches "
             f"{worst['reachable_v_pu']:.4f} pu against {worst['limit']} {worst['limit_pu']:.4f} pu "
             f"(short by {worst['shortfall_pu']:.4f} pu)"
@@ -106,6 +108,8 @@ class HybridResult:
     checks: dict[str, Check] = field(default_factory=dict)
     diagnosis: Diagnosis | None = None
     solver_stats: dict = field(default_factory=dict)
+    feeder: Feeder | None = field(default=None, repr=False)
+    """The feeder solved on (for drawings and exports)."""
 
     # ------------------------------------------------------------------ summary figures
     @property

@@ -38,9 +38,12 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     read ``result.status`` and ``result.ok``)."""
     options = HybridOptions() if options is None else options
     timings: dict[str, float] = {}
+    elastic_first = options.elastic_first
 
     started = time.perf_counter()
-    built = build_hybrid_nlp(problem, options.formulation, extra_constraints=extra_constraints)
+    built = build_hybrid_nlp(problem, options.formulation, elastic=elastic_first,
+                             elastic_penalty=options.elastic_penalty,
+                             extra_constraints=extra_constraints)
     timings["build"] = time.perf_counter() - started
 
     started = time.perf_counter()
@@ -49,8 +52,11 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
 
     lam = {}
     if options.start == "soc" and options.formulation == "exact":
-        relaxed = build_hybrid_nlp(problem, "soc", extra_constraints=extra_constraints)
-        outputs, report, _ = _run(relaxed, x0, options, {})
+        relaxed = build_hybrid_nlp(problem, "soc", elastic=elastic_first,
+                                   elastic_penalty=options.elastic_penalty,
+                                   extra_constraints=extra_constraints)
+        outputs, report, setup = _run(relaxed, x0, options, {})
+        timings["soc_setup"] = setup
         timings["soc_solve"] = report.solve_seconds
         timings["soc_iterations"] = report.iterations
         if outputs is not None and report.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
@@ -60,22 +66,43 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     outputs, report, setup = _run(built, x0, options, lam)
     timings["setup"] = setup
     timings["solve"] = report.solve_seconds
+    status = report.status
 
     diagnosis = None
-    if report.status is SolveStatus.INFEASIBLE and options.diagnose_infeasible:
+    if elastic_first and outputs is not None and status in USABLE:
+        diagnosis = read_diagnosis(built, outputs, report)
+        if not diagnosis.violations.empty:
+            status = SolveStatus.INFEASIBLE
+    elif status in SUSPECT and options.diagnose_infeasible:
         started = time.perf_counter()
-        diagnosis = diagnose(problem, options, x0, extra_constraints)
+        elastic, elastic_outputs, elastic_report = _solve_elastic(
+            problem, options, x0, extra_constraints)
         timings["diagnosis"] = time.perf_counter() - started
+        if elastic_outputs is not None and elastic_report.status in USABLE:
+            diagnosis = read_diagnosis(elastic, elastic_outputs, elastic_report)
+            if diagnosis.violations.empty and elastic_penalty_is_exact(elastic, elastic_outputs):
+                # The limits can be met after all: the elastic optimum is the strict one.
+                built, outputs, report, status = (elastic, elastic_outputs, elastic_report,
+                                                  elastic_report.status)
+            elif not diagnosis.violations.empty:
+                status = SolveStatus.INFEASIBLE
 
     x = outputs["x"] if outputs is not None else x0
     lam_g = outputs["lam_g"] if outputs is not None else np.zeros(built.g_layout.size)
     result, extras = read_result(built, x, lam_g, report, options, timings)
+    result.status = status
     result.diagnosis = diagnosis
-    if options.verify and report.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
+    if options.verify and status in USABLE:
         started = time.perf_counter()
         result.checks = verify(result, problem.feeder, *extras)
         timings["verify"] = time.perf_counter() - started
     return result
+
+
+USABLE = (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE)
+SUSPECT = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.ITERATION_LIMIT)
+"""Outcomes of the strict solve after which the elastic re-solve runs: a local infeasibility
+certificate, and the failures that often hide one (restoration failed, no progress)."""
 
 
 def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipliers: dict
@@ -95,9 +122,9 @@ def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipli
     return outputs, report, setup
 
 
-def diagnose(problem: HybridProblem, options: HybridOptions, x0: np.ndarray,
-             extra_constraints: Sequence = ()) -> Diagnosis:
-    """Re-solve with penalised voltage slacks; report every bus-step whose limit is missed."""
+def _solve_elastic(problem: HybridProblem, options: HybridOptions, x0: np.ndarray,
+                   extra_constraints: Sequence = ()):
+    """The elastic problem (penalised voltage slacks) from the strict problem's start."""
     elastic = build_hybrid_nlp(problem, options.formulation, elastic=True,
                                elastic_penalty=options.elastic_penalty,
                                extra_constraints=extra_constraints)
@@ -108,26 +135,39 @@ def diagnose(problem: HybridProblem, options: HybridOptions, x0: np.ndarray,
     layout.fill(start, "v_low", np.maximum(problem.v_min_pu[1:, None] ** 2 - v, 0.0))
     layout.fill(start, "v_high", np.maximum(v - problem.v_max_pu[1:, None] ** 2, 0.0))
     outputs, report, _ = _run(elastic, start, options, {})
+    return elastic, outputs, report
+
+
+def elastic_penalty_is_exact(elastic: HybridNLP, outputs: dict) -> bool:
+    """Whether the voltage multipliers stay below the penalty, so that the elastic optimum
+    with zero slacks is a KKT point of the strict problem too."""
+    penalty = elastic.elastic_penalty
+    worst = max(float(np.abs(outputs["lam_g"][elastic.g_layout.slice(name)]).max(initial=0.0))
+                for name in ("v_low", "v_high"))
+    return worst < 0.5 * penalty
+
+
+def read_diagnosis(elastic: HybridNLP, outputs: dict, report: SolveReport) -> Diagnosis:
+    """Every bus-step whose voltage slack is non-zero at the elastic optimum."""
+    problem = elastic.problem
+    layout = elastic.x_layout
+    x = outputs["x"]
+    v = layout.view(x, "v")
+    buses = problem.feeder.buses[1:]
     rows = []
-    if outputs is not None:
-        x = outputs["x"]
-        v = layout.view(x, "v")
-        buses = problem.feeder.buses[1:]
-        for name, limit in (("v_low", "v_min"), ("v_high", "v_max")):
-            slack = layout.view(x, name)
-            bus_index, step_index = np.nonzero(slack > SLACK_REPORT_TOLERANCE)
-            limit_pu = (problem.v_min_pu if limit == "v_min" else problem.v_max_pu)[1:][bus_index]
-            reachable = np.sqrt(np.maximum(v[bus_index, step_index], 0.0))
-            rows.append(pd.DataFrame({
-                "step": step_index + 1, "bus": buses[bus_index], "limit": limit,
-                "limit_pu": limit_pu, "reachable_v_pu": reachable,
-                "shortfall_pu": np.abs(limit_pu - reachable),
-            }))
-    violations = pd.concat(rows, ignore_index=True) if rows else pd.DataFrame(
-        columns=["step", "bus", "limit", "limit_pu", "reachable_v_pu", "shortfall_pu"])
-    objective = float(outputs["f"][0]) if outputs is not None else float("nan")
+    for name, limit in (("v_low", "v_min"), ("v_high", "v_max")):
+        slack = layout.view(x, name)
+        bus_index, step_index = np.nonzero(slack > SLACK_REPORT_TOLERANCE)
+        limit_pu = (problem.v_min_pu if limit == "v_min" else problem.v_max_pu)[1:][bus_index]
+        reachable = np.sqrt(np.maximum(v[bus_index, step_index], 0.0))
+        rows.append(pd.DataFrame({
+            "step": step_index + 1, "bus": buses[bus_index], "limit": limit,
+            "limit_pu": limit_pu, "reachable_v_pu": reachable,
+            "shortfall_pu": np.abs(limit_pu - reachable),
+        }))
+    violations = pd.concat(rows, ignore_index=True)
     return Diagnosis(violations.sort_values(["step", "bus"], ignore_index=True),
-                     report.status, objective)
+                     report.status, float(outputs["f"][0]))
 
 
 def read_result(built: HybridNLP, x: np.ndarray, lam_g: np.ndarray, report: SolveReport,
@@ -183,6 +223,6 @@ def read_result(built: HybridNLP, x: np.ndarray, lam_g: np.ndarray, report: Solv
         ensembles=ensembles, step_minutes=problem.step_minutes, iterations=report.iterations,
         timings=timings, v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
         price_per_mwh=problem.price_per_mwh, request_mw=problem.request_mw,
-        soc_gap_pu=soc_gap, solver_stats=dict(report.as_info()),
+        soc_gap_pu=soc_gap, solver_stats=dict(report.as_info()), feeder=feeder,
     )
     return result, (l_pu.T, rho_flows, initial, supports)

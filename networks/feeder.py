@@ -59,7 +59,7 @@ class Feeder:
     q_load_mvar: np.ndarray
     """``(n,)`` nominal net load at each bus (loads minus static generation), MW and Mvar."""
     branch_elements: tuple[tuple[str, int], ...]
-    """``(n - 1,)`` pandapower element behind each branch: ``("line", index)`` or ``("trafo", index)``."""
+    """``(n - 1,)`` pandapower element behind each branch: ``("line", i)`` or ``("trafo", i)``."""
     merged: dict = field(default_factory=dict)
     """pandapower bus index -> feeder position, for every bus (merged ones included)."""
     net: object = field(default=None, repr=False)

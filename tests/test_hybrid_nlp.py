@@ -156,3 +156,36 @@ def _with_pandapower_net(feeder):
             c_nf_per_km=0.0, max_i_ka=10.0)
     return dataclasses.replace(feeder, net=net)
 
+
+
+def test_ensemble_starting_with_empty_states_solves():
+    from hybrid.ensemble import Ensemble
+    from hybrid.problem import BusEnsemble
+
+    chain = cycle_chain()
+    rho0 = np.array([1.0, 0.0, 0.0, 0.0])
+    feeder = chain_feeder([-1, 0], 0.0, 0.0, [0.0, 0.5])
+    problem = small_problem(feeder, n_steps=6)
+    problem.ensembles[0] = BusEnsemble("e1", 1, Ensemble(chain.transition, chain.power, rho0),
+                                       100.0)
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    assert result.status is SolveStatus.OPTIMAL
+    (dp_objective, dp_rho), = per_node_dp(problem)
+    assert result.objective == pytest.approx(base_energy_cost(problem) + dp_objective,
+                                             rel=OBJECTIVE_RTOL)
+    np.testing.assert_allclose(result.ensembles[0].rho, dp_rho, atol=RHO_ATOL)
+
+
+@pytest.mark.parametrize("elastic_first", [False, True])
+def test_infeasibility_policies_agree(elastic_first):
+    feeder = chain_feeder([-1, 0, 1, 2], [0.03, 0.03, 0.03], [0.02, 0.02, 0.02],
+                          [0.0, 0.5, 0.5, 0.5])
+    options = HybridOptions(elastic_first=elastic_first, verify=False)
+    feasible = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.9), options)
+    strict = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.9),
+                          HybridOptions(verify=False))
+    assert feasible.status is SolveStatus.OPTIMAL
+    assert feasible.objective == pytest.approx(strict.objective, rel=1e-6)
+    infeasible = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.95), options)
+    assert infeasible.status is SolveStatus.INFEASIBLE
+    assert not infeasible.diagnosis.violations.empty

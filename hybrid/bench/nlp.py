@@ -98,7 +98,7 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
     repeats = repeats or (1 if quick else 3)
     context = multiprocessing.get_context("spawn")
     rows = []
-    console = Console()
+    console = Console(width=200)
     for config in _configurations(quick):
         runs = []
         for _ in range(repeats):
@@ -118,7 +118,7 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
                "build_seconds", "setup_seconds", "warm_start_seconds", "solve_seconds",
                "total_seconds", "peak_memory_mb", "objective", "vs_conic"]
     for column in columns:
-        table.add_column(column.replace("_seconds", " s").replace("_", " "), justify="right")
+        table.add_column(_HEADERS.get(column, column), justify="right")
     for r in rows:
         table.add_row(*(_format(r.get(c)) for c in columns))
     console.print(table)
@@ -128,6 +128,12 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
         temporary.write_text(json.dumps(rows, indent=2))
         temporary.replace(json_path)
     return rows
+
+
+_HEADERS = {"formulation": "form", "iterations": "iter", "build_seconds": "build s",
+            "setup_seconds": "setup s", "warm_start_seconds": "start s",
+            "solve_seconds": "solve s", "total_seconds": "total s", "peak_memory_mb": "peak MB",
+            "vs_conic": "vs conic"}
 
 
 def _format(value) -> str:

@@ -16,7 +16,8 @@ block              shape       meaning
 =================  ==========  =====================================================
 
 Constraints (the same names index the multipliers): ``head`` (1, T), ``balance_p``,
-``balance_q``, ``drop``, ``current`` (m, T), ``dynamics:<name>`` (S_c, T), ``request`` (1, R)
+``balance_q``, ``drop``, ``current`` (m, T), ``dynamics:<name>`` (S_c T, 1) (rows of unreachable
+states dropped), ``request`` (1, R)
 and, when elastic, ``v_low``/``v_high`` (m, T). Objective in money: energy cost at the root
 (price mode) or the deviation penalty (demand response), plus welfare of every ensemble.
 
@@ -62,6 +63,7 @@ class HybridNLP:
     problem: HybridProblem
     formulation: Formulation
     elastic: bool
+    elastic_penalty: float
     x_layout: Layout
     g_layout: Layout
     nlp: dict
@@ -154,7 +156,12 @@ def build_hybrid_nlp(
     welfare_terms = []
     for item, block in zip(problem.ensembles, flows):
         n_flow = blocks[f"flows:{item.name}"]
-        dynamics = ca.reshape(block.dynamics(n_flow), block.n_states, T)
+        # States that cannot hold mass at a step (zeros in rho0) fix their outflows at 0 and
+        # drop their dynamics rows, which would read 0 = 0: an interior point needs both.
+        rows = np.flatnonzero(block.reachable_states(T).reshape(-1))
+        dynamics = block.dynamics(n_flow)
+        if rows.size < dynamics.shape[0]:
+            dynamics = dynamics[rows.tolist()]
         constrain(f"dynamics:{item.name}", dynamics, 0.0, 0.0)
         gamma = resolve_gamma(item.gamma, T, item.ensemble.support)
         weights = item.welfare_weight_per_nat * block.gamma_on_support(gamma.full)
@@ -205,8 +212,13 @@ def build_hybrid_nlp(
     xl.fill(lbx, "l", 0.0)
     if problem.current_limits:
         xl.fill(ubx, "l", np.asarray(feeder.i_max_pu, float)[:, None] ** 2)
-    for item in problem.ensembles:
+    for item, block in zip(problem.ensembles, flows):
         xl.fill(lbx, f"flows:{item.name}", 0.0)
+        reachable = block.reachable_flows(T)
+        if not reachable.all():
+            upper = xl.view(ubx, f"flows:{item.name}").copy()
+            upper[~reachable] = 0.0
+            xl.fill(ubx, f"flows:{item.name}", upper)
     if penalised:
         xl.fill(lbx, "over", 0.0)
         xl.fill(lbx, "under", 0.0)
@@ -216,7 +228,8 @@ def build_hybrid_nlp(
         ["x"], ["p_nodes", "q_nodes", "consumption", "energy_cost", "welfare", "request_cost"],
     )
     return HybridNLP(
-        problem=problem, formulation=formulation, elastic=elastic, x_layout=xl, g_layout=gl,
+        problem=problem, formulation=formulation, elastic=elastic,
+        elastic_penalty=elastic_penalty, x_layout=xl, g_layout=gl,
         nlp={"x": x, "f": objective, "g": ca.vertcat(*g_parts)},
         lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg),
         ensembles=flows, gammas=gammas, requested_steps=requested, variables=variables,

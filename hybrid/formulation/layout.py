@@ -39,7 +39,7 @@ class Layout:
         return name in self.blocks
 
     def view(self, vector, name: str):
-        """Block ``name`` of ``vector`` (CasADi symbol or numpy array) as a ``(rows, cols)`` matrix."""
+        """Block ``name`` of ``vector`` (CasADi symbol or numpy array) as ``(rows, cols)``."""
         rows, cols = self.shape(name)
         part = vector[self.slice(name)]
         if isinstance(part, np.ndarray):
