@@ -33,6 +33,10 @@ class EnsembleResult:
     p_mw: np.ndarray
     welfare_nats: float
     welfare_cost: float
+    state_power_kw: np.ndarray | None = None
+    """``(S,)`` power of one device in each state, kW."""
+    support: np.ndarray | None = None
+    """``(S, S)`` support of the chain: the transitions a broadcast may use."""
 
 
 @dataclass
@@ -83,6 +87,7 @@ class HybridResult:
     return_status: str
     formulation: str
     start: str
+    mode: str
     buses: np.ndarray
     objective: float
     energy_cost: float
@@ -146,6 +151,7 @@ class HybridResult:
             "return_status": self.return_status,
             "formulation": self.formulation,
             "start": self.start,
+            "mode": self.mode,
             "objective": self.objective,
             "energy_cost": self.energy_cost,
             "welfare": self.welfare_cost,

@@ -24,6 +24,7 @@ from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import Diagnosis, EnsembleResult, HybridResult
 from hybrid.solver.ipopt import SolveReport, SolveStatus, nlpsol_options, solve_nlp
+from hybrid.solver.progress import IterationProgress
 from hybrid.verify import verify
 from hybrid.warm_start import initial_point
 
@@ -32,10 +33,15 @@ SLACK_REPORT_TOLERANCE = 1e-7
 
 
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
-                 extra_constraints: Sequence[Callable[[NLPVariables], list]] = ()
-                 ) -> HybridResult:
+                 extra_constraints: Sequence[Callable[[NLPVariables], list]] = (),
+                 progress: Callable[[str, int, float], None] | None = None) -> HybridResult:
     """Solve ``problem`` and return its verified result (never raises for a failed solve:
-    read ``result.status`` and ``result.ok``)."""
+    read ``result.status`` and ``result.ok``).
+
+    ``extra_constraints``: hooks adding constraints (see :mod:`hybrid.formulation.hybrid_nlp`).
+    ``progress(stage, iteration, objective)`` is called after every Ipopt iteration; ``stage``
+    is ``"soc"``, ``"nlp"`` or ``"elastic"``.
+    """
     options = HybridOptions() if options is None else options
     timings: dict[str, float] = {}
     elastic_first = options.elastic_first
@@ -55,7 +61,7 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
         relaxed = build_hybrid_nlp(problem, "soc", elastic=elastic_first,
                                    elastic_penalty=options.elastic_penalty,
                                    extra_constraints=extra_constraints)
-        outputs, report, setup = _run(relaxed, x0, options, {})
+        outputs, report, setup = _run(relaxed, x0, options, {}, progress, "soc")
         timings["soc_setup"] = setup
         timings["soc_solve"] = report.solve_seconds
         timings["soc_iterations"] = report.iterations
@@ -63,7 +69,8 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
             x0 = outputs["x"]
             lam = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
 
-    outputs, report, setup = _run(built, x0, options, lam)
+    outputs, report, setup = _run(built, x0, options, lam, progress,
+                                  "elastic" if elastic_first else "nlp")
     timings["setup"] = setup
     timings["solve"] = report.solve_seconds
     status = report.status
@@ -76,7 +83,7 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     elif status in SUSPECT and options.diagnose_infeasible:
         started = time.perf_counter()
         elastic, elastic_outputs, elastic_report = _solve_elastic(
-            problem, options, x0, extra_constraints)
+            problem, options, x0, extra_constraints, progress)
         timings["diagnosis"] = time.perf_counter() - started
         if elastic_outputs is not None and elastic_report.status in USABLE:
             diagnosis = read_diagnosis(elastic, elastic_outputs, elastic_report)
@@ -105,11 +112,15 @@ SUSPECT = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.ITERATI
 certificate, and the failures that often hide one (restoration failed, no progress)."""
 
 
-def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipliers: dict
+def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipliers: dict,
+         progress: Callable[[str, int, float], None] | None = None, stage: str = "nlp"
          ) -> tuple[dict | None, SolveReport, float]:
     settings = options.ipopt
     solver_options = nlpsol_options(settings)
     solver_options["expand"] = options.expand
+    if progress is not None:
+        solver_options["iteration_callback"] = IterationProgress(
+            built.x_layout.size, built.g_layout.size, lambda k, f: progress(stage, k, f))
     if options.start != "cold":
         solver_options["ipopt"] = {"mu_init": options.warm_mu_init, **solver_options["ipopt"]}
     if warm_multipliers:
@@ -123,7 +134,7 @@ def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipli
 
 
 def _solve_elastic(problem: HybridProblem, options: HybridOptions, x0: np.ndarray,
-                   extra_constraints: Sequence = ()):
+                   extra_constraints: Sequence = (), progress=None):
     """The elastic problem (penalised voltage slacks) from the strict problem's start."""
     elastic = build_hybrid_nlp(problem, options.formulation, elastic=True,
                                elastic_penalty=options.elastic_penalty,
@@ -134,7 +145,7 @@ def _solve_elastic(problem: HybridProblem, options: HybridOptions, x0: np.ndarra
     v = layout.view(start, "v")
     layout.fill(start, "v_low", np.maximum(problem.v_min_pu[1:, None] ** 2 - v, 0.0))
     layout.fill(start, "v_high", np.maximum(v - problem.v_max_pu[1:, None] ** 2, 0.0))
-    outputs, report, _ = _run(elastic, start, options, {})
+    outputs, report, _ = _run(elastic, start, options, {}, progress, "elastic")
     return elastic, outputs, report
 
 
@@ -204,6 +215,7 @@ def read_result(built: HybridNLP, x: np.ndarray, lam_g: np.ndarray, report: Solv
             transitions=transitions, power_kw=power_kw,
             p_mw=power_kw * item.n_devices / 1000.0, welfare_nats=nats,
             welfare_cost=nats * item.welfare_weight_per_nat * item.n_devices,
+            state_power_kw=np.asarray(item.ensemble.power), support=item.ensemble.support,
         ))
         rho_flows.append(rho)
         initial.append(item.ensemble.initial)
@@ -211,7 +223,8 @@ def read_result(built: HybridNLP, x: np.ndarray, lam_g: np.ndarray, report: Solv
 
     result = HybridResult(
         name=problem.name, status=report.status, return_status=report.return_status,
-        formulation=built.formulation, start=options.start, buses=np.asarray(feeder.buses),
+        formulation=built.formulation, start=options.start, mode=problem.mode,
+        buses=np.asarray(feeder.buses),
         objective=float(energy_cost.item() * (problem.mode == "price") + welfare.sum()
                         + request_cost.item()),
         energy_cost=float(energy_cost.item()), request_cost=float(request_cost.item()),

@@ -1,0 +1,244 @@
+"""The broadcast signal: per ensemble and step, the transition matrix every device follows.
+
+This is what an aggregator sends to a fleet: each device, in state ``b`` at transition ``t``,
+draws its next state ``a`` with probability ``matrices[t][a][b]``. The file is self-describing
+(schema ``hybrid/broadcast-signal``, version :data:`SCHEMA_VERSION`, documented in
+``docs/outputs.md``)::
+
+    {
+      "schema": "hybrid/broadcast-signal",
+      "schema_version": 1,
+      "case": "<case name>",
+      "step_minutes": 15.0,
+      "start_step": 0,
+      "n_transitions": T,
+      "matrix_convention": "...",      # matrices[t][a][b]: b -> a, columns sum to 1
+      "time_convention": "...",
+      "ensembles": [
+        {"name": "ac1", "bus": 1, "n_devices": 24.3, "n_states": S,
+         "state_power_kw": [S numbers] or null,
+         "support": [[S x S booleans]],  # support[a][b]: b -> a may carry probability
+         "support_source": "chain" | "observed",
+         "initial_distribution": [S numbers],
+         "matrices": [[[S x S numbers]] x T]}
+      ]
+    }
+
+**Column convention**: ``matrices[t][a][b]`` is the probability of ``b -> a`` (row = the state
+after the transition, column = the state before it), the convention of ``Ensemble.transition``;
+every column ``b`` sums to 1 and entries outside ``support`` are exactly 0. Matrix ``i`` of the
+list is transition ``t = start_step + i``: applied at ``t * step_minutes`` minutes after the start
+of the horizon, it moves the devices from their state during step ``t`` (``t = 0``: the initial
+distribution) to their state during step ``t + 1``.
+
+The Parquet form (``signal.parquet``) is the same content in long form, one row per ensemble,
+transition and pair of states: ``ensemble, step, from_state, to_state, probability`` (``step`` is
+``t`` above, ``from_state = b``, ``to_state = a``); the header fields (everything but the
+matrices) are stored as JSON in the file's key-value metadata under ``hybrid_signal``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from hybrid.errors import InputError
+from hybrid.results import HybridResult
+
+SCHEMA = "hybrid/broadcast-signal"
+SCHEMA_VERSION = 1
+PARQUET_METADATA_KEY = b"hybrid_signal"
+MATRIX_CONVENTION = (
+    "matrices[t][a][b] is the probability that a device in state b before transition t is in "
+    "state a after it (row a = destination, column b = source); every column sums to 1 and "
+    "entries outside support are 0"
+)
+TIME_CONVENTION = (
+    "matrix i is transition t = start_step + i, applied t * step_minutes minutes after the "
+    "start of the horizon; it moves devices from their state during step t (t = 0: the initial "
+    "distribution) to their state during step t + 1"
+)
+PARQUET_COLUMNS = ("ensemble", "step", "from_state", "to_state", "probability")
+
+
+@dataclass(frozen=True)
+class ChainInfo:
+    """What the signal says about an ensemble's chain besides its matrices.
+
+    ``state_power_kw`` ``(S,)`` power of one device in each state (``None`` when unknown);
+    ``support`` ``(S, S)`` booleans, ``support[a, b]`` for ``b -> a``; ``source`` is
+    ``"chain"`` when both come from the ensemble's natural chain, ``"observed"`` when the
+    support was read off the transitions (entries that are positive at some step).
+    """
+
+    state_power_kw: np.ndarray | None
+    support: np.ndarray
+    source: str
+
+
+def chain_info(result: HybridResult, problem=None) -> list[ChainInfo]:
+    """Per ensemble of ``result``, its state powers and support.
+
+    Taken, in this order of preference, from the ensemble result itself (attributes
+    ``state_power_kw`` and ``support``, when :class:`hybrid.results.EnsembleResult` carries
+    them), from ``problem`` (a :class:`hybrid.problem.HybridProblem`, matched by ensemble name),
+    or else observed from the transitions with unknown state powers.
+    """
+    chains = {}
+    if problem is not None:
+        chains = {item.name: item.ensemble for item in problem.ensembles}
+    infos = []
+    for e in result.ensembles:
+        power = getattr(e, "state_power_kw", None)
+        support = getattr(e, "support", None)
+        if power is not None and support is not None:
+            infos.append(ChainInfo(np.asarray(power, float), np.asarray(support, bool), "chain"))
+        elif e.name in chains:
+            chain = chains[e.name]
+            infos.append(ChainInfo(np.asarray(chain.power, float),
+                                   np.asarray(chain.support, bool), "chain"))
+        else:
+            infos.append(ChainInfo(None, (np.asarray(e.transitions) > 0).any(axis=0),
+                                   "observed"))
+    return infos
+
+
+def signal_document(result: HybridResult, chains: Sequence[ChainInfo] | None = None,
+                    start_step: int = 0) -> dict:
+    """The broadcast signal as a JSON-ready ``dict`` (schema in the module docstring)."""
+    chains = chain_info(result) if chains is None else list(chains)
+    if len(chains) != len(result.ensembles):
+        raise InputError(f"chains: expected {len(result.ensembles)} entries (one per ensemble), "
+                         f"got {len(chains)}")
+    ensembles = []
+    for e, chain in zip(result.ensembles, chains, strict=True):
+        transitions = np.asarray(e.transitions, float)
+        n_states = transitions.shape[1]
+        if chain.support.shape != (n_states, n_states):
+            raise InputError(f"chains[{e.name!r}].support: expected shape ({n_states}, "
+                             f"{n_states}), got {chain.support.shape}")
+        ensembles.append({
+            "name": e.name,
+            "bus": int(e.bus),
+            "n_devices": float(e.n_devices),
+            "n_states": int(n_states),
+            "state_power_kw": (None if chain.state_power_kw is None
+                               else chain.state_power_kw.astype(float).tolist()),
+            "support": chain.support.astype(bool).tolist(),
+            "support_source": chain.source,
+            "initial_distribution": np.asarray(e.rho[0], float).tolist(),
+            "matrices": np.where(chain.support[None], transitions, 0.0).tolist(),
+        })
+    return {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "case": result.name,
+        "step_minutes": float(result.step_minutes),
+        "start_step": int(start_step),
+        "n_transitions": int(result.n_steps),
+        "matrix_convention": MATRIX_CONVENTION,
+        "time_convention": TIME_CONVENTION,
+        "ensembles": ensembles,
+    }
+
+
+def write_signal_json(document: dict, path: str | Path) -> Path:
+    """Write ``document`` compactly (no indentation: the matrices dominate), strict JSON."""
+    path = Path(path)
+    with open(path, "w", encoding="utf-8") as handle:
+        handle.write(json.dumps(document, separators=(",", ":"), allow_nan=False))
+        handle.write("\n")
+    return path
+
+
+def read_signal_json(path: str | Path) -> dict:
+    """Read a signal file; ``matrices`` ``(T, S, S)``, ``support`` ``(S, S)``, the state powers
+    and the initial distribution come back as numpy arrays. Checks the schema and version."""
+    with open(path, encoding="utf-8") as handle:
+        document = json.load(handle)
+    if document.get("schema") != SCHEMA:
+        raise InputError(f"{path}: schema {document.get('schema')!r}, expected {SCHEMA!r}")
+    if document.get("schema_version") != SCHEMA_VERSION:
+        raise InputError(f"{path}: schema_version {document.get('schema_version')!r}, "
+                         f"expected {SCHEMA_VERSION}")
+    for item in document["ensembles"]:
+        item["matrices"] = np.asarray(item["matrices"], float).reshape(
+            -1, item["n_states"], item["n_states"])
+        item["support"] = np.asarray(item["support"], bool)
+        item["initial_distribution"] = np.asarray(item["initial_distribution"], float)
+        if item["state_power_kw"] is not None:
+            item["state_power_kw"] = np.asarray(item["state_power_kw"], float)
+    return document
+
+
+def signal_long_table(document: dict) -> pd.DataFrame:
+    """The long form: one row per ensemble, transition ``step``, ``from_state`` and
+    ``to_state`` (every pair of states, zeros outside the support included)."""
+    frames = []
+    start = int(document["start_step"])
+    for item in document["ensembles"]:
+        matrices = np.asarray(item["matrices"], float)
+        steps, to_state, from_state = np.indices(matrices.shape)
+        frames.append(pd.DataFrame({
+            "ensemble": item["name"],
+            "step": (steps.ravel() + start).astype(np.int32),
+            "from_state": from_state.ravel().astype(np.int16),
+            "to_state": to_state.ravel().astype(np.int16),
+            "probability": matrices.ravel(),
+        }))
+    if not frames:
+        return pd.DataFrame({name: pd.Series(dtype=dtype) for name, dtype in zip(
+            PARQUET_COLUMNS, ("object", "int32", "int16", "int16", "float64"), strict=True)})
+    table = pd.concat(frames, ignore_index=True)
+    return table.sort_values(["ensemble", "step", "from_state", "to_state"], kind="stable",
+                             ignore_index=True)
+
+
+def parquet_available() -> bool:
+    """Whether the optional Parquet writer (``pyarrow``) is installed."""
+    try:
+        import pyarrow  # noqa: F401
+        import pyarrow.parquet  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def write_signal_parquet(document: dict, path: str | Path) -> Path:
+    """Write the long form to ``path`` with the header in the key-value metadata."""
+    if not parquet_available():
+        raise InputError("format 'parquet' needs pyarrow: pip install 'hybrid[parquet]'")
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    header = {key: value for key, value in document.items() if key != "ensembles"}
+    header["ensembles"] = [{key: value for key, value in item.items() if key != "matrices"}
+                           for item in document["ensembles"]]
+    table = pa.Table.from_pandas(signal_long_table(document), preserve_index=False)
+    metadata = dict(table.schema.metadata or {})
+    metadata[PARQUET_METADATA_KEY] = json.dumps(header, default=_to_list).encode()
+    pq.write_table(table.replace_schema_metadata(metadata), path)
+    return path
+
+
+def read_signal_parquet(path: str | Path) -> tuple[pd.DataFrame, dict]:
+    """The long table and the header of a ``signal.parquet``."""
+    if not parquet_available():
+        raise InputError("reading signal.parquet needs pyarrow: pip install 'hybrid[parquet]'")
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    header = json.loads((table.schema.metadata or {}).get(PARQUET_METADATA_KEY, b"{}"))
+    return table.to_pandas(), header
+
+
+def _to_list(value):
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

@@ -1,0 +1,188 @@
+"""The tabular outputs of a hybrid result: ``summary.json`` and the CSV tables.
+
+Every function takes a :class:`hybrid.results.HybridResult` and returns plain data (a JSON-ready
+``dict`` or a pandas ``DataFrame``); writing them is :mod:`hybrid.export.writer`'s job. The
+columns and units are documented in ``docs/outputs.md``. Conventions: steps ``k = 1..T`` (the
+interval during which devices sit in ``rho[k]``) except in the states table, which keeps the
+initial distribution as step 0; buses are pandapower bus indices.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import math
+
+import numpy as np
+import pandas as pd
+
+from hybrid.results import HybridResult
+
+NODE_COLUMNS = ("step", "bus", "p_mw", "q_mvar", "v_pu", "dlmp_per_mwh")
+"""The required columns of ``nodes.csv``, in order (extra columns follow them)."""
+NODE_EXTRA_COLUMNS = ("base_p_mw", "ensemble_p_mw")
+STATE_COLUMNS = ("step", "bus", "ensemble", "state", "probability")
+ENSEMBLE_COLUMNS = ("step", "ensemble", "bus", "n_devices", "power_kw", "p_mw")
+SUBSTATION_COLUMNS = ("step", "start_hour", "price_per_mwh", "request_mw", "p_head_mw",
+                      "load_p_mw", "ensemble_p_mw", "losses_mw")
+
+LIMIT_BAND_PU = 1e-5
+"""A bus-step counts as *at* a voltage limit when it is within this distance of it (pu)."""
+
+
+def mode_of(result: HybridResult) -> str:
+    """The result's ``mode`` when it carries one; else ``"demand_response"`` when it carries a
+    request with at least one requested (finite) step, ``"price"`` otherwise."""
+    mode = getattr(result, "mode", None)
+    if mode in ("price", "demand_response"):
+        return mode
+    if result.request_mw is None:
+        return "price"
+    return "demand_response" if np.isfinite(np.asarray(result.request_mw, float)).any() else "price"
+
+
+def step_hours(result: HybridResult) -> float:
+    """Length of one step, hours."""
+    return float(result.step_minutes) / 60.0
+
+
+def ensemble_p_by_bus(result: HybridResult) -> np.ndarray:
+    """``(T, n)`` MW drawn by all ensembles at each bus (feeder order), summed per bus."""
+    T, n = result.p_mw.shape
+    total = np.zeros((T, n))
+    if not result.ensembles:
+        return total
+    column = {int(bus): j for j, bus in enumerate(result.buses)}
+    positions = np.array([column[int(e.bus)] for e in result.ensembles])
+    powers = np.stack([np.asarray(e.p_mw, float) for e in result.ensembles], axis=1)  # (T, E)
+    np.add.at(total, (slice(None), positions), powers)
+    return total
+
+
+def nodes_table(result: HybridResult) -> pd.DataFrame:
+    """One row per step and bus: the required :data:`NODE_COLUMNS` plus ``base_p_mw`` (the
+    uncontrollable load, ``p_mw - ensemble_p_mw``) and ``ensemble_p_mw`` (all ensembles at the
+    bus), so that ``p_mw = base_p_mw + ensemble_p_mw`` row by row."""
+    table = result.nodes()
+    ensemble = ensemble_p_by_bus(result).ravel()
+    table["base_p_mw"] = table["p_mw"].to_numpy() - ensemble
+    table["ensemble_p_mw"] = ensemble
+    return table[list(NODE_COLUMNS + NODE_EXTRA_COLUMNS)]
+
+
+def states_table(result: HybridResult) -> pd.DataFrame:
+    """One row per step ``0..T``, bus, ensemble and state: ``probability`` (``rho[k, a]``)."""
+    return result.states()[list(STATE_COLUMNS)]
+
+
+def branches_table(result: HybridResult) -> pd.DataFrame:
+    """One row per step and branch: ``step, from_bus, to_bus, p_mw, q_mvar, i_pu, losses_mw``
+    (a branch is named by its child bus ``to_bus``; ``p_mw``/``q_mvar`` enter it at the parent
+    end; ``i_pu`` is the series current in the child-side base)."""
+    table = result.branches()
+    if result.feeder is not None:
+        parents = np.asarray(result.buses)[np.asarray(result.feeder.parent)[1:]]
+        table.insert(1, "from_bus", np.tile(parents, result.n_steps))
+    return table
+
+
+def ensembles_table(result: HybridResult) -> pd.DataFrame:
+    """One row per step ``1..T`` and ensemble: expected ``power_kw`` per device and ``p_mw`` of
+    all its ``n_devices`` devices."""
+    T = result.n_steps
+    frames = [pd.DataFrame({
+        "step": np.arange(1, T + 1), "ensemble": e.name, "bus": int(e.bus),
+        "n_devices": float(e.n_devices), "power_kw": np.asarray(e.power_kw, float),
+        "p_mw": np.asarray(e.p_mw, float),
+    }) for e in result.ensembles]
+    if not frames:
+        return pd.DataFrame(columns=list(ENSEMBLE_COLUMNS))
+    return pd.concat(frames, ignore_index=True).sort_values(  # the result's ensemble order
+        "step", kind="stable", ignore_index=True)[list(ENSEMBLE_COLUMNS)]
+
+
+def substation_table(result: HybridResult) -> pd.DataFrame:
+    """One row per step: price, request (empty where free or in price mode), import at the
+    substation, total nodal load, the ensembles' share of it, and losses (import minus load)."""
+    T = result.n_steps
+    load = result.p_mw.sum(axis=1)
+    request = (np.asarray(result.request_mw, float) if mode_of(result) == "demand_response"
+               else np.full(T, np.nan))
+    return pd.DataFrame({
+        "step": np.arange(1, T + 1),
+        "start_hour": np.arange(T) * step_hours(result),
+        "price_per_mwh": np.asarray(result.price_per_mwh, float),
+        "request_mw": request,
+        "p_head_mw": np.asarray(result.p_head_mw, float),
+        "load_p_mw": load,
+        "ensemble_p_mw": ensemble_p_by_bus(result).sum(axis=1),
+        "losses_mw": np.asarray(result.p_head_mw, float) - load,
+    })
+
+
+def diagnosis_table(result: HybridResult) -> pd.DataFrame | None:
+    """The elastic re-solve's violations (see :class:`hybrid.results.Diagnosis`), or ``None``."""
+    return None if result.diagnosis is None else result.diagnosis.violations.copy()
+
+
+def summary_dict(result: HybridResult) -> dict:
+    """:meth:`HybridResult.summary` plus the figures an export adds (JSON-ready, no NaN).
+
+    Added: ``case``, ``mode``, ``n_steps``, ``step_minutes``, ``n_buses``, ``n_ensembles``,
+    ``import_mwh``, ``peak_import_mw``, ``ensemble_mwh``, where the lowest voltage occurs
+    (``v_min_bus``, ``v_min_step``), ``buses_at_v_min`` (bus-steps within
+    :data:`LIMIT_BAND_PU` of their lower limit), the request deviation in demand-response mode,
+    and ``written_at`` (UTC). ``verification`` always has a ``pandapower_max_voltage_mismatch_pu``
+    entry: ``null`` figures with a ``detail`` when the check was not run (an unsolved result).
+    """
+    data = result.summary()
+    hours = step_hours(result)
+    v = np.asarray(result.v_pu)[:, 1:]
+    step_index, bus_index = np.unravel_index(int(np.argmin(v)), v.shape)
+    at_low = v <= np.asarray(result.v_min_pu)[None, 1:] + LIMIT_BAND_PU
+    data.update({
+        "case": result.name,
+        "mode": mode_of(result),
+        "n_steps": result.n_steps,
+        "step_minutes": float(result.step_minutes),
+        "n_buses": int(np.asarray(result.buses).shape[0]),
+        "n_ensembles": len(result.ensembles),
+        "import_mwh": float(np.sum(result.p_head_mw) * hours),
+        "peak_import_mw": float(np.max(result.p_head_mw)),
+        "ensemble_mwh": float(sum(np.sum(e.p_mw) for e in result.ensembles) * hours),
+        "v_min_bus": int(np.asarray(result.buses)[1:][bus_index]),
+        "v_min_step": int(step_index + 1),
+        "bus_steps_at_v_min": int(at_low.sum()),
+        "written_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    })
+    if data["mode"] == "demand_response":
+        request = np.asarray(result.request_mw, float)
+        given = np.isfinite(request)
+        deviation = np.abs(np.asarray(result.p_head_mw)[given] - request[given])
+        data["request_steps"] = int(given.sum())
+        data["request_deviation_mwh"] = float(deviation.sum() * hours)
+        data["request_max_deviation_mw"] = float(deviation.max(initial=0.0))
+    verification = data.setdefault("verification", {})
+    verification.setdefault("pandapower_max_voltage_mismatch_pu", {
+        "value": None, "tolerance": None, "passed": None,
+        "detail": f"not run: the solve ended with status {result.status.value!r}",
+    })
+    return json_ready(data)
+
+
+def json_ready(value):
+    """``value`` with numpy scalars/arrays turned into Python ones and NaN/inf into ``None``
+    (strict JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {str(k): json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_ready(value.tolist())
+    if isinstance(value, bool | np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        value = float(value)
+        return value if math.isfinite(value) else None
+    return value

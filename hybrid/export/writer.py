@@ -1,0 +1,173 @@
+"""Write a :class:`hybrid.results.HybridResult` to a results folder, all or nothing.
+
+Everything is written into a temporary sibling folder (same parent, named
+``.<name>.tmp-<pid>-<random>``), which is renamed into place only once every file is complete.
+An existing folder is replaced only after that success: it is first renamed aside (``.<name>
+.old-...``), the new folder renamed into its place, and the old one removed (renamed back if the
+second rename fails). A failure at any point removes the temporary folder and leaves a previous
+folder untouched. The files and their columns are documented in ``docs/outputs.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+from hybrid.errors import InputError
+from hybrid.export import report as _report
+from hybrid.export import signal as _signal
+from hybrid.export import tables as _tables
+from hybrid.results import HybridResult
+
+SIGNAL_FORMATS = ("json", "parquet")
+"""Formats of the broadcast signal: ``signal.json`` and ``signal.parquet``."""
+SUMMARY_FILE = "summary.json"
+REPORT_FILE = "report.html"
+TABLE_FILES = {
+    "nodes.csv": _tables.nodes_table,
+    "states.csv": _tables.states_table,
+    "branches.csv": _tables.branches_table,
+    "ensembles.csv": _tables.ensembles_table,
+    "substation.csv": _tables.substation_table,
+}
+DIAGNOSIS_FILE = "diagnosis.csv"
+CSV_FLOAT_FORMAT = "%.12g"
+"""12 significant digits: far below every tolerance of the checks, a third smaller files."""
+
+
+def write_results(result: HybridResult, out_dir: str | Path, *,
+                  formats: Iterable[str] = ("json",), figures: bool = True,
+                  states_buses: Sequence[int] | None = None, overwrite: bool = True,
+                  problem=None) -> Path:
+    """Write ``result`` into ``out_dir`` atomically and return ``out_dir``.
+
+    Parameters
+    ----------
+    formats:
+        Formats of the broadcast signal, any of :data:`SIGNAL_FORMATS` (``"parquet"`` needs the
+        optional ``pyarrow``: ``pip install 'hybrid[parquet]'``).
+    figures:
+        Render the PNG figures (and embed them in ``report.html``).
+    states_buses:
+        pandapower indices of the buses whose ensembles' states are drawn; default the three
+        ensemble buses with the lowest voltage.
+    overwrite:
+        Replace an existing ``out_dir``; with ``False`` an existing folder is an error.
+    problem:
+        The :class:`hybrid.problem.HybridProblem` solved, optional: supplies each ensemble's
+        state powers and support for the signal when the result does not carry them.
+
+    Raises
+    ------
+    InputError
+        Unknown format, Parquet without pyarrow, ``out_dir`` an existing file (or an existing
+        folder with ``overwrite=False``), ``states_buses`` naming a bus without an ensemble.
+        Nothing is written in these cases; any other failure while writing leaves nothing
+        behind either and is re-raised.
+    """
+    chosen = _check_formats(formats)
+    out_dir = Path(out_dir)
+    if out_dir.name in ("", ".", ".."):
+        raise InputError(f"out_dir: {str(out_dir)!r} does not name a folder")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"out_dir: {out_dir} exists and is not a folder")
+    if out_dir.exists() and not overwrite:
+        raise InputError(f"out_dir: {out_dir} exists (pass overwrite=True to replace it)")
+    if figures and states_buses is not None:
+        _check_state_buses(result, states_buses)
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-{os.getpid()}-",
+                                    dir=out_dir.parent))
+    try:
+        staging.chmod(0o777 & ~_umask())
+        _write_all(result, staging, chosen, figures, states_buses, problem)
+        _replace_dir(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], figures: bool,
+               states_buses: Sequence[int] | None, problem) -> None:
+    """Every output file into ``folder`` (the summary and the report last)."""
+    for name, table in TABLE_FILES.items():
+        table(result).to_csv(folder / name, index=False, float_format=CSV_FLOAT_FORMAT)
+    diagnosis = _tables.diagnosis_table(result)
+    if diagnosis is not None:
+        diagnosis.to_csv(folder / DIAGNOSIS_FILE, index=False, float_format=CSV_FLOAT_FORMAT)
+
+    chains = _signal.chain_info(result, problem)
+    document = _signal.signal_document(result, chains)
+    if "json" in formats:
+        _signal.write_signal_json(document, folder / "signal.json")
+    if "parquet" in formats:
+        _signal.write_signal_parquet(document, folder / "signal.parquet")
+
+    figure_paths = []
+    if figures:
+        from hybrid.export.figures import write_figures  # matplotlib only when drawing
+
+        figure_paths = write_figures(result, folder, states_buses, chains)
+
+    summary = _tables.summary_dict(result)
+    files = sorted([p.name for p in folder.iterdir()] + [SUMMARY_FILE, REPORT_FILE])
+    summary["files"] = files
+    with open(folder / SUMMARY_FILE, "w", encoding="utf-8") as handle:
+        json.dump(summary, handle, indent=2, allow_nan=False)
+        handle.write("\n")
+    page = _report.report_html(result, summary, figure_paths,
+                               [name for name in files if name != REPORT_FILE])
+    (folder / REPORT_FILE).write_text(page, encoding="utf-8")
+
+
+def _check_formats(formats: Iterable[str]) -> tuple[str, ...]:
+    if isinstance(formats, str):
+        formats = (formats,)
+    chosen = tuple(dict.fromkeys(str(f).lower() for f in formats))
+    unknown = [f for f in chosen if f not in SIGNAL_FORMATS]
+    if unknown:
+        raise InputError(f"formats: unknown {unknown}; expected any of {list(SIGNAL_FORMATS)}")
+    if not chosen:
+        raise InputError(f"formats: expected at least one of {list(SIGNAL_FORMATS)}")
+    if "parquet" in chosen and not _signal.parquet_available():
+        raise InputError("formats: 'parquet' needs pyarrow: pip install 'hybrid[parquet]'")
+    return chosen
+
+
+def _check_state_buses(result: HybridResult, buses: Sequence[int]) -> None:
+    hosts = sorted({int(e.bus) for e in result.ensembles})
+    missing = [int(b) for b in buses if int(b) not in hosts]
+    if missing:
+        raise InputError(f"states_buses: bus(es) {missing} host no ensemble; buses with "
+                         f"ensembles: {hosts}")
+
+
+def _umask() -> int:
+    """The process umask (read by setting and restoring it)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def _replace_dir(new: Path, target: Path) -> None:
+    """Rename ``new`` to ``target``; an existing ``target`` is moved aside first and removed
+    only once ``new`` is in place (moved back if that rename fails)."""
+    if not target.exists():
+        os.replace(new, target)
+        return
+    aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-",
+                                  dir=target.parent))
+    os.replace(target, aside / target.name)
+    try:
+        os.replace(new, target)
+    except BaseException:
+        os.replace(aside / target.name, target)
+        shutil.rmtree(aside, ignore_errors=True)
+        raise
+    shutil.rmtree(aside, ignore_errors=True)

@@ -1,0 +1,152 @@
+"""Studies: a grid of variants of one case, solved in parallel with Dask.
+
+``variants_from_sweeps(["v_min_pu=0.90,0.92", "welfare_weight_per_nat=0.02,0.05"])`` gives the
+cartesian product of the sweeps as :class:`Variant` objects. :func:`run_study` builds every
+variant's problem on the client (so that a bad value fails before any solve), solves them on a
+Dask cluster (local processes by default, or an existing scheduler), and returns the results with
+a summary row per variant. Workers need no access to the case files: they receive the built
+problem and return the result.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from hybrid.errors import InputError
+from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
+from hybrid.results import HybridResult
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One point of a study's grid: a name and the case overrides that make it."""
+
+    name: str
+    overrides: dict
+
+
+def parse_sweep(text: str) -> tuple[str, list]:
+    """``"key=v1,v2,..."`` -> ``(key, [v1, v2, ...])`` with values parsed as TOML scalars."""
+    from hybrid.cases.overrides import parse_value
+
+    key, separator, values = text.partition("=")
+    key = key.strip()
+    if not separator or not key or not values.strip():
+        raise InputError(f"--sweep {text!r}: expected KEY=VALUE[,VALUE...], e.g. v_min_pu=0.9,0.95")
+    parsed = [parse_value(value.strip()) for value in values.split(",") if value.strip()]
+    if not parsed:
+        raise InputError(f"--sweep {text!r}: no values after '='")
+    return key, parsed
+
+
+def variants_from_sweeps(sweeps: Sequence[str]) -> list[Variant]:
+    """The cartesian product of the sweeps, in the order given (the last sweep varies fastest)."""
+    if not sweeps:
+        raise InputError("a study needs at least one --sweep KEY=VALUES")
+    axes = [parse_sweep(text) for text in sweeps]
+    keys = [key for key, _ in axes]
+    repeated = sorted({key for key in keys if keys.count(key) > 1})
+    if repeated:
+        raise InputError(f"--sweep: key(s) {repeated} given more than once")
+    variants = []
+    for values in itertools.product(*(values for _, values in axes)):
+        overrides = dict(zip(keys, values))
+        name = ",".join(f"{key}={value}" for key, value in overrides.items())
+        variants.append(Variant(_folder_name(name), overrides))
+    return variants
+
+
+def _folder_name(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.=,+-]", "_", name)
+
+
+def solve_variant(problem: HybridProblem, options: HybridOptions) -> HybridResult:
+    """What a worker runs: solve one variant (module-level so that Dask can pickle it)."""
+    from hybrid.solve import solve_hybrid
+
+    return solve_hybrid(problem, options)
+
+
+def run_study(
+    problems: Sequence[tuple[Variant, HybridProblem, HybridOptions]],
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    on_done: Callable[[Variant, HybridResult], None] | None = None,
+) -> list[tuple[Variant, HybridResult]]:
+    """Solve every variant on a Dask cluster; return ``(variant, result)`` in input order.
+
+    ``scheduler``: address of an existing Dask scheduler (``tcp://host:8786``); ``None`` starts a
+    local cluster of ``n_workers`` processes (default: the number of cores, at most the number of
+    variants), one thread each (Ipopt and MUMPS are single-threaded here).
+    ``on_done(variant, result)`` is called as each variant finishes (in completion order).
+    """
+    from dask.distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler is None:
+        import os
+
+        workers = n_workers or max(1, min(os.cpu_count() or 1, len(problems)))
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    else:
+        client = Client(scheduler)
+    try:
+        futures = {}
+        for index, (variant, problem, options) in enumerate(problems):
+            future = client.submit(solve_variant, problem, options, key=f"variant-{index}",
+                                   pure=False)
+            futures[future] = index
+        results: list = [None] * len(problems)
+        for future in as_completed(futures):
+            index = futures[future]
+            result = future.result()
+            results[index] = result
+            if on_done is not None:
+                on_done(problems[index][0], result)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return [(variant, result) for (variant, _, _), result in zip(problems, results)]
+
+
+def summary_row(variant: Variant, result: HybridResult) -> dict:
+    """The study table's row of one variant: its overrides and the headline figures."""
+    hours = result.step_minutes / 60.0
+    row = {"variant": variant.name, **variant.overrides}
+    summary = result.summary()
+    for key in ("status", "objective", "energy_cost", "welfare", "request_cost", "iterations",
+                "solve_seconds", "v_min_pu", "v_max_pu", "losses_mwh", "verified"):
+        row[key] = summary[key]
+    non_root = result.dlmp_per_mwh[:, 1:]
+    usable = result.status.value in ("optimal", "acceptable")
+    row["dlmp_max_per_mwh"] = float(non_root.max()) if usable else math.nan
+    row["dlmp_spread_per_mwh"] = (float((non_root - result.dlmp_per_mwh[:, :1]).max())
+                                  if usable else math.nan)
+    row["import_mwh"] = float(result.p_head_mw.sum() * hours) if usable else math.nan
+    if result.request_mw is not None and usable:
+        requested = ~np.isnan(result.request_mw)
+        gap = result.p_head_mw[requested] - result.request_mw[requested]
+        row["request_mwh"] = float(result.request_mw[requested].sum() * hours)
+        row["request_shortfall_mwh"] = float(np.abs(gap).sum() * hours)
+    if result.diagnosis is not None:
+        violations = result.diagnosis.violations
+        row["infeasible_bus_steps"] = int(len(violations))
+        row["worst_shortfall_pu"] = (float(violations["shortfall_pu"].max())
+                                     if len(violations) else 0.0)
+    return row
+
+
+def summary_table(outcomes: Sequence[tuple[Variant, HybridResult]]) -> pd.DataFrame:
+    """One row per variant (see :func:`summary_row`)."""
+    return pd.DataFrame([summary_row(variant, result) for variant, result in outcomes])
