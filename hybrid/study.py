@@ -102,7 +102,7 @@ def run_study(
         client = Client(scheduler)
     try:
         futures = {}
-        for index, (variant, problem, options) in enumerate(problems):
+        for index, (_, problem, options) in enumerate(problems):
             future = client.submit(solve_variant, problem, options, key=f"variant-{index}",
                                    pure=False)
             futures[future] = index
@@ -126,8 +126,11 @@ def summary_row(variant: Variant, result: HybridResult) -> dict:
     row = {"variant": variant.name, **variant.overrides}
     summary = result.summary()
     for key in ("status", "objective", "energy_cost", "welfare", "request_cost", "iterations",
-                "solve_seconds", "v_min_pu", "v_max_pu", "losses_mwh", "verified"):
+                "solve_seconds", "losses_mwh", "verified"):
         row[key] = summary[key]
+    # the achieved extremes, named apart from the v_min_pu / v_max_pu limits a study sweeps
+    row["lowest_v_pu"] = summary["v_min_pu"]
+    row["highest_v_pu"] = summary["v_max_pu"]
     non_root = result.dlmp_per_mwh[:, 1:]
     usable = result.status.value in ("optimal", "acceptable")
     row["dlmp_max_per_mwh"] = float(non_root.max()) if usable else math.nan

@@ -18,8 +18,9 @@ import statistics
 import time
 from pathlib import Path
 
-BINDING_V_MIN_PU = {"ieee33": 0.93, "ieee69": 0.93}
-"""Lower voltage limits that bind on the standard day (nominal minima 0.913 and 0.909 pu)."""
+BINDING_V_MIN_PU = {"ieee33": 0.92, "ieee69": 0.918}
+"""Lower voltage limits that bind on the standard day (unconstrained minima about 0.914 pu;
+0.93 on ieee33 and 0.92 on ieee69 are infeasible at the evening peak)."""
 
 
 def _configurations(quick: bool) -> list[dict]:

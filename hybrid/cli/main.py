@@ -5,7 +5,11 @@ from __future__ import annotations
 import click
 
 from hybrid.cli.bench import bench
+from hybrid.cli.check import check
+from hybrid.cli.feeders import feeders
 from hybrid.cli.paper import paper
+from hybrid.cli.solve import solve
+from hybrid.cli.study import study
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -14,5 +18,5 @@ def main() -> None:
     """Grid-aware optimiser for ensembles of cycling loads."""
 
 
-main.add_command(bench)
-main.add_command(paper)
+for command in (solve, study, check, feeders, paper, bench):
+    main.add_command(command)

@@ -49,7 +49,9 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
     ----------
     formats:
         Formats of the broadcast signal, any of :data:`SIGNAL_FORMATS` (``"parquet"`` needs the
-        optional ``pyarrow``: ``pip install 'hybrid[parquet]'``).
+        optional ``pyarrow``: ``pip install 'hybrid[parquet]'``). The signal is written only
+        for a verified solution (``result.ok``): a device fleet must never receive the last
+        iterate of a failed or infeasible solve. Everything else is written with its status.
     figures:
         Render the PNG figures (and embed them in ``report.html``).
     states_buses:
@@ -103,11 +105,12 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
         diagnosis.to_csv(folder / DIAGNOSIS_FILE, index=False, float_format=CSV_FLOAT_FORMAT)
 
     chains = _signal.chain_info(result, problem)
-    document = _signal.signal_document(result, chains)
-    if "json" in formats:
-        _signal.write_signal_json(document, folder / "signal.json")
-    if "parquet" in formats:
-        _signal.write_signal_parquet(document, folder / "signal.parquet")
+    if result.ok:  # a broadcast signal only from a verified solution
+        document = _signal.signal_document(result, chains)
+        if "json" in formats:
+            _signal.write_signal_json(document, folder / "signal.json")
+        if "parquet" in formats:
+            _signal.write_signal_parquet(document, folder / "signal.parquet")
 
     figure_paths = []
     if figures:

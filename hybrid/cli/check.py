@@ -1,0 +1,325 @@
+"""``hybrid check CASE``: validate a case and show its feeder, ensembles and base-case power flow.
+
+Nothing is optimised: the base case is the base load plus every ensemble left to its natural
+chain, run through the branch-flow sweep. It tells whether the limits would hold without
+control (if not, the optimiser has to move load, or the case may be infeasible).
+Exit codes: 0 valid, 2 invalid (the message names the file, the key and the CSV line).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import click
+import numpy as np
+
+from hybrid.cli.errors import handle_input_errors
+
+_TOLERANCE_PU = 1e-9
+"""A voltage (pu) or loading (per unit of the rating) beyond its limit by more than this is a
+violation."""
+
+
+@dataclass(frozen=True)
+class Extreme:
+    """A value with where and when it occurs (``step`` 1-based within the solved window)."""
+
+    value: float
+    bus: int
+    step: int
+
+
+@dataclass(frozen=True)
+class BaseCaseReport:
+    """Figures of the base-case power flow (arrays over the solved window)."""
+
+    v_min: Extreme
+    v_max: Extreme
+    losses_mwh: float
+    peak_losses_mw: float
+    import_min_mw: float
+    import_max_mw: float
+    under_v_min: int
+    """Bus-steps below their lower voltage limit (root excluded)."""
+    over_v_max: int
+    worst_under_pu: float
+    """Largest shortfall below ``v_min`` (0 when none)."""
+    max_loading: Extreme | None
+    """Largest current over rating (``bus`` is the branch's child bus); ``None``: no ratings."""
+    over_rating: int
+    """Branch-steps above their current rating (counted whether or not limits are enforced)."""
+    failed_steps: tuple[int, ...]
+    """Steps at which the sweep did not converge (1-based)."""
+
+    @property
+    def violated(self) -> bool:
+        return bool(self.under_v_min or self.over_v_max or self.over_rating)
+
+
+def base_case_report(problem) -> BaseCaseReport:
+    """The base case of ``problem`` (a :class:`~hybrid.problem.HybridProblem`) in figures."""
+    from hybrid.cases.natural import natural_injections
+    from networks.sweep import power_flow
+
+    feeder = problem.feeder
+    p_mw, q_mvar = natural_injections(problem)
+    flow = power_flow(feeder, p_mw, q_mvar, on_failure="flag")
+    ok = flow.converged
+    v = flow.v_pu[ok][:, 1:]
+    steps = np.flatnonzero(ok) + 1
+    buses = feeder.buses[1:]
+
+    def extreme(array: np.ndarray, pick, owners: np.ndarray) -> Extreme:
+        k, j = np.unravel_index(pick(array), array.shape)
+        return Extreme(float(array[k, j]), int(owners[j]), int(steps[k]))
+
+    if v.size == 0:
+        nan = Extreme(float("nan"), -1, -1)
+        return BaseCaseReport(nan, nan, float("nan"), float("nan"), float("nan"), float("nan"),
+                              0, 0, 0.0, None, 0, tuple(int(s) for s in np.arange(1, len(ok) + 1)))
+    shortfall = problem.v_min_pu[1:] - v
+    excess = v - problem.v_max_pu[1:]
+    rated = np.isfinite(feeder.i_max_pu)
+    max_loading, over_rating = None, 0
+    if rated.any():
+        loading = np.sqrt(flow.l_pu[ok][:, rated]) / feeder.i_max_pu[rated]
+        max_loading = extreme(loading, np.argmax, buses[rated])
+        over_rating = int((loading > 1.0 + _TOLERANCE_PU).sum())
+    hours = problem.step_hours
+    return BaseCaseReport(
+        v_min=extreme(v, np.argmin, buses), v_max=extreme(v, np.argmax, buses),
+        losses_mwh=float(flow.losses_mw[ok].sum() * hours),
+        peak_losses_mw=float(flow.losses_mw[ok].max()),
+        import_min_mw=float(flow.p_head_mw[ok].min()),
+        import_max_mw=float(flow.p_head_mw[ok].max()),
+        under_v_min=int((shortfall > _TOLERANCE_PU).sum()),
+        over_v_max=int((excess > _TOLERANCE_PU).sum()),
+        worst_under_pu=float(max(shortfall.max(), 0.0)),
+        max_loading=max_loading, over_rating=over_rating,
+        failed_steps=tuple(int(s) for s in np.flatnonzero(~ok) + 1),
+    )
+
+
+def clock(built, step: int) -> str:
+    """``hh:mm`` at the start of solved step ``step`` (1-based)."""
+    minutes = built.start_hour * 60.0 + (step - 1) * built.problem.step_minutes
+    minutes = int(round(minutes)) % (24 * 60)
+    return f"{minutes // 60:02d}:{minutes % 60:02d}"
+
+
+def bus_ranges(buses) -> str:
+    """``[1, 2, 3, 5, 7, 8]`` -> ``"1-3, 5, 7-8"`` (sorted)."""
+    ordered = sorted(int(b) for b in buses)
+    parts, start = [], None
+    for index, bus in enumerate(ordered):
+        if start is None:
+            start = bus
+        if index + 1 == len(ordered) or ordered[index + 1] != bus + 1:
+            parts.append(str(bus) if bus == start else f"{start}-{bus}")
+            start = None
+    return ", ".join(parts)
+
+
+@click.command()
+@click.argument("case_path", metavar="CASE", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--set", "assignments", multiple=True, metavar="KEY=VALUE",
+              help="Override a key of the case (TOML value syntax), e.g. --set v_min_pu=0.93; "
+                   "repeatable. See docs/case-files.md, 'Overrides'.")
+@click.option("--per-bus", is_flag=True, help="Also list every bus's ensembles.")
+@click.option("--quiet", is_flag=True, help="Print nothing; the exit code says whether the "
+                                            "case is valid.")
+@handle_input_errors
+def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: bool) -> None:
+    """Validate CASE (a TOML case file) and show its feeder, ensembles and base-case power flow.
+
+    Exit code 0 when the case is valid, 2 when it is not (the message names the file, the key
+    and, for a CSV profile, the line).
+    """
+    from hybrid.cases import load_case, parse_assignment
+
+    overrides = dict(parse_assignment(text) for text in assignments)
+    case = load_case(case_path).with_overrides(overrides)
+    built = case.build()
+    report = base_case_report(built.problem)
+    if not quiet:
+        _print(case, built, report, per_bus)
+
+
+def _print(case, built, report: BaseCaseReport, per_bus: bool) -> None:
+    from rich.console import Console
+
+    console = Console()
+    spec, problem = case.spec, built.problem
+    console.print(f"[bold]{case.name}[/bold]  ({case.path})")
+    if spec.description:
+        console.print(spec.description)
+    console.print(_feeder_table(case, problem))
+    console.print(_horizon_table(case, built))
+    console.print(_ensemble_table(built))
+    if per_bus and problem.ensembles:
+        console.print(_per_bus_table(built))
+    console.print(_base_case_table(built, report))
+    if report.failed_steps:
+        console.print(f"[red]The base-case power flow did not converge at steps "
+                      f"{list(report.failed_steps)}[/red] (the feeder collapses at that load).")
+    if report.violated:
+        console.print("[yellow]Limits are violated in the base case:[/yellow] the optimiser must "
+                      "move load to meet them (or the case is infeasible; `hybrid solve` says "
+                      "which, with a diagnosis).")
+    else:
+        console.print("[green]The base case meets every limit.[/green]")
+    console.print("[green]Case is valid.[/green]")
+
+
+def _key_value_table(title: str):
+    from rich.table import Table
+
+    table = Table(title=title, show_header=False, title_justify="left")
+    table.add_column("key", style="bold")
+    table.add_column("value")
+    return table
+
+
+def _feeder_table(case, problem):
+    feeder = problem.feeder
+    kinds = [kind for kind, _index in feeder.branch_elements]
+    table = _key_value_table("Feeder")
+    table.add_row("feeder", f"{feeder.name} (source {case.spec.feeder.source!r})")
+    table.add_row("buses", f"{feeder.n_buses} (root bus {int(feeder.buses[0])})")
+    table.add_row("branches", f"{feeder.n_branches}: {kinds.count('line')} lines, "
+                              f"{kinds.count('trafo')} transformers; "
+                              f"{int(np.isfinite(feeder.i_max_pu).sum())} with a current rating")
+    levels = ", ".join(f"{kv:g}" for kv in sorted(set(np.round(feeder.vn_kv, 6)), reverse=True))
+    table.add_row("voltage levels", f"{levels} kV")
+    table.add_row("nominal load", f"{feeder.p_load_mw.sum():.4g} MW, "
+                                  f"{feeder.q_load_mvar.sum():.4g} Mvar at "
+                                  f"{int((feeder.p_load_mw > 0).sum())} buses")
+    table.add_row("root voltage", f"{feeder.v_root_pu:g} pu")
+    v_min, v_max = problem.v_min_pu[1:], problem.v_max_pu[1:]
+    table.add_row("voltage limits", f"{v_min.min():g}" + (f"..{v_min.max():g}" if np.ptp(v_min)
+                                                           else "")
+                  + " to " + f"{v_max.min():g}" + (f"..{v_max.max():g}" if np.ptp(v_max) else "")
+                  + " pu" + (f" ({len(case.spec.limits.per_bus)} per-bus entries)"
+                             if case.spec.limits.per_bus else ""))
+    rated = int(np.isfinite(feeder.i_max_pu).sum())
+    table.add_row("current limits", ("not enforced" if not problem.current_limits else
+                                     "enforced" if rated else "enforced (no branch is rated)"))
+    return table
+
+
+def _horizon_table(case, built):
+    problem = built.problem
+    first, last = built.window
+    spec = case.spec
+    table = _key_value_table("Horizon and mode")
+    window = "" if (first, last) == (1, spec.horizon.steps) else \
+        f" (steps {first}..{last} of {spec.horizon.steps})"
+    table.add_row("steps", f"{problem.n_steps} x {problem.step_minutes:g} min{window}, "
+                           f"{clock(built, 1)} to {clock(built, problem.n_steps)}")
+    price = problem.price_per_mwh
+    table.add_row("price", f"{price.min():.4g} .. {price.max():.4g} per MWh (mean "
+                           f"{price.mean():.4g})")
+    base = problem.base_p_mw.sum(axis=1)
+    table.add_row("base load", f"{base.min():.4g} .. {base.max():.4g} MW")
+    if problem.mode == "price":
+        table.add_row("mode", "price response")
+    else:
+        request = problem.request_mw
+        requested = np.flatnonzero(~np.isnan(request)) + 1
+        penalty = problem.deviation_penalty_per_mwh
+        table.add_row("mode", "demand response, " + (
+            "request met exactly" if penalty is None else f"deviation {penalty:g} per MWh"))
+        table.add_row("request", (
+            f"{requested.size} steps ({clock(built, int(requested[0]))} .. "
+            f"{clock(built, int(requested[-1]))}), {np.nanmin(request):.4g} .. "
+            f"{np.nanmax(request):.4g} MW"))
+    return table
+
+
+def _ensemble_table(built):
+    from rich import box
+    from rich.table import Table
+
+    from hybrid.cases.natural import natural_power_kw
+    from hybrid.problem import KW_PER_MW
+
+    problem = built.problem
+    mean_kw = natural_power_kw(problem).mean(axis=0) if problem.ensembles else np.zeros(0)
+    table = Table(title="Ensembles (natural behaviour, no control)", title_justify="left",
+                  box=box.SIMPLE_HEAD, pad_edge=False)
+    for column in ("ensemble", "chain", "buses", "devices", "kW/dev", "MW", "w/nat"):
+        left = column in ("ensemble", "chain", "buses")
+        table.add_column(column, justify="left" if left else "right",
+                         no_wrap=column not in ("buses", "chain"),
+                         min_width=8 if column in ("buses", "chain") else None)
+    total_mw, sizing = 0.0, []
+    for group in built.groups:
+        members = [problem.ensembles[i] for i in group.members]
+        counts = np.array([m.n_devices for m in members])
+        mw = float(counts @ mean_kw[list(group.members)] / KW_PER_MW)
+        total_mw += mw
+        share = group.spec.share_of_peak_load
+        sizing.append(f"{group.spec.name}: " + (f"{share:.0%} of each bus's peak load"
+                                                if share is not None else "n_devices given"))
+        per_bus = f"{counts.min():.4g}" + (f"..{counts.max():.4g}" if np.ptp(counts) else "")
+        table.add_row(
+            group.spec.name, f"{group.chain_kind} S={group.chain.n_states}",
+            _group_buses(group, members), f"{counts.sum():.6g}\n({per_bus}/bus)",
+            f"{float(group.chain.power @ group.chain.initial):.4g}", f"{mw:.4g}",
+            f"{group.spec.welfare_weight_per_nat:g}",
+        )
+    if not built.groups:
+        table.add_row("(none)", *[""] * 6)
+    table.caption = (f"Sized by {'; '.join(sizing) or '-'}. kW/dev: natural mean draw of one "
+                     f"device; MW: of all devices, total {total_mw:.4g} MW; w/nat: welfare "
+                     f"weight per nat and device.")
+    return table
+
+
+def _group_buses(group, members, width: int = 24) -> str:
+    from hybrid.cases.schema import ALL_LOADED
+
+    if group.spec.buses == ALL_LOADED:
+        return f"all loaded ({len(members)})"
+    text = bus_ranges(m.bus for m in members)
+    return text if len(text) <= width else f"{text[:width - 3]}... ({len(members)})"
+
+
+def _per_bus_table(built):
+    from rich.table import Table
+
+    from hybrid.cases.natural import natural_power_kw
+    from hybrid.problem import KW_PER_MW
+
+    problem = built.problem
+    mean_kw = natural_power_kw(problem).mean(axis=0)
+    table = Table(title="Ensembles per bus", title_justify="left")
+    for column in ("ensemble", "bus", "devices", "natural MW", "power factor"):
+        table.add_column(column, justify="left" if column == "ensemble" else "right")
+    for index, item in enumerate(problem.ensembles):
+        table.add_row(item.name, str(item.bus), f"{item.n_devices:.6g}",
+                      f"{item.n_devices * mean_kw[index] / KW_PER_MW:.4g}",
+                      f"{item.power_factor:.4g}")
+    return table
+
+
+def _base_case_table(built, report: BaseCaseReport):
+    table = _key_value_table("Base-case power flow (base load + natural chains, no optimisation)")
+
+    def where(extreme: Extreme, kind: str = "bus") -> str:
+        return f"{kind} {extreme.bus}, step {extreme.step} ({clock(built, extreme.step)})"
+
+    table.add_row("lowest voltage", f"{report.v_min.value:.4f} pu at {where(report.v_min)}")
+    table.add_row("highest voltage", f"{report.v_max.value:.4f} pu at {where(report.v_max)}")
+    table.add_row("import", f"{report.import_min_mw:.4g} .. {report.import_max_mw:.4g} MW")
+    table.add_row("losses", f"{report.losses_mwh:.4g} MWh (peak {report.peak_losses_mw:.4g} MW)")
+    if report.max_loading is not None:
+        table.add_row("highest branch loading", f"{report.max_loading.value:.1%} of rating at "
+                                                f"{where(report.max_loading, 'branch to bus')}")
+    below = (f"{report.under_v_min} bus-steps below v_min (worst by "
+             f"{report.worst_under_pu:.4f} pu)" if report.under_v_min else "none below v_min")
+    above = f"{report.over_v_max} above v_max" if report.over_v_max else "none above v_max"
+    rated = f", {report.over_rating} branch-steps over rating" if report.over_rating else ""
+    table.add_row("limit violations", f"{below}, {above}{rated}")
+    return table

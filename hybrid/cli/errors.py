@@ -1,0 +1,71 @@
+"""Exit codes of the ``hybrid`` commands and the handling of bad input (docs/cli.md).
+
+===========================  ====  ===================================================
+constant                     code  meaning
+===========================  ====  ===================================================
+``EXIT_SOLVED``              0     solved and verified (``hybrid check``: the case is valid)
+``EXIT_BAD_INPUT``           2     the case file, a profile, an override or an option is invalid
+``EXIT_INFEASIBLE``          3     the problem is infeasible (the diagnosis is printed)
+``EXIT_SOLVER_FAILURE``      4     the solver failed, or the result failed verification
+===========================  ====  ===================================================
+
+Click's own usage errors (an unknown option, a missing argument) also exit with 2.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import NoReturn, TypeVar
+
+import click
+
+from hybrid.errors import InputError
+
+EXIT_SOLVED = 0
+EXIT_BAD_INPUT = 2
+EXIT_INFEASIBLE = 3
+EXIT_SOLVER_FAILURE = 4
+
+F = TypeVar("F", bound=Callable)
+
+
+def fail(message: str, code: int) -> NoReturn:
+    """Print ``error: message`` on stderr and leave the command with exit ``code``."""
+    click.echo(f"error: {message}", err=True)
+    raise click.exceptions.Exit(code)
+
+
+@contextmanager
+def input_errors() -> Iterator[None]:
+    """Turn an :class:`~hybrid.errors.InputError` (``CaseError`` included) raised in the block
+    into its message on stderr and exit code :data:`EXIT_BAD_INPUT`."""
+    try:
+        yield
+    except InputError as exc:
+        fail(str(exc), EXIT_BAD_INPUT)
+
+
+def handle_input_errors(command: F) -> F:
+    """Decorator form of :func:`input_errors` for a click command's function (put it below
+    ``@click.command``)."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        with input_errors():
+            return command(*args, **kwargs)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def exit_code_for(status: object, verified: bool) -> int:
+    """The exit code of a finished solve: ``status`` is a
+    :class:`hybrid.solver.ipopt.SolveStatus` (compared by name, so that this module does not
+    import the solver), ``verified`` whether every check passed."""
+    name = getattr(status, "name", str(status)).upper()
+    if name in ("OPTIMAL", "ACCEPTABLE"):
+        return EXIT_SOLVED if verified else EXIT_SOLVER_FAILURE
+    if name == "INFEASIBLE":
+        return EXIT_INFEASIBLE
+    return EXIT_SOLVER_FAILURE

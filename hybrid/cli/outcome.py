@@ -1,0 +1,81 @@
+"""What the solving commands share: overrides from the command line, the progress display, the
+printed outcome and the exit code of a result."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
+
+from hybrid.cli.errors import exit_code_for, input_errors
+from hybrid.results import HybridResult
+from hybrid.solver.ipopt import SolveStatus
+
+__all__ = ["exit_code", "input_errors", "parse_overrides", "print_outcome", "solver_progress"]
+
+STAGES = {"soc": "SOC relaxation", "nlp": "exact NLP", "elastic": "elastic NLP"}
+
+
+def parse_overrides(settings: Sequence[str]) -> dict:
+    """``["v_min_pu=0.94", ...]`` -> ``{"v_min_pu": 0.94, ...}`` (values in TOML syntax)."""
+    from hybrid.cases.overrides import parse_assignment
+
+    return dict(parse_assignment(text) for text in settings)
+
+
+def exit_code(result: HybridResult) -> int:
+    """0 solved and verified; 3 infeasible; 4 solver failure or a failed verification."""
+    return exit_code_for(result.status, result.verified)
+
+
+@contextlib.contextmanager
+def solver_progress(quiet: bool, title: str) -> Iterator:
+    """A live status line with the solver's stage, iteration and objective (nothing if quiet).
+
+    Yields the ``progress(stage, iteration, objective)`` callback for
+    :func:`hybrid.solve.solve_hybrid` (``None`` when quiet).
+    """
+    if quiet:
+        yield None
+        return
+    console = Console(stderr=True)
+    with console.status(title) as status:
+        def progress(stage: str, iteration: int, objective: float) -> None:
+            status.update(f"{title}: {STAGES.get(stage, stage)}, iteration {iteration}, "
+                          f"objective {objective:.8g}")
+
+        yield progress
+
+
+def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> None:
+    """The headline figures, failed checks and any diagnosis (diagnosis and failures always)."""
+    console = Console(stderr=True)
+    failed = {name: check for name, check in result.checks.items() if not check.passed}
+    if not quiet:
+        table = Table(show_header=False, box=None)
+        summary = result.summary()
+        for key in ("status", "objective", "energy_cost", "welfare", "iterations",
+                    "build_seconds", "setup_seconds", "solve_seconds", "v_min_pu", "v_max_pu",
+                    "losses_mwh"):
+            value = summary[key]
+            table.add_row(key, f"{value:.6g}" if isinstance(value, float) else str(value))
+        for name, check in result.checks.items():
+            table.add_row(f"check {name}",
+                          f"{check.value:.3g} (tolerance {check.tolerance:.3g}) "
+                          f"{'ok' if check.passed else 'FAILED'}")
+        Console().print(table)
+        if out_dir is not None:
+            Console().print(f"results written to {out_dir}")
+    if result.diagnosis is not None and not result.diagnosis.violations.empty:
+        console.print(f"[bold red]infeasible[/]: {result.diagnosis.summary()}")
+        worst = result.diagnosis.violations.nlargest(10, "shortfall_pu")
+        console.print(worst.to_string(index=False))
+    elif result.status not in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
+        console.print(f"[bold red]{result.status.value}[/]: Ipopt ended with "
+                      f"{result.return_status}")
+    for name, check in failed.items():
+        console.print(f"[bold red]verification failed[/]: {name} = {check.value:.3g} "
+                      f"(tolerance {check.tolerance:.3g}) {check.detail}")

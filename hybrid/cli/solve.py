@@ -1,0 +1,54 @@
+"""``hybrid solve CASE``: solve a case file and write its results folder."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from hybrid.cli.outcome import (
+    exit_code,
+    input_errors,
+    parse_overrides,
+    print_outcome,
+    solver_progress,
+)
+
+
+@click.command()
+@click.argument("case", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Results folder (default results/<case name>/).")
+@click.option("--format", "formats", type=click.Choice(["json", "parquet"]), multiple=True,
+              help="Broadcast-signal format(s); repeat for both (default json).")
+@click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
+              help="Override a case key for this run, e.g. --set v_min_pu=0.94 (repeatable).")
+@click.option("--no-figures", is_flag=True, help="Skip the PNG figures (and the report's).")
+@click.option("--quiet", is_flag=True, help="No progress display; errors still go to stderr.")
+def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: tuple[str, ...],
+          no_figures: bool, quiet: bool) -> None:
+    """Solve CASE (a TOML case file) and write its results.
+
+    Exit codes: 0 solved and verified; 2 bad input; 3 infeasible (diagnosis printed and
+    written); 4 solver failure or a failed verification. A quick look at part of the day:
+    --set window=[1,24].
+    """
+    from hybrid.cases import load_case
+    from hybrid.export import write_results
+    from hybrid.solve import solve_hybrid
+
+    with input_errors():
+        overrides = parse_overrides(settings)
+        loaded = load_case(case)
+        problem = loaded.problem(overrides)
+        options = loaded.options(overrides)
+        out_dir = out_dir or Path("results") / loaded.name
+        formats = formats or ("json",)
+
+    with solver_progress(quiet, f"solving {loaded.name}") as progress:
+        result = solve_hybrid(problem, options, progress=progress)
+    with input_errors():
+        write_results(result, out_dir, formats=formats, figures=not no_figures, problem=problem)
+    print_outcome(result, out_dir, quiet)
+    sys.exit(exit_code(result))

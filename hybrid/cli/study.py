@@ -1,0 +1,143 @@
+"""``hybrid study CASE --sweep KEY=VALUES ...``: solve a grid of variants of a case."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+
+import click
+
+from hybrid.cli.errors import EXIT_SOLVED, EXIT_SOLVER_FAILURE
+from hybrid.cli.outcome import input_errors, parse_overrides
+
+SUMMARY_CSV = "summary.csv"
+SUMMARY_JSON = "summary.json"
+VARIANTS = "variants"
+
+
+@click.command()
+@click.argument("case", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--sweep", "sweeps", multiple=True, required=True, metavar="KEY=V1,V2,...",
+              help="A case key and its values; several sweeps make a grid (repeatable).")
+@click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
+              help="Override a case key in every variant (repeatable).")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Study folder (default results/<case name>-study/).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="An existing Dask scheduler (tcp://host:8786); default: local processes.")
+@click.option("--workers", type=int, default=None,
+              help="Local worker processes (default: the number of cores).")
+@click.option("--elastic/--strict", "elastic", default=True, show_default=True,
+              help="Solve each variant's elastic problem directly (one solve also diagnoses "
+                   "infeasible variants) or the strict problem first.")
+@click.option("--no-figures", is_flag=True, help="Skip each variant's figures.")
+@click.option("--quiet", is_flag=True, help="No progress display.")
+def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_dir: Path | None,
+          scheduler: str | None, workers: int | None, elastic: bool, no_figures: bool,
+          quiet: bool) -> None:
+    """Solve every combination of the sweeps of CASE and write one summary table.
+
+    The folder holds summary.csv and summary.json (a row per variant: its values, status,
+    objective, welfare, voltages, DLMPs, request shortfall, infeasible bus-steps) and
+    variants/<name>/ with each variant's full results. Infeasible variants are results of a
+    study (their diagnosis is in their folder). Exit codes: 0 every variant solved or was
+    diagnosed infeasible; 2 bad input; 4 a variant failed (solver error or verification).
+    """
+    from dataclasses import replace
+
+    from hybrid.cases import load_case
+    from hybrid.export import write_results
+    from hybrid.study import summary_table, variants_from_sweeps
+
+    with input_errors():
+        base = parse_overrides(settings)
+        loaded = load_case(case)
+        variants = variants_from_sweeps(sweeps)
+        problems = []
+        for variant in variants:
+            overrides = {**base, **variant.overrides}
+            options = loaded.options(overrides)
+            if elastic:
+                options = replace(options, elastic_first=True)
+            problems.append((variant, loaded.problem(overrides), options))
+        out_dir = out_dir or Path("results") / f"{loaded.name}-study"
+        if out_dir.exists() and not out_dir.is_dir():
+            raise click.UsageError(f"--out {out_dir} exists and is not a folder")
+
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-{os.getpid()}-",
+                                    dir=out_dir.parent))
+    try:
+        outcomes = _solve_all(problems, scheduler, workers, quiet)
+        for (variant, problem, _), (_, result) in zip(problems, outcomes):
+            write_results(result, staging / VARIANTS / variant.name, figures=not no_figures,
+                          problem=problem)
+        table = summary_table(outcomes)
+        table.to_csv(staging / SUMMARY_CSV, index=False, float_format="%.12g")
+        rows = json.loads(table.to_json(orient="records"))
+        (staging / SUMMARY_JSON).write_text(json.dumps(
+            {"case": loaded.name, "sweeps": list(sweeps), "settings": list(settings),
+             "variants": rows}, indent=2, allow_nan=False) + "\n")
+        if out_dir.exists():
+            shutil.rmtree(out_dir)
+        os.replace(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+    if not quiet:
+        _print_table(table)
+        click.echo(f"study written to {out_dir}")
+    failed = [variant.name for variant, result in outcomes
+              if not (result.ok or result.status.value == "infeasible")]
+    if failed:
+        click.echo(f"variants that failed: {failed}", err=True)
+    sys.exit(EXIT_SOLVER_FAILURE if failed else EXIT_SOLVED)
+
+
+def _solve_all(problems, scheduler, workers, quiet):
+    from hybrid.study import run_study
+
+    if quiet:
+        return run_study(problems, scheduler=scheduler, n_workers=workers)
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    with Progress("[progress.description]{task.description}", BarColumn(),
+                  MofNCompleteColumn(), TimeElapsedColumn(), transient=False) as progress:
+        task = progress.add_task("variants", total=len(problems))
+
+        def done(variant, result):
+            progress.console.print(f"{variant.name}: {result.status.value}, "
+                                   f"objective {result.objective:.8g}")
+            progress.advance(task)
+
+        return run_study(problems, scheduler=scheduler, n_workers=workers, on_done=done)
+
+
+SHOWN = ("variant", "status", "objective", "welfare", "lowest_v_pu", "dlmp_max_per_mwh",
+         "request_shortfall_mwh", "infeasible_bus_steps", "worst_shortfall_pu", "solve_seconds")
+"""Columns printed at the end of a study (summary.csv has them all)."""
+
+
+def _print_table(table) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    shown = [column for column in SHOWN if column in table.columns]
+    out = Table(title="study summary (all columns in summary.csv)")
+    for column in shown:
+        out.add_column(column.replace("_", " "), justify="right", no_wrap=column == "variant")
+    for _, row in table.iterrows():
+        out.add_row(*(_fmt(row[column]) for column in shown))
+    Console(width=max(120, 14 * len(shown))).print(out)
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return "-" if math.isnan(value) else f"{value:.6g}"
+    return str(value)
