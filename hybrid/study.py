@@ -141,7 +141,8 @@ def summary_row(variant: Variant, result: HybridResult) -> dict:
         requested = ~np.isnan(result.request_mw)
         gap = result.p_head_mw[requested] - result.request_mw[requested]
         row["request_mwh"] = float(result.request_mw[requested].sum() * hours)
-        row["request_shortfall_mwh"] = float(np.abs(gap).sum() * hours)
+        shortfall = float(np.abs(gap).sum() * hours)
+        row["request_shortfall_mwh"] = shortfall if shortfall > 1e-9 else 0.0
     if result.diagnosis is not None:
         violations = result.diagnosis.violations
         row["infeasible_bus_steps"] = int(len(violations))

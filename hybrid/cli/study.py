@@ -18,6 +18,7 @@ from hybrid.cli.outcome import input_errors, parse_overrides
 SUMMARY_CSV = "summary.csv"
 SUMMARY_JSON = "summary.json"
 VARIANTS = "variants"
+STUDY_FIGURE = "study.png"
 
 
 @click.command()
@@ -43,8 +44,9 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
     """Solve every combination of the sweeps of CASE and write one summary table.
 
     The folder holds summary.csv and summary.json (a row per variant: its values, status,
-    objective, welfare, voltages, DLMPs, request shortfall, infeasible bus-steps) and
-    variants/<name>/ with each variant's full results. Infeasible variants are results of a
+    objective, welfare, voltages, DLMPs, request shortfall, infeasible bus-steps), study.png
+    (one sweep: those figures against the swept value) and variants/<name>/ with each
+    variant's full results. Infeasible variants are results of a
     study (their diagnosis is in their folder). Exit codes: 0 every variant solved or was
     diagnosed infeasible; 2 bad input; 4 a variant failed (solver error or verification).
     """
@@ -79,6 +81,10 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
                           problem=problem)
         table = summary_table(outcomes)
         table.to_csv(staging / SUMMARY_CSV, index=False, float_format="%.12g")
+        if len(sweeps) == 1 and not no_figures:
+            from hybrid.export.study_figure import write_study_figure
+
+            write_study_figure(table, next(iter(variants[0].overrides)), staging / STUDY_FIGURE)
         rows = json.loads(table.to_json(orient="records"))
         (staging / SUMMARY_JSON).write_text(json.dumps(
             {"case": loaded.name, "sweeps": list(sweeps), "settings": list(settings),
