@@ -1,0 +1,417 @@
+"""``load_case(path) -> Case``: read a TOML case file, validate it, build its problem.
+
+Validation runs in three layers, each raising :class:`~hybrid.cases.errors.CaseError` with the
+file, the key and what was expected: TOML syntax; the schema (:mod:`hybrid.cases.schema`:
+unknown keys, types, ranges); and the checks that need the feeder and the profiles (buses that
+exist, one CSV row per step, no NaN). ``load_case`` runs all three, so a case that loads builds.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from hybrid.cases.errors import CaseError, format_validation_error
+from hybrid.cases.overrides import apply_overrides
+from hybrid.cases.profiles import Profiles
+from hybrid.cases.schema import ALL_LOADED, FEEDER_POWER_FACTOR, CaseSpec, EnsembleSpec
+from hybrid.ensemble import Ensemble
+from hybrid.errors import InputError
+from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem
+from networks.feeder import Feeder
+
+if TYPE_CHECKING:
+    from hybrid.options import HybridOptions
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib
+
+DEFAULT_FEEDER_POWER_FACTOR = 1.0
+"""Power factor used for ``power_factor = "bus"`` at a bus without positive nominal load."""
+
+
+@dataclass(frozen=True)
+class EnsembleGroup:
+    """The bus ensembles built from one ``[[ensembles]]`` entry."""
+
+    index: int
+    """Position of the entry in the file's ``ensembles`` list."""
+    spec: EnsembleSpec
+    members: tuple[int, ...]
+    """Indices into ``problem.ensembles``."""
+    chain: Ensemble
+    chain_kind: str
+    """``"tcl"`` or ``"explicit"``."""
+
+
+@dataclass(frozen=True)
+class BuiltCase:
+    """A case's problem and what was learnt building it (for ``hybrid check`` and reports)."""
+
+    problem: HybridProblem
+    groups: tuple[EnsembleGroup, ...]
+    window: tuple[int, int]
+    """``(first, last)`` solved steps of the profiles, 1-based inclusive."""
+    start_hour: float
+    """Clock time at the start of the first *solved* step, hours."""
+
+
+@dataclass
+class Case:
+    """A validated case file.
+
+    Attributes
+    ----------
+    spec:
+        The validated :class:`~hybrid.cases.schema.CaseSpec` (overrides already applied).
+    path:
+        The case file; profile and feeder paths are relative to its folder.
+    """
+
+    spec: CaseSpec
+    path: Path
+    _feeders: dict = field(default_factory=dict, repr=False)
+    _profiles: dict = field(default_factory=dict, repr=False)
+    _built: BuiltCase | None = field(default=None, repr=False)
+
+    @property
+    def name(self) -> str:
+        """``name`` from the file, or the file name without ``.toml``."""
+        return self.spec.name or self.path.stem
+
+    def with_overrides(self, overrides: dict[str, Any] | None) -> Case:
+        """The case with ``overrides`` applied (see :mod:`hybrid.cases.overrides`), validated
+        and built; the feeder and profiles read so far are shared."""
+        if not overrides:
+            return self
+        spec = apply_overrides(self.spec, overrides, self.path)
+        case = Case(spec, self.path, self._feeders, self._profiles)
+        case.build()
+        return case
+
+    def build(self) -> BuiltCase:
+        """The problem and its ensemble groups (built once, then cached)."""
+        if self._built is None:
+            self._built = _build(self)
+        return self._built
+
+    def problem(self, overrides: dict[str, Any] | None = None) -> HybridProblem:
+        """The :class:`~hybrid.problem.HybridProblem` of the case, with ``overrides`` applied."""
+        return self.with_overrides(overrides).build().problem
+
+    def options(self, overrides: dict[str, Any] | None = None) -> HybridOptions:
+        """The :class:`~hybrid.options.HybridOptions` of ``[solver]``, with ``overrides``."""
+        from hybrid.options import HybridOptions
+        from hybrid.solver.ipopt import IpoptSettings
+
+        spec = apply_overrides(self.spec, overrides, self.path).solver
+        settings = {key: value for key, value in {
+            "tol": spec.tol, "max_iter": spec.max_iter, "print_level": spec.print_level,
+            "max_wall_time": spec.max_wall_time_seconds,
+        }.items() if value is not None}
+        extra = {} if spec.elastic_penalty is None else {"elastic_penalty": spec.elastic_penalty}
+        return HybridOptions(
+            formulation=spec.formulation, start=spec.start,
+            ipopt=IpoptSettings(**settings, extra=dict(spec.ipopt)),
+            diagnose_infeasible=spec.diagnose_infeasible, verify=spec.verify, **extra,
+        )
+
+    def feeder(self) -> Feeder:
+        """The case's feeder (loaded once)."""
+        return _feeder(self)
+
+    def error(self, key: str, message: str) -> CaseError:
+        """A :class:`CaseError` about ``key`` of this case."""
+        return CaseError.at(self.path, key, message)
+
+
+def read_spec(path: str | Path) -> CaseSpec:
+    """Parse and schema-validate a case file (no feeder, no profiles)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CaseError.at(path, "", "case file not found")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise CaseError.at(path, "", f"not UTF-8 text ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise CaseError.at(path, "", f"not valid TOML: {exc}") from None
+    try:
+        return CaseSpec.model_validate(data)
+    except ValidationError as exc:
+        raise CaseError(path, format_validation_error(exc, CaseSpec)) from None
+
+
+def load_case(path: str | Path) -> Case:
+    """Read, validate and build the case at ``path``; raises :class:`CaseError` if unusable."""
+    path = Path(path)
+    case = Case(read_spec(path), path)
+    case.build()
+    return case
+
+
+# --------------------------------------------------------------------------- building
+def _feeder(case: Case) -> Feeder:
+    from networks import list_feeders, load
+
+    spec = case.spec.feeder
+    library = spec.source in list_feeders()
+    source = spec.source if library else (case.path.parent / spec.source).resolve()
+    cache_key = (str(source), spec.trafo_model)
+    if cache_key not in case._feeders:
+        if not library and not Path(source).is_file():
+            raise case.error("feeder.source", (
+                f"{spec.source!r} is neither a library feeder ({', '.join(list_feeders())}) "
+                f"nor a pandapower JSON file (looked for {source})"))
+        try:
+            case._feeders[cache_key] = load(source if library else Path(source),
+                                             trafo_model=spec.trafo_model)
+        except InputError as exc:
+            raise case.error("feeder.source", str(exc)) from None
+    return case._feeders[cache_key]
+
+
+def _profiles(case: Case) -> Profiles:
+    steps = case.spec.horizon.steps
+    if steps not in case._profiles:
+        case._profiles[steps] = Profiles(case.path, steps)
+    return case._profiles[steps]
+
+
+def _position(case: Case, feeder: Feeder, bus: int, key: str) -> int:
+    try:
+        return feeder.position(bus)
+    except KeyError:
+        known = sorted(int(b) for b in feeder.merged)
+        shown = (f"{known[0]}..{known[-1]}" if known == list(range(known[0], known[-1] + 1))
+                 else ", ".join(map(str, known)))
+        raise case.error(key, f"bus {bus} does not exist on feeder {feeder.name!r} "
+                              f"(pandapower buses {shown})") from None
+
+
+def _build(case: Case) -> BuiltCase:
+    spec = case.spec
+    feeder = case.feeder()
+    profiles = _profiles(case)
+    horizon = spec.horizon
+    solved = horizon.solved
+    n = feeder.n_buses
+
+    # prices
+    if spec.prices is None:
+        price = np.zeros(horizon.steps)
+    elif spec.prices.profile is None:
+        price = np.full(horizon.steps, float(spec.prices.price_per_mwh))
+    else:
+        price = profiles.column("prices.profile", spec.prices.profile, spec.prices.column)
+
+    base_p, base_q = _base_load(case, feeder, profiles)
+
+    # ensembles
+    ensembles: list[BusEnsemble] = []
+    groups: list[EnsembleGroup] = []
+    share_at_bus = np.zeros(n)
+    for index, item in enumerate(spec.ensembles):
+        members, shares = _ensembles(case, feeder, index, item, len(ensembles))
+        groups.append(members[0])
+        ensembles.extend(members[1])
+        share_at_bus += shares
+    crowded = np.flatnonzero(share_at_bus > 1.0 + 1e-12)
+    if crowded.size:
+        j = int(crowded[0])
+        raise case.error("ensembles", (
+            f"the share_of_peak_load of the ensembles at bus {int(feeder.buses[j])} sums to "
+            f"{share_at_bus[j]:g}; at most 1 of a bus's load can be controllable"))
+    if spec.base_load.reduce_by_ensemble_share:
+        base_p = base_p * (1.0 - share_at_bus)
+        base_q = base_q * (1.0 - share_at_bus)
+
+    v_min, v_max = _limits(case, feeder)
+    start_hour = (horizon.start_hour + (horizon.first_step - 1) * horizon.step_minutes / 60.0) % 24
+
+    arguments = dict(
+        feeder=feeder, ensembles=ensembles, step_minutes=horizon.step_minutes,
+        price_per_mwh=price[solved], base_p_mw=base_p[solved], base_q_mvar=base_q[solved],
+        v_min_pu=v_min, v_max_pu=v_max, current_limits=spec.limits.current_limits,
+        name=case.name,
+    )
+    mode = spec.mode
+    if mode.kind == "demand_response":
+        arguments.update(mode="demand_response",
+                         deviation_penalty_per_mwh=mode.deviation_penalty_per_mwh,
+                         request_mw=_request(case, profiles, arguments, start_hour))
+    try:
+        problem = HybridProblem(**arguments)
+    except InputError as exc:
+        raise CaseError.at(case.path, "", str(exc)) from None
+    return BuiltCase(problem=problem, groups=tuple(groups),
+                     window=(horizon.first_step, horizon.last_step), start_hour=start_hour)
+
+
+def _base_load(case: Case, feeder: Feeder, profiles: Profiles) -> tuple[np.ndarray, np.ndarray]:
+    """``(horizon.steps, n)`` base ``p_mw``, ``q_mvar`` before the ensembles' share is taken."""
+    spec = case.spec.base_load
+    steps = case.spec.horizon.steps
+    p_nominal = np.asarray(feeder.p_load_mw, dtype=float)
+    q_nominal = np.asarray(feeder.q_load_mvar, dtype=float)
+    if spec.profile is None:
+        shape = np.ones(steps)
+        p, q = np.outer(shape, p_nominal), np.outer(shape, q_nominal)
+    elif spec.kind == "shape":
+        shape = profiles.column("base_load.profile", spec.profile, spec.column, minimum=0.0)
+        p, q = np.outer(shape, p_nominal), np.outer(shape, q_nominal)
+    else:
+        buses, values = profiles.bus_columns("base_load.profile", spec.profile)
+        p = np.zeros((steps, feeder.n_buses))
+        for column, bus in enumerate(buses):
+            position = _position(case, feeder, bus, "base_load.profile")
+            p[:, position] += values[:, column]
+        ratio = np.divide(q_nominal, p_nominal, out=np.zeros_like(p_nominal),
+                          where=p_nominal != 0)
+        q = p * ratio
+    return p * spec.scale, q * spec.scale
+
+
+def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, str]:
+    from hybrid.tcl import TCLParameters, tcl_chain
+
+    step_minutes = case.spec.horizon.step_minutes
+    chain = item.chain
+    if chain.tcl is not None:
+        key = f"ensembles[{index}].chain.tcl"
+        values = chain.tcl.model_dump()
+        given = values.get("step_minutes")
+        if given is not None and not math.isclose(given, step_minutes):
+            raise case.error(f"{key}.step_minutes", (
+                f"{given:g} min differs from horizon.step_minutes = {step_minutes:g}; the chain "
+                f"must step with the horizon (leave step_minutes out to use the horizon's)"))
+        values["step_minutes"] = step_minutes
+        try:
+            return tcl_chain(TCLParameters(**values)), "tcl"
+        except InputError as exc:
+            raise case.error(key, str(exc)) from None
+    try:
+        return Ensemble(transition=chain.transition, power=chain.power_kw,
+                        initial=chain.initial), "explicit"
+    except InputError as exc:
+        raise case.error(f"ensembles[{index}].chain", str(exc)) from None
+
+
+def _ensembles(case: Case, feeder: Feeder, index: int, item: EnsembleSpec, offset: int
+               ) -> tuple[tuple[EnsembleGroup, list[BusEnsemble]], np.ndarray]:
+    """The bus ensembles of entry ``index`` and the share of each bus's load they take."""
+    key = f"ensembles[{index}]"
+    chain, kind = _chain(case, index, item)
+    p_nominal = np.asarray(feeder.p_load_mw, dtype=float)
+    q_nominal = np.asarray(feeder.q_load_mvar, dtype=float)
+    if item.buses == ALL_LOADED:
+        positions = [int(j) for j in np.flatnonzero(p_nominal > 0)]
+        if not positions:
+            raise case.error(f"{key}.buses", f"feeder {feeder.name!r} has no loaded bus")
+        buses = [int(feeder.buses[j]) for j in positions]
+    else:
+        buses = list(item.buses)
+        positions = [_position(case, feeder, bus, f"{key}.buses[{k}]")
+                     for k, bus in enumerate(buses)]
+    if len(set(positions)) != len(positions):
+        raise case.error(f"{key}.buses", "two of the buses are the same feeder bus (merged "
+                                         "by a closed switch)")
+    n_states = chain.n_states
+    gamma = item.gamma
+    if isinstance(gamma, list) and len(gamma) != n_states:
+        raise case.error(f"{key}.gamma", f"{len(gamma)} weights for a chain of {n_states} "
+                                         f"states; give one number or one per source state")
+    mean_kw = float(chain.power @ chain.initial)
+    shares = np.zeros(feeder.n_buses)
+    if item.share_of_peak_load is not None:
+        if not mean_kw > 0:
+            raise case.error(f"{key}.share_of_peak_load", (
+                f"the chain's natural mean draw is {mean_kw:g} kW per device, so no device "
+                f"count gives a share of the load; use n_devices"))
+        for k, j in enumerate(positions):
+            if not p_nominal[j] > 0:
+                raise case.error(f"{key}.buses[{k}]", (
+                    f"bus {buses[k]} has no positive nominal load ({p_nominal[j]:g} MW) to "
+                    f"take a share of; use n_devices for it"))
+        counts = [item.share_of_peak_load * p_nominal[j] * KW_PER_MW / mean_kw
+                  for j in positions]
+        shares[positions] = item.share_of_peak_load
+    elif isinstance(item.n_devices, list):
+        counts = [float(c) for c in item.n_devices]
+    else:
+        counts = [float(item.n_devices)] * len(positions)
+
+    members = []
+    for j, bus, count in zip(positions, buses, counts, strict=True):
+        if item.power_factor == FEEDER_POWER_FACTOR:
+            apparent = math.hypot(p_nominal[j], q_nominal[j])
+            pf = p_nominal[j] / apparent if p_nominal[j] > 0 else DEFAULT_FEEDER_POWER_FACTOR
+        else:
+            pf = float(item.power_factor)
+        members.append(BusEnsemble(
+            name=f"{item.name}-{bus}", bus=bus, ensemble=chain, n_devices=float(count),
+            power_factor=float(pf), welfare_weight_per_nat=item.welfare_weight_per_nat,
+            gamma=np.asarray(gamma, dtype=float) if isinstance(gamma, list) else float(gamma),
+        ))
+    group = EnsembleGroup(index=index, spec=item, chain=chain, chain_kind=kind,
+                          members=tuple(range(offset, offset + len(members))))
+    return (group, members), shares
+
+
+def _limits(case: Case, feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:
+    spec = case.spec.limits
+    n = feeder.n_buses
+    v_min, v_max = np.full(n, spec.v_min_pu), np.full(n, spec.v_max_pu)
+    set_by = np.full(n, -1)
+    for k, entry in enumerate(spec.per_bus):
+        for m, bus in enumerate(entry.buses):
+            j = _position(case, feeder, bus, f"limits.per_bus[{k}].buses[{m}]")
+            if entry.v_min_pu is not None:
+                v_min[j] = entry.v_min_pu
+            if entry.v_max_pu is not None:
+                v_max[j] = entry.v_max_pu
+            set_by[j] = k
+    crossed = np.flatnonzero(v_min >= v_max)
+    if crossed.size:
+        j = int(crossed[0])
+        raise case.error(f"limits.per_bus[{int(set_by[j])}]", (
+            f"at bus {int(feeder.buses[j])} v_min_pu {v_min[j]:g} >= v_max_pu {v_max[j]:g} "
+            f"(a limit not given here comes from [limits])"))
+    return v_min, v_max
+
+
+def _request(case: Case, profiles: Profiles, arguments: dict, start_hour: float) -> np.ndarray:
+    """``(T,)`` requested import over the solved window, NaN where free."""
+    spec = case.spec.mode.request
+    horizon = case.spec.horizon
+    if spec.profile is not None:
+        request = profiles.column("mode.request.profile", spec.profile, spec.column,
+                                  allow_missing=True)[horizon.solved]
+        if np.isnan(request).all():
+            first, last = horizon.first_step, horizon.last_step
+            raise case.error("mode.request.profile", (
+                f"{spec.profile}: every step of the solved window ({first}..{last}) is empty "
+                f"(free); request at least one step"))
+        return request
+    from hybrid.cases.natural import base_case_flow
+
+    try:
+        natural = base_case_flow(HybridProblem(**arguments))
+    except InputError as exc:
+        raise CaseError.at(case.path, "", str(exc)) from None
+    hours = (start_hour + np.arange(horizon.n_solved) * horizon.step_minutes / 60.0) % 24.0
+    low, high = spec.from_hour % 24.0, spec.to_hour % 24.0
+    inside = (hours >= low) & (hours < high) if low < high else (hours >= low) | (hours < high)
+    if not inside.any():
+        raise case.error("mode.request", (
+            f"no solved step starts between from_hour {spec.from_hour:g} and to_hour "
+            f"{spec.to_hour:g} (the solved steps start at {hours[0]:.2f} h ... "
+            f"{hours[-1]:.2f} h)"))
+    return np.where(inside, (1.0 - spec.shed_share) * natural.p_head_mw, np.nan)

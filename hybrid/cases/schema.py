@@ -1,0 +1,412 @@
+"""The case file's schema: pydantic v2 models of the TOML tables (reference: docs/case-files.md).
+
+Every model forbids unknown keys and is strict about types (a quoted ``"96"`` is not a number,
+``1`` is not a boolean; an integer is accepted where a float is expected). Units are in the key
+names. Checks that need the feeder or the CSV profiles (do the buses exist, do the profiles have
+one row per step) are made by :mod:`hybrid.cases.loader`, not here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import MISSING, fields
+from typing import Annotated, Any, Literal
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    create_model,
+    field_validator,
+    model_validator,
+)
+
+from hybrid.tcl import TCLParameters
+
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
+"""Case and ensemble names: letters, digits, ``_``, ``.``, ``-`` (they become file names)."""
+
+ALL_LOADED = "all-loaded"
+"""``ensembles[i].buses`` value: every bus with positive nominal active load."""
+
+FEEDER_POWER_FACTOR = "bus"
+"""``ensembles[i].power_factor`` value: the power factor of each bus's nominal load."""
+
+PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
+NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+ShareFloat = Annotated[float, Field(gt=0, le=1, allow_inf_nan=False)]
+
+
+class _Table(BaseModel):
+    """Base of every table: unknown keys are errors, types are strict."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, validate_default=False)
+
+
+def _number(value: Any) -> float | None:
+    """``value`` as a finite float when it is an int or float (not a bool), else ``None``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _number_or_list(value: Any, what: str, low: float, low_open: bool) -> float | list[float]:
+    """A number or a non-empty list of numbers, each ``> low`` (``low_open``) or ``>= low``."""
+    sign = ">" if low_open else ">="
+
+    def check(item: Any, where: str) -> float:
+        number = _number(item)
+        if number is None or (number <= low if low_open else number < low):
+            raise ValueError(f"expected {what}: a number {sign} {low:g}{where}, got {item!r}")
+        return number
+
+    if isinstance(value, list):
+        if not value:
+            raise ValueError(f"expected {what}: a number or a non-empty list, got []")
+        return [check(item, f" (entry {i})") for i, item in enumerate(value)]
+    return check(value, "")
+
+
+class FeederSpec(_Table):
+    """``[feeder]``: which feeder the case runs on."""
+
+    source: str = Field(min_length=1)
+    """A library feeder name (``hybrid feeders``) or the path of a pandapower JSON file,
+    relative to the case file."""
+    trafo_model: Literal["t", "pi"] = "t"
+    """pandapower's transformer model, ``"t"`` (its default) or ``"pi"``."""
+
+
+class HorizonSpec(_Table):
+    """``[horizon]``: the steps of the profiles, and the window of them that is solved."""
+
+    steps: int = Field(gt=0)
+    """Number of steps of the day the profiles describe (every CSV profile has this many rows)."""
+    step_minutes: PositiveFloat
+    """Length of one step, minutes."""
+    start_hour: float = Field(default=0.0, ge=0, lt=24, allow_inf_nan=False)
+    """Clock time at the start of the first step, hours (used by relative requests)."""
+    window: list[int] | None = None
+    """``[first, last]``: solve steps ``first..last`` (1-based, inclusive) of the profiles only.
+    Default: every step. For short runs (tests, quick looks) without new profiles."""
+
+    @field_validator("window")
+    @classmethod
+    def _window_shape(cls, value: list[int] | None) -> list[int] | None:
+        if value is not None and (len(value) != 2 or value[0] < 1 or value[1] < value[0]):
+            raise ValueError(f"expected [first, last] with 1 <= first <= last, got {value!r}")
+        return value
+
+    @model_validator(mode="after")
+    def _window_inside(self) -> HorizonSpec:
+        if self.window is not None and self.window[1] > self.steps:
+            raise ValueError(
+                f"window {self.window} reaches beyond the horizon's {self.steps} steps "
+                f"(last must be <= horizon.steps)"
+            )
+        return self
+
+    @property
+    def first_step(self) -> int:
+        """First solved step of the profiles (1-based)."""
+        return 1 if self.window is None else self.window[0]
+
+    @property
+    def last_step(self) -> int:
+        """Last solved step of the profiles (1-based, inclusive)."""
+        return self.steps if self.window is None else self.window[1]
+
+    @property
+    def n_solved(self) -> int:
+        """Number of steps solved, ``T``."""
+        return self.last_step - self.first_step + 1
+
+    @property
+    def solved(self) -> slice:
+        """The rows of a ``(horizon.steps, ...)`` profile that are solved."""
+        return slice(self.first_step - 1, self.last_step)
+
+
+class PricesSpec(_Table):
+    """``[prices]``: the energy price at the substation, constant or a CSV profile."""
+
+    price_per_mwh: FiniteFloat | None = None
+    """One price for every step, money per MWh."""
+    profile: str | None = Field(default=None, min_length=1)
+    """CSV file (relative to the case file) with one row per step."""
+    column: str = "price_per_mwh"
+    """Column of ``profile`` that holds the price, money per MWh."""
+
+    @model_validator(mode="after")
+    def _one_source(self) -> PricesSpec:
+        if (self.price_per_mwh is None) == (self.profile is None):
+            raise ValueError("give exactly one of price_per_mwh (a number) or profile (a CSV file)")
+        return self
+
+
+class BaseLoadSpec(_Table):
+    """``[base_load]``: the uncontrollable load of every bus and step."""
+
+    profile: str | None = Field(default=None, min_length=1)
+    """CSV file with one row per step. Absent: every bus at its nominal load at every step."""
+    kind: Literal["shape", "per_bus_mw"] = "shape"
+    """``"shape"``: column ``column`` multiplies each bus's nominal load. ``"per_bus_mw"``: one
+    column per pandapower bus index with that bus's active load in MW."""
+    column: str = "shape"
+    """The shape column (``kind = "shape"`` only)."""
+    scale: NonNegativeFloat = 1.0
+    """Factor applied to the whole base load (a load-growth study knob)."""
+    reduce_by_ensemble_share: bool = True
+    """Multiply each bus's base load by ``1 - (sum of share_of_peak_load of its ensembles)``, so
+    that the controllable share is taken out of the profile instead of added on top."""
+
+    @model_validator(mode="after")
+    def _per_bus_needs_profile(self) -> BaseLoadSpec:
+        if self.kind == "per_bus_mw" and self.profile is None:
+            raise ValueError("kind = 'per_bus_mw' needs a profile (a CSV file)")
+        return self
+
+
+def _tcl_model() -> type[_Table]:
+    """``TCLSpec``: the fields of :class:`hybrid.tcl.TCLParameters`, same names and defaults,
+    except ``step_minutes``, which defaults to the horizon's step."""
+    definitions: dict[str, Any] = {}
+    for item in fields(TCLParameters):
+        default = None if item.name == "step_minutes" else item.default
+        assert default is not MISSING
+        if item.name == "mode":
+            definitions[item.name] = (Literal["cooling", "heating"], default)
+        elif item.name == "bins_per_mode":
+            definitions[item.name] = (Annotated[int, Field(ge=1)], default)
+        elif item.name == "step_minutes":
+            definitions[item.name] = (PositiveFloat | None, None)
+        else:
+            definitions[item.name] = (FiniteFloat, default)
+    model = create_model("TCLSpec", __base__=_Table, **definitions)
+    model.__doc__ = ("``ensembles[i].chain.tcl``: physical TCL parameters "
+                     "(:class:`hybrid.tcl.TCLParameters`).")
+    return model
+
+
+TCLSpec = _tcl_model()
+
+
+class ChainSpec(_Table):
+    """``ensembles[i].chain``: the devices' Markov chain, from TCL parameters or explicit."""
+
+    tcl: TCLSpec | None = None
+    """Build the chain with :func:`hybrid.tcl.tcl_chain` from these parameters."""
+    transition: list[list[FiniteFloat]] | None = None
+    """``(S, S)`` natural transition matrix, ``transition[a][b] = P(b -> a)`` (columns sum to 1)."""
+    power_kw: list[FiniteFloat] | None = None
+    """``(S,)`` power of one device in each state, kW."""
+    initial: list[FiniteFloat] | None = None
+    """``(S,)`` initial distribution; default the stationary distribution."""
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> ChainSpec:
+        explicit = self.transition is not None or self.power_kw is not None
+        if self.tcl is not None and (explicit or self.initial is not None):
+            raise ValueError("give either tcl = {...} or transition and power_kw, not both")
+        if self.tcl is None:
+            if self.transition is None or self.power_kw is None:
+                raise ValueError("give tcl = {...}, or both transition (S x S) and power_kw (S)")
+        return self
+
+
+class EnsembleSpec(_Table):
+    """``[[ensembles]]``: one kind of device, placed at one or more buses."""
+
+    name: str = Field(pattern=NAME_PATTERN)
+    """Label; each bus's ensemble is named ``<name>-<bus>``."""
+    buses: Any
+    """``"all-loaded"`` or a list of pandapower bus indices."""
+    chain: ChainSpec
+    n_devices: Any = None
+    """Devices per bus: a number for every bus, or a list with one number per bus."""
+    share_of_peak_load: ShareFloat | None = None
+    """Size the ensemble so that its natural mean draw is this share of the bus's nominal load."""
+    power_factor: Any = FEEDER_POWER_FACTOR
+    """Lagging power factor in (0, 1], or ``"bus"``: the power factor of each bus's nominal load."""
+    welfare_weight_per_nat: PositiveFloat = 0.05
+    """Money per nat of KL welfare penalty, per device."""
+    gamma: Any = 1.0
+    """Relative KL weight: a positive number, or a list with one per source state."""
+
+    @field_validator("buses", mode="before")
+    @classmethod
+    def _buses(cls, value: Any) -> Any:
+        if value == ALL_LOADED:
+            return value
+        if isinstance(value, list) and value and all(
+                isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in value):
+            if len(set(value)) != len(value):
+                raise ValueError(f"a bus appears twice in {value!r}")
+            return value
+        raise ValueError(
+            f"expected {ALL_LOADED!r} or a non-empty list of pandapower bus indices (integers "
+            f">= 0), got {value!r}"
+        )
+
+    @field_validator("n_devices", mode="before")
+    @classmethod
+    def _n_devices(cls, value: Any) -> Any:
+        if value is None:
+            return value
+        return _number_or_list(value, "the device count per bus", 0.0, low_open=False)
+
+    @field_validator("power_factor", mode="before")
+    @classmethod
+    def _power_factor(cls, value: Any) -> Any:
+        if value == FEEDER_POWER_FACTOR:
+            return value
+        number = _number(value)
+        if number is None or not 0 < number <= 1:
+            raise ValueError(f"expected a number in (0, 1] or {FEEDER_POWER_FACTOR!r}, got "
+                             f"{value!r}")
+        return number
+
+    @field_validator("gamma", mode="before")
+    @classmethod
+    def _gamma(cls, value: Any) -> Any:
+        return _number_or_list(value, "positive KL weights", 0.0, low_open=True)
+
+    @model_validator(mode="after")
+    def _sizing(self) -> EnsembleSpec:
+        if (self.n_devices is None) == (self.share_of_peak_load is None):
+            raise ValueError("give exactly one of n_devices or share_of_peak_load")
+        if isinstance(self.n_devices, list):
+            if self.buses == ALL_LOADED:
+                raise ValueError("n_devices as a list needs buses as a list of the same length")
+            if len(self.n_devices) != len(self.buses):
+                raise ValueError(
+                    f"n_devices has {len(self.n_devices)} entries but buses has "
+                    f"{len(self.buses)}; give one count per bus or a single number"
+                )
+        return self
+
+
+class BusLimitSpec(_Table):
+    """``[[limits.per_bus]]``: voltage limits of some buses that differ from the default."""
+
+    buses: list[Annotated[int, Field(ge=0)]] = Field(min_length=1)
+    """pandapower bus indices these limits apply to."""
+    v_min_pu: PositiveFloat | None = None
+    v_max_pu: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _something(self) -> BusLimitSpec:
+        if self.v_min_pu is None and self.v_max_pu is None:
+            raise ValueError("give v_min_pu, v_max_pu or both")
+        if self.v_min_pu is not None and self.v_max_pu is not None and \
+                self.v_min_pu >= self.v_max_pu:
+            raise ValueError(f"v_min_pu {self.v_min_pu} must be below v_max_pu {self.v_max_pu}")
+        return self
+
+
+class LimitsSpec(_Table):
+    """``[limits]``: voltage limits (every bus but the root) and branch current ratings."""
+
+    v_min_pu: PositiveFloat = 0.95
+    v_max_pu: PositiveFloat = 1.05
+    current_limits: bool = True
+    """Enforce the feeder's branch current ratings where it has them."""
+    per_bus: list[BusLimitSpec] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _ordered(self) -> LimitsSpec:
+        if self.v_min_pu >= self.v_max_pu:
+            raise ValueError(f"v_min_pu {self.v_min_pu} must be below v_max_pu {self.v_max_pu}")
+        return self
+
+
+class RequestSpec(_Table):
+    """``[mode.request]``: the substation import requested in demand-response mode."""
+
+    profile: str | None = Field(default=None, min_length=1)
+    """CSV file with one row per step: the requested import in MW, empty (or NaN) where free."""
+    column: str = "request_mw"
+    shed_share: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] | None = None
+    """Relative request: import ``(1 - shed_share)`` times the natural import (base load plus
+    uncontrolled ensembles, losses included) during ``from_hour..to_hour``; free elsewhere."""
+    from_hour: Annotated[float, Field(ge=0, le=24, allow_inf_nan=False)] | None = None
+    to_hour: Annotated[float, Field(ge=0, le=24, allow_inf_nan=False)] | None = None
+
+    @model_validator(mode="after")
+    def _one_kind(self) -> RequestSpec:
+        relative = (self.shed_share, self.from_hour, self.to_hour)
+        if self.profile is not None:
+            if any(item is not None for item in relative):
+                raise ValueError("give either profile or shed_share/from_hour/to_hour, not both")
+        elif any(item is None for item in relative):
+            raise ValueError("give profile (a CSV file), or all of shed_share, from_hour and "
+                             "to_hour")
+        elif self.from_hour == self.to_hour:
+            raise ValueError(f"from_hour and to_hour are both {self.from_hour}: empty period")
+        return self
+
+
+class ModeSpec(_Table):
+    """``[mode]``: price response or demand response."""
+
+    kind: Literal["price", "demand_response"] = "price"
+    request: RequestSpec | None = None
+    """Required for ``demand_response``; ignored in ``price`` mode."""
+    deviation_penalty_per_mwh: PositiveFloat | None = None
+    """Absent: the request is met exactly. A number: deviations cost this much per MWh."""
+
+    @model_validator(mode="after")
+    def _request(self) -> ModeSpec:
+        if self.kind == "demand_response" and self.request is None:
+            raise ValueError("kind = 'demand_response' needs a [mode.request] table")
+        return self
+
+
+IpoptValue = str | int | float
+
+
+class SolverSpec(_Table):
+    """``[solver]``: options of the solve chain (:class:`hybrid.options.HybridOptions`)."""
+
+    formulation: Literal["exact", "soc"] = "exact"
+    start: Literal["warm", "cold", "soc"] = "warm"
+    diagnose_infeasible: bool = True
+    verify: bool = True
+    elastic_penalty: PositiveFloat | None = None
+    """Penalty of the infeasibility diagnosis's voltage slacks; default the built-in one."""
+    tol: PositiveFloat | None = None
+    max_iter: Annotated[int, Field(gt=0)] | None = None
+    max_wall_time_seconds: PositiveFloat | None = None
+    print_level: Annotated[int, Field(ge=0, le=12)] | None = None
+    ipopt: dict[str, IpoptValue] = Field(default_factory=dict)
+    """Further Ipopt options, passed through unchanged."""
+
+
+class CaseSpec(_Table):
+    """The whole case file."""
+
+    name: str | None = Field(default=None, pattern=NAME_PATTERN)
+    """Case name (results go to ``results/<name>/``); default the file name without ``.toml``."""
+    description: str = ""
+    feeder: FeederSpec
+    horizon: HorizonSpec
+    prices: PricesSpec | None = None
+    """Required in price mode; optional in demand-response mode (then 0: energy cost is only
+    reported there, and 0 leaves the warm start at the natural behaviour)."""
+    base_load: BaseLoadSpec = Field(default_factory=BaseLoadSpec)
+    ensembles: list[EnsembleSpec] = Field(default_factory=list)
+    limits: LimitsSpec = Field(default_factory=LimitsSpec)
+    mode: ModeSpec = Field(default_factory=ModeSpec)
+    solver: SolverSpec = Field(default_factory=SolverSpec)
+
+    @model_validator(mode="after")
+    def _whole(self) -> CaseSpec:
+        if self.prices is None and self.mode.kind == "price":
+            raise ValueError("price mode needs a [prices] table")
+        names = [item.name for item in self.ensembles]
+        repeated = sorted({name for name in names if names.count(name) > 1})
+        if repeated:
+            raise ValueError(f"ensemble names must be unique; repeated: {repeated}")
+        return self
