@@ -9,7 +9,13 @@ from __future__ import annotations
 import importlib
 
 from hybrid.ensemble import Ensemble
-from hybrid.errors import HybridError, InfeasibleTarget, InputError, SolverError
+from hybrid.errors import (
+    BoundaryTarget,
+    HybridError,
+    InfeasibleTarget,
+    InputError,
+    SolverError,
+)
 from hybrid.solution import MDPSolution
 
 __version__ = "0.1.0"
@@ -24,6 +30,7 @@ _LAZY = {
 }
 
 __all__ = [
+    "BoundaryTarget",
     "Ensemble",
     "HybridError",
     "InfeasibleTarget",

@@ -35,8 +35,39 @@ class InfeasibleTarget(HybridError):
         low, high = self.achievable
         super().__init__(
             f"target unreachable at step {self.step}: requested consumption {self.requested:.6g} "
-            f"per device, but only [{low:.6g}, {high:.6g}] is reachable there while meeting "
-            f"steps 1..{self.step - 1}"
+            f"per device, but only [{low:.6g}, {high:.6g}] is reachable there "
+            f"{_earlier(self.step)}"
+        )
+
+
+def _earlier(step: int) -> str:
+    """What the reachable range of ``step`` is conditioned on, in words."""
+    return "from rho[0]" if step <= 1 else f"while meeting steps 1..{step - 1}"
+
+
+class BoundaryTarget(InfeasibleTarget):
+    """The target is reachable only with some possible transitions forced to zero probability.
+
+    Such a target is feasible, but the tracking dual has no maximiser (the multipliers ``xi``
+    diverge), so :func:`hybrid.track` refuses it. ``step`` is the first step whose request sits
+    on the boundary of ``achievable`` given the earlier requests. Move the request strictly
+    inside to track it: every possible transition must keep at least
+    ``hybrid.tracking.reachability.BOUNDARY_MARGIN`` of the flow the uniform chain gives it.
+    """
+
+    def __init__(self, step: int, requested: float, achievable: tuple[float, float],
+                 margin: float):
+        super().__init__(step, requested, achievable)
+        self.margin = max(float(margin), 0.0)
+        low, high = self.achievable
+        Exception.__init__(
+            self,
+            f"target reachable only on the boundary at step {self.step}: requested "
+            f"consumption {self.requested:.10g} per device is at the edge of the reachable "
+            f"range [{low:.10g}, {high:.10g}] {_earlier(self.step)}; meeting it forces "
+            f"some possible transitions to zero probability (largest achievable minimum flow "
+            f"{self.margin:.3g}), where the tracking dual has no maximiser. Move the request "
+            f"strictly inside the range."
         )
 
 
