@@ -17,6 +17,7 @@ from hybrid.cases.errors import key_path
 from hybrid.cases.profiles import Profiles
 from hybrid.cli.check import check
 from hybrid.cli.errors import EXIT_BAD_INPUT
+from hybrid.cli.solve import solve
 
 STEPS = 4
 
@@ -71,10 +72,21 @@ def replace(text: str, old: str, new: str) -> str:
 
 
 def run_check(path: Path, *args: str):
-    """``hybrid check`` on ``path``: the result, after asserting that nothing was written."""
+    """``hybrid check`` on ``path``: the result, after asserting that nothing was written.
+
+    Bad input is also given to ``hybrid solve``, which must fail the same way (exit 2, the same
+    message) without leaving a results folder or a temporary one behind.
+    """
     before = sorted(p.name for p in path.parent.iterdir())
     result = CliRunner().invoke(check, [str(path), *args])
     assert sorted(p.name for p in path.parent.iterdir()) == before
+    if result.exit_code == EXIT_BAD_INPUT:
+        out = path.parent / "results"
+        settings = [a for pair in zip(args, args[1:]) if pair[0] == "--set" for a in pair]
+        solved = CliRunner().invoke(solve, [str(path), "--out", str(out), "--quiet", *settings])
+        assert solved.exit_code == EXIT_BAD_INPUT, solved.output
+        assert result.output.splitlines()[0] in solved.output
+        assert sorted(p.name for p in path.parent.iterdir()) == before
     return result
 
 
