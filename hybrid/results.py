@@ -51,10 +51,29 @@ class Diagnosis:
     violations: pd.DataFrame
     status: SolveStatus
     objective: float
+    request_violations: pd.DataFrame = field(default_factory=pd.DataFrame)
+    """Steps of an exact request that cannot be met: ``step``, ``requested_mw``,
+    ``reachable_mw`` (the import the elastic problem reached), ``shortfall_mw``."""
+
+    @property
+    def feasible(self) -> bool:
+        """Whether the elastic problem met every limit and the whole request."""
+        return self.violations.empty and self.request_violations.empty
 
     def summary(self) -> str:
-        if self.violations.empty:
-            return "the elastic re-solve met every voltage limit"
+        parts = []
+        if not self.violations.empty:
+            parts.append(self._voltage_summary())
+        if not self.request_violations.empty:
+            worst = self.request_violations.loc[self.request_violations["shortfall_mw"].idxmax()]
+            steps = sorted(self.request_violations["step"].tolist())
+            parts.append(
+                f"the request cannot be met at {len(steps)} steps ({steps[0]}..{steps[-1]}); "
+                f"worst: step {int(worst['step'])} reaches {worst['reachable_mw']:.4f} MW "
+                f"against {worst['requested_mw']:.4f} MW requested")
+        return "; ".join(parts) or "the elastic re-solve met every limit and the whole request"
+
+    def _voltage_summary(self) -> str:
         worst = self.violations.loc[self.violations["shortfall_pu"].idxmax()]
         buses = sorted(self.violations["bus"].unique().tolist())
         steps = sorted(self.violations["step"].unique().tolist())

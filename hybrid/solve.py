@@ -26,7 +26,7 @@ from hybrid.results import Diagnosis, EnsembleResult, HybridResult
 from hybrid.solver.ipopt import SolveReport, SolveStatus, nlpsol_options, solve_nlp
 from hybrid.solver.progress import IterationProgress
 from hybrid.verify import verify
-from hybrid.warm_start import initial_point
+from hybrid.warm_start import elastic_start, initial_point
 
 SLACK_REPORT_TOLERANCE = 1e-7
 """Squared-voltage slack (pu^2) above which the elastic re-solve reports a bus-step."""
@@ -78,20 +78,20 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     diagnosis = None
     if elastic_first and outputs is not None and status in USABLE:
         diagnosis = read_diagnosis(built, outputs, report)
-        if not diagnosis.violations.empty:
+        if not diagnosis.feasible:
             status = SolveStatus.INFEASIBLE
     elif status in SUSPECT and options.diagnose_infeasible:
         started = time.perf_counter()
         elastic, elastic_outputs, elastic_report = _solve_elastic(
-            problem, options, x0, extra_constraints, progress)
+            built, options, x0, extra_constraints, progress)
         timings["diagnosis"] = time.perf_counter() - started
         if elastic_outputs is not None and elastic_report.status in USABLE:
             diagnosis = read_diagnosis(elastic, elastic_outputs, elastic_report)
-            if diagnosis.violations.empty and elastic_penalty_is_exact(elastic, elastic_outputs):
+            if diagnosis.feasible and elastic_penalty_is_exact(elastic, elastic_outputs):
                 # The limits can be met after all: the elastic optimum is the strict one.
                 built, outputs, report, status = (elastic, elastic_outputs, elastic_report,
                                                   elastic_report.status)
-            elif not diagnosis.violations.empty:
+            elif not diagnosis.feasible:
                 status = SolveStatus.INFEASIBLE
 
     x = outputs["x"] if outputs is not None else x0
@@ -133,18 +133,14 @@ def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipli
     return outputs, report, setup
 
 
-def _solve_elastic(problem: HybridProblem, options: HybridOptions, x0: np.ndarray,
+def _solve_elastic(strict: HybridNLP, options: HybridOptions, x0: np.ndarray,
                    extra_constraints: Sequence = (), progress=None):
-    """The elastic problem (penalised voltage slacks) from the strict problem's start."""
+    """The elastic problem (penalised voltage slacks) from the strict problem's start ``x0``."""
+    problem = strict.problem
     elastic = build_hybrid_nlp(problem, options.formulation, elastic=True,
                                elastic_penalty=options.elastic_penalty,
                                extra_constraints=extra_constraints)
-    start = np.zeros(elastic.x_layout.size)
-    start[: x0.size] = x0  # the elastic layout appends its slacks after the same blocks
-    layout = elastic.x_layout
-    v = layout.view(start, "v")
-    layout.fill(start, "v_low", np.maximum(problem.v_min_pu[1:, None] ** 2 - v, 0.0))
-    layout.fill(start, "v_high", np.maximum(v - problem.v_max_pu[1:, None] ** 2, 0.0))
+    start = elastic_start(elastic, strict, x0)
     outputs, report, _ = _run(elastic, start, options, {}, progress, "elastic")
     return elastic, outputs, report
 
@@ -153,8 +149,11 @@ def elastic_penalty_is_exact(elastic: HybridNLP, outputs: dict) -> bool:
     """Whether the voltage multipliers stay below the penalty, so that the elastic optimum
     with zero slacks is a KKT point of the strict problem too."""
     penalty = elastic.elastic_penalty
+    names = ["v_low", "v_high"]
+    if "request" in elastic.g_layout and elastic.problem.deviation_penalty_per_mwh is None:
+        names.append("request")
     worst = max(float(np.abs(outputs["lam_g"][elastic.g_layout.slice(name)]).max(initial=0.0))
-                for name in ("v_low", "v_high"))
+                for name in names)
     return worst < 0.5 * penalty
 
 
@@ -178,7 +177,26 @@ def read_diagnosis(elastic: HybridNLP, outputs: dict, report: SolveReport) -> Di
         }))
     violations = pd.concat(rows, ignore_index=True)
     return Diagnosis(violations.sort_values(["step", "bus"], ignore_index=True),
-                     report.status, float(outputs["f"][0]))
+                     report.status, float(outputs["f"][0]),
+                     request_violations=_request_violations(elastic, x))
+
+
+def _request_violations(elastic: HybridNLP, x: np.ndarray) -> pd.DataFrame:
+    """Steps of an exact request that the elastic problem could not meet, in MW."""
+    problem = elastic.problem
+    columns = ["step", "requested_mw", "reachable_mw", "shortfall_mw"]
+    if "over" not in elastic.x_layout or problem.deviation_penalty_per_mwh is not None:
+        return pd.DataFrame(columns=columns)
+    base = problem.feeder.base_mva
+    deviation = (elastic.x_layout.view(x, "over") - elastic.x_layout.view(x, "under"))[0] * base
+    steps = elastic.requested_steps
+    missed = np.abs(deviation) > SLACK_REPORT_TOLERANCE * base
+    requested = problem.request_mw[steps][missed]
+    return pd.DataFrame({
+        "step": steps[missed] + 1, "requested_mw": requested,
+        "reachable_mw": requested + deviation[missed],
+        "shortfall_mw": np.abs(deviation[missed]),
+    }, columns=columns)
 
 
 def read_result(built: HybridNLP, x: np.ndarray, lam_g: np.ndarray, report: SolveReport,

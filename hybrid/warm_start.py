@@ -59,9 +59,32 @@ def initial_point(built: HybridNLP, start: str) -> np.ndarray:
     else:
         layout.fill(x0, "p_head", p_mw.sum(axis=1)[None, :] / base)
         layout.fill(x0, "v", feeder.v_root_pu**2)
-    if "over" in layout:
-        gap = x0[layout.slice("p_head")][built.requested_steps] * base - \
-            problem.request_mw[built.requested_steps]
-        layout.fill(x0, "over", np.maximum(gap, 0.0)[None, :] / base)
-        layout.fill(x0, "under", np.maximum(-gap, 0.0)[None, :] / base)
+    fill_slacks(built, x0)
     return np.clip(x0, built.lbx, built.ubx)
+
+
+def elastic_start(elastic: HybridNLP, strict: HybridNLP, x0: np.ndarray) -> np.ndarray:
+    """The strict problem's point ``x0`` in the elastic problem's layout, with every slack set to
+    the violation it has to cover there."""
+    x = np.zeros(elastic.x_layout.size)
+    for name in strict.x_layout.blocks:
+        elastic.x_layout.fill(x, name, strict.x_layout.view(x0, name))
+    fill_slacks(elastic, x)
+    return np.clip(x, elastic.lbx, elastic.ubx)
+
+
+def fill_slacks(built: HybridNLP, x: np.ndarray) -> None:
+    """Set the request deviations and voltage slacks of ``x`` (in place) to what its voltages and
+    import leave uncovered."""
+    problem = built.problem
+    layout = built.x_layout
+    base = problem.feeder.base_mva
+    if "over" in layout:
+        gap = (x[layout.slice("p_head")][built.requested_steps] * base
+               - problem.request_mw[built.requested_steps])
+        layout.fill(x, "over", np.maximum(gap, 0.0)[None, :] / base)
+        layout.fill(x, "under", np.maximum(-gap, 0.0)[None, :] / base)
+    if "v_low" in layout:
+        v = layout.view(x, "v")
+        layout.fill(x, "v_low", np.maximum(problem.v_min_pu[1:, None] ** 2 - v, 0.0))
+        layout.fill(x, "v_high", np.maximum(v - problem.v_max_pu[1:, None] ** 2, 0.0))

@@ -189,3 +189,20 @@ def test_infeasibility_policies_agree(elastic_first):
     infeasible = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.95), options)
     assert infeasible.status is SolveStatus.INFEASIBLE
     assert not infeasible.diagnosis.violations.empty
+
+
+def test_request_beyond_the_ensembles_is_infeasible_with_request_diagnosis():
+    feeder = chain_feeder([-1, 0, 1], [0.01, 0.01], [0.01, 0.01], [0.0, 0.5, 0.5])
+    problem = small_problem(feeder, n_steps=6)
+    request = np.full(problem.n_steps, np.nan)
+    request[3] = 10.0  # far above base load plus every device on
+    dr = HybridProblem(problem.feeder, problem.ensembles, problem.step_minutes,
+                       problem.price_per_mwh, problem.base_p_mw, problem.base_q_mvar,
+                       mode="demand_response", request_mw=request)
+    for elastic_first in (False, True):
+        result = solve_hybrid(dr, HybridOptions(verify=False, elastic_first=elastic_first))
+        assert result.status is SolveStatus.INFEASIBLE
+        missed = result.diagnosis.request_violations
+        assert list(missed["step"]) == [4]
+        assert missed["reachable_mw"].iloc[0] < 10.0
+        assert "request cannot be met" in result.diagnosis.summary()

@@ -69,10 +69,12 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
         Console().print(table)
         if out_dir is not None:
             Console().print(f"results written to {out_dir}")
-    if result.diagnosis is not None and not result.diagnosis.violations.empty:
+    if result.diagnosis is not None and not result.diagnosis.feasible:
         console.print(f"[bold red]infeasible[/]: {result.diagnosis.summary()}")
-        worst = result.diagnosis.violations.nlargest(10, "shortfall_pu")
-        console.print(worst.to_string(index=False))
+        for table, column in ((result.diagnosis.violations, "shortfall_pu"),
+                              (result.diagnosis.request_violations, "shortfall_mw")):
+            if not table.empty:
+                console.print(table.nlargest(10, column).to_string(index=False))
     elif result.status not in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
         console.print(f"[bold red]{result.status.value}[/]: Ipopt ended with "
                       f"{result.return_status}")

@@ -11,7 +11,7 @@ block              shape       meaning
 ``l``              (m, T)      squared current of each branch
 ``P``, ``Q``       (m, T)      active and reactive flow at each branch's sending end
 ``flows:<name>``   (E_c, T)    ensemble ``c``'s flows on the support of its chain, per device
-``over``/``under`` (1, R)      deviation above/below the request (penalised request only)
+``over``/``under`` (1, R)      deviation above/below the request (penalised or elastic)
 ``v_low``/``v_high`` (m, T)    voltage-limit slacks (elastic formulation only)
 =================  ==========  =====================================================
 
@@ -40,7 +40,8 @@ from hybrid.gamma import resolve_gamma
 from hybrid.problem import KW_PER_MW, Formulation, HybridProblem
 
 DEFAULT_ELASTIC_PENALTY = 1e4
-"""Money per unit of squared-voltage slack (pu^2) per bus and step in the elastic formulation."""
+"""Money per unit of slack per bus and step in the elastic formulation: per pu^2 of squared
+voltage, and per pu of power for an exact request's deviation."""
 
 
 @dataclass
@@ -100,6 +101,9 @@ def build_hybrid_nlp(
     requested = (np.flatnonzero(~np.isnan(problem.request_mw))
                  if problem.mode == "demand_response" else np.zeros(0, dtype=int))
     penalised = problem.mode == "demand_response" and problem.deviation_penalty_per_mwh is not None
+    # The elastic problem relaxes an exact request too, so that its diagnosis can say which
+    # steps of the request cannot be met.
+    request_slacks = bool(requested.size) and (penalised or elastic)
 
     xl = Layout()
     xl.add("p_head", 1, T)
@@ -107,7 +111,7 @@ def build_hybrid_nlp(
         xl.add(name, m, T)
     for item, block in zip(problem.ensembles, flows):
         xl.add(f"flows:{item.name}", block.n_edges, T)
-    if penalised:
+    if request_slacks:
         xl.add("over", 1, requested.size)
         xl.add("under", 1, requested.size)
     if elastic:
@@ -178,12 +182,12 @@ def build_hybrid_nlp(
     if requested.size:
         target_pu = problem.request_mw[requested][None, :] / base_mva
         imported = blocks["p_head"][:, requested.tolist()]
+        deviation = imported - target_pu
+        if request_slacks:
+            deviation = deviation - blocks["over"] + blocks["under"]
         if penalised:
-            deviation = imported - target_pu - blocks["over"] + blocks["under"]
             request_cost = (problem.deviation_penalty_per_mwh * hours * base_mva
                             * (ca.sum2(blocks["over"]) + ca.sum2(blocks["under"])))
-        else:
-            deviation = imported - target_pu
         constrain("request", deviation, 0.0, 0.0)
 
     variables = NLPVariables(x, blocks, p_nodes, q_nodes, consumption)
@@ -199,6 +203,9 @@ def build_hybrid_nlp(
     if elastic:
         objective = objective + elastic_penalty * (ca.sum1(ca.sum2(blocks["v_low"]))
                                                    + ca.sum1(ca.sum2(blocks["v_high"])))
+        if request_slacks and not penalised:
+            objective = objective + elastic_penalty * (ca.sum2(blocks["over"])
+                                                       + ca.sum2(blocks["under"]))
 
     lbx = np.full(xl.size, -np.inf)
     ubx = np.full(xl.size, np.inf)
@@ -219,7 +226,7 @@ def build_hybrid_nlp(
             upper = xl.view(ubx, f"flows:{item.name}").copy()
             upper[~reachable] = 0.0
             xl.fill(ubx, f"flows:{item.name}", upper)
-    if penalised:
+    if request_slacks:
         xl.fill(lbx, "over", 0.0)
         xl.fill(lbx, "under", 0.0)
 
