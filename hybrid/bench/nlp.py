@@ -71,7 +71,7 @@ def _run_one(config: dict) -> dict:
         timings = result.timings
         row.update(solver="ipopt", status=result.status.value, build_seconds=timings["build"],
                    setup_seconds=timings["setup"], warm_start_seconds=timings["warm_start"]
-                   + timings.get("soc_solve", 0.0),
+                   + timings.get("soc_setup", 0.0) + timings.get("soc_solve", 0.0),
                    solve_seconds=timings["solve"], iterations=result.iterations,
                    objective=result.objective)
     row["instance_seconds"] = instance_seconds
