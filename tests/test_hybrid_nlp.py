@@ -206,3 +206,26 @@ def test_request_beyond_the_ensembles_is_infeasible_with_request_diagnosis():
         assert list(missed["step"]) == [4]
         assert missed["reachable_mw"].iloc[0] < 10.0
         assert "request cannot be met" in result.diagnosis.summary()
+
+
+def test_two_ensembles_at_one_bus_are_each_their_own_dp():
+    from hybrid.problem import BusEnsemble
+
+    feeder = chain_feeder([-1, 0], 0.0, 0.0, [0.0, 0.5])
+    base = small_problem(feeder, n_steps=8)
+    slow = cycle_chain(n_states=6, stay=0.8, power_kw=4.5)
+    heaters = BusEnsemble("heaters", 1, slow, 40.0, power_factor=1.0,
+                          welfare_weight_per_nat=0.2, gamma=2.0)
+    problem = HybridProblem(feeder, [*base.ensembles, heaters], base.step_minutes,
+                            base.price_per_mwh, base.base_p_mw, base.base_q_mvar)
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    assert result.status is SolveStatus.OPTIMAL
+    dp = per_node_dp(problem)
+    expected = base_energy_cost(problem) + sum(objective for objective, _ in dp)
+    assert result.objective == pytest.approx(expected, rel=OBJECTIVE_RTOL)
+    for ensemble, (_, rho) in zip(result.ensembles, dp):
+        np.testing.assert_allclose(ensemble.rho, rho, atol=RHO_ATOL)
+    # Reactive power follows each ensemble's own power factor.
+    q_ac = result.ensembles[0].p_mw * problem.ensembles[0].q_per_p
+    q_expected = 0.6 * feeder.q_load_mvar[1] + q_ac
+    np.testing.assert_allclose(result.q_mvar[:, 1], q_expected, atol=1e-9)
