@@ -37,16 +37,22 @@ def base_energy_cost(problem: HybridProblem) -> float:
     return float(problem.price_per_mwh @ problem.base_p_mw.sum(axis=1) * problem.step_hours)
 
 
+def assert_equals_per_node_dp(problem: HybridProblem, result) -> None:
+    """The NLP's objective and distributions are those of each ensemble's DP alone."""
+    assert result.status is SolveStatus.OPTIMAL
+    dp = per_node_dp(problem)
+    expected = base_energy_cost(problem) + sum(objective for objective, _ in dp)
+    assert result.objective == pytest.approx(expected, rel=OBJECTIVE_RTOL)
+    for ensemble, (_, rho) in zip(result.ensembles, dp, strict=True):
+        np.testing.assert_allclose(ensemble.rho, rho, atol=RHO_ATOL)
+
+
 @pytest.mark.parametrize("start", ["warm", "cold"])
 def test_one_bus_lossless_reproduces_dp(start):
     feeder = chain_feeder([-1, 0], 0.0, 0.0, [0.0, 0.5])
     problem = small_problem(feeder, n_steps=12)
     result = solve_hybrid(problem, HybridOptions(start=start, verify=False))
-    assert result.status is SolveStatus.OPTIMAL
-    (dp_objective, dp_rho), = per_node_dp(problem)
-    expected = base_energy_cost(problem) + dp_objective
-    assert result.objective == pytest.approx(expected, rel=OBJECTIVE_RTOL)
-    np.testing.assert_allclose(result.ensembles[0].rho, dp_rho, atol=RHO_ATOL)
+    assert_equals_per_node_dp(problem, result)
 
 
 @settings(max_examples=6, deadline=None)
@@ -57,12 +63,7 @@ def test_lossless_feeder_equals_per_node_dp(n_buses, n_steps, seed):
     feeder = chain_feeder(parent, 0.0, 0.0, np.r_[0.0, rng.uniform(0.1, 0.5, n_buses - 1)])
     problem = small_problem(feeder, n_steps=n_steps, n_devices=float(rng.uniform(10, 300)))
     result = solve_hybrid(problem, HybridOptions(verify=False))
-    assert result.status is SolveStatus.OPTIMAL
-    dp = per_node_dp(problem)
-    expected = base_energy_cost(problem) + sum(objective for objective, _ in dp)
-    assert result.objective == pytest.approx(expected, rel=OBJECTIVE_RTOL)
-    for ensemble, (_, rho) in zip(result.ensembles, dp):
-        np.testing.assert_allclose(ensemble.rho, rho, atol=RHO_ATOL)
+    assert_equals_per_node_dp(problem, result)
     # Without losses or binding limits, every bus's marginal price is the substation's.
     np.testing.assert_allclose(result.dlmp_per_mwh, np.tile(problem.price_per_mwh[:, None],
                                                             (1, n_buses)), atol=1e-6)
@@ -169,11 +170,7 @@ def test_ensemble_starting_with_empty_states_solves():
     problem.ensembles[0] = BusEnsemble("e1", 1, Ensemble(chain.transition, chain.power, rho0),
                                        100.0)
     result = solve_hybrid(problem, HybridOptions(verify=False))
-    assert result.status is SolveStatus.OPTIMAL
-    (dp_objective, dp_rho), = per_node_dp(problem)
-    assert result.objective == pytest.approx(base_energy_cost(problem) + dp_objective,
-                                             rel=OBJECTIVE_RTOL)
-    np.testing.assert_allclose(result.ensembles[0].rho, dp_rho, atol=RHO_ATOL)
+    assert_equals_per_node_dp(problem, result)
 
 
 @pytest.mark.parametrize("elastic_first", [False, True])
@@ -219,12 +216,7 @@ def test_two_ensembles_at_one_bus_are_each_their_own_dp():
     problem = HybridProblem(feeder, [*base.ensembles, heaters], base.step_minutes,
                             base.price_per_mwh, base.base_p_mw, base.base_q_mvar)
     result = solve_hybrid(problem, HybridOptions(verify=False))
-    assert result.status is SolveStatus.OPTIMAL
-    dp = per_node_dp(problem)
-    expected = base_energy_cost(problem) + sum(objective for objective, _ in dp)
-    assert result.objective == pytest.approx(expected, rel=OBJECTIVE_RTOL)
-    for ensemble, (_, rho) in zip(result.ensembles, dp):
-        np.testing.assert_allclose(ensemble.rho, rho, atol=RHO_ATOL)
+    assert_equals_per_node_dp(problem, result)
     # Reactive power follows each ensemble's own power factor.
     q_ac = result.ensembles[0].p_mw * problem.ensembles[0].q_per_p
     q_expected = 0.6 * feeder.q_load_mvar[1] + q_ac
