@@ -124,7 +124,8 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
     build_seconds = time.perf_counter() - started
 
     started = time.perf_counter()
-    program.solve(solver=solver, verbose=verbose)
+    # rel_entr has no CPP canonicalisation: ask for the SciPy backend instead of a warning
+    program.solve(solver=solver, verbose=verbose, canon_backend=cp.SCIPY_CANON_BACKEND)
     solve_seconds = time.perf_counter() - started
     solved = v.value is not None
     v_pu = (np.sqrt(np.maximum(np.vstack([np.full((1, T), v_root), v.value]), 0.0)).T
