@@ -16,16 +16,11 @@ MASTER_EQUATION_TOLERANCE = 1e-9
 BRANCH_FLOW_TOLERANCE_PU = 1e-6
 VOLTAGE_LIMIT_TOLERANCE_PU = 1e-6
 SOC_GAP_TOLERANCE_PU = 1e-6
-PANDAPOWER_TOLERANCE_LINES_PU = 1e-6
-"""Sweep/NLP against pandapower on feeders of lines only: the equations are exact AC flow."""
-PANDAPOWER_TOLERANCE_TRAFO_PU = 1e-5
-"""On feeders with transformers (see ``docs/feeders.md`` for the measured agreement)."""
-
-
-def pandapower_tolerance(feeder: Feeder) -> float:
-    """Voltage agreement expected between the optimiser and pandapower on ``feeder``."""
-    has_trafo = any(kind == "trafo" for kind, _ in feeder.branch_elements)
-    return PANDAPOWER_TOLERANCE_TRAFO_PU if has_trafo else PANDAPOWER_TOLERANCE_LINES_PU
+PANDAPOWER_TOLERANCE_PU = 1e-6
+"""Optimiser against pandapower's AC power flow at the optimal injections. The branch-flow
+equations are exact AC power flow on a radial feeder, transformers included (the converter
+turns pandapower's T model into its exact Pi equivalent, docs/feeders.md): measured agreement
+is 1e-10 pu or better on every library feeder."""
 
 
 def verify(result: HybridResult, feeder: Feeder, l_pu: np.ndarray, rho_flows: list[np.ndarray],
@@ -82,7 +77,7 @@ def verify(result: HybridResult, feeder: Feeder, l_pu: np.ndarray, rho_flows: li
         from networks.reference import reference_power_flow
 
         reference = reference_power_flow(feeder, result.p_mw, result.q_mvar, on_failure="flag")
-        tolerance = pandapower_tolerance(feeder)
+        tolerance = PANDAPOWER_TOLERANCE_PU
         if not reference.all_converged:
             checks["pandapower_max_voltage_mismatch_pu"] = Check(
                 float("inf"), tolerance, False,

@@ -1,8 +1,8 @@
 """The hybrid NLP on the library feeders: pandapower agreement and the conic relaxation.
 
-Tolerances: pandapower voltages 1e-6 pu on line-only feeders and
-``hybrid.verify.PANDAPOWER_TOLERANCE_TRAFO_PU`` with transformers (the conversion is exact, see
-docs/feeders.md); the SOC relaxation's objective against Clarabel 1e-5 relative.
+Tolerances: pandapower voltages ``hybrid.verify.PANDAPOWER_TOLERANCE_PU`` (1e-6 pu) on every
+feeder, transformers included (the conversion is exact, see docs/feeders.md); the SOC
+relaxation's objective against Clarabel 1e-5 relative.
 """
 
 from __future__ import annotations
