@@ -134,6 +134,8 @@ class HybridResult:
     solver_stats: dict = field(default_factory=dict)
     feeder: Feeder | None = field(default=None, repr=False)
     """The feeder solved on (for drawings and exports)."""
+    verification_skipped: bool = False
+    """The checks were turned off (``HybridOptions(verify=False)``): not verified, not failed."""
 
     # ------------------------------------------------------------------ summary figures
     @property
@@ -158,8 +160,9 @@ class HybridResult:
 
     @property
     def ok(self) -> bool:
-        """Solved to optimality or acceptably, and verified."""
-        return self.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE) and self.verified
+        """Solved to optimality or acceptably, and verified (or verification turned off)."""
+        return (self.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE)
+                and (self.verified or self.verification_skipped))
 
     def summary(self) -> dict:
         """The headline figures as plain JSON-ready values."""
@@ -186,6 +189,7 @@ class HybridResult:
             "losses_mwh": self.losses_mwh,
             "soc_gap_pu": self.soc_gap_pu,
             "verified": self.verified,
+            "verification_skipped": self.verification_skipped,
             "verification": {
                 name: {"value": c.value, "tolerance": c.tolerance, "passed": c.passed,
                        **({"detail": c.detail} if c.detail else {})}

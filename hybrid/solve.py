@@ -78,7 +78,9 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     diagnosis = None
     if elastic_first and outputs is not None and status in USABLE:
         diagnosis = read_diagnosis(built, outputs, report)
-        if not diagnosis.feasible:
+        if diagnosis.feasible:
+            diagnosis = None
+        else:
             status = SolveStatus.INFEASIBLE
     elif status in SUSPECT and options.diagnose_infeasible:
         started = time.perf_counter()
@@ -91,7 +93,10 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
                 # The limits can be met after all: the elastic optimum is the strict one.
                 built, outputs, report, status = (elastic, elastic_outputs, elastic_report,
                                                   elastic_report.status)
+                diagnosis = None
             elif not diagnosis.feasible:
+                # Report the least-violation point, not the strict solve's last iterate.
+                built, outputs, report = elastic, elastic_outputs, elastic_report
                 status = SolveStatus.INFEASIBLE
 
     x = outputs["x"] if outputs is not None else x0
@@ -99,6 +104,7 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     result, extras = read_result(built, x, lam_g, report, options, timings)
     result.status = status
     result.diagnosis = diagnosis
+    result.verification_skipped = not options.verify
     if options.verify and status in USABLE:
         started = time.perf_counter()
         result.checks = verify(result, problem.feeder, *extras)

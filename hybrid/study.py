@@ -61,6 +61,11 @@ def variants_from_sweeps(sweeps: Sequence[str]) -> list[Variant]:
         overrides = dict(zip(keys, values))
         name = ",".join(f"{key}={value}" for key, value in overrides.items())
         variants.append(Variant(_folder_name(name), overrides))
+    names = [variant.name for variant in variants]
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise InputError(f"--sweep: variants {repeated} repeat (the same value given twice, or "
+                         f"values that only differ in characters a folder name cannot hold)")
     return variants
 
 

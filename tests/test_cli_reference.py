@@ -314,7 +314,8 @@ def test_a_missing_section_is_found(doc, tree):
 
 
 def test_a_missing_choice_or_default_is_found(doc, tree):
-    damaged = _replace_line(doc, "| `--format ",
+    solve_format = "| `--format [json\\|parquet]` | choice, repeatable | `json` | format(s) of the"
+    damaged = _replace_line(doc, solve_format,
                             "| `--format FORMAT` | choice, repeatable | `json` | the signal |")
     damaged = damaged.replace("| `--steps INTEGER` | integer >= 1 | `50` |",
                               "| `--steps INTEGER` | integer >= 1 | fifty |")

@@ -107,7 +107,7 @@ def test_existing_output_is_replaced_and_failures_leave_nothing(small, tmp_path,
         write_outputs(small, out)
     assert (out / SUMMARY).is_file()               # the previous complete output survives
     (tmp_path / "file").write_text("x")
-    with pytest.raises(InputError, match="not a directory"):
+    with pytest.raises(InputError, match="not a folder"):
         write_outputs(small, tmp_path / "file")
 
 

@@ -10,6 +10,7 @@ its end-to-end time divided by the row's.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import multiprocessing
 import os
@@ -100,7 +101,12 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
     context = multiprocessing.get_context("spawn")
     rows = []
     console = Console(width=200)
-    for config in _configurations(quick):
+    configurations = _configurations(quick)
+    if importlib.util.find_spec("cvxpy") is None or importlib.util.find_spec("clarabel") is None:
+        console.print("the conic baseline needs cvxpy and Clarabel (pip install -e '.[test]'); "
+                      "its rows are left out")
+        configurations = [c for c in configurations if c["start"] != "conic"]
+    for config in configurations:
         runs = []
         for _ in range(repeats):
             with context.Pool(1) as pool:

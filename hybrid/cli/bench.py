@@ -27,6 +27,8 @@ def _runner(module: str, help_text: str) -> click.Command:
     @_JSON
     @_QUICK
     def command(json_path: Path | None, quick: bool) -> None:
+        if json_path is not None:
+            json_path.parent.mkdir(parents=True, exist_ok=True)
         importlib.import_module(f"hybrid.bench.{module}").run(quick=quick, json_path=json_path)
 
     command.__doc__ = help_text

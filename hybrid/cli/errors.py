@@ -47,6 +47,19 @@ def input_errors() -> Iterator[None]:
         fail(str(exc), EXIT_BAD_INPUT)
 
 
+@contextmanager
+def solver_errors() -> Iterator[None]:
+    """Turn a failure that is not bad input (a solver error, a lost Dask worker, a file that
+    cannot be written) into its message on stderr and exit code :data:`EXIT_SOLVER_FAILURE`,
+    instead of a traceback and exit 1. Click's own exits pass through."""
+    try:
+        yield
+    except (click.exceptions.Exit, click.ClickException, InputError, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # noqa: BLE001 - the command's last line of defence
+        fail(f"{type(exc).__name__}: {exc}", EXIT_SOLVER_FAILURE)
+
+
 def handle_input_errors(command: F) -> F:
     """Decorator form of :func:`input_errors` for a click command's function (put it below
     ``@click.command``)."""

@@ -28,7 +28,7 @@ def parse_overrides(settings: Sequence[str]) -> dict:
 
 def exit_code(result: HybridResult) -> int:
     """0 solved and verified; 3 infeasible; 4 solver failure or a failed verification."""
-    return exit_code_for(result.status, result.verified)
+    return exit_code_for(result.status, result.verified or result.verification_skipped)
 
 
 @contextlib.contextmanager
@@ -78,6 +78,10 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
     elif result.status not in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
         console.print(f"[bold red]{result.status.value}[/]: Ipopt ended with "
                       f"{result.return_status}")
+    if result.verification_skipped and result.status in (SolveStatus.OPTIMAL,
+                                                         SolveStatus.ACCEPTABLE):
+        console.print("[yellow]warning[/]: verification was turned off ([solver] verify = "
+                      "false): the result is not checked against pandapower")
     for name, check in failed.items():
         console.print(f"[bold red]verification failed[/]: {name} = {check.value:.3g} "
                       f"(tolerance {check.tolerance:.3g}) {check.detail}")

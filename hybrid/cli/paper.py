@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from hybrid.errors import HybridError
+from hybrid.cli.errors import input_errors, solver_errors
 
 
 @click.command()
@@ -28,11 +28,9 @@ def paper(out_dir: Path, seed: int, steps: int, devices: int, quiet: bool) -> No
     """
     from hybrid.experiments.paper import run_paper_experiment, summary, write_outputs
 
-    try:
+    with input_errors(), solver_errors():
         experiment = run_paper_experiment(n_steps=steps, seed=seed, n_devices=devices)
         written = write_outputs(experiment, out_dir)
-    except HybridError as exc:
-        raise click.ClickException(str(exc)) from exc
     if quiet:
         return
     _print_summary(summary(experiment), written)

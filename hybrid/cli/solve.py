@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from hybrid.cli.errors import solver_errors
 from hybrid.cli.outcome import (
     exit_code,
     input_errors,
@@ -36,6 +37,7 @@ def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: 
     """
     from hybrid.cases import load_case
     from hybrid.export import write_results
+    from hybrid.export.writer import check_destination, check_formats
     from hybrid.solve import solve_hybrid
 
     with input_errors():
@@ -43,12 +45,12 @@ def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: 
         loaded = load_case(case)
         problem = loaded.problem(overrides)
         options = loaded.options(overrides)
-        out_dir = out_dir or Path("results") / loaded.name
-        formats = formats or ("json",)
+        out_dir = check_destination(out_dir or Path("results") / loaded.name)
+        formats = check_formats(formats or ("json",))
 
-    with solver_progress(quiet, f"solving {loaded.name}") as progress:
-        result = solve_hybrid(problem, options, progress=progress)
-    with input_errors():
+    with solver_errors():
+        with solver_progress(quiet, f"solving {loaded.name}") as progress:
+            result = solve_hybrid(problem, options, progress=progress)
         write_results(result, out_dir, formats=formats, figures=not no_figures, problem=problem)
     print_outcome(result, out_dir, quiet)
     sys.exit(exit_code(result))

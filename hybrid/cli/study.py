@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
 import sys
-import tempfile
 from pathlib import Path
 
 import click
 
-from hybrid.cli.errors import EXIT_SOLVED, EXIT_SOLVER_FAILURE
+from hybrid.cli.errors import EXIT_SOLVED, EXIT_SOLVER_FAILURE, solver_errors
 from hybrid.cli.outcome import input_errors, parse_overrides
 
 SUMMARY_CSV = "summary.csv"
@@ -31,16 +28,19 @@ STUDY_FIGURE = "study.png"
               help="Study folder (default results/<case name>-study/).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="An existing Dask scheduler (tcp://host:8786); default: local processes.")
-@click.option("--workers", type=int, default=None,
-              help="Local worker processes (default: the number of cores).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Local worker processes (default: the number of cores, at most one per "
+                   "variant); not used with --scheduler.")
+@click.option("--format", "formats", type=click.Choice(["json", "parquet"]), multiple=True,
+              help="Broadcast-signal format(s) of each variant (default json).")
 @click.option("--elastic/--strict", "elastic", default=True, show_default=True,
               help="Solve each variant's elastic problem directly (one solve also diagnoses "
                    "infeasible variants) or the strict problem first.")
 @click.option("--no-figures", is_flag=True, help="Skip each variant's figures.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_dir: Path | None,
-          scheduler: str | None, workers: int | None, elastic: bool, no_figures: bool,
-          quiet: bool) -> None:
+          scheduler: str | None, workers: int | None, formats: tuple[str, ...], elastic: bool,
+          no_figures: bool, quiet: bool) -> None:
     """Solve every combination of the sweeps of CASE and write one summary table.
 
     The folder holds summary.csv and summary.json (a row per variant: its values, status,
@@ -53,13 +53,23 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
     from dataclasses import replace
 
     from hybrid.cases import load_case
+    from hybrid.cases.overrides import resolve_key
+    from hybrid.errors import InputError
     from hybrid.export import write_results
+    from hybrid.export.atomic import atomic_folder
+    from hybrid.export.writer import check_destination, check_formats
     from hybrid.study import summary_table, variants_from_sweeps
 
     with input_errors():
         base = parse_overrides(settings)
         loaded = load_case(case)
         variants = variants_from_sweeps(sweeps)
+        swept = {resolve_key(key) for key in variants[0].overrides}
+        both = sorted(key for key in base if resolve_key(key) in swept)
+        if both:
+            raise InputError(f"--set {both}: also swept; give each key either to --set or to "
+                             f"--sweep")
+        formats = check_formats(formats or ("json",))
         problems = []
         for variant in variants:
             overrides = {**base, **variant.overrides}
@@ -67,18 +77,13 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
             if elastic:
                 options = replace(options, elastic_first=True)
             problems.append((variant, loaded.problem(overrides), options))
-        out_dir = out_dir or Path("results") / f"{loaded.name}-study"
-        if out_dir.exists() and not out_dir.is_dir():
-            raise click.UsageError(f"--out {out_dir} exists and is not a folder")
+        out_dir = check_destination(out_dir or Path("results") / f"{loaded.name}-study")
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-{os.getpid()}-",
-                                    dir=out_dir.parent))
-    try:
+    with solver_errors(), atomic_folder(out_dir) as staging:
         outcomes = _solve_all(problems, scheduler, workers, quiet)
         for (variant, problem, _), (_, result) in zip(problems, outcomes):
-            write_results(result, staging / VARIANTS / variant.name, figures=not no_figures,
-                          problem=problem)
+            write_results(result, staging / VARIANTS / variant.name, formats=formats,
+                          figures=not no_figures, problem=problem)
         table = summary_table(outcomes)
         table.to_csv(staging / SUMMARY_CSV, index=False, float_format="%.12g")
         if len(sweeps) == 1 and not no_figures:
@@ -89,12 +94,6 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
         (staging / SUMMARY_JSON).write_text(json.dumps(
             {"case": loaded.name, "sweeps": list(sweeps), "settings": list(settings),
              "variants": rows}, indent=2, allow_nan=False) + "\n")
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(staging, out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
 
     if not quiet:
         _print_table(table)
@@ -111,10 +110,12 @@ def _solve_all(problems, scheduler, workers, quiet):
 
     if quiet:
         return run_study(problems, scheduler=scheduler, n_workers=workers)
+    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     with Progress("[progress.description]{task.description}", BarColumn(),
-                  MofNCompleteColumn(), TimeElapsedColumn(), transient=False) as progress:
+                  MofNCompleteColumn(), TimeElapsedColumn(), transient=False,
+                  console=Console(stderr=True)) as progress:
         task = progress.add_task("variants", total=len(problems))
 
         def done(variant, result):

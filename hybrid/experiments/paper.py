@@ -20,9 +20,6 @@ reported beside it. ``t = 0`` is left out: both runs start from the same ``rho0`
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -31,6 +28,8 @@ import numpy as np
 from hybrid.devices import simulate_devices
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
+from hybrid.export.atomic import atomic_folder
+from hybrid.export.writer import check_destination
 from hybrid.solution import MDPSolution
 from hybrid.tcl import TCLParameters, along_cycle, on_states, tcl_chain
 
@@ -215,14 +214,8 @@ def write_outputs(experiment: PaperExperiment, out_dir: str | Path) -> Path:
     Everything is written into a temporary sibling folder first, which then replaces
     ``out_dir`` (a previous ``out_dir`` is removed only after the new one is in place).
     """
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"out: {out_dir} exists and is not a directory")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", suffix=".tmp",
-                                    dir=out_dir.parent))
-    try:
-        staging.chmod(0o777 & ~_umask())
+    out_dir = check_destination(out_dir)
+    with atomic_folder(out_dir) as staging:
         data = summary(experiment)
         price = experiment.cost[:, 0]
         limit = max(float(run.solution.rho.max()) for run in experiment.runs.values())
@@ -236,34 +229,7 @@ def write_outputs(experiment: PaperExperiment, out_dir: str | Path) -> Path:
         with open(staging / SUMMARY, "w", encoding="utf-8") as handle:
             json.dump(data, handle, indent=2)
             handle.write("\n")
-        _replace_dir(staging, out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return out_dir
-
-
-def _umask() -> int:
-    """The process umask (read by setting and restoring it)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _replace_dir(new: Path, target: Path) -> None:
-    """Move ``new`` to ``target``, replacing an existing ``target`` directory."""
-    if not target.exists():
-        os.replace(new, target)
-        return
-    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".old", dir=target.parent))
-    os.replace(target, old / target.name)
-    try:
-        os.replace(new, target)
-    except BaseException:
-        os.replace(old / target.name, target)
-        raise
-    finally:
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def _plot_rho(rho: np.ndarray, price: np.ndarray, title: str, step_minutes: float,

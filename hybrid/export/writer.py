@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
@@ -21,6 +19,7 @@ from hybrid.errors import InputError
 from hybrid.export import report as _report
 from hybrid.export import signal as _signal
 from hybrid.export import tables as _tables
+from hybrid.export.atomic import atomic_folder
 from hybrid.results import HybridResult
 
 SIGNAL_FORMATS = ("json", "parquet")
@@ -72,27 +71,13 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
         Nothing is written in these cases; any other failure while writing leaves nothing
         behind either and is re-raised.
     """
-    chosen = _check_formats(formats)
-    out_dir = Path(out_dir)
-    if out_dir.name in ("", ".", ".."):
-        raise InputError(f"out_dir: {str(out_dir)!r} does not name a folder")
-    if out_dir.exists() and not out_dir.is_dir():
-        raise InputError(f"out_dir: {out_dir} exists and is not a folder")
-    if out_dir.exists() and not overwrite:
-        raise InputError(f"out_dir: {out_dir} exists (pass overwrite=True to replace it)")
+    chosen = check_formats(formats)
+    out_dir = check_destination(out_dir, overwrite)
     if figures and states_buses is not None:
         _check_state_buses(result, states_buses)
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.tmp-{os.getpid()}-",
-                                    dir=out_dir.parent))
-    try:
-        staging.chmod(0o777 & ~_umask())
+    with atomic_folder(out_dir) as staging:
         _write_all(result, staging, chosen, figures, states_buses, problem)
-        _replace_dir(staging, out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return out_dir
 
 
@@ -133,7 +118,28 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     (folder / REPORT_FILE).write_text(page, encoding="utf-8")
 
 
-def _check_formats(formats: Iterable[str]) -> tuple[str, ...]:
+def check_destination(out_dir: str | Path, overwrite: bool = True) -> Path:
+    """``out_dir`` as a path that a results folder can be written to (checked before any work,
+    so that a bad ``--out`` fails before a long solve)."""
+    out_dir = Path(out_dir)
+    if out_dir.name in ("", ".", ".."):
+        raise InputError(f"out_dir: {str(out_dir)!r} does not name a folder")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise InputError(f"out_dir: {out_dir} exists and is not a folder")
+    if out_dir.exists() and not overwrite:
+        raise InputError(f"out_dir: {out_dir} exists (pass overwrite=True to replace it)")
+    for parent in out_dir.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise InputError(f"out_dir: {parent} is a file, not a folder")
+            if not os.access(parent, os.W_OK):
+                raise InputError(f"out_dir: cannot write in {parent}")
+            break
+    return out_dir
+
+
+def check_formats(formats: Iterable[str]) -> tuple[str, ...]:
+    """The signal formats, validated (``parquet`` needs pyarrow)."""
     if isinstance(formats, str):
         formats = (formats,)
     chosen = tuple(dict.fromkeys(str(f).lower() for f in formats))
@@ -153,28 +159,3 @@ def _check_state_buses(result: HybridResult, buses: Sequence[int]) -> None:
     if missing:
         raise InputError(f"states_buses: bus(es) {missing} host no ensemble; buses with "
                          f"ensembles: {hosts}")
-
-
-def _umask() -> int:
-    """The process umask (read by setting and restoring it)."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def _replace_dir(new: Path, target: Path) -> None:
-    """Rename ``new`` to ``target``; an existing ``target`` is moved aside first and removed
-    only once ``new`` is in place (moved back if that rename fails)."""
-    if not target.exists():
-        os.replace(new, target)
-        return
-    aside = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-",
-                                  dir=target.parent))
-    os.replace(target, aside / target.name)
-    try:
-        os.replace(new, target)
-    except BaseException:
-        os.replace(aside / target.name, target)
-        shutil.rmtree(aside, ignore_errors=True)
-        raise
-    shutil.rmtree(aside, ignore_errors=True)
