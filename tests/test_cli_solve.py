@@ -120,3 +120,29 @@ def test_study_rejects_a_bad_sweep(tmp_path):
     assert result.exit_code == 2
     assert "KEY=VALUE" in result.output
     assert not (tmp_path / "s").exists()
+
+
+def test_unwritable_out_is_bad_input_before_solving(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = run("solve", str(PRICE_CASE), "--out", str(blocker / "results"), "--quiet")
+    assert result.exit_code == 2
+    assert "is a file" in result.output
+
+
+def test_study_rejects_a_key_both_set_and_swept(tmp_path):
+    result = run("study", str(PRICE_CASE), "--sweep", "v_min_pu=0.9,0.92", "--set",
+                 "limits.v_min_pu=0.91", "--out", str(tmp_path / "s"), "--quiet")
+    assert result.exit_code == 2
+    assert "also swept" in result.output
+    assert not (tmp_path / "s").exists()
+
+
+def test_verification_turned_off_exits_0_with_a_warning(tmp_path):
+    out = tmp_path / "unchecked"
+    result = run("solve", str(PRICE_CASE), "--out", str(out), "--set", "window=[1,4]",
+                 "--set", "solver.verify=false", "--quiet", "--no-figures")
+    assert result.exit_code == 0, result.output
+    assert "not verified" in result.output or "verification was turned off" in result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verified"] is False and summary["verification_skipped"] is True
