@@ -101,7 +101,7 @@ def run_study(
 
         workers = n_workers or max(1, min(os.cpu_count() or 1, len(problems)))
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+                               dashboard_address=":0")
         client = Client(cluster)
     else:
         client = Client(scheduler)

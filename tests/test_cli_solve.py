@@ -103,7 +103,7 @@ def test_study_on_an_existing_dask_cluster(tmp_path):
     from dask.distributed import LocalCluster
 
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
-                      dashboard_address=None) as cluster:
+                      dashboard_address=":0") as cluster:
         out = tmp_path / "study"
         result = run("study", str(PRICE_CASE), "--sweep", "welfare_weight_per_nat=0.02,0.1",
                      "--set", "window=[1,4]", "--scheduler", cluster.scheduler_address,
