@@ -32,6 +32,12 @@ SLACK_REPORT_TOLERANCE = 1e-7
 """Squared-voltage slack (pu^2) above which the elastic re-solve reports a bus-step."""
 
 
+USABLE = (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE)
+SUSPECT = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.ITERATION_LIMIT)
+"""Outcomes of the strict solve after which the elastic re-solve runs: a local infeasibility
+certificate, and the failures that often hide one (restoration failed, no progress)."""
+
+
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
                  extra_constraints: Sequence[Callable[[NLPVariables], list]] = (),
                  progress: Callable[[str, int, float], None] | None = None) -> HybridResult:
@@ -65,7 +71,7 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
         timings["soc_setup"] = setup
         timings["soc_solve"] = report.solve_seconds
         timings["soc_iterations"] = report.iterations
-        if outputs is not None and report.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
+        if outputs is not None and report.status in USABLE:
             x0 = outputs["x"]
             lam = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
 
@@ -110,12 +116,6 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
         result.checks = verify(result, problem.feeder, *extras)
         timings["verify"] = time.perf_counter() - started
     return result
-
-
-USABLE = (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE)
-SUSPECT = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.ITERATION_LIMIT)
-"""Outcomes of the strict solve after which the elastic re-solve runs: a local infeasibility
-certificate, and the failures that often hide one (restoration failed, no progress)."""
 
 
 def _run(built: HybridNLP, x0: np.ndarray, options: HybridOptions, warm_multipliers: dict,
