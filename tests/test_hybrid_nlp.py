@@ -221,3 +221,24 @@ def test_two_ensembles_at_one_bus_are_each_their_own_dp():
     q_ac = result.ensembles[0].p_mw * problem.ensembles[0].q_per_p
     q_expected = 0.6 * feeder.q_load_mvar[1] + q_ac
     np.testing.assert_allclose(result.q_mvar[:, 1], q_expected, atol=1e-9)
+
+
+@settings(max_examples=5, deadline=None)
+@given(seed=st.integers(0, 10_000), tighter=st.floats(0.0, 0.02))
+def test_tightening_v_min_never_lowers_the_objective_on_random_feeders(seed, tighter):
+    rng = np.random.default_rng(seed)
+    n_buses = int(rng.integers(3, 6))
+    parent = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, n_buses)])
+    feeder = chain_feeder(parent, rng.uniform(0.01, 0.04, n_buses - 1),
+                          rng.uniform(0.01, 0.03, n_buses - 1),
+                          np.r_[0.0, rng.uniform(0.2, 0.5, n_buses - 1)])
+    loose = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=0.85),
+                         HybridOptions(verify=False))
+    assert loose.status is SolveStatus.OPTIMAL
+    v_min = min(float(loose.v_pu[:, 1:].min()) + tighter, 0.999)
+    tight = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=v_min),
+                         HybridOptions(verify=False))
+    if tight.status is SolveStatus.INFEASIBLE:
+        return  # the tighter limit cannot be met at all: nothing to compare
+    assert tight.status is SolveStatus.OPTIMAL
+    assert tight.objective >= loose.objective * (1 - 1e-8)
