@@ -148,11 +148,15 @@ def summary_row(variant: Variant, result: HybridResult) -> dict:
         row["request_mwh"] = float(result.request_mw[requested].sum() * hours)
         shortfall = float(np.abs(gap).sum() * hours)
         row["request_shortfall_mwh"] = shortfall if shortfall > 1e-9 else 0.0
-    if result.diagnosis is not None:
-        violations = result.diagnosis.violations
-        row["infeasible_bus_steps"] = int(len(violations))
-        row["worst_shortfall_pu"] = (float(violations["shortfall_pu"].max())
-                                     if len(violations) else 0.0)
+    diagnosis = result.diagnosis
+    violations = diagnosis.violations if diagnosis is not None else None
+    missed = diagnosis.request_violations if diagnosis is not None else None
+    row["infeasible_bus_steps"] = 0 if violations is None else int(len(violations))
+    row["worst_shortfall_pu"] = (float(violations["shortfall_pu"].max())
+                                 if violations is not None and len(violations) else 0.0)
+    row["unmet_request_steps"] = 0 if missed is None else int(len(missed))
+    row["unmet_request_mwh"] = (float(missed["shortfall_mw"].sum() * hours)
+                                if missed is not None and len(missed) else 0.0)
     return row
 
 

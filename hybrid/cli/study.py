@@ -127,7 +127,8 @@ def _solve_all(problems, scheduler, workers, quiet):
 
 
 SHOWN = ("variant", "status", "objective", "welfare", "lowest_v_pu", "dlmp_max_per_mwh",
-         "request_shortfall_mwh", "infeasible_bus_steps", "worst_shortfall_pu", "solve_seconds")
+         "request_shortfall_mwh", "infeasible_bus_steps", "worst_shortfall_pu",
+         "unmet_request_steps", "solve_seconds")
 """Columns printed at the end of a study (summary.csv has them all)."""
 
 

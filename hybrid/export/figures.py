@@ -92,13 +92,16 @@ def _hatch_cells(ax, x_edges: np.ndarray, mask: np.ndarray, hatch: str, color: s
 # ------------------------------------------------------------------------------- voltage
 def voltage_figure(result: HybridResult) -> Figure:
     """Voltage magnitude per bus (rows, root excluded) and step (columns), pu, with the cells
-    within :data:`LIMIT_BAND_PU` of the lower (``//``) or upper (``\\\\``) limit hatched and the
+    within :data:`LIMIT_BAND_PU` of the lower (``//``) or upper (``\\\\``) limit hatched, cells
+    beyond a limit (only at an infeasible problem's least-violation point) cross-hatched, and the
     limits marked on the colour bar."""
     v = np.asarray(result.v_pu)[:, 1:].T  # (n-1, T)
     v_min = np.asarray(result.v_min_pu)[1:, None]
     v_max = np.asarray(result.v_max_pu)[1:, None]
-    at_low = v <= v_min + LIMIT_BAND_PU
-    at_high = v >= v_max - LIMIT_BAND_PU
+    below = v < v_min - LIMIT_BAND_PU  # only an infeasible (least-violation) point has these
+    above = v > v_max + LIMIT_BAND_PU
+    at_low = (v <= v_min + LIMIT_BAND_PU) & ~below
+    at_high = (v >= v_max - LIMIT_BAND_PU) & ~above
     low = min(float(v.min()), float(v_min.min()))
     high = max(float(v.max()), low + 1e-3)
     x_edges = _hours(result)
@@ -108,11 +111,13 @@ def voltage_figure(result: HybridResult) -> Figure:
                          vmin=low, vmax=high, shading="flat")
     _hatch_cells(ax, x_edges, at_low, "////", "black")
     _hatch_cells(ax, x_edges, at_high, "\\\\\\\\", "black")
+    _hatch_cells(ax, x_edges, below | above, "xxxx", "magenta")
     _bus_axis(ax, np.asarray(result.buses)[1:])
     _time_axis(ax, result)
     ax.set_title(_title(result, f"voltage magnitude (limits {_limits(v_min)} to "
                  f"{_limits(v_max)} pu; lowest {v.min():.4f} pu, {int(at_low.sum())} bus-steps "
-                 f"at v_min)"), fontsize=10)
+                 f"at v_min" + (f", {int((below | above).sum())} beyond a limit"
+                                if (below | above).any() else "") + ")"), fontsize=10)
     bar = figure.colorbar(mesh, ax=ax, label="voltage (pu)")
     for value, style in ((np.unique(v_min), "-"), (np.unique(v_max), "--")):
         for limit in value[(value >= low) & (value <= high)][:4]:
@@ -124,6 +129,9 @@ def voltage_figure(result: HybridResult) -> Figure:
     if at_high.any():
         handles.append(Patch(facecolor="none", edgecolor="black", hatch="\\\\\\\\",
                              label="at v_max"))
+    if (below | above).any():
+        handles.append(Patch(facecolor="none", edgecolor="magenta", hatch="xxxx",
+                             label="beyond a limit (diagnosis.csv)"))
     if handles:
         ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.0, -0.09), ncol=2,
                   frameon=False, fontsize=8)

@@ -13,6 +13,7 @@ PANELS = (
     ("dlmp_max_per_mwh", "highest DLMP (money/MWh)"),
     ("request_shortfall_mwh", "request not delivered (MWh)"),
     ("infeasible_bus_steps", "bus-steps that cannot meet the limits"),
+    ("unmet_request_steps", "steps of an exact request that cannot be met"),
 )
 
 
@@ -25,7 +26,12 @@ def write_study_figure(table: pd.DataFrame, key: str, path: Path) -> Path | None
     values = pd.to_numeric(table[key], errors="coerce")
     if values.isna().any():
         return None
-    panels = [(column, label) for column, label in PANELS if column in table.columns]
+    request_panels = ("request_shortfall_mwh", "unmet_request_steps")
+    with_request = "request_mwh" in table.columns
+    panels = [(column, label) for column, label in PANELS if column in table.columns
+              and (with_request or column not in request_panels)]
+    span = float(values.max() - values.min()) or 1.0
+    x_range = (float(values.min()) - 0.05 * span, float(values.max()) + 0.05 * span)
     figure = Figure(figsize=(4.2 * len(panels), 3.6), layout="constrained")
     FigureCanvasAgg(figure)
     feasible = table["status"].isin(["optimal", "acceptable"]).to_numpy()
@@ -39,6 +45,8 @@ def write_study_figure(table: pd.DataFrame, key: str, path: Path) -> Path | None
         good, bad = feasible & np.isfinite(y), ~feasible & np.isfinite(y)
         axis.scatter(x[good], y[good], color="tab:blue", label="solved", zorder=2)
         axis.scatter(x[bad], y[bad], color="tab:red", marker="x", label="infeasible", zorder=2)
+        axis.set_ylim(bottom=min(0.0, float(np.nanmin(y, initial=0.0))))
+        axis.set_xlim(*x_range)
         axis.set_xlabel(key)
         axis.set_title(label, fontsize=10)
         axis.grid(alpha=0.3)
