@@ -133,3 +133,21 @@ def problems(draw, kind: str, min_states: int = 2, max_states: int = 12, min_ste
     cost = draw(costs(n_steps, ensemble.n_states, *cost_range))
     gamma = draw(gammas(kind, n_steps, ensemble.n_states, *gamma_range))
     return Problem(ensemble, cost, gamma)
+
+
+def random_ensemble(rng: np.random.Generator, n_states: int, density: float = 0.5,
+                    positive_initial: bool = True, max_power: float = 2.0) -> hybrid.Ensemble:
+    """A chain with a random sparse support that contains the cycle ``b -> b+1`` (so it is
+    irreducible), power uniform in ``[0, max_power)``; ``positive_initial=False`` puts zeros
+    into ``rho0``."""
+    support = rng.random((n_states, n_states)) < density
+    index = np.arange(n_states)
+    support[(index + 1) % n_states, index] = True
+    pbar = np.where(support, rng.random((n_states, n_states)) + 0.05, 0.0)
+    pbar /= pbar.sum(axis=0)
+    initial = rng.random(n_states) + (0.05 if positive_initial else 0.0)
+    if not positive_initial:
+        initial[rng.random(n_states) < 0.5] = 0.0
+        initial[0] += 0.1
+    return hybrid.Ensemble(pbar, rng.random(n_states) * max_power, initial / initial.sum())
+

@@ -26,21 +26,11 @@ from hybrid.gamma import resolve_gamma
 from hybrid.objective import energy_cost, welfare
 from hybrid.reference import REFERENCE_SETTINGS, solve_convex
 from hybrid.solver import IpoptError, IpoptSettings, SolveStatus
+from tests import strategies
 
 
-def random_ensemble(rng: np.random.Generator, n_states: int, density: float = 0.5,
-                    positive_initial: bool = True) -> Ensemble:
-    """A chain with a random sparse support that contains the cycle b -> b+1 (irreducible)."""
-    support = rng.random((n_states, n_states)) < density
-    index = np.arange(n_states)
-    support[(index + 1) % n_states, index] = True
-    pbar = np.where(support, rng.random((n_states, n_states)) + 0.05, 0.0)
-    pbar /= pbar.sum(axis=0)
-    initial = rng.random(n_states) + (0.05 if positive_initial else 0.0)
-    if not positive_initial:
-        initial[rng.random(n_states) < 0.5] = 0.0
-        initial[0] += 0.1
-    return Ensemble(pbar, rng.random(n_states) * 2.0, initial / initial.sum())
+def random_ensemble(rng: np.random.Generator, n_states: int, **options) -> Ensemble:
+    return strategies.random_ensemble(rng, n_states, max_power=2.0, **options)
 
 
 def propagate(rho0: np.ndarray, p: np.ndarray) -> np.ndarray:
