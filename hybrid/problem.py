@@ -89,6 +89,8 @@ class HybridProblem:
     deviation_penalty_per_mwh:
         ``None``: the request is a hard constraint. A number: deviations are allowed at this
         price per MWh of absolute deviation.
+    start_hour:
+        Clock time at the start of step 1, hours in ``[0, 24)`` (for tables and figures).
     """
 
     feeder: Feeder
@@ -104,6 +106,7 @@ class HybridProblem:
     request_mw: np.ndarray | None = None
     deviation_penalty_per_mwh: float | None = None
     name: str = "problem"
+    start_hour: float = 0.0
     bus_of_ensemble: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -111,6 +114,8 @@ class HybridProblem:
         n = feeder.n_buses
         if not (np.isfinite(self.step_minutes) and self.step_minutes > 0):
             raise InputError(f"step_minutes: expected a positive number, got {self.step_minutes}")
+        if not (np.isfinite(self.start_hour) and 0 <= self.start_hour < 24):
+            raise InputError(f"start_hour: expected hours in [0, 24), got {self.start_hour}")
         self.price_per_mwh = as_finite_array("price_per_mwh", self.price_per_mwh, ndim=1)
         n_steps = self.price_per_mwh.shape[0]
         if n_steps == 0:

@@ -134,6 +134,8 @@ class HybridResult:
     solver_stats: dict = field(default_factory=dict)
     feeder: Feeder | None = field(default=None, repr=False)
     """The feeder solved on (for drawings and exports)."""
+    start_hour: float = 0.0
+    """Clock time at the start of step 1, hours."""
     verification_skipped: bool = False
     """The checks were turned off (``HybridOptions(verify=False)``): not verified, not failed."""
 

@@ -261,5 +261,6 @@ def read_result(built: HybridNLP, x: np.ndarray, lam_g: np.ndarray, report: Solv
         timings=timings, v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
         price_per_mwh=problem.price_per_mwh, request_mw=problem.request_mw,
         soc_gap_pu=soc_gap, solver_stats=dict(report.as_info()), feeder=feeder,
+        start_hour=problem.start_hour,
     )
     return result, (l_pu.T, rho_flows, initial, supports)

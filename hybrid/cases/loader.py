@@ -240,7 +240,7 @@ def _build(case: Case) -> BuiltCase:
         feeder=feeder, ensembles=ensembles, step_minutes=horizon.step_minutes,
         price_per_mwh=price[solved], base_p_mw=base_p[solved], base_q_mvar=base_q[solved],
         v_min_pu=v_min, v_max_pu=v_max, current_limits=spec.limits.current_limits,
-        name=case.name,
+        name=case.name, start_hour=start_hour,
     )
     mode = spec.mode
     if mode.kind == "demand_response":

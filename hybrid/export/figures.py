@@ -46,16 +46,19 @@ def _figure(width: float, height: float) -> Figure:
 
 
 def _hours(result: HybridResult) -> np.ndarray:
-    """``(T+1,)`` step edges in hours from the start."""
-    return np.arange(result.n_steps + 1) * step_hours(result)
+    """``(T+1,)`` step edges in clock hours (from the start hour; past midnight keeps counting)."""
+    return result.start_hour + np.arange(result.n_steps + 1) * step_hours(result)
 
 
 def _time_axis(ax, result: HybridResult) -> None:
-    """Label the x axis in hours, ticks every 1/4, 1/2, 1, 2, 3, 6, 12 or 24 hours."""
+    """Label the x axis in clock time, ticks every 1/4, 1/2, 1, 2, 3, 6, 12 or 24 hours."""
+    start = result.start_hour
     total = result.n_steps * step_hours(result)
     every = next((h for h in (0.25, 0.5, 1, 2, 3, 6, 12) if total / h <= 12), 24)
-    ax.set_xticks(np.arange(0.0, total + 1e-9, every))
-    ax.set_xlabel(f"hours from start ({result.step_minutes:g} min per step)")
+    ticks = np.arange(np.ceil(start / every - 1e-9) * every, start + total + 1e-9, every)
+    ax.set_xticks(ticks)
+    ax.set_xticklabels([f"{int(t % 24):02d}:{int(round(t % 1 * 60)):02d}" for t in ticks])
+    ax.set_xlabel(f"time of day ({result.step_minutes:g} min per step)")
 
 
 def _bus_axis(ax, buses: np.ndarray) -> None:

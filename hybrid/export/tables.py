@@ -109,7 +109,7 @@ def substation_table(result: HybridResult) -> pd.DataFrame:
                else np.full(T, np.nan))
     return pd.DataFrame({
         "step": np.arange(1, T + 1),
-        "start_hour": np.arange(T) * step_hours(result),
+        "start_hour": (result.start_hour + np.arange(T) * step_hours(result)) % 24.0,
         "price_per_mwh": np.asarray(result.price_per_mwh, float),
         "request_mw": request,
         "p_head_mw": np.asarray(result.p_head_mw, float),
