@@ -25,7 +25,6 @@ median CPU seconds of the process (less sensitive to other jobs on a shared mach
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import time
@@ -33,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hybrid.bench import write_rows
 from hybrid.dp.lambda_root import DEFAULT_TOL
 from hybrid.errors import SolverError
 
@@ -211,5 +211,5 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
         _print("tracking (hybrid.bench.tracking_rows)", tracking, columns)
     rows = regimes + lambdas + tracking
     if json_path is not None:
-        Path(json_path).write_text(json.dumps(rows, indent=1, default=float))
+        write_rows(rows, json_path)
     return rows

@@ -17,13 +17,14 @@ from the sweep.
 from __future__ import annotations
 
 import copy
-import json
 import os
 import statistics
 import time
 from pathlib import Path
 
 import numpy as np
+
+from hybrid.bench import write_rows
 
 FEEDERS = ("ieee33", "ieee69")
 
@@ -122,7 +123,7 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     console.width = max(console.width, 120)
     console.print(table)
     if json_path is not None:
-        Path(json_path).write_text(json.dumps(rows, indent=2))
+        write_rows(rows, json_path)
     return rows
 
 

@@ -11,13 +11,14 @@ its end-to-end time divided by the row's.
 from __future__ import annotations
 
 import importlib.util
-import json
 import multiprocessing
 import os
 import resource
 import statistics
 import time
 from pathlib import Path
+
+from hybrid.bench import write_rows
 
 BINDING_V_MIN_PU = {"ieee33": 0.92, "ieee69": 0.918}
 """Lower voltage limits that bind on the standard day (unconstrained minima about 0.914 pu;
@@ -130,10 +131,7 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
         table.add_row(*(_format(r.get(c)) for c in columns))
     console.print(table)
     if json_path is not None:
-        json_path = Path(json_path)
-        temporary = json_path.with_name(json_path.name + ".part")
-        temporary.write_text(json.dumps(rows, indent=2))
-        temporary.replace(json_path)
+        write_rows(rows, json_path)
     return rows
 
 
