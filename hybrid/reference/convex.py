@@ -19,8 +19,8 @@ rho`` (:meth:`EnsembleFlows.path_from_flows`), then ``rho`` propagated from ``rh
 on that path by :mod:`hybrid.objective`, exactly as for the DP solvers.
 
 Status policy: ``OPTIMAL`` returns (with the default settings, a numerical failure is first
-retried once with :data:`FALLBACK_EXTRA`); ``ACCEPTABLE`` (Ipopt could not certify ``tol`` but met
-``acceptable_tol = 1e-10`` for 15 iterations) returns with an
+retried with each of :data:`FALLBACK_EXTRAS` in turn); ``ACCEPTABLE`` (Ipopt could not certify
+``tol`` but met ``acceptable_tol = 1e-10`` for 15 iterations) returns with an
 :class:`~hybrid.solver.ipopt.AcceptableSolutionWarning` and ``info["status"] == "ACCEPTABLE"``;
 anything else raises :class:`~hybrid.solver.ipopt.IpoptError` (a
 :class:`hybrid.errors.SolverError`) whose ``status`` says what happened, e.g. ``INFEASIBLE``
@@ -63,11 +63,16 @@ relative in objective and 1e-9 in rho. MUMPS keeps its automatic ordering: on th
 single-ensemble KKT system METIS (order 5, the feeder NLP's choice) was about 25 % slower
 (S = 8 chain, T = 96 and T = 1000, medians of interleaved repeats)."""
 
-FALLBACK_EXTRA = {"mu_strategy": "adaptive"}
-"""Ipopt options of the one retry :func:`solve_convex` makes, with its default settings only,
-when the monotone barrier run ends in a numerical failure (``SOLVER_ERROR``, typically
-``Search_Direction_Becomes_Too_Small`` when costs exceed gamma about 300-fold and optimal
-transition probabilities fall below 1e-100)."""
+FALLBACK_EXTRAS = (
+    {"mu_strategy": "adaptive"},
+    {"mu_strategy": "adaptive", "mu_oracle": "probing"},
+    {"mu_init": 1e-2},
+)
+"""Ipopt options of the retries :func:`solve_convex` makes, in order, with its default settings
+only, while a run ends in a numerical failure (``SOLVER_ERROR``, typically
+``Search_Direction_Becomes_Too_Small`` when optimal transition probabilities fall far below the
+others: costs 50-300 times gamma). The adaptive barrier alone left a T = 1, S = 2 case with
+costs 50 times gamma unsolved; the probing oracle and a smaller initial barrier each solve it."""
 
 _CACHE_SIZE = 4
 
@@ -227,7 +232,8 @@ def solve_convex(ens: Ensemble, cost, gamma, target=None,
 
     attempts = [settings]
     if settings is REFERENCE_SETTINGS:
-        attempts.append(replace(settings, extra={**settings.extra, **FALLBACK_EXTRA}))
+        attempts += [replace(settings, extra={**settings.extra, **extra})
+                     for extra in FALLBACK_EXTRAS]
 
     block = EnsembleFlows(ens, map_mode=map_mode)  # cheap; the program's solver is cached
     rows = block.reachable_states(n_steps)
