@@ -111,6 +111,15 @@ class Ensemble:
         with np.errstate(divide="ignore"):
             return np.log(self.transition)
 
+    def natural_path(self, n_steps: int, initial: np.ndarray | None = None) -> np.ndarray:
+        """``(T+1, S)`` distributions of the uncontrolled chain: ``rho[t+1] = pbar @ rho[t]``
+        from ``initial`` (default ``rho[0]``)."""
+        rho = np.empty((int(n_steps) + 1, self.n_states))
+        rho[0] = self.initial if initial is None else initial
+        for t in range(int(n_steps)):  # a length-T recursion of (S, S) products
+            rho[t + 1] = self.transition @ rho[t]
+        return rho
+
     def stationary(self) -> np.ndarray:
         """``(S,)`` stationary distribution of ``pbar``."""
         return stationary_distribution(self.transition)

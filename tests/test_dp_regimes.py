@@ -172,14 +172,13 @@ def test_zero_cost_keeps_the_natural_chain():
 
 def test_paper_example_regimes():
     """The paper's 8-state example (4 on, 4 off; gamma 10 except 1 along the cycle)."""
-    from hybrid.tcl import along_cycle, on_states, tcl_chain
+    from hybrid.experiments.paper import paper_cost, penalty_gamma
+    from hybrid.tcl import tcl_chain
 
     ens = tcl_chain()
     n_steps, n_states = 96, ens.n_states
-    cost = np.zeros((n_steps, n_states))
-    cost[:, on_states(n_states)] = 1.0 + np.random.default_rng(1).random((n_steps, 1))
-    gamma = np.full((n_steps, n_states, n_states), 10.0)
-    gamma[:, along_cycle(n_states)] = 1.0
+    cost = paper_cost(n_steps, 1, n_states)
+    gamma = penalty_gamma(n_steps, n_states)
     solution = hybrid.solve_mdp(ens, cost, gamma)
     assert solution.regime == "per_transition"
     assert solution.info["lambda_residual"] <= DEFAULT_TOL

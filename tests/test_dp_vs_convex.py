@@ -50,14 +50,13 @@ def test_dp_matches_convex_reference_at_largest_size(kind, data):
 
 def test_paper_example_matches_convex_reference():
     """The paper's section 5 problem (8 states, gamma 10 except 1 along the cycle), T = 96."""
-    from hybrid.tcl import along_cycle, on_states, tcl_chain
+    from hybrid.experiments.paper import paper_cost, penalty_gamma
+    from hybrid.tcl import tcl_chain
 
     ens = tcl_chain()
     n_steps, n_states = 96, ens.n_states
-    cost = np.zeros((n_steps, n_states))
-    cost[:, on_states(n_states)] = 1.0 + np.random.default_rng(7).random((n_steps, 1))
-    gamma = np.full((n_steps, n_states, n_states), 10.0)
-    gamma[:, along_cycle(n_states)] = 1.0
+    cost = paper_cost(n_steps, 7, n_states)
+    gamma = penalty_gamma(n_steps, n_states)
     for g in (1.0, gamma):
         dp = hybrid.solve_mdp(ens, cost, g)
         reference = hybrid.solve_convex(ens, cost, g)

@@ -16,11 +16,11 @@ from hybrid.tracking.reachability import (
     check_target,
     first_unreachable_step,
     flow_network,
+    random_chain_consumption,
     reachable_range,
     violation,
 )
 from tests.strategies import ensembles
-from tests.test_tracking import controlled_target
 
 RANGE_ATOL = 1e-9
 """LP optima against closed forms (HiGHS feasibility tolerance set to 1e-10)."""
@@ -48,7 +48,7 @@ def counting_solver(calls: list):
 
 def test_target_above_max_power_names_its_step():
     ensemble = dense_ensemble()
-    target = controlled_target(ensemble, 8, seed=1, spread=1.0)
+    target = random_chain_consumption(ensemble, 8, seed=1, spread=1.0)
     target[4] = ensemble.power.max() + 0.1                  # step k = 5
     calls: list = []
     with pytest.raises(hybrid.InfeasibleTarget) as raised:
@@ -91,7 +91,7 @@ def test_boundary_target_at_max_power_is_reported():
     """Every state can jump to the top state, so s = max eps is feasible, but only with all
     other transitions at zero: the dual has no maximiser."""
     ensemble = dense_ensemble(seed=2)
-    target = controlled_target(ensemble, 6, seed=2, spread=1.0)
+    target = random_chain_consumption(ensemble, 6, seed=2, spread=1.0)
     target[2] = ensemble.power.max()                          # step 3
     with pytest.raises(BoundaryTarget) as raised:
         hybrid.track(ensemble, target, 1.0)
@@ -122,7 +122,7 @@ def test_structural_zeros_are_not_a_boundary():
 @settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ensemble=ensembles(2, 10), n_steps=st.integers(1, 15), seed=st.integers(0, 2**32 - 1))
 def test_reachable_targets_pass_and_ranges_contain_them(ensemble, n_steps, seed):
-    target = controlled_target(ensemble, n_steps, seed)
+    target = random_chain_consumption(ensemble, n_steps, seed)
     assert check_target(ensemble, target).margin > BOUNDARY_MARGIN
     net = flow_network(ensemble, n_steps)
     assert first_unreachable_step(net, target) is None
@@ -148,7 +148,7 @@ def test_first_unreachable_step_is_the_perturbed_one(ensemble, n_steps, data):
     """Meet a reachable target up to step k - 1, then ask for more (or less) than step k can
     give: the first unreachable step is k, the reported range is the range at k."""
     seed = data.draw(st.integers(0, 2**32 - 1))
-    target = controlled_target(ensemble, n_steps, seed)
+    target = random_chain_consumption(ensemble, n_steps, seed)
     step = data.draw(st.integers(1, n_steps))
     net = flow_network(ensemble, n_steps)
     low, high = reachable_range(net, target, step)
@@ -186,7 +186,7 @@ def test_ill_conditioned_chain_is_not_reported_unreachable(seed):
     pbar = np.array([[0.0, 0.0, 0.13568677], [1.0, 0.0, 0.0], [0.0, 1.0, 0.86431323]])
     rho0 = np.array([0.66160142, 0.28617646, 0.05222212])
     ensemble = hybrid.Ensemble(pbar, [0.43651544, 0.32807961, 0.42113886], rho0 / rho0.sum())
-    target = controlled_target(ensemble, 11, seed)
+    target = random_chain_consumption(ensemble, 11, seed)
     assert check_target(ensemble, target).margin > BOUNDARY_MARGIN
     solution = hybrid.track(ensemble, target, np.array([3.2574161, 1.49497623, 0.39667291]))
     assert solution.info["relative_residual"] <= 1e-9
@@ -198,7 +198,7 @@ def test_first_unreachable_step_matches_a_linear_scan(ensemble, n_steps, seed):
     """Random targets (a reachable path with some steps moved by up to +-0.3): the galloping
     search agrees with testing every prefix in turn."""
     rng = np.random.default_rng(seed)
-    target = controlled_target(ensemble, n_steps, seed)
+    target = random_chain_consumption(ensemble, n_steps, seed)
     target += rng.uniform(-0.3, 0.3, n_steps) * (rng.random(n_steps) < 0.4)
     net = flow_network(ensemble, n_steps)
     tol = _tolerance(net)

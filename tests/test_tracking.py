@@ -17,6 +17,7 @@ import hybrid
 from hybrid.gamma import resolve_gamma
 from hybrid.objective import welfare
 from hybrid.tracking.dual import DualHessian, make_problem, tangent_linear
+from hybrid.tracking.reachability import random_chain_consumption
 from tests.strategies import GAMMA_KINDS, ensembles, gammas
 
 RESIDUAL_RTOL = 1e-9
@@ -28,17 +29,6 @@ FD_ATOL = 1e-7
 """Central differences of the DP at step 1e-6: truncation ~1e-12, rounding ~1e-10."""
 
 
-def controlled_target(ensemble: hybrid.Ensemble, n_steps: int, seed: int,
-                      spread: float = 2.0) -> np.ndarray:
-    """``(T,)`` consumption of a random chain with full support (strictly reachable)."""
-    rng = np.random.default_rng(seed)
-    rho = ensemble.initial.copy()
-    target = np.empty(n_steps)
-    for t in range(n_steps):
-        p = ensemble.transition * np.exp(rng.uniform(-spread, spread, rho.shape * 2))
-        rho = (p / p.sum(axis=0)) @ rho
-        target[t] = ensemble.power @ rho
-    return target
 
 
 @st.composite
@@ -46,7 +36,7 @@ def tracking_problems(draw, kind: str, max_states: int = 8, max_steps: int = 20)
     ensemble = draw(ensembles(2, max_states))
     n_steps = draw(st.integers(1, max_steps))
     gamma = draw(gammas(kind, n_steps, ensemble.n_states))
-    target = controlled_target(ensemble, n_steps, draw(st.integers(0, 2**32 - 1)))
+    target = random_chain_consumption(ensemble, n_steps, draw(st.integers(0, 2**32 - 1)))
     return ensemble, target, gamma
 
 
@@ -121,7 +111,7 @@ def test_invariant_to_power_units_and_gamma_scale(gamma):
     """Power in W with an offset instead of kW: the same chain, xi / 1000; gamma scaled by c:
     the same chain (scalar gamma), welfare times c, xi times c."""
     ensemble = hybrid.tcl_chain()
-    target = controlled_target(ensemble, 48, seed=3)
+    target = random_chain_consumption(ensemble, 48, seed=3)
     base = hybrid.track(ensemble, target, 1.0)
     watts = hybrid.Ensemble(ensemble.transition, 1000 * ensemble.power + 250, ensemble.initial)
     scaled = hybrid.track(watts, 1000 * target + 250, gamma)
@@ -133,7 +123,7 @@ def test_invariant_to_power_units_and_gamma_scale(gamma):
 
 def test_newton_cg_agrees_with_full_newton():
     ensemble = hybrid.tcl_chain()
-    target = controlled_target(ensemble, 60, seed=4, spread=1.0)
+    target = random_chain_consumption(ensemble, 60, seed=4, spread=1.0)
     gamma = np.random.default_rng(4).uniform(0.5, 3.0, (60, 8, 8))
     full = hybrid.track(ensemble, target, gamma, hessian="full")
     cg = hybrid.track(ensemble, target, gamma, hessian="cg")
@@ -148,7 +138,7 @@ def test_multiplier_is_the_price_of_consumption():
     """d(optimal welfare) / d s[k-1] = -xi[k-1] (sensitivity of the optimum to the target)."""
     rng = np.random.default_rng(7)
     ensemble = hybrid.Ensemble(_dense_chain(rng, 5), rng.uniform(0, 2, 5))
-    target = controlled_target(ensemble, 6, seed=7, spread=1.0)
+    target = random_chain_consumption(ensemble, 6, seed=7, spread=1.0)
     xi = hybrid.track(ensemble, target, 0.7).info["xi"]
     step = 1e-5
     for k in (0, 3, 5):
@@ -225,7 +215,7 @@ def test_tangent_linear_matches_finite_differences(kind):
 
 def test_no_convergence_raises_solver_error_with_residual():
     ensemble = hybrid.tcl_chain()
-    target = controlled_target(ensemble, 30, seed=1)
+    target = random_chain_consumption(ensemble, 30, seed=1)
     with pytest.raises(hybrid.SolverError, match=r"did not converge in 1 Newton.*residual"):
         hybrid.track(ensemble, target, 1.0, max_iter=1)
 

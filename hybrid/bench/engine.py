@@ -42,19 +42,16 @@ GRADIENT_STEPS = (0.05, 0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 3.0)
 
 def _problem(n_steps: int, seed: int = 0):
     """The paper's example: chain, cost and the three kinds of gamma."""
-    from hybrid.tcl import along_cycle, on_states, tcl_chain
+    from hybrid.experiments.paper import paper_cost, penalty_gamma
+    from hybrid.tcl import on_states, tcl_chain
 
     ens = tcl_chain()
     n_states = ens.n_states
-    on = on_states(n_states)
-    cost = np.zeros((n_steps, n_states))
-    cost[:, on] = 1.0 + np.random.default_rng(seed).random((n_steps, 1))
-    per_transition = np.full((n_steps, n_states, n_states), 10.0)
-    per_transition[:, along_cycle(n_states)] = 1.0
+    cost = paper_cost(n_steps, seed, n_states)
     gammas = {
         "scalar": 1.0,
-        "per_source": np.where(on, 1.0, 2.0),
-        "per_transition": per_transition,
+        "per_source": np.where(on_states(n_states), 1.0, 2.0),
+        "per_transition": penalty_gamma(n_steps, n_states),
     }
     return ens, cost, gammas
 

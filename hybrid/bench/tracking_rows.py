@@ -27,6 +27,8 @@ import time
 
 import numpy as np
 
+from hybrid.tracking.reachability import random_chain_consumption
+
 ASCENT_FRACTIONS = (1.0, 1.9)
 """Fixed steps of the baseline, as fractions of ``1 / L``."""
 ASCENT_MAX_ITER = 2000
@@ -38,23 +40,14 @@ def _targets(ensemble, n_steps: int) -> dict[str, np.ndarray]:
     k = np.arange(1, n_steps + 1)
     targets = {"sine 20%": natural * (1 + 0.2 * np.sin(2 * np.pi * k / 24))}
     for name, spread in (("random", 1.0), ("tight", 12.0)):
-        rng = np.random.default_rng(0)
-        rho = ensemble.initial.copy()
-        path = np.empty(n_steps)
-        for t in range(n_steps):
-            p = ensemble.transition * np.exp(rng.uniform(-spread, spread, rho.shape * 2))
-            rho = (p / p.sum(axis=0)) @ rho
-            path[t] = ensemble.power @ rho
-        targets[name] = path
+        targets[name] = random_chain_consumption(ensemble, n_steps, seed=0, spread=spread)
     return targets
 
 
 def _gammas(n_states: int, n_steps: int) -> dict[str, object]:
-    from hybrid.tcl import along_cycle
+    from hybrid.experiments.paper import penalty_gamma
 
-    paper = np.full((n_steps, n_states, n_states), 10.0)
-    paper[:, along_cycle(n_states)] = 1.0
-    return {"1": 1.0, "paper": paper}
+    return {"1": 1.0, "paper": penalty_gamma(n_steps, n_states)}
 
 
 def _median_seconds(function, repeats: int):

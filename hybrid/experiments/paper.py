@@ -157,7 +157,7 @@ def summary(experiment: PaperExperiment) -> dict:
             "devices": run.devices,
             "rho": sol.rho.tolist(),
         }
-    natural_rho = _natural_path(ens, experiment.cost.shape[0])
+    natural_rho = ens.natural_path(experiment.cost.shape[0])
     natural_entropy, natural_spread = homogeneity(natural_rho)
     entropy = {name: runs[name].entropy for name in runs}
     spread = {name: runs[name].spread for name in runs}
@@ -197,15 +197,6 @@ def summary(experiment: PaperExperiment) -> dict:
             "holds_by_spread": spread["penalty"] < spread["no_penalty"],
         },
     }
-
-
-def _natural_path(ensemble: Ensemble, n_steps: int) -> np.ndarray:
-    """``(T+1, S)`` distributions under ``p = pbar`` from ``rho0``."""
-    rho = np.empty((n_steps + 1, ensemble.n_states))
-    rho[0] = ensemble.initial
-    for t in range(n_steps):
-        rho[t + 1] = ensemble.transition @ rho[t]
-    return rho
 
 
 def write_outputs(experiment: PaperExperiment, out_dir: str | Path) -> Path:

@@ -275,11 +275,7 @@ class EnsembleFlows:
     def natural_flows(self, n_steps: int, rho0: np.ndarray | None = None) -> np.ndarray:
         """``(m, T)`` flows of the uncontrolled chain: ``pbar[e] * rho_natural[t, src[e]]`` with
         ``rho_natural[t] = pbar^t rho0``."""
-        n_steps = _check_steps(n_steps)
-        rho = np.empty((n_steps + 1, self.n_states))
-        rho[0] = self.ensemble.initial if rho0 is None else rho0
-        for t in range(n_steps):  # a length-T recursion of (S, S) products, not scalars
-            rho[t + 1] = self.ensemble.transition @ rho[t]
+        rho = self.ensemble.natural_path(_check_steps(n_steps), rho0)
         return self.edges.pbar[:, None] * rho[:-1, self.edges.src].T
 
     def flows_from_path(self, rho: np.ndarray, transitions: np.ndarray) -> np.ndarray:

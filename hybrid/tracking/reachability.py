@@ -61,6 +61,22 @@ FEASIBILITY_RTOL = 1e-7
 """Least total target violation (relative to ``max |eps|``) that counts as unreachable."""
 
 
+def random_chain_consumption(ensemble: Ensemble, n_steps: int, seed: int = 0,
+                             spread: float = 2.0) -> np.ndarray:
+    """``(T,)`` consumption ``eps @ rho[k]`` of a random controlled chain on the support of
+    ``pbar`` (each step's matrix is ``pbar`` with its entries scaled by ``exp(U(-spread,
+    spread))`` and columns renormalised): a target that is reachable strictly inside, for
+    tests and benchmarks. A larger ``spread`` pushes it towards the boundary."""
+    rng = np.random.default_rng(seed)
+    rho = ensemble.initial.copy()
+    target = np.empty(n_steps)
+    for t in range(n_steps):
+        p = ensemble.transition * np.exp(rng.uniform(-spread, spread, rho.shape * 2))
+        rho = (p / p.sum(axis=0)) @ rho
+        target[t] = ensemble.power @ rho
+    return target
+
+
 @dataclass(frozen=True)
 class FlowNetwork:
     """Sparse incidence data of the support graph of one ensemble.
