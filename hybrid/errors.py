@@ -6,13 +6,24 @@ user can fix the input without reading the code.
 
 from __future__ import annotations
 
+from networks.errors import InputError as NetworksInputError
+from networks.errors import PowerFlowError
+
 
 class HybridError(Exception):
     """Base class of every error :mod:`hybrid` raises on purpose."""
 
 
-class InputError(HybridError, ValueError):
-    """An input array, case file or option does not have the shape or values required."""
+class InputError(HybridError, NetworksInputError):
+    """An input array, case file or option does not have the shape or values required.
+
+    A subclass of :class:`networks.errors.InputError`: ``except NetworksInputError`` (exported
+    here as :data:`BAD_INPUT`) catches bad input of the feeder package and of :mod:`hybrid`.
+    """
+
+
+BAD_INPUT = NetworksInputError
+"""The base class of every input error of :mod:`hybrid` and :mod:`networks`."""
 
 
 class InfeasibleTarget(HybridError):
@@ -73,3 +84,14 @@ class BoundaryTarget(InfeasibleTarget):
 
 class SolverError(HybridError):
     """A numerical method failed to converge or returned an unusable point."""
+
+
+__all__ = [
+    "BAD_INPUT",
+    "BoundaryTarget",
+    "HybridError",
+    "InfeasibleTarget",
+    "InputError",
+    "PowerFlowError",
+    "SolverError",
+]

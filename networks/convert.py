@@ -42,7 +42,7 @@ What is modelled, and how (every formula follows pandapower 3's ``build_branch``
   (sqrt(3) vn_rated_kv)`` on the child side; in per unit of ``base_mva / (sqrt(3) vn_kv[child])``;
   ``inf`` where missing or not positive.
 
-Errors (:class:`hybrid.errors.InputError`) name the element and index: any in-service element
+Errors (:class:`networks.errors.InputError`) name the element and index: any in-service element
 of a type not listed here (``gen``, ``trafo3w``, ``impedance``, ``ward``, ``xward``, ``dcline``,
 ``svc``, ``tcsc``, ``ssc``, ``vsc``, DC grids, ...), no or several ``ext_grid``, bus-bus switches
 with impedance, lines between different voltage levels; meshes and stranded loaded buses are
@@ -58,7 +58,7 @@ import warnings
 import numpy as np
 import pandas as pd
 
-from hybrid.errors import InputError
+from networks.errors import InputError
 from networks.feeder import Feeder
 from networks.topology import _listing, merge_buses, radial_tree
 

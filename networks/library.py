@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hybrid.errors import InputError
+from networks.errors import InputError
 
 DATA = Path(__file__).with_name("data")
 

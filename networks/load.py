@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from hybrid.errors import InputError
 from networks.convert import from_pandapower
+from networks.errors import InputError
 from networks.feeder import Feeder
 from networks.library import create_net, list_feeders
 

@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from hybrid.errors import InputError, SolverError
+from networks.errors import InputError, PowerFlowError
 from networks.residuals import result_residuals
 from networks.results import PowerFlowResult, as_injections
 
@@ -138,7 +138,7 @@ def reference_power_flow(
         pandapower's transformer model, ``"t"`` (its default) or ``"pi"``: use the one the feeder
         was converted with (:func:`networks.load`'s ``trafo_model``).
     on_failure:
-        ``"raise"`` (default) raises :class:`~hybrid.errors.SolverError` naming the steps where
+        ``"raise"`` (default) raises :class:`~networks.errors.PowerFlowError` naming the steps where
         pandapower did not converge; ``"flag"`` returns them as NaN with ``converged`` False.
 
     Returns
@@ -220,7 +220,7 @@ def reference_power_flow(
     if not converged.all() and on_failure == "raise":
         steps = np.flatnonzero(~converged)
         shown = ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
-        raise SolverError(
+        raise PowerFlowError(
             f"pandapower power flow on feeder {feeder.name!r}: {steps.size} of {n_steps} steps "
             f"did not converge in {max_iteration} iterations (steps {shown}). Pass "
             "on_failure='flag' to get the converged steps with NaN in the failed ones."

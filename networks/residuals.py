@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from hybrid.errors import InputError
+from networks.errors import InputError
 
 FAMILIES = ("active", "reactive", "voltage", "current")
 """The four equation families, in the order of the module docstring."""

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hybrid.errors import InputError
+from networks.errors import InputError
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,7 +91,7 @@ def as_injections(feeder, p_mw, q_mvar) -> tuple[np.ndarray, np.ndarray]:
 
     ``p_mw`` and ``q_mvar`` are ``(T, n)`` (or ``(n,)`` for one step, returned as ``(1, n)``)
     loads in feeder order, consumption positive, MW and Mvar. Wrong shapes and NaN/inf raise
-    :class:`~hybrid.errors.InputError` naming the step and the pandapower bus.
+    :class:`~networks.errors.InputError` naming the step and the pandapower bus.
     """
     n = feeder.n_buses
     arrays = []

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from hybrid.errors import InputError, SolverError
+from networks.errors import InputError, PowerFlowError
 from networks.residuals import result_residuals
 from networks.results import PowerFlowResult, as_injections
 
@@ -116,7 +116,8 @@ def power_flow(
         stops converging).
     on_failure:
         ``"raise"`` (default): a step that does not converge raises
-        :class:`~hybrid.errors.SolverError` naming the steps. ``"flag"``: return the result with
+        :class:`~networks.errors.PowerFlowError` naming the steps. ``"flag"``: return the
+        result with
         ``converged[t] = False`` and NaN in every array of the failed steps.
 
     Returns
@@ -218,7 +219,7 @@ def power_flow(
     if failed.any() and on_failure == "raise":
         steps = np.flatnonzero(failed)
         shown = ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
-        raise SolverError(
+        raise PowerFlowError(
             f"branch-flow sweep on feeder {feeder.name!r}: {steps.size} of {n_steps} steps did "
             f"not converge to {tol_v_pu:g} pu in {max_iter} sweeps (steps {shown}); the loads "
             "are probably beyond the feeder's voltage-collapse point. Pass on_failure='flag' to "

@@ -1,7 +1,7 @@
 """Graph work for feeder conversion: merging buses, checking radiality, ordering a tree.
 
 Everything here works on plain integer bus labels (pandapower bus indices) and lists of edges;
-it knows nothing about pandapower. Errors are :class:`hybrid.errors.InputError` naming buses and
+it knows nothing about pandapower. Errors are :class:`networks.errors.InputError` naming buses and
 the elements behind the edges.
 """
 
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import networkx as nx
 import numpy as np
 
-from hybrid.errors import InputError
+from networks.errors import InputError
 
 _MAX_LISTED = 12
 """Longest list of buses or elements quoted in full in an error message."""

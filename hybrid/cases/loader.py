@@ -21,7 +21,7 @@ from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
 from hybrid.cases.schema import ALL_LOADED, FEEDER_POWER_FACTOR, CaseSpec, EnsembleSpec
 from hybrid.ensemble import Ensemble
-from hybrid.errors import InputError
+from hybrid.errors import BAD_INPUT
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem
 from networks.feeder import Feeder
 
@@ -173,7 +173,7 @@ def _feeder(case: Case) -> Feeder:
         try:
             case._feeders[cache_key] = load(source if library else Path(source),
                                              trafo_model=spec.trafo_model)
-        except InputError as exc:
+        except BAD_INPUT as exc:
             raise case.error("feeder.source", str(exc)) from None
     return case._feeders[cache_key]
 
@@ -249,7 +249,7 @@ def _build(case: Case) -> BuiltCase:
                          request_mw=_request(case, profiles, arguments, start_hour))
     try:
         problem = HybridProblem(**arguments)
-    except InputError as exc:
+    except BAD_INPUT as exc:
         raise CaseError.at(case.path, "", str(exc)) from None
     return BuiltCase(problem=problem, groups=tuple(groups),
                      window=(horizon.first_step, horizon.last_step), start_hour=start_hour)
@@ -295,12 +295,12 @@ def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, str]:
         values["step_minutes"] = step_minutes
         try:
             return tcl_chain(TCLParameters(**values)), "tcl"
-        except InputError as exc:
+        except BAD_INPUT as exc:
             raise case.error(key, str(exc)) from None
     try:
         return Ensemble(transition=chain.transition, power=chain.power_kw,
                         initial=chain.initial), "explicit"
-    except InputError as exc:
+    except BAD_INPUT as exc:
         raise case.error(f"ensembles[{index}].chain", str(exc)) from None
 
 
@@ -404,7 +404,7 @@ def _request(case: Case, profiles: Profiles, arguments: dict, start_hour: float)
 
     try:
         natural = base_case_flow(HybridProblem(**arguments))
-    except InputError as exc:
+    except BAD_INPUT as exc:
         raise CaseError.at(case.path, "", str(exc)) from None
     hours = (start_hour + np.arange(horizon.n_solved) * horizon.step_minutes / 60.0) % 24.0
     low, high = spec.from_hour % 24.0, spec.to_hour % 24.0

@@ -21,7 +21,7 @@ from typing import NoReturn, TypeVar
 
 import click
 
-from hybrid.errors import InputError
+from hybrid.errors import BAD_INPUT
 
 EXIT_SOLVED = 0
 EXIT_BAD_INPUT = 2
@@ -43,7 +43,7 @@ def input_errors() -> Iterator[None]:
     into its message on stderr and exit code :data:`EXIT_BAD_INPUT`."""
     try:
         yield
-    except InputError as exc:
+    except BAD_INPUT as exc:
         fail(str(exc), EXIT_BAD_INPUT)
 
 
@@ -54,7 +54,7 @@ def solver_errors() -> Iterator[None]:
     instead of a traceback and exit 1. Click's own exits pass through."""
     try:
         yield
-    except (click.exceptions.Exit, click.ClickException, InputError, KeyboardInterrupt):
+    except (click.exceptions.Exit, click.ClickException, BAD_INPUT, KeyboardInterrupt):
         raise
     except Exception as exc:  # noqa: BLE001 - the command's last line of defence
         fail(f"{type(exc).__name__}: {exc}", EXIT_SOLVER_FAILURE)

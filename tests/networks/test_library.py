@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import networks
-from hybrid.errors import InputError
+from networks.errors import InputError
 from networks.library import create_net, ieee69_data
 
 pp = pytest.importorskip("pandapower")

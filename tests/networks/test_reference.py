@@ -13,8 +13,8 @@ import pytest
 from feeder_factory import feeder_from_line_net, random_load_profiles, random_tree_net
 
 import networks.library
-from hybrid.errors import InputError, SolverError
 from networks.convert import ConversionWarning
+from networks.errors import InputError, PowerFlowError
 from networks.load import load
 from networks.reference import reference_power_flow
 from networks.residuals import result_residuals
@@ -165,7 +165,7 @@ def test_failures_and_bad_inputs():
     q_mvar = np.tile(feeder.q_load_mvar, (3, 1))
     p_mw[1] *= 10
     q_mvar[1] *= 10
-    with pytest.raises(SolverError, match=r"1 of 3 steps .*steps 1\)"):
+    with pytest.raises(PowerFlowError, match=r"1 of 3 steps .*steps 1\)"):
         reference_power_flow(feeder, p_mw, q_mvar)
     flagged = reference_power_flow(feeder, p_mw, q_mvar, on_failure="flag")
     assert flagged.converged.tolist() == [True, False, True]

@@ -8,7 +8,7 @@ from feeder_factory import feeder_from_ppc, random_load_profiles, trafo_tree_net
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from hybrid.errors import InputError
+from networks.errors import InputError
 from networks.feeder import Feeder
 from networks.residuals import FAMILIES, branch_flow_residuals, result_residuals
 from networks.sweep import power_flow

@@ -15,7 +15,7 @@ from feeder_factory import (
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hybrid.errors import InputError, SolverError
+from networks.errors import InputError, PowerFlowError
 from networks.reference import reference_power_flow
 from networks.residuals import result_residuals
 from networks.sweep import power_flow, tree_operators
@@ -113,7 +113,7 @@ def test_voltage_collapse_is_reported(ieee33):
     p_mw, q_mvar = random_load_profiles(ieee33, 4, rng)
     p_mw[[1, 3]] *= 8.0  # far beyond the nose of the PV curve of ieee33
     q_mvar[[1, 3]] *= 8.0
-    with pytest.raises(SolverError, match=r"2 of 4 steps .*steps 1, 3"):
+    with pytest.raises(PowerFlowError, match=r"2 of 4 steps .*steps 1, 3"):
         power_flow(ieee33, p_mw, q_mvar)
     flagged = power_flow(ieee33, p_mw, q_mvar, on_failure="flag")
     assert flagged.converged.tolist() == [True, False, True, False]

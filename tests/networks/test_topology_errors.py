@@ -13,8 +13,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import networks
-from hybrid.errors import InputError
 from networks.convert import ConversionWarning, from_pandapower
+from networks.errors import InputError
 from networks.library import create_net
 from networks.topology import merge_buses, radial_tree
 
