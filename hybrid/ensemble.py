@@ -54,14 +54,26 @@ class Ensemble:
     Parameters
     ----------
     transition:
-        ``(S, S)`` natural transition matrix ``pbar``; ``pbar[a, b]`` is the probability of
-        ``b -> a`` in one step. Non-negative, every column sums to 1 within 1e-9.
+        Natural transition matrix ``pbar``: ``(S, S)`` for dynamics that do not change over
+        time, or ``(T, S, S)`` for natural dynamics that vary by step (an air conditioner
+        under the day's outdoor temperature, a water heater under its hot-water draws).
+        ``pbar[a, b]`` (``pbar[t, a, b]``) is the probability of ``b -> a`` in one step
+        (applied at ``t``, moving ``rho[t]`` to ``rho[t+1]``). Non-negative, every column sums
+        to 1 within 1e-9.
     power:
         ``(S,)`` power drawn by one device in each state (kW per device, or per unit of its
         rated power; the unit is the caller's and carries through to every result).
     initial:
         ``(S,)`` initial distribution ``rho[0]``; defaults to the stationary distribution of
-        ``pbar``.
+        ``pbar`` (of ``pbar[0]`` when it varies by step).
+
+    Attributes
+    ----------
+    support:
+        ``(S, S)`` transitions that carry natural probability at some step: the transitions a
+        broadcast may use. With a time-varying ``pbar`` a transition of the support may be
+        impossible (``pbar[t, a, b] = 0``) at some steps; it then carries no probability there
+        (:meth:`step_support`).
     """
 
     transition: np.ndarray
@@ -70,32 +82,33 @@ class Ensemble:
     support: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        pbar = as_finite_array("transition", self.transition, ndim=2)
-        n_states = pbar.shape[0]
-        if pbar.shape != (n_states, n_states) or n_states == 0:
-            raise InputError(f"transition: expected a non-empty square matrix, got {pbar.shape}")
-        if (pbar < 0).any():
-            a, b = (int(i) for i in np.argwhere(pbar < 0)[0])
-            raise InputError(f"transition: negative entry {pbar[a, b]:.3g} at [{a}, {b}]")
-        column_error = np.abs(pbar.sum(axis=0) - 1.0)
+        pbar = as_finite_array("transition", self.transition)
+        if pbar.ndim not in (2, 3) or pbar.shape[-1] != pbar.shape[-2] or pbar.shape[-1] == 0 \
+                or (pbar.ndim == 3 and pbar.shape[0] == 0):
+            raise InputError(f"transition: expected a non-empty (S, S) or (T, S, S) array of "
+                             f"square matrices, got shape {pbar.shape}")
+        steps = pbar if pbar.ndim == 3 else pbar[None]
+        if (steps < 0).any():
+            t, a, b = (int(i) for i in np.argwhere(steps < 0)[0])
+            raise InputError(f"transition: negative entry {steps[t, a, b]:.3g} at "
+                             f"{_where(pbar.ndim, t, a, b)}")
+        column_error = np.abs(steps.sum(axis=1) - 1.0)
         if (column_error > COLUMN_SUM_TOLERANCE).any():
-            b = int(np.argmax(column_error))
+            t, b = (int(i) for i in np.unravel_index(np.argmax(column_error), column_error.shape))
+            at = f" at step t={t}" if pbar.ndim == 3 else ""
             raise InputError(
-                f"transition: column {b} sums to {pbar[:, b].sum():.12g}, expected 1 "
+                f"transition: column {b}{at} sums to {steps[t, :, b].sum():.12g}, expected 1 "
                 f"(columns are source states: pbar[a, b] = P(b -> a))"
             )
+        n_states = pbar.shape[-1]
         power = as_finite_array("power", self.power, ndim=1)
         if power.shape != (n_states,):
             raise InputError(f"power: expected shape ({n_states},), got {power.shape}")
-        pbar = pbar.copy()
-        pbar.flags.writeable = False
-        power = power.copy()
-        power.flags.writeable = False
-        object.__setattr__(self, "transition", pbar)
-        object.__setattr__(self, "power", power)
-        object.__setattr__(self, "support", _readonly(pbar > 0))
+        object.__setattr__(self, "transition", _readonly(pbar.copy()))
+        object.__setattr__(self, "power", _readonly(power.copy()))
+        object.__setattr__(self, "support", _readonly((steps > 0).any(axis=0)))
         if self.initial is None:
-            rho0 = stationary_distribution(pbar)
+            rho0 = stationary_distribution(steps[0])
         else:
             rho0 = check_distribution("initial", self.initial, n_states).copy()
         object.__setattr__(self, "initial", _readonly(rho0))
@@ -103,26 +116,88 @@ class Ensemble:
     @property
     def n_states(self) -> int:
         """Number of states ``S``."""
-        return self.transition.shape[0]
+        return int(self.transition.shape[-1])
+
+    @property
+    def time_varying(self) -> bool:
+        """Whether ``pbar`` is given per step, ``(T, S, S)``."""
+        return self.transition.ndim == 3
+
+    @property
+    def horizon(self) -> int | None:
+        """``T`` of a time-varying ``pbar``; ``None`` when ``pbar`` is the same at every step."""
+        return int(self.transition.shape[0]) if self.time_varying else None
+
+    def transitions(self, n_steps: int) -> np.ndarray:
+        """``(T, S, S)`` natural matrix of every step ``t = 0..T-1`` (read-only; a broadcast view
+        when ``pbar`` does not vary). A time-varying ``pbar`` must have exactly ``T`` steps."""
+        n_steps = self._check_horizon(n_steps)
+        if self.time_varying:
+            return self.transition
+        return np.broadcast_to(self.transition, (n_steps, self.n_states, self.n_states))
+
+    def log_transitions(self, n_steps: int) -> np.ndarray:
+        """``(T, S, S)`` ``log pbar[t]`` with ``-inf`` where a transition is impossible."""
+        with np.errstate(divide="ignore"):
+            if self.time_varying:
+                return np.log(self.transitions(n_steps))
+            return np.broadcast_to(np.log(self.transition),
+                                   (self._check_horizon(n_steps), self.n_states, self.n_states))
+
+    def step_support(self, n_steps: int) -> np.ndarray:
+        """``(T, S, S)`` booleans: ``pbar[t, a, b] > 0``, the transitions possible at step ``t``."""
+        return self.transitions(n_steps) > 0
 
     @property
     def log_transition(self) -> np.ndarray:
-        """``(S, S)`` ``log pbar`` with ``-inf`` off the support."""
+        """``log pbar`` (the shape of :attr:`transition`) with ``-inf`` off the support."""
         with np.errstate(divide="ignore"):
             return np.log(self.transition)
 
+    def window(self, first: int, stop: int) -> Ensemble:
+        """The same devices over transitions ``first..stop-1`` of a time-varying ``pbar`` (a
+        static chain is returned as it is), starting from the same ``initial``."""
+        if not self.time_varying:
+            return self
+        if not (0 <= first < stop <= self.transition.shape[0]):
+            raise InputError(f"window: expected 0 <= first < stop <= {self.transition.shape[0]}, "
+                             f"got {first}, {stop}")
+        return Ensemble(self.transition[first:stop], self.power, self.initial)
+
     def natural_path(self, n_steps: int, initial: np.ndarray | None = None) -> np.ndarray:
-        """``(T+1, S)`` distributions of the uncontrolled chain: ``rho[t+1] = pbar @ rho[t]``
+        """``(T+1, S)`` distributions of the uncontrolled chain: ``rho[t+1] = pbar[t] @ rho[t]``
         from ``initial`` (default ``rho[0]``)."""
+        pbar = self.transitions(n_steps)
         rho = np.empty((int(n_steps) + 1, self.n_states))
         rho[0] = self.initial if initial is None else initial
         for t in range(int(n_steps)):  # a length-T recursion of (S, S) products
-            rho[t + 1] = self.transition @ rho[t]
+            rho[t + 1] = pbar[t] @ rho[t]
         return rho
 
+    def natural_power(self, n_steps: int) -> np.ndarray:
+        """``(T,)`` expected power per device of the uncontrolled chain during steps
+        ``k = 1..T``, ``power @ rho[k]``."""
+        return self.natural_path(n_steps)[1:] @ self.power
+
     def stationary(self) -> np.ndarray:
-        """``(S,)`` stationary distribution of ``pbar``."""
-        return stationary_distribution(self.transition)
+        """``(S,)`` stationary distribution of ``pbar`` (of ``pbar[0]`` when it varies)."""
+        return stationary_distribution(self.transition[0] if self.time_varying
+                                       else self.transition)
+
+    def _check_horizon(self, n_steps: int) -> int:
+        if int(n_steps) != n_steps or n_steps < 1:
+            raise InputError(f"n_steps: expected a positive integer, got {n_steps!r}")
+        if self.time_varying and int(n_steps) != self.transition.shape[0]:
+            raise InputError(
+                f"transition: the natural dynamics are given for {self.transition.shape[0]} "
+                f"steps, but the problem has T={int(n_steps)} (a time-varying pbar needs one "
+                f"matrix per step)"
+            )
+        return int(n_steps)
+
+
+def _where(ndim: int, t: int, a: int, b: int) -> str:
+    return f"[t={t}, a={a}, b={b}]" if ndim == 3 else f"[{a}, {b}]"
 
 
 def stationary_distribution(pbar: np.ndarray) -> np.ndarray:

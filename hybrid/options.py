@@ -1,45 +1,41 @@
-"""Settings of the hybrid solve chain, as a documented dataclass (Ipopt's own in
-:class:`hybrid.solver.ipopt.IpoptSettings`)."""
+"""Settings of a hybrid solve, as documented dataclasses.
+
+:class:`HybridOptions` holds what every solver shares (the method, the formulation, the
+handling of infeasibility, verification); each backend has its own settings dataclass:
+:class:`NLPSettings` (with Ipopt's own :class:`hybrid.solver.ipopt.IpoptSettings`) for the
+monolithic NLP. Reading these settings imports no solver.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Literal
 
-from hybrid.formulation.hybrid_nlp import DEFAULT_ELASTIC_PENALTY
-from hybrid.problem import Formulation
-from hybrid.solver.ipopt import IpoptSettings
+from hybrid.solver.ipopt_settings import IpoptSettings
 
+Method = Literal["nlp", "decomposed", "auto"]
+Formulation = Literal["exact", "soc"]
 Start = Literal["warm", "cold", "soc"]
+
+DEFAULT_ELASTIC_PENALTY = 1e4
+"""Money per unit of slack per element and step in the elastic problem: per pu^2 of squared
+voltage or current, per pu of power for an exact request's deviation."""
 
 
 @dataclass
-class HybridOptions:
-    """How :func:`hybrid.solve_hybrid` builds, starts, solves and checks the NLP.
+class NLPSettings:
+    """How the NLP backend starts and runs Ipopt.
 
     Attributes
     ----------
-    formulation:
-        ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation.
     start:
-        ``"warm"``: per-node DP at the substation price and a power flow at those injections
-        (default: it wins in ``hybrid bench nlp``); ``"soc"``: warm, then the SOC relaxation,
-        then the exact NLP from the relaxation's solution; ``"cold"``: the natural chains and
-        a flat network (all voltages at the root's, no flows).
+        ``"warm"``: each device alone against the substation price (the ensembles by DP) and
+        a power flow at those injections (default: it wins in ``hybrid bench nlp``);
+        ``"soc"``: warm, then the SOC relaxation, then the exact NLP from the relaxation's
+        solution; ``"cold"``: the natural chains and a flat network (all voltages at the
+        root's, no flows).
     ipopt:
         Ipopt options; ``ipopt.extra`` passes any other Ipopt option through.
-    diagnose_infeasible:
-        When Ipopt reports infeasibility, re-solve with penalised voltage slacks and report
-        which buses and steps cannot meet their limits, and by how much.
-    elastic_penalty:
-        Money per pu of squared-voltage slack per bus and step in the elastic problem.
-    elastic_first:
-        Solve the elastic problem straight away: one solve answers both "is it feasible"
-        and "where not". On ieee33 over 96 steps: feasible 20 iterations against 14 strict;
-        infeasible 33 iterations (7 s) against 81 strict iterations plus the re-solve (23 s).
-        Studies that expect infeasible variants should turn it on.
-    verify:
-        Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
     expand:
         Expand the CasADi graph to scalar expressions before solving. Off: on ieee33 over
         96 steps expanding took 11 s of set-up against 0.5 s, for function evaluations that
@@ -51,12 +47,53 @@ class HybridOptions:
         ``ipopt.extra`` wins.
     """
 
-    formulation: Formulation = "exact"
     start: Start = "warm"
     ipopt: IpoptSettings = field(default_factory=IpoptSettings)
+    expand: bool = False
+    warm_mu_init: float = 1e-4
+
+
+@dataclass
+class HybridOptions:
+    """How :func:`hybrid.solve.solve_hybrid` solves and checks a problem.
+
+    Attributes
+    ----------
+    method:
+        The solver backend: ``"nlp"`` (one CasADi NLP solved by Ipopt), ``"decomposed"``
+        (per-node DP coordinated by nodal prices) or ``"auto"`` (chosen by size).
+    formulation:
+        ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation.
+    nlp:
+        Settings of the NLP backend.
+    diagnose_infeasible:
+        When the strict problem is infeasible, solve the elastic problem (every limit relaxed
+        with penalised slacks) and report which limits cannot be met where, and by how much.
+    elastic_penalty:
+        Money per unit of slack in the elastic problem (:data:`DEFAULT_ELASTIC_PENALTY`).
+    elastic_first:
+        Solve the elastic problem straight away: one solve answers both "is it feasible"
+        and "where not". On ieee33 over 96 steps: feasible 20 iterations against 14 strict;
+        infeasible 33 iterations (7 s) against 81 strict iterations plus the re-solve (23 s).
+        Studies that expect infeasible variants should turn it on.
+    verify:
+        Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
+    """
+
+    method: Method = "nlp"
+    formulation: Formulation = "exact"
+    nlp: NLPSettings = field(default_factory=NLPSettings)
     diagnose_infeasible: bool = True
     elastic_penalty: float = DEFAULT_ELASTIC_PENALTY
     elastic_first: bool = False
     verify: bool = True
-    expand: bool = False
-    warm_mu_init: float = 1e-4
+
+    @property
+    def start(self) -> str:
+        """The NLP backend's start (``nlp.start``)."""
+        return self.nlp.start
+
+    @property
+    def ipopt(self) -> IpoptSettings:
+        """The NLP backend's Ipopt settings (``nlp.ipopt``)."""
+        return self.nlp.ipopt

@@ -9,6 +9,7 @@ money per MWh, welfare weights in money per nat per device, voltages in pu.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -59,6 +60,29 @@ class BusEnsemble:
         """Reactive power drawn per unit of active power, ``tan(acos(pf))``."""
         return float(np.tan(np.arccos(self.power_factor)))
 
+    def block(self, problem: HybridProblem):
+        """The ensemble's component (:class:`hybrid.components.markov.MarkovEnsembleBlock`)."""
+        from hybrid.components.markov import MarkovEnsembleBlock
+
+        return MarkovEnsembleBlock(problem, self)
+
+
+def sum_by_bus(values: np.ndarray, positions: Sequence[int], n_buses: int) -> np.ndarray:
+    """``(T, n)`` sums of ``(T, k)`` per-device ``values`` at their feeder ``positions`` (the one
+    place devices are aggregated to buses)."""
+    values = np.asarray(values, dtype=float)
+    total = np.zeros((values.shape[0], n_buses))
+    if values.shape[1]:
+        np.add.at(total.T, np.asarray(positions, dtype=int), values.T)
+    return total
+
+
+def crossed_limits(v_min_pu, v_max_pu) -> int | None:
+    """The first index where ``v_min_pu >= v_max_pu`` (arrays or numbers), else ``None``: the
+    one check of the order of voltage limits."""
+    crossed = np.flatnonzero(np.atleast_1d(np.asarray(v_min_pu) >= np.asarray(v_max_pu)))
+    return int(crossed[0]) if crossed.size else None
+
 
 @dataclass(eq=False)
 class HybridProblem:
@@ -69,7 +93,7 @@ class HybridProblem:
     feeder:
         The radial feeder.
     ensembles:
-        The controllable ensembles, any number per bus.
+        The controllable Markov ensembles, any number per bus.
     step_minutes:
         Length of one step.
     price_per_mwh:
@@ -91,6 +115,9 @@ class HybridProblem:
         price per MWh of absolute deviation.
     start_hour:
         Clock time at the start of step 1, hours in ``[0, 24)`` (for tables and figures).
+    devices:
+        Further devices of any kind (:class:`hybrid.components.base.Device`: each makes its
+        own block of the NLP); the Markov ensembles are in ``ensembles``.
     """
 
     feeder: Feeder
@@ -107,6 +134,7 @@ class HybridProblem:
     deviation_penalty_per_mwh: float | None = None
     name: str = "problem"
     start_hour: float = 0.0
+    devices: Sequence = ()
     bus_of_ensemble: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -124,9 +152,8 @@ class HybridProblem:
         self.base_q_mvar = self._profile("base_q_mvar", self.base_q_mvar, n_steps, n)
         self.v_min_pu = self._bus_limit("v_min_pu", self.v_min_pu, n)
         self.v_max_pu = self._bus_limit("v_max_pu", self.v_max_pu, n)
-        crossed = self.v_min_pu >= self.v_max_pu
-        if crossed.any():
-            j = int(np.flatnonzero(crossed)[0])
+        j = crossed_limits(self.v_min_pu, self.v_max_pu)
+        if j is not None:
             raise InputError(
                 f"voltage limits at bus {feeder.buses[j]}: v_min_pu {self.v_min_pu[j]} >= "
                 f"v_max_pu {self.v_max_pu[j]}"
@@ -143,6 +170,25 @@ class HybridProblem:
     def step_hours(self) -> float:
         """Step length in hours."""
         return self.step_minutes / 60.0
+
+    @property
+    def enforced_ratings_pu(self) -> np.ndarray:
+        """``(n - 1,)`` current ratings the problem enforces (``feeder.i_max_pu`` when
+        ``current_limits``), ``inf`` where none."""
+        if not self.current_limits:
+            return np.full(self.feeder.n_branches, np.inf)
+        return np.asarray(self.feeder.i_max_pu, dtype=float)
+
+    @property
+    def requested_steps(self) -> np.ndarray:
+        """0-based steps with a request (demand-response mode; empty in price mode)."""
+        if self.mode != "demand_response":
+            return np.zeros(0, dtype=int)
+        return np.flatnonzero(~np.isnan(self.request_mw))
+
+    def blocks(self) -> list:
+        """One device block per ensemble and device, ensembles first."""
+        return [item.block(self) for item in (*self.ensembles, *self.devices)]
 
     def _profile(self, key: str, value, n_steps: int, n_buses: int) -> np.ndarray:
         array = as_finite_array(key, value, ndim=2)
@@ -166,19 +212,25 @@ class HybridProblem:
         return array
 
     def _check_ensembles(self) -> None:
-        names = [e.name for e in self.ensembles]
+        self.devices = tuple(self.devices)
+        names = [e.name for e in (*self.ensembles, *self.devices)]
         duplicated = sorted({name for name in names if names.count(name) > 1})
         if duplicated:
-            raise InputError(f"ensembles: names must be unique, repeated: {duplicated}")
+            raise InputError(f"ensembles and devices: names must be unique, repeated: "
+                             f"{duplicated}")
+        for device in self.devices:
+            if not (hasattr(device, "block") and hasattr(device, "bus")):
+                raise InputError(f"devices: {device!r} has no bus or block(problem) method")
+            self._position(device)
         positions = []
         for item in self.ensembles:
-            try:
-                positions.append(self.feeder.position(item.bus))
-            except KeyError:
+            positions.append(self._position(item))
+            horizon = item.ensemble.horizon
+            if horizon is not None and horizon != self.n_steps:
                 raise InputError(
-                    f"ensemble {item.name!r}: bus {item.bus} does not exist on feeder "
-                    f"{self.feeder.name!r}"
-                ) from None
+                    f"ensemble {item.name!r}: its natural dynamics are given for {horizon} "
+                    f"steps, but the problem has {self.n_steps}"
+                )
             if not (np.isfinite(item.n_devices) and item.n_devices >= 0):
                 raise InputError(
                     f"ensemble {item.name!r}: n_devices must be a non-negative number, "
@@ -195,6 +247,15 @@ class HybridProblem:
                     f"got {item.welfare_weight_per_nat}"
                 )
         self.bus_of_ensemble = np.asarray(positions, dtype=int)
+
+    def _position(self, device) -> int:
+        try:
+            return self.feeder.position(device.bus)
+        except KeyError:
+            raise InputError(
+                f"ensemble {device.name!r}: bus {device.bus} does not exist on feeder "
+                f"{self.feeder.name!r}"
+            ) from None
 
     def _check_mode(self, n_steps: int) -> None:
         if self.mode not in ("price", "demand_response"):

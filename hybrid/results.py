@@ -1,4 +1,8 @@
-"""The result of a hybrid solve: per bus, per ensemble, per branch, totals, checks, tables.
+"""The result of a hybrid solve: per bus, per device, per branch, totals, checks, tables.
+
+A :class:`HybridResult` stands on its own: it carries the feeder, the limits and prices it was
+solved under and every quantity the checks of :mod:`hybrid.verify` and the exporters read, so
+neither needs the problem or the solver.
 
 Arrays use the feeder's bus order; steps are ``k = 1..T`` stored at index ``k - 1``, except
 ``rho`` which keeps ``rho[0]``. Tables (pandas) use pandapower bus indices and 1-based steps.
@@ -11,80 +15,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from hybrid.solver.ipopt import SolveStatus
+from hybrid.solver.status import SolveStatus
 from networks.feeder import Feeder
 
-
-@dataclass
-class EnsembleResult:
-    """One ensemble's optimal path.
-
-    ``rho`` ``(T+1, S)``; ``transitions`` ``(T, S, S)``, the broadcast matrices (columns sum to
-    1); ``power_kw`` ``(T,)`` expected power per device; ``p_mw`` ``(T,)`` of all its devices;
-    ``welfare_nats`` the KL penalty per device (weighted by gamma); ``welfare_cost`` its money.
-    """
-
-    name: str
-    bus: int
-    n_devices: float
-    rho: np.ndarray
-    transitions: np.ndarray
-    power_kw: np.ndarray
-    p_mw: np.ndarray
-    welfare_nats: float
-    welfare_cost: float
-    state_power_kw: np.ndarray | None = None
-    """``(S,)`` power of one device in each state, kW."""
-    support: np.ndarray | None = None
-    """``(S, S)`` support of the chain: the transitions a broadcast may use."""
-
-
-@dataclass
-class Diagnosis:
-    """Where voltage limits cannot be met: the elastic re-solve's non-zero slacks.
-
-    ``violations`` has one row per bus and step with a slack above tolerance: ``step`` (1-based),
-    ``bus`` (pandapower index), ``limit`` (``"v_min"``/``"v_max"``), ``limit_pu``,
-    ``reachable_v_pu`` and ``shortfall_pu`` (by how much the limit is missed).
-    """
-
-    violations: pd.DataFrame
-    status: SolveStatus
-    objective: float
-    request_violations: pd.DataFrame = field(default_factory=pd.DataFrame)
-    """Steps of an exact request that cannot be met: ``step``, ``requested_mw``,
-    ``reachable_mw`` (the import the elastic problem reached), ``shortfall_mw``."""
-
-    @property
-    def feasible(self) -> bool:
-        """Whether the elastic problem met every limit and the whole request."""
-        return self.violations.empty and self.request_violations.empty
-
-    def summary(self) -> str:
-        parts = []
-        if not self.violations.empty:
-            parts.append(self._voltage_summary())
-        if not self.request_violations.empty:
-            worst = self.request_violations.loc[self.request_violations["shortfall_mw"].idxmax()]
-            steps = sorted(self.request_violations["step"].tolist())
-            parts.append(
-                f"the request cannot be met at {len(steps)} steps ({steps[0]}..{steps[-1]}); "
-                f"worst: step {int(worst['step'])} reaches {worst['reachable_mw']:.4f} MW "
-                f"against {worst['requested_mw']:.4f} MW requested")
-        return "; ".join(parts) or "the elastic re-solve met every limit and the whole request"
-
-    def _voltage_summary(self) -> str:
-        worst = self.violations.loc[self.violations["shortfall_pu"].idxmax()]
-        buses = sorted(self.violations["bus"].unique().tolist())
-        steps = sorted(self.violations["step"].unique().tolist())
-        return (
-            f"{len(self.violations)} bus-steps cannot meet their voltage limits "
-            f"(buses {buses[:12]}{'...' if len(buses) > 12 else ''}, "
-            f"steps {steps[0]}..{steps[-1]}); "
-            f"worst: bus {int(worst['bus'])} at step {int(worst['step'])} reaches "
-            f"{worst['reachable_v_pu']:.4f} pu against {worst['limit']} {worst['limit_pu']:.4f} pu "
-            f"(short by {worst['shortfall_pu']:.4f} pu)"
-        )
+COLUMN_SUM_TOLERANCE = 1e-9
+"""Largest ``|sum_a p[t, a, b] - 1|`` of a broadcast matrix that passes verification."""
+MASTER_EQUATION_TOLERANCE = 1e-9
+"""Largest ``|p[t] rho[t] - rho[t+1]|`` (and ``|rho[0] - initial|``) that passes verification."""
 
 
 @dataclass
@@ -96,48 +33,267 @@ class Check:
     passed: bool
     detail: str = ""
 
+    @classmethod
+    def at_most(cls, value: float, tolerance: float, detail: str = "") -> Check:
+        """Passed when ``value <= tolerance``."""
+        return cls(float(value), float(tolerance), bool(value <= tolerance), detail)
+
 
 @dataclass
-class HybridResult:
-    """Everything a hybrid solve produced (see the module docstring for conventions)."""
+class EnsembleResult:
+    """One Markov ensemble's optimal path (a :class:`hybrid.components.base.DeviceResult`).
+
+    ``rho`` ``(T+1, S)``; ``transitions`` ``(T, S, S)``, the broadcast matrices (columns sum to
+    1); ``power_kw`` ``(T,)`` expected power per device; ``p_mw``, ``q_mvar`` ``(T,)`` of all its
+    devices; ``welfare_nats`` the KL penalty per device (weighted by gamma); ``welfare_cost``
+    its money. ``state_power_kw`` ``(S,)``, ``support`` ``(S, S)`` (the transitions a broadcast
+    may use), ``natural`` ``(S, S)`` or ``(T, S, S)`` (``pbar``) and ``initial`` ``(S,)``
+    describe the devices' chain.
+    """
 
     name: str
+    bus: int
+    n_devices: float
+    rho: np.ndarray
+    transitions: np.ndarray
+    power_kw: np.ndarray
+    p_mw: np.ndarray
+    q_mvar: np.ndarray
+    welfare_nats: float
+    welfare_cost: float
+    state_power_kw: np.ndarray
+    support: np.ndarray
+    natural: np.ndarray
+    initial: np.ndarray
+
+    kind = "markov"
+
+    @property
+    def cost(self) -> float:
+        """Money of the ensemble's objective term (its welfare cost)."""
+        return self.welfare_cost
+
+    @property
+    def step_support(self) -> np.ndarray:
+        """``(T, S, S)`` transitions possible at each step (``pbar[t] > 0``)."""
+        natural = self.natural if self.natural.ndim == 3 else self.natural[None]
+        return np.broadcast_to(natural > 0, self.transitions.shape)
+
+    def checks(self) -> dict[str, Check]:
+        """Stochastic columns, nothing outside the chain's possible transitions, and the master
+        equation ``rho[t+1] = p[t] rho[t]`` from ``rho[0] = initial``; ``rho`` is the path read
+        from the solver's flows, not re-simulated."""
+        p = np.asarray(self.transitions)
+        column = float(np.abs(p.sum(axis=1) - 1.0).max(initial=0.0))
+        off = float(np.abs(np.where(self.step_support, 0.0, p)).max(initial=0.0))
+        propagated = np.einsum("tab,tb->ta", p, self.rho[:-1])
+        master = max(float(np.abs(propagated - self.rho[1:]).max(initial=0.0)),
+                     float(np.abs(self.rho[0] - self.initial).max()))
+        return {
+            "transition_column_sum": Check.at_most(column, COLUMN_SUM_TOLERANCE),
+            "transition_off_support": Check(off, 0.0, off == 0.0),
+            "master_equation": Check.at_most(master, MASTER_EQUATION_TOLERANCE),
+        }
+
+
+VIOLATION_COLUMNS = ("limit", "element", "index", "bus", "step", "limit_value",
+                     "reachable_value", "shortfall", "unit")
+"""Columns of :attr:`Diagnosis.table` (and of ``diagnosis.csv``)."""
+
+
+@dataclass
+class Diagnosis:
+    """Where the limits cannot be met: the non-zero slacks of the elastic problem.
+
+    ``table`` has one row per limit, element and step with a slack above tolerance (columns
+    :data:`VIOLATION_COLUMNS`): ``limit`` (``"v_min"``, ``"v_max"``, ``"i_max"``,
+    ``"request"``, ...), ``element`` (``"bus"``, ``"line"``, ``"trafo"``, ``"substation"``) and
+    its pandapower ``index``, the ``bus`` it is at (a branch's child bus), ``step`` (1-based),
+    ``limit_value``, ``reachable_value`` (the value at the least-violation point),
+    ``shortfall`` (by how much the limit is missed) and ``unit``.
+    """
+
+    table: pd.DataFrame
     status: SolveStatus
-    return_status: str
-    formulation: str
-    start: str
-    mode: str
-    buses: np.ndarray
     objective: float
-    energy_cost: float
-    request_cost: float
+
+    @property
+    def feasible(self) -> bool:
+        """Whether the elastic problem met every limit."""
+        return self.table.empty
+
+    def of(self, *limits: str) -> pd.DataFrame:
+        """The rows of the given limit classes."""
+        return self.table[self.table["limit"].isin(limits)].reset_index(drop=True)
+
+    @property
+    def violations(self) -> pd.DataFrame:
+        """Voltage rows: ``step, bus, limit, limit_pu, reachable_v_pu, shortfall_pu``."""
+        rows = self.of("v_min", "v_max")
+        return pd.DataFrame({
+            "step": rows["step"].astype(int), "bus": rows["bus"].astype(int),
+            "limit": rows["limit"], "limit_pu": rows["limit_value"].astype(float),
+            "reachable_v_pu": rows["reachable_value"].astype(float),
+            "shortfall_pu": rows["shortfall"].astype(float),
+        })
+
+    @property
+    def request_violations(self) -> pd.DataFrame:
+        """Request rows: ``step, requested_mw, reachable_mw, shortfall_mw``."""
+        rows = self.of("request")
+        return pd.DataFrame({
+            "step": rows["step"].astype(int), "requested_mw": rows["limit_value"].astype(float),
+            "reachable_mw": rows["reachable_value"].astype(float),
+            "shortfall_mw": rows["shortfall"].astype(float),
+        })
+
+    def summary(self) -> str:
+        """One sentence per violated limit class, with its worst element and step."""
+        if self.table.empty:
+            return "the elastic problem met every limit"
+        parts = []
+        for limit, rows in self.table.groupby("limit", sort=False):
+            worst = rows.loc[rows["shortfall"].idxmax()]
+            steps = sorted(rows["step"].unique().tolist())
+            elements = sorted({f"{e} {int(i)}" for e, i in zip(rows["element"], rows["index"])})
+            shown = ", ".join(elements[:12]) + (", ..." if len(elements) > 12 else "")
+            what = LIMIT_WORDS.get(str(limit), f"element-steps cannot meet limit {limit}")
+            parts.append(
+                f"{len(rows)} {what} ({shown}; steps {steps[0]}..{steps[-1]}); worst: "
+                f"{worst['element']} {int(worst['index'])} at step {int(worst['step'])} "
+                f"reaches {worst['reachable_value']:.6g} {worst['unit']} against {limit} "
+                f"{worst['limit_value']:.6g} {worst['unit']} (short by "
+                f"{worst['shortfall']:.4g} {worst['unit']})")
+        return "; ".join(parts)
+
+
+LIMIT_WORDS = {
+    "v_min": "bus-steps cannot meet their voltage limits (below v_min)",
+    "v_max": "bus-steps cannot meet their voltage limits (above v_max)",
+    "i_max": "branch-steps cannot meet their current ratings",
+    "request": "steps where the request cannot be met",
+}
+"""How :meth:`Diagnosis.summary` names each limit class."""
+
+
+def empty_violations() -> pd.DataFrame:
+    """A violations table without rows."""
+    return pd.DataFrame({name: pd.Series(dtype=dtype) for name, dtype in zip(
+        VIOLATION_COLUMNS, ("object", "object", "int64", "int64", "int64", "float64",
+                            "float64", "float64", "object"), strict=True)})
+
+
+@dataclass
+class NetworkState:
+    """The network's part of a result, per unit of the feeder's bases unless the name says.
+
+    ``p_mw``, ``q_mvar``, ``v_pu``, ``dlmp_per_mwh`` ``(T, n)``; ``p_head_mw`` ``(T,)``;
+    ``l_pu`` (squared series currents), ``branch_p_mw``, ``branch_q_mvar`` ``(T, n - 1)``;
+    ``soc_gap_pu`` the largest ``l v / tap^2 - P^2 - Q^2`` (0 for the exact formulation).
+    """
+
     p_mw: np.ndarray
     q_mvar: np.ndarray
     v_pu: np.ndarray
     dlmp_per_mwh: np.ndarray
     p_head_mw: np.ndarray
+    l_pu: np.ndarray
     branch_p_mw: np.ndarray
     branch_q_mvar: np.ndarray
-    branch_i_pu: np.ndarray
-    branch_losses_mw: np.ndarray
-    ensembles: list[EnsembleResult]
-    step_minutes: float
-    iterations: int
-    timings: dict[str, float]
-    v_min_pu: np.ndarray
-    v_max_pu: np.ndarray
-    price_per_mwh: np.ndarray
+    soc_gap_pu: float
+
+
+@dataclass
+class HybridResult:
+    """Everything a hybrid solve produced (see the module docstring for conventions).
+
+    Attributes beyond the arrays of :class:`NetworkState`: ``devices`` (one
+    :class:`~hybrid.components.base.DeviceResult` per device block, Markov ensembles first),
+    ``objective_terms`` (money per named term: ``energy_cost``, ``welfare:<ensemble>``,
+    ``request_cost``, ``elastic_penalty``; ``objective`` sums those in the objective), the
+    limits it was solved under (``v_min_pu``, ``v_max_pu`` ``(n,)``, ``i_max_pu`` ``(n - 1,)``,
+    ``inf`` where not enforced), the request and prices.
+    """
+
+    name: str
+    status: SolveStatus
+    return_status: str
+    method: str
+    formulation: str
+    start: str
+    mode: str
+    feeder: Feeder = field(repr=False)
+    network: NetworkState = field(repr=False)
+    devices: list = field(default_factory=list)
+    objective: float = float("nan")
+    objective_terms: dict[str, float] = field(default_factory=dict)
+    step_minutes: float = 15.0
+    start_hour: float = 0.0
+    price_per_mwh: np.ndarray | None = None
     request_mw: np.ndarray | None = None
-    soc_gap_pu: float = 0.0
+    deviation_penalty_per_mwh: float | None = None
+    v_min_pu: np.ndarray | None = None
+    v_max_pu: np.ndarray | None = None
+    i_max_pu: np.ndarray | None = None
+    iterations: int = 0
+    timings: dict[str, float] = field(default_factory=dict)
+    solver_stats: dict = field(default_factory=dict)
     checks: dict[str, Check] = field(default_factory=dict)
     diagnosis: Diagnosis | None = None
-    solver_stats: dict = field(default_factory=dict)
-    feeder: Feeder | None = field(default=None, repr=False)
-    """The feeder solved on (for drawings and exports)."""
-    start_hour: float = 0.0
-    """Clock time at the start of step 1, hours."""
     verification_skipped: bool = False
     """The checks were turned off (``HybridOptions(verify=False)``): not verified, not failed."""
+
+    # ------------------------------------------------------------------ network arrays
+    @property
+    def buses(self) -> np.ndarray:
+        """``(n,)`` pandapower bus index of each feeder bus."""
+        return np.asarray(self.feeder.buses)
+
+    @property
+    def p_mw(self) -> np.ndarray:
+        return self.network.p_mw
+
+    @property
+    def q_mvar(self) -> np.ndarray:
+        return self.network.q_mvar
+
+    @property
+    def v_pu(self) -> np.ndarray:
+        return self.network.v_pu
+
+    @property
+    def dlmp_per_mwh(self) -> np.ndarray:
+        return self.network.dlmp_per_mwh
+
+    @property
+    def p_head_mw(self) -> np.ndarray:
+        return self.network.p_head_mw
+
+    @property
+    def l_pu(self) -> np.ndarray:
+        return self.network.l_pu
+
+    @property
+    def branch_p_mw(self) -> np.ndarray:
+        return self.network.branch_p_mw
+
+    @property
+    def branch_q_mvar(self) -> np.ndarray:
+        return self.network.branch_q_mvar
+
+    @property
+    def branch_i_pu(self) -> np.ndarray:
+        """``(T, n - 1)`` series current magnitude per unit of the child-side base."""
+        return np.sqrt(np.maximum(self.network.l_pu, 0.0))
+
+    @property
+    def branch_losses_mw(self) -> np.ndarray:
+        """``(T, n - 1)`` series losses ``r l`` of each branch, MW."""
+        return np.asarray(self.feeder.r_pu)[None, :] * self.network.l_pu * self.feeder.base_mva
+
+    @property
+    def soc_gap_pu(self) -> float:
+        return self.network.soc_gap_pu
 
     # ------------------------------------------------------------------ summary figures
     @property
@@ -145,15 +301,41 @@ class HybridResult:
         return int(self.p_mw.shape[0])
 
     @property
+    def ensembles(self) -> list[EnsembleResult]:
+        """The Markov ensembles among :attr:`devices`."""
+        return [d for d in self.devices if isinstance(d, EnsembleResult)]
+
+    @property
+    def energy_cost(self) -> float:
+        """Money paid for the import at the substation price (in the objective in price mode
+        only)."""
+        return self.objective_terms.get("energy_cost", 0.0)
+
+    @property
+    def request_cost(self) -> float:
+        """Money of the penalised deviation from a demand-response request."""
+        return self.objective_terms.get("request_cost", 0.0)
+
+    @property
     def welfare_cost(self) -> float:
         """Money of all ensembles' welfare terms."""
         return float(sum(e.welfare_cost for e in self.ensembles))
+
+    @property
+    def device_cost(self) -> float:
+        """Money of every device's own terms (the ensembles' welfare and any other kind's)."""
+        return float(sum(d.cost for d in self.devices))
 
     @property
     def losses_mwh(self) -> float:
         """Series and shunt losses over the horizon, MWh."""
         hours = self.step_minutes / 60.0
         return float((self.p_head_mw - self.p_mw.sum(axis=1)).sum() * hours)
+
+    @property
+    def solved(self) -> bool:
+        """Solved to optimality or acceptably."""
+        return self.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE)
 
     @property
     def verified(self) -> bool:
@@ -163,16 +345,20 @@ class HybridResult:
     @property
     def ok(self) -> bool:
         """Solved to optimality or acceptably, and verified (or verification turned off)."""
-        return (self.status in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE)
-                and (self.verified or self.verification_skipped))
+        return self.solved and (self.verified or self.verification_skipped)
 
     def summary(self) -> dict:
-        """The headline figures as plain JSON-ready values."""
+        """The headline figures as plain JSON-ready values.
+
+        ``lowest_v_pu`` and ``highest_v_pu`` are the achieved extremes over the non-root buses
+        (the limits are ``v_min_pu``/``v_max_pu`` of the problem, per bus in ``nodes.csv``).
+        """
         non_root = slice(1, None)
         return {
             "name": self.name,
             "status": self.status.value,
             "return_status": self.return_status,
+            "method": self.method,
             "formulation": self.formulation,
             "start": self.start,
             "mode": self.mode,
@@ -180,14 +366,16 @@ class HybridResult:
             "energy_cost": self.energy_cost,
             "welfare": self.welfare_cost,
             "request_cost": self.request_cost,
+            "objective_terms": dict(self.objective_terms),
             "welfare_by_ensemble": {e.name: e.welfare_cost for e in self.ensembles},
             "build_seconds": self.timings.get("build", float("nan")),
             "setup_seconds": self.timings.get("setup", float("nan")),
             "solve_seconds": self.timings.get("solve", float("nan")),
             "warm_start_seconds": self.timings.get("warm_start", float("nan")),
+            "verify_seconds": self.timings.get("verify", float("nan")),
             "iterations": self.iterations,
-            "v_min_pu": float(self.v_pu[:, non_root].min()),
-            "v_max_pu": float(self.v_pu[:, non_root].max()),
+            "lowest_v_pu": float(self.v_pu[:, non_root].min()),
+            "highest_v_pu": float(self.v_pu[:, non_root].max()),
             "losses_mwh": self.losses_mwh,
             "soc_gap_pu": self.soc_gap_pu,
             "verified": self.verified,

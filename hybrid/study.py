@@ -134,8 +134,8 @@ def summary_row(variant: Variant, result: HybridResult) -> dict:
                 "solve_seconds", "losses_mwh", "verified"):
         row[key] = summary[key]
     # the achieved extremes, named apart from the v_min_pu / v_max_pu limits a study sweeps
-    row["lowest_v_pu"] = summary["v_min_pu"]
-    row["highest_v_pu"] = summary["v_max_pu"]
+    row["lowest_v_pu"] = summary["lowest_v_pu"]
+    row["highest_v_pu"] = summary["highest_v_pu"]
     non_root = result.dlmp_per_mwh[:, 1:]
     usable = result.status.value in ("optimal", "acceptable")
     row["dlmp_max_per_mwh"] = float(non_root.max()) if usable else math.nan

@@ -1,7 +1,12 @@
-"""Independent checks of a hybrid result (DESIGN.md section 3): nothing is reported unverified.
+"""Independent checks of a hybrid result: nothing is reported unverified.
 
-Each check returns its measured figure and tolerance; a result whose checks do not all pass is
-never reported as a success (:attr:`hybrid.results.HybridResult.ok`).
+:func:`verify` reads the :class:`~hybrid.results.HybridResult` alone (no solver, no problem):
+each device's own checks (for a Markov ensemble: stochastic broadcast matrices on the chain's
+support, the master equation), the branch-flow residuals of the network state, every limit the
+problem enforced (voltages, current ratings, an exact request), the SOC gap when relaxed, and an
+independent pandapower AC power flow at the optimal injections (voltages, import and branch
+currents). Each check returns its measured figure and tolerance; a result whose checks do not
+all pass is never reported as a success (:attr:`HybridResult.ok`).
 """
 
 from __future__ import annotations
@@ -9,85 +14,116 @@ from __future__ import annotations
 import numpy as np
 
 from hybrid.results import Check, HybridResult
-from networks.feeder import Feeder
 
-COLUMN_SUM_TOLERANCE = 1e-9
-MASTER_EQUATION_TOLERANCE = 1e-9
 BRANCH_FLOW_TOLERANCE_PU = 1e-6
 VOLTAGE_LIMIT_TOLERANCE_PU = 1e-6
+CURRENT_LIMIT_RTOL = 1e-6
+"""Largest relative excess of a branch current over its rating that passes."""
+REQUEST_TOLERANCE_MW = 1e-6
+"""Largest deviation of the import from an exact request, per MW of the largest import."""
 SOC_GAP_TOLERANCE_PU = 1e-6
 PANDAPOWER_TOLERANCE_PU = 1e-6
 """Optimiser against pandapower's AC power flow at the optimal injections. The branch-flow
 equations are exact AC power flow on a radial feeder, transformers included (the converter
 turns pandapower's T model into its exact Pi equivalent, docs/feeders.md): measured agreement
-is 1e-10 pu or better on every library feeder."""
+is 1e-10 pu or better on every library feeder. The same tolerance applies to voltages (pu),
+branch currents (pu of the child-side base) and the import (per MW of the largest import)."""
 
 
-def verify(result: HybridResult, feeder: Feeder, l_pu: np.ndarray, rho_flows: list[np.ndarray],
-           initial: list[np.ndarray], supports: list[np.ndarray], pandapower: bool = True
-           ) -> dict[str, Check]:
-    """Run every check on ``result``.
+def verify(result: HybridResult, pandapower: bool = True) -> dict[str, Check]:
+    """Run every check on ``result`` (``pandapower=False`` skips the reference power flow)."""
+    checks: dict[str, Check] = {}
+    checks.update(_device_checks(result))
+    checks.update(_network_checks(result))
+    if pandapower:
+        checks.update(_pandapower_checks(result))
+    return checks
 
-    ``l_pu`` ``(T, n-1)`` squared currents of the NLP; ``rho_flows`` per ensemble the
-    ``(T+1, S)`` distributions read from the flows (not re-simulated), ``initial`` their
-    ``rho[0]`` and ``supports`` their ``(S, S)`` supports.
-    """
+
+def _device_checks(result: HybridResult) -> dict[str, Check]:
+    """Each check name of the devices, at its worst device."""
+    worst: dict[str, tuple[Check, str]] = {}
+    for device in result.devices:
+        for name, check in device.checks().items():
+            if name not in worst or _worse(check, worst[name][0]):
+                worst[name] = (check, device.name)
+    return {name: Check(check.value, check.tolerance, check.passed,
+                        check.detail or ("" if check.passed else f"at {device}"))
+            for name, (check, device) in worst.items()}
+
+
+def _worse(a: Check, b: Check) -> bool:
+    return (not a.passed and b.passed) or (a.passed == b.passed and a.value > b.value)
+
+
+def _network_checks(result: HybridResult) -> dict[str, Check]:
     from networks.residuals import branch_flow_residuals
 
-    checks: dict[str, Check] = {}
-    column_error, off_support, master = 0.0, 0.0, 0.0
-    for e, rho, rho0, support in zip(result.ensembles, rho_flows, initial, supports):
-        p = e.transitions
-        column_error = max(column_error, float(np.abs(p.sum(axis=1) - 1.0).max()))
-        off_support = max(off_support, float(np.abs(np.where(support[None], 0.0, p)).max()))
-        propagated = np.einsum("tab,tb->ta", p, rho[:-1])
-        master = max(master, float(np.abs(propagated - rho[1:]).max()),
-                     float(np.abs(rho[0] - rho0).max()))
-    checks["transition_column_sum"] = Check(column_error, COLUMN_SUM_TOLERANCE,
-                                            column_error <= COLUMN_SUM_TOLERANCE)
-    checks["transition_off_support"] = Check(off_support, 0.0, off_support == 0.0)
-    checks["master_equation"] = Check(master, MASTER_EQUATION_TOLERANCE,
-                                      master <= MASTER_EQUATION_TOLERANCE)
-
+    feeder = result.feeder
     base = feeder.base_mva
+    checks: dict[str, Check] = {}
     residuals = branch_flow_residuals(
-        feeder, result.p_mw / base, result.q_mvar / base, result.v_pu**2, l_pu,
+        feeder, result.p_mw / base, result.q_mvar / base, result.v_pu**2, result.l_pu,
         result.branch_p_mw / base, result.branch_q_mvar / base,
     ).max_abs
-    gap = result.soc_gap_pu
     if result.formulation == "soc":
-        checks["soc_gap"] = Check(gap, SOC_GAP_TOLERANCE_PU, gap <= SOC_GAP_TOLERANCE_PU,
-                                  "relaxation is exact where the gap is zero")
+        gap = result.soc_gap_pu
+        checks["soc_gap"] = Check.at_most(gap, SOC_GAP_TOLERANCE_PU,
+                                          "relaxation is exact where the gap is zero")
         families = [name for name in residuals if name != "current"]
     else:
         families = list(residuals)
     worst = max(residuals[name] for name in families)
-    checks["branch_flow_residual"] = Check(worst, BRANCH_FLOW_TOLERANCE_PU,
-                                           worst <= BRANCH_FLOW_TOLERANCE_PU,
-                                           ", ".join(families))
+    checks["branch_flow_residual"] = Check.at_most(worst, BRANCH_FLOW_TOLERANCE_PU,
+                                                   ", ".join(families))
 
     v = result.v_pu[:, 1:]
     low = float(np.max(result.v_min_pu[None, 1:] - v, initial=0.0))
     high = float(np.max(v - result.v_max_pu[None, 1:], initial=0.0))
-    violation = max(low, high, 0.0)
-    checks["voltage_limits"] = Check(violation, VOLTAGE_LIMIT_TOLERANCE_PU,
-                                     violation <= VOLTAGE_LIMIT_TOLERANCE_PU)
+    checks["voltage_limits"] = Check.at_most(max(low, high, 0.0), VOLTAGE_LIMIT_TOLERANCE_PU)
 
-    if pandapower:
-        from networks.reference import reference_power_flow
+    rated = np.isfinite(result.i_max_pu)
+    if rated.any():
+        excess = float(np.max(result.branch_i_pu[:, rated] / result.i_max_pu[None, rated] - 1.0,
+                              initial=0.0))
+        checks["current_limits"] = Check.at_most(max(excess, 0.0), CURRENT_LIMIT_RTOL,
+                                                 "relative excess over the rating")
 
-        reference = reference_power_flow(feeder, result.p_mw, result.q_mvar, on_failure="flag")
-        tolerance = PANDAPOWER_TOLERANCE_PU
-        if not reference.all_converged:
-            checks["pandapower_max_voltage_mismatch_pu"] = Check(
-                float("inf"), tolerance, False,
-                f"pandapower did not converge at steps {(reference.failed_steps + 1).tolist()}")
-        else:
-            mismatch = float(np.abs(reference.v_pu - result.v_pu).max())
-            checks["pandapower_max_voltage_mismatch_pu"] = Check(
-                mismatch, tolerance, mismatch <= tolerance)
-            head = float(np.abs(reference.p_head_mw - result.p_head_mw).max())
-            head_tolerance = tolerance * max(1.0, float(np.abs(result.p_head_mw).max()))
-            checks["pandapower_max_import_mismatch_mw"] = Check(head, head_tolerance,
-                                                                head <= head_tolerance)
+    if result.mode == "demand_response" and result.deviation_penalty_per_mwh is None:
+        requested = ~np.isnan(result.request_mw)
+        deviation = float(np.abs(result.p_head_mw[requested]
+                                  - result.request_mw[requested]).max(initial=0.0))
+        scale = max(1.0, float(np.abs(result.p_head_mw).max()))
+        checks["request"] = Check.at_most(deviation, REQUEST_TOLERANCE_MW * scale,
+                                          "largest deviation of the import, MW")
+    return checks
+
+
+def _pandapower_checks(result: HybridResult) -> dict[str, Check]:
+    from networks.reference import reference_power_flow
+
+    tolerance = PANDAPOWER_TOLERANCE_PU
+    reference = reference_power_flow(result.feeder, result.p_mw, result.q_mvar,
+                                     on_failure="flag")
+    if not reference.all_converged:
+        return {"pandapower_max_voltage_mismatch_pu": Check(
+            float("inf"), tolerance, False,
+            f"pandapower did not converge at steps {(reference.failed_steps + 1).tolist()}")}
+    checks = {}
+    mismatch = float(np.abs(reference.v_pu - result.v_pu).max())
+    checks["pandapower_max_voltage_mismatch_pu"] = Check.at_most(mismatch, tolerance)
+    head = float(np.abs(reference.p_head_mw - result.p_head_mw).max())
+    checks["pandapower_max_import_mismatch_mw"] = Check.at_most(
+        head, tolerance * max(1.0, float(np.abs(result.p_head_mw).max())))
+    current = np.sqrt(np.maximum(reference.l_pu, 0.0))
+    if current.size:
+        checks["pandapower_max_current_mismatch_pu"] = Check.at_most(
+            float(np.abs(current - result.branch_i_pu).max()), tolerance)
+        rated = np.isfinite(result.i_max_pu)
+        if rated.any():
+            loading = float(np.max(current[:, rated] / result.i_max_pu[None, rated] - 1.0,
+                                   initial=0.0))
+            checks["pandapower_current_limits"] = Check.at_most(
+                max(loading, 0.0), CURRENT_LIMIT_RTOL,
+                "relative excess over the rating of pandapower's branch currents")
     return checks

@@ -155,10 +155,11 @@ def test_summary_figures_match_the_tables(written):
     ensembles = pd.read_csv(out / "ensembles.csv")
     hours = problem.step_hours
     non_root = nodes[nodes["bus"] != problem.feeder.buses[0]]
-    assert summary["v_min_pu"] == pytest.approx(non_root["v_pu"].min(), abs=CSV_ATOL)
-    assert summary["v_max_pu"] == pytest.approx(non_root["v_pu"].max(), abs=CSV_ATOL)
+    assert summary["lowest_v_pu"] == pytest.approx(non_root["v_pu"].min(), abs=CSV_ATOL)
+    assert summary["highest_v_pu"] == pytest.approx(non_root["v_pu"].max(), abs=CSV_ATOL)
     lowest = non_root.loc[non_root["v_pu"].idxmin()]
-    assert (summary["v_min_bus"], summary["v_min_step"]) == (lowest["bus"], lowest["step"])
+    assert (summary["lowest_v_bus"], summary["lowest_v_step"]) == (lowest["bus"],
+                                                                   lowest["step"])
     assert summary["losses_mwh"] == pytest.approx(substation["losses_mw"].sum() * hours,
                                                   abs=CSV_ATOL)
     load_by_step = nodes.groupby("step")["p_mw"].sum().to_numpy()
@@ -284,9 +285,11 @@ def test_demand_response_outputs(tmp_path):
 
 def test_diagnosis_is_exported(solved, tmp_path):
     _, result = solved
-    violations = pd.DataFrame({"step": [2, 3], "bus": [17, 17], "limit": ["v_min", "v_min"],
-                               "limit_pu": [0.95, 0.95], "reachable_v_pu": [0.93, 0.94],
-                               "shortfall_pu": [0.02, 0.01]})
+    violations = pd.DataFrame({
+        "limit": ["v_min", "v_min", "i_max"], "element": ["bus", "bus", "line"],
+        "index": [17, 17, 4], "bus": [17, 17, 5], "step": [2, 3, 3],
+        "limit_value": [0.95, 0.95, 1.2], "reachable_value": [0.93, 0.94, 1.3],
+        "shortfall": [0.02, 0.01, 0.1], "unit": ["pu", "pu", "pu"]})
     failed = dataclasses.replace(result, status=SolveStatus.INFEASIBLE, checks={},
                                  diagnosis=Diagnosis(violations, SolveStatus.OPTIMAL, 1.0))
     out = write_results(failed, tmp_path / "failed", figures=False)

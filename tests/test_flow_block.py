@@ -56,7 +56,8 @@ def test_support_edges_order_and_incidence():
     # source-major: column 0 (to 0, 1), column 1 (to 1, 2), column 2 (to 0, 2)
     assert edges.src.tolist() == [0, 0, 1, 1, 2, 2]
     assert edges.dst.tolist() == [0, 1, 1, 2, 0, 2]
-    assert np.allclose(edges.pbar, [0.5, 0.5, 0.6, 0.4, 0.3, 0.7], rtol=0, atol=0)
+    assert edges.pbar.shape == (6, 1) and not edges.time_varying
+    assert np.allclose(edges.pbar[:, 0], [0.5, 0.5, 0.6, 0.4, 0.3, 0.7], rtol=0, atol=0)
     assert np.array_equal(edges.log_pbar, np.log(edges.pbar))
     a_src = np.asarray(edges.A_src.full())
     a_dst = np.asarray(edges.A_dst.full())
@@ -124,8 +125,8 @@ def test_step_welfare_is_a_function_of_one_step():
     ens = random_ensemble(rng, 4)
     block = EnsembleFlows(ens)
     f = block.step_welfare
-    assert f.n_in() == 2 and f.n_out() == 1
-    assert f.size_in(0) == (block.n_edges, 1) and f.size_in(1) == (block.n_edges, 1)
+    assert f.n_in() == 3 and f.n_out() == 1
+    assert all(f.size_in(k) == (block.n_edges, 1) for k in range(3))
     mapped = block.mapped_welfare(7)
     assert mapped.size_in(0) == (block.n_edges, 7) and mapped.size_out(0) == (1, 7)
     assert block.mapped_welfare(7) is mapped  # built once per horizon
@@ -154,7 +155,7 @@ def test_welfare_at_zero_flows_is_finite():
                    np.array([1.0, 0.0]))
     block = EnsembleFlows(ens)
     n = ca.SX.sym("n", block.n_edges)
-    w = block.step_welfare(n, np.ones(block.n_edges))
+    w = block.step_welfare(n, np.ones(block.n_edges), np.log(block.edges.pbar[:, 0]))
     f = ca.Function("f", [n], [w, ca.gradient(w, n), ca.hessian(w, n)[0]])
     flows = np.array([0.8, 0.2, 0.0, 0.0])  # state 1 carries no mass
     value, gradient, hessian = (np.asarray(v.full()) for v in f(flows))

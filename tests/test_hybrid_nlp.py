@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hybrid.dp import solve_mdp
-from hybrid.options import HybridOptions
+from hybrid.options import HybridOptions, NLPSettings
 from hybrid.problem import HybridProblem
 from hybrid.solve import solve_hybrid
 from hybrid.solver.ipopt import SolveStatus
@@ -51,7 +51,7 @@ def assert_equals_per_node_dp(problem: HybridProblem, result) -> None:
 def test_one_bus_lossless_reproduces_dp(start):
     feeder = chain_feeder([-1, 0], 0.0, 0.0, [0.0, 0.5])
     problem = small_problem(feeder, n_steps=12)
-    result = solve_hybrid(problem, HybridOptions(start=start, verify=False))
+    result = solve_hybrid(problem, HybridOptions(nlp=NLPSettings(start=start), verify=False))
     assert_equals_per_node_dp(problem, result)
 
 

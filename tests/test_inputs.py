@@ -33,7 +33,12 @@ def _with(array: np.ndarray, index, value) -> np.ndarray:
     ("kwargs", "words"),
     [
         ({"transition": PBAR[:2]}, ["transition", "square", "(2, 3)"]),
-        ({"transition": PBAR[0]}, ["transition", "2-D"]),
+        ({"transition": PBAR[0]}, ["transition", "(S, S) or (T, S, S)", "(3,)"]),
+        ({"transition": np.stack([PBAR, _with(PBAR, (2, 2), 0.8)])},
+         ["transition", "column 2", "step t=1"]),
+        ({"transition": np.stack([PBAR, _with(PBAR, (1, 0), -0.1)])},
+         ["transition", "negative", "[t=1, a=1, b=0]"]),
+        ({"transition": np.zeros((0, 3, 3))}, ["transition", "non-empty"]),
         ({"transition": np.zeros((0, 0))}, ["transition", "non-empty"]),
         ({"transition": _with(PBAR, (1, 0), -0.1)}, ["transition", "negative", "[1, 0]"]),
         ({"transition": _with(PBAR, (2, 2), 0.8)}, ["transition", "column 2", "expected 1"]),

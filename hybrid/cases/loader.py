@@ -108,8 +108,8 @@ class Case:
 
     def options(self, overrides: dict[str, Any] | None = None) -> HybridOptions:
         """The :class:`~hybrid.options.HybridOptions` of ``[solver]``, with ``overrides``."""
-        from hybrid.options import HybridOptions
-        from hybrid.solver.ipopt import IpoptSettings
+        from hybrid.options import HybridOptions, NLPSettings
+        from hybrid.solver.ipopt_settings import IpoptSettings
 
         spec = apply_overrides(self.spec, overrides, self.path).solver
         settings = {key: value for key, value in {
@@ -118,8 +118,9 @@ class Case:
         }.items() if value is not None}
         extra = {} if spec.elastic_penalty is None else {"elastic_penalty": spec.elastic_penalty}
         return HybridOptions(
-            formulation=spec.formulation, start=spec.start,
-            ipopt=IpoptSettings(**settings, extra=dict(spec.ipopt)),
+            method=spec.method, formulation=spec.formulation,
+            nlp=NLPSettings(start=spec.start,
+                            ipopt=IpoptSettings(**settings, extra=dict(spec.ipopt))),
             diagnose_infeasible=spec.diagnose_infeasible, verify=spec.verify, **extra,
         )
 

@@ -41,6 +41,7 @@ ALIASES: Mapping[str, str] = {
     "shed_share": "mode.request.shed_share",
     "feeder": "feeder.source",
     "formulation": "solver.formulation",
+    "method": "solver.method",
     "start": "solver.start",
     "max_wall_time_seconds": "solver.max_wall_time_seconds",
 }

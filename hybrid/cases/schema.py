@@ -370,6 +370,8 @@ IpoptValue = str | int | float
 class SolverSpec(_Table):
     """``[solver]``: options of the solve chain (:class:`hybrid.options.HybridOptions`)."""
 
+    method: Literal["nlp", "decomposed", "auto"] = "auto"
+    """The solver: one NLP by Ipopt, the decomposed solver, or chosen by size."""
     formulation: Literal["exact", "soc"] = "exact"
     start: Literal["warm", "cold", "soc"] = "warm"
     diagnose_infeasible: bool = True

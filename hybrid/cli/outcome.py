@@ -12,7 +12,7 @@ from rich.table import Table
 
 from hybrid.cli.errors import exit_code_for, input_errors
 from hybrid.results import HybridResult
-from hybrid.solver.ipopt import SolveStatus
+from hybrid.solver.status import SolveStatus
 
 __all__ = ["exit_code", "input_errors", "parse_overrides", "print_outcome", "solver_progress"]
 
@@ -57,9 +57,9 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
     if not quiet:
         table = Table(show_header=False, box=None)
         summary = result.summary()
-        for key in ("status", "objective", "energy_cost", "welfare", "iterations",
-                    "build_seconds", "setup_seconds", "solve_seconds", "v_min_pu", "v_max_pu",
-                    "losses_mwh"):
+        for key in ("status", "method", "objective", "energy_cost", "welfare", "iterations",
+                    "build_seconds", "setup_seconds", "solve_seconds", "lowest_v_pu",
+                    "highest_v_pu", "losses_mwh"):
             value = summary[key]
             table.add_row(key, f"{value:.6g}" if isinstance(value, float) else str(value))
         for name, check in result.checks.items():
@@ -71,13 +71,11 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
             Console().print(f"results written to {out_dir}")
     if result.diagnosis is not None and not result.diagnosis.feasible:
         console.print(f"[bold red]infeasible[/]: {result.diagnosis.summary()}")
-        for table, column in ((result.diagnosis.violations, "shortfall_pu"),
-                              (result.diagnosis.request_violations, "shortfall_mw")):
-            if not table.empty:
-                console.print(table.nlargest(10, column).to_string(index=False))
+        for _, rows in result.diagnosis.table.groupby("limit", sort=False):
+            console.print(rows.nlargest(10, "shortfall").to_string(index=False))
     elif result.status not in (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE):
-        console.print(f"[bold red]{result.status.value}[/]: Ipopt ended with "
-                      f"{result.return_status}")
+        console.print(f"[bold red]{result.status.value}[/]: the {result.method} solver ended "
+                      f"with {result.return_status}")
     if result.verification_skipped and result.status in (SolveStatus.OPTIMAL,
                                                          SolveStatus.ACCEPTABLE):
         console.print("[yellow]warning[/]: verification was turned off ([solver] verify = "

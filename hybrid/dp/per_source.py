@@ -3,8 +3,8 @@ varphi-DP-norm of the paper's appendix A).
 
 With ``W[t+1, a] = U[t+1, a] + V[t+1, a]`` (cost of landing in ``a``, then continuing):
 
-    V[t, b] = -gamma[t, b] log sum_a pbar[a, b] exp(-W[t+1, a] / gamma[t, b]),   V[T] = 0
-    p[t, a, b] = pbar[a, b] exp(-W[t+1, a] / gamma[t, b]) / (same sum over a)
+    V[t, b] = -gamma[t, b] log sum_a pbar[t, a, b] exp(-W[t+1, a] / gamma[t, b]),   V[T] = 0
+    p[t, a, b] = pbar[t, a, b] exp(-W[t+1, a] / gamma[t, b]) / (same sum over a)
 
 Values are carried as ``V[t] = offset[t] + vrel[t]`` with a scalar ``offset[t]`` (the sum of the
 per-step minima of ``W``), so that ``vrel`` stays of the order of the spread of the costs however
@@ -29,6 +29,8 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, cost: np.ndarray,
              gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
     """Backward recursion for ``(T, S)`` ``cost`` and ``(T, S)`` per-source ``gamma``.
 
+    ``pbar`` and ``log_pbar`` are ``(T, S, S)`` (a broadcast view when ``pbar`` does not vary).
+
     Returns ``vrel`` ``(T+1, S)``, ``offset`` ``(T+1,)`` with ``V = offset[:, None] + vrel``, and
     statistics (``log_domain_steps``: steps recomputed with the per-column shift).
     """
@@ -47,10 +49,10 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, cost: np.ndarray,
             w = cost[t] + v
             low = w.min()
             x = multiply_outer(low - w, inverse[t])
-            s = (pbar * exp(x)).sum(axis=0)
+            s = (pbar[t] * exp(x)).sum(axis=0)
             if s.min() < TINY:
                 fallback += 1
-                x += log_pbar
+                x += log_pbar[t]
                 m = x.max(axis=0)
                 v = negative[t] * (m + log(exp(x - m).sum(axis=0)))
             else:
@@ -67,7 +69,8 @@ def policy(log_pbar: np.ndarray, cost: np.ndarray, vrel: np.ndarray,
     """``(T, S, S)`` closed-form transitions ``p[t] ∝ pbar exp(-W[t+1] / gamma[t, b])``.
 
     ``W[t+1] = cost[t] + vrel[t+1]`` (a constant shift of ``W`` per step does not change ``p``);
-    ``gamma`` is ``(T, S)`` per source. Column soft-max with a per-column max shift, vectorised
+    ``gamma`` is ``(T, S)`` per source, ``log_pbar`` ``(T, S, S)``. Column soft-max with a
+    per-column max shift, vectorised
     over blocks of steps: exact zeros off the support, columns sum to 1 within rounding.
     """
     n_steps, n_states = cost.shape
@@ -76,7 +79,7 @@ def policy(log_pbar: np.ndarray, cost: np.ndarray, vrel: np.ndarray,
         for start in range(0, n_steps, POLICY_CHUNK):
             stop = min(start + POLICY_CHUNK, n_steps)
             w = cost[start:stop] + vrel[start + 1:stop + 1]
-            x = log_pbar[None] - w[:, :, None] / gamma[start:stop, None, :]
+            x = log_pbar[start:stop] - w[:, :, None] / gamma[start:stop, None, :]
             x -= x.max(axis=1, keepdims=True)
             np.exp(x, out=x)
             x /= x.sum(axis=1, keepdims=True)

@@ -2,9 +2,9 @@
 
 At each step ``t`` (backward) and source ``b`` the column problem
 
-    V[t, b] = min_p sum_a p[a] (W[a] + gamma[t, a, b] log(p[a] / pbar[a, b])),  sum_a p[a] = 1
+    V[t, b] = min_p sum_a p[a] (W[a] + gamma[t, a, b] log(p[a] / pbar[t, a, b])),  sum_a p[a] = 1
 
-has the solution ``p[a] = pbar[a, b] exp(-1 - (W[a] - lam[b]) / gamma[t, a, b])`` (the paper's
+has the solution ``p[a] = pbar[t, a, b] exp(-1 - (W[a] - lam[b]) / gamma[t, a, b])`` (the paper's
 sign: ``lam`` with a plus sign) where ``lam[b]`` makes the column sum to 1; it is found for all
 ``b`` at once by :func:`hybrid.dp.lambda_root.newton_steps` (or, for the benchmark, the
 paper's fixed-step gradient descent). Substituting ``p`` gives ``V[t, b] = lam[b] -
@@ -44,6 +44,9 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, support: np.ndarray, cost: 
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict]:
     """Backward recursion for ``(T, S)`` ``cost`` and ``(T, S, S)`` ``gamma[t, a, b]``.
 
+    ``pbar``, ``log_pbar`` and ``support`` (``pbar > 0``) are ``(T, S, S)``, per step (broadcast
+    views when ``pbar`` does not vary).
+
     ``root``: ``"newton"`` (default) or ``"gradient"`` (the paper's eq. lambda_iterative with the
     fixed ``step``). Returns ``vrel`` ``(T+1, S)``, ``offset`` ``(T+1,)`` with ``V = offset[:,
     None] + vrel``, transitions ``(T, S, S)`` and statistics: total, mean and maximum root
@@ -57,7 +60,6 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, support: np.ndarray, cost: 
     if max_iter is None:
         max_iter = MAX_ITER if root == "newton" else GRADIENT_MAX_ITER
     n_steps, n_states = cost.shape
-    log_c = log_pbar - 1.0
     vrel = np.empty((n_steps + 1, n_states))
     vrel[n_steps] = 0.0
     minima = np.empty(n_steps)
@@ -73,10 +75,11 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, support: np.ndarray, cost: 
             g = gamma[block_start:block_stop]
             slope = 1.0 / g
             slopes = np.stack((np.ones_like(slope), slope), axis=2)  # (n, S, 2, S): [1, k]
-            weighted = pbar * slope                        # Jensen's weights pbar k
+            weighted = pbar[block_start:block_stop] * slope    # Jensen's weights pbar k
             inverse_weight = 1.0 / weighted.sum(axis=1)    # (n, S)
-            gamma_support = np.where(support, g, np.inf)   # for L_b = min_a (W + gamma)
-            gamma_max = np.where(support, g, 0.0).max(axis=(1, 2)).tolist()
+            live = support[block_start:block_stop]
+            gamma_support = np.where(live, g, np.inf)      # for L_b = min_a (W + gamma)
+            gamma_max = np.where(live, g, 0.0).max(axis=(1, 2)).tolist()
             for t in range(block_stop - 1, block_start - 1, -1):
                 i = t - block_start
                 w = cost[t] + v
@@ -85,7 +88,7 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, support: np.ndarray, cost: 
                 k = slope[i]
                 column = w[:, None]
                 reference = (column + gamma_support[i]).min(axis=0)
-                offset = log_c - (column - reference) * k
+                offset = (log_pbar[t] - 1.0) - (column - reference) * k
                 start = (1.0 + w @ weighted[i]) * inverse_weight[i] - reference
                 started = clock()
                 try:

@@ -2,7 +2,7 @@
 
 With ``z[t] = exp(-V[t] / gamma)`` the Bellman recursion is linear:
 
-    z[t] = pbar^T (exp(-U[t+1] / gamma) * z[t+1]),   z[T] = 1,
+    z[t] = pbar[t]^T (exp(-U[t+1] / gamma) * z[t+1]),   z[T] = 1,
 
 one BLAS matrix-vector product per step. It runs in a scaled domain: ``E[t] =
 exp(-(U[t+1] - min U[t+1]) / gamma) <= 1`` is formed for all steps at once, ``z`` is normalised to
@@ -29,6 +29,9 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, cost: np.ndarray,
              gamma: float) -> tuple[np.ndarray, np.ndarray, dict]:
     """Backward recursion for ``(T, S)`` ``cost`` and a scalar ``gamma > 0``.
 
+    ``pbar`` and ``log_pbar`` are ``(T, S, S)``, the natural matrix of every step (a broadcast
+    view when it does not vary).
+
     Returns ``vrel`` ``(T+1, S)`` (``-gamma log z`` with ``max z = 1``, so ``vrel >= 0``),
     ``offset`` ``(T+1,)`` with ``V = offset[:, None] + vrel``, and statistics
     (``log_domain_steps``).
@@ -38,8 +41,7 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, cost: np.ndarray,
     shifted = (cost - low[:, None]) / gamma
     with np.errstate(under="ignore"):
         scaled = np.exp(-shifted)
-    pbar_t = np.ascontiguousarray(pbar.T)
-    log_pbar_col = log_pbar  # [a, b]: column b is the source
+    pbar_t = np.swapaxes(pbar, 1, 2)  # [t, b, a]
     stored = np.empty((n_steps + 1, n_states))  # z (linear rows) or log z (log rows)
     stored[n_steps] = 1.0
     in_log = np.zeros(n_steps + 1, dtype=bool)
@@ -53,7 +55,7 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, cost: np.ndarray,
     with np.errstate(under="ignore"):
         for t in range(n_steps - 1, -1, -1):
             if linear:
-                y = pbar_t @ (scaled[t] * z)
+                y = pbar_t[t] @ (scaled[t] * z)
                 if y.min() >= TINY:
                     s = y.max()
                     z = y / s
@@ -63,7 +65,7 @@ def backward(pbar: np.ndarray, log_pbar: np.ndarray, cost: np.ndarray,
                 logz = log(z)
                 linear = False
             fallback += 1
-            x = log_pbar_col + (logz - shifted[t])[:, None]
+            x = log_pbar[t] + (logz - shifted[t])[:, None]  # [a, b]: column b is the source
             m = x.max(axis=0)
             y = m + log(exp(x - m).sum(axis=0))
             s = y.max()

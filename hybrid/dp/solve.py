@@ -36,7 +36,7 @@ def solve_mdp(ensemble: Ensemble, cost, gamma, *, method: str | None = None,
     Parameters
     ----------
     ensemble:
-        The chain ``pbar`` ``(S, S)``, power and ``rho[0]``.
+        The chain ``pbar`` (``(S, S)``, or ``(T, S, S)`` per step), power and ``rho[0]``.
     cost:
         ``(T, S)``; ``cost[k-1, a]`` is the cost of state ``a`` during step ``k = 1..T``.
     gamma:
@@ -77,12 +77,13 @@ def solve_mdp(ensemble: Ensemble, cost, gamma, *, method: str | None = None,
         raise InputError(f"lambda_step: gradient descent needs a positive step, got {lambda_step}")
     if not lambda_tol > 0:
         raise InputError(f"lambda_tol: expected a positive tolerance, got {lambda_tol}")
-    pbar = ensemble.transition
-    log_pbar = ensemble.log_transition
+    n_steps = cost.shape[0]
+    pbar = ensemble.transitions(n_steps)
+    log_pbar = ensemble.log_transitions(n_steps)
     prepared = time.perf_counter()
     if regime == "per_transition":
         vrel, offset, transitions, info = per_transition.backward(
-            pbar, log_pbar, ensemble.support, cost, resolved.full, root=lambda_method,
+            pbar, log_pbar, pbar > 0, cost, resolved.full, root=lambda_method,
             step=lambda_step, tol=lambda_tol,
         )
         backward_done = time.perf_counter()

@@ -63,10 +63,10 @@ SUMMARY_ROWS = (
     ("ensemble_mwh", "energy drawn by the ensembles", "MWh"),
     ("losses_mwh", "losses", "MWh"),
     ("request_deviation_mwh", "deviation from the request", "MWh"),
-    ("v_min_pu", "lowest voltage", "pu"),
-    ("v_min_bus", "... at bus", ""),
-    ("v_min_step", "... at step", ""),
-    ("v_max_pu", "highest voltage", "pu"),
+    ("lowest_v_pu", "lowest voltage", "pu"),
+    ("lowest_v_bus", "... at bus", ""),
+    ("lowest_v_step", "... at step", ""),
+    ("highest_v_pu", "highest voltage", "pu"),
     ("bus_steps_at_v_min", "bus-steps at the lower limit", ""),
     ("n_steps", "steps", ""),
     ("step_minutes", "step length", "min"),
@@ -182,9 +182,9 @@ def report_html(result: HybridResult, summary: Mapping, figure_paths: Sequence[P
     if result.diagnosis is not None:
         parts += ["<h2>Diagnosis</h2>",
                   f'<p class="diagnosis">{html.escape(result.diagnosis.summary())}</p>']
-        if not result.diagnosis.violations.empty:
-            worst = result.diagnosis.violations.sort_values("shortfall_pu", ascending=False)
-            parts += ["<p>Worst bus-steps (all in <code>diagnosis.csv</code>):</p>",
+        if not result.diagnosis.table.empty:
+            worst = result.diagnosis.table.sort_values("shortfall", ascending=False)
+            parts += ["<p>Worst element-steps (all in <code>diagnosis.csv</code>):</p>",
                       _frame_table(worst, MAX_DIAGNOSIS_ROWS)]
     if result.ensembles:
         parts += ["<h2>Ensembles</h2>", _frame_table(_ensembles_frame(result))]

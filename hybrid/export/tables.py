@@ -120,8 +120,9 @@ def substation_table(result: HybridResult) -> pd.DataFrame:
 
 
 def diagnosis_table(result: HybridResult) -> pd.DataFrame | None:
-    """The elastic re-solve's violations (see :class:`hybrid.results.Diagnosis`), or ``None``."""
-    return None if result.diagnosis is None else result.diagnosis.violations.copy()
+    """The elastic problem's violations of every limit (:attr:`hybrid.results.Diagnosis.table`),
+    or ``None``."""
+    return None if result.diagnosis is None else result.diagnosis.table.copy()
 
 
 def summary_dict(result: HybridResult) -> dict:
@@ -129,7 +130,7 @@ def summary_dict(result: HybridResult) -> dict:
 
     Added: ``case``, ``mode``, ``n_steps``, ``step_minutes``, ``n_buses``, ``n_ensembles``,
     ``import_mwh``, ``peak_import_mw``, ``ensemble_mwh``, where the lowest voltage occurs
-    (``v_min_bus``, ``v_min_step``), ``buses_at_v_min`` (bus-steps within
+    (``lowest_v_bus``, ``lowest_v_step``), ``buses_at_v_min`` (bus-steps within
     :data:`LIMIT_BAND_PU` of their lower limit), the request deviation in demand-response mode,
     and ``written_at`` (UTC). ``verification`` always has a ``pandapower_max_voltage_mismatch_pu``
     entry: ``null`` figures with a ``detail`` when the check was not run (an unsolved result).
@@ -149,8 +150,8 @@ def summary_dict(result: HybridResult) -> dict:
         "import_mwh": float(np.sum(result.p_head_mw) * hours),
         "peak_import_mw": float(np.max(result.p_head_mw)),
         "ensemble_mwh": float(sum(np.sum(e.p_mw) for e in result.ensembles) * hours),
-        "v_min_bus": int(np.asarray(result.buses)[1:][bus_index]),
-        "v_min_step": int(step_index + 1),
+        "lowest_v_bus": int(np.asarray(result.buses)[1:][bus_index]),
+        "lowest_v_step": int(step_index + 1),
         "bus_steps_at_v_min": int(at_low.sum()),
         "written_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
     })

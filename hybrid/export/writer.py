@@ -34,7 +34,6 @@ TABLE_FILES = {
     "substation.csv": _tables.substation_table,
 }
 DIAGNOSIS_FILE = "diagnosis.csv"
-REQUEST_DIAGNOSIS_FILE = "request_diagnosis.csv"
 CSV_FLOAT_FORMAT = "%.12g"
 """12 significant digits: far below every tolerance of the checks, a third smaller files."""
 
@@ -89,9 +88,6 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     diagnosis = _tables.diagnosis_table(result)
     if diagnosis is not None:
         diagnosis.to_csv(folder / DIAGNOSIS_FILE, index=False, float_format=CSV_FLOAT_FORMAT)
-        if not result.diagnosis.request_violations.empty:
-            result.diagnosis.request_violations.to_csv(
-                folder / REQUEST_DIAGNOSIS_FILE, index=False, float_format=CSV_FLOAT_FORMAT)
 
     chains = _signal.chain_info(result, problem)
     if result.ok:  # a broadcast signal only from a verified solution

@@ -4,7 +4,9 @@ Flow variables (DESIGN.md section 1): ``n[t, a, b] = p[t, a, b] rho[t, b]``, the
 that move ``b -> a`` at ``t = 0..T-1``. Only the ``m`` transitions on the support of ``pbar``
 get a variable. They are numbered in a fixed order, **source-major**: edge ``e`` runs
 ``src[e] -> dst[e]``, sorted by source state ``b`` and, within a source, by destination ``a``
-(the order of ``np.nonzero(pbar.T)``, i.e. column-major over ``pbar``).
+(the order of ``np.nonzero(support.T)``, i.e. column-major over ``pbar``). With natural
+dynamics that vary by step, the support is the union over the steps; an edge whose transition
+is impossible at step ``t`` (``pbar[t] = 0`` there) has its flow fixed at 0 at that step.
 
 The variables of ``T`` steps form the matrix ``N`` ``(m, T)``, ``N[e, t] = n[t, dst[e], src[e]]``;
 stacked into one vector it is ``vec(N)`` (column-major, step after step: ``x[t*m + e]``), which
@@ -16,7 +18,7 @@ is what :meth:`EnsembleFlows.flows` expects. With the incidence matrices ``A_src
 * consumption in step ``k = 1..T``: ``eps @ rho[k] = (eps @ A_dst) N[:, k-1]``;
 * energy cost: ``sum_k U[k-1] @ rho[k] = sum_{e,t} U[t, dst[e]] N[e, t]`` (linear);
 * welfare (convex, a perspective): per step ``t``,
-  ``sum_e gamma[e, t] N[e, t] (log N[e, t] - log pbar[e] - log (A_src N[:, t])[src[e]])``.
+  ``sum_e gamma[e, t] N[e, t] (log N[e, t] - log pbar[t, e] - log (A_src N[:, t])[src[e]])``.
 
 Everything here builds expressions from symbols or numbers; nothing calls a solver, so the
 block can be stacked with other variables into any ``nlpsol`` problem (see
@@ -49,14 +51,16 @@ OFF_SUPPORT_TOLERANCE = 1e-12
 
 @dataclass(frozen=True, eq=False)
 class SupportEdges:
-    """The ``m`` transitions ``src[e] -> dst[e]`` on the support of an ``(S, S)`` ``pbar``.
+    """The ``m`` transitions ``src[e] -> dst[e]`` on the support of a chain.
 
     Attributes
     ----------
     src, dst:
         ``(m,)`` integer source ``b`` and destination ``a`` of each edge, source-major order.
     pbar, log_pbar:
-        ``(m,)`` natural probability ``pbar[dst[e], src[e]] > 0`` and its logarithm.
+        ``(m, T)`` natural probability ``pbar[t, dst[e], src[e]]`` of each edge at each step
+        ``t`` (one column for a chain whose ``pbar`` does not vary) and its logarithm, ``-inf``
+        where the transition is impossible at that step.
     n_states:
         ``S``.
     """
@@ -71,6 +75,21 @@ class SupportEdges:
     def n_edges(self) -> int:
         """Number of edges ``m``."""
         return int(self.src.size)
+
+    @property
+    def time_varying(self) -> bool:
+        """Whether the natural probabilities are given per step."""
+        return self.pbar.shape[1] > 1
+
+    def natural(self, n_steps: int) -> np.ndarray:
+        """``(m, T)`` natural probability of every edge at every step (a broadcast view)."""
+        if self.time_varying and self.pbar.shape[1] != n_steps:
+            raise InputError(f"the chain's pbar has {self.pbar.shape[1]} steps, not {n_steps}")
+        return np.broadcast_to(self.pbar, (self.n_edges, n_steps))
+
+    def possible(self, n_steps: int) -> np.ndarray:
+        """``(m, T)`` bool: the edge can carry probability at that step (``pbar > 0``)."""
+        return self.natural(n_steps) > 0
 
     @cached_property
     def A_src(self) -> ca.DM:  # noqa: N802 (the matrix's name in the docs)
@@ -92,16 +111,20 @@ class SupportEdges:
 
 
 def support_edges(pbar: np.ndarray) -> SupportEdges:
-    """The support edges of a (validated) ``(S, S)`` transition matrix, source-major."""
+    """The support edges of a (validated) ``(S, S)`` or ``(T, S, S)`` transition matrix,
+    source-major; with a time-varying ``pbar`` the support is the union over its steps."""
     pbar = np.asarray(pbar, dtype=float)
-    src, dst = np.nonzero(pbar.T > 0)
-    values = pbar[dst, src]
+    steps = pbar if pbar.ndim == 3 else pbar[None]
+    src, dst = np.nonzero((steps > 0).any(axis=0).T)
+    values = np.ascontiguousarray(steps[:, dst, src].T)
+    with np.errstate(divide="ignore"):
+        log_values = np.log(values)
     return SupportEdges(
         src=_readonly(src.astype(np.int64)),
         dst=_readonly(dst.astype(np.int64)),
-        pbar=_readonly(values.copy()),
-        log_pbar=_readonly(np.log(values)),
-        n_states=int(pbar.shape[0]),
+        pbar=_readonly(values),
+        log_pbar=_readonly(log_values),
+        n_states=int(pbar.shape[-1]),
     )
 
 
@@ -202,15 +225,23 @@ class EnsembleFlows:
         return ca.dot(_as_casadi(cost_edges), _as_casadi(flows))
 
     def welfare(self, flows, gamma_edges):
-        """Scalar KL welfare ``sum_t step_welfare(N[:, t], gamma_edges[:, t])``, the step
-        ``Function`` mapped over the ``T`` columns (``gamma_edges`` ``(m, T)``, numbers or a
-        symbol, e.g. from :meth:`gamma_on_support`)."""
+        """Scalar KL welfare ``sum_t step_welfare(N[:, t], gamma_edges[:, t], log pbar[:, t])``,
+        the step ``Function`` mapped over the ``T`` columns (``gamma_edges`` ``(m, T)``, numbers
+        or a symbol, e.g. from :meth:`gamma_on_support`)."""
         flows = _as_casadi(flows)
-        mapped = self.mapped_welfare(flows.shape[1])
-        return ca.sum2(mapped(flows, _as_casadi(gamma_edges)))
+        n_steps = flows.shape[1]
+        mapped = self.mapped_welfare(n_steps)
+        return ca.sum2(mapped(flows, _as_casadi(gamma_edges), self.log_natural(n_steps)))
+
+    def log_natural(self, n_steps: int) -> ca.DM:
+        """``(m, T)`` ``log pbar`` of every edge and step, 0 where the edge is impossible (its
+        flow is fixed at 0 there, so the value is never used)."""
+        values = np.broadcast_to(self.edges.log_pbar, (self.n_edges, _check_steps(n_steps)))
+        return ca.DM(np.where(np.isfinite(values), values, 0.0))
 
     def mapped_welfare(self, n_steps: int) -> ca.Function:
-        """``step_welfare`` mapped over ``T`` steps: ``(N (m, T), gamma (m, T)) -> (1, T)``.
+        """``step_welfare`` mapped over ``T`` steps: ``(N (m, T), gamma (m, T), log pbar (m, T))
+        -> (1, T)``.
 
         Built once per horizon and cached.
         """
@@ -223,14 +254,16 @@ class EnsembleFlows:
         m = self.n_edges
         n = ca.SX.sym("n", m)
         gamma = ca.SX.sym("gamma", m)
+        log_pbar = ca.SX.sym("log_pbar", m)
         edges = self.edges
         # mass of each edge's source: (A_src^T A_src n)[e] = sum of flows leaving src[e]
         source_mass = ca.mtimes(edges.A_src.T, ca.mtimes(edges.A_src, n))
-        log_ratio = ca.log(n) - ca.DM(edges.log_pbar) - ca.log(source_mass)
+        log_ratio = ca.log(n) - log_pbar - ca.log(source_mass)
         # 0 log 0 = 0: a zero flow (e.g. fixed by reachable_flows) contributes 0, not NaN
         value = ca.sum1(ca.if_else(n > 0, gamma * n * log_ratio, 0))
         return ca.Function(
-            "ensemble_welfare_step", [n, gamma], [value], ["n", "gamma"], ["welfare"]
+            "ensemble_welfare_step", [n, gamma, log_pbar], [value], ["n", "gamma", "log_pbar"],
+            ["welfare"]
         )
 
     # ------------------------------------------------------------------- numeric data
@@ -242,17 +275,19 @@ class EnsembleFlows:
         rho0 = self.ensemble.initial if rho0 is None else np.asarray(rho0, dtype=float)
         reach = np.empty((n_steps, self.n_states), dtype=bool)
         reach[0] = rho0 > 0
-        support = self.ensemble.support
+        support = self.ensemble.step_support(n_steps)
         for t in range(1, n_steps):  # a length-T recursion of (S, S) boolean products
-            reach[t] = (support & reach[t - 1][None, :]).any(axis=1)
+            reach[t] = (support[t - 1] & reach[t - 1][None, :]).any(axis=1)
         return reach
 
     def reachable_flows(self, n_steps: int, rho0: np.ndarray | None = None) -> np.ndarray:
         """``(m, T)`` bool: flows that may be positive. The others are zero on the whole
-        feasible set (their source cannot carry mass at that step): an interior-point solver
-        needs them fixed at 0 (``ubx = 0``), and the matching rows of :meth:`dynamics`
-        (see :meth:`reachable_states`) removed, since they then read ``0 = 0``."""
-        return self.reachable_states(n_steps, rho0)[:, self.edges.src].T.copy()
+        feasible set (their source cannot carry mass at that step, or the transition is
+        impossible then, ``pbar[t] = 0``): an interior-point solver needs them fixed at 0
+        (``ubx = 0``), and the rows of :meth:`dynamics` of states that cannot hold mass (see
+        :meth:`reachable_states`) removed, since they then read ``0 = 0``."""
+        live = self.reachable_states(n_steps, rho0)[:, self.edges.src].T
+        return live & self.edges.possible(n_steps)
 
     def gamma_on_support(self, gamma_full: np.ndarray) -> np.ndarray:
         """``(m, T)`` ``gamma[t, dst[e], src[e]]`` from ``Gamma.full`` ``(T, S, S)``."""
@@ -273,10 +308,10 @@ class EnsembleFlows:
         return np.ascontiguousarray(cost[:, self.edges.dst].T)
 
     def natural_flows(self, n_steps: int, rho0: np.ndarray | None = None) -> np.ndarray:
-        """``(m, T)`` flows of the uncontrolled chain: ``pbar[e] * rho_natural[t, src[e]]`` with
-        ``rho_natural[t] = pbar^t rho0``."""
+        """``(m, T)`` flows of the uncontrolled chain: ``pbar[t, e] * rho_natural[t, src[e]]``
+        with ``rho_natural[t+1] = pbar[t] @ rho_natural[t]``."""
         rho = self.ensemble.natural_path(_check_steps(n_steps), rho0)
-        return self.edges.pbar[:, None] * rho[:-1, self.edges.src].T
+        return self.edges.natural(n_steps) * rho[:-1, self.edges.src].T
 
     def flows_from_path(self, rho: np.ndarray, transitions: np.ndarray) -> np.ndarray:
         """``(m, T)`` flows ``N[e, t] = transitions[t, dst[e], src[e]] * rho[t, src[e]]``.
@@ -296,7 +331,7 @@ class EnsembleFlows:
             )
         if rho.shape != (n_steps + 1, n_states):
             raise InputError(f"rho: expected shape ({n_steps + 1}, {n_states}), got {rho.shape}")
-        off = np.where(self.ensemble.support[None], 0.0, np.abs(transitions))
+        off = np.where(self.ensemble.step_support(n_steps), 0.0, np.abs(transitions))
         if (off > OFF_SUPPORT_TOLERANCE).any():
             t, a, b = (int(i) for i in np.argwhere(off > OFF_SUPPORT_TOLERANCE)[0])
             raise InputError(
@@ -333,7 +368,8 @@ class EnsembleFlows:
         rho[-1] = self.edges.inflow(flows[:, -1:])[:, 0]
         source_mass = out[src, :]  # (m, T)
         empty = source_mass <= 0
-        ratio = np.where(empty, self.edges.pbar[:, None], flows / np.where(empty, 1.0, source_mass))
+        ratio = np.where(empty, self.edges.natural(n_steps),
+                         flows / np.where(empty, 1.0, source_mass))
         column_sum = self.edges.outflow(ratio)  # (S, T): sum_a p[t, a, b]
         ratio = ratio / column_sum[src, :]
         transitions = np.zeros((n_steps, self.n_states, self.n_states))

@@ -65,7 +65,7 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
     q_nodes = problem.base_q_mvar.T / base
     welfare_terms = []
     for index, item in enumerate(problem.ensembles):
-        edges = support_edges(item.ensemble.transition)
+        edges = support_edges(item.ensemble.transitions(T))
         a_src = sp.csr_array((np.ones(edges.n_edges), (edges.src, np.arange(edges.n_edges))),
                              shape=(edges.n_states, edges.n_edges))
         a_dst = sp.csr_array((np.ones(edges.n_edges), (edges.dst, np.arange(edges.n_edges))),
@@ -77,7 +77,10 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
         gamma = resolve_gamma(item.gamma, T, item.ensemble.support).full
         weights = item.welfare_weight_per_nat * gamma[:, edges.dst, edges.src].T
         source_mass = (a_src.T @ a_src) @ flows
-        reference = cp.multiply(edges.pbar[:, None], source_mass)
+        natural = edges.natural(T)
+        reference = cp.multiply(natural, source_mass)
+        if not (natural > 0).all():   # transitions impossible at some steps carry no flow
+            constraints += [flows[natural == 0] == 0]
         welfare_terms.append(item.n_devices * cp.sum(cp.multiply(weights,
                                                                  cp.rel_entr(flows, reference))))
         consumption = item.ensemble.power[edges.dst] @ flows  # (T,) kW per device

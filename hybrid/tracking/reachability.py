@@ -70,8 +70,9 @@ def random_chain_consumption(ensemble: Ensemble, n_steps: int, seed: int = 0,
     rng = np.random.default_rng(seed)
     rho = ensemble.initial.copy()
     target = np.empty(n_steps)
+    natural = ensemble.transitions(n_steps)
     for t in range(n_steps):
-        p = ensemble.transition * np.exp(rng.uniform(-spread, spread, rho.shape * 2))
+        p = natural[t] * np.exp(rng.uniform(-spread, spread, rho.shape * 2))
         rho = (p / p.sum(axis=0)) @ rho
         target[t] = ensemble.power @ rho
     return target
@@ -83,9 +84,11 @@ class FlowNetwork:
 
     ``source[e]``/``dest[e]`` are the states ``b``/``a`` of edge ``e = (b -> a)``;
     ``a_src``/``a_dst`` are the ``(S, E)`` incidence matrices; ``eps_dst`` ``(E,)`` is the power
-    of each edge's destination; ``uniform`` ``(T, E)`` is the flow of the uniform chain on the
-    support started at ``rho0``, positive exactly on the edges whose source can hold
-    probability at step ``t`` (reachable from ``rho0`` in exactly ``t`` steps).
+    of each edge's destination; ``possible`` ``(T, E)`` whether the edge's transition is
+    possible at step ``t`` (``pbar[t] > 0``; always, for a chain whose ``pbar`` does not vary);
+    ``uniform`` ``(T, E)`` is the flow of the uniform chain on the support of each step started
+    at ``rho0``, positive exactly on the possible edges whose source can hold probability at
+    step ``t`` (reachable from ``rho0`` in exactly ``t`` steps).
     """
 
     source: np.ndarray
@@ -93,6 +96,7 @@ class FlowNetwork:
     a_src: sp.csr_matrix
     a_dst: sp.csr_matrix
     eps_dst: np.ndarray
+    possible: np.ndarray
     uniform: np.ndarray
     rho0: np.ndarray
 
@@ -113,14 +117,21 @@ def flow_network(ensemble: Ensemble, n_steps: int) -> FlowNetwork:
     ones = np.ones(n_edges)
     a_src = sp.csr_matrix((ones, (source, columns)), shape=(n_states, n_edges))
     a_dst = sp.csr_matrix((ones, (dest, columns)), shape=(n_states, n_edges))
-    uniform_chain = ensemble.support / ensemble.support.sum(axis=0, keepdims=True)
+    step_support = ensemble.step_support(n_steps)
+    uniform_chain = step_support / step_support.sum(axis=1, keepdims=True)  # (T, S, S)
     rho = np.empty((n_steps, n_states))
     rho[0] = ensemble.initial
     for t in range(1, n_steps):
-        rho[t] = uniform_chain @ rho[t - 1]
-    uniform = rho[:, source] * uniform_chain[dest, source][None, :]
-    return FlowNetwork(source, dest, a_src, a_dst, ensemble.power[dest], uniform,
+        rho[t] = uniform_chain[t - 1] @ rho[t - 1]
+    uniform = rho[:, source] * uniform_chain[:, dest, source]
+    return FlowNetwork(source, dest, a_src, a_dst, ensemble.power[dest],
+                       step_support[:, dest, source], uniform,
                        np.asarray(ensemble.initial, dtype=float))
+
+
+def _flow_upper(net: FlowNetwork, n_steps: int) -> np.ndarray:
+    """``(n_steps * E,)`` upper bounds of the flows: 0 where the transition is impossible."""
+    return np.where(net.possible[:n_steps].ravel(), np.inf, 0.0)
 
 
 def _equalities(net: FlowNetwork, target: np.ndarray, n_steps: int, n_tracked: int,
@@ -151,10 +162,13 @@ def _equalities(net: FlowNetwork, target: np.ndarray, n_steps: int, n_tracked: i
     return matrix, np.concatenate(rhs), n_slack
 
 
-def _bounds(n_flows: int, n_slack: int, slack: float, extra: int = 0) -> np.ndarray:
-    """Bounds ``flows >= 0``, ``|v| <= slack``, ``extra`` trailing columns in ``[0, 1]``."""
+def _bounds(net: FlowNetwork, n_steps: int, n_slack: int, slack: float,
+            extra: int = 0) -> np.ndarray:
+    """Bounds ``0 <= flows`` (``= 0`` where impossible), ``|v| <= slack``, ``extra`` trailing
+    columns in ``[0, 1]``."""
+    n_flows = n_steps * net.n_edges
     bounds = np.zeros((n_flows + n_slack + extra, 2))
-    bounds[:n_flows, 1] = np.inf
+    bounds[:n_flows, 1] = _flow_upper(net, n_steps)
     bounds[n_flows:n_flows + n_slack] = (-slack, slack)
     bounds[n_flows + n_slack:, 1] = 1.0
     return bounds
@@ -172,12 +186,11 @@ def _margin_lp(net: FlowNetwork, target: np.ndarray, n_tracked: int,
     HiGHS finds no optimum (infeasible, or numerically stuck)."""
     n_steps = max(n_tracked, 1)
     a_eq, b_eq, n_slack = _equalities(net, target, n_steps, n_tracked, slack)
-    n_flows = n_steps * net.n_edges
     uniform = np.concatenate([net.uniform[:n_steps].ravel(), np.zeros(n_slack)])
     a_eq = sp.hstack([a_eq, sp.csr_matrix(a_eq @ uniform[:, None])], format="csr")
     objective = np.zeros(a_eq.shape[1])
     objective[-1] = -1.0
-    result = _solve(objective, a_eq, b_eq, _bounds(n_flows, n_slack, slack, extra=1))
+    result = _solve(objective, a_eq, b_eq, _bounds(net, n_steps, n_slack, slack, extra=1))
     return None if result is None else float(result.x[-1])
 
 
@@ -194,6 +207,7 @@ def violation(net: FlowNetwork, target: np.ndarray, n_tracked: int,
     objective = np.concatenate([np.zeros(n_flows), np.ones(2 * n_slack)])
     bounds = np.zeros((n_flows + 2 * n_slack, 2))
     bounds[:, 1] = np.inf
+    bounds[:n_flows, 1] = _flow_upper(net, n_tracked)
     result = _solve(objective, a_eq, b_eq, bounds)
     if result is None:
         raise SolverError(f"reachability: the elastic LP over {n_tracked} steps failed")
@@ -215,7 +229,7 @@ def reachable_range(net: FlowNetwork, target: np.ndarray, step: int,
         n_flows = step * net.n_edges
         objective = np.zeros(a_eq.shape[1])
         objective[n_flows - net.n_edges:n_flows] = net.eps_dst
-        bounds = _bounds(n_flows, n_slack, relax)
+        bounds = _bounds(net, step, n_slack, relax)
         low, high = (_solve(sign * objective, a_eq, b_eq, bounds) for sign in (1.0, -1.0))
         if low is not None and high is not None:
             return float(low.fun) + 0.0, 0.0 - float(high.fun)   # no -0.0 in messages

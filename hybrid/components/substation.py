@@ -1,0 +1,57 @@
+"""What happens at the substation: the energy bought there and a demand-response request.
+
+:class:`SubstationEnergy` prices the import ``P_head[k]`` at ``price[k]`` (money per MWh): the
+objective term ``energy_cost``, part of the objective in price mode and reported only in
+demand-response mode. :class:`ImportRequest` asks the import to follow ``request_mw`` at the
+requested steps: a limit with lower = upper = the request, exact, or soft at
+``deviation_penalty_per_mwh`` per MWh of absolute deviation (term ``request_cost``).
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from hybrid.model.builder import ModelBuilder
+from hybrid.problem import HybridProblem
+
+
+class SubstationEnergy:
+    """The energy cost of the import (see the module docstring)."""
+
+    name = "energy"
+
+    def __init__(self, problem: HybridProblem):
+        self.problem = problem
+
+    def build(self, model: ModelBuilder) -> None:
+        problem = self.problem
+        money_per_pu = problem.feeder.base_mva * problem.step_hours
+        cost = ca.dot(ca.DM(problem.price_per_mwh[None, :] * money_per_pu),
+                      model.block("p_head"))
+        model.objective("energy_cost", cost, include=problem.mode == "price")
+
+
+class ImportRequest:
+    """The demand-response request on the import (see the module docstring)."""
+
+    name = "request"
+
+    def __init__(self, problem: HybridProblem):
+        self.problem = problem
+
+    def build(self, model: ModelBuilder) -> None:
+        problem = self.problem
+        steps = problem.requested_steps
+        if steps.size == 0:
+            return
+        base = problem.feeder.base_mva
+        target = problem.request_mw[steps][None, :] / base
+        penalty = problem.deviation_penalty_per_mwh
+        root = int(problem.feeder.buses[0])
+        model.limit(
+            "request", model.block("p_head")[:, [int(k) for k in steps]],
+            elements=[("substation", root, root)], lower=target, upper=target,
+            steps=steps + 1, unit="MW", report=lambda pu: pu * base,
+            penalty=None if penalty is None else penalty * problem.step_hours * base,
+            penalty_term="request_cost",
+        )

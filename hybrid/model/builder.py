@@ -1,0 +1,387 @@
+"""The model that components build: named variables, constraints, limits, objective terms and
+nodal loads, assembled into one CasADi NLP.
+
+A :class:`ModelBuilder` is handed to every component of a problem specification in turn
+(:mod:`hybrid.model.specification`); each declares what it owns:
+
+* ``variable(name, rows, cols, lower, upper)``: a ``(rows, cols)`` block of the decision
+  vector ``x`` (one column per step for time-indexed blocks);
+* ``constraint(name, expr, lower, upper)``: rows of ``g`` that are never relaxed (physics:
+  power balances, voltage drops, ensemble dynamics);
+* ``limit(name, expr, lower=..., upper=..., elements=...)``: an operating limit (a voltage band,
+  a current rating, a requested import). In the strict model a limit on a variable block is a
+  bound of that block, any other a constraint; in the **elastic** model every limit gets
+  non-negative slacks ``expr + below >= lower``, ``expr - above <= upper`` whose sum is priced
+  at the elastic penalty, so that the model is always feasible and the non-zero slacks say
+  where and by how much the limits cannot be met. A limit with its own ``penalty`` is *soft*
+  in both models (a penalised request);
+* ``objective(name, expr, include=True)``: a named term of the objective, money; terms with
+  ``include=False`` are only reported (the energy cost in demand-response mode);
+* ``add_load(position, p_pu, q_pu)``: a device's draw at a feeder bus, ``(1, T)`` per unit;
+  the network component reads the sum with :meth:`nodal_loads`.
+
+:meth:`finish` returns the :class:`BuiltModel`: the ``nlpsol`` problem, bounds, layouts and the
+records of every limit, from which :mod:`hybrid.model.solution` reads values and multipliers
+back by name.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from hybrid.formulation.branch_flow import sparse_dm
+from hybrid.formulation.layout import Layout
+
+Element = tuple[str, int, int]
+"""An element of the feeder a limit applies to, as ``(kind, pandapower index, bus)``:
+``("bus", 17, 17)``, ``("line", 5, 6)`` (a branch and its child bus), ``("trafo", 0, 1)``,
+``("substation", 0, 0)`` (the root, for requests on the import)."""
+
+
+@dataclass(frozen=True)
+class LimitRecord:
+    """What the model knows of one limit, for read-back and for the infeasibility diagnosis.
+
+    Attributes
+    ----------
+    name:
+        ``"v_min"``, ``"v_max"``, ``"i_max"``, ``"request"``, ``"extra:<name>"``, ...
+    elements:
+        One :data:`Element` per row of the limit.
+    steps:
+        ``(cols,)`` 1-based step of each column.
+    lower, upper:
+        ``(rows, cols)`` bounds in the model's units (``-inf``/``inf`` where absent), or ``None``.
+    variable:
+        The variable block the limit bounds (strict model), or ``None`` when it is a constraint.
+    rows:
+        Rows of that block (or of the expression) the limit covers.
+    lower_constraint, upper_constraint:
+        Names of the ``g`` blocks holding the lower and the upper side when the limit is a
+        constraint (the same block for a strict two-sided limit), else ``None``.
+    below, above:
+        Names of its slack blocks when relaxed (elastic or soft), else ``None``.
+    soft:
+        The limit has its own penalty (it is relaxed in every model).
+    weight:
+        Money per model unit of slack of an elastic (not soft) limit, else ``None``.
+    report:
+        Maps a value in the model's units to the reported unit (``sqrt`` for squared voltages).
+    unit:
+        The reported unit, e.g. ``"pu"`` or ``"MW"``.
+    """
+
+    name: str
+    elements: tuple[Element, ...]
+    steps: np.ndarray
+    lower: np.ndarray | None
+    upper: np.ndarray | None
+    variable: str | None
+    rows: np.ndarray
+    lower_constraint: str | None
+    upper_constraint: str | None
+    below: str | None
+    above: str | None
+    soft: bool
+    weight: float | None
+    report: Callable[[np.ndarray], np.ndarray]
+    unit: str
+
+
+@dataclass
+class BuiltModel:
+    """An assembled NLP and everything needed to start it and read it back."""
+
+    nlp: dict
+    x_layout: Layout
+    g_layout: Layout
+    lbx: np.ndarray
+    ubx: np.ndarray
+    lbg: np.ndarray
+    ubg: np.ndarray
+    limits: dict[str, LimitRecord]
+    terms: ca.Function
+    """``terms(x) -> (term_1, ..., term_k)``: every named objective term, money."""
+    term_names: tuple[str, ...]
+    included: tuple[bool, ...]
+    """Whether each term is part of the objective (others are only reported)."""
+    elastic: bool
+    expressions: dict[str, ca.Function]
+    """Named expressions of ``x`` components registered for read-back (e.g. nodal loads)."""
+    limit_values: dict[str, ca.Function] = field(default_factory=dict)
+    """Per limit, ``f(x) -> (rows, cols)`` the limited expression (kept rows)."""
+    shared: dict = field(default_factory=dict)
+
+    def objective_terms(self, x: np.ndarray) -> dict[str, float]:
+        """Every named term at ``x``, money (reported ones included)."""
+        values = self.terms(x)
+        values = values if isinstance(values, (list, tuple)) else [values]
+        return {name: float(value) for name, value in zip(self.term_names, values)}
+
+    def evaluate(self, name: str, x: np.ndarray) -> np.ndarray:
+        """A registered expression at ``x`` as a numpy array."""
+        return np.asarray(self.expressions[name](x))
+
+    def limit_value(self, name: str, x: np.ndarray) -> np.ndarray:
+        """The limited expression of limit ``name`` at ``x``, ``(rows, cols)`` model units."""
+        return np.asarray(self.limit_values[name](x))
+
+    def fill_slacks(self, x: np.ndarray) -> None:
+        """Set every slack block of ``x`` (in place) to the violation it must cover there."""
+        for record in self.limits.values():
+            if record.below is None and record.above is None:
+                continue
+            value = self.limit_value(record.name, x)
+            if record.below is not None:
+                gap = np.where(np.isfinite(record.lower), record.lower - value, 0.0)
+                self.x_layout.fill(x, record.below, np.maximum(gap, 0.0))
+            if record.above is not None:
+                gap = np.where(np.isfinite(record.upper), value - record.upper, 0.0)
+                self.x_layout.fill(x, record.above, np.maximum(gap, 0.0))
+
+    def point(self, values: dict[str, np.ndarray]) -> np.ndarray:
+        """``x`` from blocks by name (missing blocks 0), slacks filled, clipped to the bounds."""
+        x = np.zeros(self.x_layout.size)
+        for name, value in values.items():
+            if name in self.x_layout:
+                self.x_layout.fill(x, name, value)
+        self.fill_slacks(x)
+        return np.clip(x, self.lbx, self.ubx)
+
+
+class ModelBuilder:
+    """Collects the blocks of one NLP (see the module docstring).
+
+    Parameters
+    ----------
+    n_steps:
+        ``T``, the number of columns of time-indexed blocks.
+    elastic:
+        Relax every limit with penalised slacks.
+    elastic_penalty:
+        Money per unit of slack (in each limit's model unit, times its ``penalty_scale``).
+    """
+
+    def __init__(self, n_steps: int, elastic: bool = False, elastic_penalty: float = 1e4):
+        self.n_steps = int(n_steps)
+        self.elastic = bool(elastic)
+        self.elastic_penalty = float(elastic_penalty)
+        self.x_layout = Layout()
+        self.g_layout = Layout()
+        self.shared: dict = {}
+        self._symbols: list[ca.MX] = []
+        self._blocks: dict[str, ca.MX] = {}
+        self._lower: dict[str, np.ndarray] = {}
+        self._upper: dict[str, np.ndarray] = {}
+        self._g: list[ca.MX] = []
+        self._lbg: list[np.ndarray] = []
+        self._ubg: list[np.ndarray] = []
+        self._terms: dict[str, ca.MX] = {}
+        self._included: dict[str, bool] = {}
+        self._limits: dict[str, LimitRecord] = {}
+        self._loads: list[tuple[int, ca.MX, ca.MX]] = []
+        self._expressions: dict[str, ca.MX] = {}
+        self._limit_exprs: dict[str, ca.MX] = {}
+
+    # ------------------------------------------------------------------------- variables
+    def variable(self, name: str, rows: int, cols: int, lower=-np.inf, upper=np.inf) -> ca.MX:
+        """A new ``(rows, cols)`` block of ``x`` with elementwise bounds (broadcast)."""
+        self.x_layout.add(name, rows, cols)
+        symbol = ca.MX.sym(name, rows, cols)
+        self._symbols.append(symbol)
+        self._blocks[name] = symbol
+        self._lower[name] = np.array(np.broadcast_to(np.asarray(lower, float), (rows, cols)))
+        self._upper[name] = np.array(np.broadcast_to(np.asarray(upper, float), (rows, cols)))
+        return symbol
+
+    def block(self, name: str) -> ca.MX:
+        """The symbol of a variable block declared earlier."""
+        return self._blocks[name]
+
+    @property
+    def blocks(self) -> dict[str, ca.MX]:
+        """Every variable block by name (read-only use)."""
+        return dict(self._blocks)
+
+    def bound(self, name: str, lower=None, upper=None) -> None:
+        """Tighten the bounds of a variable block (``None`` leaves a side as it is)."""
+        if lower is not None:
+            self._lower[name] = np.maximum(self._lower[name], np.asarray(lower, float))
+        if upper is not None:
+            self._upper[name] = np.minimum(self._upper[name], np.asarray(upper, float))
+
+    # ----------------------------------------------------------------------- constraints
+    def constraint(self, name: str, expr: ca.MX, lower, upper) -> None:
+        """Rows ``lower <= expr <= upper`` of ``g`` (``expr`` any shape; bounds broadcast)."""
+        rows, cols = expr.shape
+        self.g_layout.add(name, rows, cols)
+        self._g.append(ca.vec(expr))
+        shape = (rows, cols)
+        self._lbg.append(np.broadcast_to(np.asarray(lower, float), shape).reshape(-1, order="F"))
+        self._ubg.append(np.broadcast_to(np.asarray(upper, float), shape).reshape(-1, order="F"))
+
+    def limit(self, name: str, expr: ca.MX, *, elements: Sequence[Element], lower=None,
+              upper=None, variable: str | None = None, steps: np.ndarray | None = None,
+              penalty=None, penalty_scale: float = 1.0, penalty_term: str | None = None,
+              report: Callable[[np.ndarray], np.ndarray] | None = None,
+              unit: str = "") -> None:
+        """An operating limit ``lower <= expr <= upper`` (see the module docstring).
+
+        ``expr`` is ``(rows, cols)``; when it is the variable block ``variable`` (or rows of
+        it, see below) a strict limit becomes that block's bounds. Rows whose bounds are all
+        infinite are dropped. ``penalty`` (money per model unit, a number or ``(rows, cols)``)
+        makes the limit soft, its cost reported as ``penalty_term``; otherwise the elastic
+        model prices its slacks at ``elastic_penalty * penalty_scale`` under the term
+        ``"elastic_penalty"``.
+        """
+        rows, cols = expr.shape
+        shape = (rows, cols)
+        low = None if lower is None else np.array(np.broadcast_to(np.asarray(lower, float), shape))
+        high = None if upper is None else np.array(np.broadcast_to(np.asarray(upper, float),
+                                                                   shape))
+        finite = np.zeros(rows, dtype=bool)
+        for side in (low, high):
+            if side is not None:
+                finite |= np.isfinite(side).any(axis=1)
+        kept = np.flatnonzero(finite)
+        if kept.size == 0:
+            return
+        if kept.size < rows:
+            expr = expr[[int(i) for i in kept], :]
+            low = None if low is None else low[kept]
+            high = None if high is None else high[kept]
+        if low is not None and not np.isfinite(low).any():
+            low = None
+        if high is not None and not np.isfinite(high).any():
+            high = None
+        labels = tuple(elements[int(i)] for i in kept)
+        step_numbers = np.arange(1, cols + 1) if steps is None else np.asarray(steps)
+        soft = penalty is not None
+        relaxed = soft or self.elastic
+        below = above = lower_constraint = upper_constraint = None
+        elastic_weight = None
+        if not relaxed and variable is not None:
+            full_low = self._lower[variable].copy()
+            full_high = self._upper[variable].copy()
+            if low is not None:
+                full_low[kept] = np.maximum(full_low[kept], low)
+            if high is not None:
+                full_high[kept] = np.minimum(full_high[kept], high)
+            self._lower[variable], self._upper[variable] = full_low, full_high
+        elif not relaxed:
+            lower_constraint = upper_constraint = f"limit:{name}"
+            self.constraint(lower_constraint, expr, -np.inf if low is None else low,
+                            np.inf if high is None else high)
+        else:
+            if soft:
+                weight = np.asarray(penalty, float)
+                if weight.ndim:
+                    weight = np.broadcast_to(weight, shape)[kept]
+                term = penalty_term or f"penalty:{name}"
+            else:
+                weight = elastic_weight = self.elastic_penalty * penalty_scale
+                term = "elastic_penalty"
+            cost = ca.MX(0)
+            shift = ca.MX.zeros(kept.size, cols)
+            if low is not None:
+                below = f"slack:{name}:below"
+                slack = self.variable(below, kept.size, cols, lower=0.0,
+                                      upper=np.where(np.isfinite(low), np.inf, 0.0))
+                shift = shift + slack
+                cost = cost + ca.sum1(ca.sum2(weight * slack))
+            if high is not None:
+                above = f"slack:{name}:above"
+                slack = self.variable(above, kept.size, cols, lower=0.0,
+                                      upper=np.where(np.isfinite(high), np.inf, 0.0))
+                shift = shift - slack
+                cost = cost + ca.sum1(ca.sum2(weight * slack))
+            if low is not None and high is not None and np.array_equal(low, high):
+                lower_constraint = upper_constraint = f"limit:{name}"
+                self.constraint(lower_constraint, expr + shift, low, low)
+            else:
+                if low is not None:
+                    lower_constraint = f"limit:{name}:lower"
+                    self.constraint(lower_constraint, expr + self.block(below), low, np.inf)
+                if high is not None:
+                    upper_constraint = f"limit:{name}:upper"
+                    self.constraint(upper_constraint, expr - self.block(above), -np.inf, high)
+            self.objective(term, cost)
+        self._limit_exprs[name] = expr
+        self._limits[name] = LimitRecord(
+            name=name, elements=labels, steps=step_numbers, lower=low, upper=high,
+            variable=None if relaxed else variable, rows=kept,
+            lower_constraint=lower_constraint, upper_constraint=upper_constraint, below=below,
+            above=above, soft=soft, weight=elastic_weight, report=report or _identity, unit=unit,
+        )
+
+    # -------------------------------------------------------------------- objective
+    def objective(self, name: str, expr, include: bool = True) -> None:
+        """Add ``expr`` (scalar, money) to the objective term ``name`` (created if new)."""
+        expr = ca.MX(expr) if not isinstance(expr, ca.MX) else expr
+        if name in self._terms:
+            if self._included[name] != include:  # one term cannot be both
+                raise ValueError(f"objective term {name!r} is both included and reported only")
+            self._terms[name] = self._terms[name] + expr
+        else:
+            self._terms[name] = expr
+            self._included[name] = bool(include)
+
+    # ------------------------------------------------------------------- nodal loads
+    def add_load(self, position: int, p_pu: ca.MX, q_pu: ca.MX) -> None:
+        """A ``(1, T)`` draw at feeder position ``position`` (per unit, consumption positive)."""
+        self._loads.append((int(position), p_pu, q_pu))
+
+    def nodal_loads(self, base_p_pu: np.ndarray, base_q_pu: np.ndarray) -> tuple[ca.MX, ca.MX]:
+        """``(n, T)`` nodal active and reactive load: the base ``(n, T)`` plus every draw
+        declared with :meth:`add_load`, as one sparse product."""
+        n, n_steps = base_p_pu.shape
+        if not self._loads:
+            return ca.MX(ca.DM(base_p_pu)), ca.MX(ca.DM(base_q_pu))
+        positions = np.array([position for position, _, _ in self._loads])
+        columns = np.arange(len(self._loads))
+        to_bus = sparse_dm(positions, columns, np.ones(len(self._loads)), (n, len(self._loads)))
+        p = ca.vertcat(*[p for _, p, _ in self._loads])
+        q = ca.vertcat(*[q for _, _, q in self._loads])
+        return (ca.DM(base_p_pu) + ca.mtimes(to_bus, p), ca.DM(base_q_pu) + ca.mtimes(to_bus, q))
+
+    def expression(self, name: str, expr: ca.MX) -> None:
+        """Register ``expr`` (a function of the variables) for numeric read-back."""
+        self._expressions[name] = expr
+
+    # --------------------------------------------------------------------------- finish
+    def finish(self) -> BuiltModel:
+        """The assembled NLP."""
+        x = ca.vertcat(*[ca.vec(symbol) for symbol in self._symbols])
+        lbx = np.concatenate([self._lower[name].reshape(-1, order="F")
+                              for name in self.x_layout.blocks])
+        ubx = np.concatenate([self._upper[name].reshape(-1, order="F")
+                              for name in self.x_layout.blocks])
+        included = [name for name in self._terms if self._included[name]]
+        objective = sum((self._terms[name] for name in included), ca.MX(0))
+        names = tuple(self._terms)
+        terms = ca.Function("terms", [x], [self._terms[name] for name in names])
+        expressions = {name: ca.Function(_function_name(name), [x], [expr])
+                       for name, expr in self._expressions.items()}
+        limit_values = {name: ca.Function(_function_name(f"limit_{name}"), [x], [expr])
+                        for name, expr in self._limit_exprs.items()}
+        return BuiltModel(
+            nlp={"x": x, "f": objective, "g": ca.vertcat(*self._g)},
+            x_layout=self.x_layout, g_layout=self.g_layout, lbx=lbx, ubx=ubx,
+            lbg=np.concatenate(self._lbg) if self._lbg else np.zeros(0),
+            ubg=np.concatenate(self._ubg) if self._ubg else np.zeros(0),
+            limits=dict(self._limits), terms=terms, term_names=names,
+            included=tuple(self._included[name] for name in names), elastic=self.elastic,
+            expressions=expressions, limit_values=limit_values, shared=dict(self.shared),
+        )
+
+
+def _identity(values: np.ndarray) -> np.ndarray:
+    return values
+
+
+def _function_name(name: str) -> str:
+    return "".join(c if c.isalnum() or c == "_" else "_" for c in name)

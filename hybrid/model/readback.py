@@ -1,0 +1,94 @@
+"""A solution read back into a :class:`~hybrid.results.HybridResult`, and the diagnosis of an
+elastic solution, generically by the components and the limits' names.
+
+Every backend ends here: it hands a :class:`~hybrid.model.solution.Solution` to
+:func:`read_result`, which asks each device block for its result, sums their draws per bus
+(:func:`hybrid.problem.sum_by_bus`) and asks the network for its state at those loads.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import pandas as pd
+
+from hybrid.components.network import BranchFlowNetwork
+from hybrid.model.builder import BuiltModel
+from hybrid.model.solution import Solution
+from hybrid.problem import HybridProblem, sum_by_bus
+from hybrid.results import VIOLATION_COLUMNS, Diagnosis, HybridResult, empty_violations
+from hybrid.solver.status import SolveStatus
+
+SLACK_REPORT_TOLERANCE = 1e-7
+"""Slack (model units: pu^2 for squared voltages and currents, pu for power) above which the
+elastic solution reports a limit as not met at that element and step."""
+
+
+def read_devices(components: Sequence, solution: Solution) -> list:
+    """The result of every device block (the components with a ``bus``), in order."""
+    return [c.read(solution) for c in components if hasattr(c, "bus")]
+
+
+def read_result(problem: HybridProblem, components: Sequence, solution: Solution, *,
+                status: SolveStatus, return_status: str, method: str, start: str,
+                objective_terms: dict[str, float], included: Sequence[str],
+                iterations: int, timings: dict, solver_stats: dict,
+                diagnosis: Diagnosis | None = None) -> HybridResult:
+    """The :class:`HybridResult` of ``solution`` (``included``: the terms in the objective)."""
+    feeder = problem.feeder
+    devices = read_devices(components, solution)
+    positions = [feeder.position(d.bus) for d in devices]
+    p_mw = problem.base_p_mw + sum_by_bus(np.stack([d.p_mw for d in devices], axis=1)
+                                          if devices else np.zeros((problem.n_steps, 0)),
+                                          positions, feeder.n_buses)
+    q_mvar = problem.base_q_mvar + sum_by_bus(np.stack([d.q_mvar for d in devices], axis=1)
+                                              if devices else np.zeros((problem.n_steps, 0)),
+                                              positions, feeder.n_buses)
+    network = next(c for c in components if isinstance(c, BranchFlowNetwork))
+    return HybridResult(
+        name=problem.name, status=status, return_status=return_status, method=method,
+        formulation=network.formulation, start=start, mode=problem.mode, feeder=feeder,
+        network=network.read(solution, p_mw, q_mvar), devices=devices,
+        objective=float(sum(objective_terms[name] for name in included)),
+        objective_terms=dict(objective_terms), step_minutes=problem.step_minutes,
+        start_hour=problem.start_hour, price_per_mwh=problem.price_per_mwh,
+        request_mw=problem.request_mw if problem.mode == "demand_response" else None,
+        deviation_penalty_per_mwh=problem.deviation_penalty_per_mwh,
+        v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
+        i_max_pu=problem.enforced_ratings_pu, iterations=iterations, timings=timings,
+        solver_stats=solver_stats, diagnosis=diagnosis,
+    )
+
+
+def read_diagnosis(model: BuiltModel, x: np.ndarray, status: SolveStatus,
+                   objective: float) -> Diagnosis:
+    """Every element and step whose elastic slack exceeds :data:`SLACK_REPORT_TOLERANCE`, for
+    every relaxed limit that is not soft (a penalised request is a choice, not a violation)."""
+    frames = []
+    for record in model.limits.values():
+        if record.soft:
+            continue
+        value = model.limit_value(record.name, x)
+        for side, bound in (("below", record.lower), ("above", record.upper)):
+            block = getattr(record, side)
+            if block is None:
+                continue
+            slack = model.x_layout.view(x, block)
+            rows, cols = np.nonzero(slack > SLACK_REPORT_TOLERANCE)
+            if rows.size == 0:
+                continue
+            limit_value = record.report(bound[rows, cols])
+            reachable = record.report(value[rows, cols])
+            elements = [record.elements[r] for r in rows]
+            frames.append(pd.DataFrame({
+                "limit": record.name, "element": [e[0] for e in elements],
+                "index": [e[1] for e in elements], "bus": [e[2] for e in elements],
+                "step": record.steps[cols], "limit_value": limit_value,
+                "reachable_value": reachable, "shortfall": np.abs(limit_value - reachable),
+                "unit": record.unit,
+            }, columns=list(VIOLATION_COLUMNS)))
+    table = (pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
+                                                              ignore_index=True)
+             if frames else empty_violations())
+    return Diagnosis(table, status, objective)

@@ -1,0 +1,54 @@
+"""The hybrid problem as the list of its components, and its assembly into one NLP.
+
+Read :func:`specification` to see the whole problem: every device's block (its variables,
+dynamics, cost and draw at its bus), the feeder (branch flow, voltage and current limits), the
+energy bought at the substation and, in demand-response mode, the request on the import. A new
+formulation of the network, a new kind of device or an extra constraint is one more (or one
+other) entry of that list.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+from hybrid.components.network import BranchFlowNetwork
+from hybrid.components.substation import ImportRequest, SubstationEnergy
+from hybrid.model.builder import BuiltModel, ModelBuilder
+from hybrid.problem import HybridProblem
+
+Extra = Callable[[ModelBuilder], None]
+"""An extra-constraint hook: called with the builder after every component has been built
+(``builder.block("v")``, ``builder.shared["p_nodes"]``, ...); it adds constraints, limits (which
+the elastic problem relaxes like the others) or objective terms."""
+
+
+class Hook:
+    """A plain function as a component (see :data:`Extra`)."""
+
+    def __init__(self, function: Extra, name: str | None = None):
+        self.function = function
+        self.name = name or getattr(function, "__name__", "hook")
+
+    def build(self, model: ModelBuilder) -> None:
+        self.function(model)
+
+
+def specification(problem: HybridProblem, formulation: str = "exact",
+                  extra: Sequence = ()) -> list:
+    """The components of ``problem``, in build order."""
+    return [
+        *problem.blocks(),                        # every device: flows, dynamics, cost, draw
+        BranchFlowNetwork(problem, formulation),  # the feeder: branch flow, V and I limits
+        SubstationEnergy(problem),                # the energy bought at the substation
+        *([ImportRequest(problem)] if problem.mode == "demand_response" else []),
+        *(item if hasattr(item, "build") else Hook(item) for item in extra),
+    ]
+
+
+def assemble(problem: HybridProblem, components: Sequence, elastic: bool = False,
+             elastic_penalty: float = 1e4) -> BuiltModel:
+    """Build every component into one model."""
+    builder = ModelBuilder(problem.n_steps, elastic=elastic, elastic_penalty=elastic_penalty)
+    for component in components:
+        component.build(builder)
+    return builder.finish()

@@ -1,0 +1,38 @@
+"""Initial points: every component fills its blocks, in specification order.
+
+``warm``: each device alone against the substation price (the Markov ensembles by DP), then the
+branch-flow sweep at the loads they draw, so that the network variables start consistent with
+the devices; ``cold``: the devices' natural behaviour and a flat network. Slacks of relaxed
+limits start at the violation they must cover (:meth:`BuiltModel.point`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from hybrid.components.base import StartPoint
+from hybrid.model.builder import BuiltModel
+from hybrid.problem import HybridProblem
+
+STRATEGIES = ("warm", "cold")
+
+
+def start_values(problem: HybridProblem, components: Sequence, strategy: str
+                 ) -> dict[str, np.ndarray]:
+    """Start values by block name from every component's ``start``."""
+    if strategy not in STRATEGIES:
+        raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
+    point = StartPoint(problem, strategy)
+    for component in components:
+        start = getattr(component, "start", None)
+        if start is not None:
+            start(point)
+    return point.values
+
+
+def initial_point(model: BuiltModel, problem: HybridProblem, components: Sequence,
+                  strategy: str) -> np.ndarray:
+    """The model's ``x0`` for ``strategy``."""
+    return model.point(start_values(problem, components, strategy))

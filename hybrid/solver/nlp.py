@@ -1,0 +1,165 @@
+"""The NLP backend: the whole problem as one CasADi NLP, solved by Ipopt.
+
+The solve chain:
+
+1. the specification's components assembled into one model (:mod:`hybrid.model`);
+2. the initial point (:mod:`hybrid.model.start`): per-device DP at the substation price and a
+   power flow at those injections, or a cold start;
+3. optionally the SOC relaxation from there, whose solution starts the exact NLP;
+4. Ipopt, its status mapped through :data:`hybrid.solver.ipopt.IPOPT_STATUS`;
+5. when the strict problem looks infeasible, the elastic problem (every limit relaxed with
+   penalised slacks), which says which limits cannot be met where;
+6. the solution read back by name (:mod:`hybrid.model.readback`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from hybrid.model.builder import BuiltModel
+from hybrid.model.readback import read_diagnosis, read_result
+from hybrid.model.solution import NLPSolution
+from hybrid.model.specification import assemble, specification
+from hybrid.model.start import start_values
+from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
+from hybrid.results import HybridResult
+from hybrid.solver.backend import Progress
+from hybrid.solver.ipopt import IPOPT_STATUS, SolveReport, nlpsol_options, solve_nlp
+from hybrid.solver.progress import IterationProgress
+from hybrid.solver.status import USABLE, SolveStatus
+
+SUSPECT = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.ITERATION_LIMIT)
+"""Outcomes of the strict solve after which the elastic problem runs: a local infeasibility
+certificate, and the failures that often hide one (restoration failed, no progress)."""
+
+EXACT_PENALTY_MARGIN = 0.5
+"""The elastic optimum with zero slacks is the strict optimum when every limit multiplier stays
+below this share of its penalty (the penalty is then exact)."""
+
+
+class NLPBackend:
+    """One NLP of the whole problem, solved by Ipopt (see the module docstring)."""
+
+    name = "nlp"
+    status_map = IPOPT_STATUS
+
+    def solve(self, problem: HybridProblem, options: HybridOptions, extra: Sequence = (),
+              progress: Progress | None = None) -> HybridResult:
+        settings = options.nlp
+        timings: dict[str, float] = {}
+        elastic_first = options.elastic_first
+        components = specification(problem, options.formulation, extra)
+
+        started = time.perf_counter()
+        model = assemble(problem, components, elastic_first, options.elastic_penalty)
+        timings["build"] = time.perf_counter() - started
+
+        started = time.perf_counter()
+        values = start_values(problem, components, "cold" if settings.start == "cold" else "warm")
+        x0 = model.point(values)
+        timings["warm_start"] = time.perf_counter() - started
+
+        multipliers = {}
+        if settings.start == "soc" and options.formulation == "exact":
+            relaxed = assemble(problem, specification(problem, "soc", extra), elastic_first,
+                               options.elastic_penalty)
+            outputs, report, setup = _run(relaxed, relaxed.point(values), options, {},
+                                          progress, "soc")
+            timings.update(soc_setup=setup, soc_solve=report.solve_seconds,
+                           soc_iterations=report.iterations)
+            if outputs is not None and report.status in USABLE:
+                x0 = outputs["x"]
+                multipliers = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
+
+        outputs, report, setup = _run(model, x0, options, multipliers, progress,
+                                      "elastic" if elastic_first else "nlp")
+        timings.update(setup=setup, solve=report.solve_seconds)
+        status = report.status
+        diagnosis = None
+        if elastic_first and outputs is not None and status in USABLE:
+            diagnosis = read_diagnosis(model, outputs["x"], status, float(outputs["f"][0]))
+            if diagnosis.feasible:
+                diagnosis = None
+            else:
+                status = SolveStatus.INFEASIBLE
+        elif status in SUSPECT and options.diagnose_infeasible:
+            started = time.perf_counter()
+            elastic = assemble(problem, components, True, options.elastic_penalty)
+            start = elastic.point(block_values(model, x0))
+            elastic_outputs, elastic_report, _ = _run(elastic, start, options, {}, progress,
+                                                      "elastic")
+            timings["diagnosis"] = time.perf_counter() - started
+            if elastic_outputs is not None and elastic_report.status in USABLE:
+                diagnosis = read_diagnosis(elastic, elastic_outputs["x"], SolveStatus.INFEASIBLE,
+                                           float(elastic_outputs["f"][0]))
+                if diagnosis.feasible and penalty_is_exact(elastic, elastic_outputs):
+                    # The limits can be met after all: the elastic optimum is the strict one.
+                    model, outputs, report = elastic, elastic_outputs, elastic_report
+                    status, diagnosis = elastic_report.status, None
+                elif not diagnosis.feasible:
+                    # Report the least-violation point, not the strict solve's last iterate.
+                    model, outputs, report = elastic, elastic_outputs, elastic_report
+                    status = SolveStatus.INFEASIBLE
+                else:
+                    diagnosis = None
+
+        if outputs is None:
+            x, lam_g, lam_x = x0, np.zeros(model.g_layout.size), np.zeros(model.x_layout.size)
+        else:
+            x, lam_g, lam_x = outputs["x"], outputs["lam_g"], outputs["lam_x"]
+        solution = NLPSolution(model, x, lam_g, lam_x)
+        terms = model.objective_terms(x)
+        included = [n for n, inside in zip(model.term_names, model.included) if inside]
+        return read_result(
+            problem, components, solution, status=status, return_status=report.return_status,
+            method=self.name, start=settings.start, objective_terms=terms,
+            included=[n for n in included if n != "elastic_penalty"],
+            iterations=report.iterations, timings=timings, solver_stats=dict(report.as_info()),
+            diagnosis=diagnosis,
+        )
+
+
+def block_values(model: BuiltModel, x: np.ndarray) -> dict[str, np.ndarray]:
+    """Every variable block of ``x`` by name."""
+    return {name: model.x_layout.view(x, name) for name in model.x_layout.blocks}
+
+
+def penalty_is_exact(model: BuiltModel, outputs: dict) -> bool:
+    """Whether every elastic limit's multiplier stays below :data:`EXACT_PENALTY_MARGIN` of its
+    penalty, so that the elastic optimum with zero slacks is a KKT point of the strict problem
+    too."""
+    solution = NLPSolution(model, outputs["x"], outputs["lam_g"], outputs["lam_x"])
+    for record in model.limits.values():
+        if record.weight is None:
+            continue
+        lower, upper = solution.limit_multipliers(record)
+        worst = max(float(lower.max(initial=0.0)), float(upper.max(initial=0.0)))
+        if worst >= EXACT_PENALTY_MARGIN * record.weight:
+            return False
+    return True
+
+
+def _run(model: BuiltModel, x0: np.ndarray, options: HybridOptions, warm_multipliers: dict,
+         progress: Progress | None = None, stage: str = "nlp"
+         ) -> tuple[dict | None, SolveReport, float]:
+    settings = options.nlp
+    solver_options = nlpsol_options(settings.ipopt)
+    solver_options["expand"] = settings.expand
+    if progress is not None:
+        solver_options["iteration_callback"] = IterationProgress(
+            model.x_layout.size, model.g_layout.size, lambda k, f: progress(stage, k, f))
+    if settings.start != "cold":
+        solver_options["ipopt"] = {"mu_init": settings.warm_mu_init, **solver_options["ipopt"]}
+    if warm_multipliers:
+        solver_options["ipopt"] = {"warm_start_init_point": "yes", **solver_options["ipopt"]}
+    started = time.perf_counter()
+    solver = ca.nlpsol("hybrid", "ipopt", model.nlp, solver_options)
+    setup = time.perf_counter() - started
+    outputs, report = solve_nlp(solver, x0=x0, lbx=model.lbx, ubx=model.ubx, lbg=model.lbg,
+                                ubg=model.ubg, **warm_multipliers)
+    return outputs, report, setup
