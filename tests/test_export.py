@@ -100,7 +100,7 @@ def test_every_output_exists_and_is_listed(written):
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["files"]) == sorted(names)
     required = ["status", "objective", "energy_cost", "welfare", "build_seconds",
-                "solve_seconds", "iterations", "v_min_pu", "v_max_pu", "losses_mwh",
+                "solve_seconds", "iterations", "lowest_v_pu", "highest_v_pu", "losses_mwh",
                 "verification"]
     assert all(summary[key] is not None for key in required)
     assert summary["status"] == "optimal" and summary["mode"] == "price"
