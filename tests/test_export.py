@@ -70,8 +70,7 @@ def solved():
 def written(solved, tmp_path_factory):
     problem, result = solved
     formats = ("json", "parquet") if _has_pyarrow() else ("json",)
-    out = write_results(result, tmp_path_factory.mktemp("price") / "case", formats=formats,
-                        problem=problem)
+    out = write_results(result, tmp_path_factory.mktemp("price") / "case", formats=formats)
     return problem, result, out
 
 
@@ -236,7 +235,7 @@ def test_signal_parquet_long_form_matches_json(written):
 
 def test_signal_carries_the_chain_from_the_result(solved, tmp_path):
     problem, result = solved
-    out = write_results(result, tmp_path / "bare", figures=False)  # no problem given
+    out = write_results(result, tmp_path / "bare", figures=False)
     document = read_signal_json(out / "signal.json")
     for item, spec, exported in zip(result.ensembles, problem.ensembles, document["ensembles"],
                                     strict=True):
@@ -270,7 +269,7 @@ def test_demand_response_outputs(tmp_path):
     problem = _problem("demand_response")
     result = solve_hybrid(problem)
     assert result.ok, result.summary()
-    out = write_results(result, tmp_path / "dr", problem=problem, states_buses=[EXTRA_BUS, 5])
+    out = write_results(result, tmp_path / "dr", states_buses=[EXTRA_BUS, 5])
     summary = json.loads((out / "summary.json").read_text())
     substation = pd.read_csv(out / "substation.csv")
     assert summary["mode"] == "demand_response"

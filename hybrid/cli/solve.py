@@ -51,6 +51,6 @@ def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: 
     with solver_errors():
         with solver_progress(quiet, f"solving {loaded.name}") as progress:
             result = solve_hybrid(problem, options, progress=progress)
-        write_results(result, out_dir, formats=formats, figures=not no_figures, problem=problem)
+        write_results(result, out_dir, formats=formats, figures=not no_figures)
     print_outcome(result, out_dir, quiet)
     sys.exit(exit_code(result))

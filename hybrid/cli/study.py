@@ -81,9 +81,9 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
 
     with solver_errors(), atomic_folder(out_dir) as staging:
         outcomes = _solve_all(problems, scheduler, workers, quiet)
-        for (variant, problem, _), (_, result) in zip(problems, outcomes):
+        for variant, result in outcomes:
             write_results(result, staging / VARIANTS / variant.name, formats=formats,
-                          figures=not no_figures, problem=problem)
+                          figures=not no_figures)
         table = summary_table(outcomes)
         table.to_csv(staging / SUMMARY_CSV, index=False, float_format="%.12g")
         if len(sweeps) == 1 and not no_figures:

@@ -20,8 +20,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from hybrid.errors import InputError
-from hybrid.export.signal import ChainInfo
-from hybrid.export.tables import LIMIT_BAND_PU, ensemble_p_by_bus, mode_of, step_hours
+from hybrid.export.tables import LIMIT_BAND_PU, device_p_by_bus, step_hours
 from hybrid.results import HybridResult
 
 FIGURE_FILES = {
@@ -146,7 +145,7 @@ def substation_figure(result: HybridResult) -> Figure:
     """Import at the substation, stacked as base load + ensembles + losses, against the price
     (price mode) or the request (demand-response mode, the price on the right axis)."""
     edges = _hours(result)
-    ensemble = ensemble_p_by_bus(result).sum(axis=1)
+    ensemble = device_p_by_bus(result).sum(axis=1)
     load = np.asarray(result.p_mw).sum(axis=1)
     base = load - ensemble
     head = np.asarray(result.p_head_mw)
@@ -157,7 +156,7 @@ def substation_figure(result: HybridResult) -> Figure:
     ax.stairs(head, edges, baseline=load, fill=True, color="#bc4b51", label="losses")
     ax.stairs(head, edges, baseline=None, color="black", linewidth=1.4,
               label="substation import")
-    if mode_of(result) == "demand_response":
+    if result.mode == "demand_response":
         request = np.asarray(result.request_mw, float)
         given = np.isfinite(request)
         starts, widths = edges[:-1][given], np.full(given.sum(), step_hours(result))
@@ -171,7 +170,7 @@ def substation_figure(result: HybridResult) -> Figure:
         title = "substation import against the price"
     ax.set_xlim(edges[0], edges[-1])
     top = float(head.max())
-    if mode_of(result) == "demand_response":
+    if result.mode == "demand_response":
         top = max(top, float(np.nanmax(np.asarray(result.request_mw, float))))
     ax.set_ylim(0.0, 1.08 * top)
     _time_axis(ax, result)
@@ -224,8 +223,7 @@ def _state_styles(power: np.ndarray | None, n_states: int) -> list[tuple]:
     return styles
 
 
-def states_figure(result: HybridResult, buses: Sequence[int] | None = None,
-                  chains: Sequence[ChainInfo] | None = None) -> Figure:
+def states_figure(result: HybridResult, buses: Sequence[int] | None = None) -> Figure:
     """``rho_a(t)`` of the ensembles at ``buses`` (pandapower indices; default
     :func:`default_state_buses`), one panel per bus and ensemble, under the price (or the
     import and the request in demand-response mode)."""
@@ -249,7 +247,7 @@ def states_figure(result: HybridResult, buses: Sequence[int] | None = None,
     axes = figure.subplots(len(panels) + 1, 1, sharex=True,
                            height_ratios=[1.0] + [2.2] * len(panels))
     top = axes[0]
-    if mode_of(result) == "demand_response":
+    if result.mode == "demand_response":
         request = np.asarray(result.request_mw, float)
         top.stairs(np.asarray(result.p_head_mw), edges, baseline=None, color="black",
                    label="import")
@@ -266,7 +264,7 @@ def states_figure(result: HybridResult, buses: Sequence[int] | None = None,
     legends = []
     for ax, (bus, index) in zip(axes[1:], panels, strict=True):
         e = result.ensembles[index]
-        power = None if chains is None else chains[index].state_power_kw
+        power = result.ensembles[index].state_power_kw
         rho = np.asarray(e.rho)
         for a, (color, style) in enumerate(_state_styles(power, rho.shape[1])):
             label = f"{a}" if power is None else f"{a} ({power[a]:g} kW)"
@@ -348,9 +346,6 @@ def feeder_figure(result: HybridResult) -> Figure:
     """The feeder as a tree (root at the left), each bus coloured by its lowest voltage over
     the horizon; buses with ensembles drawn with a black ring, buses at their lower limit with
     a thick red one."""
-    if result.feeder is None:
-        raise InputError("result.feeder: the feeder figure needs the feeder the result was "
-                         "solved on (HybridResult.feeder is None)")
     parent = np.asarray(result.feeder.parent)
     position = tree_layout(parent)
     lowest = np.asarray(result.v_pu).min(axis=0)
@@ -396,28 +391,24 @@ def feeder_figure(result: HybridResult) -> Figure:
 
 
 # --------------------------------------------------------------------------------- write
-def make_figures(result: HybridResult, states_buses: Sequence[int] | None = None,
-                 chains: Sequence[ChainInfo] | None = None) -> dict[str, Figure]:
-    """Every figure of :data:`FIGURE_FILES` (the feeder drawing only when the result carries
-    its feeder)."""
-    figures = {
+def make_figures(result: HybridResult, states_buses: Sequence[int] | None = None
+                 ) -> dict[str, Figure]:
+    """Every figure of :data:`FIGURE_FILES`."""
+    return {
         "voltage": voltage_figure(result),
         "substation": substation_figure(result),
-        "states": states_figure(result, states_buses, chains),
+        "states": states_figure(result, states_buses),
         "dlmp": dlmp_figure(result),
+        "feeder": feeder_figure(result),
     }
-    if result.feeder is not None:
-        figures["feeder"] = feeder_figure(result)
-    return figures
 
 
 def write_figures(result: HybridResult, folder: str | Path,
-                  states_buses: Sequence[int] | None = None,
-                  chains: Sequence[ChainInfo] | None = None, dpi: int = DPI) -> list[Path]:
+                  states_buses: Sequence[int] | None = None, dpi: int = DPI) -> list[Path]:
     """Render the figures as PNGs into ``folder``; returns the paths written."""
     folder = Path(folder)
     paths = []
-    for key, figure in make_figures(result, states_buses, chains).items():
+    for key, figure in make_figures(result, states_buses).items():
         path = folder / FIGURE_FILES[key]
         figure.savefig(path, dpi=dpi)
         paths.append(path)

@@ -40,8 +40,6 @@ matrices) are stored as JSON in the file's key-value metadata under ``hybrid_sig
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -66,73 +64,22 @@ TIME_CONVENTION = (
 PARQUET_COLUMNS = ("ensemble", "step", "from_state", "to_state", "probability")
 
 
-@dataclass(frozen=True)
-class ChainInfo:
-    """What the signal says about an ensemble's chain besides its matrices.
-
-    ``state_power_kw`` ``(S,)`` power of one device in each state (``None`` when unknown);
-    ``support`` ``(S, S)`` booleans, ``support[a, b]`` for ``b -> a``; ``source`` is
-    ``"chain"`` when both come from the ensemble's natural chain, ``"observed"`` when the
-    support was read off the transitions (entries that are positive at some step).
-    """
-
-    state_power_kw: np.ndarray | None
-    support: np.ndarray
-    source: str
-
-
-def chain_info(result: HybridResult, problem=None) -> list[ChainInfo]:
-    """Per ensemble of ``result``, its state powers and support.
-
-    Taken, in this order of preference, from the ensemble result itself (attributes
-    ``state_power_kw`` and ``support``, when :class:`hybrid.results.EnsembleResult` carries
-    them), from ``problem`` (a :class:`hybrid.problem.HybridProblem`, matched by ensemble name),
-    or else observed from the transitions with unknown state powers.
-    """
-    chains = {}
-    if problem is not None:
-        chains = {item.name: item.ensemble for item in problem.ensembles}
-    infos = []
-    for e in result.ensembles:
-        power = getattr(e, "state_power_kw", None)
-        support = getattr(e, "support", None)
-        if power is not None and support is not None:
-            infos.append(ChainInfo(np.asarray(power, float), np.asarray(support, bool), "chain"))
-        elif e.name in chains:
-            chain = chains[e.name]
-            infos.append(ChainInfo(np.asarray(chain.power, float),
-                                   np.asarray(chain.support, bool), "chain"))
-        else:
-            infos.append(ChainInfo(None, (np.asarray(e.transitions) > 0).any(axis=0),
-                                   "observed"))
-    return infos
-
-
-def signal_document(result: HybridResult, chains: Sequence[ChainInfo] | None = None,
-                    start_step: int = 0) -> dict:
+def signal_document(result: HybridResult, start_step: int = 0) -> dict:
     """The broadcast signal as a JSON-ready ``dict`` (schema in the module docstring)."""
-    chains = chain_info(result) if chains is None else list(chains)
-    if len(chains) != len(result.ensembles):
-        raise InputError(f"chains: expected {len(result.ensembles)} entries (one per ensemble), "
-                         f"got {len(chains)}")
     ensembles = []
-    for e, chain in zip(result.ensembles, chains, strict=True):
+    for e in result.ensembles:
         transitions = np.asarray(e.transitions, float)
-        n_states = transitions.shape[1]
-        if chain.support.shape != (n_states, n_states):
-            raise InputError(f"chains[{e.name!r}].support: expected shape ({n_states}, "
-                             f"{n_states}), got {chain.support.shape}")
+        support = np.asarray(e.support, bool)
         ensembles.append({
             "name": e.name,
             "bus": int(e.bus),
             "n_devices": float(e.n_devices),
-            "n_states": int(n_states),
-            "state_power_kw": (None if chain.state_power_kw is None
-                               else chain.state_power_kw.astype(float).tolist()),
-            "support": chain.support.astype(bool).tolist(),
-            "support_source": chain.source,
+            "n_states": int(transitions.shape[1]),
+            "state_power_kw": np.asarray(e.state_power_kw, float).tolist(),
+            "support": support.tolist(),
+            "support_source": "chain",
             "initial_distribution": np.asarray(e.rho[0], float).tolist(),
-            "matrices": np.where(chain.support[None], transitions, 0.0).tolist(),
+            "matrices": np.where(support[None], transitions, 0.0).tolist(),
         })
     return {
         "schema": SCHEMA,

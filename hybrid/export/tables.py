@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pandas as pd
 
+from hybrid.problem import sum_by_bus
 from hybrid.results import HybridResult
 
 NODE_COLUMNS = ("step", "bus", "p_mw", "q_mvar", "v_pu", "dlmp_per_mwh")
@@ -29,33 +30,18 @@ LIMIT_BAND_PU = 1e-5
 """A bus-step counts as *at* a voltage limit when it is within this distance of it (pu)."""
 
 
-def mode_of(result: HybridResult) -> str:
-    """The result's ``mode`` when it carries one; else ``"demand_response"`` when it carries a
-    request with at least one requested (finite) step, ``"price"`` otherwise."""
-    mode = getattr(result, "mode", None)
-    if mode in ("price", "demand_response"):
-        return mode
-    if result.request_mw is None:
-        return "price"
-    return "demand_response" if np.isfinite(np.asarray(result.request_mw, float)).any() else "price"
-
-
 def step_hours(result: HybridResult) -> float:
     """Length of one step, hours."""
     return float(result.step_minutes) / 60.0
 
 
-def ensemble_p_by_bus(result: HybridResult) -> np.ndarray:
-    """``(T, n)`` MW drawn by all ensembles at each bus (feeder order), summed per bus."""
-    T, n = result.p_mw.shape
-    total = np.zeros((T, n))
-    if not result.ensembles:
-        return total
-    column = {int(bus): j for j, bus in enumerate(result.buses)}
-    positions = np.array([column[int(e.bus)] for e in result.ensembles])
-    powers = np.stack([np.asarray(e.p_mw, float) for e in result.ensembles], axis=1)  # (T, E)
-    np.add.at(total, (slice(None), positions), powers)
-    return total
+def device_p_by_bus(result: HybridResult) -> np.ndarray:
+    """``(T, n)`` MW drawn by all devices (ensembles and other kinds) at each bus."""
+    devices = result.devices
+    values = (np.stack([np.asarray(d.p_mw, float) for d in devices], axis=1) if devices
+              else np.zeros((result.n_steps, 0)))
+    positions = [result.feeder.position(d.bus) for d in devices]
+    return sum_by_bus(values, positions, result.feeder.n_buses)
 
 
 def nodes_table(result: HybridResult) -> pd.DataFrame:
@@ -63,7 +49,7 @@ def nodes_table(result: HybridResult) -> pd.DataFrame:
     uncontrollable load, ``p_mw - ensemble_p_mw``) and ``ensemble_p_mw`` (all ensembles at the
     bus), so that ``p_mw = base_p_mw + ensemble_p_mw`` row by row."""
     table = result.nodes()
-    ensemble = ensemble_p_by_bus(result).ravel()
+    ensemble = device_p_by_bus(result).ravel()
     table["base_p_mw"] = table["p_mw"].to_numpy() - ensemble
     table["ensemble_p_mw"] = ensemble
     return table[list(NODE_COLUMNS + NODE_EXTRA_COLUMNS)]
@@ -79,9 +65,8 @@ def branches_table(result: HybridResult) -> pd.DataFrame:
     (a branch is named by its child bus ``to_bus``; ``p_mw``/``q_mvar`` enter it at the parent
     end; ``i_pu`` is the series current in the child-side base)."""
     table = result.branches()
-    if result.feeder is not None:
-        parents = np.asarray(result.buses)[np.asarray(result.feeder.parent)[1:]]
-        table.insert(1, "from_bus", np.tile(parents, result.n_steps))
+    parents = np.asarray(result.buses)[np.asarray(result.feeder.parent)[1:]]
+    table.insert(1, "from_bus", np.tile(parents, result.n_steps))
     return table
 
 
@@ -105,7 +90,7 @@ def substation_table(result: HybridResult) -> pd.DataFrame:
     substation, total nodal load, the ensembles' share of it, and losses (import minus load)."""
     T = result.n_steps
     load = result.p_mw.sum(axis=1)
-    request = (np.asarray(result.request_mw, float) if mode_of(result) == "demand_response"
+    request = (np.asarray(result.request_mw, float) if result.mode == "demand_response"
                else np.full(T, np.nan))
     return pd.DataFrame({
         "step": np.arange(1, T + 1),
@@ -114,7 +99,7 @@ def substation_table(result: HybridResult) -> pd.DataFrame:
         "request_mw": request,
         "p_head_mw": np.asarray(result.p_head_mw, float),
         "load_p_mw": load,
-        "ensemble_p_mw": ensemble_p_by_bus(result).sum(axis=1),
+        "ensemble_p_mw": device_p_by_bus(result).sum(axis=1),
         "losses_mw": np.asarray(result.p_head_mw, float) - load,
     })
 
@@ -142,7 +127,7 @@ def summary_dict(result: HybridResult) -> dict:
     at_low = v <= np.asarray(result.v_min_pu)[None, 1:] + LIMIT_BAND_PU
     data.update({
         "case": result.name,
-        "mode": mode_of(result),
+        "mode": result.mode,
         "n_steps": result.n_steps,
         "step_minutes": float(result.step_minutes),
         "n_buses": int(np.asarray(result.buses).shape[0]),

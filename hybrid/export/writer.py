@@ -40,8 +40,7 @@ CSV_FLOAT_FORMAT = "%.12g"
 
 def write_results(result: HybridResult, out_dir: str | Path, *,
                   formats: Iterable[str] = ("json",), figures: bool = True,
-                  states_buses: Sequence[int] | None = None, overwrite: bool = True,
-                  problem=None) -> Path:
+                  states_buses: Sequence[int] | None = None, overwrite: bool = True) -> Path:
     """Write ``result`` into ``out_dir`` atomically and return ``out_dir``.
 
     Parameters
@@ -58,9 +57,6 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
         ensemble buses with the lowest voltage.
     overwrite:
         Replace an existing ``out_dir``; with ``False`` an existing folder is an error.
-    problem:
-        The :class:`hybrid.problem.HybridProblem` solved, optional: supplies each ensemble's
-        state powers and support for the signal when the result does not carry them.
 
     Raises
     ------
@@ -76,12 +72,12 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
         _check_state_buses(result, states_buses)
 
     with atomic_folder(out_dir) as staging:
-        _write_all(result, staging, chosen, figures, states_buses, problem)
+        _write_all(result, staging, chosen, figures, states_buses)
     return out_dir
 
 
 def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], figures: bool,
-               states_buses: Sequence[int] | None, problem) -> None:
+               states_buses: Sequence[int] | None) -> None:
     """Every output file into ``folder`` (the summary and the report last)."""
     for name, table in TABLE_FILES.items():
         table(result).to_csv(folder / name, index=False, float_format=CSV_FLOAT_FORMAT)
@@ -89,9 +85,8 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     if diagnosis is not None:
         diagnosis.to_csv(folder / DIAGNOSIS_FILE, index=False, float_format=CSV_FLOAT_FORMAT)
 
-    chains = _signal.chain_info(result, problem)
     if result.ok:  # a broadcast signal only from a verified solution
-        document = _signal.signal_document(result, chains)
+        document = _signal.signal_document(result)
         if "json" in formats:
             _signal.write_signal_json(document, folder / "signal.json")
         if "parquet" in formats:
@@ -101,7 +96,7 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     if figures:
         from hybrid.export.figures import write_figures  # matplotlib only when drawing
 
-        figure_paths = write_figures(result, folder, states_buses, chains)
+        figure_paths = write_figures(result, folder, states_buses)
 
     summary = _tables.summary_dict(result)
     files = sorted([p.name for p in folder.iterdir()] + [SUMMARY_FILE, REPORT_FILE])
