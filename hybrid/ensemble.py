@@ -154,15 +154,16 @@ class Ensemble:
         with np.errstate(divide="ignore"):
             return np.log(self.transition)
 
-    def window(self, first: int, stop: int) -> Ensemble:
-        """The same devices over transitions ``first..stop-1`` of a time-varying ``pbar`` (a
-        static chain is returned as it is), starting from the same ``initial``."""
+    def window(self, first: int, stop: int, initial: np.ndarray | None = None) -> Ensemble:
+        """The same devices over transitions ``first..stop-1`` of a time-varying ``pbar``,
+        starting from ``initial`` (default the stationary distribution of ``pbar[first]``); a
+        chain whose ``pbar`` does not vary is returned as it is."""
         if not self.time_varying:
             return self
         if not (0 <= first < stop <= self.transition.shape[0]):
             raise InputError(f"window: expected 0 <= first < stop <= {self.transition.shape[0]}, "
                              f"got {first}, {stop}")
-        return Ensemble(self.transition[first:stop], self.power, self.initial)
+        return Ensemble(self.transition[first:stop], self.power, initial)
 
     def natural_path(self, n_steps: int, initial: np.ndarray | None = None) -> np.ndarray:
         """``(T+1, S)`` distributions of the uncontrolled chain: ``rho[t+1] = pbar[t] @ rho[t]``

@@ -72,7 +72,7 @@ def standard_problem(
         ensembles.append(BusEnsemble(
             name=f"ac{int(feeder.buses[position])}", bus=int(feeder.buses[position]),
             ensemble=chain, n_devices=p_kw / mean_kw, power_factor=float(pf),
-            welfare_weight_per_nat=welfare_weight_per_nat,
+            welfare_weight_per_nat=welfare_weight_per_nat, group="ac",
         ))
     return HybridProblem(
         feeder=feeder, ensembles=ensembles, step_minutes=step_minutes,

@@ -45,6 +45,9 @@ class BusEnsemble:
         Money per nat of KL welfare penalty per device: converts the welfare term to money.
     gamma:
         Relative KL weights in any form :func:`hybrid.gamma.resolve_gamma` accepts (default 1).
+    group:
+        The kind of device this ensemble is one of, for tables and figures (a case file's
+        ``[[ensembles]]`` entry, e.g. ``"ac"``); default the ensemble's name.
     """
 
     name: str
@@ -54,6 +57,7 @@ class BusEnsemble:
     power_factor: float = 0.95
     welfare_weight_per_nat: float = 0.05
     gamma: object = 1.0
+    group: str = ""
 
     @property
     def q_per_p(self) -> float:

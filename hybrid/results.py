@@ -65,6 +65,10 @@ class EnsembleResult:
     support: np.ndarray
     natural: np.ndarray
     initial: np.ndarray
+    natural_p_mw: np.ndarray | None = None
+    """``(T,)`` what all the devices would draw uncontrolled (``pbar`` from ``initial``), MW."""
+    group: str = ""
+    """The kind of device (a case file's ``[[ensembles]]`` entry); default the name."""
 
     kind = "markov"
 

@@ -17,19 +17,23 @@ cycle of ``S = 2 * bins_per_mode`` states. The construction and its assumptions 
   of standard deviation ``phase_noise_minutes``), and ``pbar[a, b]`` is the fraction of bin ``b``
   that lands in bin ``a``;
 * with no noise and a step shorter than every bin's travel time, each state either stays or
-  advances one step along the cycle: the paper's figure 1 structure.
+  advances one step along the cycle: the paper's figure 1 structure;
+* under an outdoor temperature that changes over the day (``ambient_degc`` per step), every
+  step gets the matrix of its own ambient: the states (temperature bins of each mode) keep
+  their meaning, the travel times through them change, and so does the natural duty cycle (an
+  air conditioner runs longer in the afternoon heat).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from typing import Literal
 
 import numpy as np
 from scipy.special import ndtr
 
-from hybrid.ensemble import Ensemble
+from hybrid.ensemble import Ensemble, as_finite_array
 from hybrid.errors import InputError
 
 DROP_BELOW = 1e-12
@@ -245,15 +249,43 @@ def tcl_transition(params: TCLParameters | None = None) -> np.ndarray:
     return pbar / pbar.sum(axis=0, keepdims=True)
 
 
-def tcl_chain(params: TCLParameters | None = None) -> Ensemble:
+def tcl_transitions(params: TCLParameters, ambient_degc) -> np.ndarray:
+    """``(T, S, S)`` matrices of a TCL under an ambient temperature that changes by step.
+
+    ``ambient_degc[k-1]`` (degC) is the outdoor temperature during step ``k = 1..T``; the
+    transition into step ``k`` (``t = k - 1``) is :func:`tcl_transition` of ``params`` at that
+    ambient. Every ambient must allow the TCL's cycle (see :class:`TCLParameters`); the error
+    names the first step that does not.
+    """
+    ambient = as_finite_array("ambient_degc", ambient_degc, ndim=1)
+    if ambient.size == 0:
+        raise InputError("ambient_degc: expected one temperature per step, got none")
+    matrices: dict[float, np.ndarray] = {}
+    out = np.empty((ambient.size, params.n_states, params.n_states))
+    for t, value in enumerate(ambient.tolist()):
+        if value not in matrices:
+            try:
+                matrices[value] = tcl_transition(replace(params, ambient_degc=value))
+            except InputError as exc:
+                raise InputError(f"ambient_degc at step {t + 1} ({value:g} degC): {exc}") \
+                    from None
+        out[t] = matrices[value]
+    return out
+
+
+def tcl_chain(params: TCLParameters | None = None, ambient_degc=None) -> Ensemble:
     """The :class:`~hybrid.ensemble.Ensemble` of a TCL: ``pbar``, power and stationary ``rho0``.
 
     ``power`` is ``rated_power_kw`` (kW per device) in the on states ``0..B-1`` and 0 in the off
-    states; ``initial`` is the stationary distribution of ``pbar``. A chain given explicitly as
-    matrices needs no parameters: build it with ``Ensemble(transition=..., power=...)``.
+    states; ``initial`` is the stationary distribution of ``pbar`` (of its first step). With
+    ``ambient_degc`` ``(T,)`` the natural dynamics follow the outdoor temperature step by step
+    (:func:`tcl_transitions`; ``params.ambient_degc`` is then not used). A chain given
+    explicitly as matrices needs no parameters: build it with ``Ensemble(transition=...,
+    power=...)``.
     """
     params = TCLParameters() if params is None else params
-    pbar = tcl_transition(params)
+    pbar = tcl_transition(params) if ambient_degc is None else tcl_transitions(params,
+                                                                               ambient_degc)
     n_bins = int(params.bins_per_mode)
     power = np.concatenate([np.full(n_bins, float(params.rated_power_kw)), np.zeros(n_bins)])
     return Ensemble(transition=pbar, power=power)

@@ -13,8 +13,12 @@ Everything returns plain numpy arrays or :class:`hybrid.Ensemble` objects:
 * ``gammas(kind, n_steps, n_states, low, high)`` -> welfare weights of one of ``GAMMA_KINDS``:
   ``"scalar"`` (float), ``"per_source"`` ``(S,)``, ``"per_step_source"`` ``(T, S)``,
   ``"per_transition"`` ``(T, S, S)``;
-* ``problems(kind, ...)`` -> :class:`Problem` ``(ensemble, cost, gamma)`` with ``S`` and ``T``
-  drawn from the given ranges (defaults: ``S`` 2..12, ``T`` 1..50).
+* ``varying_chains(n_steps, support)`` -> ``(T, S, S)`` natural dynamics that change every
+  step on a common support, each step dropping some of the support's extra edges (the cycle
+  stays), so that some transitions are impossible at some steps;
+* ``problems(kind, ..., varying=False)`` -> :class:`Problem` ``(ensemble, cost, gamma)`` with
+  ``S`` and ``T`` drawn from the given ranges (defaults: ``S`` 2..12, ``T`` 1..50); with
+  ``varying=True`` the ensemble's ``pbar`` varies by step.
 
 Value ranges default to ones a direct convex solve handles well (costs in ``[0, 3]``, gamma in
 ``[0.2, 5]``); pass wider ranges for stress tests. Structure (``S``, ``T``, the cycle order, the
@@ -87,6 +91,23 @@ def chains(draw, min_states: int = 2, max_states: int = 12, min_weight: float = 
 
 
 @st.composite
+def varying_chains(draw, n_steps: int, support: np.ndarray, min_weight: float = 0.05,
+                   cycle: np.ndarray | None = None) -> np.ndarray:
+    """``(T, S, S)`` column-stochastic matrices on ``support``: every step has its own weights
+    and keeps each edge of ``support`` outside ``cycle`` (the edges that must stay, default
+    none beyond one per column) with probability 0.7."""
+    n_states = support.shape[0]
+    weights = draw(_uniform(min_weight, 1.0, (n_steps, n_states, n_states)))
+    keep = draw(_uniform(0.0, 1.0, (n_steps, n_states, n_states))) < 0.7
+    if cycle is None:
+        cycle = np.zeros_like(support)
+        cycle[np.argmax(support, axis=0), np.arange(n_states)] = True
+    live = support[None] & (keep | cycle[None])
+    pbar = np.where(live, weights, 0.0)
+    return pbar / pbar.sum(axis=1, keepdims=True)
+
+
+@st.composite
 def simplex_points(draw, n_states: int, min_weight: float = 0.01) -> np.ndarray:
     """``(S,)`` point in the interior of the probability simplex."""
     weights = draw(_uniform(min_weight, 1.0, (n_states,)))
@@ -95,10 +116,15 @@ def simplex_points(draw, n_states: int, min_weight: float = 0.01) -> np.ndarray:
 
 @st.composite
 def ensembles(draw, min_states: int = 2, max_states: int = 12,
-              initial: str = "random") -> hybrid.Ensemble:
-    """A random :class:`hybrid.Ensemble` on an irreducible chain."""
-    pbar = draw(chains(min_states, max_states))
-    n_states = pbar.shape[0]
+              initial: str = "random", n_steps: int | None = None) -> hybrid.Ensemble:
+    """A random :class:`hybrid.Ensemble` on an irreducible chain; with ``n_steps`` its natural
+    dynamics vary over that many steps (:func:`varying_chains` on the chain's support, its
+    Hamiltonian cycle kept at every step)."""
+    n_states = draw(st.integers(min_states, max_states))
+    support = draw(supports(n_states, extra_density=None))
+    pbar = draw(chains(support=support))
+    if n_steps is not None:
+        pbar = draw(varying_chains(n_steps, support, cycle=_cycle_of(support)))
     power = draw(_uniform(0.0, 1.0, (n_states,)))
     rho0 = draw(simplex_points(n_states)) if initial == "random" else None
     return hybrid.Ensemble(transition=pbar, power=power, initial=rho0)
@@ -123,13 +149,33 @@ def gammas(kind: str, n_steps: int, n_states: int, low: float = 0.2, high: float
     return _uniform(low, high, shapes[kind])
 
 
+def _cycle_of(support: np.ndarray) -> np.ndarray:
+    """The edges of a Hamiltonian cycle inside ``support`` (one exists by construction of
+    :func:`supports`): found greedily from state 0, falling back to one edge per column."""
+    n_states = support.shape[0]
+    cycle = np.zeros_like(support)
+    state, seen = 0, {0}
+    for _ in range(n_states):
+        successors = [a for a in np.flatnonzero(support[:, state])
+                      if a not in seen or (len(seen) == n_states and a == 0)]
+        if not successors:
+            cycle[np.argmax(support, axis=0), np.arange(n_states)] = True
+            return cycle
+        nxt = int(successors[0])
+        cycle[nxt, state] = True
+        seen.add(nxt)
+        state = nxt
+    return cycle
+
+
 @st.composite
 def problems(draw, kind: str, min_states: int = 2, max_states: int = 12, min_steps: int = 1,
              max_steps: int = 50, cost_range: tuple[float, float] = (0.0, 3.0),
-             gamma_range: tuple[float, float] = (0.2, 5.0)) -> Problem:
-    """A random ``(ensemble, cost, gamma)`` with gamma of the given kind."""
-    ensemble = draw(ensembles(min_states, max_states))
+             gamma_range: tuple[float, float] = (0.2, 5.0), varying: bool = False) -> Problem:
+    """A random ``(ensemble, cost, gamma)`` with gamma of the given kind (``varying``: natural
+    dynamics that change every step)."""
     n_steps = draw(st.integers(min_steps, max_steps))
+    ensemble = draw(ensembles(min_states, max_states, n_steps=n_steps if varying else None))
     cost = draw(costs(n_steps, ensemble.n_states, *cost_range))
     gamma = draw(gammas(kind, n_steps, ensemble.n_states, *gamma_range))
     return Problem(ensemble, cost, gamma)

@@ -62,3 +62,21 @@ def test_paper_example_matches_convex_reference():
         reference = hybrid.solve_convex(ens, cost, g)
         assert dp.objective == pytest.approx(reference.objective, rel=OBJECTIVE_RTOL)
         assert np.abs(dp.rho - reference.rho).max() <= RHO_ATOL
+
+
+@pytest.mark.parametrize("kind", GAMMA_KINDS)
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_dp_matches_convex_reference_with_time_varying_dynamics(kind, data):
+    """Natural dynamics that change every step (some transitions impossible at some steps):
+    every regime against the direct convex solve, same tolerances."""
+    problem = data.draw(problems(kind, max_steps=30, varying=True))
+    assert problem.ensemble.time_varying
+    dp = hybrid.solve_mdp(*problem)
+    reference = hybrid.solve_convex(*problem)
+    assert abs(dp.objective - reference.objective) <= OBJECTIVE_RTOL * max(
+        1.0, abs(reference.objective)
+    )
+    assert np.abs(dp.rho - reference.rho).max() <= RHO_ATOL
+    impossible = ~problem.ensemble.step_support(problem.cost.shape[0])
+    assert not dp.transitions[impossible].any()

@@ -32,9 +32,10 @@ FD_ATOL = 1e-7
 
 
 @st.composite
-def tracking_problems(draw, kind: str, max_states: int = 8, max_steps: int = 20):
-    ensemble = draw(ensembles(2, max_states))
+def tracking_problems(draw, kind: str, max_states: int = 8, max_steps: int = 20,
+                      varying: bool = False):
     n_steps = draw(st.integers(1, max_steps))
+    ensemble = draw(ensembles(2, max_states, n_steps=n_steps if varying else None))
     gamma = draw(gammas(kind, n_steps, ensemble.n_states))
     target = random_chain_consumption(ensemble, n_steps, draw(st.integers(0, 2**32 - 1)))
     return ensemble, target, gamma
@@ -43,7 +44,7 @@ def tracking_problems(draw, kind: str, max_states: int = 8, max_steps: int = 20)
 def assert_valid_path(ensemble, solution, gamma):
     """Stochastic transitions on the support, master equation, reported welfare."""
     p = solution.transitions
-    assert np.all(p[:, ~ensemble.support] == 0)
+    assert np.all(p[~ensemble.step_support(p.shape[0])] == 0)
     assert np.abs(p.sum(axis=1) - 1).max() <= 1e-12
     assert np.abs(solution.rho[1:] - np.einsum("tab,tb->ta", p, solution.rho[:-1])).max() \
         <= 1e-12
@@ -90,6 +91,27 @@ def test_track_matches_convex_reference(kind, data):
     slack = float(np.abs(solution.info["xi"]) @ np.abs(solution.power(ensemble.power) - target))
     assert solution.welfare <= reference.objective + slack + 1e-10 * max(
         1.0, abs(reference.objective))
+
+
+@pytest.mark.parametrize("kind", GAMMA_KINDS)
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(data=st.data())
+def test_track_with_time_varying_dynamics(kind, data):
+    """Natural dynamics that change every step: the target is met, the path is valid on each
+    step's support, and the direct convex solve finds the same welfare."""
+    ensemble, target, gamma = data.draw(tracking_problems(kind, max_states=6, max_steps=10,
+                                                          varying=True))
+    assert ensemble.time_varying
+    solution = hybrid.track(ensemble, target, gamma)
+    assert np.abs(solution.power(ensemble.power) - target).max() <= RESIDUAL_RTOL * np.abs(
+        ensemble.power).max()
+    assert_valid_path(ensemble, solution, gamma)
+    free_flows = ensemble.step_support(target.size).sum(axis=(1, 2)) - ensemble.n_states
+    assume(free_flows.min() >= 2)  # Ipopt needs spare degrees of freedom at every step
+    reference = hybrid.solve_convex(ensemble, None, gamma, target=target)
+    slack = float(np.abs(solution.info["xi"]) @ np.abs(solution.power(ensemble.power) - target))
+    assert abs(solution.welfare - reference.objective) <= OBJECTIVE_RTOL * max(
+        1.0, abs(reference.objective)) + slack
 
 
 def test_tcl_sinusoid_and_warm_start():

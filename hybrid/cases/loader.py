@@ -19,7 +19,13 @@ from pydantic import ValidationError
 from hybrid.cases.errors import CaseError, format_validation_error
 from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
-from hybrid.cases.schema import ALL_LOADED, FEEDER_POWER_FACTOR, CaseSpec, EnsembleSpec
+from hybrid.cases.schema import (
+    ALL_LOADED,
+    FEEDER_POWER_FACTOR,
+    CaseSpec,
+    ChainContext,
+    EnsembleSpec,
+)
 from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem
@@ -280,36 +286,32 @@ def _base_load(case: Case, feeder: Feeder, profiles: Profiles) -> tuple[np.ndarr
     return p * spec.scale, q * spec.scale
 
 
-def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, str]:
-    from hybrid.tcl import TCLParameters, tcl_chain
-
-    step_minutes = case.spec.horizon.step_minutes
+def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, float, str]:
+    """The entry's chain over the solved window, its natural mean draw over the whole horizon
+    (kW per device: what ``share_of_peak_load`` sizes by) and its kind."""
+    key = f"ensembles[{index}].chain"
+    profiles = _profiles(case)
+    context = ChainContext(key, case.spec.horizon.step_minutes,
+                           lambda where, file, column: profiles.column(where, file, column),
+                           case.error)
     chain = item.chain
-    if chain.tcl is not None:
-        key = f"ensembles[{index}].chain.tcl"
-        values = chain.tcl.model_dump()
-        given = values.get("step_minutes")
-        if given is not None and not math.isclose(given, step_minutes):
-            raise case.error(f"{key}.step_minutes", (
-                f"{given:g} min differs from horizon.step_minutes = {step_minutes:g}; the chain "
-                f"must step with the horizon (leave step_minutes out to use the horizon's)"))
-        values["step_minutes"] = step_minutes
-        try:
-            return tcl_chain(TCLParameters(**values)), "tcl"
-        except BAD_INPUT as exc:
-            raise case.error(key, str(exc)) from None
+    where = key if chain.kind == "explicit" else f"{key}.{chain.kind}"
     try:
-        return Ensemble(transition=chain.transition, power=chain.power_kw,
-                        initial=chain.initial), "explicit"
+        ensemble = chain.build(context)
+    except CaseError:
+        raise
     except BAD_INPUT as exc:
-        raise case.error(f"ensembles[{index}].chain", str(exc)) from None
+        raise case.error(where, str(exc)) from None
+    horizon = case.spec.horizon
+    mean_kw = float(ensemble.natural_power(ensemble.horizon or horizon.steps).mean())
+    return ensemble.window(horizon.first_step - 1, horizon.last_step), mean_kw, chain.kind
 
 
 def _ensembles(case: Case, feeder: Feeder, index: int, item: EnsembleSpec, offset: int
                ) -> tuple[tuple[EnsembleGroup, list[BusEnsemble]], np.ndarray]:
     """The bus ensembles of entry ``index`` and the share of each bus's load they take."""
     key = f"ensembles[{index}]"
-    chain, kind = _chain(case, index, item)
+    chain, mean_kw, kind = _chain(case, index, item)
     p_nominal = np.asarray(feeder.p_load_mw, dtype=float)
     q_nominal = np.asarray(feeder.q_load_mvar, dtype=float)
     if item.buses == ALL_LOADED:
@@ -329,7 +331,6 @@ def _ensembles(case: Case, feeder: Feeder, index: int, item: EnsembleSpec, offse
     if isinstance(gamma, list) and len(gamma) != n_states:
         raise case.error(f"{key}.gamma", f"{len(gamma)} weights for a chain of {n_states} "
                                          f"states; give one number or one per source state")
-    mean_kw = float(chain.power @ chain.initial)
     shares = np.zeros(feeder.n_buses)
     if item.share_of_peak_load is not None:
         if not mean_kw > 0:
@@ -360,6 +361,7 @@ def _ensembles(case: Case, feeder: Feeder, index: int, item: EnsembleSpec, offse
             name=f"{item.name}-{bus}", bus=bus, ensemble=chain, n_devices=float(count),
             power_factor=float(pf), welfare_weight_per_nat=item.welfare_weight_per_nat,
             gamma=np.asarray(gamma, dtype=float) if isinstance(gamma, list) else float(gamma),
+            group=item.name,
         ))
     group = EnsembleGroup(index=index, spec=item, chain=chain, chain_kind=kind,
                           members=tuple(range(offset, offset + len(members))))

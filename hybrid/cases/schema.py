@@ -9,9 +9,11 @@ one row per step) are made by :mod:`hybrid.cases.loader`, not here.
 from __future__ import annotations
 
 import math
-from dataclasses import MISSING, fields
-from typing import Annotated, Any, Literal
+from collections.abc import Callable
+from dataclasses import MISSING, dataclass, fields
+from typing import Annotated, Any, ClassVar, Literal
 
+import numpy as np
 from pydantic import (
     BaseModel,
     ConfigDict,
@@ -21,7 +23,9 @@ from pydantic import (
     model_validator,
 )
 
+from hybrid.ensemble import Ensemble
 from hybrid.tcl import TCLParameters
+from hybrid.water_heater import WaterHeaterParameters
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 """Case and ensemble names: letters, digits, ``_``, ``.``, ``-`` (they become file names)."""
@@ -169,11 +173,41 @@ class BaseLoadSpec(_Table):
         return self
 
 
-def _tcl_model() -> type[_Table]:
-    """``TCLSpec``: the fields of :class:`hybrid.tcl.TCLParameters`, same names and defaults,
+@dataclass(frozen=True)
+class ChainContext:
+    """What a chain kind needs from its case to build its :class:`~hybrid.ensemble.Ensemble`.
+
+    ``key`` is the chain's key path (for error messages); ``step_minutes`` the horizon's step;
+    ``profile(key, file, column)`` reads a ``(horizon.steps,)`` CSV column of the case;
+    ``error(key, message)`` makes the case's error about ``key``. The chain is built for the
+    whole horizon and windowed by the loader.
+    """
+
+    key: str
+    step_minutes: float
+    profile: Callable[[str, str, str], np.ndarray]
+    error: Callable[[str, str], Exception]
+
+    def step(self, given: float | None) -> float:
+        """``step_minutes`` of a chain table: the horizon's unless given, and then equal."""
+        if given is not None and not math.isclose(given, self.step_minutes):
+            raise self.error(f"{self.key}.step_minutes", (
+                f"{given:g} min differs from horizon.step_minutes = {self.step_minutes:g}; the "
+                f"chain must step with the horizon (leave step_minutes out to use the "
+                f"horizon's)"))
+        return self.step_minutes
+
+    def within(self, kind: str) -> ChainContext:
+        """The context of the chain's ``kind`` table."""
+        return ChainContext(f"{self.key}.{kind}", self.step_minutes, self.profile, self.error)
+
+
+def _parameters_model(name: str, parameters: type, base: type[_Table], doc: str
+                      ) -> type[_Table]:
+    """A table with the fields of the dataclass ``parameters`` (same names and defaults),
     except ``step_minutes``, which defaults to the horizon's step."""
     definitions: dict[str, Any] = {}
-    for item in fields(TCLParameters):
+    for item in fields(parameters):
         default = None if item.name == "step_minutes" else item.default
         assert default is not MISSING
         if item.name == "mode":
@@ -184,20 +218,67 @@ def _tcl_model() -> type[_Table]:
             definitions[item.name] = (PositiveFloat | None, None)
         else:
             definitions[item.name] = (FiniteFloat, default)
-    model = create_model("TCLSpec", __base__=_Table, **definitions)
-    model.__doc__ = ("``ensembles[i].chain.tcl``: physical TCL parameters "
-                     "(:class:`hybrid.tcl.TCLParameters`).")
+    model = create_model(name, __base__=base, **definitions)
+    model.__doc__ = doc
     return model
 
 
-TCLSpec = _tcl_model()
+class _TCLTable(_Table):
+    ambient_profile: str | None = Field(default=None, min_length=1)
+    """CSV file (relative to the case file) with the outdoor temperature of every step: the
+    chain's natural dynamics then follow it (``ambient_degc`` is not used)."""
+    ambient_column: str = "ambient_degc"
+    """Column of ``ambient_profile``, degC."""
+
+    def build(self, context: ChainContext) -> Ensemble:
+        """The TCL chain (:func:`hybrid.tcl.tcl_chain`)."""
+        from hybrid.tcl import TCLParameters, tcl_chain
+
+        values = self.model_dump(exclude={"ambient_profile", "ambient_column"})
+        values["step_minutes"] = context.step(values["step_minutes"])
+        ambient = None
+        if self.ambient_profile is not None:
+            ambient = context.profile(f"{context.key}.ambient_profile", self.ambient_profile,
+                                      self.ambient_column)
+        return tcl_chain(TCLParameters(**values), ambient_degc=ambient)
+
+
+class _WaterHeaterTable(_Table):
+    draw_profile: str = Field(min_length=1)
+    """CSV file (relative to the case file) with the hot water drawn per device in every step,
+    litres (a fleet's mean per device)."""
+    draw_column: str = "draw_litres"
+    """Column of ``draw_profile``, litres per device and step."""
+
+    def build(self, context: ChainContext) -> Ensemble:
+        """The water-heater chain (:func:`hybrid.water_heater.water_heater_chain`)."""
+        from hybrid.water_heater import WaterHeaterParameters, water_heater_chain
+
+        values = self.model_dump(exclude={"draw_profile", "draw_column"})
+        values["step_minutes"] = context.step(values["step_minutes"])
+        draws = context.profile(f"{context.key}.draw_profile", self.draw_profile,
+                                self.draw_column)
+        return water_heater_chain(WaterHeaterParameters(**values), draws)
+
+
+TCLSpec = _parameters_model(
+    "TCLSpec", TCLParameters, _TCLTable,
+    "``ensembles[i].chain.tcl``: physical TCL parameters (:class:`hybrid.tcl.TCLParameters`), "
+    "optionally under an ambient-temperature profile.")
+WaterHeaterSpec = _parameters_model(
+    "WaterHeaterSpec", WaterHeaterParameters, _WaterHeaterTable,
+    "``ensembles[i].chain.water_heater``: an electric water heater "
+    "(:class:`hybrid.water_heater.WaterHeaterParameters`) under a hot-water draw profile.")
 
 
 class ChainSpec(_Table):
-    """``ensembles[i].chain``: the devices' Markov chain, from TCL parameters or explicit."""
+    """``ensembles[i].chain``: the devices' Markov chain, of one kind: from TCL parameters, a
+    water heater, or explicit matrices."""
 
     tcl: TCLSpec | None = None
     """Build the chain with :func:`hybrid.tcl.tcl_chain` from these parameters."""
+    water_heater: WaterHeaterSpec | None = None
+    """Build the chain with :func:`hybrid.water_heater.water_heater_chain`."""
     transition: list[list[FiniteFloat]] | None = None
     """``(S, S)`` natural transition matrix, ``transition[a][b] = P(b -> a)`` (columns sum to 1)."""
     power_kw: list[FiniteFloat] | None = None
@@ -205,15 +286,33 @@ class ChainSpec(_Table):
     initial: list[FiniteFloat] | None = None
     """``(S,)`` initial distribution; default the stationary distribution."""
 
+    KINDS: ClassVar[tuple[str, ...]] = ("tcl", "water_heater")
+    """The chain kinds given as a table of parameters (the explicit kind is the matrices)."""
+
     @model_validator(mode="after")
     def _one_kind(self) -> ChainSpec:
+        given = [kind for kind in self.KINDS if getattr(self, kind) is not None]
         explicit = self.transition is not None or self.power_kw is not None
-        if self.tcl is not None and (explicit or self.initial is not None):
-            raise ValueError("give either tcl = {...} or transition and power_kw, not both")
-        if self.tcl is None:
-            if self.transition is None or self.power_kw is None:
-                raise ValueError("give tcl = {...}, or both transition (S x S) and power_kw (S)")
+        if len(given) > 1 or (given and (explicit or self.initial is not None)):
+            raise ValueError(f"give one kind of chain: one of {list(self.KINDS)} = {{...}}, or "
+                             f"transition and power_kw; got {given + ['transition'] * explicit}")
+        if not given and (self.transition is None or self.power_kw is None):
+            raise ValueError("give tcl = {...}, water_heater = {...}, or both transition "
+                             "(S x S) and power_kw (S)")
         return self
+
+    @property
+    def kind(self) -> str:
+        """``"tcl"``, ``"water_heater"`` or ``"explicit"``."""
+        return next((kind for kind in self.KINDS if getattr(self, kind) is not None),
+                    "explicit")
+
+    def build(self, context: ChainContext) -> Ensemble:
+        """The chain's :class:`~hybrid.ensemble.Ensemble` over the whole horizon."""
+        if self.kind == "explicit":
+            return Ensemble(transition=self.transition, power=self.power_kw,
+                            initial=self.initial)
+        return getattr(self, self.kind).build(context.within(self.kind))
 
 
 class EnsembleSpec(_Table):

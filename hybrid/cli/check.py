@@ -266,7 +266,7 @@ def _ensemble_table(built):
         table.add_row(
             group.spec.name, f"{group.chain_kind} S={group.chain.n_states}",
             _group_buses(group, members), f"{counts.sum():.6g}\n({per_bus}/bus)",
-            f"{float(group.chain.power @ group.chain.initial):.4g}", f"{mw:.4g}",
+            f"{float(mean_kw[group.members[0]]):.4g}", f"{mw:.4g}",
             f"{group.spec.welfare_weight_per_nat:g}",
         )
     if not built.groups:

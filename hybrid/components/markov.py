@@ -103,4 +103,6 @@ class MarkovEnsembleBlock:
             welfare_nats=nats, welfare_cost=nats * item.welfare_weight_per_nat * item.n_devices,
             state_power_kw=np.asarray(item.ensemble.power), support=item.ensemble.support,
             natural=item.ensemble.transition, initial=item.ensemble.initial,
+            natural_p_mw=item.ensemble.natural_power(self.problem.n_steps) * item.n_devices
+            / KW_PER_MW, group=item.group or item.name,
         )

@@ -29,6 +29,7 @@ FIGURE_FILES = {
     "states": "states.png",
     "dlmp": "dlmp_heatmap.png",
     "feeder": "feeder_voltage.png",
+    "devices": "devices.png",
 }
 """Figure key -> file name in the results folder."""
 DPI = 110
@@ -187,6 +188,45 @@ def substation_figure(result: HybridResult) -> Figure:
     ax.legend(handles + more_handles, labels + more_labels, loc="upper left", fontsize=8,
               ncol=3, framealpha=0.9)
     ax.set_title(_title(result, title))
+    return figure
+
+
+# ------------------------------------------------------------------------------- devices
+def devices_figure(result: HybridResult) -> Figure:
+    """Each kind of device (ensemble group) on a panel of its own: what its devices would
+    draw uncontrolled (their natural dynamics, which may follow the weather or the households'
+    habits) against their schedule, summed over the feeder, with the price (or the request)."""
+    groups: dict[str, list] = {}
+    for e in result.ensembles:
+        groups.setdefault(e.group or e.name, []).append(e)
+    edges = _hours(result)
+    figure = _figure(10.0, 1.2 + 2.4 * max(len(groups), 1))
+    axes = np.atleast_1d(figure.subplots(max(len(groups), 1), 1, sharex=True, squeeze=False)[:, 0])
+    for ax, (name, members) in zip(axes, groups.items()):
+        natural = np.sum([e.natural_p_mw for e in members], axis=0)
+        scheduled = np.sum([e.p_mw for e in members], axis=0)
+        ax.stairs(natural, edges, baseline=None, color="#6c757d", linewidth=1.4,
+                  linestyle="--", label="natural (uncontrolled)")
+        ax.stairs(scheduled, edges, baseline=None, color="#f4a259", linewidth=1.8,
+                  label="scheduled")
+        ax.set_ylabel("power (MW)")
+        ax.set_ylim(bottom=0.0)
+        ax.grid(alpha=0.3)
+        ax.set_title(f"{name}: {len(members)} ensembles, "
+                     f"{sum(e.n_devices for e in members):.4g} devices", fontsize=9)
+        price_ax = ax.twinx()
+        price_ax.stairs(np.asarray(result.price_per_mwh), edges, baseline=None,
+                        color="#2a9d8f", linewidth=1.0, linestyle=":", label="price")
+        price_ax.set_ylabel("price (money/MWh)", color="#2a9d8f", fontsize=8)
+        price_ax.tick_params(axis="y", colors="#2a9d8f", labelsize=7)
+        price_ax.set_ylim(bottom=0.0)
+        handles, labels = ax.get_legend_handles_labels()
+        more_handles, more_labels = price_ax.get_legend_handles_labels()
+        ax.legend(handles + more_handles, labels + more_labels, loc="upper left", fontsize=8,
+                  ncol=3, framealpha=0.9)
+    axes[-1].set_xlim(edges[0], edges[-1])
+    _time_axis(axes[-1], result)
+    figure.suptitle(_title(result, "natural draw and schedule of each kind of device"))
     return figure
 
 
@@ -400,6 +440,7 @@ def make_figures(result: HybridResult, states_buses: Sequence[int] | None = None
         "states": states_figure(result, states_buses),
         "dlmp": dlmp_figure(result),
         "feeder": feeder_figure(result),
+        "devices": devices_figure(result),
     }
 
 
