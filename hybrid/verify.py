@@ -103,6 +103,10 @@ def _pandapower_checks(result: HybridResult) -> dict[str, Check]:
     from networks.reference import reference_power_flow
 
     tolerance = PANDAPOWER_TOLERANCE_PU
+    if result.feeder.net is None:
+        return {"pandapower_max_voltage_mismatch_pu": Check(
+            float("inf"), tolerance, False,
+            "the feeder has no pandapower net to check against (feeder.net is None)")}
     reference = reference_power_flow(result.feeder, result.p_mw, result.q_mvar,
                                      on_failure="flag")
     if not reference.all_converged:

@@ -155,3 +155,22 @@ def test_bad_initial_sampling_is_rejected():
     ens, p = _valid()
     with pytest.raises(InputError, match="initial_sampling"):
         simulate_devices(p, ens.initial, 10, initial_sampling="bogus")
+
+
+def test_devices_follow_a_schedule_under_time_varying_dynamics():
+    """A TCL under a daily ambient profile, controlled by its DP: simulated devices reproduce
+    rho within four standard errors at every step and state."""
+    from hybrid.dp import solve_mdp
+    from hybrid.tcl import TCLParameters
+
+    n_steps = 48
+    ambient = 31.0 + 7.0 * np.cos(2 * np.pi * (np.arange(n_steps) - 30) / n_steps)
+    ens = tcl_chain(TCLParameters(step_minutes=15.0), ambient_degc=ambient)
+    assert ens.time_varying
+    cost = np.zeros((n_steps, ens.n_states))
+    cost[:, :4] = 1.0 + np.random.default_rng(5).random((n_steps, 1))
+    path = solve_mdp(ens, cost=cost, gamma=0.5)
+    n = 50_000
+    run = simulate_devices(path.transitions, ens.initial, n, power=ens.power, seed=13)
+    se = np.sqrt(path.rho * (1 - path.rho) / n)
+    assert (np.abs(run.rho - path.rho) <= N_SE * se + 1e-12).all()

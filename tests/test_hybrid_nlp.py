@@ -13,10 +13,11 @@ from hypothesis import strategies as st
 
 from hybrid.dp import solve_mdp
 from hybrid.options import HybridOptions, NLPSettings
-from hybrid.problem import HybridProblem
+from hybrid.problem import BusEnsemble, HybridProblem
 from hybrid.solve import solve_hybrid
 from hybrid.solver.ipopt import SolveStatus
 from tests.hybrid_cases import chain_feeder, cycle_chain, small_problem
+from tests.strategies import ensembles
 
 OBJECTIVE_RTOL = 1e-7
 RHO_ATOL = 1e-6
@@ -67,6 +68,26 @@ def test_lossless_feeder_equals_per_node_dp(n_buses, n_steps, seed):
     # Without losses or binding limits, every bus's marginal price is the substation's.
     np.testing.assert_allclose(result.dlmp_per_mwh, np.tile(problem.price_per_mwh[:, None],
                                                             (1, n_buses)), atol=1e-6)
+
+
+@settings(max_examples=5, deadline=None)
+@given(data=st.data())
+def test_time_varying_dynamics_on_a_lossless_feeder_equal_per_node_dp(data):
+    """Natural dynamics that change every step (some transitions impossible at some steps)
+    through the NLP: still each ensemble's own DP when the network does not couple them."""
+    n_steps = data.draw(st.integers(2, 10))
+    chain = data.draw(ensembles(2, 6, n_steps=n_steps))
+    assert chain.time_varying
+    feeder = chain_feeder([-1, 0, 0], 0.0, 0.0, [0.0, 0.3, 0.2])
+    problem = small_problem(feeder, n_steps=n_steps)
+    problem = HybridProblem(
+        feeder, [BusEnsemble(item.name, item.bus, chain, item.n_devices)
+                 for item in problem.ensembles], 15.0, problem.price_per_mwh,
+        problem.base_p_mw, problem.base_q_mvar)
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    assert_equals_per_node_dp(problem, result)
+    impossible = ~chain.step_support(n_steps)
+    assert all(not e.transitions[impossible].any() for e in result.ensembles)
 
 
 def test_lossy_feeder_verifies_against_pandapower():
