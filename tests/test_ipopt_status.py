@@ -169,5 +169,5 @@ def test_options():
 
 
 def test_metis_is_in_this_casadi_wheel():
-    # the design's choice of mumps_pivot_order = 5 relies on it (DESIGN.md section 5)
+    # the design's choice of mumps_pivot_order = 5 relies on it (docs/performance.md)
     assert metis_available()

@@ -2,7 +2,7 @@
 
 Backward pass by the cheapest exact regime of :func:`hybrid.gamma.resolve_gamma` (scalar:
 linearly solvable; per source: closed form; per transition: Newton for ``lambda``), forward
-pass by the master equation, then the objective ``J`` of DESIGN.md section 1 evaluated on the
+pass by the master equation, then the objective ``J`` of docs/model.md evaluated on the
 returned path by :mod:`hybrid.objective`.
 """
 

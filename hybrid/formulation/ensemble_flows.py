@@ -1,6 +1,6 @@
 """One ensemble in flow variables on the support of ``pbar``: the convex block as CasADi maths.
 
-Flow variables (DESIGN.md section 1): ``n[t, a, b] = p[t, a, b] rho[t, b]``, the share of devices
+Flow variables (docs/model.md, "Flow variables"): ``n[t, a, b] = p[t, a, b] rho[t, b]``, the share of devices
 that move ``b -> a`` at ``t = 0..T-1``. Only the ``m`` transitions on the support of ``pbar``
 get a variable. They are numbered in a fixed order, **source-major**: edge ``e`` runs
 ``src[e] -> dst[e]``, sorted by source state ``b`` and, within a source, by destination ``a``
@@ -23,7 +23,8 @@ is what :meth:`EnsembleFlows.flows` expects. With the incidence matrices ``A_src
 Everything here builds expressions from symbols or numbers; nothing calls a solver, so the
 block can be stacked with other variables into any ``nlpsol`` problem (see
 :mod:`hybrid.reference.convex` for the one-ensemble problem). The welfare is one CasADi
-``Function`` of one step, mapped over the horizon (DESIGN.md section 5).
+``Function`` of one step, mapped over the horizon (docs/performance.md: 35-60 times faster to build
+than scalar loops).
 
 Evaluation domain: the welfare takes ``log`` of every flow, so it is finite only for flows
 ``> 0``. Ipopt with ``bound_relax_factor = 0`` keeps its iterates strictly inside the bound

@@ -1,8 +1,7 @@
 """Shared Ipopt settings, the ``nlpsol`` call, and the mapping of Ipopt's return statuses.
 
 Every solve in :mod:`hybrid` goes through :func:`solve_nlp`, which never branches on casadi's
-``stats()['success']`` (also true for "acceptable" and "feasible point found", DESIGN.md
-section 5) but maps ``stats()['return_status']`` through :data:`IPOPT_STATUS`. Exceptions that
+``stats()['success']`` (also true for "acceptable" and "feasible point found") but maps ``stats()['return_status']`` through :data:`IPOPT_STATUS`. Exceptions that
 casadi raises instead of returning a status (ill-posed bounds, evaluation errors) are mapped too:
 after such an exception casadi's ``stats()`` still hold the *previous* solve's status, so they
 are never read.
@@ -43,7 +42,7 @@ IPOPT_STATUS: Mapping[str, SolveStatus] = MappingProxyType({
     "Maximum_CpuTime_Exceeded": _S.TIME_LIMIT,
     "Maximum_WallTime_Exceeded": _S.TIME_LIMIT,
     # numerical failures: no usable point and no certificate. Restoration_Failed often hides an
-    # infeasible problem (DESIGN.md section 5), but is no proof of it.
+    # infeasible problem (docs/formulation.md, "Ipopt options"), but is no proof of it.
     "Search_Direction_Becomes_Too_Small": _S.SOLVER_ERROR,
     "Diverging_Iterates": _S.SOLVER_ERROR,
     "Restoration_Failed": _S.SOLVER_ERROR,

@@ -44,7 +44,7 @@ AUTOMATIC_PIVOT_ORDER = 7
 
 @dataclass(frozen=True)
 class IpoptSettings:
-    """Ipopt options shared by every solve (values justified in DESIGN.md section 5).
+    """Ipopt options shared by every solve (each value measured: docs/performance.md).
 
     Attributes
     ----------
