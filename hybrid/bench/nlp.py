@@ -65,11 +65,12 @@ def _run_one(config: dict) -> dict:
                    setup_seconds=0.0, warm_start_seconds=0.0, solve_seconds=result.solve_seconds,
                    iterations=None, objective=result.objective)
     else:
-        from hybrid.options import HybridOptions
+        from hybrid.options import HybridOptions, NLPSettings
         from hybrid.solve import solve_hybrid
 
-        result = solve_hybrid(problem, HybridOptions(formulation=config["formulation"],
-                                                     start=config["start"], verify=False))
+        result = solve_hybrid(problem, HybridOptions(
+            method="nlp", formulation=config["formulation"],
+            nlp=NLPSettings(start=config["start"]), verify=False))
         timings = result.timings
         row.update(solver="ipopt", status=result.status.value, build_seconds=timings["build"],
                    setup_seconds=timings["setup"], warm_start_seconds=timings["warm_start"]

@@ -1,12 +1,13 @@
 """One ensemble in flow variables on the support of ``pbar``: the convex block as CasADi maths.
 
-Flow variables (docs/model.md, "Flow variables"): ``n[t, a, b] = p[t, a, b] rho[t, b]``, the share of devices
-that move ``b -> a`` at ``t = 0..T-1``. Only the ``m`` transitions on the support of ``pbar``
-get a variable. They are numbered in a fixed order, **source-major**: edge ``e`` runs
-``src[e] -> dst[e]``, sorted by source state ``b`` and, within a source, by destination ``a``
-(the order of ``np.nonzero(support.T)``, i.e. column-major over ``pbar``). With natural
-dynamics that vary by step, the support is the union over the steps; an edge whose transition
-is impossible at step ``t`` (``pbar[t] = 0`` there) has its flow fixed at 0 at that step.
+Flow variables (docs/model.md, "Flow variables"): ``n[t, a, b] = p[t, a, b] rho[t, b]``, the
+share of devices that move ``b -> a`` at ``t = 0..T-1``. Only the ``m`` transitions on the
+support of ``pbar`` get a variable. They are numbered in a fixed order, **source-major**: edge
+``e`` runs ``src[e] -> dst[e]``, sorted by source state ``b`` and, within a source, by
+destination ``a`` (the order of ``np.nonzero(support.T)``, i.e. column-major over ``pbar``).
+With natural dynamics that vary by step, the support is the union over the steps; an edge whose
+transition is impossible at step ``t`` (``pbar[t] = 0`` there) has its flow fixed at 0 at that
+step.
 
 The variables of ``T`` steps form the matrix ``N`` ``(m, T)``, ``N[e, t] = n[t, dst[e], src[e]]``;
 stacked into one vector it is ``vec(N)`` (column-major, step after step: ``x[t*m + e]``), which

@@ -1,6 +1,6 @@
 """The SOC relaxation of the hybrid problem in cvxpy, solved by a conic solver (Clarabel).
 
-An independent route to the same optimum as ``build_hybrid_nlp(problem, "soc")`` solved by
+An independent route to the same optimum as the NLP backend with ``formulation="soc"`` solved by
 Ipopt: the same data, written again in cvxpy's modelling language (exponential cones for the
 welfare, second-order cones for ``P^2 + Q^2 <= l v / tap^2``). Used by the tests and as the
 baseline of ``hybrid bench nlp``. cvxpy and Clarabel are test dependencies

@@ -1,10 +1,12 @@
-"""Shared Ipopt settings, the ``nlpsol`` call, and the mapping of Ipopt's return statuses.
+"""The ``nlpsol`` call and the mapping of Ipopt's return statuses (its settings are in
+:mod:`hybrid.solver.ipopt_settings`).
 
 Every solve in :mod:`hybrid` goes through :func:`solve_nlp`, which never branches on casadi's
-``stats()['success']`` (also true for "acceptable" and "feasible point found") but maps ``stats()['return_status']`` through :data:`IPOPT_STATUS`. Exceptions that
-casadi raises instead of returning a status (ill-posed bounds, evaluation errors) are mapped too:
-after such an exception casadi's ``stats()`` still hold the *previous* solve's status, so they
-are never read.
+``stats()['success']`` (also true for "acceptable" and "feasible point found") but maps
+``stats()['return_status']`` through :data:`IPOPT_STATUS`. Exceptions that casadi raises
+instead of returning a status (ill-posed bounds, evaluation errors) are mapped too: after such
+an exception casadi's ``stats()`` still hold the *previous* solve's status, so they are never
+read.
 """
 
 from __future__ import annotations
