@@ -28,7 +28,7 @@ from hybrid.cases.schema import (
 )
 from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT
-from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem
+from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem, crossed_limits
 from networks.feeder import Feeder
 
 if TYPE_CHECKING:
@@ -381,9 +381,8 @@ def _limits(case: Case, feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:
             if entry.v_max_pu is not None:
                 v_max[j] = entry.v_max_pu
             set_by[j] = k
-    crossed = np.flatnonzero(v_min >= v_max)
-    if crossed.size:
-        j = int(crossed[0])
+    j = crossed_limits(v_min, v_max)
+    if j is not None:
         raise case.error(f"limits.per_bus[{int(set_by[j])}]", (
             f"at bus {int(feeder.buses[j])} v_min_pu {v_min[j]:g} >= v_max_pu {v_max[j]:g} "
             f"(a limit not given here comes from [limits])"))

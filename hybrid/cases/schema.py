@@ -24,6 +24,7 @@ from pydantic import (
 )
 
 from hybrid.ensemble import Ensemble
+from hybrid.problem import crossed_limits
 from hybrid.tcl import TCLParameters
 from hybrid.water_heater import WaterHeaterParameters
 
@@ -387,6 +388,11 @@ class EnsembleSpec(_Table):
         return self
 
 
+def _check_order(v_min_pu: float, v_max_pu: float) -> None:
+    if crossed_limits(v_min_pu, v_max_pu) is not None:
+        raise ValueError(f"v_min_pu {v_min_pu} must be below v_max_pu {v_max_pu}")
+
+
 class BusLimitSpec(_Table):
     """``[[limits.per_bus]]``: voltage limits of some buses that differ from the default."""
 
@@ -399,9 +405,8 @@ class BusLimitSpec(_Table):
     def _something(self) -> BusLimitSpec:
         if self.v_min_pu is None and self.v_max_pu is None:
             raise ValueError("give v_min_pu, v_max_pu or both")
-        if self.v_min_pu is not None and self.v_max_pu is not None and \
-                self.v_min_pu >= self.v_max_pu:
-            raise ValueError(f"v_min_pu {self.v_min_pu} must be below v_max_pu {self.v_max_pu}")
+        if self.v_min_pu is not None and self.v_max_pu is not None:
+            _check_order(self.v_min_pu, self.v_max_pu)
         return self
 
 
@@ -416,8 +421,7 @@ class LimitsSpec(_Table):
 
     @model_validator(mode="after")
     def _ordered(self) -> LimitsSpec:
-        if self.v_min_pu >= self.v_max_pu:
-            raise ValueError(f"v_min_pu {self.v_min_pu} must be below v_max_pu {self.v_max_pu}")
+        _check_order(self.v_min_pu, self.v_max_pu)
         return self
 
 
