@@ -20,6 +20,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
+from hybrid.feasibility import infeasibility_certificate
 from hybrid.model.builder import BuiltModel
 from hybrid.model.readback import read_diagnosis, read_result
 from hybrid.model.solution import NLPSolution
@@ -64,8 +65,14 @@ class NLPBackend:
         x0 = model.point(values)
         timings["warm_start"] = time.perf_counter() - started
 
+        certificate = None
+        if not elastic_first:
+            started = time.perf_counter()
+            certificate = infeasibility_certificate(problem)
+            timings["certificate"] = time.perf_counter() - started
+
         multipliers = {}
-        if settings.start == "soc" and options.formulation == "exact":
+        if settings.start == "soc" and options.formulation == "exact" and certificate is None:
             relaxed = assemble(problem, specification(problem, "soc", extra), elastic_first,
                                options.elastic_penalty)
             outputs, report, setup = _run(relaxed, relaxed.point(values), options, {},
@@ -76,11 +83,16 @@ class NLPBackend:
                 x0 = outputs["x"]
                 multipliers = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
 
-        outputs, report, setup = _run(model, x0, options, multipliers, progress,
-                                      "elastic" if elastic_first else "nlp")
-        timings.update(setup=setup, solve=report.solve_seconds)
-        status = report.status
         diagnosis = None
+        if certificate is not None:
+            # Infeasible for every schedule: skip the strict solve, which could only fail.
+            outputs, report, status = None, _certified(), SolveStatus.INFEASIBLE
+            diagnosis = certificate
+        else:
+            outputs, report, setup = _run(model, x0, options, multipliers, progress,
+                                          "elastic" if elastic_first else "nlp")
+            timings.update(setup=setup, solve=report.solve_seconds)
+            status = report.status
         if elastic_first and outputs is not None and status in USABLE:
             diagnosis = read_diagnosis(model, outputs["x"], status, float(outputs["f"][0]))
             if diagnosis.feasible:
@@ -91,22 +103,22 @@ class NLPBackend:
             started = time.perf_counter()
             elastic = assemble(problem, components, True, options.elastic_penalty)
             start = elastic.point(block_values(model, x0))
-            elastic_outputs, elastic_report, _ = _run(elastic, start, options, {}, progress,
-                                                      "elastic")
+            elastic_outputs, elastic_report, setup = _run(elastic, start, options, {},
+                                                          progress, "elastic")
             timings["diagnosis"] = time.perf_counter() - started
+            timings.setdefault("setup", setup)
+            timings.setdefault("solve", elastic_report.solve_seconds)
             if elastic_outputs is not None and elastic_report.status in USABLE:
-                diagnosis = read_diagnosis(elastic, elastic_outputs["x"], SolveStatus.INFEASIBLE,
-                                           float(elastic_outputs["f"][0]))
-                if diagnosis.feasible and penalty_is_exact(elastic, elastic_outputs):
+                found = read_diagnosis(elastic, elastic_outputs["x"], SolveStatus.INFEASIBLE,
+                                       float(elastic_outputs["f"][0]))
+                if found.feasible and penalty_is_exact(elastic, elastic_outputs):
                     # The limits can be met after all: the elastic optimum is the strict one.
                     model, outputs, report = elastic, elastic_outputs, elastic_report
                     status, diagnosis = elastic_report.status, None
-                elif not diagnosis.feasible:
+                elif not found.feasible:
                     # Report the least-violation point, not the strict solve's last iterate.
                     model, outputs, report = elastic, elastic_outputs, elastic_report
-                    status = SolveStatus.INFEASIBLE
-                else:
-                    diagnosis = None
+                    status, diagnosis = SolveStatus.INFEASIBLE, found
 
         if outputs is None:
             x, lam_g, lam_x = x0, np.zeros(model.g_layout.size), np.zeros(model.x_layout.size)
@@ -122,6 +134,16 @@ class NLPBackend:
             iterations=report.iterations, timings=timings, solver_stats=dict(report.as_info()),
             diagnosis=diagnosis,
         )
+
+
+CERTIFICATE_STATUS = "Infeasibility_Certificate"
+"""``return_status`` of a problem proven infeasible before any solve
+(:mod:`hybrid.feasibility`)."""
+
+
+def _certified() -> SolveReport:
+    return SolveReport(SolveStatus.INFEASIBLE, CERTIFICATE_STATUS, 0, 0.0,
+                       message="limits fail at the devices' extremes (hybrid.feasibility)")
 
 
 def block_values(model: BuiltModel, x: np.ndarray) -> dict[str, np.ndarray]:

@@ -324,3 +324,29 @@ def check_target(ensemble: Ensemble, target: np.ndarray) -> Reachability:
         raise BoundaryTarget(step, target[step - 1],
                              reachable_range(net, target, step, slack=tol), margin)
     return Reachability(margin, net.n_edges)
+
+
+def consumption_range(ensemble: Ensemble, n_steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(low, high)``, each ``(T,)``: the least and the largest ``eps @ rho[k]`` any chain on
+    the support can reach at step ``k = 1..T``, each step on its own (earlier steps free).
+
+    Devices move independently and the controller may send each one anywhere the support
+    allows, so the extreme at step ``k`` sends all of ``rho0[b]`` to the cheapest (dearest)
+    state reachable from ``b`` in exactly ``k`` transitions: ``low[k-1] = sum_b rho0[b] min {eps[a]
+    : a reachable from b in k steps}``. The reachable sets are Boolean products of the steps'
+    supports, ``O(T S^3)`` in all. No step's range can be beaten, so a limit that fails even
+    there fails for every chain (:mod:`hybrid.feasibility`).
+    """
+    support = ensemble.step_support(n_steps)           # (T, S_a, S_b)
+    n_states = ensemble.n_states
+    reach = np.eye(n_states, dtype=bool)               # reach[b, a]: a reachable from b
+    live = ensemble.initial > 0
+    eps = ensemble.power
+    low, high = np.empty(n_steps), np.empty(n_steps)
+    for t in range(n_steps):
+        reach = (reach.astype(np.int64) @ support[t].T.astype(np.int64)) > 0
+        cheapest = np.where(reach, eps[None, :], np.inf).min(axis=1)
+        dearest = np.where(reach, eps[None, :], -np.inf).max(axis=1)
+        low[t] = ensemble.initial[live] @ cheapest[live]
+        high[t] = ensemble.initial[live] @ dearest[live]
+    return low, high

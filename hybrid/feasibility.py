@@ -1,0 +1,151 @@
+"""A fast certificate of infeasibility: limits that fail even at the devices' extremes.
+
+Before any NLP, each ensemble's least and largest reachable consumption per step
+(:func:`hybrid.tracking.reachability.consumption_range`, each step on its own) bounds what the
+devices can do. In a radial feeder, voltages fall and the import and the currents of branches
+that carry load downstream rise as loads rise, so:
+
+* a bus below ``v_min`` with every ensemble at its least consumption is below it for every
+  schedule; likewise a bus above ``v_max`` at the largest consumption;
+* a rated branch over its rating at the least consumption, whose downstream active and reactive
+  loads are then non-negative (so that more load only adds current), is over it for every
+  schedule;
+* a requested import below the import at the least consumption, or above the import at the
+  largest, cannot be met.
+
+Two branch-flow sweeps (all steps at once) decide these in milliseconds. The certificate is a
+proof under that monotonicity of the power flow in the loads (exact for DistFlow's normal
+operating branch, which the sweep finds), and it is only sufficient: a problem it does not catch
+may still be infeasible (steps coupled by the devices' dynamics, several limits at once), which
+the elastic problem then says. What it finds is reported as a :class:`~hybrid.results.Diagnosis`
+whose ``reachable_value`` is the best the devices can do at that step (the true shortfall of a
+schedule is at least ``shortfall``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
+from hybrid.results import VIOLATION_COLUMNS, Diagnosis, empty_violations
+from hybrid.solver.status import SolveStatus
+
+TOLERANCE_PU = 1e-6
+"""A limit counts as failed only when missed by more than this (pu of voltage or current)."""
+REQUEST_RTOL = 1e-6
+"""A request counts as unreachable only when missed by more than this share of the import."""
+
+
+def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray] | None:
+    """``(low, high)`` nodal ``(T, n)`` active loads, MW, with every ensemble at its least
+    (largest) reachable consumption per step; ``None`` when the problem has other devices,
+    whose ranges are not known."""
+    if problem.devices:
+        return None
+    from hybrid.tracking.reachability import consumption_range
+
+    n, T = problem.feeder.n_buses, problem.n_steps
+    low_mw, high_mw = np.zeros((T, 0)), np.zeros((T, 0))
+    if problem.ensembles:
+        ranges = [consumption_range(item.ensemble, T) for item in problem.ensembles]
+        scale = np.array([item.n_devices / KW_PER_MW for item in problem.ensembles])
+        low_mw = np.stack([low for low, _ in ranges], axis=1) * scale
+        high_mw = np.stack([high for _, high in ranges], axis=1) * scale
+    positions = problem.bus_of_ensemble
+    return (sum_by_bus(low_mw, positions, n), sum_by_bus(high_mw, positions, n))
+
+
+def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
+    """The limits that fail at the devices' extremes (see the module docstring), or ``None``
+    when none does (which does not prove feasibility)."""
+    from networks.sweep import power_flow
+
+    extremes = consumption_extremes(problem)
+    if extremes is None:
+        return None
+    q_ratio = _q_ratio(problem)
+    flows = {}
+    for side, ensemble_mw in zip(("low", "high"), extremes):
+        flows[side] = power_flow(problem.feeder, problem.base_p_mw + ensemble_mw,
+                                 problem.base_q_mvar + ensemble_mw * q_ratio, on_failure="flag")
+    frames = [_voltage_rows(problem, flows["low"], "v_min"),
+              _voltage_rows(problem, flows["high"], "v_max"),
+              _current_rows(problem, flows["low"]),
+              _request_rows(problem, flows)]
+    frames = [frame for frame in frames if not frame.empty]
+    if not frames:
+        return None
+    table = pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
+                                                             ignore_index=True)
+    return Diagnosis(table, SolveStatus.INFEASIBLE, float("nan"))
+
+
+def _q_ratio(problem: HybridProblem) -> np.ndarray:
+    """``(n,)`` reactive per active power of the ensembles at each bus (their power factors;
+    a bus with several ensembles takes the largest, which only widens the certificate's
+    margin for v_min)."""
+    ratio = np.zeros(problem.feeder.n_buses)
+    for item, position in zip(problem.ensembles, problem.bus_of_ensemble):
+        ratio[position] = max(ratio[position], item.q_per_p)
+    return ratio
+
+
+def _frame(limit: str, elements, steps, limit_value, reachable, unit: str) -> pd.DataFrame:
+    elements = list(elements)
+    return pd.DataFrame({
+        "limit": limit, "element": [e[0] for e in elements], "index": [e[1] for e in elements],
+        "bus": [e[2] for e in elements], "step": np.asarray(steps) + 1,
+        "limit_value": limit_value, "reachable_value": reachable,
+        "shortfall": np.abs(np.asarray(limit_value) - np.asarray(reachable)), "unit": unit,
+    }, columns=list(VIOLATION_COLUMNS))
+
+
+def _voltage_rows(problem: HybridProblem, flow, limit: str) -> pd.DataFrame:
+    buses = problem.feeder.buses
+    v = flow.v_pu[:, 1:]
+    bound = (problem.v_min_pu if limit == "v_min" else problem.v_max_pu)[1:]
+    with np.errstate(invalid="ignore"):
+        miss = (bound[None, :] - v > TOLERANCE_PU) if limit == "v_min" else \
+            (v - bound[None, :] > TOLERANCE_PU)
+    steps, columns = np.nonzero(miss & flow.converged[:, None])
+    if steps.size == 0:
+        return empty_violations()
+    elements = [("bus", int(buses[1 + j]), int(buses[1 + j])) for j in columns]
+    return _frame(limit, elements, steps, bound[columns], v[steps, columns], "pu")
+
+
+def _current_rows(problem: HybridProblem, flow) -> pd.DataFrame:
+    ratings = problem.enforced_ratings_pu
+    rated = np.isfinite(ratings)
+    if not rated.any():
+        return empty_violations()
+    current = np.sqrt(np.maximum(flow.l_pu, 0.0))
+    loading_down = (flow.p_mw >= 0) & (flow.q_mvar >= 0)
+    with np.errstate(invalid="ignore"):
+        miss = (current - ratings[None, :] > TOLERANCE_PU) & rated[None, :] & loading_down
+    steps, branches = np.nonzero(miss & flow.converged[:, None])
+    if steps.size == 0:
+        return empty_violations()
+    feeder = problem.feeder
+    elements = [(str(feeder.branch_elements[e][0]), int(feeder.branch_elements[e][1]),
+                 int(feeder.buses[e + 1])) for e in branches]
+    return _frame("i_max", elements, steps, ratings[branches], current[steps, branches], "pu")
+
+
+def _request_rows(problem: HybridProblem, flows: dict) -> pd.DataFrame:
+    steps = problem.requested_steps
+    if steps.size == 0 or problem.deviation_penalty_per_mwh is not None:
+        return empty_violations()
+    request = problem.request_mw[steps]
+    low, high = flows["low"].p_head_mw[steps], flows["high"].p_head_mw[steps]
+    tolerance = REQUEST_RTOL * np.maximum(np.abs(request), 1.0)
+    below = request < low - tolerance
+    above = request > high + tolerance
+    miss = below | above
+    if not miss.any():
+        return empty_violations()
+    root = int(problem.feeder.buses[0])
+    reachable = np.where(below, low, high)[miss]
+    return _frame("request", [("substation", root, root)] * int(miss.sum()), steps[miss],
+                  request[miss], reachable, "MW")
