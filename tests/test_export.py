@@ -214,7 +214,6 @@ def test_signal_json_round_trips_and_drives_the_fleet(written):
 
 
 def test_signal_parquet_long_form_matches_json(written):
-    pytest.importorskip("pyarrow")
     from hybrid.export import read_signal_parquet
 
     _, result, out = written

@@ -12,9 +12,8 @@ import functools
 import warnings
 
 import numpy as np
+import pandapower as pp
 import pytest
-
-pp = pytest.importorskip("pandapower")
 
 
 @functools.lru_cache(maxsize=1)

@@ -8,14 +8,13 @@ import math
 import warnings
 
 import numpy as np
+import pandapower as pp
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import networks
 from networks.convert import ConversionWarning, from_pandapower
-
-pp = pytest.importorskip("pandapower")
 
 EXACT_PU = 1e-10
 """Branch-flow residual at pandapower's solution (pu): the conversion is exact, so only the

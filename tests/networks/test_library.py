@@ -9,8 +9,6 @@ import networks
 from networks.errors import InputError
 from networks.library import create_net, ieee69_data
 
-pp = pytest.importorskip("pandapower")
-
 REQUIRED = ("ieee33", "ieee69", "cigre-mv", "dickert-lv")
 EXACT_PU = 1e-10
 """Branch-flow residual at pandapower's solution, pu (runpp tolerance 1e-11 MVA)."""

@@ -8,6 +8,7 @@ import warnings
 
 import networkx as nx
 import numpy as np
+import pandapower as pp
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -17,8 +18,6 @@ from networks.convert import ConversionWarning, from_pandapower
 from networks.errors import InputError
 from networks.library import create_net
 from networks.topology import merge_buses, radial_tree
-
-pp = pytest.importorskip("pandapower")
 
 
 def small_net():
