@@ -51,3 +51,29 @@ def small_problem(feeder: Feeder, n_steps: int = 8, n_devices: float = 100.0, **
     base_q = np.tile(0.6 * feeder.q_load_mvar, (n_steps, 1))
     return HybridProblem(feeder, ensembles, 15.0, price_curve(n_steps), base_p, base_q,
                          **kwargs)
+
+
+def window_of(problem: HybridProblem, first: int, last: int, **changes) -> HybridProblem:
+    """Steps ``first..last`` (1-based, inclusive) of a price-mode ``problem`` as a problem of
+    their own (its clock starting at ``first``), with any field replaced by ``changes``."""
+    steps = slice(first - 1, last)
+    fields = dict(
+        feeder=problem.feeder, ensembles=problem.ensembles, step_minutes=problem.step_minutes,
+        price_per_mwh=problem.price_per_mwh[steps], base_p_mw=problem.base_p_mw[steps],
+        base_q_mvar=problem.base_q_mvar[steps], v_min_pu=problem.v_min_pu,
+        v_max_pu=problem.v_max_pu, current_limits=problem.current_limits, name=problem.name,
+        start_hour=(problem.start_hour + (first - 1) * problem.step_hours) % 24.0,
+    )
+    fields.update(changes)
+    return HybridProblem(**fields)
+
+
+def ieee33_evening(v_min_pu: float = 0.92, first: int = 69, last: int = 80, **changes
+                   ) -> HybridProblem:
+    """The standard ieee33 day (96 quarter hours) from step ``first`` to ``last``: by default
+    17:00-20:00, where 0.92 pu binds at the far ends of the feeder at the evening peak."""
+    from hybrid.instances import standard_problem
+    from networks.load import load
+
+    day = standard_problem(load("ieee33"), n_steps=96, v_min_pu=v_min_pu)
+    return window_of(day, first, last, **changes)

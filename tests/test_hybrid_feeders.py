@@ -2,11 +2,13 @@
 
 Tolerances: pandapower voltages ``hybrid.verify.PANDAPOWER_TOLERANCE_PU`` (1e-6 pu) on every
 feeder, transformers included (the conversion is exact, see docs/feeders.md); the SOC
-relaxation's objective against Clarabel 1e-5 relative.
+relaxation's objective against Clarabel 1e-5 relative, on an evening window where the lower
+voltage limit binds.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from hybrid.instances import standard_problem
@@ -15,6 +17,7 @@ from hybrid.solve import solve_hybrid
 from hybrid.solver.ipopt import SolveStatus
 from networks.library import list_feeders
 from networks.load import load
+from tests.hybrid_cases import ieee33_evening
 
 
 @pytest.mark.parametrize("name", sorted(list_feeders()))
@@ -27,18 +30,23 @@ def test_every_library_feeder_verifies_against_pandapower(name):
     assert "pandapower_max_voltage_mismatch_pu" in result.checks
 
 
-def test_ieee33_soc_relaxation_against_clarabel():
+def test_ieee33_soc_relaxation_against_clarabel_where_voltages_bind():
+    """17:00-20:00 at v_min 0.92 pu: the lower limit binds at several bus-steps in both
+    solutions (to 1e-6 pu), and the relaxation's objective agrees with Clarabel's to 1e-5."""
     from hybrid.reference.conic_hybrid import solve_soc_conic
 
-    problem = standard_problem(load("ieee33"), n_steps=24, v_min_pu=0.92)
+    problem = ieee33_evening(v_min_pu=0.92)
     relaxed = solve_hybrid(problem, HybridOptions(formulation="soc", verify=False))
     assert relaxed.status is SolveStatus.OPTIMAL
     conic = solve_soc_conic(problem)
     assert conic.status == "optimal"
+    for v_pu in (relaxed.v_pu, conic.v_pu):
+        binding = np.abs(v_pu[:, 1:] - 0.92) < 1e-6
+        assert binding.sum() >= 3 and (v_pu[:, 1:] > 0.92 - 1e-6).all()
     assert relaxed.objective == pytest.approx(conic.objective, rel=1e-5)
     exact = solve_hybrid(problem)
     assert exact.status is SolveStatus.OPTIMAL
     assert exact.objective >= relaxed.objective * (1 - 1e-8)
-    if relaxed.soc_gap_pu < 1e-6:
-        assert exact.objective == pytest.approx(relaxed.objective, rel=1e-6)
+    assert relaxed.soc_gap_pu < 1e-6  # the relaxation is exact here, so the optima agree
+    assert exact.objective == pytest.approx(relaxed.objective, rel=1e-6)
     assert exact.verified

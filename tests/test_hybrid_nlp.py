@@ -223,22 +223,63 @@ def test_two_ensembles_at_one_bus_are_each_their_own_dp():
     np.testing.assert_allclose(result.q_mvar[:, 1], q_expected, atol=1e-9)
 
 
-@settings(max_examples=5, deadline=None)
-@given(seed=st.integers(0, 10_000), tighter=st.floats(0.0, 0.02))
-def test_tightening_v_min_never_lowers_the_objective_on_random_feeders(seed, tighter):
+def random_feeder(seed: int):
+    """A random line feeder of 3-5 buses with impedances that make v_min matter."""
     rng = np.random.default_rng(seed)
     n_buses = int(rng.integers(3, 6))
     parent = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, n_buses)])
-    feeder = chain_feeder(parent, rng.uniform(0.01, 0.04, n_buses - 1),
-                          rng.uniform(0.01, 0.03, n_buses - 1),
-                          np.r_[0.0, rng.uniform(0.2, 0.5, n_buses - 1)])
-    loose = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=0.85),
-                         HybridOptions(verify=False))
-    assert loose.status is SolveStatus.OPTIMAL
-    v_min = min(float(loose.v_pu[:, 1:].min()) + tighter, 0.999)
-    tight = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=v_min),
-                         HybridOptions(verify=False))
-    if tight.status is SolveStatus.INFEASIBLE:
-        return  # the tighter limit cannot be met at all: nothing to compare
-    assert tight.status is SolveStatus.OPTIMAL
-    assert tight.objective >= loose.objective * (1 - 1e-8)
+    return chain_feeder(parent, rng.uniform(0.01, 0.04, n_buses - 1),
+                        rng.uniform(0.01, 0.03, n_buses - 1),
+                        np.r_[0.0, rng.uniform(0.2, 0.5, n_buses - 1)])
+
+
+def feasibility_boundary(feeder, v_free: float, width: float) -> tuple[float, float]:
+    """Bisection on v_min between ``v_free`` (feasible) and 1 pu (infeasible: every load bus
+    is below the root's 1 pu) until the bracket is narrower than ``width``; feasibility is
+    monotone in v_min, so every limit below the returned feasible end is feasible."""
+    feasible, infeasible = v_free, 1.0
+    while infeasible - feasible > width:
+        v_min = 0.5 * (feasible + infeasible)
+        result = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=v_min),
+                              HybridOptions(verify=False, elastic_first=True))
+        assert result.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE), result.status
+        if result.status is SolveStatus.OPTIMAL:
+            feasible = v_min
+        else:
+            infeasible = v_min
+    return feasible, infeasible
+
+
+@settings(max_examples=4, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), looser=st.floats(0.05, 0.7),
+       step=st.floats(0.2, 0.9))
+def test_tightening_v_min_inside_the_feasible_range_raises_the_objective(seed, looser, step):
+    """Property: between the lowest voltage of the unconstrained optimum (``v_free``) and the
+    feasibility boundary ``v_max_feasible`` (found by bisection, 2 % of the range), a tighter
+    lower limit binds and strictly raises the objective.
+
+    The two limits are ``v_free + f (v_max_feasible - v_free)`` at ``f = looser`` and
+    ``f = looser + step (0.95 - looser)``, at least 5 % of the range apart. Asserted: both
+    optimal; each binds (lowest voltage equals the limit to 1e-7 pu); the objective rises by
+    more than 1e-6 relative from the free optimum to the looser limit and again to the
+    tighter one.
+    """
+    feeder = random_feeder(seed)
+    options = HybridOptions(verify=False)
+    free = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=0.85), options)
+    assert free.status is SolveStatus.OPTIMAL
+    v_free = float(free.v_pu[:, 1:].min())
+    assert v_free > 0.85  # the loose limit does not bind
+    feasible, infeasible = feasibility_boundary(feeder, v_free, 0.02 * (1.0 - v_free))
+    assert infeasible < 1.0 and feasible > v_free  # a boundary was found inside the range
+    span = feasible - v_free
+    tighter = looser + step * (0.95 - looser)
+    objectives = [free.objective]
+    for fraction in (looser, tighter):
+        v_min = v_free + fraction * span
+        result = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=v_min), options)
+        assert result.status is SolveStatus.OPTIMAL, (v_min, result.status)
+        assert float(result.v_pu[:, 1:].min()) == pytest.approx(v_min, abs=1e-7)
+        objectives.append(result.objective)
+    rises = np.diff(objectives)
+    assert (rises > 1e-6 * abs(objectives[0])).all(), objectives

@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from hybrid.cli.paper import paper
 from hybrid.errors import InputError
@@ -14,6 +16,7 @@ from hybrid.experiments import paper as experiment_module
 from hybrid.experiments.paper import (
     FIGURES,
     SUMMARY,
+    binomial_tails,
     homogeneity,
     paper_cost,
     penalty_gamma,
@@ -67,7 +70,7 @@ def test_runs_and_summary_fields(small):
         np.testing.assert_allclose(rho[0], data["rho0"], atol=1e-15)
         assert (run["entropy"], run["spread"]) == pytest.approx(homogeneity(rho), rel=1e-12)
         assert run["devices"]["n_devices"] == 2000
-        assert run["devices"]["max_standard_errors"] < 5.0   # 72 cells at 2000 devices
+        assert run["devices"]["cells"] == 64   # 8 steps x 8 states, each 0 < rho < 1
     claim = data["claim"]
     assert claim["measure"] == "entropy"
     assert claim["holds"] == (claim["entropy_penalty"] > claim["entropy_no_penalty"])
@@ -75,6 +78,35 @@ def test_runs_and_summary_fields(small):
     assert data["natural"]["entropy"] == pytest.approx(homogeneity(np.tile(data["rho0"],
                                                                            (9, 1)))[0])
     json.dumps(data)   # JSON-ready
+
+
+FALSE_ALARM_PER_RUN = 1e-5
+"""Chance that :func:`test_simulated_devices_follow_rho` fails one run although the devices
+follow ``rho``: at most this (Bonferroni over the run's cells, see ``binomial_tails``); with
+10 seeds of 2 runs each, at most 2e-4 per session. Four standard errors per cell, the normal
+approximation's usual bar, failed 1.5 % of fresh seeds here: at 2000 devices the cells with a
+few devices have heavier tails than the normal."""
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_simulated_devices_follow_rho(seed):
+    experiment = run_paper_experiment(n_steps=8, seed=seed, n_devices=2000)
+    for run in experiment.runs.values():
+        devices = run.devices
+        assert devices["cells"] == 64
+        assert devices["min_tail_probability"] >= FALSE_ALARM_PER_RUN / devices["cells"], (
+            run.name, devices)
+
+
+def test_binomial_tails_find_a_count_far_from_its_mean():
+    rho = np.array([[0.5, 0.5], [0.1, 0.9]])
+    typical = np.array([[1000, 1000], [200, 1800]])
+    assert binomial_tails(typical, rho, 2000) == (pytest.approx(1.0, abs=0.05), 4)
+    shifted = typical + np.array([[0, 0], [60, -60]])  # 60 devices = 4.5 standard errors
+    tail, cells = binomial_tails(shifted, rho, 2000)
+    assert 1e-6 < tail < 1e-4 and cells == 4
+    assert binomial_tails(typical, np.array([[1.0, 0.0], [0.1, 0.9]]), 2000)[1] == 2
 
 
 def test_outputs_are_written(small, tmp_path):

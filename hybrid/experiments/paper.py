@@ -94,6 +94,25 @@ def homogeneity(rho: np.ndarray) -> tuple[float, float]:
     return float(entropy.mean()), float(spread.mean())
 
 
+def binomial_tails(counts: np.ndarray, rho: np.ndarray, n_devices: int) -> tuple[float, int]:
+    """The smallest two-sided binomial tail probability of simulated ``counts`` (``(T, S)``
+    devices per state) under ``rho`` (``(T, S)``), over the ``m`` cells with ``0 < rho < 1``;
+    returns ``(smallest tail, m)``.
+
+    The tail of a cell is ``min(1, 2 min(P[X <= x], P[X >= x]))`` for ``X ~ Bin(N, rho)``.
+    Devices that follow the broadcast matrices on their own make each count a sum of
+    independent indicators, whose tails beyond one device from the mean are at most those of
+    the binomial (Hoeffding 1956), so ``smallest tail < alpha / m`` happens with probability at
+    most ``alpha`` (union bound; up to the rounding of ``rho[0]`` to whole devices).
+    """
+    from scipy.stats import binom
+
+    inside = (rho > 0) & (rho < 1)
+    x, p = counts[inside], rho[inside]
+    tails = 2 * np.minimum(binom.cdf(x, n_devices, p), binom.sf(x - 1, n_devices, p))
+    return float(np.minimum(tails, 1.0).min(initial=1.0)), int(inside.sum())
+
+
 def run_paper_experiment(n_steps: int = 50, seed: int = 0, params: TCLParameters | None = None,
                          n_devices: int = 10_000) -> PaperExperiment:
     """Solve both runs and check each against ``n_devices`` simulated devices (0: no check)."""
@@ -126,10 +145,13 @@ def run_paper_experiment(n_steps: int = 50, seed: int = 0, params: TCLParameters
                                    seed=np.random.default_rng([seed, index + 1]))
             se = np.sqrt(solution.rho * (1 - solution.rho) / n_devices)
             error = np.abs(sim.rho - solution.rho)
+            tail, cells = binomial_tails(sim.counts[1:], solution.rho[1:], int(n_devices))
             devices = {
                 "n_devices": int(n_devices),
                 "max_abs_error": float(error.max()),
                 "max_standard_errors": float((error / np.where(se > 0, se, np.inf)).max()),
+                "min_tail_probability": tail,
+                "cells": cells,
             }
         runs[name] = PaperRun(name, description, solution, entropy, spread, devices)
     return PaperExperiment(seed=seed, params=params, ensemble=ensemble, cost=cost, runs=runs)
