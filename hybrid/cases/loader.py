@@ -21,7 +21,7 @@ from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
 from hybrid.cases.schema import ALL_LOADED, FEEDER_POWER_FACTOR, CaseSpec, EnsembleSpec
 from hybrid.ensemble import Ensemble
-from hybrid.errors import BAD_INPUT
+from hybrid.errors import BAD_INPUT, PowerFlowError
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem
 from networks.feeder import Feeder
 
@@ -138,7 +138,7 @@ def read_spec(path: str | Path) -> CaseSpec:
     if not path.is_file():
         raise CaseError.at(path, "", "case file not found")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a byte-order mark is no key
     except UnicodeDecodeError as exc:
         raise CaseError.at(path, "", f"not UTF-8 text ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
@@ -212,7 +212,9 @@ def _build(case: Case) -> BuiltCase:
     else:
         price = profiles.column("prices.profile", spec.prices.profile, spec.prices.column)
 
-    base_p, base_q = _base_load(case, feeder, profiles)
+    with np.errstate(over="ignore", invalid="ignore"):
+        base_p, base_q = _base_load(case, feeder, profiles)
+    _check_finite_load(case, feeder, profiles, base_p, base_q)
 
     # ensembles
     ensembles: list[BusEnsemble] = []
@@ -279,6 +281,23 @@ def _base_load(case: Case, feeder: Feeder, profiles: Profiles) -> tuple[np.ndarr
     return p * spec.scale, q * spec.scale
 
 
+def _check_finite_load(case: Case, feeder: Feeder, profiles: Profiles, base_p: np.ndarray,
+                       base_q: np.ndarray) -> None:
+    """A profile value or scale so large that the base load overflows is bad input."""
+    bad = ~(np.isfinite(base_p) & np.isfinite(base_q))
+    if not bad.any():
+        return
+    spec = case.spec.base_load
+    step, j = (int(i) for i in np.argwhere(bad)[0])
+    where = f"step {step + 1}"
+    if spec.profile is not None:
+        line = profiles.line_of_step("base_load.profile", spec.profile, step + 1)
+        where = f"{spec.profile}, line {line} ({where})"
+    raise case.error("base_load", (
+        f"{where}: the base load of bus {int(feeder.buses[j])} overflows (scale {spec.scale:g}); "
+        f"expected a finite load in MW"))
+
+
 def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, str]:
     from hybrid.tcl import TCLParameters, tcl_chain
 
@@ -294,7 +313,8 @@ def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, str]:
                 f"must step with the horizon (leave step_minutes out to use the horizon's)"))
         values["step_minutes"] = step_minutes
         try:
-            return tcl_chain(TCLParameters(**values)), "tcl"
+            with np.errstate(all="ignore"):  # absurd parameters end in the checks below
+                return tcl_chain(TCLParameters(**values)), "tcl"
         except BAD_INPUT as exc:
             raise case.error(key, str(exc)) from None
     try:
@@ -403,9 +423,14 @@ def _request(case: Case, profiles: Profiles, arguments: dict, start_hour: float)
     from hybrid.cases.natural import base_case_flow
 
     try:
-        natural = base_case_flow(HybridProblem(**arguments))
+        with np.errstate(over="ignore", invalid="ignore"):
+            natural = base_case_flow(HybridProblem(**arguments))
     except BAD_INPUT as exc:
         raise CaseError.at(case.path, "", str(exc)) from None
+    except PowerFlowError as exc:
+        raise case.error("mode.request", (
+            f"a relative request needs the natural import, but the base case does not solve: "
+            f"{exc}")) from None
     hours = (start_hour + np.arange(horizon.n_solved) * horizon.step_minutes / 60.0) % 24.0
     low, high = spec.from_hour % 24.0, spec.to_hour % 24.0
     inside = (hours >= low) & (hours < high) if low < high else (hours >= low) | (hours < high)

@@ -1,15 +1,16 @@
 """CSV profiles beside a case file: reading, validation with line numbers, length checks.
 
-Format (docs/case-files.md, "Profiles"): UTF-8 text, ``#`` starts a comment line, blank lines
-are skipped, the first other line is the header, then exactly one data row per step of the
-horizon (``horizon.steps``). An optional ``step`` column must count 1, 2, ..., and an optional
+Format (docs/case-files.md, "Profiles"): UTF-8 text (a leading byte-order mark is ignored),
+``#`` starts a comment line, blank lines are skipped, the first other line is the header, then
+exactly one data row per step of the horizon (``horizon.steps``), each with one cell per header
+column. An optional ``step`` column must count 1, 2, ..., and an optional
 ``time`` column is a free label; other columns are read where a case key names them. Errors name
 the case file, the key that refers to the profile, the CSV file and its line (with the step).
 """
 
 from __future__ import annotations
 
-import io
+import csv
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -68,31 +69,34 @@ class Profiles:
         return CaseError.at(self.case_path, key, message)
 
     def _read(self, key: str, file: str, path: Path) -> ProfileTable:
+        if path.is_dir():
+            raise self._error(key, f"profile {file!r} is a folder, not a CSV file ({path})")
         if not path.is_file():
             raise self._error(key, f"profile {file!r} not found (looked for {path})")
         try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
+            text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not data
+        except UnicodeDecodeError as exc:
+            raise self._error(key, f"{file}: not UTF-8 text ({exc})") from None
+        except OSError as exc:
             raise self._error(key, f"cannot read profile {file!r}: {exc}") from None
-        kept, numbers = [], []
+        rows, numbers = [], []
         for number, line in enumerate(text.splitlines(), start=1):
             stripped = line.strip()
             if stripped and not stripped.startswith("#"):
-                kept.append(line)
+                rows.append(self._cells(key, file, number, line))
                 numbers.append(number)
-        if not kept:
+        if not rows:
             raise self._error(key, f"{file}: no header line (the file is empty)")
-        try:
-            frame = pd.read_csv(io.StringIO("\n".join(kept)), dtype=str, keep_default_na=False,
-                                skipinitialspace=True)
-        except (pd.errors.ParserError, ValueError) as exc:
-            raise self._error(key, f"{file}: not a CSV table ({_first_line(exc)})") from None
-        frame.columns = [str(name).strip() for name in frame.columns]
-        frame = frame.apply(lambda column: column.str.strip())
-        duplicated = sorted({c for c in frame.columns if list(frame.columns).count(c) > 1})
-        if duplicated or any(c.startswith("Unnamed:") for c in frame.columns):
+        header = rows[0]
+        duplicated = sorted({c for c in header if header.count(c) > 1})
+        if duplicated or "" in header:
             raise self._error(key, f"{file}, line {numbers[0]}: the header must name every column "
-                                   f"once, got {list(frame.columns)}")
+                                   f"once, got {header}")
+        for number, row in zip(numbers[1:], rows[1:]):
+            if len(row) != len(header):
+                raise self._error(key, f"{file}, line {number}: {len(row)} cell(s), but the header "
+                                       f"(line {numbers[0]}) has {len(header)}: {header}")
+        frame = pd.DataFrame(rows[1:], columns=header, dtype=str)
         lines = np.asarray(numbers[1:], dtype=int)
         table = ProfileTable(path=path, frame=frame, lines=lines)
         if table.n_rows != self.n_steps:
@@ -102,6 +106,14 @@ class Profiles:
         if "step" in frame.columns:
             self._check_steps(key, file, table)
         return table
+
+    def _cells(self, key: str, file: str, number: int, line: str) -> list[str]:
+        """The cells of one CSV line, stripped (the file's line ``number`` for errors)."""
+        try:
+            cells = next(csv.reader([line], skipinitialspace=True, strict=True))
+        except csv.Error as exc:
+            raise self._error(key, f"{file}, line {number}: not a CSV line ({exc})") from None
+        return [cell.strip() for cell in cells]
 
     def _check_steps(self, key: str, file: str, table: ProfileTable) -> None:
         steps = pd.to_numeric(table.frame["step"], errors="coerce").to_numpy(dtype=float)
@@ -180,7 +192,3 @@ class Profiles:
                 raise fail(low, f"reads {values[int(low[0])]:g}; expected a number >= {minimum:g}")
         return values
 
-
-def _first_line(exc: Exception) -> str:
-    text = str(exc).strip()
-    return text.splitlines()[0] if text else type(exc).__name__

@@ -32,6 +32,12 @@ ALL_LOADED = "all-loaded"
 FEEDER_POWER_FACTOR = "bus"
 """``ensembles[i].power_factor`` value: the power factor of each bus's nominal load."""
 
+MINUTES_PER_DAY = 1440.0
+"""Upper bound of ``horizon.step_minutes``."""
+
+MAX_BINS_PER_MODE = 500
+"""Upper bound of ``chain.tcl.bins_per_mode``: 1000 states per device, far beyond any use."""
+
 PositiveFloat = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegativeFloat = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
@@ -84,8 +90,8 @@ class HorizonSpec(_Table):
 
     steps: int = Field(gt=0)
     """Number of steps of the day the profiles describe (every CSV profile has this many rows)."""
-    step_minutes: PositiveFloat
-    """Length of one step, minutes."""
+    step_minutes: Annotated[float, Field(gt=0, le=MINUTES_PER_DAY, allow_inf_nan=False)]
+    """Length of one step, minutes (at most a day)."""
     start_hour: float = Field(default=0.0, ge=0, lt=24, allow_inf_nan=False)
     """Clock time at the start of the first step, hours (used by relative requests)."""
     window: list[int] | None = None
@@ -179,7 +185,7 @@ def _tcl_model() -> type[_Table]:
         if item.name == "mode":
             definitions[item.name] = (Literal["cooling", "heating"], default)
         elif item.name == "bins_per_mode":
-            definitions[item.name] = (Annotated[int, Field(ge=1)], default)
+            definitions[item.name] = (Annotated[int, Field(ge=1, le=MAX_BINS_PER_MODE)], default)
         elif item.name == "step_minutes":
             definitions[item.name] = (PositiveFloat | None, None)
         else:
