@@ -329,3 +329,61 @@ def test_key_path_reads_back(parts):
 
     text = key_path(parts)
     assert (parse_path(text) if parts else []) == parts
+
+
+@pytest.mark.parametrize(("prices", "fragments"), [
+    ("step,price_per_mwh,price_per_mwh\n1,40,1\n2,45.5,1\n3,60,1\n4,52,1\n",
+     ["prices.csv, line 1", "name every column once"]),
+    ("# a comment\n# another\nstep,price_per_mwh\n1,40\n2,45.5,7\n3,60\n4,52\n",
+     ["prices.csv, line 5", "3 cell(s), but the header (line 3) has 2"]),
+    ("step,price_per_mwh\n1,40\n\"2,45.5\n3,60\n4,52\n", ["prices.csv, line 3", "not a CSV line"]),
+    ("step,price_per_mwh\n1,40\n2,45.5\n3,1e400\n4,52\n", ["prices.csv, line 4 (step 3)"]),
+])
+def test_broken_csv_rows_name_the_file_line(tmp_path, prices, fragments):
+    assert_bad_input(run_check(write_case(tmp_path, prices=prices)), "prices.profile", *fragments)
+
+
+def test_non_utf8_files_name_the_line(tmp_path):
+    path = write_case(tmp_path)
+    (tmp_path / "prices.csv").write_bytes(PRICES.encode() + "# caf\u00e9\n".encode("latin-1"))
+    assert_bad_input(run_check(path), "prices.csv, line 7: not UTF-8 text (byte 0xe9)")
+    path = write_case(tmp_path)
+    path.write_bytes(VALID.encode("utf-16"))
+    assert_bad_input(run_check(path), "tiny.toml: line 1: not UTF-8 text")
+
+
+def test_byte_order_marks_are_ignored(tmp_path):
+    path = write_case(tmp_path)
+    path.write_bytes(b"\xef\xbb\xbf" + VALID.encode())
+    (tmp_path / "prices.csv").write_bytes(b"\xef\xbb\xbf" + PRICES.encode())
+    (tmp_path / "load.csv").write_bytes(b"\xef\xbb\xbf" + LOAD.encode())
+    result = run_check(path)
+    assert result.exit_code == 0, result.stderr
+    np.testing.assert_array_equal(load_case(path).problem().price_per_mwh, [40, 45.5, 60, 52])
+
+
+def test_absurd_sizes_are_bad_input(tmp_path):
+    path = write_case(tmp_path, replace(VALID, "step_minutes = 15", "step_minutes = 1e9"))
+    assert_bad_input(run_check(path), "horizon.step_minutes", "<= 1440")
+    path = write_case(tmp_path, replace(VALID, "rated_power_kw = 5.6",
+                                        "rated_power_kw = 5.6\nbins_per_mode = 100000"))
+    assert_bad_input(run_check(path), "ensembles[0].chain.tcl.bins_per_mode", "<= 500")
+    load = "step,shape\n1,0.6\n2,1e10\n3,0.8\n4,0.75\n"
+    text = replace(VALID, 'profile = "load.csv"', 'profile = "load.csv"\nscale = 1e300')
+    assert_bad_input(run_check(write_case(tmp_path, text, load=load)), "base_load: load.csv, "
+                     "line 3 (step 2): the base load of bus", "overflows (scale 1e+300)")
+
+
+def test_relative_request_on_a_diverging_base_case_is_bad_input(tmp_path):
+    text = (replace(VALID, 'profile = "load.csv"', 'profile = "load.csv"\nscale = 1e6')
+            + '\n[mode]\nkind = "demand_response"\n[mode.request]\nshed_share = 0.1\n'
+              "from_hour = 0\nto_hour = 1\n")
+    assert_bad_input(run_check(write_case(tmp_path, text)), "mode.request: a relative request "
+                     "needs the natural import", "did not converge")
+
+
+def test_repeated_ensemble_names_name_the_key(tmp_path):
+    entry = VALID[VALID.index("[[ensembles]]"):VALID.index("[limits]")]
+    text = replace(VALID, "[limits]", entry + "[limits]")
+    assert_bad_input(run_check(write_case(tmp_path, text)),
+                     "ensembles: ensemble names must be unique; repeated: ['ac']")

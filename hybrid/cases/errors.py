@@ -53,6 +53,13 @@ class CaseError(InputError):
         return cls(path, [(key, message)])
 
 
+def not_utf8(exc: UnicodeDecodeError) -> str:
+    """``line 12: not UTF-8 text (byte 0xe9)``: where a file stops being UTF-8."""
+    data = bytes(exc.object)
+    line = data[:exc.start].count(b"\n") + 1
+    return f"line {line}: not UTF-8 text (byte {data[exc.start]:#04x}); save the file as UTF-8"
+
+
 def key_path(location: Iterable[str | int]) -> str:
     """``("ensembles", 0, "n_devices")`` -> ``"ensembles[0].n_devices"``."""
     text = ""

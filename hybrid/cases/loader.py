@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import ValidationError
 
-from hybrid.cases.errors import CaseError, format_validation_error
+from hybrid.cases.errors import CaseError, format_validation_error, not_utf8
 from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
 from hybrid.cases.schema import ALL_LOADED, FEEDER_POWER_FACTOR, CaseSpec, EnsembleSpec
@@ -138,11 +138,13 @@ def read_spec(path: str | Path) -> CaseSpec:
     if not path.is_file():
         raise CaseError.at(path, "", "case file not found")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # a byte-order mark is no key
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is no key
+        data = tomllib.loads(text)
     except UnicodeDecodeError as exc:
-        raise CaseError.at(path, "", f"not UTF-8 text ({exc})") from None
+        raise CaseError.at(path, "", not_utf8(exc)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise CaseError.at(path, "", f"not valid TOML: {exc}") from None
+        where = "" if "line" in str(exc) else f" (line {text.count(chr(10)) + 1}, the last)"
+        raise CaseError.at(path, "", f"not valid TOML: {exc}{where}") from None
     try:
         return CaseSpec.model_validate(data)
     except ValidationError as exc:

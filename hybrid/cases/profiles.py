@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hybrid.cases.errors import CaseError
+from hybrid.cases.errors import CaseError, not_utf8
 
 MISSING_TEXT = frozenset({"", "nan", "NaN", "NAN", "NA", "na", "N/A", "n/a"})
 """Cell texts read as "no value" (only request profiles accept them: a free step)."""
@@ -76,7 +76,7 @@ class Profiles:
         try:
             text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is not data
         except UnicodeDecodeError as exc:
-            raise self._error(key, f"{file}: not UTF-8 text ({exc})") from None
+            raise self._error(key, f"{file}, {not_utf8(exc)}") from None
         except OSError as exc:
             raise self._error(key, f"cannot read profile {file!r}: {exc}") from None
         rows, numbers = [], []

@@ -407,12 +407,17 @@ class CaseSpec(_Table):
     mode: ModeSpec = Field(default_factory=ModeSpec)
     solver: SolverSpec = Field(default_factory=SolverSpec)
 
+    @field_validator("ensembles")
+    @classmethod
+    def _unique_names(cls, value: list[EnsembleSpec]) -> list[EnsembleSpec]:
+        names = [item.name for item in value]
+        repeated = sorted({name for name in names if names.count(name) > 1})
+        if repeated:
+            raise ValueError(f"ensemble names must be unique; repeated: {repeated}")
+        return value
+
     @model_validator(mode="after")
     def _whole(self) -> CaseSpec:
         if self.prices is None and self.mode.kind == "price":
             raise ValueError("price mode needs a [prices] table")
-        names = [item.name for item in self.ensembles]
-        repeated = sorted({name for name in names if names.count(name) > 1})
-        if repeated:
-            raise ValueError(f"ensemble names must be unique; repeated: {repeated}")
         return self
