@@ -10,15 +10,18 @@ problem and return the result.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
+import json
 import math
 import re
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
+from hybrid.cases import Case
 from hybrid.errors import InputError
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
@@ -73,6 +76,32 @@ def _folder_name(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.=,+-]", "_", name)
 
 
+def variant_fingerprint(case: Case, overrides: dict) -> str:
+    """SHA-256 of what a variant is built from: the case with ``overrides`` applied, and the
+    bytes of every file it names (profiles, a feeder file), so that ``hybrid study --resume``
+    can tell whether a finished variant still belongs to the case."""
+    from hybrid.cases import apply_overrides
+
+    spec = apply_overrides(case.spec, overrides, case.path).model_dump(mode="json")
+    digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode())
+    for value in sorted(set(_strings(spec))):
+        path = case.path.parent / value
+        if path.is_file():
+            digest.update(value.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()
+
+
+def _strings(node) -> Iterator[str]:
+    if isinstance(node, str):
+        yield node
+    elif isinstance(node, dict):
+        for value in node.values():
+            yield from _strings(value)
+    elif isinstance(node, list):
+        for value in node:
+            yield from _strings(value)
+
+
 def solve_variant(problem: HybridProblem, options: HybridOptions) -> HybridResult:
     """What a worker runs: solve one variant (module-level so that Dask can pickle it)."""
     from hybrid.solve import solve_hybrid
@@ -92,21 +121,26 @@ def run_study(
     local cluster of ``n_workers`` processes (default: the number of cores, at most the number of
     variants), one thread each (Ipopt and MUMPS are single-threaded here).
     ``on_done(variant, result)`` is called as each variant finishes (in completion order).
+    When the loop is left early (an exception from a variant or ``on_done``, or
+    ``KeyboardInterrupt``), the pending variants are cancelled and a local cluster is shut
+    down before the exception propagates.
     """
     from dask.distributed import Client, LocalCluster, as_completed
 
-    cluster = None
-    if scheduler is None:
-        import os
-
-        workers = n_workers or max(1, min(os.cpu_count() or 1, len(problems)))
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=":0")
-        client = Client(cluster)
-    else:
-        client = Client(scheduler)
+    if not problems:
+        return []
+    cluster = client = None
+    futures: dict = {}
     try:
-        futures = {}
+        if scheduler is None:
+            import os
+
+            workers = n_workers or max(1, min(os.cpu_count() or 1, len(problems)))
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=":0")
+            client = Client(cluster)
+        else:
+            client = Client(scheduler)
         for index, (_, problem, options) in enumerate(problems):
             future = client.submit(solve_variant, problem, options, key=f"variant-{index}",
                                    pure=False)
@@ -118,8 +152,14 @@ def run_study(
             results[index] = result
             if on_done is not None:
                 on_done(problems[index][0], result)
+    except BaseException:
+        # Ctrl-C, SIGTERM or a failure: no pending variant is left running on the cluster.
+        if client is not None and futures:
+            client.cancel(list(futures), force=True)
+        raise
     finally:
-        client.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
     return [(variant, result) for (variant, _, _), result in zip(problems, results)]

@@ -336,8 +336,8 @@ def test_a_wrong_exit_code_is_found(doc):
     damaged = doc.replace("| `EXIT_INFEASIBLE` | 3 |", "| `EXIT_INFEASIBLE` | 5 |")
     assert check_exit_table(damaged, constants) == [
         "exit-code table: EXIT_INFEASIBLE is not listed with code 3"]
-    extra = {**constants, "EXIT_INTERRUPTED": 130}
-    assert check_exit_table(doc, extra) == ["exit-code table: no row for EXIT_INTERRUPTED"]
+    extra = {**constants, "EXIT_UNHEARD_OF": 99}
+    assert check_exit_table(doc, extra) == ["exit-code table: no row for EXIT_UNHEARD_OF"]
 
 
 def test_a_missing_alias_is_found(doc):

@@ -7,6 +7,8 @@ constant                     code  meaning
 ``EXIT_BAD_INPUT``           2     the case file, a profile, an override or an option is invalid
 ``EXIT_INFEASIBLE``          3     the problem is infeasible (the diagnosis is printed)
 ``EXIT_SOLVER_FAILURE``      4     the solver failed, or the result failed verification
+``EXIT_INTERRUPTED``         130   ``hybrid study`` stopped by Ctrl-C or SIGTERM (finished
+                                   variants kept)
 ===========================  ====  ===================================================
 
 Click's own usage errors (an unknown option, a missing argument) also exit with 2.
@@ -27,6 +29,7 @@ EXIT_SOLVED = 0
 EXIT_BAD_INPUT = 2
 EXIT_INFEASIBLE = 3
 EXIT_SOLVER_FAILURE = 4
+EXIT_INTERRUPTED = 130
 
 F = TypeVar("F", bound=Callable)
 

@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
-import json
+import contextlib
 import math
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import click
 
-from hybrid.cli.errors import EXIT_SOLVED, EXIT_SOLVER_FAILURE, solver_errors
+from hybrid.cli.errors import (
+    EXIT_INTERRUPTED,
+    EXIT_SOLVED,
+    EXIT_SOLVER_FAILURE,
+    fail,
+    solver_errors,
+)
 from hybrid.cli.outcome import input_errors, parse_overrides
 
-SUMMARY_CSV = "summary.csv"
-SUMMARY_JSON = "summary.json"
-VARIANTS = "variants"
 STUDY_FIGURE = "study.png"
 
 
@@ -26,6 +32,8 @@ STUDY_FIGURE = "study.png"
               help="Override a case key in every variant (repeatable).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Study folder (default results/<case name>-study/).")
+@click.option("--resume", is_flag=True,
+              help="Continue the study in --out: keep its finished variants, solve the rest.")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="An existing Dask scheduler (tcp://host:8786); default: local processes.")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
@@ -39,16 +47,18 @@ STUDY_FIGURE = "study.png"
 @click.option("--no-figures", is_flag=True, help="Skip each variant's figures.")
 @click.option("--quiet", is_flag=True, help="No progress display.")
 def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_dir: Path | None,
-          scheduler: str | None, workers: int | None, formats: tuple[str, ...], elastic: bool,
-          no_figures: bool, quiet: bool) -> None:
+          resume: bool, scheduler: str | None, workers: int | None, formats: tuple[str, ...],
+          elastic: bool, no_figures: bool, quiet: bool) -> None:
     """Solve every combination of the sweeps of CASE and write one summary table.
 
-    The folder holds summary.csv and summary.json (a row per variant: its values, status,
-    objective, welfare, voltages, DLMPs, request shortfall, infeasible bus-steps), study.png
-    (one sweep: those figures against the swept value) and variants/<name>/ with each
-    variant's full results. Infeasible variants are results of a
-    study (their diagnosis is in their folder). Exit codes: 0 every variant solved or was
-    diagnosed infeasible; 2 bad input; 4 a variant failed (solver error or verification).
+    The folder holds summary.csv and summary.json (a row per finished variant: its values,
+    status, objective, welfare, voltages, DLMPs, request shortfall, infeasible bus-steps),
+    study.png (one sweep: those figures against the swept value) and variants/<name>/ with
+    each variant's full results. Each variant is written as it finishes, and the summary
+    after it, so an interrupted study keeps what it finished; --resume continues it.
+    Infeasible variants are results of a study (their diagnosis is in their folder). Exit
+    codes: 0 every variant solved or was diagnosed infeasible; 2 bad input; 4 a variant
+    failed (solver error or verification); 130 interrupted (Ctrl-C or SIGTERM).
     """
     from dataclasses import replace
 
@@ -56,9 +66,9 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
     from hybrid.cases.overrides import resolve_key
     from hybrid.errors import InputError
     from hybrid.export import write_results
-    from hybrid.export.atomic import atomic_folder
+    from hybrid.export.study_folder import StudyFolder
     from hybrid.export.writer import check_destination, check_formats
-    from hybrid.study import summary_table, variants_from_sweeps
+    from hybrid.study import summary_row, variant_fingerprint, variants_from_sweeps
 
     with input_errors():
         base = parse_overrides(settings)
@@ -70,46 +80,83 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
             raise InputError(f"--set {both}: also swept; give each key either to --set or to "
                              f"--sweep")
         formats = check_formats(formats or ("json",))
-        problems = []
+        problems, fingerprints = [], {}
         for variant in variants:
             overrides = {**base, **variant.overrides}
             options = loaded.options(overrides)
             if elastic:
                 options = replace(options, elastic_first=True)
             problems.append((variant, loaded.problem(overrides), options))
+            fingerprints[variant.name] = variant_fingerprint(loaded, overrides)
         out_dir = check_destination(out_dir or Path("results") / f"{loaded.name}-study")
+        identity = {"case": loaded.name, "sweeps": list(sweeps), "settings": list(settings),
+                    "elastic": elastic, "variant_names": [v.name for v in variants]}
+        folder = StudyFolder(out_dir, identity, fingerprints, resume)
 
-    with solver_errors(), atomic_folder(out_dir) as staging:
-        outcomes = _solve_all(problems, scheduler, workers, quiet)
-        for (variant, problem, _), (_, result) in zip(problems, outcomes):
-            write_results(result, staging / VARIANTS / variant.name, formats=formats,
-                          figures=not no_figures, problem=problem)
-        table = summary_table(outcomes)
-        table.to_csv(staging / SUMMARY_CSV, index=False, float_format="%.12g")
+    todo = [item for item in problems if item[0].name not in folder.rows]
+    if folder.rows and not quiet:
+        click.echo(f"resuming {out_dir}: {len(folder.rows)} of {len(problems)} variants done",
+                   err=True)
+
+    def finished(variant, problem, result) -> None:
+        folder.add(variant.name, summary_row(variant, result),
+                   failed=not (result.ok or result.status.value == "infeasible"),
+                   write_variant=lambda path: write_results(
+                       result, path, formats=formats, figures=not no_figures, problem=problem))
+
+    try:
+        with solver_errors(), stop_on_sigterm():
+            _solve_all(todo, scheduler, workers, quiet, finished)
+    except KeyboardInterrupt:
+        folder.write_summary()
+        done = len(folder.rows)
+        kept = f", kept in {out_dir}; continue with --resume" if done else ""
+        fail(f"interrupted: {done} of {len(problems)} variants finished{kept}",
+             EXIT_INTERRUPTED)
+
+    table = folder.table()
+    with solver_errors():
         if len(sweeps) == 1 and not no_figures:
             from hybrid.export.study_figure import write_study_figure
 
-            write_study_figure(table, next(iter(variants[0].overrides)), staging / STUDY_FIGURE)
-        rows = json.loads(table.to_json(orient="records"))
-        (staging / SUMMARY_JSON).write_text(json.dumps(
-            {"case": loaded.name, "sweeps": list(sweeps), "settings": list(settings),
-             "variants": rows}, indent=2, allow_nan=False) + "\n")
-
+            write_study_figure(table, next(iter(variants[0].overrides)), out_dir / STUDY_FIGURE)
     if not quiet:
         _print_table(table)
         click.echo(f"study written to {out_dir}")
-    failed = [variant.name for variant, result in outcomes
-              if not (result.ok or result.status.value == "infeasible")]
+    failed = sorted(folder.failed)
     if failed:
         click.echo(f"variants that failed: {failed}", err=True)
     sys.exit(EXIT_SOLVER_FAILURE if failed else EXIT_SOLVED)
 
 
-def _solve_all(problems, scheduler, workers, quiet):
+@contextlib.contextmanager
+def stop_on_sigterm() -> Iterator[None]:
+    """SIGTERM raises ``KeyboardInterrupt`` in the block, as Ctrl-C does (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _solve_all(problems, scheduler, workers, quiet, finished):
+    """Solve ``problems`` on Dask; ``finished(variant, problem, result)`` as each one ends."""
     from hybrid.study import run_study
 
+    problem_of = {variant.name: problem for variant, problem, _ in problems}
+
+    def record(variant, result):
+        finished(variant, problem_of[variant.name], result)
+
     if quiet:
-        return run_study(problems, scheduler=scheduler, n_workers=workers)
+        return run_study(problems, scheduler=scheduler, n_workers=workers, on_done=record)
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
@@ -119,6 +166,7 @@ def _solve_all(problems, scheduler, workers, quiet):
         task = progress.add_task("variants", total=len(problems))
 
         def done(variant, result):
+            record(variant, result)
             progress.console.print(f"{variant.name}: {result.status.value}, "
                                    f"objective {result.objective:.8g}")
             progress.advance(task)

@@ -1,8 +1,9 @@
-"""All-or-nothing output folders: write into a temporary sibling, rename into place on success.
+"""All-or-nothing outputs: write into a temporary sibling, rename into place on success.
 
-Every command that writes a results folder (``hybrid solve``, ``hybrid study``, ``hybrid
-paper``) goes through :func:`atomic_folder`, so that a failure at any point leaves no partial
-results and a previous folder untouched.
+Every command that writes a results folder (``hybrid solve``, each variant of ``hybrid study``,
+``hybrid paper``) goes through :func:`atomic_folder`, so that a failure at any point leaves no
+partial results and a previous folder untouched; single files that are rewritten as work
+proceeds (a study's summary) go through :func:`write_text_atomic`.
 """
 
 from __future__ import annotations
@@ -53,6 +54,22 @@ def replace_dir(new: Path, target: Path) -> None:
         shutil.rmtree(aside, ignore_errors=True)
         raise
     shutil.rmtree(aside, ignore_errors=True)
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8) to ``path`` all or nothing: into a temporary sibling file, then
+    renamed over ``path``, so that a reader sees the old file or the new one, never a part."""
+    path = Path(path)
+    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.tmp-{os.getpid()}-",
+                                         dir=path.parent)
+    try:
+        os.chmod(temporary, 0o666 & ~_umask())
+        with os.fdopen(handle, "w", encoding="utf-8") as out:
+            out.write(text)
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
 
 
 def _umask() -> int:
