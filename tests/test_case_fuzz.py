@@ -21,6 +21,7 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+import pytest
 import tomli_w
 from click.testing import CliRunner
 from hypothesis import HealthCheck, given, settings
@@ -289,21 +290,13 @@ FUZZ = settings(max_examples=40, deadline=None,
                 suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
+@pytest.mark.parametrize("target", ["case file", "profile"])
 @FUZZ
 @given(case=st.sampled_from(CASES), data=st.data(), also_solve=st.booleans())
-def test_damaged_case_files_end_in_exit_2_with_file_and_key(tmp_path_factory, case, data,
-                                                             also_solve):
+def test_damage_ends_in_exit_2_naming_the_file_and_a_key_or_line(tmp_path_factory, target, case,
+                                                                 data, also_solve):
     folder = tmp_path_factory.mktemp("case")
     case_path = copy_case(case, folder)
-    damage = data.draw(toml_damage(case, folder), label="damage")
-    run_damaged(folder, case_path, damage, also_solve)
-
-
-@FUZZ
-@given(case=st.sampled_from(CASES), data=st.data(), also_solve=st.booleans())
-def test_damaged_profiles_end_in_exit_2_with_file_and_line(tmp_path_factory, case, data,
-                                                            also_solve):
-    folder = tmp_path_factory.mktemp("profile")
-    case_path = copy_case(case, folder)
-    damage = data.draw(profile_damage(case, folder), label="damage")
+    damaged = toml_damage if target == "case file" else profile_damage
+    damage = data.draw(damaged(case, folder), label="damage")
     run_damaged(folder, case_path, damage, also_solve)
