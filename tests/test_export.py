@@ -70,8 +70,7 @@ def solved():
 def written(solved, tmp_path_factory):
     problem, result = solved
     formats = ("json", "parquet") if _has_pyarrow() else ("json",)
-    out = write_results(result, tmp_path_factory.mktemp("price") / "case", formats=formats,
-                        problem=problem)
+    out = write_results(result, tmp_path_factory.mktemp("price") / "case", formats=formats)
     return problem, result, out
 
 
@@ -100,7 +99,7 @@ def test_every_output_exists_and_is_listed(written):
     summary = json.loads((out / "summary.json").read_text())
     assert sorted(summary["files"]) == sorted(names)
     required = ["status", "objective", "energy_cost", "welfare", "build_seconds",
-                "solve_seconds", "iterations", "v_min_pu", "v_max_pu", "losses_mwh",
+                "solve_seconds", "iterations", "lowest_v_pu", "highest_v_pu", "losses_mwh",
                 "verification"]
     assert all(summary[key] is not None for key in required)
     assert summary["status"] == "optimal" and summary["mode"] == "price"
@@ -155,10 +154,11 @@ def test_summary_figures_match_the_tables(written):
     ensembles = pd.read_csv(out / "ensembles.csv")
     hours = problem.step_hours
     non_root = nodes[nodes["bus"] != problem.feeder.buses[0]]
-    assert summary["v_min_pu"] == pytest.approx(non_root["v_pu"].min(), abs=CSV_ATOL)
-    assert summary["v_max_pu"] == pytest.approx(non_root["v_pu"].max(), abs=CSV_ATOL)
+    assert summary["lowest_v_pu"] == pytest.approx(non_root["v_pu"].min(), abs=CSV_ATOL)
+    assert summary["highest_v_pu"] == pytest.approx(non_root["v_pu"].max(), abs=CSV_ATOL)
     lowest = non_root.loc[non_root["v_pu"].idxmin()]
-    assert (summary["v_min_bus"], summary["v_min_step"]) == (lowest["bus"], lowest["step"])
+    assert (summary["lowest_v_bus"], summary["lowest_v_step"]) == (lowest["bus"],
+                                                                   lowest["step"])
     assert summary["losses_mwh"] == pytest.approx(substation["losses_mw"].sum() * hours,
                                                   abs=CSV_ATOL)
     load_by_step = nodes.groupby("step")["p_mw"].sum().to_numpy()
@@ -234,7 +234,7 @@ def test_signal_parquet_long_form_matches_json(written):
 
 def test_signal_carries_the_chain_from_the_result(solved, tmp_path):
     problem, result = solved
-    out = write_results(result, tmp_path / "bare", figures=False)  # no problem given
+    out = write_results(result, tmp_path / "bare", figures=False)
     document = read_signal_json(out / "signal.json")
     for item, spec, exported in zip(result.ensembles, problem.ensembles, document["ensembles"],
                                     strict=True):
@@ -268,7 +268,7 @@ def test_demand_response_outputs(tmp_path):
     problem = _problem("demand_response")
     result = solve_hybrid(problem)
     assert result.ok, result.summary()
-    out = write_results(result, tmp_path / "dr", problem=problem, states_buses=[EXTRA_BUS, 5])
+    out = write_results(result, tmp_path / "dr", states_buses=[EXTRA_BUS, 5])
     summary = json.loads((out / "summary.json").read_text())
     substation = pd.read_csv(out / "substation.csv")
     assert summary["mode"] == "demand_response"
@@ -283,9 +283,11 @@ def test_demand_response_outputs(tmp_path):
 
 def test_diagnosis_is_exported(solved, tmp_path):
     _, result = solved
-    violations = pd.DataFrame({"step": [2, 3], "bus": [17, 17], "limit": ["v_min", "v_min"],
-                               "limit_pu": [0.95, 0.95], "reachable_v_pu": [0.93, 0.94],
-                               "shortfall_pu": [0.02, 0.01]})
+    violations = pd.DataFrame({
+        "limit": ["v_min", "v_min", "i_max"], "element": ["bus", "bus", "line"],
+        "index": [17, 17, 4], "bus": [17, 17, 5], "step": [2, 3, 3],
+        "limit_value": [0.95, 0.95, 1.2], "reachable_value": [0.93, 0.94, 1.3],
+        "shortfall": [0.02, 0.01, 0.1], "unit": ["pu", "pu", "pu"]})
     failed = dataclasses.replace(result, status=SolveStatus.INFEASIBLE, checks={},
                                  diagnosis=Diagnosis(violations, SolveStatus.OPTIMAL, 1.0))
     out = write_results(failed, tmp_path / "failed", figures=False)

@@ -98,11 +98,11 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
         click.echo(f"resuming {out_dir}: {len(folder.rows)} of {len(problems)} variants done",
                    err=True)
 
-    def finished(variant, problem, result) -> None:
+    def finished(variant, result) -> None:
         folder.add(variant.name, summary_row(variant, result),
                    failed=not (result.ok or result.status.value == "infeasible"),
                    write_variant=lambda path: write_results(
-                       result, path, formats=formats, figures=not no_figures, problem=problem))
+                       result, path, formats=formats, figures=not no_figures))
 
     try:
         with solver_errors(), stop_on_sigterm():
@@ -147,16 +147,11 @@ def stop_on_sigterm() -> Iterator[None]:
 
 
 def _solve_all(problems, scheduler, workers, quiet, finished):
-    """Solve ``problems`` on Dask; ``finished(variant, problem, result)`` as each one ends."""
+    """Solve ``problems`` on Dask; ``finished(variant, result)`` as each one ends."""
     from hybrid.study import run_study
 
-    problem_of = {variant.name: problem for variant, problem, _ in problems}
-
-    def record(variant, result):
-        finished(variant, problem_of[variant.name], result)
-
     if quiet:
-        return run_study(problems, scheduler=scheduler, n_workers=workers, on_done=record)
+        return run_study(problems, scheduler=scheduler, n_workers=workers, on_done=finished)
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
@@ -166,7 +161,7 @@ def _solve_all(problems, scheduler, workers, quiet, finished):
         task = progress.add_task("variants", total=len(problems))
 
         def done(variant, result):
-            record(variant, result)
+            finished(variant, result)
             progress.console.print(f"{variant.name}: {result.status.value}, "
                                    f"objective {result.objective:.8g}")
             progress.advance(task)
