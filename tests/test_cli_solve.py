@@ -65,20 +65,21 @@ def test_infeasible_case_exits_3_with_diagnosis_and_no_signal(tmp_path):
     assert not (out / "signal.json").exists()
 
 
-@pytest.mark.parametrize("setting, message", [
-    ("solver.max_iter=1", "iteration_limit: Ipopt ended with Maximum_Iterations_Exceeded"),
-    ("max_wall_time_seconds=1e-3", "time_limit: Ipopt ended with Maximum_WallTime_Exceeded"),
+@pytest.mark.parametrize("setting, status, return_status", [
+    ("solver.max_iter=1", "iteration_limit", "Maximum_Iterations_Exceeded"),
+    ("max_wall_time_seconds=1e-3", "time_limit", "Maximum_WallTime_Exceeded"),
 ])
-def test_solver_failure_exits_4_with_its_status_and_no_signal(setting, message, tmp_path):
+def test_solver_failure_exits_4_with_its_status_and_no_signal(setting, status, return_status,
+                                                              tmp_path):
     out = tmp_path / "failed"
     result = CliRunner().invoke(main, ["solve", str(PRICE_CASE), "--out", str(out), "--set",
                                        "window=[1,4]", "--set", setting, "--quiet",
                                        "--no-figures"])
     assert result.exit_code == 4, result.output
-    assert message in result.stderr
+    assert result.stderr.startswith(f"{status}: ") and return_status in result.stderr
     assert "Traceback" not in result.output
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == message.split(":")[0]
+    assert summary["status"] == status
     assert summary["verified"] is False
     assert not (out / "signal.json").exists() and "signal.json" not in summary["files"]
 
