@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import ValidationError
 
-from hybrid.cases.errors import CaseError, format_validation_error
+from hybrid.cases.errors import CaseError, format_validation_error, not_utf8
 from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
 from hybrid.cases.schema import (
@@ -27,7 +27,7 @@ from hybrid.cases.schema import (
     EnsembleSpec,
 )
 from hybrid.ensemble import Ensemble
-from hybrid.errors import BAD_INPUT
+from hybrid.errors import BAD_INPUT, PowerFlowError
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem, crossed_limits
 from networks.feeder import Feeder
 
@@ -145,11 +145,13 @@ def read_spec(path: str | Path) -> CaseSpec:
     if not path.is_file():
         raise CaseError.at(path, "", "case file not found")
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8-sig")  # a byte-order mark is no key
+        data = tomllib.loads(text)
     except UnicodeDecodeError as exc:
-        raise CaseError.at(path, "", f"not UTF-8 text ({exc})") from None
+        raise CaseError.at(path, "", not_utf8(exc)) from None
     except tomllib.TOMLDecodeError as exc:
-        raise CaseError.at(path, "", f"not valid TOML: {exc}") from None
+        where = "" if "line" in str(exc) else f" (line {text.count(chr(10)) + 1}, the last)"
+        raise CaseError.at(path, "", f"not valid TOML: {exc}{where}") from None
     try:
         return CaseSpec.model_validate(data)
     except ValidationError as exc:
@@ -219,7 +221,9 @@ def _build(case: Case) -> BuiltCase:
     else:
         price = profiles.column("prices.profile", spec.prices.profile, spec.prices.column)
 
-    base_p, base_q = _base_load(case, feeder, profiles)
+    with np.errstate(over="ignore", invalid="ignore"):
+        base_p, base_q = _base_load(case, feeder, profiles)
+    _check_finite_load(case, feeder, profiles, base_p, base_q)
 
     # ensembles
     ensembles: list[BusEnsemble] = []
@@ -286,6 +290,23 @@ def _base_load(case: Case, feeder: Feeder, profiles: Profiles) -> tuple[np.ndarr
     return p * spec.scale, q * spec.scale
 
 
+def _check_finite_load(case: Case, feeder: Feeder, profiles: Profiles, base_p: np.ndarray,
+                       base_q: np.ndarray) -> None:
+    """A profile value or scale so large that the base load overflows is bad input."""
+    bad = ~(np.isfinite(base_p) & np.isfinite(base_q))
+    if not bad.any():
+        return
+    spec = case.spec.base_load
+    step, j = (int(i) for i in np.argwhere(bad)[0])
+    where = f"step {step + 1}"
+    if spec.profile is not None:
+        line = profiles.line_of_step("base_load.profile", spec.profile, step + 1)
+        where = f"{spec.profile}, line {line} ({where})"
+    raise case.error("base_load", (
+        f"{where}: the base load of bus {int(feeder.buses[j])} overflows (scale {spec.scale:g}); "
+        f"expected a finite load in MW"))
+
+
 def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, float, str]:
     """The entry's chain over the solved window, its natural mean draw over the whole horizon
     (kW per device: what ``share_of_peak_load`` sizes by) and its kind."""
@@ -297,7 +318,8 @@ def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, float,
     chain = item.chain
     where = key if chain.kind == "explicit" else f"{key}.{chain.kind}"
     try:
-        ensemble = chain.build(context)
+        with np.errstate(all="ignore"):  # absurd parameters end in the checks below
+            ensemble = chain.build(context)
     except CaseError:
         raise
     except BAD_INPUT as exc:
@@ -405,9 +427,14 @@ def _request(case: Case, profiles: Profiles, arguments: dict, start_hour: float)
     from hybrid.cases.natural import base_case_flow
 
     try:
-        natural = base_case_flow(HybridProblem(**arguments))
+        with np.errstate(over="ignore", invalid="ignore"):
+            natural = base_case_flow(HybridProblem(**arguments))
     except BAD_INPUT as exc:
         raise CaseError.at(case.path, "", str(exc)) from None
+    except PowerFlowError as exc:
+        raise case.error("mode.request", (
+            f"a relative request needs the natural import, but the base case does not solve: "
+            f"{exc}")) from None
     hours = (start_hour + np.arange(horizon.n_solved) * horizon.step_minutes / 60.0) % 24.0
     low, high = spec.from_hour % 24.0, spec.to_hour % 24.0
     inside = (hours >= low) & (hours < high) if low < high else (hours >= low) | (hours < high)
