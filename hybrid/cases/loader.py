@@ -313,7 +313,8 @@ def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, float,
     key = f"ensembles[{index}].chain"
     profiles = _profiles(case)
     context = ChainContext(key, case.spec.horizon.step_minutes,
-                           lambda where, file, column: profiles.column(where, file, column),
+                           lambda where, file, column, minimum: profiles.column(
+                               where, file, column, minimum=minimum),
                            case.error)
     chain = item.chain
     where = key if chain.kind == "explicit" else f"{key}.{chain.kind}"

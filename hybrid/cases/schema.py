@@ -24,6 +24,7 @@ from pydantic import (
 )
 
 from hybrid.ensemble import Ensemble
+from hybrid.errors import InputError
 from hybrid.problem import crossed_limits
 from hybrid.tcl import TCLParameters
 from hybrid.water_heater import WaterHeaterParameters
@@ -185,14 +186,15 @@ class ChainContext:
     """What a chain kind needs from its case to build its :class:`~hybrid.ensemble.Ensemble`.
 
     ``key`` is the chain's key path (for error messages); ``step_minutes`` the horizon's step;
-    ``profile(key, file, column)`` reads a ``(horizon.steps,)`` CSV column of the case;
+    ``profile(key, file, column, minimum)`` reads a ``(horizon.steps,)`` CSV column of the case
+    (values below ``minimum``, when given, are errors naming the file and line);
     ``error(key, message)`` makes the case's error about ``key``. The chain is built for the
     whole horizon and windowed by the loader.
     """
 
     key: str
     step_minutes: float
-    profile: Callable[[str, str, str], np.ndarray]
+    profile: Callable[[str, str, str, float | None], np.ndarray]
     error: Callable[[str, str], Exception]
 
     def step(self, given: float | None) -> float:
@@ -243,11 +245,14 @@ class _TCLTable(_Table):
 
         values = self.model_dump(exclude={"ambient_profile", "ambient_column"})
         values["step_minutes"] = context.step(values["step_minutes"])
-        ambient = None
-        if self.ambient_profile is not None:
-            ambient = context.profile(f"{context.key}.ambient_profile", self.ambient_profile,
-                                      self.ambient_column)
-        return tcl_chain(TCLParameters(**values), ambient_degc=ambient)
+        if self.ambient_profile is None:
+            return tcl_chain(TCLParameters(**values))
+        key = f"{context.key}.ambient_profile"
+        ambient = context.profile(key, self.ambient_profile, self.ambient_column, None)
+        try:
+            return tcl_chain(TCLParameters(**values), ambient_degc=ambient)
+        except InputError as exc:
+            raise context.error(key, f"{self.ambient_profile}: {exc}") from None
 
 
 class _WaterHeaterTable(_Table):
@@ -263,9 +268,13 @@ class _WaterHeaterTable(_Table):
 
         values = self.model_dump(exclude={"draw_profile", "draw_column"})
         values["step_minutes"] = context.step(values["step_minutes"])
-        draws = context.profile(f"{context.key}.draw_profile", self.draw_profile,
-                                self.draw_column)
-        return water_heater_chain(WaterHeaterParameters(**values), draws)
+        key = f"{context.key}.draw_profile"
+        draws = context.profile(key, self.draw_profile, self.draw_column, 0.0)
+        parameters = WaterHeaterParameters(**values)
+        try:
+            return water_heater_chain(parameters, draws)
+        except InputError as exc:
+            raise context.error(key, f"{self.draw_profile}: {exc}") from None
 
 
 TCLSpec = _parameters_model(
