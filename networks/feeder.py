@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from networks.tree import Tree
+
 
 @dataclass(frozen=True, eq=False)
 class Feeder:
@@ -89,6 +91,16 @@ class Feeder:
     def z_base_ohm(self) -> np.ndarray:
         """``(n,)`` impedance base of each bus, ohm."""
         return self.vn_kv**2 / self.base_mva
+
+    @property
+    def tree(self) -> Tree:
+        """The level-by-level tree operators of :attr:`parent` (:mod:`networks.tree`), built on
+        first use and kept with the feeder."""
+        cached = self.__dict__.get("_tree")
+        if cached is None or not np.array_equal(cached.parent, self.parent):
+            cached = Tree.from_parent(self.parent, name=self.name)
+            self.__dict__["_tree"] = cached
+        return cached
 
     def position(self, bus: int) -> int:
         """Feeder position of a pandapower bus index (merged buses map to their kept bus)."""

@@ -22,6 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from networks.errors import InputError
+from networks.tree import Tree
 
 FAMILIES = ("active", "reactive", "voltage", "current")
 """The four equation families, in the order of the module docstring."""
@@ -60,12 +61,10 @@ def _nanmax_abs(array: np.ndarray) -> float:
 def children_sum_matrix(parent: np.ndarray) -> sp.csr_array:
     """``(n, n - 1)`` sparse matrix ``C`` with ``C[i, e] = 1`` when branch ``e`` leaves bus ``i``.
 
-    ``C @ P`` (``P`` of shape ``(n - 1, T)``) sums the flows of the branches out of each bus.
+    ``C @ P`` (``P`` of shape ``(n - 1, T)``) sums the flows of the branches out of each bus; the
+    same matrix as :attr:`networks.tree.Tree.children_matrix` (prefer ``feeder.tree``, cached).
     """
-    n = parent.shape[0]
-    return sp.csr_array(
-        (np.ones(n - 1), (parent[1:], np.arange(n - 1))), shape=(n, n - 1)
-    )
+    return Tree.from_parent(parent).children_matrix
 
 
 def _as_2d(name: str, value, columns: int) -> np.ndarray:
@@ -114,7 +113,7 @@ def branch_flow_residuals(
     if len(steps) != 1:
         raise InputError(f"branch_flow_residuals: arrays disagree on the number of steps {steps}")
     parent = np.asarray(feeder.parent)
-    child_sum = children_sum_matrix(parent)
+    child_sum = feeder.tree.children_matrix
     r, x, tap2 = feeder.r_pu, feeder.x_pu, np.asarray(feeder.tap) ** 2
     g, b = feeder.g_pu, feeder.b_pu
     out_p = (child_sum @ big_p.T).T[:, 1:]

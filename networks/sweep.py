@@ -5,13 +5,15 @@ lumped bus shunts ``g``, ``b`` included) as a fixed point on squared voltages ``
 series currents ``l``, all ``T`` steps at once:
 
 1. backward: ``P[e] = sum over the buses k below branch e (k = j included) of
-   p[k] + g[k] v[k] + r[k] l[k]`` (and the same for ``Q`` with ``q - b v + x l``), one product
-   with the sparse subtree matrix ``D`` (``D[e, k] = 1`` when bus ``k + 1`` lies below branch
-   ``e``);
+   p[k] + g[k] v[k] + r[k] l[k]`` (and the same for ``Q`` with ``q - b v + x l``), one subtree
+   sum (:meth:`networks.tree.Tree.subtree_sum`, level by level from the leaves);
 2. currents: ``l[e] = (P[e]**2 + Q[e]**2) tap[e]**2 / v[i]``;
 3. forward: with ``c[j]`` the product of ``tap**2`` along the path from the root to ``j``,
    ``c[j] v[j] = v[0] - sum over the branches e' on that path of c[j'] d[e']`` where
-   ``d = 2 (r P + x Q) - (r**2 + x**2) l``: one product with ``D`` transposed.
+   ``d = 2 (r P + x Q) - (r**2 + x**2) l``: one path sum (:meth:`~networks.tree.Tree.path_sum`,
+   level by level from the root).
+
+Each sweep is ``O(n T)`` work (the feeder's depth only sets the number of numpy calls).
 
 Steps leave the iteration once the voltage magnitudes change by less than the tolerance; a step
 whose voltages turn non-positive or non-finite, or that is still moving after ``max_iter``
@@ -21,72 +23,12 @@ sweeps, has no solution found (typically a voltage collapse) and is reported as 
 from __future__ import annotations
 
 import time
-import weakref
-from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from networks.errors import InputError, PowerFlowError
 from networks.residuals import result_residuals
 from networks.results import PowerFlowResult, as_injections
-
-
-@dataclass(frozen=True)
-class _Tree:
-    """Sparse operators of one feeder's tree, independent of its impedances and loads."""
-
-    parent: np.ndarray
-    below: sp.csr_array
-    """``(n - 1, n - 1)`` ``D[e, k] = 1`` when bus ``k + 1`` is bus ``e + 1`` or below it."""
-    above: sp.csr_array
-    """``D`` transposed: ``above[k, e] = 1`` when branch ``e`` is on the path to bus ``k + 1``."""
-    from_root: np.ndarray
-    """``(n - 1,)`` whether each branch leaves the root."""
-
-
-_TREES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def _check_parent(feeder) -> np.ndarray:
-    parent = np.asarray(feeder.parent)
-    n = feeder.n_buses
-    if parent.shape != (n,) or n < 1 or parent[0] != -1:
-        raise InputError(
-            f"feeder {feeder.name!r}: parent must have shape ({n},) with parent[0] == -1"
-        )
-    bad = np.flatnonzero((parent[1:] < 0) | (parent[1:] >= np.arange(1, n)))
-    if bad.size:
-        j = int(bad[0]) + 1
-        raise InputError(
-            f"feeder {feeder.name!r}: bus at position {j} (bus {int(feeder.buses[j])}) has "
-            f"parent position {int(parent[j])}; expected a topological order (0 <= parent < {j})"
-        )
-    return parent.astype(np.intp)
-
-
-def tree_operators(feeder) -> _Tree:
-    """The sparse subtree operators of ``feeder`` (cached per feeder object)."""
-    cached = _TREES.get(feeder)
-    if cached is not None and np.array_equal(cached.parent, feeder.parent):
-        return cached
-    parent = _check_parent(feeder)
-    n = parent.shape[0]
-    child = np.arange(1, n)
-    rows, cols = [], []
-    ancestor = child.copy()
-    keep = ancestor >= 1
-    while keep.any():  # one pass per depth level, vectorised over buses
-        rows.append(ancestor[keep] - 1)
-        cols.append(child[keep] - 1)
-        ancestor = np.where(keep, parent[np.maximum(ancestor, 0)], 0)
-        keep = ancestor >= 1
-    rows = np.concatenate(rows) if rows else np.zeros(0, dtype=np.intp)
-    cols = np.concatenate(cols) if cols else np.zeros(0, dtype=np.intp)
-    below = sp.csr_array((np.ones(rows.shape[0]), (rows, cols)), shape=(n - 1, n - 1))
-    tree = _Tree(parent, below, below.T.tocsr(), parent[1:] == 0)
-    _TREES[feeder] = tree
-    return tree
 
 
 def power_flow(
@@ -132,10 +74,10 @@ def power_flow(
         raise InputError(f"tol_v_pu must be > 0 and max_iter >= 1, got {tol_v_pu}, {max_iter}")
     started = time.perf_counter()
     p_load_mw, q_load_mvar = as_injections(feeder, p_mw, q_mvar)
-    tree = tree_operators(feeder)
+    tree = feeder.tree
     base = float(feeder.base_mva)
     n_steps, n = p_load_mw.shape
-    # internal layout (bus, step): sparse operators act on the left
+    # internal layout (bus, step): the tree passes act on the leading axis
     p = p_load_mw.T / base
     q = q_load_mvar.T / base
     r, x = feeder.r_pu[:, None], feeder.x_pu[:, None]
@@ -143,8 +85,9 @@ def power_flow(
     g, b = feeder.g_pu[:, None], feeder.b_pu[:, None]
     tap2 = np.asarray(feeder.tap, dtype=float)[:, None] ** 2
     send = tree.parent[1:]
+    from_root = send == 0
     # c[j]: product of tap**2 on the path root -> j, so that c[j] v[j] = c[i] v[i] - c[j] d[e]
-    c = np.exp(tree.above @ np.log(tap2))
+    c = np.exp(tree.path_sum(np.r_[0.0, np.log(tap2[:, 0])]))[1:, None]
     v0 = float(feeder.v_root_pu) ** 2
 
     v_all = np.empty((n, n_steps))
@@ -163,13 +106,17 @@ def power_flow(
     pa, qa = p, q
     for sweep in range(1, max_iter + 1):
         m = active.size
-        flows = tree.below @ np.hstack([pa[1:] + g[1:] * v[1:] + r * l,
-                                        qa[1:] - b[1:] * v[1:] + x * l])
+        own = np.zeros((n, 2 * m))
+        own[1:, :m] = pa[1:] + g[1:] * v[1:] + r * l
+        own[1:, m:] = qa[1:] - b[1:] * v[1:] + x * l
+        flows = tree.subtree_sum(own)[1:]
         big_p, big_q = flows[:, :m], flows[:, m:]
         l = (big_p**2 + big_q**2) * tap2 / v[send]
+        drop = np.zeros((n, m))
+        drop[1:] = c * (2 * (r * big_p + x * big_q) - z2 * l)
         v = np.empty_like(v)
         v[0] = v0
-        v[1:] = (v0 - tree.above @ (c * (2 * (r * big_p + x * big_q) - z2 * l))) / c
+        v[1:] = (v0 - tree.path_sum(drop)[1:]) / c
         with np.errstate(invalid="ignore"):
             new_magnitude = np.sqrt(v)
             change = np.abs(new_magnitude - magnitude).max(axis=0)
@@ -194,8 +141,8 @@ def power_flow(
     failed = ~converged
     for array in (v_all, l_all, big_p_all, big_q_all):
         array[:, failed] = np.nan
-    p_head = p[0] + feeder.g_pu[0] * v_all[0] + big_p_all[tree.from_root].sum(axis=0)
-    q_head = q[0] - feeder.b_pu[0] * v_all[0] + big_q_all[tree.from_root].sum(axis=0)
+    p_head = p[0] + feeder.g_pu[0] * v_all[0] + big_p_all[from_root].sum(axis=0)
+    q_head = q[0] - feeder.b_pu[0] * v_all[0] + big_q_all[from_root].sum(axis=0)
     p_head_mw = p_head * base
     result = PowerFlowResult(
         v_pu=np.sqrt(v_all).T,

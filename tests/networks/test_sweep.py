@@ -18,7 +18,7 @@ from hypothesis import strategies as st
 from networks.errors import InputError, PowerFlowError
 from networks.reference import reference_power_flow
 from networks.residuals import result_residuals
-from networks.sweep import power_flow, tree_operators
+from networks.sweep import power_flow
 
 EXACT_PU = 1e-6
 """Voltage agreement with pandapower required on radial line feeders (the issue's acceptance)."""
@@ -150,16 +150,3 @@ def test_bad_inputs_name_step_and_bus(ieee33):
         power_flow(ieee33, p_mw, q_mvar[:2])
     with pytest.raises(InputError, match="on_failure"):
         power_flow(ieee33, p_mw, q_mvar, on_failure="ignore")
-
-
-def test_tree_operators_are_the_subtree_relation():
-    rng = np.random.default_rng(4)
-    feeder = feeder_from_line_net(random_tree_net(rng, 25))
-    below = tree_operators(feeder).below.toarray()
-    parent = feeder.parent
-    for e in range(feeder.n_branches):
-        for k in range(feeder.n_branches):
-            bus, top = k + 1, e + 1
-            while bus > top:
-                bus = parent[bus]
-            assert below[e, k] == (bus == top)
