@@ -1,13 +1,15 @@
 """networks: radial distribution feeders from pandapower, in per unit, with their power flows.
 
-``load(source)`` gives a validated :class:`Feeder`; ``power_flow`` is the fast branch-flow sweep,
-``reference_power_flow`` pandapower's Newton-Raphson at the same injections, and
+``load(source)`` gives a validated :class:`Feeder`, ``load_feeders(source)`` the list of a net's
+radial feeders, ``synthetic(n_buses, seed=...)`` a generated feeder net; ``power_flow`` is the
+fast branch-flow sweep, ``reference_power_flow`` pandapower's Newton-Raphson at the same
+injections, and
 ``branch_flow_residuals`` evaluates the equations of :mod:`networks.feeder` at given values.
 """
 
 from networks.feeder import Feeder
 from networks.library import list_feeders
-from networks.load import load
+from networks.load import load, load_feeders
 from networks.reference import reference_power_flow
 from networks.residuals import BranchFlowResiduals, branch_flow_residuals, result_residuals
 from networks.results import PowerFlowResult
@@ -20,6 +22,7 @@ __all__ = [
     "branch_flow_residuals",
     "list_feeders",
     "load",
+    "load_feeders",
     "power_flow",
     "reference_power_flow",
     "result_residuals",

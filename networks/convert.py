@@ -3,6 +3,9 @@
 What is modelled, and how (every formula follows pandapower 3's ``build_branch`` and
 ``build_bus``, so that the feeder reproduces pandapower's ``runpp`` to rounding):
 
+- **Power base**: :func:`per_unit_base_mva`, the power of ten nearest to the feeder's total
+  nominal apparent load, whatever ``net.sn_mva`` says (it only scales pandapower's own per-unit
+  numbers, which the reference power flow converts back to MW).
 - **Buses**: out-of-service buses are dropped with everything attached to them. Buses joined by
   closed bus-bus switches are fused into one (the root's group keeps the root, any other group
   its lowest index); :attr:`Feeder.merged` maps every kept pandapower bus to its position.
@@ -107,7 +110,8 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
     Returns
     -------
     Feeder
-        Per unit on ``base_mva = net.sn_mva`` and each bus's ``vn_kv``; see the module docstring.
+        Per unit on :func:`per_unit_base_mva` of the net's own loads (not ``net.sn_mva``) and
+        each bus's ``vn_kv``; see the module docstring.
 
     Raises
     ------
@@ -120,9 +124,9 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
     for table in ("bus", "line", "ext_grid", "switch"):
         if table not in net or not isinstance(net[table], pd.DataFrame):
             raise InputError(f"not a pandapower net: it has no {table!r} table")
-    base_mva = float(net.sn_mva)
-    if not (math.isfinite(base_mva) and base_mva > 0):
-        raise InputError(f"net.sn_mva must be a positive number (the power base), got {base_mva}")
+    sn_mva = float(net.sn_mva)
+    if not (math.isfinite(sn_mva) and sn_mva > 0):
+        raise InputError(f"net.sn_mva must be a positive number, got {sn_mva}")
     f_hz = float(net.f_hz)
     _check_unsupported(net)
     _check_bus_references(net)
@@ -136,13 +140,14 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
     kept = merge_buses(live, _fused_pairs(net, bus_live, vn), prefer=[root_bus])
     root = kept[root_bus]
 
+    p_mw, q_mvar, what = _injections(net, bus_live)
+    base_mva = per_unit_base_mva(p_mw.to_numpy(), q_mvar.to_numpy(), _ratings_mva(net, vn))
     lines = _line_branches(net, bus_live, vn, base_mva, f_hz)
     trafos = _trafo_branches(net, bus_live, vn, base_mva, trafo_model)
     branches = pd.concat([lines, trafos], ignore_index=True)
     linked = branches[branches["live_from"] & branches["live_to"]].reset_index(drop=True)
     dangling = branches[branches["live_from"] ^ branches["live_to"]]
 
-    p_mw, q_mvar, what = _injections(net, bus_live)
     loaded = {}
     for b, text in what.items():
         loaded.setdefault(kept[b], []).append(text)
@@ -229,6 +234,39 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
     )
 
 
+def per_unit_base_mva(p_mw, q_mvar, ratings_mva=()) -> float:
+    """The power base of a feeder, chosen from its own loads: the power of ten nearest (on a
+    logarithmic scale) to the total nominal apparent load ``sum_j |p_j + j q_j|`` (MVA, net load
+    per bus), so that the import at nominal load is between 0.32 and 3.2 pu and each bus's load
+    and squared current are O(1e-2..1) on a feeder of tens to hundreds of loaded buses.
+
+    Without load (all zero), the power of ten nearest to the largest finite positive rating in
+    ``ratings_mva``; without either, 1 MVA. ``net.sn_mva`` plays no part: it is often a
+    transmission-level 100 MVA on a 0.1 MVA low-voltage feeder.
+    """
+    total = float(np.abs(np.asarray(p_mw, dtype=float) + 1j * np.asarray(q_mvar, dtype=float)
+                         ).sum())
+    if not (math.isfinite(total) and total > 0):
+        ratings = np.asarray(ratings_mva, dtype=float)
+        ratings = ratings[np.isfinite(ratings) & (ratings > 0)]
+        total = float(ratings.max()) if ratings.size else 1.0
+    return float(10.0 ** round(math.log10(total)))
+
+
+def _ratings_mva(net, vn: pd.Series) -> np.ndarray:
+    """Apparent-power ratings (MVA) of the in-service lines and transformers of ``net``."""
+    ratings = []
+    if "trafo" in net and len(net.trafo):
+        trafo = net.trafo[_in_service(net.trafo)]
+        ratings.append((trafo["sn_mva"] * trafo["parallel"]).to_numpy(dtype=float))
+    if len(net.line):
+        line = net.line[_in_service(net.line)]
+        kv = vn.loc[line["from_bus"]].to_numpy(dtype=float)
+        ratings.append(math.sqrt(3.0) * kv * (line["max_i_ka"] * line["parallel"]).to_numpy(
+            dtype=float))
+    return np.concatenate(ratings) if ratings else np.zeros(0)
+
+
 def _in_service(table: pd.DataFrame) -> np.ndarray:
     return table["in_service"].to_numpy(dtype=bool)
 
@@ -291,8 +329,9 @@ def _root(net, bus_live: pd.Series) -> tuple[int, float]:
         listed = [f"ext_grid {i} at bus {b}" for i, b in zip(active.index, active["bus"],
                                                              strict=True)]
         raise InputError(
-            f"multiply-fed: {len(active)} in-service ext_grids ({', '.join(listed)}); a radial "
-            "feeder has exactly one external grid"
+            f"multiply-fed: {len(active)} in-service ext_grids {_listing(listed)}; a radial "
+            "feeder has exactly one external grid. If they feed separate grids, "
+            "networks.load_feeders(net) splits the net into its radial feeders"
         )
     vm = float(active["vm_pu"].iloc[0])
     if not (math.isfinite(vm) and vm > 0):

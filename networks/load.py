@@ -1,4 +1,5 @@
-"""``networks.load(source)``: a library name, a pandapower JSON file or a net -> :class:`Feeder`."""
+"""``networks.load(source)`` and ``networks.load_feeders(source)``: a library name, a pandapower
+JSON file or a net -> one :class:`Feeder`, or the list of a net's radial feeders."""
 
 from __future__ import annotations
 
@@ -9,10 +10,44 @@ from networks.convert import from_pandapower
 from networks.errors import InputError
 from networks.feeder import Feeder
 from networks.library import create_net, list_feeders
+from networks.split import convert_parts, feeder_nets
+
+
+def read_net(source, name: str | None = None) -> tuple[object, str | None]:
+    """The pandapower net of ``source`` and its default name (library name, file stem, or
+    ``name``/``net.name``), as :func:`load` reads it.
+
+    Raises
+    ------
+    InputError
+        Unknown name, missing or unreadable file, or not a net.
+    """
+    if isinstance(source, str) and source in list_feeders():
+        return create_net(source), name or source
+    if isinstance(source, (str, os.PathLike)):
+        path = Path(source)
+        if not path.is_file():
+            raise InputError(
+                f"{str(source)!r} is neither a library feeder ({', '.join(list_feeders())}) nor "
+                "an existing pandapower JSON file"
+            )
+        import pandapower as pp
+
+        try:
+            net = pp.from_json(str(path))
+        except Exception as exc:  # pandapower raises many types for a bad file
+            raise InputError(f"cannot read pandapower JSON {str(path)!r}: {exc}") from exc
+        return net, name or path.stem
+    if isinstance(source, dict) and "bus" in source:
+        return source, name
+    raise InputError(
+        "source must be a library feeder name, a path to a pandapower JSON file or a "
+        f"pandapower net; got {type(source).__name__}"
+    )
 
 
 def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
-    """Load a feeder.
+    """Load a net that is one radial feeder.
 
     Parameters
     ----------
@@ -27,27 +62,38 @@ def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
     Raises
     ------
     InputError
-        Unknown name or missing file, or a net the conversion rejects.
+        Unknown name or missing file, or a net the conversion rejects (a net with several
+        external grids: use :func:`load_feeders`).
     """
-    if isinstance(source, str) and source in list_feeders():
-        return from_pandapower(create_net(source), name=name or source, trafo_model=trafo_model)
-    if isinstance(source, (str, os.PathLike)):
-        path = Path(source)
-        if not path.is_file():
-            raise InputError(
-                f"{str(source)!r} is neither a library feeder ({', '.join(list_feeders())}) nor "
-                "an existing pandapower JSON file"
-            )
-        import pandapower as pp
+    net, default = read_net(source, name)
+    return from_pandapower(net, name=default, trafo_model=trafo_model)
 
-        try:
-            net = pp.from_json(str(path))
-        except Exception as exc:  # pandapower raises many types for a bad file
-            raise InputError(f"cannot read pandapower JSON {str(path)!r}: {exc}") from exc
-        return from_pandapower(net, name=name or path.stem, trafo_model=trafo_model)
-    if isinstance(source, dict) and "bus" in source:
-        return from_pandapower(source, name=name, trafo_model=trafo_model)
-    raise InputError(
-        "source must be a library feeder name, a path to a pandapower JSON file or a "
-        f"pandapower net; got {type(source).__name__}"
-    )
+
+def load_feeders(source, name: str | None = None, trafo_model: str = "t") -> list[Feeder]:
+    """Split a net into its radial feeders (:mod:`networks.split`) and convert each one.
+
+    Parameters
+    ----------
+    source, name, trafo_model:
+        As :func:`load`; ``name`` is the prefix of the feeders' names (``<name>/ext_grid 0``,
+        ``<name>/trafo 3``), default the library name, the file stem, ``net.name`` or
+        ``"net"``.
+
+    Returns
+    -------
+    list of Feeder
+        One per external grid, or per transformer leaving a root, in the order of the net's
+        ``ext_grid`` and transformer indices; each keeps the net's bus and branch indices, and
+        its ``net`` is the feeder's own sub-net (with an ``ext_grid`` at its root) for the
+        reference power flow. A net that is a single feeder gives a list of one, named as
+        :func:`load` names it.
+
+    Raises
+    ------
+    InputError
+        A bus fed twice (both feeds named), a mesh (a cycle named), load connected to no
+        external grid, or anything :func:`load` rejects.
+    """
+    net, default = read_net(source, name)
+    prefix = str(default or getattr(net, "name", "") or "net")
+    return convert_parts(feeder_nets(net, prefix), trafo_model)

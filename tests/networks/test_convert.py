@@ -90,17 +90,18 @@ def test_stress_net_structure(stress_net):
 def test_line_parameters_and_ratings(stress_net):
     feeder = convert_quietly(stress_net)
     e = feeder.branch_elements.index(("line", 1))  # 0.08 km, parallel 2, df 0.8, bus 4 -> 5
-    z_base = 0.4**2 / 1.0
+    base = feeder.base_mva
+    z_base = 0.4**2 / base
     assert feeder.r_pu[e] == pytest.approx(0.206 * 0.08 / 2 / z_base, rel=1e-14)
     assert feeder.x_pu[e] == pytest.approx(0.08 * 0.08 / 2 / z_base, rel=1e-14)
-    i_base_ka = 1.0 / (math.sqrt(3) * 0.4)
+    i_base_ka = base / (math.sqrt(3) * 0.4)
     assert feeder.i_max_pu[e] == pytest.approx(0.27 * 0.8 * 2 / i_base_ka, rel=1e-14)
     # Trafo 0 rating on its lv child side, trafo 1 on its hv child side (rated kV).
     assert feeder.i_max_pu[0] == pytest.approx(
         2 * 0.4 / (math.sqrt(3) * 0.41) / i_base_ka, rel=1e-14)
     e1 = feeder.branch_elements.index(("trafo", 1))
     assert feeder.i_max_pu[e1] == pytest.approx(
-        0.25 / (math.sqrt(3) * 10.5) / (1.0 / (math.sqrt(3) * 10.0)), rel=1e-14)
+        0.25 / (math.sqrt(3) * 10.5) / (base / (math.sqrt(3) * 10.0)), rel=1e-14)
 
 
 def test_line_charging_is_split_to_both_ends():
@@ -111,7 +112,8 @@ def test_line_charging_is_split_to_both_ends():
                                    g_us_per_km=1.5)
     pp.create_line_from_parameters(net, b, c, 1.0, 0.3, 0.4, c_nf_per_km=100.0, max_i_ka=0.3)
     feeder = from_pandapower(net)
-    z_base = 10.0**2 / 2.0
+    assert feeder.base_mva == 10.0  # no load: the 5.2 MVA line rating, to a power of ten
+    z_base = 10.0**2 / feeder.base_mva
     y1 = (1.5e-6 + 1j * 2 * math.pi * 60 * 200e-9) * 2.0 * z_base
     y2 = 1j * 2 * math.pi * 60 * 100e-9 * 1.0 * z_base
     expected = np.array([y1 / 2, y1 / 2 + y2 / 2, y2 / 2])
@@ -149,7 +151,8 @@ def test_shunt_elements_are_bus_admittances():
     pp.create_shunt(net, b, q_mvar=-0.3, p_mw=0.01, vn_kv=21.0, step=2, max_step=3)
     pp.create_shunt(net, b, q_mvar=5.0, in_service=False)
     feeder = from_pandapower(net)
-    scale = 2 * (20.0 / 21.0) ** 2 / 5.0
+    assert feeder.base_mva == 10.0  # no load: the 6.9 MVA line rating, to a power of ten
+    scale = 2 * (20.0 / 21.0) ** 2 / feeder.base_mva
     assert feeder.g_pu[1] == pytest.approx(0.01 * scale, rel=1e-14)
     assert feeder.b_pu[1] == pytest.approx(0.3 * scale, rel=1e-14)  # capacitor: b > 0
     assert feeder.g_pu[0] == 0 and feeder.b_pu[0] == 0
