@@ -39,6 +39,24 @@ _INJECTIONS = ("load", "sgen", "storage", "motor", "asymmetric_load", "asymmetri
 """Element tables whose power the feeder's nodal loads replace (all of them are switched off)."""
 
 
+def default_tolerance_mva(feeder) -> float:
+    """The Newton-Raphson tolerance the reference asks for: ``1e-10`` MVA, or the floor that
+    rounding puts under the nodal mismatch, whichever is larger.
+
+    The mismatch ``V conj(Y V)`` of a bus is a sum of terms as large as ``|y| |V|**2`` for the
+    largest series admittance ``|y|`` at it; measured, pandapower reaches a tenth of
+    ``eps |y|`` per unit: ``eps base_mva / (10 min |z_pu|)`` MVA. It matters on feeders with
+    near-zero branch impedances (``case141`` has a branch of 6.4e-7 pu: a floor of 3.5e-10 MVA,
+    where pandapower never reaches 1e-10).
+    """
+    z_pu = np.abs(np.asarray(feeder.r_pu) + 1j * np.asarray(feeder.x_pu))
+    z_pu = z_pu[z_pu > 0]
+    if z_pu.size == 0:
+        return 1e-10
+    floor = np.finfo(float).eps * float(feeder.base_mva) / (10 * float(z_pu.min()))
+    return float(max(1e-10, floor))
+
+
 def _pandapower():
     import pandapower
 
@@ -111,7 +129,7 @@ def reference_power_flow(
     p_mw,
     q_mvar,
     *,
-    tolerance_mva: float = 1e-10,
+    tolerance_mva: float | None = None,
     max_iteration: int = 30,
     recycle: bool = True,
     trafo_model: str = "t",
@@ -127,7 +145,9 @@ def reference_power_flow(
         ``(T, n)`` nodal loads in feeder order, consumption positive, MW and Mvar (``(n,)``: one
         step). They replace every load and static generator of the net.
     tolerance_mva:
-        pandapower's convergence tolerance on the nodal power mismatch.
+        pandapower's convergence tolerance on the nodal power mismatch; default
+        :func:`default_tolerance_mva` (1e-10 MVA, or the rounding floor of a feeder with
+        very short branches).
     max_iteration:
         Newton-Raphson iterations allowed per step.
     recycle:
@@ -153,6 +173,8 @@ def reference_power_flow(
     pp = _pandapower()
     started = time.perf_counter()
     p_load_mw, q_load_mvar = as_injections(feeder, p_mw, q_mvar)
+    if tolerance_mva is None:
+        tolerance_mva = default_tolerance_mva(feeder)
     n_steps, n = p_load_mw.shape
     net, loads = _prepare_net(feeder, p_load_mw[0], q_load_mvar[0])
     load_rows = net.load.index.get_indexer(loads)

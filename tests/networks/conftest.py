@@ -27,11 +27,11 @@ def empty_net():
     return copy.deepcopy(_empty_template())
 
 
-def run_pandapower(net, **options) -> None:
-    """``runpp`` to a tight tolerance (1e-11 MVA mismatch), quietly."""
+def run_pandapower(net, tolerance_mva: float = 1e-11, **options) -> None:
+    """``runpp`` to a tight tolerance (default 1e-11 MVA mismatch), quietly."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        pp.runpp(net, numba=False, tolerance_mva=1e-11, **options)
+        pp.runpp(net, numba=False, tolerance_mva=tolerance_mva, max_iteration=30, **options)
 
 
 def branch_flow_residuals(feeder, vm_pu: np.ndarray) -> dict:
@@ -77,8 +77,12 @@ def branch_flow_residuals(feeder, vm_pu: np.ndarray) -> dict:
 def check_against_pandapower(feeder, trafo_model: str = "t") -> dict:
     """Run pandapower on ``feeder.net`` and return :func:`branch_flow_residuals` plus its import.
     """
+    from networks.reference import default_tolerance_mva
+
     net = feeder.net
-    run_pandapower(net, trafo_model=trafo_model)
+    # 1e-11 MVA, or the rounding floor of a feeder with near-zero impedances (case141)
+    run_pandapower(net, tolerance_mva=max(1e-11, default_tolerance_mva(feeder)),
+                   trafo_model=trafo_model)
     vm = net.res_bus["vm_pu"].loc[feeder.buses].to_numpy()
     out = branch_flow_residuals(feeder, vm)
     out["pp_p_head_mw"] = float(net.res_ext_grid["p_mw"].sum())

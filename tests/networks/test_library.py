@@ -13,21 +13,45 @@ pp = pytest.importorskip("pandapower")
 
 REQUIRED = ("ieee33", "ieee69", "cigre-mv", "dickert-lv")
 EXACT_PU = 1e-10
-"""Branch-flow residual at pandapower's solution, pu (runpp tolerance 1e-11 MVA)."""
+"""Branch-flow residual at pandapower's solution, pu of a 1 MVA base (runpp tolerance 1e-11
+MVA); on a smaller base the same mismatch in MVA is larger in pu, so the bound is divided by
+``min(1, base_mva)``."""
+
+
+MULTI_FEEDER = {"mv-oberrhein": 2, "lv-schutterwald": 14, "lv-schutterwald-hp": 14}
+"""Library nets that hold several feeders, and how many."""
+
+
+@pytest.fixture(scope="module")
+def feeder_lists():
+    return {name: networks.load_feeders(name) for name in networks.list_feeders()}
 
 
 @pytest.fixture(scope="module")
 def feeders():
-    return {name: networks.load(name) for name in networks.list_feeders()}
+    """The library entries that networks.load takes (one tree: cigre-mv with both
+    transformers), each as that feeder."""
+    return {name: networks.load(name) for name in networks.list_feeders()
+            if name not in MULTI_FEEDER}
 
 
 def nominal_net_load(net) -> tuple[float, float]:
-    """pandapower's own sum of in-service loads minus static generation, MW and Mvar."""
-    load = net.load[net.load.in_service]
-    sgen = net.sgen[net.sgen.in_service]
-    p = (load.p_mw * load.scaling).sum() - (sgen.p_mw * sgen.scaling).sum()
-    q = (load.q_mvar * load.scaling).sum() - (sgen.q_mvar * sgen.scaling).sum()
-    return float(p), float(q)
+    """pandapower's own sum of in-service loads minus static generation (asymmetric ones with
+    their three phases), MW and Mvar."""
+    p = q = 0.0
+    for table, sign in (("load", 1), ("sgen", -1), ("asymmetric_load", 1),
+                        ("asymmetric_sgen", -1)):
+        on = net[table][net[table].in_service] if table in net else None
+        if on is None or len(on) == 0:
+            continue
+        if table.startswith("asymmetric"):
+            p_mw = on[["p_a_mw", "p_b_mw", "p_c_mw"]].sum(axis=1)
+            q_mvar = on[["q_a_mvar", "q_b_mvar", "q_c_mvar"]].sum(axis=1)
+        else:
+            p_mw, q_mvar = on.p_mw, on.q_mvar
+        p += sign * float((p_mw * on.scaling).sum())
+        q += sign * float((q_mvar * on.scaling).sum())
+    return p, q
 
 
 def test_list_feeders_names_and_describes_each():
@@ -37,31 +61,36 @@ def test_list_feeders_names_and_describes_each():
         assert isinstance(text, str) and text and "\n" not in text, name
 
 
-def test_every_library_feeder_is_a_valid_tree(feeders):
-    for name, feeder in feeders.items():
-        n = feeder.n_buses
-        assert feeder.name == name
-        assert feeder.parent[0] == -1
-        assert (feeder.parent[1:] < np.arange(1, n)).all(), name  # parents before children
-        assert len(feeder.branch_elements) == n - 1
-        for arr in (feeder.r_pu, feeder.x_pu, feeder.tap, feeder.i_max_pu):
-            assert arr.shape == (n - 1,)
-        assert (feeder.r_pu > 0).all() and (feeder.x_pu > 0).all(), name
-        for arr in (feeder.g_pu, feeder.b_pu, feeder.p_load_mw, feeder.q_load_mvar):
-            assert arr.shape == (n,) and np.isfinite(arr).all()
-        assert sorted(feeder.merged.values()) == sorted(set(feeder.merged.values()))
+def test_every_library_feeder_is_a_valid_tree(feeder_lists):
+    for name, parts in feeder_lists.items():
+        expected = MULTI_FEEDER.get(name, 2 if name.startswith("cigre") else 1)
+        assert len(parts) == expected, name  # cigre-mv: two transformers under one grid
+        for feeder in parts:
+            n = feeder.n_buses
+            assert feeder.name == name or feeder.name.startswith(name + "/")
+            assert feeder.parent[0] == -1
+            assert (feeder.parent[1:] < np.arange(1, n)).all(), name  # parents first
+            assert len(feeder.branch_elements) == n - 1
+            for arr in (feeder.r_pu, feeder.x_pu, feeder.tap, feeder.i_max_pu):
+                assert arr.shape == (n - 1,)
+            assert (feeder.r_pu >= 0).all() and (feeder.x_pu > 0).all(), feeder.name
+            for arr in (feeder.g_pu, feeder.b_pu, feeder.p_load_mw, feeder.q_load_mvar):
+                assert arr.shape == (n,) and np.isfinite(arr).all()
+            assert sorted(feeder.merged.values()) == sorted(set(feeder.merged.values()))
 
 
 @pytest.mark.parametrize("name", list(networks.list_feeders()))
-def test_library_feeder_reproduces_pandapower(name, feeders, check_against_pandapower):
-    feeder = feeders[name]
-    p, q = nominal_net_load(feeder.net)
-    assert feeder.p_load_mw.sum() == pytest.approx(p, rel=1e-12)
-    assert feeder.q_load_mvar.sum() == pytest.approx(q, rel=1e-12)
-    out = check_against_pandapower(feeder)
-    assert out["voltage"] < EXACT_PU and out["current"] < EXACT_PU, out
-    assert out["p_head_mw"] == pytest.approx(out["pp_p_head_mw"], abs=1e-9)
-    assert out["q_head_mvar"] == pytest.approx(out["pp_q_head_mvar"], abs=1e-9)
+def test_library_feeder_reproduces_pandapower(name, feeder_lists, check_against_pandapower):
+    parts = feeder_lists[name]
+    p, q = nominal_net_load(create_net(name))  # the feeders share the net's load, once each
+    assert sum(f.p_load_mw.sum() for f in parts) == pytest.approx(p, rel=1e-12, abs=1e-12)
+    assert sum(f.q_load_mvar.sum() for f in parts) == pytest.approx(q, rel=1e-12, abs=1e-12)
+    for feeder in parts:
+        out = check_against_pandapower(feeder)
+        bound = EXACT_PU / min(1.0, feeder.base_mva)
+        assert out["voltage"] < bound and out["current"] < bound, (feeder.name, out)
+        assert out["p_head_mw"] == pytest.approx(out["pp_p_head_mw"], abs=1e-9)
+        assert out["q_head_mvar"] == pytest.approx(out["pp_q_head_mvar"], abs=1e-9)
 
 
 def test_ieee33_keeps_its_tie_lines_open(feeders, check_against_pandapower):
@@ -143,3 +172,64 @@ def test_unknown_library_name_lists_the_library():
         create_net("ieee34")
     with pytest.raises(InputError, match="neither a library feeder.*nor an existing"):
         networks.load("ieee34")
+
+
+PUBLISHED = {
+    # name: (bus of the lowest voltage (pandapower index = MATPOWER bus number), lowest
+    #        voltage pu, losses at nominal load kW, source)
+    "case118zh": (77, 0.8688, 1298.09, "Zhang, Fu & Zhang, Electric Power Systems Research 77 "
+                                       "(2007) 685-694: 1298.09 kW, 0.8688 pu at bus 77"),
+    "case136ma": (117, 0.9307, 320.36, "Mantovani, Casari & Romero, SBA Controle & Automacao "
+                                       "11 (2000) 150-159, as reported for its initial "
+                                       "configuration: 320.36 kW, 0.9307 pu at bus 117"),
+}
+"""Published base-case figures of the MATPOWER feeders, to the digits published."""
+
+
+@pytest.mark.parametrize("name", sorted(PUBLISHED))
+def test_matpower_feeders_match_their_published_figures(name, feeders):
+    bus, v_min_pu, losses_kw, _source = PUBLISHED[name]
+    feeder = feeders[name]
+    result = networks.power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar)
+    weakest = int(np.argmin(result.v_pu[0]))
+    assert int(feeder.buses[weakest]) == bus
+    assert result.v_pu[0, weakest] == pytest.approx(v_min_pu, abs=5e-5)  # 4 digits published
+    assert result.losses_mw[0] * 1e3 == pytest.approx(losses_kw, abs=5e-3)  # 2 decimals
+
+
+def test_matpower_feeders_keep_the_published_data():
+    # MATPOWER's loads: case118zh 22709.7 kW, case136ma 18313.8 kW (kW in the case files)
+    assert networks.load("case118zh").p_load_mw.sum() == pytest.approx(22.7097, abs=5e-5)
+    assert networks.load("case136ma").p_load_mw.sum() == pytest.approx(18.3138, abs=5e-5)
+    case141 = networks.load("case141")  # loads in kVA at power factor 0.85
+    assert case141.vn_kv[0] == 12.47
+    ratio = case141.q_load_mvar.sum() / case141.p_load_mw.sum()
+    assert ratio == pytest.approx(np.tan(np.arccos(0.85)), rel=1e-12)
+    assert networks.load("case85").n_buses == 85
+
+
+def test_mv_oberrhein_keeps_its_design_voltage_band(feeder_lists):
+    """pandapower's documentation: the high-load case stays within 0.975 < u < 1.03."""
+    for feeder in feeder_lists["mv-oberrhein"]:
+        v_pu = networks.power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar).v_pu
+        assert 0.975 < v_pu.min() and v_pu.max() < 1.03, feeder.name
+
+
+@pytest.mark.parametrize("name, heat_pumps", [("lv-schutterwald", 0),
+                                              ("lv-schutterwald-hp", 1251)])
+def test_lv_schutterwald_feeders_carry_all_its_customers(name, heat_pumps, feeder_lists):
+    parts = feeder_lists[name]
+    loads = [feeder.net.load for feeder in parts]
+    assert sum(int((table["type"] == "HH").sum()) for table in loads) == 1506
+    assert sum(int((table["type"] == "HP").sum()) for table in loads) == heat_pumps
+    assert all(feeder.vn_kv[0] == 20.0 and (feeder.vn_kv[1:] == 0.4).all() for feeder in parts)
+
+
+def test_ieee_european_lv_is_its_balanced_equivalent(feeders):
+    feeder = feeders["ieee-european-lv"]
+    net = feeder.net
+    assert feeder.n_buses == 907 and len(net.asymmetric_load) == 55
+    phases = net.asymmetric_load[["p_a_mw", "p_b_mw", "p_c_mw"]].to_numpy().sum()
+    assert feeder.p_load_mw.sum() == pytest.approx(phases, rel=1e-12)
+    # per-unit base from the feeder's own 57 kW, not pandapower's 100 MVA
+    assert net.sn_mva == 100.0 and feeder.base_mva == 0.1

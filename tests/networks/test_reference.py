@@ -15,40 +15,41 @@ from feeder_factory import feeder_from_line_net, random_load_profiles, random_tr
 import networks.library
 from networks.convert import ConversionWarning
 from networks.errors import InputError, PowerFlowError
-from networks.load import load
+from networks.load import load, load_feeders
 from networks.reference import reference_power_flow
 from networks.residuals import result_residuals
 from networks.sweep import power_flow
 
 N_PROFILES = 50
 """Random load profiles per library feeder (one step each, one call of each power flow)."""
-LINE_FEEDER_DV_PU = 1e-6
-"""Sweep vs pandapower voltages on line-only feeders (the issue's acceptance)."""
-TRAFO_FEEDER_DV_PU = 1e-8
-"""The same on feeders with transformers. The conversion turns pandapower's T model into its
-exact pi equivalent, so nothing is approximated; the measured maximum is about 2e-10 pu, the
-level of pandapower's own tolerance (1e-10 MVA), and 1e-8 leaves a margin of 50."""
+DV_PU = 1e-8
+"""Sweep vs pandapower voltages on every library feeder (the acceptance). The conversion is
+exact (transformers in the exact pi equivalent of pandapower's T model), so the measured
+maximum is about 3e-10 pu, the level of pandapower's own tolerance."""
 RESIDUAL_PU = 1e-8
-"""Branch-flow residuals at pandapower's solution (required on line-only feeders; the same
-bound holds, and is asserted, on the feeders with transformers)."""
+"""Voltage-drop and current residuals at pandapower's solution (squared pu). The two power
+balances are checked in MVA against pandapower's own tolerance: a branch's balance sums the
+mismatches of its subtree, at most ``n_buses * tolerance_mva``."""
 
 
 @pytest.mark.parametrize("name", sorted(networks.library.list_feeders()))
 def test_library_feeder_sweep_matches_pandapower(name):
-    feeder = load(name)
-    rng = np.random.default_rng(zlib.crc32(name.encode()))
-    p_mw, q_mvar = random_load_profiles(feeder, N_PROFILES, rng)
-    sweep = power_flow(feeder, p_mw, q_mvar)
-    reference = reference_power_flow(feeder, p_mw, q_mvar)
-    has_trafo = any(kind == "trafo" for kind, _ in feeder.branch_elements)
-    tolerance = TRAFO_FEEDER_DV_PU if has_trafo else LINE_FEEDER_DV_PU
-    dv = np.abs(sweep.v_pu - reference.v_pu).max()
-    assert dv < tolerance, f"{name}: max |dv| = {dv:.3g} pu"
-    residual = result_residuals(feeder, reference)
-    assert residual.max < RESIDUAL_PU, f"{name}: residuals {residual.max_abs}"
-    assert reference.max_mismatch == pytest.approx(residual.max)
-    assert np.allclose(sweep.p_head_mw, reference.p_head_mw, rtol=0, atol=1e-7)
-    assert np.allclose(sweep.losses_mw, reference.losses_mw, rtol=0, atol=1e-7)
+    for feeder in load_feeders(name):
+        rng = np.random.default_rng(zlib.crc32(feeder.name.encode()))
+        p_mw, q_mvar = random_load_profiles(feeder, N_PROFILES, rng)
+        sweep = power_flow(feeder, p_mw, q_mvar)
+        reference = reference_power_flow(feeder, p_mw, q_mvar)
+        dv = np.abs(sweep.v_pu - reference.v_pu).max()
+        assert dv < DV_PU, f"{feeder.name}: max |dv| = {dv:.3g} pu"
+        residual = result_residuals(feeder, reference).max_abs
+        assert max(residual["voltage"], residual["current"]) < RESIDUAL_PU, (feeder.name,
+                                                                             residual)
+        balance_mva = max(residual["active"], residual["reactive"]) * feeder.base_mva
+        assert balance_mva < feeder.n_buses * reference.info["tolerance_mva"], (feeder.name,
+                                                                                residual)
+        assert reference.max_mismatch == pytest.approx(max(residual.values()))
+        assert np.allclose(sweep.p_head_mw, reference.p_head_mw, rtol=0, atol=1e-7)
+        assert np.allclose(sweep.losses_mw, reference.losses_mw, rtol=0, atol=1e-7)
 
 
 def test_ieee33_nominal_both_power_flows():
@@ -154,7 +155,7 @@ def test_fused_buses_open_switches_and_shunts_match():
     p_mw, q_mvar = random_load_profiles(feeder, 5, np.random.default_rng(1))
     sweep = power_flow(feeder, p_mw, q_mvar)
     reference = reference_power_flow(feeder, p_mw, q_mvar)
-    assert np.abs(sweep.v_pu - reference.v_pu).max() < LINE_FEEDER_DV_PU
+    assert np.abs(sweep.v_pu - reference.v_pu).max() < DV_PU
     assert reference.max_mismatch < RESIDUAL_PU
     assert np.abs(sweep.losses_mw - reference.losses_mw).max() < 1e-8
 
