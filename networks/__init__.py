@@ -14,6 +14,7 @@ from networks.reference import reference_power_flow
 from networks.residuals import BranchFlowResiduals, branch_flow_residuals, result_residuals
 from networks.results import PowerFlowResult
 from networks.sweep import power_flow
+from networks.synthetic import synthetic
 
 __all__ = [
     "BranchFlowResiduals",
@@ -26,4 +27,5 @@ __all__ = [
     "power_flow",
     "reference_power_flow",
     "result_residuals",
+    "synthetic",
 ]

@@ -43,17 +43,19 @@ def default_tolerance_mva(feeder) -> float:
     """The Newton-Raphson tolerance the reference asks for: ``1e-10`` MVA, or the floor that
     rounding puts under the nodal mismatch, whichever is larger.
 
-    The mismatch ``V conj(Y V)`` of a bus is a sum of terms as large as ``|y| |V|**2`` for the
-    largest series admittance ``|y|`` at it; measured, pandapower reaches a tenth of
-    ``eps |y|`` per unit: ``eps base_mva / (10 min |z_pu|)`` MVA. It matters on feeders with
-    near-zero branch impedances (``case141`` has a branch of 6.4e-7 pu: a floor of 3.5e-10 MVA,
-    where pandapower never reaches 1e-10).
+    The mismatch ``V conj(Y V)`` of a bus sums terms as large as ``|y| |V|**2`` for the series
+    admittances ``y`` at it, so double precision cannot compute it much better than
+    ``eps sum |y|`` per unit; the floor is ``4 eps base_mva max_i sum_{branches at i} 1/|z_pu|``
+    MVA (a factor 4 above it, measured to converge). It matters on feeders with near-zero
+    branch impedances: ``case141`` has a branch of 6.4e-7 pu, a floor of 1.4e-8 MVA, where
+    pandapower never reaches 1e-10.
     """
     z_pu = np.abs(np.asarray(feeder.r_pu) + 1j * np.asarray(feeder.x_pu))
-    z_pu = z_pu[z_pu > 0]
-    if z_pu.size == 0:
-        return 1e-10
-    floor = np.finfo(float).eps * float(feeder.base_mva) / (10 * float(z_pu.min()))
+    y_pu = np.where(z_pu > 0, 1.0 / np.where(z_pu > 0, z_pu, 1.0), 0.0)
+    at_bus = np.zeros(feeder.n_buses)
+    np.add.at(at_bus, np.asarray(feeder.parent)[1:], y_pu)
+    at_bus[1:] += y_pu
+    floor = 4 * np.finfo(float).eps * float(feeder.base_mva) * float(at_bus.max(initial=0.0))
     return float(max(1e-10, floor))
 
 

@@ -81,13 +81,14 @@ def check_against_pandapower(feeder, trafo_model: str = "t") -> dict:
 
     net = feeder.net
     # 1e-11 MVA, or the rounding floor of a feeder with near-zero impedances (case141)
-    run_pandapower(net, tolerance_mva=max(1e-11, default_tolerance_mva(feeder)),
-                   trafo_model=trafo_model)
+    tolerance_mva = max(1e-11, default_tolerance_mva(feeder))
+    run_pandapower(net, tolerance_mva=tolerance_mva, trafo_model=trafo_model)
     vm = net.res_bus["vm_pu"].loc[feeder.buses].to_numpy()
     out = branch_flow_residuals(feeder, vm)
     out["pp_p_head_mw"] = float(net.res_ext_grid["p_mw"].sum())
     out["pp_q_head_mvar"] = float(net.res_ext_grid["q_mvar"].sum())
     out["vm_pu"] = vm
+    out["tolerance_mva"] = tolerance_mva
     return out
 
 

@@ -15,7 +15,7 @@ REQUIRED = ("ieee33", "ieee69", "cigre-mv", "dickert-lv")
 EXACT_PU = 1e-10
 """Branch-flow residual at pandapower's solution, pu of a 1 MVA base (runpp tolerance 1e-11
 MVA); on a smaller base the same mismatch in MVA is larger in pu, so the bound is divided by
-``min(1, base_mva)``."""
+``min(1, base_mva)``, and it grows with the tolerance where that has to be looser (case141)."""
 
 
 MULTI_FEEDER = {"mv-oberrhein": 2, "lv-schutterwald": 14, "lv-schutterwald-hp": 14}
@@ -87,10 +87,11 @@ def test_library_feeder_reproduces_pandapower(name, feeder_lists, check_against_
     assert sum(f.q_load_mvar.sum() for f in parts) == pytest.approx(q, rel=1e-12, abs=1e-12)
     for feeder in parts:
         out = check_against_pandapower(feeder)
-        bound = EXACT_PU / min(1.0, feeder.base_mva)
+        bound = EXACT_PU / min(1.0, feeder.base_mva) * out["tolerance_mva"] / 1e-11
         assert out["voltage"] < bound and out["current"] < bound, (feeder.name, out)
-        assert out["p_head_mw"] == pytest.approx(out["pp_p_head_mw"], abs=1e-9)
-        assert out["q_head_mvar"] == pytest.approx(out["pp_q_head_mvar"], abs=1e-9)
+        head = max(1e-9, feeder.n_buses * out["tolerance_mva"])  # the slack sums mismatches
+        assert out["p_head_mw"] == pytest.approx(out["pp_p_head_mw"], abs=head)
+        assert out["q_head_mvar"] == pytest.approx(out["pp_q_head_mvar"], abs=head)
 
 
 def test_ieee33_keeps_its_tie_lines_open(feeders, check_against_pandapower):

@@ -48,8 +48,10 @@ def test_library_feeder_sweep_matches_pandapower(name):
         assert balance_mva < feeder.n_buses * reference.info["tolerance_mva"], (feeder.name,
                                                                                 residual)
         assert reference.max_mismatch == pytest.approx(max(residual.values()))
-        assert np.allclose(sweep.p_head_mw, reference.p_head_mw, rtol=0, atol=1e-7)
-        assert np.allclose(sweep.losses_mw, reference.losses_mw, rtol=0, atol=1e-7)
+        # the slack sums every bus's mismatch: at most n_buses * tolerance_mva
+        head_mw = max(1e-7, feeder.n_buses * reference.info["tolerance_mva"])
+        assert np.allclose(sweep.p_head_mw, reference.p_head_mw, rtol=0, atol=head_mw)
+        assert np.allclose(sweep.losses_mw, reference.losses_mw, rtol=0, atol=head_mw)
 
 
 def test_ieee33_nominal_both_power_flows():
