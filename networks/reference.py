@@ -39,6 +39,11 @@ _INJECTIONS = ("load", "sgen", "storage", "motor", "asymmetric_load", "asymmetri
 """Element tables whose power the feeder's nodal loads replace (all of them are switched off)."""
 
 
+def numba_available() -> bool:
+    """Whether numba is installed, so that pandapower can use its compiled kernels."""
+    return _NUMBA
+
+
 def default_tolerance_mva(feeder) -> float:
     """The Newton-Raphson tolerance the reference asks for: ``1e-10`` MVA, or the floor that
     rounding puts under the nodal mismatch, whichever is larger.
@@ -136,6 +141,7 @@ def reference_power_flow(
     recycle: bool = True,
     trafo_model: str = "t",
     on_failure: str = "raise",
+    numba: bool | None = None,
 ) -> PowerFlowResult:
     """pandapower Newton-Raphson power flows of ``feeder.net`` at ``T`` steps of nodal loads.
 
@@ -162,6 +168,10 @@ def reference_power_flow(
     on_failure:
         ``"raise"`` (default) raises :class:`~networks.errors.PowerFlowError` naming the steps where
         pandapower did not converge; ``"flag"`` returns them as NaN with ``converged`` False.
+    numba:
+        Use pandapower's numba kernels; default when numba is installed
+        (:func:`numba_available`). Measured on a 1,000-bus feeder they save about a tenth of
+        the time (docs/performance.md): most of it is pandapower's per-call overhead.
 
     Returns
     -------
@@ -182,8 +192,10 @@ def reference_power_flow(
     load_rows = net.load.index.get_indexer(loads)
     p_column = net.load.columns.get_loc("p_mw")
     q_column = net.load.columns.get_loc("q_mvar")
+    if numba and not _NUMBA:
+        raise InputError("numba=True but numba is not installed (pip install numba)")
     options = dict(algorithm="nr", tolerance_mva=tolerance_mva, max_iteration=max_iteration,
-                   trafo_model=trafo_model, numba=_NUMBA)
+                   trafo_model=trafo_model, numba=_NUMBA if numba is None else bool(numba))
 
     model = None
     bus_rows = None

@@ -1,13 +1,19 @@
 """``hybrid bench networks``: the branch-flow sweep against a loop of pandapower power flows.
 
-For ``ieee33`` and ``ieee69`` over 96 steps (24 with ``--quick``), one random load profile (each
-bus and step at a uniform 0.3-1.3 of its nominal load, nominal power factor), three ways:
+For ``ieee33``, ``ieee69`` and seeded synthetic feeders of 1,000 and 10,000 buses
+(:func:`networks.synthetic`, seeds 1) over 96 steps (24 with ``--quick``, and no 10,000-bus
+feeder), one random load profile (each bus and step at a uniform 0.3-1.3 of its nominal load,
+nominal power factor), up to four ways:
 
 - ``sweep``: :func:`networks.sweep.power_flow`, all steps in one call;
 - ``reference``: :func:`networks.reference.reference_power_flow` (pandapower Newton-Raphson, one
   step after the other, recycling pandapower's internal model, tolerance 1e-10 MVA);
+- ``reference numba``: the same with pandapower's numba kernels, when numba is installed;
 - ``runpp loop``: the plain loop a user would write: set the loads, ``pandapower.runpp(net)``
-  with its defaults, read ``res_bus``.
+  with its defaults, read ``res_bus`` (library feeders only).
+
+Then the time to split each multi-feeder library net into its feeders and convert them
+(:func:`networks.load_feeders`, the net already built), medians over repeats.
 
 Timings are medians (and the best) over repeats in this process; ``x sweep`` is a method's
 median divided by the sweep's. ``max |dv|`` is the largest voltage difference of the method
@@ -27,6 +33,8 @@ import numpy as np
 from hybrid.bench import write_rows
 
 FEEDERS = ("ieee33", "ieee69")
+SYNTHETIC = (1000, 10000)
+MULTI_FEEDER = ("mv-oberrhein", "lv-schutterwald", "lv-schutterwald-hp")
 
 
 def _profile(feeder, n_steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -63,37 +71,59 @@ def _timed(function, repeats: int):
     return statistics.median(seconds), min(seconds), value
 
 
-def _feeder_rows(feeder, n_steps: int, sweep_repeats: int, pandapower_repeats: int
-                 ) -> list[dict]:
+def _feeder_rows(feeder, n_steps: int, sweep_repeats: int, pandapower_repeats: int,
+                 plain_loop: bool = True) -> list[dict]:
+    import networks.reference as reference_module
     from networks.reference import reference_power_flow
     from networks.sweep import power_flow
 
     p_mw, q_mvar = _profile(feeder, n_steps)
     power_flow(feeder, p_mw, q_mvar)  # build and cache the tree operators
     sweep_s, sweep_best, sweep = _timed(lambda: power_flow(feeder, p_mw, q_mvar), sweep_repeats)
-    reference_s, reference_best, reference = _timed(
-        lambda: reference_power_flow(feeder, p_mw, q_mvar), pandapower_repeats)
-    loop_s, loop_best, loop_v = _timed(lambda: _runpp_loop(feeder, p_mw, q_mvar),
-                                       pandapower_repeats)
     common = {"feeder": feeder.name, "n_buses": feeder.n_buses, "steps": n_steps}
-    return [
-        {**common, "method": "sweep", "repeats": sweep_repeats, "median_s": sweep_s,
-         "best_s": sweep_best,
-         "per_step_ms": sweep_s / n_steps * 1e3, "x_sweep": 1.0,
-         "iterations_max": int(sweep.iterations.max()), "max_dv_pu": 0.0,
-         "max_mismatch_pu": sweep.max_mismatch},
-        {**common, "method": "reference", "repeats": pandapower_repeats, "median_s": reference_s,
-         "best_s": reference_best,
-         "per_step_ms": reference_s / n_steps * 1e3, "x_sweep": reference_s / sweep_s,
-         "iterations_max": int(reference.iterations.max()),
-         "max_dv_pu": float(np.abs(reference.v_pu - sweep.v_pu).max()),
-         "max_mismatch_pu": reference.max_mismatch},
-        {**common, "method": "runpp loop", "repeats": pandapower_repeats, "median_s": loop_s,
-         "best_s": loop_best,
-         "per_step_ms": loop_s / n_steps * 1e3, "x_sweep": loop_s / sweep_s,
-         "iterations_max": None, "max_dv_pu": float(np.abs(loop_v - sweep.v_pu).max()),
-         "max_mismatch_pu": None},
-    ]
+    rows = [{**common, "method": "sweep", "repeats": sweep_repeats, "median_s": sweep_s,
+             "best_s": sweep_best, "per_step_ms": sweep_s / n_steps * 1e3, "x_sweep": 1.0,
+             "iterations_max": int(sweep.iterations.max()), "max_dv_pu": 0.0,
+             "max_mismatch_pu": sweep.max_mismatch}]
+    variants = [("reference", False)]
+    if reference_module.numba_available():
+        variants.append(("reference numba", True))
+    for method, numba in variants:
+        reference_power_flow(feeder, p_mw[:1], q_mvar[:1], numba=numba)  # numba compiles once
+        seconds, best, reference = _timed(
+            lambda numba=numba: reference_power_flow(feeder, p_mw, q_mvar, numba=numba),
+            pandapower_repeats)
+        rows.append({**common, "method": method, "repeats": pandapower_repeats,
+                     "median_s": seconds, "best_s": best,
+                     "per_step_ms": seconds / n_steps * 1e3, "x_sweep": seconds / sweep_s,
+                     "iterations_max": int(reference.iterations.max()),
+                     "max_dv_pu": float(np.abs(reference.v_pu - sweep.v_pu).max()),
+                     "max_mismatch_pu": reference.max_mismatch})
+    if plain_loop:
+        loop_s, loop_best, loop_v = _timed(lambda: _runpp_loop(feeder, p_mw, q_mvar),
+                                           pandapower_repeats)
+        rows.append({**common, "method": "runpp loop", "repeats": pandapower_repeats,
+                     "median_s": loop_s, "best_s": loop_best,
+                     "per_step_ms": loop_s / n_steps * 1e3, "x_sweep": loop_s / sweep_s,
+                     "iterations_max": None,
+                     "max_dv_pu": float(np.abs(loop_v - sweep.v_pu).max()),
+                     "max_mismatch_pu": None})
+    return rows
+
+
+def _split_rows(repeats: int) -> list[dict]:
+    """Seconds to split and convert each multi-feeder library net (already built)."""
+    from networks.library import create_net
+    from networks.load import load_feeders
+
+    rows = []
+    for name in MULTI_FEEDER:
+        net = create_net(name)
+        seconds, best, parts = _timed(lambda net=net, name=name: load_feeders(net, name=name),
+                                      repeats)
+        rows.append({"net": name, "buses": len(net.bus), "feeders": len(parts),
+                     "repeats": repeats, "median_s": seconds, "best_s": best})
+    return rows
 
 
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
@@ -102,12 +132,16 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     from rich.table import Table
 
     from networks.load import load
+    from networks.synthetic import synthetic
 
     n_steps = 24 if quick else 96
-    sweep_repeats, pandapower_repeats = (5, 1) if quick else (50, 3)
+    sweep_repeats, pandapower_repeats = (5, 1) if quick else (20, 3)
     rows = []
     for name in FEEDERS:
         rows += _feeder_rows(load(name), n_steps, sweep_repeats, pandapower_repeats)
+    for n_buses in SYNTHETIC[:1] if quick else SYNTHETIC:
+        feeder = load(synthetic(n_buses, seed=1))
+        rows += _feeder_rows(feeder, n_steps, max(3, sweep_repeats // 4), 1, plain_loop=False)
 
     table = Table(title=f"power flow over {n_steps} steps, medians, {os.cpu_count()} cores")
     columns = {"feeder": "feeder", "n_buses": "buses", "steps": "steps", "method": "method",
@@ -122,6 +156,17 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     console = Console()
     console.width = max(console.width, 120)
     console.print(table)
+
+    split = _split_rows(1 if quick else 3)
+    split_table = Table(title="split and convert (networks.load_feeders), medians")
+    for header in ("net", "buses", "feeders", "repeats", "median ms", "best ms"):
+        split_table.add_column(header, justify="right")
+    for row in split:
+        split_table.add_row(row["net"], str(row["buses"]), str(row["feeders"]),
+                            str(row["repeats"]), _format(row["median_s"] * 1e3),
+                            _format(row["best_s"] * 1e3))
+    console.print(split_table)
+    rows += [{"kind": "split", **row} for row in split]
     if json_path is not None:
         write_rows(rows, json_path)
     return rows

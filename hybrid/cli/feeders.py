@@ -9,21 +9,28 @@ from hybrid.cli.errors import handle_input_errors
 
 
 def feeder_rows(sizes: bool = True) -> list[dict]:
-    """One dict per library feeder: ``name``, ``description`` and, with ``sizes``, ``buses``,
-    ``lines``, ``trafos``, ``rated_branches``, ``load_mw``, ``load_mvar``, ``kv`` (levels)."""
-    from networks import list_feeders, load
+    """One dict per library net: ``name``, ``description`` and, with ``sizes``, ``feeders``
+    (how many :func:`networks.load_feeders` gives), ``buses`` (summed over its feeders, a
+    shared root counted once), ``lines``, ``trafos``, ``rated_branches``, ``load_mw``,
+    ``load_mvar``, ``kv`` (levels)."""
+    from networks import list_feeders, load_feeders
 
     rows = []
     for name, description in list_feeders().items():
         row: dict = {"name": name, "description": description}
         if sizes:
-            feeder = load(name)
-            kinds = [kind for kind, _index in feeder.branch_elements]
+            parts = load_feeders(name)
+            kinds = [kind for feeder in parts for kind, _index in feeder.branch_elements]
+            roots = {int(feeder.buses[0]) for feeder in parts}
             row.update(
-                buses=feeder.n_buses, lines=kinds.count("line"), trafos=kinds.count("trafo"),
-                rated_branches=int(np.isfinite(feeder.i_max_pu).sum()),
-                load_mw=float(feeder.p_load_mw.sum()), load_mvar=float(feeder.q_load_mvar.sum()),
-                kv=sorted({float(kv) for kv in np.round(feeder.vn_kv, 6)}, reverse=True),
+                feeders=len(parts),
+                buses=sum(feeder.n_buses for feeder in parts) - len(parts) + len(roots),
+                lines=kinds.count("line"), trafos=kinds.count("trafo"),
+                rated_branches=sum(int(np.isfinite(f.i_max_pu).sum()) for f in parts),
+                load_mw=sum(float(f.p_load_mw.sum()) for f in parts),
+                load_mvar=sum(float(f.q_load_mvar.sum()) for f in parts),
+                kv=sorted({float(kv) for f in parts for kv in np.round(f.vn_kv, 6)},
+                          reverse=True),
             )
         rows.append(row)
     return rows
@@ -45,17 +52,20 @@ def feeders(no_sizes: bool) -> None:
     console = Console()
     if not no_sizes:
         table = Table(title="Library feeders (networks.list_feeders)", title_justify="left")
-        for column in ("name", "buses", "lines", "trafos", "rated", "MW", "Mvar", "kV"):
+        for column in ("name", "feeders", "buses", "lines", "trafos", "rated", "MW", "Mvar",
+                       "kV"):
             table.add_column(column, justify="left" if column == "name" else "right",
                              no_wrap=True, style="bold" if column == "name" else None)
         for row in rows:
             table.add_row(
-                row["name"], str(row["buses"]), str(row["lines"]), str(row["trafos"]),
+                row["name"], str(row["feeders"]), str(row["buses"]), str(row["lines"]),
+                str(row["trafos"]),
                 str(row["rated_branches"]), f"{row['load_mw']:.4g}", f"{row['load_mvar']:.4g}",
                 "/".join(f"{kv:g}" for kv in row["kv"]),
             )
-        table.caption = ("rated: branches with a current rating; MW, Mvar: nominal net load "
-                         "(loads minus static generation)")
+        table.caption = ("feeders: radial feeders of the net (networks.load_feeders; more than "
+                         "one: load it with load_feeders); rated: branches with a current "
+                         "rating; MW, Mvar: nominal net load (loads minus static generation)")
         console.print(table)
     descriptions = Table(show_header=False, box=None, title=None if not no_sizes else
                          "Library feeders (networks.list_feeders)", title_justify="left")
