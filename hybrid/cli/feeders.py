@@ -50,6 +50,7 @@ def feeders(no_sizes: bool) -> None:
 
     rows = feeder_rows(sizes=not no_sizes)
     console = Console()
+    console.width = max(console.width, 132)  # the Kerber names and nine columns
     if not no_sizes:
         table = Table(title="Library feeders (networks.list_feeders)", title_justify="left")
         for column in ("name", "feeders", "buses", "lines", "trafos", "rated", "MW", "Mvar",
@@ -63,9 +64,10 @@ def feeders(no_sizes: bool) -> None:
                 str(row["rated_branches"]), f"{row['load_mw']:.4g}", f"{row['load_mvar']:.4g}",
                 "/".join(f"{kv:g}" for kv in row["kv"]),
             )
-        table.caption = ("feeders: radial feeders of the net (networks.load_feeders; more than "
-                         "one: load it with load_feeders); rated: branches with a current "
-                         "rating; MW, Mvar: nominal net load (loads minus static generation)")
+        table.caption = ("feeders: the radial feeders networks.load_feeders splits the net into "
+                         "(a net with several external grids loads only that way); rated: "
+                         "branches with a current rating; MW, Mvar: nominal net load (loads "
+                         "minus static generation)")
         console.print(table)
     descriptions = Table(show_header=False, box=None, title=None if not no_sizes else
                          "Library feeders (networks.list_feeders)", title_justify="left")
