@@ -17,7 +17,15 @@ from networks.library import list_feeders
 from networks.load import load
 
 
-@pytest.mark.parametrize("name", sorted(list_feeders()))
+SEVERAL_FEEDERS = {"mv-oberrhein", "lv-schutterwald", "lv-schutterwald-hp"}
+"""Nets that networks.load refuses (networks.load_feeders splits them)."""
+OVERLOADED = {name for name in list_feeders()
+              if name.startswith("kb-extrem-") and "-trafo" in name}
+"""Kerber's type II extreme networks: transformer loaded beyond its rating at nominal load by
+design, so the standard instance with current limits is infeasible."""
+
+
+@pytest.mark.parametrize("name", sorted(set(list_feeders()) - SEVERAL_FEEDERS - OVERLOADED))
 def test_every_library_feeder_verifies_against_pandapower(name):
     problem = standard_problem(load(name), n_steps=4, v_min_pu=0.85, v_max_pu=1.15)
     result = solve_hybrid(problem)
