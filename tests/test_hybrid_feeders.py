@@ -16,7 +16,6 @@ from hybrid.solver.ipopt import SolveStatus
 from networks.library import list_feeders
 from networks.load import load
 
-
 SEVERAL_FEEDERS = {"mv-oberrhein", "lv-schutterwald", "lv-schutterwald-hp"}
 """Nets that networks.load refuses (networks.load_feeders splits them)."""
 OVERLOADED = {name for name in list_feeders()
