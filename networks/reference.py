@@ -39,6 +39,31 @@ _INJECTIONS = ("load", "sgen", "storage", "motor", "asymmetric_load", "asymmetri
 """Element tables whose power the feeder's nodal loads replace (all of them are switched off)."""
 
 
+def numba_available() -> bool:
+    """Whether numba is installed, so that pandapower can use its compiled kernels."""
+    return _NUMBA
+
+
+def default_tolerance_mva(feeder) -> float:
+    """The Newton-Raphson tolerance the reference asks for: ``1e-10`` MVA, or the floor that
+    rounding puts under the nodal mismatch, whichever is larger.
+
+    The mismatch ``V conj(Y V)`` of a bus sums terms as large as ``|y| |V|**2`` for the series
+    admittances ``y`` at it, so double precision cannot compute it much better than
+    ``eps sum |y|`` per unit; the floor is ``4 eps base_mva max_i sum_{branches at i} 1/|z_pu|``
+    MVA (a factor 4 above it, measured to converge). It matters on feeders with near-zero
+    branch impedances: ``case141`` has a branch of 6.4e-7 pu, a floor of 1.4e-8 MVA, where
+    pandapower never reaches 1e-10.
+    """
+    z_pu = np.abs(np.asarray(feeder.r_pu) + 1j * np.asarray(feeder.x_pu))
+    y_pu = np.where(z_pu > 0, 1.0 / np.where(z_pu > 0, z_pu, 1.0), 0.0)
+    at_bus = np.zeros(feeder.n_buses)
+    np.add.at(at_bus, np.asarray(feeder.parent)[1:], y_pu)
+    at_bus[1:] += y_pu
+    floor = 4 * np.finfo(float).eps * float(feeder.base_mva) * float(at_bus.max(initial=0.0))
+    return float(max(1e-10, floor))
+
+
 def _pandapower():
     import pandapower
 
@@ -111,11 +136,12 @@ def reference_power_flow(
     p_mw,
     q_mvar,
     *,
-    tolerance_mva: float = 1e-10,
+    tolerance_mva: float | None = None,
     max_iteration: int = 30,
     recycle: bool = True,
     trafo_model: str = "t",
     on_failure: str = "raise",
+    numba: bool | None = None,
 ) -> PowerFlowResult:
     """pandapower Newton-Raphson power flows of ``feeder.net`` at ``T`` steps of nodal loads.
 
@@ -127,7 +153,9 @@ def reference_power_flow(
         ``(T, n)`` nodal loads in feeder order, consumption positive, MW and Mvar (``(n,)``: one
         step). They replace every load and static generator of the net.
     tolerance_mva:
-        pandapower's convergence tolerance on the nodal power mismatch.
+        pandapower's convergence tolerance on the nodal power mismatch; default
+        :func:`default_tolerance_mva` (1e-10 MVA, or the rounding floor of a feeder with
+        very short branches).
     max_iteration:
         Newton-Raphson iterations allowed per step.
     recycle:
@@ -140,6 +168,10 @@ def reference_power_flow(
     on_failure:
         ``"raise"`` (default) raises :class:`~networks.errors.PowerFlowError` naming the steps where
         pandapower did not converge; ``"flag"`` returns them as NaN with ``converged`` False.
+    numba:
+        Use pandapower's numba kernels; default when numba is installed
+        (:func:`numba_available`). Measured on a 1,000-bus feeder they save about a tenth of
+        the time (docs/performance.md): most of it is pandapower's per-call overhead.
 
     Returns
     -------
@@ -153,13 +185,17 @@ def reference_power_flow(
     pp = _pandapower()
     started = time.perf_counter()
     p_load_mw, q_load_mvar = as_injections(feeder, p_mw, q_mvar)
+    if tolerance_mva is None:
+        tolerance_mva = default_tolerance_mva(feeder)
     n_steps, n = p_load_mw.shape
     net, loads = _prepare_net(feeder, p_load_mw[0], q_load_mvar[0])
     load_rows = net.load.index.get_indexer(loads)
     p_column = net.load.columns.get_loc("p_mw")
     q_column = net.load.columns.get_loc("q_mvar")
+    if numba and not _NUMBA:
+        raise InputError("numba=True but numba is not installed (pip install numba)")
     options = dict(algorithm="nr", tolerance_mva=tolerance_mva, max_iteration=max_iteration,
-                   trafo_model=trafo_model, numba=_NUMBA)
+                   trafo_model=trafo_model, numba=_NUMBA if numba is None else bool(numba))
 
     model = None
     bus_rows = None
