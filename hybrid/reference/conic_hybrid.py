@@ -10,6 +10,7 @@ baseline of ``hybrid bench nlp``. cvxpy and Clarabel are test dependencies
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +20,12 @@ from hybrid.formulation.ensemble_flows import support_edges
 from hybrid.gamma import resolve_gamma
 from hybrid.problem import KW_PER_MW, HybridProblem
 from networks.residuals import children_sum_matrix
+
+CLARABEL_RETRIES = ({"static_regularization_constant": 1e-7},)
+"""Clarabel options tried, in order, when a solve ends ``optimal_inaccurate``: a ten times
+larger static regularisation of the KKT system (default 1e-8). On ieee33 16:00-18:00 with an
+exact request, the default stopped inaccurate at an objective 2e-7 from Ipopt's; the retry ends
+optimal, 6e-8 from it."""
 
 
 @dataclass
@@ -127,8 +134,15 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
     build_seconds = time.perf_counter() - started
 
     started = time.perf_counter()
-    # rel_entr has no CPP canonicalisation: ask for the SciPy backend instead of a warning
-    program.solve(solver=solver, verbose=verbose, canon_backend=cp.SCIPY_CANON_BACKEND)
+    attempts = [{}] + (list(CLARABEL_RETRIES) if solver.upper() == "CLARABEL" else [])
+    for options in attempts:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": retried below
+            # rel_entr has no CPP canonicalisation: ask for the SciPy backend
+            program.solve(solver=solver, verbose=verbose, canon_backend=cp.SCIPY_CANON_BACKEND,
+                          **options)
+        if program.status != cp.OPTIMAL_INACCURATE:
+            break
     solve_seconds = time.perf_counter() - started
     solved = v.value is not None
     v_pu = (np.sqrt(np.maximum(np.vstack([np.full((1, T), v_root), v.value]), 0.0)).T
