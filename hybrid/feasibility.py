@@ -13,7 +13,9 @@ that carry load downstream rise as loads rise, so:
 * a requested import below the import at the least consumption, or above the import at the
   largest, cannot be met.
 
-Two branch-flow sweeps (all steps at once) decide these in milliseconds. The certificate is a
+Two branch-flow sweeps (all steps at once) decide these in milliseconds. The same sweeps say
+which limits *could* be violated at all (:func:`may_violate`): the elastic problem puts slacks
+only there. The certificate is a
 proof under that monotonicity of the power flow in the loads (exact for DistFlow's normal
 operating branch, which the sweep finds), and it is only sufficient: a problem it does not catch
 may still be infeasible (steps coupled by the devices' dynamics, several limits at once), which
@@ -23,6 +25,9 @@ schedule is at least ``shortfall``).
 """
 
 from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
@@ -56,19 +61,44 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     return (sum_by_bus(low_mw, positions, n), sum_by_bus(high_mw, positions, n))
 
 
+@dataclass(frozen=True)
+class Extremes:
+    """The branch-flow sweeps at the devices' least (``low``) and largest (``high``)
+    consumption of every step (:class:`~networks.results.PowerFlowResult`, all steps)."""
+
+    low: object
+    high: object
+
+
+_EXTREMES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def extremes(problem: HybridProblem) -> Extremes | None:
+    """The two sweeps of :class:`Extremes` (computed once per problem), or ``None`` when the
+    devices' ranges are not known (:func:`consumption_extremes`)."""
+    if problem in _EXTREMES:
+        return _EXTREMES[problem]
+    from networks.sweep import power_flow
+
+    loads = consumption_extremes(problem)
+    if loads is None:
+        return None
+    q_ratio = _q_ratio(problem)
+    low, high = (power_flow(problem.feeder, problem.base_p_mw + mw,
+                            problem.base_q_mvar + mw * q_ratio, on_failure="flag")
+                 for mw in loads)
+    found = Extremes(low, high)
+    _EXTREMES[problem] = found
+    return found
+
+
 def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
     """The limits that fail at the devices' extremes (see the module docstring), or ``None``
     when none does (which does not prove feasibility)."""
-    from networks.sweep import power_flow
-
-    extremes = consumption_extremes(problem)
-    if extremes is None:
+    found = extremes(problem)
+    if found is None:
         return None
-    q_ratio = _q_ratio(problem)
-    flows = {}
-    for side, ensemble_mw in zip(("low", "high"), extremes):
-        flows[side] = power_flow(problem.feeder, problem.base_p_mw + ensemble_mw,
-                                 problem.base_q_mvar + ensemble_mw * q_ratio, on_failure="flag")
+    flows = {"low": found.low, "high": found.high}
     frames = [_voltage_rows(problem, flows["low"], "v_min"),
               _voltage_rows(problem, flows["high"], "v_max"),
               _current_rows(problem, flows["low"]),
@@ -79,6 +109,26 @@ def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
     table = pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
                                                              ignore_index=True)
     return Diagnosis(table, SolveStatus.INFEASIBLE, float("nan"))
+
+
+def may_violate(problem: HybridProblem) -> dict[str, np.ndarray] | None:
+    """Which entries of the network's limits some schedule could violate, ``(m, T)`` bool per
+    limit (``v_min``, ``v_max``, ``i_max``): a voltage below ``v_min`` at the largest
+    consumption, above ``v_max`` at the least, a current over its rating at either (a step
+    whose sweep did not converge: everything). The elastic problem relaxes only these entries:
+    the others hold for every schedule. ``None`` when the devices' ranges are not known."""
+    found = extremes(problem)
+    if found is None:
+        return None
+    low, high = found.low, found.high
+    broken = ~(low.converged & high.converged)[None, :]
+    with np.errstate(invalid="ignore"):
+        v_min = problem.v_min_pu[1:, None] - high.v_pu[:, 1:].T > -TOLERANCE_PU
+        v_max = low.v_pu[:, 1:].T - problem.v_max_pu[1:, None] > -TOLERANCE_PU
+        ratings = problem.enforced_ratings_pu[:, None]
+        i_max = (np.sqrt(np.maximum(high.l_pu.T, 0.0)) - ratings > -TOLERANCE_PU) | (
+            np.sqrt(np.maximum(low.l_pu.T, 0.0)) - ratings > -TOLERANCE_PU)
+    return {"v_min": v_min | broken, "v_max": v_max | broken, "i_max": i_max | broken}
 
 
 def _q_ratio(problem: HybridProblem) -> np.ndarray:

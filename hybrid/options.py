@@ -72,10 +72,15 @@ class HybridOptions:
     elastic_penalty:
         Money per unit of slack in the elastic problem (:data:`DEFAULT_ELASTIC_PENALTY`).
     elastic_first:
-        Solve the elastic problem straight away: one solve answers both "is it feasible"
-        and "where not". On ieee33 over 96 steps: feasible 20 iterations against 14 strict;
-        infeasible 33 iterations (7 s) against 81 strict iterations plus the re-solve (23 s).
-        Studies that expect infeasible variants should turn it on.
+        ``True``: solve the elastic problem straight away (one solve answers both "is it
+        feasible" and "where not"); ``False``: the strict problem first, the elastic one only
+        if it fails; ``"auto"`` (default): elastic first whenever some limit could be violated
+        by some schedule (:func:`hybrid.feasibility.may_violate`), which is when the strict
+        problem can be infeasible. The elastic problem has slacks only where a limit could be
+        violated. Measured on the shipped cases (docs/performance.md, "Infeasibility"): on
+        feasible cases elastic first costs 0-50 % more iterations; on infeasible ones strict
+        first costs 3-10 times an elastic solve. Either way a problem that fails even at the
+        devices' extremes is proven infeasible before any NLP (:mod:`hybrid.feasibility`).
     verify:
         Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
     """
@@ -85,7 +90,7 @@ class HybridOptions:
     nlp: NLPSettings = field(default_factory=NLPSettings)
     diagnose_infeasible: bool = True
     elastic_penalty: float = DEFAULT_ELASTIC_PENALTY
-    elastic_first: bool = False
+    elastic_first: bool | Literal["auto"] = "auto"
     verify: bool = True
 
     @property

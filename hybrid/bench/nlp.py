@@ -11,14 +11,13 @@ its end-to-end time divided by the row's.
 from __future__ import annotations
 
 import importlib.util
-import multiprocessing
 import os
 import resource
 import statistics
 import time
 from pathlib import Path
 
-from hybrid.bench import write_rows
+from hybrid.bench import print_table, run_isolated, write_rows
 
 BINDING_V_MIN_PU = {"ieee33": 0.92, "ieee69": 0.918}
 """Lower voltage limits that bind on the standard day (unconstrained minima about 0.914 pu;
@@ -97,10 +96,8 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
         ) -> list[dict]:
     """Run every configuration ``repeats`` times in fresh processes; print and return rows."""
     from rich.console import Console
-    from rich.table import Table
 
     repeats = repeats or (1 if quick else 3)
-    context = multiprocessing.get_context("spawn")
     rows = []
     console = Console(width=200)
     configurations = _configurations(quick)
@@ -109,11 +106,7 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
                       "its rows are left out")
         configurations = [c for c in configurations if c["start"] != "conic"]
     for config in configurations:
-        runs = []
-        for _ in range(repeats):
-            with context.Pool(1) as pool:
-                runs.append(pool.apply(_run_one, (config,)))
-        rows.append(_median_row(runs))
+        rows.append(_median_row(run_isolated(_run_one, config, repeats)))
         console.log(f"{config} done: {rows[-1]['total_seconds']:.2f} s")
 
     baseline = {(r["case"], r["steps"]): r["total_seconds"] for r in rows
@@ -122,15 +115,11 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
         conic = baseline.get((r["case"], r["steps"]))
         r["vs_conic"] = conic / r["total_seconds"] if conic else None
 
-    table = Table(title=f"hybrid NLP, medians of {repeats} run(s), {os.cpu_count()} cores")
     columns = ["case", "steps", "formulation", "start", "solver", "status", "iterations",
                "build_seconds", "setup_seconds", "warm_start_seconds", "solve_seconds",
                "total_seconds", "peak_memory_mb", "objective", "vs_conic"]
-    for column in columns:
-        table.add_column(_HEADERS.get(column, column), justify="right")
-    for r in rows:
-        table.add_row(*(_format(r.get(c)) for c in columns))
-    console.print(table)
+    print_table(f"hybrid NLP, medians of {repeats} run(s), {os.cpu_count()} cores", rows,
+                columns, _HEADERS)
     if json_path is not None:
         write_rows(rows, json_path)
     return rows
@@ -140,11 +129,3 @@ _HEADERS = {"formulation": "form", "iterations": "iter", "build_seconds": "build
             "setup_seconds": "setup s", "warm_start_seconds": "start s",
             "solve_seconds": "solve s", "total_seconds": "total s", "peak_memory_mb": "peak MB",
             "vs_conic": "vs conic"}
-
-
-def _format(value) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.6g}" if abs(value) >= 100 else f"{value:.3g}"
-    return str(value)

@@ -82,15 +82,25 @@ class BranchFlowNetwork:
         model.constraint("drop", drop, 0.0, 0.0)
         model.constraint("current", current, 0.0, 0.0 if self.formulation == "exact" else np.inf)
 
+        relax = self._relax() if model.elastic else {}
         buses = bus_elements(problem)
         model.limit("v_min", v, elements=buses, lower=problem.v_min_pu[1:, None] ** 2,
-                    variable="v", report=_magnitude, unit="pu")
+                    variable="v", relax=relax.get("v_min"), report=_magnitude, unit="pu")
         model.limit("v_max", v, elements=buses, upper=problem.v_max_pu[1:, None] ** 2,
-                    variable="v", report=_magnitude, unit="pu")
+                    variable="v", relax=relax.get("v_max"), report=_magnitude, unit="pu")
         ratings = problem.enforced_ratings_pu
         if np.isfinite(ratings).any():
             model.limit("i_max", l, elements=branch_elements(problem),
-                        upper=ratings[:, None] ** 2, variable="l", report=_magnitude, unit="pu")
+                        upper=ratings[:, None] ** 2, variable="l", relax=relax.get("i_max"),
+                        report=_magnitude, unit="pu")
+
+    def _relax(self) -> dict[str, np.ndarray]:
+        """The limit entries some schedule could violate (:func:`hybrid.feasibility.may_violate`;
+        all of them when the devices' ranges are unknown): the elastic problem relaxes only
+        those."""
+        from hybrid.feasibility import may_violate
+
+        return may_violate(self.problem) or {}
 
     # -------------------------------------------------------------------------- start
     def start(self, point: StartPoint) -> None:

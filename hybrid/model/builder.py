@@ -46,25 +46,36 @@ Element = tuple[str, int, int]
 class LimitRecord:
     """What the model knows of one limit, for read-back and for the infeasibility diagnosis.
 
+    Entries of a limit are numbered column-major over its ``(rows, cols)`` grid (the rows it
+    covers, one column per step), ``flat = col * rows + row``. Each entry is either *strict*
+    (a bound or a constraint that must hold) or *relaxed* (a constraint with slacks): in the
+    strict model every entry is strict; in the elastic model the entries that may be violated
+    (``relax``, default all) are relaxed; a soft limit relaxes every entry.
+
     Attributes
     ----------
     name:
         ``"v_min"``, ``"v_max"``, ``"i_max"``, ``"request"``, ``"extra:<name>"``, ...
     elements:
-        One :data:`Element` per row of the limit.
+        One :data:`Element` per row.
     steps:
         ``(cols,)`` 1-based step of each column.
     lower, upper:
         ``(rows, cols)`` bounds in the model's units (``-inf``/``inf`` where absent), or ``None``.
-    variable:
-        The variable block the limit bounds (strict model), or ``None`` when it is a constraint.
     rows:
-        Rows of that block (or of the expression) the limit covers.
+        Rows of the limited expression (or variable block) the limit covers.
+    strict, relaxed:
+        Flat indices of the strict and the relaxed entries.
+    variable:
+        The variable block whose bounds hold the strict entries, or ``None`` when they are the
+        constraint ``strict_constraint``.
+    strict_constraint:
+        Name of the ``g`` block of the strict entries when they are a constraint.
     lower_constraint, upper_constraint:
-        Names of the ``g`` blocks holding the lower and the upper side when the limit is a
-        constraint (the same block for a strict two-sided limit), else ``None``.
+        ``g`` blocks of the relaxed entries' lower and upper sides (the same block for an
+        equality), else ``None``.
     below, above:
-        Names of its slack blocks when relaxed (elastic or soft), else ``None``.
+        ``(k, 1)`` slack blocks of the relaxed entries, else ``None``.
     soft:
         The limit has its own penalty (it is relaxed in every model).
     weight:
@@ -80,8 +91,11 @@ class LimitRecord:
     steps: np.ndarray
     lower: np.ndarray | None
     upper: np.ndarray | None
-    variable: str | None
     rows: np.ndarray
+    strict: np.ndarray
+    relaxed: np.ndarray
+    variable: str | None
+    strict_constraint: str | None
     lower_constraint: str | None
     upper_constraint: str | None
     below: str | None
@@ -90,6 +104,17 @@ class LimitRecord:
     weight: float | None
     report: Callable[[np.ndarray], np.ndarray]
     unit: str
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """``(rows, cols)`` of the limit's grid."""
+        return int(self.rows.size), int(self.steps.size)
+
+    def side(self, bound: np.ndarray | None) -> np.ndarray:
+        """``(k,)`` a bound at the relaxed entries (``nan`` where there is none)."""
+        if bound is None:
+            return np.full(self.relaxed.size, np.nan)
+        return bound.reshape(-1, order="F")[self.relaxed]
 
 
 @dataclass
@@ -135,13 +160,13 @@ class BuiltModel:
         for record in self.limits.values():
             if record.below is None and record.above is None:
                 continue
-            value = self.limit_value(record.name, x)
+            value = self.limit_value(record.name, x).reshape(-1, order="F")[record.relaxed]
             if record.below is not None:
-                gap = np.where(np.isfinite(record.lower), record.lower - value, 0.0)
-                self.x_layout.fill(x, record.below, np.maximum(gap, 0.0))
+                gap = np.nan_to_num(record.side(record.lower) - value, nan=0.0)
+                self.x_layout.fill(x, record.below, np.maximum(gap, 0.0)[:, None])
             if record.above is not None:
-                gap = np.where(np.isfinite(record.upper), value - record.upper, 0.0)
-                self.x_layout.fill(x, record.above, np.maximum(gap, 0.0))
+                gap = np.nan_to_num(value - record.side(record.upper), nan=0.0)
+                self.x_layout.fill(x, record.above, np.maximum(gap, 0.0)[:, None])
 
     def point(self, values: dict[str, np.ndarray]) -> np.ndarray:
         """``x`` from blocks by name (missing blocks 0), slacks filled, clipped to the bounds."""
@@ -226,17 +251,19 @@ class ModelBuilder:
 
     def limit(self, name: str, expr: ca.MX, *, elements: Sequence[Element], lower=None,
               upper=None, variable: str | None = None, steps: np.ndarray | None = None,
-              penalty=None, penalty_scale: float = 1.0, penalty_term: str | None = None,
+              relax: np.ndarray | None = None, penalty=None, penalty_scale: float = 1.0,
+              penalty_term: str | None = None,
               report: Callable[[np.ndarray], np.ndarray] | None = None,
               unit: str = "") -> None:
         """An operating limit ``lower <= expr <= upper`` (see the module docstring).
 
-        ``expr`` is ``(rows, cols)``; when it is the variable block ``variable`` (or rows of
-        it, see below) a strict limit becomes that block's bounds. Rows whose bounds are all
-        infinite are dropped. ``penalty`` (money per model unit, a number or ``(rows, cols)``)
-        makes the limit soft, its cost reported as ``penalty_term``; otherwise the elastic
-        model prices its slacks at ``elastic_penalty * penalty_scale`` under the term
-        ``"elastic_penalty"``.
+        ``expr`` is ``(rows, cols)``; when it is the variable block ``variable``, strict entries
+        become that block's bounds. Rows whose bounds are all infinite are dropped. ``relax``
+        ``(rows, cols)`` bool marks the entries the elastic model relaxes (default all): the
+        others cannot be violated by any schedule and stay strict. ``penalty`` (money per
+        model unit, a number or ``(rows, cols)``) makes every entry soft, its cost reported as
+        ``penalty_term``; otherwise the elastic model prices its slacks at
+        ``elastic_penalty * penalty_scale`` under the term ``"elastic_penalty"``.
         """
         rows, cols = expr.shape
         shape = (rows, cols)
@@ -252,71 +279,96 @@ class ModelBuilder:
             return
         if kept.size < rows:
             expr = expr[[int(i) for i in kept], :]
-            low = None if low is None else low[kept]
-            high = None if high is None else high[kept]
-        if low is not None and not np.isfinite(low).any():
-            low = None
-        if high is not None and not np.isfinite(high).any():
-            high = None
-        labels = tuple(elements[int(i)] for i in kept)
-        step_numbers = np.arange(1, cols + 1) if steps is None else np.asarray(steps)
+        low = None if low is None or not np.isfinite(low[kept]).any() else low[kept]
+        high = None if high is None or not np.isfinite(high[kept]).any() else high[kept]
         soft = penalty is not None
-        relaxed = soft or self.elastic
-        below = above = lower_constraint = upper_constraint = None
-        elastic_weight = None
-        if not relaxed and variable is not None:
-            full_low = self._lower[variable].copy()
-            full_high = self._upper[variable].copy()
-            if low is not None:
-                full_low[kept] = np.maximum(full_low[kept], low)
-            if high is not None:
-                full_high[kept] = np.minimum(full_high[kept], high)
-            self._lower[variable], self._upper[variable] = full_low, full_high
-        elif not relaxed:
-            lower_constraint = upper_constraint = f"limit:{name}"
-            self.constraint(lower_constraint, expr, -np.inf if low is None else low,
-                            np.inf if high is None else high)
+        if soft or (self.elastic and relax is None):
+            mask = np.ones((kept.size, cols), dtype=bool)
+        elif self.elastic:
+            mask = np.array(np.broadcast_to(np.asarray(relax, bool), shape))[kept]
         else:
+            mask = np.zeros((kept.size, cols), dtype=bool)
+        flat_mask = mask.reshape(-1, order="F")
+        strict, relaxed = np.flatnonzero(~flat_mask), np.flatnonzero(flat_mask)
+        strict_constraint = self._strict_part(name, expr, kept, low, high, strict, variable)
+        weight = None
+        sides: dict[str, str | None] = {"below": None, "above": None, "lower": None,
+                                        "upper": None}
+        if relaxed.size:
             if soft:
-                weight = np.asarray(penalty, float)
-                if weight.ndim:
-                    weight = np.broadcast_to(weight, shape)[kept]
+                weight_array = np.broadcast_to(np.asarray(penalty, float), shape)[kept]
+                cost_weight = weight_array.reshape(-1, order="F")[relaxed][:, None]
                 term = penalty_term or f"penalty:{name}"
             else:
-                weight = elastic_weight = self.elastic_penalty * penalty_scale
+                weight = cost_weight = self.elastic_penalty * penalty_scale
                 term = "elastic_penalty"
-            cost = ca.MX(0)
-            shift = ca.MX.zeros(kept.size, cols)
-            if low is not None:
-                below = f"slack:{name}:below"
-                slack = self.variable(below, kept.size, cols, lower=0.0,
-                                      upper=np.where(np.isfinite(low), np.inf, 0.0))
-                shift = shift + slack
-                cost = cost + ca.sum1(ca.sum2(weight * slack))
-            if high is not None:
-                above = f"slack:{name}:above"
-                slack = self.variable(above, kept.size, cols, lower=0.0,
-                                      upper=np.where(np.isfinite(high), np.inf, 0.0))
-                shift = shift - slack
-                cost = cost + ca.sum1(ca.sum2(weight * slack))
-            if low is not None and high is not None and np.array_equal(low, high):
-                lower_constraint = upper_constraint = f"limit:{name}"
-                self.constraint(lower_constraint, expr + shift, low, low)
-            else:
-                if low is not None:
-                    lower_constraint = f"limit:{name}:lower"
-                    self.constraint(lower_constraint, expr + self.block(below), low, np.inf)
-                if high is not None:
-                    upper_constraint = f"limit:{name}:upper"
-                    self.constraint(upper_constraint, expr - self.block(above), -np.inf, high)
-            self.objective(term, cost)
+            sides = self._relaxed_part(name, expr, low, high, relaxed, cost_weight, term)
         self._limit_exprs[name] = expr
         self._limits[name] = LimitRecord(
-            name=name, elements=labels, steps=step_numbers, lower=low, upper=high,
-            variable=None if relaxed else variable, rows=kept,
-            lower_constraint=lower_constraint, upper_constraint=upper_constraint, below=below,
-            above=above, soft=soft, weight=elastic_weight, report=report or _identity, unit=unit,
+            name=name, elements=tuple(elements[int(i)] for i in kept),
+            steps=np.arange(1, cols + 1) if steps is None else np.asarray(steps),
+            lower=low, upper=high, rows=kept, strict=strict, relaxed=relaxed,
+            variable=variable if strict_constraint is None and strict.size else None,
+            strict_constraint=strict_constraint, lower_constraint=sides["lower"],
+            upper_constraint=sides["upper"], below=sides["below"], above=sides["above"],
+            soft=soft, weight=weight, report=report or _identity, unit=unit,
         )
+
+    def _strict_part(self, name: str, expr: ca.MX, kept: np.ndarray, low, high,
+                     strict: np.ndarray, variable: str | None) -> str | None:
+        """The strict entries: bounds of ``variable`` (returns ``None``) or a constraint
+        (returns its name)."""
+        if strict.size == 0:
+            return None
+        n_rows = kept.size
+        if variable is not None:
+            full_low = self._lower[variable].copy()
+            full_high = self._upper[variable].copy()
+            rows, cols = strict % n_rows, strict // n_rows
+            if low is not None:
+                full_low[kept[rows], cols] = np.maximum(full_low[kept[rows], cols],
+                                                        low[rows, cols])
+            if high is not None:
+                full_high[kept[rows], cols] = np.minimum(full_high[kept[rows], cols],
+                                                         high[rows, cols])
+            self._lower[variable], self._upper[variable] = full_low, full_high
+            return None
+        constraint = f"limit:{name}"
+        entries = ca.vec(expr)[[int(i) for i in strict]]
+        self.constraint(constraint, entries,
+                        -np.inf if low is None else low.reshape(-1, order="F")[strict, None],
+                        np.inf if high is None else high.reshape(-1, order="F")[strict, None])
+        return constraint
+
+    def _relaxed_part(self, name: str, expr: ca.MX, low, high, relaxed: np.ndarray,
+                      weight, term: str) -> dict[str, str | None]:
+        """The relaxed entries: ``(k, 1)`` slacks, their constraints and their cost."""
+        entries = ca.vec(expr)[[int(i) for i in relaxed]]
+        k = relaxed.size
+        low_k = None if low is None else low.reshape(-1, order="F")[relaxed][:, None]
+        high_k = None if high is None else high.reshape(-1, order="F")[relaxed][:, None]
+        names: dict[str, str | None] = {"below": None, "above": None, "lower": None,
+                                        "upper": None}
+        slacks = {}
+        for side, bound in (("below", low_k), ("above", high_k)):
+            if bound is not None and np.isfinite(bound).any():
+                names[side] = f"slack:{name}:{side}"
+                slacks[side] = self.variable(names[side], k, 1, lower=0.0,
+                                             upper=np.where(np.isfinite(bound), np.inf, 0.0))
+        cost = sum((ca.sum1(weight * slack) for slack in slacks.values()), ca.MX(0))
+        self.objective(term, cost)
+        below, above = slacks.get("below"), slacks.get("above")
+        if below is not None and above is not None and np.array_equal(low_k, high_k):
+            names["lower"] = names["upper"] = f"limit:{name}:relaxed"
+            self.constraint(names["lower"], entries + below - above, low_k, low_k)
+            return names
+        if below is not None:
+            names["lower"] = f"limit:{name}:lower"
+            self.constraint(names["lower"], entries + below, low_k, np.inf)
+        if above is not None:
+            names["upper"] = f"limit:{name}:upper"
+            self.constraint(names["upper"], entries - above, -np.inf, high_k)
+        return names
 
     # -------------------------------------------------------------------- objective
     def objective(self, name: str, expr, include: bool = True) -> None:

@@ -69,22 +69,24 @@ def read_diagnosis(model: BuiltModel, x: np.ndarray, status: SolveStatus,
     for record in model.limits.values():
         if record.soft:
             continue
-        value = model.limit_value(record.name, x)
+        value = model.limit_value(record.name, x).reshape(-1, order="F")[record.relaxed]
+        n_rows = record.rows.size
         for side, bound in (("below", record.lower), ("above", record.upper)):
             block = getattr(record, side)
             if block is None:
                 continue
-            slack = model.x_layout.view(x, block)
-            rows, cols = np.nonzero(slack > SLACK_REPORT_TOLERANCE)
-            if rows.size == 0:
+            slack = model.x_layout.view(x, block)[:, 0]
+            hit = np.flatnonzero(slack > SLACK_REPORT_TOLERANCE)
+            if hit.size == 0:
                 continue
-            limit_value = record.report(bound[rows, cols])
-            reachable = record.report(value[rows, cols])
-            elements = [record.elements[r] for r in rows]
+            flat = record.relaxed[hit]
+            limit_value = record.report(record.side(bound)[hit])
+            reachable = record.report(value[hit])
+            elements = [record.elements[r] for r in flat % n_rows]
             frames.append(pd.DataFrame({
                 "limit": record.name, "element": [e[0] for e in elements],
                 "index": [e[1] for e in elements], "bus": [e[2] for e in elements],
-                "step": record.steps[cols], "limit_value": limit_value,
+                "step": record.steps[flat // n_rows], "limit_value": limit_value,
                 "reachable_value": reachable, "shortfall": np.abs(limit_value - reachable),
                 "unit": record.unit,
             }, columns=list(VIOLATION_COLUMNS)))

@@ -61,16 +61,24 @@ class NLPSolution(Solution):
         return np.asarray(self.model.g_layout.view(self.lam_g, name))
 
     def limit_multipliers(self, record: LimitRecord) -> tuple[np.ndarray, np.ndarray]:
-        shape = (record.rows.size, record.steps.size)
-        if record.variable is not None:
-            lam = np.asarray(self.model.x_layout.view(self.lam_x, record.variable))[record.rows]
-            return np.maximum(-lam, 0.0), np.maximum(lam, 0.0)
-        lower = upper = np.zeros(shape)
+        lower = np.zeros(record.rows.size * record.steps.size)
+        upper = np.zeros_like(lower)
+        if record.strict.size:
+            if record.variable is not None:
+                lam = np.asarray(self.model.x_layout.view(self.lam_x, record.variable))
+                lam = lam[record.rows].reshape(-1, order="F")[record.strict]
+            else:
+                lam = self.multiplier(record.strict_constraint).reshape(-1, order="F")
+            lower[record.strict] = np.maximum(-lam, 0.0)
+            upper[record.strict] = np.maximum(lam, 0.0)
         if record.lower_constraint is not None:
-            lower = np.maximum(-self.multiplier(record.lower_constraint), 0.0)
+            lam = self.multiplier(record.lower_constraint).reshape(-1, order="F")
+            lower[record.relaxed] = np.maximum(-lam, 0.0)
         if record.upper_constraint is not None:
-            upper = np.maximum(self.multiplier(record.upper_constraint), 0.0)
-        return lower, upper
+            lam = self.multiplier(record.upper_constraint).reshape(-1, order="F")
+            upper[record.relaxed] = np.maximum(lam, 0.0)
+        shape = record.shape
+        return lower.reshape(shape, order="F"), upper.reshape(shape, order="F")
 
 
 @dataclass

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from hybrid.feasibility import infeasibility_certificate
+from hybrid.feasibility import infeasibility_certificate, may_violate
 from hybrid.model.builder import BuiltModel
 from hybrid.model.readback import read_diagnosis, read_result
 from hybrid.model.solution import NLPSolution
@@ -53,8 +53,12 @@ class NLPBackend:
               progress: Progress | None = None) -> HybridResult:
         settings = options.nlp
         timings: dict[str, float] = {}
-        elastic_first = options.elastic_first
         components = specification(problem, options.formulation, extra)
+
+        started = time.perf_counter()
+        certificate = infeasibility_certificate(problem)
+        elastic_first = _elastic_first(problem, options, certificate)
+        timings["certificate"] = time.perf_counter() - started
 
         started = time.perf_counter()
         model = assemble(problem, components, elastic_first, options.elastic_penalty)
@@ -64,12 +68,6 @@ class NLPBackend:
         values = start_values(problem, components, "cold" if settings.start == "cold" else "warm")
         x0 = model.point(values)
         timings["warm_start"] = time.perf_counter() - started
-
-        certificate = None
-        if not elastic_first:
-            started = time.perf_counter()
-            certificate = infeasibility_certificate(problem)
-            timings["certificate"] = time.perf_counter() - started
 
         multipliers = {}
         if settings.start == "soc" and options.formulation == "exact" and certificate is None:
@@ -84,10 +82,11 @@ class NLPBackend:
                 multipliers = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
 
         diagnosis = None
+        path = "elastic" if elastic_first else "strict"
         if certificate is not None:
             # Infeasible for every schedule: skip the strict solve, which could only fail.
             outputs, report, status = None, _certified(), SolveStatus.INFEASIBLE
-            diagnosis = certificate
+            diagnosis, path = certificate, "certificate"
         else:
             outputs, report, setup = _run(model, x0, options, multipliers, progress,
                                           "elastic" if elastic_first else "nlp")
@@ -100,6 +99,7 @@ class NLPBackend:
             else:
                 status = SolveStatus.INFEASIBLE
         elif status in SUSPECT and options.diagnose_infeasible:
+            path += "+elastic"
             started = time.perf_counter()
             elastic = assemble(problem, components, True, options.elastic_penalty)
             start = elastic.point(block_values(model, x0))
@@ -131,9 +131,22 @@ class NLPBackend:
             problem, components, solution, status=status, return_status=report.return_status,
             method=self.name, start=settings.start, objective_terms=terms,
             included=[n for n in included if n != "elastic_penalty"],
-            iterations=report.iterations, timings=timings, solver_stats=dict(report.as_info()),
+            iterations=report.iterations, timings=timings,
+            solver_stats={**report.as_info(), "path": path},
             diagnosis=diagnosis,
         )
+
+
+def _elastic_first(problem: HybridProblem, options: HybridOptions, certificate) -> bool:
+    """Whether to solve the elastic problem first: as asked, or with ``"auto"`` whenever a
+    limit could be violated by some schedule (:func:`hybrid.feasibility.may_violate`; when none
+    can, the elastic problem has no slacks and is the strict one)."""
+    if options.elastic_first != "auto":
+        return bool(options.elastic_first) and certificate is None
+    if certificate is not None:
+        return False
+    masks = may_violate(problem)
+    return masks is None or any(mask.any() for mask in masks.values())
 
 
 CERTIFICATE_STATUS = "Infeasibility_Certificate"
