@@ -81,6 +81,12 @@ class HybridOptions:
         feasible cases elastic first costs 0-50 % more iterations; on infeasible ones strict
         first costs 3-10 times an elastic solve. Either way a problem that fails even at the
         devices' extremes is proven infeasible before any NLP (:mod:`hybrid.feasibility`).
+    least_violation:
+        When a problem is proven infeasible before any NLP (:mod:`hybrid.feasibility`), also
+        solve the elastic problem for its least-violation point and complete diagnosis. Off
+        (default), such a problem is reported at once with the certificate's diagnosis (each
+        failing limit, element and step, and the best the devices can do there) and the
+        devices' warm start as its (unsolved) point.
     verify:
         Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
     """
@@ -91,6 +97,7 @@ class HybridOptions:
     diagnose_infeasible: bool = True
     elastic_penalty: float = DEFAULT_ELASTIC_PENALTY
     elastic_first: bool | Literal["auto"] = "auto"
+    least_violation: bool = False
     verify: bool = True
 
     @property

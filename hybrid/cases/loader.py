@@ -127,7 +127,8 @@ class Case:
             method=spec.method, formulation=spec.formulation,
             nlp=NLPSettings(start=spec.start,
                             ipopt=IpoptSettings(**settings, extra=dict(spec.ipopt))),
-            diagnose_infeasible=spec.diagnose_infeasible, verify=spec.verify, **extra,
+            diagnose_infeasible=spec.diagnose_infeasible, elastic_first=spec.elastic_first,
+            least_violation=spec.least_violation, verify=spec.verify, **extra,
         )
 
     def feeder(self) -> Feeder:

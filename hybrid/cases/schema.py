@@ -493,6 +493,12 @@ class SolverSpec(_Table):
     formulation: Literal["exact", "soc"] = "exact"
     start: Literal["warm", "cold", "soc"] = "warm"
     diagnose_infeasible: bool = True
+    elastic_first: bool | Literal["auto"] = "auto"
+    """Solve the elastic problem first: ``true``, ``false``, or ``"auto"`` (when some limit
+    could be violated)."""
+    least_violation: bool = False
+    """For a problem proven infeasible before any NLP, also solve for its least-violation
+    point."""
     verify: bool = True
     elastic_penalty: PositiveFloat | None = None
     """Penalty of the infeasibility diagnosis's voltage slacks; default the built-in one."""

@@ -94,11 +94,21 @@ class NLPBackend:
             status = report.status
         if elastic_first and outputs is not None and status in USABLE:
             diagnosis = read_diagnosis(model, outputs["x"], status, float(outputs["f"][0]))
-            if diagnosis.feasible:
+            if not diagnosis.feasible:
+                status = SolveStatus.INFEASIBLE
+            elif penalty_is_exact(model, outputs):
                 diagnosis = None
             else:
-                status = SolveStatus.INFEASIBLE
-        elif status in SUSPECT and options.diagnose_infeasible:
+                # Slacks below the report tolerance but a multiplier at its penalty: the
+                # elastic optimum trades a sliver of a limit; solve the strict problem from it.
+                path += "+strict"
+                strict = assemble(problem, components, False, options.elastic_penalty)
+                outputs, report, setup = _run(strict, strict.point(block_values(model,
+                                              outputs["x"])), options, {}, progress, "nlp")
+                timings["strict"] = report.solve_seconds
+                model, status, diagnosis = strict, report.status, None
+        elif status in SUSPECT and options.diagnose_infeasible and (
+                certificate is None or options.least_violation):
             path += "+elastic"
             started = time.perf_counter()
             elastic = assemble(problem, components, True, options.elastic_penalty)
@@ -138,12 +148,16 @@ class NLPBackend:
 
 
 def _elastic_first(problem: HybridProblem, options: HybridOptions, certificate) -> bool:
-    """Whether to solve the elastic problem first: as asked, or with ``"auto"`` whenever a
-    limit could be violated by some schedule (:func:`hybrid.feasibility.may_violate`; when none
-    can, the elastic problem has no slacks and is the strict one)."""
+    """Whether to solve the elastic problem first: as asked, or with ``"auto"`` for the exact
+    formulation whenever a limit could be violated by some schedule
+    (:func:`hybrid.feasibility.may_violate`; when none can, the elastic problem has no slacks
+    and is the strict one). The SOC relaxation is convex: its strict solve either converges or
+    ends in Ipopt's infeasibility certificate, and its elastic optimum was measured less
+    accurate (a 4e-6 relative objective gap on ieee33 with a request, the relaxation's gap
+    100 times larger)."""
     if options.elastic_first != "auto":
         return bool(options.elastic_first) and certificate is None
-    if certificate is not None:
+    if certificate is not None or options.formulation == "soc":
         return False
     masks = may_violate(problem)
     return masks is None or any(mask.any() for mask in masks.values())
