@@ -387,3 +387,24 @@ def test_repeated_ensemble_names_name_the_key(tmp_path):
     text = replace(VALID, "[limits]", entry + "[limits]")
     assert_bad_input(run_check(write_case(tmp_path, text)),
                      "ensembles: ensemble names must be unique; repeated: ['ac']")
+
+
+@pytest.mark.parametrize(("option", "words"), [
+    ('solver.ipopt.mu_strategy="bogus"', ["solver.ipopt.mu_strategy", "bogus", "not a valid"]),
+    ("solver.ipopt.max_iter='many'", ["solver.ipopt.max_iter", "type mismatch"]),
+    ("solver.ipopt.no_such_option=1", ["solver.ipopt.no_such_option", "No such"]),
+])
+def test_ipopt_options_ipopt_refuses_are_bad_input(option, words, tmp_path):
+    """A pass-through Ipopt option is checked by Ipopt itself when the case is read: check and
+    solve end in exit 2 naming the key, before any solve."""
+    from click.testing import CliRunner
+
+    from hybrid.cli.main import main
+
+    case = Path(__file__).resolve().parents[1] / "cases" / "kerber-lv-current-limits.toml"
+    for command in (["check", str(case)], ["solve", str(case), "--out", str(tmp_path / "out")]):
+        result = CliRunner().invoke(main, [*command, "--set", option])
+        assert result.exit_code == 2, result.output
+        for word in words:
+            assert word in result.output, (word, result.output)
+    assert not (tmp_path / "out").exists()

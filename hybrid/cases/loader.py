@@ -123,6 +123,14 @@ class Case:
             "max_wall_time": spec.max_wall_time_seconds,
         }.items() if value is not None}
         extra = {} if spec.elastic_penalty is None else {"elastic_penalty": spec.elastic_penalty}
+        if spec.ipopt:
+            from hybrid.solver.ipopt import invalid_options
+
+            refused = invalid_options(spec.ipopt)
+            if refused:
+                name, reason = next(iter(refused.items()))
+                raise self.error(f"solver.ipopt.{name}", (
+                    f"Ipopt refuses {name} = {spec.ipopt[name]!r}: {reason}"))
         return HybridOptions(
             method=spec.method, formulation=spec.formulation,
             nlp=NLPSettings(start=spec.start,

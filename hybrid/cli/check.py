@@ -140,6 +140,7 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
 
     overrides = dict(parse_assignment(text) for text in assignments)
     case = load_case(case_path).with_overrides(overrides)
+    case.options()  # the solver's settings too (Ipopt options Ipopt refuses are bad input)
     built = case.build()
     report = base_case_report(built.problem)
     if not quiet:

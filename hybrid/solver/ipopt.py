@@ -11,6 +11,11 @@ read.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import re
+import sys
+import tempfile
 import time
 import warnings
 from collections.abc import Mapping
@@ -81,6 +86,51 @@ def map_status(return_status: str) -> SolveStatus:
     if return_status in IPOPT_STATUS:
         return IPOPT_STATUS[return_status]
     return CASADI_STATUS.get(return_status, SolveStatus.SOLVER_ERROR)
+
+
+def invalid_options(options: Mapping[str, object]) -> dict[str, str]:
+    """The Ipopt options among ``options`` that Ipopt refuses (unknown name, wrong type, value
+    out of its list), each with the first line of Ipopt's reason. Each option is tried on a
+    one-variable problem (a few milliseconds each)."""
+    x = ca.MX.sym("x")
+    refused = {}
+    for name, value in options.items():
+        message = ""
+        with _captured_stdout() as printed:
+            try:
+                solver = ca.nlpsol("option_check", "ipopt", {"x": x, "f": x**2}, {
+                    "print_time": False, "error_on_fail": False,
+                    "ipopt": {"print_level": 0, "sb": "yes", name: value}})
+                solver(x0=1.0)
+            except RuntimeError as exc:
+                message = str(exc)
+        if not message:
+            continue
+        lines = [line.strip() for line in (printed[0] + "\n" + message).splitlines()]
+        reason = next((line for line in lines if "valid setting" in line or "No such" in line
+                       or "mismatch" in line or "out of range" in line.lower()),
+                      next((line for line in reversed(lines) if line), "refused"))
+        refused[name] = re.sub(r"^.*\.cpp:\d+: ", "", reason)
+    return refused
+
+
+@contextlib.contextmanager
+def _captured_stdout():
+    """What C code (Ipopt's journalist) prints on file descriptor 1 inside the block: the
+    yielded list holds the text once the block has ended."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    text: list[str] = []
+    with tempfile.TemporaryFile(mode="w+") as captured:
+        os.dup2(captured.fileno(), 1)
+        try:
+            yield text
+        finally:
+            sys.stdout.flush()
+            os.dup2(saved, 1)
+            os.close(saved)
+            captured.seek(0)
+            text.append(captured.read())
 
 
 def nlpsol_options(settings: IpoptSettings | None = None) -> dict:
