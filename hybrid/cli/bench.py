@@ -40,5 +40,6 @@ for _module, _help in {
     "networks": "Branch-flow sweep against a loop of pandapower power flows.",
     "nlp": "The hybrid NLP on ieee33/ieee69: warm vs cold, against a conic baseline.",
     "infeasible": "Time to an infeasibility verdict against the feasible twin of each case.",
+    "conditioning": "The NLP on LV feeders per unit of their own base against net.sn_mva.",
 }.items():
     bench.add_command(_runner(_module, _help))
