@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
+from hybrid.network.problem import NetworkProblem
 from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
 from hybrid.results import VIOLATION_COLUMNS, Diagnosis, empty_violations
 from hybrid.solver.status import SolveStatus
@@ -56,29 +57,49 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     return (sum_by_bus(low_mw, positions, n), sum_by_bus(high_mw, positions, n))
 
 
-def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
+def infeasibility_certificate(problem: HybridProblem | NetworkProblem) -> Diagnosis | None:
     """The limits that fail at the devices' extremes (see the module docstring), or ``None``
-    when none does (which does not prove feasibility)."""
-    from networks.sweep import power_flow
+    when none does (which does not prove feasibility); for a network, every feeder's and the
+    request on the sum (:mod:`hybrid.network.feasibility`)."""
+    if isinstance(problem, NetworkProblem):
+        from hybrid.network.feasibility import network_certificate
 
-    extremes = consumption_extremes(problem)
-    if extremes is None:
-        return None
-    q_ratio = _q_ratio(problem)
-    flows = {}
-    for side, ensemble_mw in zip(("low", "high"), extremes):
-        flows[side] = power_flow(problem.feeder, problem.base_p_mw + ensemble_mw,
-                                 problem.base_q_mvar + ensemble_mw * q_ratio, on_failure="flag")
+        return network_certificate(problem)
+    flows = extreme_flows(problem)
+    return None if flows is None else certificate(failed_limits(problem, flows))
+
+
+def failed_limits(problem: HybridProblem, flows: dict) -> list[pd.DataFrame]:
+    """The non-empty violation tables of every limit at the extreme ``flows``."""
     frames = [_voltage_rows(problem, flows["low"], "v_min"),
               _voltage_rows(problem, flows["high"], "v_max"),
               _current_rows(problem, flows["low"]),
               _request_rows(problem, flows)]
+    return [frame for frame in frames if not frame.empty]
+
+
+def certificate(frames: list[pd.DataFrame]) -> Diagnosis | None:
+    """The certificate of the violation tables ``frames`` (``None`` when there are none)."""
     frames = [frame for frame in frames if not frame.empty]
     if not frames:
         return None
     table = pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
                                                              ignore_index=True)
     return Diagnosis(table, SolveStatus.INFEASIBLE, float("nan"))
+
+
+def extreme_flows(problem: HybridProblem) -> dict | None:
+    """The sweeps ``{"low": ..., "high": ...}`` with every ensemble at its least (largest)
+    reachable consumption (:func:`consumption_extremes`), or ``None`` when not known."""
+    from networks.sweep import power_flow
+
+    extremes = consumption_extremes(problem)
+    if extremes is None:
+        return None
+    q_ratio = _q_ratio(problem)
+    return {side: power_flow(problem.feeder, problem.base_p_mw + ensemble_mw,
+                             problem.base_q_mvar + ensemble_mw * q_ratio, on_failure="flag")
+            for side, ensemble_mw in zip(("low", "high"), extremes)}
 
 
 def _q_ratio(problem: HybridProblem) -> np.ndarray:
@@ -134,18 +155,26 @@ def _current_rows(problem: HybridProblem, flow) -> pd.DataFrame:
 
 
 def _request_rows(problem: HybridProblem, flows: dict) -> pd.DataFrame:
+    root = int(problem.feeder.buses[0])
+    return request_rows(problem, flows["low"].p_head_mw, flows["high"].p_head_mw,
+                        ("substation", root, root))
+
+
+def request_rows(problem, low_mw: np.ndarray, high_mw: np.ndarray, element) -> pd.DataFrame:
+    """Steps whose exact request (``problem.request_mw``) lies outside the imports ``(T,)``
+    ``low_mw..high_mw`` at the devices' extremes, as rows of limit ``request`` at
+    ``element``."""
     steps = problem.requested_steps
     if steps.size == 0 or problem.deviation_penalty_per_mwh is not None:
         return empty_violations()
     request = problem.request_mw[steps]
-    low, high = flows["low"].p_head_mw[steps], flows["high"].p_head_mw[steps]
+    low, high = low_mw[steps], high_mw[steps]
     tolerance = REQUEST_RTOL * np.maximum(np.abs(request), 1.0)
     below = request < low - tolerance
     above = request > high + tolerance
     miss = below | above
     if not miss.any():
         return empty_violations()
-    root = int(problem.feeder.buses[0])
     reachable = np.where(below, low, high)[miss]
-    return _frame("request", [("substation", root, root)] * int(miss.sum()), steps[miss],
+    return _frame("request", [element] * int(miss.sum()), steps[miss],
                   request[miss], reachable, "MW")

@@ -122,6 +122,10 @@ class HybridProblem:
     devices:
         Further devices of any kind (:class:`hybrid.components.base.Device`: each makes its
         own block of the NLP); the Markov ensembles are in ``ensembles``.
+    shared_request:
+        Demand-response mode only: the request is on the sum of several feeders' imports and
+        is held by the :class:`hybrid.network.NetworkProblem` that holds this feeder; this
+        feeder has no request of its own (``request_mw`` is all NaN, no deviation penalty).
     """
 
     feeder: Feeder
@@ -139,6 +143,7 @@ class HybridProblem:
     name: str = "problem"
     start_hour: float = 0.0
     devices: Sequence = ()
+    shared_request: bool = False
     bus_of_ensemble: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -264,6 +269,9 @@ class HybridProblem:
     def _check_mode(self, n_steps: int) -> None:
         if self.mode not in ("price", "demand_response"):
             raise InputError(f"mode: expected 'price' or 'demand_response', got {self.mode!r}")
+        if self.shared_request:
+            self._check_shared_request(n_steps)
+            return
         if self.mode == "price":
             return
         if self.request_mw is None:
@@ -280,3 +288,16 @@ class HybridProblem:
         if penalty is not None and not (np.isfinite(penalty) and penalty > 0):
             raise InputError(
                 f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")
+
+    def _check_shared_request(self, n_steps: int) -> None:
+        if self.mode != "demand_response":
+            raise InputError("shared_request: only in demand_response mode")
+        if self.deviation_penalty_per_mwh is not None:
+            raise InputError("shared_request: the deviation penalty belongs to the network's "
+                             "request, not to one feeder")
+        request = (np.full(n_steps, np.nan) if self.request_mw is None
+                   else np.asarray(self.request_mw, dtype=float))
+        if request.shape != (n_steps,) or not np.isnan(request).all():
+            raise InputError("shared_request: this feeder's own request_mw must be None or "
+                             "all NaN (the request is on the sum of the feeders' imports)")
+        self.request_mw = request

@@ -24,6 +24,7 @@ import pandas as pd
 from hybrid.cases import Case
 from hybrid.errors import InputError
 from hybrid.options import HybridOptions
+from hybrid.parallel import solve_all, solve_one
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
 
@@ -103,10 +104,8 @@ def _strings(node) -> Iterator[str]:
 
 
 def solve_variant(problem: HybridProblem, options: HybridOptions) -> HybridResult:
-    """What a worker runs: solve one variant (module-level so that Dask can pickle it)."""
-    from hybrid.solve import solve_hybrid
-
-    return solve_hybrid(problem, options)
+    """What a worker runs: solve one variant (:func:`hybrid.parallel.solve_one`)."""
+    return solve_one(problem, options)
 
 
 def run_study(
@@ -115,7 +114,8 @@ def run_study(
     n_workers: int | None = None,
     on_done: Callable[[Variant, HybridResult], None] | None = None,
 ) -> list[tuple[Variant, HybridResult]]:
-    """Solve every variant on a Dask cluster; return ``(variant, result)`` in input order.
+    """Solve every variant on a Dask cluster (:func:`hybrid.parallel.solve_all`); return
+    ``(variant, result)`` in input order.
 
     ``scheduler``: address of an existing Dask scheduler (``tcp://host:8786``); ``None`` starts a
     local cluster of ``n_workers`` processes (default: the number of cores, at most the number of
@@ -125,43 +125,10 @@ def run_study(
     ``KeyboardInterrupt``), the pending variants are cancelled and a local cluster is shut
     down before the exception propagates.
     """
-    from dask.distributed import Client, LocalCluster, as_completed
-
-    if not problems:
-        return []
-    cluster = client = None
-    futures: dict = {}
-    try:
-        if scheduler is None:
-            import os
-
-            workers = n_workers or max(1, min(os.cpu_count() or 1, len(problems)))
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0")
-            client = Client(cluster)
-        else:
-            client = Client(scheduler)
-        for index, (_, problem, options) in enumerate(problems):
-            future = client.submit(solve_variant, problem, options, key=f"variant-{index}",
-                                   pure=False)
-            futures[future] = index
-        results: list = [None] * len(problems)
-        for future in as_completed(futures):
-            index = futures[future]
-            result = future.result()
-            results[index] = result
-            if on_done is not None:
-                on_done(problems[index][0], result)
-    except BaseException:
-        # Ctrl-C, SIGTERM or a failure: no pending variant is left running on the cluster.
-        if client is not None and futures:
-            client.cancel(list(futures), force=True)
-        raise
-    finally:
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
+    done = None if on_done is None else (lambda index, result: on_done(problems[index][0],
+                                                                        result))
+    results = solve_all([(problem, options) for _, problem, options in problems], scheduler,
+                        n_workers, done, key="variant")
     return [(variant, result) for (variant, _, _), result in zip(problems, results)]
 
 

@@ -20,6 +20,13 @@ A :class:`ModelBuilder` is handed to every component of a problem specification 
 * ``add_load(position, p_pu, q_pu)``: a device's draw at a feeder bus, ``(1, T)`` per unit;
   the network component reads the sum with :meth:`nodal_loads`.
 
+**Scopes.** Inside ``with builder.scope("f3/"):`` every name a component declares or asks for
+(variable and constraint blocks, limits, objective terms, registered expressions) is prefixed
+with ``"f3/"``, and nodal loads and :attr:`ModelBuilder.shared` are kept per scope, so that the
+components of several feeders build unchanged into one model (one scope per feeder); a
+:class:`hybrid.model.solution.ScopedSolution` reads them back through the same prefix. Code
+outside a scope sees every block by its full name (``builder.block("f3/p_head")``).
+
 :meth:`finish` returns the :class:`BuiltModel`: the ``nlpsol`` problem, bounds, layouts and the
 records of every limit, from which :mod:`hybrid.model.solution` reads values and multipliers
 back by name.
@@ -27,7 +34,8 @@ back by name.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -172,7 +180,8 @@ class ModelBuilder:
         self.elastic_penalty = float(elastic_penalty)
         self.x_layout = Layout()
         self.g_layout = Layout()
-        self.shared: dict = {}
+        self._prefix = ""
+        self._shared: dict[str, dict] = {"": {}}
         self._symbols: list[ca.MX] = []
         self._blocks: dict[str, ca.MX] = {}
         self._lower: dict[str, np.ndarray] = {}
@@ -183,13 +192,53 @@ class ModelBuilder:
         self._terms: dict[str, ca.MX] = {}
         self._included: dict[str, bool] = {}
         self._limits: dict[str, LimitRecord] = {}
-        self._loads: list[tuple[int, ca.MX, ca.MX]] = []
+        self._loads: dict[str, list[tuple[int, ca.MX, ca.MX]]] = {"": []}
         self._expressions: dict[str, ca.MX] = {}
         self._limit_exprs: dict[str, ca.MX] = {}
+
+    # ---------------------------------------------------------------------------- scopes
+    @contextmanager
+    def scope(self, prefix: str) -> Iterator[ModelBuilder]:
+        """Prefix every name declared or looked up inside the block with ``prefix`` (nested
+        scopes add up); nodal loads and :attr:`shared` are the scope's own."""
+        outer = self._prefix
+        self._prefix = outer + str(prefix)
+        self._shared.setdefault(self._prefix, {})
+        self._loads.setdefault(self._prefix, [])
+        try:
+            yield self
+        finally:
+            self._prefix = outer
+
+    @property
+    def prefix(self) -> str:
+        """The current scope's prefix (``""`` outside every scope)."""
+        return self._prefix
+
+    @property
+    def shared(self) -> dict:
+        """Symbols components share within the current scope (``p_head``, ``p_nodes``, ...)."""
+        return self._shared[self._prefix]
+
+    def _scoped(self, name: str | None) -> str | None:
+        return self._prefixed(self._prefix, name)
+
+    @staticmethod
+    def _prefixed(prefix: str, name: str | None) -> str | None:
+        return None if name is None else prefix + name
+
+    @contextmanager
+    def _unscoped(self) -> Iterator[None]:
+        outer, self._prefix = self._prefix, ""
+        try:
+            yield
+        finally:
+            self._prefix = outer
 
     # ------------------------------------------------------------------------- variables
     def variable(self, name: str, rows: int, cols: int, lower=-np.inf, upper=np.inf) -> ca.MX:
         """A new ``(rows, cols)`` block of ``x`` with elementwise bounds (broadcast)."""
+        name = self._scoped(name)
         self.x_layout.add(name, rows, cols)
         symbol = ca.MX.sym(name, rows, cols)
         self._symbols.append(symbol)
@@ -199,8 +248,8 @@ class ModelBuilder:
         return symbol
 
     def block(self, name: str) -> ca.MX:
-        """The symbol of a variable block declared earlier."""
-        return self._blocks[name]
+        """The symbol of a variable block declared earlier (in the current scope)."""
+        return self._blocks[self._scoped(name)]
 
     @property
     def blocks(self) -> dict[str, ca.MX]:
@@ -209,6 +258,7 @@ class ModelBuilder:
 
     def bound(self, name: str, lower=None, upper=None) -> None:
         """Tighten the bounds of a variable block (``None`` leaves a side as it is)."""
+        name = self._scoped(name)
         if lower is not None:
             self._lower[name] = np.maximum(self._lower[name], np.asarray(lower, float))
         if upper is not None:
@@ -218,7 +268,7 @@ class ModelBuilder:
     def constraint(self, name: str, expr: ca.MX, lower, upper) -> None:
         """Rows ``lower <= expr <= upper`` of ``g`` (``expr`` any shape; bounds broadcast)."""
         rows, cols = expr.shape
-        self.g_layout.add(name, rows, cols)
+        self.g_layout.add(self._scoped(name), rows, cols)
         self._g.append(ca.vec(expr))
         shape = (rows, cols)
         self._lbg.append(np.broadcast_to(np.asarray(lower, float), shape).reshape(-1, order="F"))
@@ -238,6 +288,15 @@ class ModelBuilder:
         model prices its slacks at ``elastic_penalty * penalty_scale`` under the term
         ``"elastic_penalty"``.
         """
+        if self._prefix:  # declared under its full name; slacks priced in the one elastic term
+            prefix = self._prefix
+            with self._unscoped():
+                return self.limit(
+                    prefix + name, expr, elements=elements, lower=lower, upper=upper,
+                    variable=self._prefixed(prefix, variable), steps=steps, penalty=penalty,
+                    penalty_scale=penalty_scale,
+                    penalty_term=prefix + (penalty_term or f"penalty:{name}"), report=report,
+                    unit=unit)
         rows, cols = expr.shape
         shape = (rows, cols)
         low = None if lower is None else np.array(np.broadcast_to(np.asarray(lower, float), shape))
@@ -322,6 +381,7 @@ class ModelBuilder:
     def objective(self, name: str, expr, include: bool = True) -> None:
         """Add ``expr`` (scalar, money) to the objective term ``name`` (created if new)."""
         expr = ca.MX(expr) if not isinstance(expr, ca.MX) else expr
+        name = self._scoped(name)
         if name in self._terms:
             if self._included[name] != include:  # one term cannot be both
                 raise ValueError(f"objective term {name!r} is both included and reported only")
@@ -333,24 +393,25 @@ class ModelBuilder:
     # ------------------------------------------------------------------- nodal loads
     def add_load(self, position: int, p_pu: ca.MX, q_pu: ca.MX) -> None:
         """A ``(1, T)`` draw at feeder position ``position`` (per unit, consumption positive)."""
-        self._loads.append((int(position), p_pu, q_pu))
+        self._loads[self._prefix].append((int(position), p_pu, q_pu))
 
     def nodal_loads(self, base_p_pu: np.ndarray, base_q_pu: np.ndarray) -> tuple[ca.MX, ca.MX]:
         """``(n, T)`` nodal active and reactive load: the base ``(n, T)`` plus every draw
-        declared with :meth:`add_load`, as one sparse product."""
+        declared with :meth:`add_load` in the current scope, as one sparse product."""
         n, n_steps = base_p_pu.shape
-        if not self._loads:
+        loads = self._loads[self._prefix]
+        if not loads:
             return ca.MX(ca.DM(base_p_pu)), ca.MX(ca.DM(base_q_pu))
-        positions = np.array([position for position, _, _ in self._loads])
-        columns = np.arange(len(self._loads))
-        to_bus = sparse_dm(positions, columns, np.ones(len(self._loads)), (n, len(self._loads)))
-        p = ca.vertcat(*[p for _, p, _ in self._loads])
-        q = ca.vertcat(*[q for _, _, q in self._loads])
+        positions = np.array([position for position, _, _ in loads])
+        columns = np.arange(len(loads))
+        to_bus = sparse_dm(positions, columns, np.ones(len(loads)), (n, len(loads)))
+        p = ca.vertcat(*[p for _, p, _ in loads])
+        q = ca.vertcat(*[q for _, _, q in loads])
         return (ca.DM(base_p_pu) + ca.mtimes(to_bus, p), ca.DM(base_q_pu) + ca.mtimes(to_bus, q))
 
     def expression(self, name: str, expr: ca.MX) -> None:
         """Register ``expr`` (a function of the variables) for numeric read-back."""
-        self._expressions[name] = expr
+        self._expressions[self._scoped(name)] = expr
 
     # --------------------------------------------------------------------------- finish
     def finish(self) -> BuiltModel:
@@ -375,7 +436,7 @@ class ModelBuilder:
             ubg=np.concatenate(self._ubg) if self._ubg else np.zeros(0),
             limits=dict(self._limits), terms=terms, term_names=names,
             included=tuple(self._included[name] for name in names), elastic=self.elastic,
-            expressions=expressions, limit_values=limit_values, shared=dict(self.shared),
+            expressions=expressions, limit_values=limit_values, shared=dict(self._shared[""]),
         )
 
 

@@ -16,6 +16,7 @@ import pandas as pd
 from hybrid.components.network import BranchFlowNetwork
 from hybrid.model.builder import BuiltModel
 from hybrid.model.solution import Solution
+from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem, sum_by_bus
 from hybrid.results import VIOLATION_COLUMNS, Diagnosis, HybridResult, empty_violations
 from hybrid.solver.status import SolveStatus
@@ -35,7 +36,18 @@ def read_result(problem: HybridProblem, components: Sequence, solution: Solution
                 objective_terms: dict[str, float], included: Sequence[str],
                 iterations: int, timings: dict, solver_stats: dict,
                 diagnosis: Diagnosis | None = None) -> HybridResult:
-    """The :class:`HybridResult` of ``solution`` (``included``: the terms in the objective)."""
+    """The :class:`HybridResult` of ``solution`` (``included``: the terms in the objective);
+    for a :class:`~hybrid.network.NetworkProblem` its
+    :class:`~hybrid.network.results.NetworkResult`
+    (:func:`hybrid.network.readback.read_network_result`)."""
+    if isinstance(problem, NetworkProblem):
+        from hybrid.network.readback import read_network_result
+
+        return read_network_result(
+            problem, components, solution, status=status, return_status=return_status,
+            method=method, start=start, objective_terms=objective_terms, included=included,
+            iterations=iterations, timings=timings, solver_stats=solver_stats,
+            diagnosis=diagnosis)
     feeder = problem.feeder
     devices = read_devices(components, solution)
     positions = [feeder.position(d.bus) for d in devices]

@@ -4,7 +4,8 @@ constraints and limits, whatever solver produced them.
 Components read their part of a result from a :class:`Solution` (:meth:`value`,
 :meth:`multiplier`, :meth:`limit_multipliers`), so one read-back serves every backend:
 :class:`NLPSolution` reads an Ipopt solution through the model's layouts, :class:`NamedSolution`
-holds arrays a backend computed directly (the decomposed solver).
+holds arrays a backend computed directly (the decomposed solver); :class:`ScopedSolution` reads
+the part of either that one scope of the model built (one feeder of several).
 
 Sign convention of multipliers (Ipopt's and CasADi's): the Lagrangian is ``f + lam_g' g +
 lam_x' x``; a multiplier is negative at an active lower bound and positive at an active upper
@@ -100,3 +101,27 @@ class NamedSolution(Solution):
         if pair is None:
             return np.zeros(shape), np.zeros(shape)
         return np.asarray(pair[0]), np.asarray(pair[1])
+
+
+@dataclass
+class ScopedSolution(Solution):
+    """The part of ``solution`` built in the scope ``prefix`` (:meth:`ModelBuilder.scope`):
+    blocks and constraints read by the names the scope's components gave them.
+
+    Limit records carry full names already, so :meth:`limit_multipliers` passes through.
+    """
+
+    solution: Solution
+    prefix: str
+
+    def value(self, name: str) -> np.ndarray:
+        return self.solution.value(self.prefix + name)
+
+    def has(self, name: str) -> bool:
+        return self.solution.has(self.prefix + name)
+
+    def multiplier(self, name: str) -> np.ndarray:
+        return self.solution.multiplier(self.prefix + name)
+
+    def limit_multipliers(self, record: LimitRecord) -> tuple[np.ndarray, np.ndarray]:
+        return self.solution.limit_multipliers(record)

@@ -14,6 +14,7 @@ from collections.abc import Callable, Sequence
 from hybrid.components.network import BranchFlowNetwork
 from hybrid.components.substation import ImportRequest, SubstationEnergy
 from hybrid.model.builder import BuiltModel, ModelBuilder
+from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 
 Extra = Callable[[ModelBuilder], None]
@@ -33,9 +34,15 @@ class Hook:
         self.function(model)
 
 
-def specification(problem: HybridProblem, formulation: str = "exact",
+def specification(problem: HybridProblem | NetworkProblem, formulation: str = "exact",
                   extra: Sequence = ()) -> list:
-    """The components of ``problem``, in build order."""
+    """The components of ``problem``, in build order (a
+    :class:`~hybrid.network.NetworkProblem`: every feeder in its scope and the request on the
+    sum, :func:`hybrid.network.components.network_specification`)."""
+    if isinstance(problem, NetworkProblem):
+        from hybrid.network.components import network_specification
+
+        return network_specification(problem, formulation, extra)
     return [
         *problem.blocks(),                        # every device: flows, dynamics, cost, draw
         BranchFlowNetwork(problem, formulation),  # the feeder: branch flow, V and I limits
@@ -45,7 +52,7 @@ def specification(problem: HybridProblem, formulation: str = "exact",
     ]
 
 
-def assemble(problem: HybridProblem, components: Sequence, elastic: bool = False,
+def assemble(problem: HybridProblem | NetworkProblem, components: Sequence, elastic: bool = False,
              elastic_penalty: float = 1e4) -> BuiltModel:
     """Build every component into one model."""
     builder = ModelBuilder(problem.n_steps, elastic=elastic, elastic_penalty=elastic_penalty)

@@ -14,16 +14,21 @@ import numpy as np
 
 from hybrid.components.base import StartPoint
 from hybrid.model.builder import BuiltModel
+from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 
 STRATEGIES = ("warm", "cold")
 
 
-def start_values(problem: HybridProblem, components: Sequence, strategy: str
+def start_values(problem: HybridProblem | NetworkProblem, components: Sequence, strategy: str
                  ) -> dict[str, np.ndarray]:
     """Start values by block name from every component's ``start``."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
+    if isinstance(problem, NetworkProblem):  # each feeder starts on its own
+        from hybrid.network.components import network_start_values
+
+        return network_start_values(components, strategy)
     point = StartPoint(problem, strategy)
     for component in components:
         start = getattr(component, "start", None)

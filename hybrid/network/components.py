@@ -1,0 +1,102 @@
+"""The network's components: each feeder in a scope of its own, and the request on the sum.
+
+:func:`network_specification` is the coupled problem as one list of components:
+
+* one :class:`FeederScope` per feeder, holding that feeder's own specification
+  (:func:`hybrid.model.specification.specification`: its devices, its branch flow and limits,
+  its energy at the substation) built unchanged inside ``builder.scope("f<i>/")``, so that
+  every block, constraint, limit and term of feeder ``i`` is named ``f<i>/...``;
+* one :class:`NetworkRequest`: ``sum_i P_head[i, k] = request_mw[k]`` at the requested steps,
+  a limit named ``request`` on the ``f<i>/p_head`` blocks (exact, or soft at the deviation
+  penalty under the term ``request_cost``).
+
+The request is the only thing that couples the feeders; a backend that solves feeders apart
+(coordinating them by the request's multiplier) reads it here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import casadi as ca
+import numpy as np
+
+from hybrid.model.builder import ModelBuilder
+from hybrid.model.solution import ScopedSolution, Solution
+from hybrid.network.problem import NetworkProblem
+from hybrid.problem import HybridProblem
+
+
+class FeederScope:
+    """The components of one feeder, built, started and read in the scope ``prefix``."""
+
+    def __init__(self, prefix: str, problem: HybridProblem, components: Sequence):
+        self.prefix = prefix
+        self.name = prefix
+        self.problem = problem
+        self.components = list(components)
+
+    def build(self, model: ModelBuilder) -> None:
+        with model.scope(self.prefix):
+            for component in self.components:
+                component.build(model)
+
+    def start_values(self, strategy: str) -> dict[str, np.ndarray]:
+        """The feeder's start (:func:`hybrid.model.start.start_values`) under full names."""
+        from hybrid.model.start import start_values
+
+        values = start_values(self.problem, self.components, strategy)
+        return {self.prefix + name: value for name, value in values.items()}
+
+    def solution(self, solution: Solution) -> ScopedSolution:
+        """The feeder's part of ``solution``."""
+        return ScopedSolution(solution, self.prefix)
+
+
+class NetworkRequest:
+    """The request on the sum of the feeders' imports (see the module docstring)."""
+
+    name = "network_request"
+
+    def __init__(self, network: NetworkProblem):
+        self.network = network
+
+    def build(self, model: ModelBuilder) -> None:
+        network = self.network
+        steps = network.requested_steps
+        if steps.size == 0:
+            return
+        base = network.base_mva
+        total = ca.MX.zeros(1, network.n_steps)  # the sum of the imports, pu of `base`
+        for index, problem in enumerate(network.feeders):
+            head = model.block(network.prefix(index) + "p_head")
+            total = total + head * (problem.feeder.base_mva / base)
+        penalty = network.deviation_penalty_per_mwh
+        model.limit(
+            "request", total[:, [int(k) for k in steps]], elements=[("network", 0, 0)],
+            lower=network.request_mw[steps][None, :] / base,
+            upper=network.request_mw[steps][None, :] / base, steps=steps + 1, unit="MW",
+            report=lambda pu: pu * base,
+            penalty=None if penalty is None else penalty * network.step_hours * base,
+            penalty_term="request_cost",
+        )
+
+
+def network_specification(network: NetworkProblem, formulation: str = "exact",
+                          extra: Sequence = ()) -> list:
+    """The components of the coupled ``network``, in build order."""
+    from hybrid.model.specification import Hook, specification
+
+    scopes = [FeederScope(network.prefix(i), problem, specification(problem, formulation))
+              for i, problem in enumerate(network.feeders)]
+    return [*scopes, NetworkRequest(network),
+            *(item if hasattr(item, "build") else Hook(item) for item in extra)]
+
+
+def network_start_values(components: Sequence, strategy: str) -> dict[str, np.ndarray]:
+    """Start values of every feeder by full block name."""
+    values: dict[str, np.ndarray] = {}
+    for component in components:
+        if isinstance(component, FeederScope):
+            values.update(component.start_values(strategy))
+    return values

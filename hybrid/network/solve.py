@@ -1,0 +1,86 @@
+"""``solve_network``: every feeder of a network solved and verified.
+
+* **Independent feeders** are separate problems: each is solved by
+  :func:`hybrid.solve.solve_hybrid` (and verified against pandapower on its own), in parallel
+  on a Dask cluster (:func:`hybrid.parallel.solve_all`: local processes, or an existing
+  scheduler) when there are several, in this process otherwise.
+* **Coupled feeders** (one request on the sum of the imports) are one problem: the backend
+  solves the whole network at once (the NLP backend: one NLP with every feeder in its own scope
+  plus the request on the sum, :mod:`hybrid.network.components`), exactly; then every feeder's
+  result is verified on its own and the request on the sum is checked
+  (:mod:`hybrid.network.verify`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+
+from hybrid.network.problem import NetworkProblem
+from hybrid.network.results import NetworkResult, worst_status
+from hybrid.options import HybridOptions
+from hybrid.results import HybridResult
+from hybrid.solver.backend import Progress
+
+
+def solve_network(network: NetworkProblem, options: HybridOptions | None = None, *,
+                  scheduler: str | None = None, n_workers: int | None = None,
+                  progress: Progress | None = None,
+                  on_feeder: Callable[[int, HybridResult], None] | None = None
+                  ) -> NetworkResult:
+    """Solve and verify every feeder of ``network`` (see the module docstring); never raises
+    for a failed solve: read ``result.status`` and ``result.ok``.
+
+    ``scheduler``, ``n_workers``: the Dask cluster of independent feeders (``n_workers=1``
+    solves them one after the other in this process); ``progress`` is passed to the solver
+    of a single or coupled problem; ``on_feeder(index, result)`` is called as each
+    independent feeder finishes.
+    """
+    options = HybridOptions() if options is None else options
+    if network.coupled:
+        return _solve_coupled(network, options, progress)
+    jobs = [(problem, options) for problem in network.feeders]
+    started = time.perf_counter()
+    if len(jobs) == 1 or n_workers == 1:
+        from hybrid.solve import solve_hybrid
+
+        results = []
+        for index, (problem, feeder_options) in enumerate(jobs):
+            results.append(solve_hybrid(problem, feeder_options,
+                                        progress=progress if len(jobs) == 1 else None))
+            if on_feeder is not None:
+                on_feeder(index, results[-1])
+    else:
+        from hybrid.parallel import solve_all
+
+        results = solve_all(jobs, scheduler, n_workers, on_feeder, key="feeder")
+    return NetworkResult(
+        name=network.name, feeders=results, coupled=False,
+        status=worst_status(r.status for r in results),
+        return_status=", ".join(sorted({r.return_status for r in results})),
+        method=results[0].method, objective=float(sum(r.objective for r in results)),
+        timings={"wall": time.perf_counter() - started},
+        iterations=max(r.iterations for r in results),
+    )
+
+
+def _solve_coupled(network: NetworkProblem, options: HybridOptions,
+                   progress: Progress | None) -> NetworkResult:
+    from hybrid.network.verify import network_checks
+    from hybrid.solve import choose_method
+    from hybrid.solver.backend import backend
+    from hybrid.verify import verify
+
+    started = time.perf_counter()
+    result = backend(choose_method(network, options)).solve(network, options, (), progress)
+    for feeder in result.feeders:
+        feeder.verification_skipped = not options.verify
+    if result.solved:
+        result.checks = network_checks(result)
+        if options.verify:
+            verified = time.perf_counter()
+            for feeder in result.feeders:
+                feeder.checks = verify(feeder)
+            result.timings["verify"] = time.perf_counter() - verified
+    result.timings["wall"] = time.perf_counter() - started
+    return result
