@@ -196,8 +196,8 @@ def test_negative_device_counts(tmp_path, old, new, key):
 def test_device_sizing_is_one_of_two(tmp_path):
     path = write_case(tmp_path, replace(VALID, "n_devices = 30", "n_devices = 30\n"
                                                                  "share_of_peak_load = 0.3"))
-    assert_bad_input(run_check(path), "ensembles[0]", "exactly one of n_devices or "
-                                                      "share_of_peak_load")
+    assert_bad_input(run_check(path), "ensembles[0]", "exactly one of n_devices, "
+                                                      "share_of_peak_load or share_of_load")
     path = write_case(tmp_path, replace(VALID, "n_devices = 30", "n_devices = [30, 20, 10]"))
     assert_bad_input(run_check(path), "ensembles[0]", "3 entries but buses has 2")
     path = write_case(tmp_path, replace(VALID, "n_devices = 30", "share_of_peak_load = 1.5"))

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from pydantic import ValidationError
 
+from hybrid.cases.elements import generation_mw, load_types, loads_of_type
 from hybrid.cases.errors import CaseError, format_validation_error, not_utf8
 from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
@@ -27,7 +28,8 @@ from hybrid.cases.schema import (
     EnsembleSpec,
 )
 from hybrid.ensemble import Ensemble
-from hybrid.errors import BAD_INPUT, PowerFlowError
+from hybrid.errors import BAD_INPUT, InputError, PowerFlowError
+from hybrid.network.problem import NetworkProblem
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem, crossed_limits
 from networks.feeder import Feeder
 
@@ -59,14 +61,39 @@ class EnsembleGroup:
 
 @dataclass(frozen=True)
 class BuiltCase:
-    """A case's problem and what was learnt building it (for ``hybrid check`` and reports)."""
+    """A case's problems and what was learnt building them (for ``hybrid check`` and reports).
 
-    problem: HybridProblem
-    groups: tuple[EnsembleGroup, ...]
+    A case whose feeder source holds one feeder has one problem (``problem``); one that holds
+    several has one per feeder, and ``network`` holds them all (for one feeder: a network of
+    one).
+    """
+
+    network: NetworkProblem
+    feeder_groups: tuple[tuple[EnsembleGroup, ...], ...]
+    """Per feeder, the ensemble groups built on it (entries with no bus there are left out)."""
     window: tuple[int, int]
     """``(first, last)`` solved steps of the profiles, 1-based inclusive."""
     start_hour: float
     """Clock time at the start of the first *solved* step, hours."""
+
+    @property
+    def problems(self) -> list[HybridProblem]:
+        """One problem per feeder."""
+        return list(self.network.feeders)
+
+    @property
+    def problem(self) -> HybridProblem:
+        """The problem of a one-feeder case (a multi-feeder case raises: use ``network``)."""
+        if len(self.network.feeders) != 1:
+            raise InputError(
+                f"case {self.network.name!r} has {len(self.network.feeders)} feeders: use its "
+                f"network (case.network(), hybrid.network.solve_network)")
+        return self.network.feeders[0]
+
+    @property
+    def groups(self) -> tuple[EnsembleGroup, ...]:
+        """The ensemble groups of a one-feeder case."""
+        return self.feeder_groups[self.network.feeders.index(self.problem)]
 
 
 @dataclass
@@ -109,8 +136,14 @@ class Case:
         return self._built
 
     def problem(self, overrides: dict[str, Any] | None = None) -> HybridProblem:
-        """The :class:`~hybrid.problem.HybridProblem` of the case, with ``overrides`` applied."""
+        """The :class:`~hybrid.problem.HybridProblem` of a one-feeder case, with ``overrides``
+        applied (a case of several feeders raises: use :meth:`network`)."""
         return self.with_overrides(overrides).build().problem
+
+    def network(self, overrides: dict[str, Any] | None = None) -> NetworkProblem:
+        """The :class:`~hybrid.network.NetworkProblem` of the case (every feeder; one for a
+        one-feeder case), with ``overrides`` applied."""
+        return self.with_overrides(overrides).build().network
 
     def options(self, overrides: dict[str, Any] | None = None) -> HybridOptions:
         """The :class:`~hybrid.options.HybridOptions` of ``[solver]``, with ``overrides``."""
@@ -131,8 +164,16 @@ class Case:
         )
 
     def feeder(self) -> Feeder:
-        """The case's feeder (loaded once)."""
-        return _feeder(self)
+        """The case's feeder (loaded once; a case of several feeders raises)."""
+        feeders = self.feeders()
+        if len(feeders) != 1:
+            raise self.error("feeder.source", f"holds {len(feeders)} feeders; use feeders()")
+        return feeders[0]
+
+    def feeders(self) -> list[Feeder]:
+        """The case's feeders (loaded once): one, or one per radial feeder of the net
+        (``[feeder] split``)."""
+        return _feeders(self)
 
     def error(self, key: str, message: str) -> CaseError:
         """A :class:`CaseError` about ``key`` of this case."""
@@ -167,23 +208,29 @@ def load_case(path: str | Path) -> Case:
 
 
 # --------------------------------------------------------------------------- building
-def _feeder(case: Case) -> Feeder:
-    from networks import list_feeders, load
+def _feeders(case: Case) -> list[Feeder]:
+    from networks import list_feeders, load, load_feeders
+    from networks.load import read_net
 
     spec = case.spec.feeder
     library = spec.source in list_feeders()
     source = spec.source if library else (case.path.parent / spec.source).resolve()
-    cache_key = (str(source), spec.trafo_model)
+    cache_key = (str(source), spec.trafo_model, spec.split)
     if cache_key not in case._feeders:
         if not library and not Path(source).is_file():
             raise case.error("feeder.source", (
                 f"{spec.source!r} is neither a library feeder ({', '.join(list_feeders())}) "
                 f"nor a pandapower JSON file (looked for {source})"))
         try:
-            case._feeders[cache_key] = load(source if library else Path(source),
-                                             trafo_model=spec.trafo_model)
+            net, name = read_net(source if library else Path(source))
+            grids = int(net.ext_grid["in_service"].astype(bool).sum())
+            if spec.split == "feeders" or (spec.split == "auto" and grids > 1):
+                feeders = load_feeders(net, name=name, trafo_model=spec.trafo_model)
+            else:
+                feeders = [load(net, name=name, trafo_model=spec.trafo_model)]
         except BAD_INPUT as exc:
             raise case.error("feeder.source", str(exc)) from None
+        case._feeders[cache_key] = feeders
     return case._feeders[cache_key]
 
 
@@ -205,10 +252,104 @@ def _position(case: Case, feeder: Feeder, bus: int, key: str) -> int:
                               f"(pandapower buses {shown})") from None
 
 
+@dataclass(frozen=True)
+class _Place:
+    """Which feeder of the case a bus belongs to: the first that holds it (a root shared by
+    several feeders belongs to the first, as its loads do)."""
+
+    feeders: list[Feeder]
+    index: int
+    owner: dict[int, int]
+
+    @classmethod
+    def of(cls, feeders: list[Feeder], index: int) -> _Place:
+        owner: dict[int, int] = {}
+        for k, feeder in enumerate(feeders):
+            for bus in feeder.merged:
+                owner.setdefault(int(bus), k)
+        return cls(feeders, index, owner)
+
+    @property
+    def feeder(self) -> Feeder:
+        return self.feeders[self.index]
+
+    def position(self, case: Case, bus: int, key: str) -> int | None:
+        """The bus's position on this feeder; ``None`` when another feeder holds it; an error
+        naming ``key`` when no feeder does."""
+        if len(self.feeders) == 1:
+            return _position(case, self.feeder, bus, key)
+        if int(bus) not in self.owner:
+            raise case.error(key, f"bus {bus} is on none of the {len(self.feeders)} feeders of "
+                                  f"{case.spec.feeder.source!r}")
+        if self.owner[int(bus)] != self.index:
+            return None
+        return self.feeder.position(bus)
+
+
 def _build(case: Case) -> BuiltCase:
     spec = case.spec
-    feeder = case.feeder()
+    feeders = case.feeders()
     profiles = _profiles(case)
+    horizon = spec.horizon
+    start_hour = (horizon.start_hour + (horizon.first_step - 1) * horizon.step_minutes / 60.0) % 24
+    chains = [_chain(case, index, item) for index, item in enumerate(spec.ensembles)]
+    parts = [_feeder_arguments(case, _Place.of(feeders, index), profiles, start_hour, chains)
+             for index in range(len(feeders))]
+    _check_placed(case, parts)
+    mode = spec.mode
+    window = (horizon.first_step, horizon.last_step)
+    if len(feeders) == 1:
+        arguments, groups = parts[0]
+        if mode.kind == "demand_response":
+            arguments.update(
+                mode="demand_response", deviation_penalty_per_mwh=mode.deviation_penalty_per_mwh,
+                request_mw=_request(case, profiles, lambda: _natural_import(case, [arguments]),
+                                    start_hour))
+        problem = _problem(case, arguments)
+        return BuiltCase(network=NetworkProblem.of(problem), feeder_groups=(groups,),
+                         window=window, start_hour=start_hour)
+    request = None
+    if mode.kind == "demand_response":  # one request on the sum of the feeders' imports
+        for arguments, _ in parts:
+            arguments.update(mode="demand_response", shared_request=True)
+        request = _request(case, profiles,
+                           lambda: _natural_import(case, [a for a, _ in parts]), start_hour)
+    problems = [_problem(case, arguments) for arguments, _ in parts]
+    try:
+        network = NetworkProblem(
+            problems, name=case.name, request_mw=request,
+            deviation_penalty_per_mwh=mode.deviation_penalty_per_mwh if request is not None
+            else None)
+    except BAD_INPUT as exc:
+        raise CaseError.at(case.path, "", str(exc)) from None
+    return BuiltCase(network=network, feeder_groups=tuple(groups for _, groups in parts),
+                     window=window, start_hour=start_hour)
+
+
+def _problem(case: Case, arguments: dict) -> HybridProblem:
+    try:
+        return HybridProblem(**arguments)
+    except BAD_INPUT as exc:
+        raise CaseError.at(case.path, "", str(exc)) from None
+
+
+def _check_placed(case: Case, parts: list) -> None:
+    """Every ensemble entry has a bus on some feeder (one feeder: checked as it is built)."""
+    if len(parts) == 1:
+        return
+    for index, item in enumerate(case.spec.ensembles):
+        if not any(g.members for _, groups in parts for g in groups if g.index == index):
+            raise case.error(f"ensembles[{index}].buses", (
+                f"no bus of the {len(parts)} feeders of {case.spec.feeder.source!r} matches "
+                f"{item.buses!r}"))
+
+
+def _feeder_arguments(case: Case, place: _Place, profiles: Profiles, start_hour: float,
+                      chains: list) -> tuple[dict, tuple[EnsembleGroup, ...]]:
+    """The :class:`HybridProblem` keywords of one feeder (all but the mode) and its groups
+    (``chains``: every entry's :func:`_chain`)."""
+    spec = case.spec
+    feeder = place.feeder
     horizon = spec.horizon
     solved = horizon.solved
     n = feeder.n_buses
@@ -221,19 +362,28 @@ def _build(case: Case) -> BuiltCase:
     else:
         price = profiles.column("prices.profile", spec.prices.profile, spec.prices.column)
 
+    nominal = _nominal(case, feeder)
     with np.errstate(over="ignore", invalid="ignore"):
-        base_p, base_q = _base_load(case, feeder, profiles)
+        base_p, base_q, shape = _base_load(case, place, profiles, nominal)
     _check_finite_load(case, feeder, profiles, base_p, base_q)
 
     # ensembles
     ensembles: list[BusEnsemble] = []
     groups: list[EnsembleGroup] = []
     share_at_bus = np.zeros(n)
+    typed_p, typed_q = np.zeros(n), np.zeros(n)
     for index, item in enumerate(spec.ensembles):
-        members, shares = _ensembles(case, feeder, index, item, len(ensembles))
-        groups.append(members[0])
-        ensembles.extend(members[1])
-        share_at_bus += shares
+        (group, members), shares = _ensembles(case, place, nominal, index, item,
+                                              len(ensembles), chains[index])
+        if item.share_of_load is not None:  # that share of the typed loads, not of the bus
+            p_typed, q_typed, _ = loads_of_type(feeder, item.load_type)
+            typed_p += item.share_of_load * p_typed
+            typed_q += item.share_of_load * q_typed
+        else:
+            share_at_bus += shares
+        if members or len(place.feeders) == 1:
+            groups.append(group)
+            ensembles.extend(members)
     crowded = np.flatnonzero(share_at_bus > 1.0 + 1e-12)
     if crowded.size:
         j = int(crowded[0])
@@ -243,51 +393,71 @@ def _build(case: Case) -> BuiltCase:
     if spec.base_load.reduce_by_ensemble_share:
         base_p = base_p * (1.0 - share_at_bus)
         base_q = base_q * (1.0 - share_at_bus)
+        if shape is not None:
+            base_p = base_p - np.outer(shape, typed_p) * spec.base_load.scale
+            base_q = base_q - np.outer(shape, typed_q) * spec.base_load.scale
+    base_p, base_q = _with_generation(case, feeder, profiles, base_p, base_q)
 
-    v_min, v_max = _limits(case, feeder)
-    start_hour = (horizon.start_hour + (horizon.first_step - 1) * horizon.step_minutes / 60.0) % 24
-
+    v_min, v_max = _limits(case, place)
     arguments = dict(
         feeder=feeder, ensembles=ensembles, step_minutes=horizon.step_minutes,
         price_per_mwh=price[solved], base_p_mw=base_p[solved], base_q_mvar=base_q[solved],
         v_min_pu=v_min, v_max_pu=v_max, current_limits=spec.limits.current_limits,
-        name=case.name, start_hour=start_hour,
+        name=case.name if len(place.feeders) == 1 else f"{case.name}/{feeder.name}",
+        start_hour=start_hour,
     )
-    mode = spec.mode
-    if mode.kind == "demand_response":
-        arguments.update(mode="demand_response",
-                         deviation_penalty_per_mwh=mode.deviation_penalty_per_mwh,
-                         request_mw=_request(case, profiles, arguments, start_hour))
-    try:
-        problem = HybridProblem(**arguments)
-    except BAD_INPUT as exc:
-        raise CaseError.at(case.path, "", str(exc)) from None
-    return BuiltCase(problem=problem, groups=tuple(groups),
-                     window=(horizon.first_step, horizon.last_step), start_hour=start_hour)
+    return arguments, tuple(groups)
 
 
-def _base_load(case: Case, feeder: Feeder, profiles: Profiles) -> tuple[np.ndarray, np.ndarray]:
-    """``(horizon.steps, n)`` base ``p_mw``, ``q_mvar`` before the ensembles' share is taken."""
+def _nominal(case: Case, feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:
+    """``(n,)`` the nominal ``p_mw``, ``q_mvar`` the keys of the case refer to: each bus's net
+    nominal load, or with ``[generation]`` its loads alone (the generators apart)."""
+    p = np.asarray(feeder.p_load_mw, dtype=float)
+    q = np.asarray(feeder.q_load_mvar, dtype=float)
+    if case.spec.generation is None:
+        return p, q
+    generation_p, generation_q = generation_mw(feeder)
+    return p + generation_p, q + generation_q
+
+
+def _with_generation(case: Case, feeder: Feeder, profiles: Profiles, base_p: np.ndarray,
+                     base_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The base load less the static generators' output under ``[generation]``."""
+    spec = case.spec.generation
+    if spec is None:
+        return base_p, base_q
+    shape = profiles.column("generation.profile", spec.profile, spec.column,
+                            minimum=0.0) * spec.scale
+    generation_p, generation_q = generation_mw(feeder)
+    return base_p - np.outer(shape, generation_p), base_q - np.outer(shape, generation_q)
+
+
+def _base_load(case: Case, place: _Place, profiles: Profiles,
+               nominal: tuple[np.ndarray, np.ndarray]
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """``(horizon.steps, n)`` base ``p_mw``, ``q_mvar`` before the ensembles' share is taken,
+    and the ``(horizon.steps,)`` shape that multiplied the nominal load (``None`` for
+    ``per_bus_mw``)."""
     spec = case.spec.base_load
+    feeder = place.feeder
     steps = case.spec.horizon.steps
-    p_nominal = np.asarray(feeder.p_load_mw, dtype=float)
-    q_nominal = np.asarray(feeder.q_load_mvar, dtype=float)
-    if spec.profile is None:
-        shape = np.ones(steps)
-        p, q = np.outer(shape, p_nominal), np.outer(shape, q_nominal)
-    elif spec.kind == "shape":
-        shape = profiles.column("base_load.profile", spec.profile, spec.column, minimum=0.0)
+    p_nominal, q_nominal = nominal
+    if spec.profile is None or spec.kind == "shape":
+        shape = (np.ones(steps) if spec.profile is None else
+                 profiles.column("base_load.profile", spec.profile, spec.column, minimum=0.0))
         p, q = np.outer(shape, p_nominal), np.outer(shape, q_nominal)
     else:
+        shape = None
         buses, values = profiles.bus_columns("base_load.profile", spec.profile)
         p = np.zeros((steps, feeder.n_buses))
         for column, bus in enumerate(buses):
-            position = _position(case, feeder, bus, "base_load.profile")
-            p[:, position] += values[:, column]
+            position = place.position(case, bus, "base_load.profile")
+            if position is not None:
+                p[:, position] += values[:, column]
         ratio = np.divide(q_nominal, p_nominal, out=np.zeros_like(p_nominal),
                           where=p_nominal != 0)
         q = p * ratio
-    return p * spec.scale, q * spec.scale
+    return p * spec.scale, q * spec.scale, shape
 
 
 def _check_finite_load(case: Case, feeder: Feeder, profiles: Profiles, base_p: np.ndarray,
@@ -330,25 +500,38 @@ def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, float,
     return ensemble.window(horizon.first_step - 1, horizon.last_step), mean_kw, chain.kind
 
 
-def _ensembles(case: Case, feeder: Feeder, index: int, item: EnsembleSpec, offset: int
+def _ensembles(case: Case, place: _Place, nominal: tuple[np.ndarray, np.ndarray], index: int,
+               item: EnsembleSpec, offset: int, chain_of: tuple[Ensemble, float, str]
                ) -> tuple[tuple[EnsembleGroup, list[BusEnsemble]], np.ndarray]:
-    """The bus ensembles of entry ``index`` and the share of each bus's load they take."""
+    """The bus ensembles of entry ``index`` on the feeder of ``place`` and the share of each
+    bus's load they take (``chain_of``: the entry's :func:`_chain`)."""
     key = f"ensembles[{index}]"
-    chain, mean_kw, kind = _chain(case, index, item)
-    p_nominal = np.asarray(feeder.p_load_mw, dtype=float)
-    q_nominal = np.asarray(feeder.q_load_mvar, dtype=float)
+    feeder = place.feeder
+    several = len(place.feeders) > 1
+    chain, mean_kw, kind = chain_of
+    p_nominal, q_nominal = nominal
+    n_devices = item.n_devices
     if item.buses == ALL_LOADED:
         positions = [int(j) for j in np.flatnonzero(p_nominal > 0)]
-        if not positions:
+        if not positions and not several:
             raise case.error(f"{key}.buses", f"feeder {feeder.name!r} has no loaded bus")
         buses = [int(feeder.buses[j]) for j in positions]
+    elif item.load_type_given:
+        typed_p, _, typed_count = loads_of_type(feeder, item.load_type)
+        positions = [int(j) for j in np.flatnonzero(typed_count > 0)]
+        if not positions and not several:
+            raise case.error(f"{key}.buses", (
+                f"feeder {feeder.name!r} has no in-service load of type {item.load_type!r} "
+                f"(net.load.type values: {', '.join(load_types(feeder)) or 'none'})"))
+        buses = [int(feeder.buses[j]) for j in positions]
     else:
-        buses = list(item.buses)
-        positions = [_position(case, feeder, bus, f"{key}.buses[{k}]")
-                     for k, bus in enumerate(buses)]
-    if len(set(positions)) != len(positions):
-        raise case.error(f"{key}.buses", "two of the buses are the same feeder bus (merged "
-                                         "by a closed switch)")
+        found = [(bus, place.position(case, bus, f"{key}.buses[{k}]"), k)
+                 for k, bus in enumerate(item.buses)]
+        found = [(bus, j, k) for bus, j, k in found if j is not None]
+        buses = [bus for bus, _, _ in found]
+        positions = [j for _, j, _ in found]
+        if isinstance(n_devices, list):
+            n_devices = [n_devices[k] for _, _, k in found]
     n_states = chain.n_states
     gamma = item.gamma
     if isinstance(gamma, list) and len(gamma) != n_states:
@@ -368,10 +551,16 @@ def _ensembles(case: Case, feeder: Feeder, index: int, item: EnsembleSpec, offse
         counts = [item.share_of_peak_load * p_nominal[j] * KW_PER_MW / mean_kw
                   for j in positions]
         shares[positions] = item.share_of_peak_load
-    elif isinstance(item.n_devices, list):
-        counts = [float(c) for c in item.n_devices]
+    elif item.share_of_load is not None:
+        if not mean_kw > 0:
+            raise case.error(f"{key}.share_of_load", (
+                f"the chain's natural mean draw is {mean_kw:g} kW per device, so no device "
+                f"count gives a share of the load; use n_devices"))
+        counts = [item.share_of_load * typed_p[j] * KW_PER_MW / mean_kw for j in positions]
+    elif isinstance(n_devices, list):
+        counts = [float(c) for c in n_devices]
     else:
-        counts = [float(item.n_devices)] * len(positions)
+        counts = [float(n_devices)] * len(positions)
 
     members = []
     for j, bus, count in zip(positions, buses, counts, strict=True):
@@ -391,14 +580,17 @@ def _ensembles(case: Case, feeder: Feeder, index: int, item: EnsembleSpec, offse
     return (group, members), shares
 
 
-def _limits(case: Case, feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:
+def _limits(case: Case, place: _Place) -> tuple[np.ndarray, np.ndarray]:
     spec = case.spec.limits
+    feeder = place.feeder
     n = feeder.n_buses
     v_min, v_max = np.full(n, spec.v_min_pu), np.full(n, spec.v_max_pu)
     set_by = np.full(n, -1)
     for k, entry in enumerate(spec.per_bus):
         for m, bus in enumerate(entry.buses):
-            j = _position(case, feeder, bus, f"limits.per_bus[{k}].buses[{m}]")
+            j = place.position(case, bus, f"limits.per_bus[{k}].buses[{m}]")
+            if j is None:
+                continue
             if entry.v_min_pu is not None:
                 v_min[j] = entry.v_min_pu
             if entry.v_max_pu is not None:
@@ -412,8 +604,30 @@ def _limits(case: Case, feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:
     return v_min, v_max
 
 
-def _request(case: Case, profiles: Profiles, arguments: dict, start_hour: float) -> np.ndarray:
-    """``(T,)`` requested import over the solved window, NaN where free."""
+def _natural_import(case: Case, feeders: list[dict]) -> np.ndarray:
+    """``(T,)`` the sum of the feeders' natural imports over the solved window, MW (the
+    problems' keywords ``feeders``, the mode left out)."""
+    from hybrid.cases.natural import base_case_flow
+
+    total = 0.0
+    for arguments in feeders:
+        plain = {key: value for key, value in arguments.items()
+                 if key not in ("mode", "shared_request")}
+        try:
+            with np.errstate(over="ignore", invalid="ignore"):
+                total = total + base_case_flow(HybridProblem(**plain)).p_head_mw
+        except BAD_INPUT as exc:
+            raise CaseError.at(case.path, "", str(exc)) from None
+        except PowerFlowError as exc:
+            raise case.error("mode.request", (
+                f"a relative request needs the natural import, but the base case of feeder "
+                f"{arguments['feeder'].name!r} does not solve: {exc}")) from None
+    return np.asarray(total, dtype=float)
+
+
+def _request(case: Case, profiles: Profiles, natural_import, start_hour: float) -> np.ndarray:
+    """``(T,)`` requested import over the solved window, NaN where free (on the sum of the
+    imports for several feeders; ``natural_import()`` gives the natural one)."""
     spec = case.spec.mode.request
     horizon = case.spec.horizon
     if spec.profile is not None:
@@ -425,17 +639,6 @@ def _request(case: Case, profiles: Profiles, arguments: dict, start_hour: float)
                 f"{spec.profile}: every step of the solved window ({first}..{last}) is empty "
                 f"(free); request at least one step"))
         return request
-    from hybrid.cases.natural import base_case_flow
-
-    try:
-        with np.errstate(over="ignore", invalid="ignore"):
-            natural = base_case_flow(HybridProblem(**arguments))
-    except BAD_INPUT as exc:
-        raise CaseError.at(case.path, "", str(exc)) from None
-    except PowerFlowError as exc:
-        raise case.error("mode.request", (
-            f"a relative request needs the natural import, but the base case does not solve: "
-            f"{exc}")) from None
     hours = (start_hour + np.arange(horizon.n_solved) * horizon.step_minutes / 60.0) % 24.0
     low, high = spec.from_hour % 24.0, spec.to_hour % 24.0
     inside = (hours >= low) & (hours < high) if low < high else (hours >= low) | (hours < high)
@@ -444,4 +647,4 @@ def _request(case: Case, profiles: Profiles, arguments: dict, start_hour: float)
             f"no solved step starts between from_hour {spec.from_hour:g} and to_hour "
             f"{spec.to_hour:g} (the solved steps start at {hours[0]:.2f} h ... "
             f"{hours[-1]:.2f} h)"))
-    return np.where(inside, (1.0 - spec.shed_share) * natural.p_head_mw, np.nan)
+    return np.where(inside, (1.0 - spec.shed_share) * natural_import(), np.nan)

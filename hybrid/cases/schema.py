@@ -35,6 +35,10 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 ALL_LOADED = "all-loaded"
 """``ensembles[i].buses`` value: every bus with positive nominal active load."""
 
+LOADS_OF_TYPE = "loads:"
+"""``ensembles[i].buses`` prefix: ``"loads:HP"`` is every bus with an in-service load whose
+``net.load.type`` is ``HP``."""
+
 FEEDER_POWER_FACTOR = "bus"
 """``ensembles[i].power_factor`` value: the power factor of each bus's nominal load."""
 
@@ -89,6 +93,21 @@ class FeederSpec(_Table):
     relative to the case file."""
     trafo_model: Literal["t", "pi"] = "t"
     """pandapower's transformer model, ``"t"`` (its default) or ``"pi"``."""
+    split: Literal["auto", "feeders", "none"] = "auto"
+    """``"auto"``: the net as one feeder when it has one external grid, else one feeder per
+    radial part (:func:`networks.load_feeders`); ``"feeders"``: always split; ``"none"``: one
+    feeder (:func:`networks.load`), a net with several external grids is an error."""
+
+
+class GenerationSpec(_Table):
+    """``[generation]``: a profile for the static generators (``net.sgen``, e.g. PV)."""
+
+    profile: str = Field(min_length=1)
+    """CSV file with one row per step."""
+    column: str = "shape"
+    """The column that multiplies every static generator's ``p_mw`` (and ``q_mvar``)."""
+    scale: NonNegativeFloat = 1.0
+    """Factor on the whole generation (an installed-capacity study knob)."""
 
 
 class HorizonSpec(_Table):
@@ -343,6 +362,10 @@ class EnsembleSpec(_Table):
     """Devices per bus: a number for every bus, or a list with one number per bus."""
     share_of_peak_load: ShareFloat | None = None
     """Size the ensemble so that its natural mean draw is this share of the bus's nominal load."""
+    share_of_load: ShareFloat | None = None
+    """With ``buses = "loads:TYPE"``: size the ensemble so that its natural mean draw is this
+    share of the ``p_mw`` of the bus's loads of that type (which it takes out of the base
+    load)."""
     power_factor: Any = FEEDER_POWER_FACTOR
     """Lagging power factor in (0, 1], or ``"bus"``: the power factor of each bus's nominal load."""
     welfare_weight_per_nat: PositiveFloat = 0.05
@@ -355,14 +378,17 @@ class EnsembleSpec(_Table):
     def _buses(cls, value: Any) -> Any:
         if value == ALL_LOADED:
             return value
+        if isinstance(value, str) and value.startswith(LOADS_OF_TYPE) and value[len(
+                LOADS_OF_TYPE):].strip():
+            return value
         if isinstance(value, list) and value and all(
                 isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in value):
             if len(set(value)) != len(value):
                 raise ValueError(f"a bus appears twice in {value!r}")
             return value
         raise ValueError(
-            f"expected {ALL_LOADED!r} or a non-empty list of pandapower bus indices (integers "
-            f">= 0), got {value!r}"
+            f"expected {ALL_LOADED!r}, '{LOADS_OF_TYPE}<load type>' (e.g. 'loads:HP') or a "
+            f"non-empty list of pandapower bus indices (integers >= 0), got {value!r}"
         )
 
     @field_validator("n_devices", mode="before")
@@ -390,10 +416,18 @@ class EnsembleSpec(_Table):
 
     @model_validator(mode="after")
     def _sizing(self) -> EnsembleSpec:
-        if (self.n_devices is None) == (self.share_of_peak_load is None):
-            raise ValueError("give exactly one of n_devices or share_of_peak_load")
+        sizes = [self.n_devices, self.share_of_peak_load, self.share_of_load]
+        if sum(size is not None for size in sizes) != 1:
+            raise ValueError("give exactly one of n_devices, share_of_peak_load or "
+                             "share_of_load")
+        if self.share_of_load is not None and not self.load_type_given:
+            raise ValueError("share_of_load needs buses = 'loads:<load type>' (the loads it "
+                             "is a share of)")
+        if self.share_of_peak_load is not None and self.load_type_given:
+            raise ValueError("buses = 'loads:<load type>' is sized by share_of_load (a share "
+                             "of those loads) or n_devices, not share_of_peak_load")
         if isinstance(self.n_devices, list):
-            if self.buses == ALL_LOADED:
+            if isinstance(self.buses, str):
                 raise ValueError("n_devices as a list needs buses as a list of the same length")
             if len(self.n_devices) != len(self.buses):
                 raise ValueError(
@@ -401,6 +435,16 @@ class EnsembleSpec(_Table):
                     f"{len(self.buses)}; give one count per bus or a single number"
                 )
         return self
+
+    @property
+    def load_type_given(self) -> bool:
+        """Whether ``buses`` selects the buses of the loads of one type."""
+        return isinstance(self.buses, str) and self.buses.startswith(LOADS_OF_TYPE)
+
+    @property
+    def load_type(self) -> str | None:
+        """The ``net.load.type`` of ``buses = "loads:TYPE"``, else ``None``."""
+        return self.buses[len(LOADS_OF_TYPE):].strip() if self.load_type_given else None
 
 
 def _check_order(v_min_pu: float, v_max_pu: float) -> None:
@@ -516,6 +560,9 @@ class CaseSpec(_Table):
     """Required in price mode; optional in demand-response mode (then 0: energy cost is only
     reported there, and 0 leaves the warm start at the natural behaviour)."""
     base_load: BaseLoadSpec = Field(default_factory=BaseLoadSpec)
+    generation: GenerationSpec | None = None
+    """A profile for the static generators; absent: they inject their nominal ``p_mw`` as
+    part of each bus's net nominal load, following the base-load profile."""
     ensembles: list[EnsembleSpec] = Field(default_factory=list)
     limits: LimitsSpec = Field(default_factory=LimitsSpec)
     mode: ModeSpec = Field(default_factory=ModeSpec)

@@ -11,6 +11,7 @@ imports. The split problem has the same optimum as the tree (the root voltage is
 from __future__ import annotations
 
 from collections.abc import Sequence
+
 import numpy as np
 
 from hybrid.errors import InputError
