@@ -26,25 +26,26 @@ def _per_bus(feeder: Feeder, table, p: np.ndarray, q: np.ndarray) -> tuple[np.nd
     return p_mw, q_mvar
 
 
-def generation_mw(feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:
-    """``(n,)`` nominal injection ``p_mw``, ``q_mvar`` of the static generators (``sgen`` and
-    ``asymmetric_sgen``, all phases) at each feeder bus, generation positive."""
+def generation_mw(feeder: Feeder, scaled: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """``(n,)`` injection ``p_mw``, ``q_mvar`` of the static generators (``sgen`` and
+    ``asymmetric_sgen``, all phases) at each feeder bus, generation positive: as the feeder's
+    nominal load counts them (``p_mw * scaling``), or with ``scaled=False`` their rated
+    ``p_mw`` (pandapower's ``scaling`` left out: a profile takes its place)."""
     p_mw, q_mvar = np.zeros(feeder.n_buses), np.zeros(feeder.n_buses)
     if feeder.net is None:
         return p_mw, q_mvar
     net = feeder.net
-    if "sgen" in net and len(net.sgen):
-        table = net.sgen
-        scaling = table["scaling"].to_numpy(float)
-        p, q = _per_bus(feeder, table, table["p_mw"].to_numpy(float) * scaling,
-                        table["q_mvar"].to_numpy(float) * scaling)
-        p_mw, q_mvar = p_mw + p, q_mvar + q
-    if "asymmetric_sgen" in net and len(net.asymmetric_sgen):
-        table = net.asymmetric_sgen
-        scaling = table["scaling"].to_numpy(float)
-        p = table[["p_a_mw", "p_b_mw", "p_c_mw"]].to_numpy(float).sum(axis=1) * scaling
-        q = table[["q_a_mvar", "q_b_mvar", "q_c_mvar"]].to_numpy(float).sum(axis=1) * scaling
-        p, q = _per_bus(feeder, table, p, q)
+    for kind in ("sgen", "asymmetric_sgen"):
+        if kind not in net or not len(net[kind]):
+            continue
+        table = net[kind]
+        factor = table["scaling"].to_numpy(float) if scaled else np.ones(len(table))
+        if kind == "sgen":
+            p, q = table["p_mw"].to_numpy(float), table["q_mvar"].to_numpy(float)
+        else:
+            p = table[["p_a_mw", "p_b_mw", "p_c_mw"]].to_numpy(float).sum(axis=1)
+            q = table[["q_a_mvar", "q_b_mvar", "q_c_mvar"]].to_numpy(float).sum(axis=1)
+        p, q = _per_bus(feeder, table, p * factor, q * factor)
         p_mw, q_mvar = p_mw + p, q_mvar + q
     return p_mw, q_mvar
 

@@ -422,13 +422,15 @@ def _nominal(case: Case, feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:
 
 def _with_generation(case: Case, feeder: Feeder, profiles: Profiles, base_p: np.ndarray,
                      base_q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The base load less the static generators' output under ``[generation]``."""
+    """The base load less the static generators' output under ``[generation]``: each injects
+    its rated ``p_mw`` (and ``q_mvar``) times the profile and ``scale`` (pandapower's own
+    ``scaling`` of the generators is replaced by the profile)."""
     spec = case.spec.generation
     if spec is None:
         return base_p, base_q
     shape = profiles.column("generation.profile", spec.profile, spec.column,
                             minimum=0.0) * spec.scale
-    generation_p, generation_q = generation_mw(feeder)
+    generation_p, generation_q = generation_mw(feeder, scaled=False)
     return base_p - np.outer(shape, generation_p), base_q - np.outer(shape, generation_q)
 
 

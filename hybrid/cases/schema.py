@@ -105,7 +105,8 @@ class GenerationSpec(_Table):
     profile: str = Field(min_length=1)
     """CSV file with one row per step."""
     column: str = "shape"
-    """The column that multiplies every static generator's ``p_mw`` (and ``q_mvar``)."""
+    """The column that multiplies every static generator's rated ``p_mw`` (and ``q_mvar``),
+    in place of pandapower's ``scaling``."""
     scale: NonNegativeFloat = 1.0
     """Factor on the whole generation (an installed-capacity study knob)."""
 
@@ -268,6 +269,7 @@ class _TCLTable(_Table):
             return tcl_chain(TCLParameters(**values))
         key = f"{context.key}.ambient_profile"
         ambient = context.profile(key, self.ambient_profile, self.ambient_column, None)
+        values["ambient_degc"] = float(ambient[0])  # the constant one is not used: the first
         try:
             return tcl_chain(TCLParameters(**values), ambient_degc=ambient)
         except InputError as exc:

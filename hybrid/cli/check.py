@@ -103,7 +103,7 @@ def base_case_report(problem) -> BaseCaseReport:
 
 def clock(built, step: int) -> str:
     """``hh:mm`` at the start of solved step ``step`` (1-based)."""
-    minutes = built.start_hour * 60.0 + (step - 1) * built.problem.step_minutes
+    minutes = built.start_hour * 60.0 + (step - 1) * built.network.step_minutes
     minutes = int(round(minutes)) % (24 * 60)
     return f"{minutes // 60:02d}:{minutes % 60:02d}"
 
@@ -133,6 +133,9 @@ def bus_ranges(buses) -> str:
 def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: bool) -> None:
     """Validate CASE (a TOML case file) and show its feeder, ensembles and base-case power flow.
 
+    A case of several feeders lists each feeder (buses, load, ensembles, base-case voltages
+    and import) and the totals.
+
     Exit code 0 when the case is valid, 2 when it is not (the message names the file, the key
     and, for a CSV profile, the line).
     """
@@ -141,6 +144,13 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
     overrides = dict(parse_assignment(text) for text in assignments)
     case = load_case(case_path).with_overrides(overrides)
     built = case.build()
+    if len(built.network.feeders) > 1:
+        from hybrid.cli.check_network import print_network
+
+        reports = [base_case_report(problem) for problem in built.problems]
+        if not quiet:
+            print_network(case, built, reports)
+        return
     report = base_case_report(built.problem)
     if not quiet:
         _print(case, built, report, per_bus)

@@ -14,7 +14,8 @@ from hybrid.cli.errors import exit_code_for, input_errors
 from hybrid.results import HybridResult
 from hybrid.solver.status import SolveStatus
 
-__all__ = ["exit_code", "input_errors", "parse_overrides", "print_outcome", "solver_progress"]
+__all__ = ["exit_code", "input_errors", "network_exit_code", "parse_overrides",
+           "print_network_outcome", "print_outcome", "solver_progress"]
 
 STAGES = {"soc": "SOC relaxation", "nlp": "exact NLP", "elastic": "elastic NLP"}
 
@@ -83,3 +84,58 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
     for name, check in failed.items():
         console.print(f"[bold red]verification failed[/]: {name} = {check.value:.3g} "
                       f"(tolerance {check.tolerance:.3g}) {check.detail}")
+
+
+def network_exit_code(result) -> int:
+    """The exit code of a :class:`~hybrid.network.results.NetworkResult`: 0 when every feeder
+    is solved and verified and the network's checks pass; 3 when any feeder or the request on
+    the sum is infeasible; 4 otherwise."""
+    if len(result.feeders) == 1 and not result.coupled:
+        return exit_code(result.feeders[0])
+    return exit_code_for(result.status, result.verified or result.verification_skipped)
+
+
+def print_network_outcome(result, out_dir: Path | None, quiet: bool) -> None:
+    """:func:`print_outcome` for a network: one line per feeder, the network's checks, where
+    limits cannot be met (feeder by feeder)."""
+    if len(result.feeders) == 1 and not result.coupled:
+        print_outcome(result.feeders[0], out_dir, quiet)
+        return
+    console = Console(stderr=True)
+    if not quiet:
+        table = Table(title=f"{result.name}: {len(result.feeders)} feeders"
+                            f"{' (coupled by the request on the sum)' if result.coupled else ''}")
+        for column in ("feeder", "status", "objective", "lowest v, pu", "import, MWh",
+                       "verified"):
+            table.add_column(column)
+        hours = result.step_minutes / 60.0
+        for feeder in result.feeders:
+            table.add_row(feeder.feeder.name, feeder.status.value, f"{feeder.objective:.6g}",
+                          f"{feeder.v_pu[:, 1:].min():.4f}",
+                          f"{feeder.p_head_mw.sum() * hours:.4g}",
+                          "yes" if feeder.verified else "no")
+        table.add_row("total", result.status.value, f"{result.objective:.6g}",
+                      f"{min(f.v_pu[:, 1:].min() for f in result.feeders):.4f}",
+                      f"{result.p_head_mw.sum() * hours:.4g}",
+                      "yes" if result.verified else "no")
+        Console().print(table)
+        for name, check in result.checks.items():
+            Console().print(f"check {name}: {check.value:.3g} (tolerance {check.tolerance:.3g})"
+                            f" {'ok' if check.passed else 'FAILED'}")
+        if out_dir is not None:
+            Console().print(f"results written to {out_dir}")
+    if result.infeasible_where:
+        console.print(f"[bold red]infeasible[/]: {result.infeasible_where}")
+    for feeder in result.feeders:
+        if not feeder.solved and (feeder.diagnosis is None or feeder.diagnosis.feasible):
+            console.print(f"[bold red]{feeder.status.value}[/]: feeder {feeder.feeder.name!r}: "
+                          f"the {feeder.method} solver ended with {feeder.return_status}")
+        for name, check in feeder.checks.items():
+            if not check.passed:
+                console.print(f"[bold red]verification failed[/]: feeder "
+                              f"{feeder.feeder.name!r}: {name} = {check.value:.3g} (tolerance "
+                              f"{check.tolerance:.3g}) {check.detail}")
+    for name, check in result.checks.items():
+        if not check.passed:
+            console.print(f"[bold red]verification failed[/]: {name} = {check.value:.3g} "
+                          f"(tolerance {check.tolerance:.3g}) {check.detail}")

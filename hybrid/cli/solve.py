@@ -9,10 +9,10 @@ import click
 
 from hybrid.cli.errors import solver_errors
 from hybrid.cli.outcome import (
-    exit_code,
     input_errors,
+    network_exit_code,
     parse_overrides,
-    print_outcome,
+    print_network_outcome,
     solver_progress,
 )
 
@@ -26,31 +26,40 @@ from hybrid.cli.outcome import (
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
               help="Override a case key for this run, e.g. --set v_min_pu=0.94 (repeatable).")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures (and the report's).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="Dask scheduler for the independent feeders of a multi-feeder case "
+                   "(default: local processes).")
+@click.option("--workers", type=click.IntRange(min=1), default=None,
+              help="Local worker processes for independent feeders (default: the cores; "
+                   "1: one after the other in this process).")
 @click.option("--quiet", is_flag=True, help="No progress display; errors still go to stderr.")
 def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: tuple[str, ...],
-          no_figures: bool, quiet: bool) -> None:
+          no_figures: bool, scheduler: str | None, workers: int | None, quiet: bool) -> None:
     """Solve CASE (a TOML case file) and write its results.
 
-    Exit codes: 0 solved and verified; 2 bad input; 3 infeasible (diagnosis printed and
-    written); 4 solver failure or a failed verification. A quick look at part of the day:
-    --set window=[1,24].
+    A case whose feeder source holds several feeders solves them all: independent feeders in
+    parallel, feeders coupled by a request on the sum of their imports as one problem.
+    Exit codes: 0 solved and verified; 2 bad input; 3 infeasible (any feeder, or the request
+    on the sum; diagnosis printed and written); 4 solver failure or a failed verification.
+    A quick look at part of the day: --set window=[1,24].
     """
     from hybrid.cases import load_case
-    from hybrid.export import write_results
     from hybrid.export.writer import check_destination, check_formats
-    from hybrid.solve import solve_hybrid
+    from hybrid.network import solve_network
+    from hybrid.network.export import write_network_results
 
     with input_errors():
         overrides = parse_overrides(settings)
         loaded = load_case(case)
-        problem = loaded.problem(overrides)
+        network = loaded.network(overrides)
         options = loaded.options(overrides)
         out_dir = check_destination(out_dir or Path("results") / loaded.name)
         formats = check_formats(formats or ("json",))
 
     with solver_errors():
         with solver_progress(quiet, f"solving {loaded.name}") as progress:
-            result = solve_hybrid(problem, options, progress=progress)
-        write_results(result, out_dir, formats=formats, figures=not no_figures)
-    print_outcome(result, out_dir, quiet)
-    sys.exit(exit_code(result))
+            result = solve_network(network, options, scheduler=scheduler, n_workers=workers,
+                                   progress=progress)
+        write_network_results(result, out_dir, formats=formats, figures=not no_figures)
+    print_network_outcome(result, out_dir, quiet)
+    sys.exit(network_exit_code(result))

@@ -15,7 +15,8 @@ draws its next state ``a`` with probability ``matrices[t][a][b]``. The file is s
       "matrix_convention": "...",      # matrices[t][a][b]: b -> a, columns sum to 1
       "time_convention": "...",
       "ensembles": [
-        {"name": "ac1", "bus": 1, "n_devices": 24.3, "n_states": S,
+        {"name": "ac1", "feeder": "<feeder name>", "bus": 1, "n_devices": 24.3,
+         "n_states": S,
          "state_power_kw": [S numbers] or null,
          "support": [[S x S booleans]],  # support[a][b]: b -> a may carry probability
          "support_source": "chain" | "observed",
@@ -72,6 +73,7 @@ def signal_document(result: HybridResult, start_step: int = 0) -> dict:
         support = np.asarray(e.support, bool)
         ensembles.append({
             "name": e.name,
+            "feeder": result.feeder.name,
             "bus": int(e.bus),
             "n_devices": float(e.n_devices),
             "n_states": int(transitions.shape[1]),

@@ -1,0 +1,126 @@
+"""Write a :class:`~hybrid.network.results.NetworkResult` to a results folder, all or nothing.
+
+A network of one feeder is written exactly as a single feeder's result
+(:func:`hybrid.export.write_results`). A network of several feeders (layout in
+``docs/outputs.md``)::
+
+    <out>/summary.json        the network: status, checks, totals, one entry per feeder
+    <out>/report.html         the network's page: totals, feeders, overview, diagnosis
+    <out>/overview.png        imports of every feeder, their sum and the request; lowest voltages
+    <out>/network.csv         per step: sums over the feeders, the request on the sum
+    <out>/nodes.csv, states.csv, branches.csv, ensembles.csv, substation.csv[, diagnosis.csv]
+                              every feeder's rows, a ``feeder`` column first
+    <out>/signal.json[.parquet]  every ensemble of every feeder (each names its feeder),
+                              only when the whole network is verified
+    <out>/feeders/<folder>/   each feeder as a single-feeder results folder without a signal
+
+Everything is staged in one temporary folder and renamed into place
+(:func:`hybrid.export.atomic.atomic_folder`).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterable
+from pathlib import Path
+
+from hybrid.export import signal as _signal
+from hybrid.export.atomic import atomic_folder
+from hybrid.export.writer import (
+    CSV_FLOAT_FORMAT,
+    REPORT_FILE,
+    SUMMARY_FILE,
+    _write_all,
+    check_destination,
+    check_formats,
+    write_results,
+)
+from hybrid.network.results import NetworkResult
+from hybrid.network.tables import (
+    FEEDERS_FOLDER,
+    NETWORK_FILE,
+    combined_tables,
+    feeder_folder,
+    network_summary,
+    network_table,
+)
+
+
+def write_network_results(result: NetworkResult, out_dir: str | Path, *,
+                          formats: Iterable[str] = ("json",), figures: bool = True,
+                          overwrite: bool = True) -> Path:
+    """Write ``result`` into ``out_dir`` atomically (see the module docstring) and return it.
+
+    ``formats``, ``figures``, ``overwrite`` as :func:`hybrid.export.write_results`; the
+    broadcast signal is written only when the whole network is verified (``result.ok``).
+    """
+    if len(result.feeders) == 1 and not result.coupled:
+        return write_results(result.feeders[0], out_dir, formats=formats, figures=figures,
+                             overwrite=overwrite)
+    chosen = check_formats(formats)
+    out_dir = check_destination(out_dir, overwrite)
+    with atomic_folder(out_dir) as staging:
+        _write_network(result, staging, chosen, figures)
+    return out_dir
+
+
+def _write_network(result: NetworkResult, folder: Path, formats: tuple[str, ...],
+                   figures: bool) -> None:
+    summaries = []
+    for feeder in result.feeders:
+        sub = folder / FEEDERS_FOLDER / feeder_folder(feeder.feeder.name)
+        sub.mkdir(parents=True)
+        _write_all(feeder, sub, (), figures, None)  # its own signal is the network's
+        summaries.append(json.loads((sub / SUMMARY_FILE).read_text(encoding="utf-8")))
+    for name, table in combined_tables(result).items():
+        table.to_csv(folder / name, index=False, float_format=CSV_FLOAT_FORMAT)
+    network_table(result).to_csv(folder / NETWORK_FILE, index=False,
+                                 float_format=CSV_FLOAT_FORMAT)
+    if result.ok:
+        document = network_signal(result)
+        if "json" in formats:
+            _signal.write_signal_json(document, folder / "signal.json")
+        if "parquet" in formats:
+            _signal.write_signal_parquet(document, folder / "signal.parquet")
+    figure_paths = []
+    if figures:
+        from hybrid.network.figures import OVERVIEW_FILE, overview_figure
+
+        path = folder / OVERVIEW_FILE
+        overview_figure(result).savefig(path, dpi=110)
+        figure_paths.append(path)
+    summary = network_summary(result, summaries)
+    files = sorted([p.name for p in folder.iterdir()] + [SUMMARY_FILE, REPORT_FILE])
+    summary["files"] = files
+    (folder / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n",
+                                       encoding="utf-8")
+    from hybrid.network.report import network_report_html
+
+    (folder / REPORT_FILE).write_text(network_report_html(result, summary, figure_paths),
+                                      encoding="utf-8")
+
+
+def network_signal(result: NetworkResult) -> dict:
+    """The broadcast signal of every feeder's ensembles in one document (each ensemble names
+    its ``feeder``; schema of :mod:`hybrid.export.signal`)."""
+    documents = [_signal.signal_document(f) for f in result.feeders]
+    document = dict(documents[0])
+    document["case"] = result.name
+    document["ensembles"] = [item for d in documents for item in d["ensembles"]]
+    return document
+
+
+def read_network_summary(out_dir: str | Path) -> dict:
+    """The ``summary.json`` of a results folder, with ``feeder_folders``: feeder name -> the
+    path of its folder (for a single-feeder folder: its one feeder -> ``out_dir``)."""
+    out_dir = Path(out_dir)
+    summary = json.loads((out_dir / SUMMARY_FILE).read_text(encoding="utf-8"))
+    if "feeders" in summary:
+        summary["feeder_folders"] = {f["feeder"]: out_dir / f["folder"]
+                                     for f in summary["feeders"]}
+    else:
+        summary["feeder_folders"] = {summary.get("case"): out_dir}
+    return summary
+
+
+__all__ = ["network_signal", "read_network_summary", "write_network_results"]
