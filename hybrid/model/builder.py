@@ -221,11 +221,7 @@ class ModelBuilder:
         return self._shared[self._prefix]
 
     def _scoped(self, name: str | None) -> str | None:
-        return self._prefixed(self._prefix, name)
-
-    @staticmethod
-    def _prefixed(prefix: str, name: str | None) -> str | None:
-        return None if name is None else prefix + name
+        return None if name is None else self._prefix + name
 
     @contextmanager
     def _unscoped(self) -> Iterator[None]:
@@ -288,15 +284,7 @@ class ModelBuilder:
         model prices its slacks at ``elastic_penalty * penalty_scale`` under the term
         ``"elastic_penalty"``.
         """
-        if self._prefix:  # declared under its full name; slacks priced in the one elastic term
-            prefix = self._prefix
-            with self._unscoped():
-                return self.limit(
-                    prefix + name, expr, elements=elements, lower=lower, upper=upper,
-                    variable=self._prefixed(prefix, variable), steps=steps, penalty=penalty,
-                    penalty_scale=penalty_scale,
-                    penalty_term=prefix + (penalty_term or f"penalty:{name}"), report=report,
-                    unit=unit)
+        local, name, variable = name, self._scoped(name), self._scoped(variable)
         rows, cols = expr.shape
         shape = (rows, cols)
         low = None if lower is None else np.array(np.broadcast_to(np.asarray(lower, float), shape))
@@ -332,43 +320,51 @@ class ModelBuilder:
                 full_high[kept] = np.minimum(full_high[kept], high)
             self._lower[variable], self._upper[variable] = full_low, full_high
         elif not relaxed:
-            lower_constraint = upper_constraint = f"limit:{name}"
-            self.constraint(lower_constraint, expr, -np.inf if low is None else low,
+            self.constraint(f"limit:{local}", expr, -np.inf if low is None else low,
                             np.inf if high is None else high)
+            lower_constraint = upper_constraint = self._scoped(f"limit:{local}")
         else:
             if soft:
                 weight = np.asarray(penalty, float)
                 if weight.ndim:
                     weight = np.broadcast_to(weight, shape)[kept]
-                term = penalty_term or f"penalty:{name}"
+                term = penalty_term or f"penalty:{local}"
             else:
                 weight = elastic_weight = self.elastic_penalty * penalty_scale
                 term = "elastic_penalty"
             cost = ca.MX(0)
             shift = ca.MX.zeros(kept.size, cols)
             if low is not None:
-                below = f"slack:{name}:below"
-                slack = self.variable(below, kept.size, cols, lower=0.0,
+                slack = self.variable(f"slack:{local}:below", kept.size, cols, lower=0.0,
                                       upper=np.where(np.isfinite(low), np.inf, 0.0))
                 shift = shift + slack
                 cost = cost + ca.sum1(ca.sum2(weight * slack))
             if high is not None:
-                above = f"slack:{name}:above"
-                slack = self.variable(above, kept.size, cols, lower=0.0,
+                slack = self.variable(f"slack:{local}:above", kept.size, cols, lower=0.0,
                                       upper=np.where(np.isfinite(high), np.inf, 0.0))
                 shift = shift - slack
                 cost = cost + ca.sum1(ca.sum2(weight * slack))
+            if low is not None:
+                below = self._scoped(f"slack:{local}:below")
+            if high is not None:
+                above = self._scoped(f"slack:{local}:above")
             if low is not None and high is not None and np.array_equal(low, high):
-                lower_constraint = upper_constraint = f"limit:{name}"
-                self.constraint(lower_constraint, expr + shift, low, low)
+                self.constraint(f"limit:{local}", expr + shift, low, low)
+                lower_constraint = upper_constraint = self._scoped(f"limit:{local}")
             else:
                 if low is not None:
-                    lower_constraint = f"limit:{name}:lower"
-                    self.constraint(lower_constraint, expr + self.block(below), low, np.inf)
+                    self.constraint(f"limit:{local}:lower", expr + self._blocks[below], low,
+                                    np.inf)
+                    lower_constraint = self._scoped(f"limit:{local}:lower")
                 if high is not None:
-                    upper_constraint = f"limit:{name}:upper"
-                    self.constraint(upper_constraint, expr - self.block(above), -np.inf, high)
-            self.objective(term, cost)
+                    self.constraint(f"limit:{local}:upper", expr - self._blocks[above],
+                                    -np.inf, high)
+                    upper_constraint = self._scoped(f"limit:{local}:upper")
+            if soft:
+                self.objective(term, cost)
+            else:  # one elastic term for the whole model, whatever the scope
+                with self._unscoped():
+                    self.objective(term, cost)
         self._limit_exprs[name] = expr
         self._limits[name] = LimitRecord(
             name=name, elements=labels, steps=step_numbers, lower=low, upper=high,
