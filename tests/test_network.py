@@ -26,6 +26,8 @@ from hybrid.solver.status import SolveStatus
 
 OBJECTIVE_RTOL = 1e-6
 """Tree against split network: the same optimum, to Ipopt's tolerance (1e-8) with margin."""
+OBJECTIVE_ATOL = 1e-6
+"""Money: the floor under the relative tolerance where the optimum is near 0 (no shed)."""
 VOLTAGE_TOL_PU = 1e-6
 
 
@@ -80,7 +82,8 @@ def test_scopes_prefix_every_name_and_keep_loads_apart(cigre):
     assert np.allclose(model.evaluate("a/p_nodes", x), plain_model.evaluate("p_nodes", x_plain))
 
 
-@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=4, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(shed=st.floats(0.0, 0.04), first=st.integers(0, 3), length=st.integers(1, 3),
        penalised=st.booleans())
 def test_coupled_request_has_the_trees_optimum(cigre, shed, first, length, penalised):
@@ -95,7 +98,8 @@ def test_coupled_request_has_the_trees_optimum(cigre, shed, first, length, penal
     single = solve_hybrid(problem)
     coupled = solve_network(network)
     assert single.ok and coupled.ok, (single.status, coupled.status)
-    assert coupled.objective == pytest.approx(single.objective, rel=OBJECTIVE_RTOL, abs=1e-8)
+    assert coupled.objective == pytest.approx(single.objective, rel=OBJECTIVE_RTOL,
+                                              abs=OBJECTIVE_ATOL)
     assert np.allclose(coupled.p_head_mw, single.p_head_mw, atol=1e-5)
     if penalty is None:
         requested = ~np.isnan(problem.request_mw)

@@ -41,17 +41,24 @@ class ImportRequest:
 
     def build(self, model: ModelBuilder) -> None:
         problem = self.problem
-        steps = problem.requested_steps
-        if steps.size == 0:
-            return
-        base = problem.feeder.base_mva
-        target = problem.request_mw[steps][None, :] / base
-        penalty = problem.deviation_penalty_per_mwh
         root = int(problem.feeder.buses[0])
-        model.limit(
-            "request", model.block("p_head")[:, [int(k) for k in steps]],
-            elements=[("substation", root, root)], lower=target, upper=target,
-            steps=steps + 1, unit="MW", report=lambda pu: pu * base,
-            penalty=None if penalty is None else penalty * problem.step_hours * base,
-            penalty_term="request_cost",
-        )
+        request_limit(model, model.block("p_head"), problem, problem.feeder.base_mva,
+                      ("substation", root, root))
+
+
+def request_limit(model: ModelBuilder, import_pu, holder, base_mva: float, element) -> None:
+    """The limit ``request`` on the ``(1, T)`` import ``import_pu`` (pu of ``base_mva``) at
+    the requested steps of ``holder`` (a problem with ``requested_steps``, ``request_mw``,
+    ``deviation_penalty_per_mwh`` and ``step_hours``): exact, or soft at the deviation
+    penalty under the term ``request_cost``; ``element`` labels its one row."""
+    steps = holder.requested_steps
+    if steps.size == 0:
+        return
+    target = holder.request_mw[steps][None, :] / base_mva
+    penalty = holder.deviation_penalty_per_mwh
+    model.limit(
+        "request", import_pu[:, [int(k) for k in steps]], elements=[element], lower=target,
+        upper=target, steps=steps + 1, unit="MW", report=lambda pu: pu * base_mva,
+        penalty=None if penalty is None else penalty * holder.step_hours * base_mva,
+        penalty_term="request_cost",
+    )

@@ -86,11 +86,7 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
         diagnosis.to_csv(folder / DIAGNOSIS_FILE, index=False, float_format=CSV_FLOAT_FORMAT)
 
     if result.ok:  # a broadcast signal only from a verified solution
-        document = _signal.signal_document(result)
-        if "json" in formats:
-            _signal.write_signal_json(document, folder / "signal.json")
-        if "parquet" in formats:
-            _signal.write_signal_parquet(document, folder / "signal.parquet")
+        write_signal(_signal.signal_document(result), folder, formats)
 
     figure_paths = []
     if figures:
@@ -107,6 +103,14 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     page = _report.report_html(result, summary, figure_paths,
                                [name for name in files if name != REPORT_FILE])
     (folder / REPORT_FILE).write_text(page, encoding="utf-8")
+
+
+def write_signal(document: dict, folder: Path, formats: tuple[str, ...]) -> None:
+    """The broadcast signal ``document`` as ``signal.json`` and/or ``signal.parquet``."""
+    if "json" in formats:
+        _signal.write_signal_json(document, folder / "signal.json")
+    if "parquet" in formats:
+        _signal.write_signal_parquet(document, folder / "signal.parquet")
 
 
 def check_destination(out_dir: str | Path, overwrite: bool = True) -> Path:

@@ -62,24 +62,15 @@ class NetworkRequest:
         self.network = network
 
     def build(self, model: ModelBuilder) -> None:
+        from hybrid.components.substation import request_limit
+
         network = self.network
-        steps = network.requested_steps
-        if steps.size == 0:
-            return
         base = network.base_mva
         total = ca.MX.zeros(1, network.n_steps)  # the sum of the imports, pu of `base`
         for index, problem in enumerate(network.feeders):
             head = model.block(network.prefix(index) + "p_head")
             total = total + head * (problem.feeder.base_mva / base)
-        penalty = network.deviation_penalty_per_mwh
-        model.limit(
-            "request", total[:, [int(k) for k in steps]], elements=[("network", 0, 0)],
-            lower=network.request_mw[steps][None, :] / base,
-            upper=network.request_mw[steps][None, :] / base, steps=steps + 1, unit="MW",
-            report=lambda pu: pu * base,
-            penalty=None if penalty is None else penalty * network.step_hours * base,
-            penalty_term="request_cost",
-        )
+        request_limit(model, total, network, base, ("network", 0, 0))
 
 
 def network_specification(network: NetworkProblem, formulation: str = "exact",

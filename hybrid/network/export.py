@@ -34,6 +34,7 @@ from hybrid.export.writer import (
     check_destination,
     check_formats,
     write_results,
+    write_signal,
 )
 from hybrid.network.results import NetworkResult
 from hybrid.network.tables import (
@@ -76,12 +77,8 @@ def _write_network(result: NetworkResult, folder: Path, formats: tuple[str, ...]
         table.to_csv(folder / name, index=False, float_format=CSV_FLOAT_FORMAT)
     network_table(result).to_csv(folder / NETWORK_FILE, index=False,
                                  float_format=CSV_FLOAT_FORMAT)
-    if result.ok:
-        document = network_signal(result)
-        if "json" in formats:
-            _signal.write_signal_json(document, folder / "signal.json")
-        if "parquet" in formats:
-            _signal.write_signal_parquet(document, folder / "signal.parquet")
+    if result.ok:  # a broadcast signal only when the whole network is verified
+        write_signal(network_signal(result), folder, formats)
     figure_paths = []
     if figures:
         from hybrid.network.figures import OVERVIEW_FILE, overview_figure

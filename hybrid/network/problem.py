@@ -27,8 +27,39 @@ from hybrid.errors import InputError
 from hybrid.problem import HybridProblem
 
 
+class FeederSet:
+    """What a network's problem and its result read from their ``feeders`` alike (each
+    feeder's ``feeder``, ``mode``, ``n_steps``, ``step_minutes``, ``start_hour``)."""
+
+    feeders: Sequence
+    coupled: bool
+
+    @property
+    def feeder_names(self) -> list[str]:
+        return [item.feeder.name for item in self.feeders]
+
+    @property
+    def mode(self) -> str:
+        """``"demand_response"`` when any request is made (on the sum or on a feeder), else
+        ``"price"``."""
+        modes = {item.mode for item in self.feeders}
+        return "demand_response" if self.coupled or "demand_response" in modes else "price"
+
+    @property
+    def n_steps(self) -> int:
+        return self.feeders[0].n_steps
+
+    @property
+    def step_minutes(self) -> float:
+        return self.feeders[0].step_minutes
+
+    @property
+    def start_hour(self) -> float:
+        return self.feeders[0].start_hour
+
+
 @dataclass(eq=False)
-class NetworkProblem:
+class NetworkProblem(FeederSet):
     """Several feeders of one network (see the module docstring), validated on construction.
 
     Parameters
@@ -106,21 +137,6 @@ class NetworkProblem:
         return self.request_mw is not None
 
     @property
-    def mode(self) -> str:
-        """``"demand_response"`` when any request is made (on the sum or on a feeder), else
-        ``"price"``."""
-        modes = {p.mode for p in self.feeders}
-        return "demand_response" if self.coupled or "demand_response" in modes else "price"
-
-    @property
-    def n_steps(self) -> int:
-        return self.feeders[0].n_steps
-
-    @property
-    def step_minutes(self) -> float:
-        return self.feeders[0].step_minutes
-
-    @property
     def step_hours(self) -> float:
         return self.feeders[0].step_hours
 
@@ -144,10 +160,6 @@ class NetworkProblem:
         """Power base of the network's own quantities (the request on the sum): the largest
         feeder base, MVA."""
         return max(float(p.feeder.base_mva) for p in self.feeders)
-
-    @property
-    def feeder_names(self) -> list[str]:
-        return [p.feeder.name for p in self.feeders]
 
     def prefix(self, index: int) -> str:
         """The model scope of feeder ``index`` (``"f0/"``, ``"f1/"``, ...)."""

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
+from hybrid.network.problem import FeederSet
 from hybrid.results import VIOLATION_COLUMNS, Check, Diagnosis, HybridResult, empty_violations
 from hybrid.solver.status import SolveStatus
 
@@ -32,7 +33,7 @@ def worst_status(statuses) -> SolveStatus:
 
 
 @dataclass
-class NetworkResult:
+class NetworkResult(FeederSet):
     """Everything a network solve produced.
 
     Attributes
@@ -71,28 +72,6 @@ class NetworkResult:
     diagnosis: Diagnosis | None = None
     timings: dict[str, float] = field(default_factory=dict)
     iterations: int = 0
-
-    # ------------------------------------------------------------------------- figures
-    @property
-    def feeder_names(self) -> list[str]:
-        return [r.feeder.name for r in self.feeders]
-
-    @property
-    def n_steps(self) -> int:
-        return self.feeders[0].n_steps
-
-    @property
-    def step_minutes(self) -> float:
-        return self.feeders[0].step_minutes
-
-    @property
-    def start_hour(self) -> float:
-        return self.feeders[0].start_hour
-
-    @property
-    def mode(self) -> str:
-        modes = {r.mode for r in self.feeders}
-        return "demand_response" if self.coupled or "demand_response" in modes else "price"
 
     @property
     def p_head_mw(self) -> np.ndarray:
