@@ -26,6 +26,9 @@ from hybrid.problem import KW_PER_MW, HybridProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = sorted((ROOT / "cases").glob("*.toml"))
+MULTI_FEEDER = ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv")
+"""Cases of several feeders (tests/test_network_cases.py); the others are one feeder."""
+ONE_FEEDER = [path for path in CASES if path.stem not in MULTI_FEEDER]
 REQUIRED = {"ieee33-price-response", "ieee33-voltage-limited-dr", "ieee69-price-response"}
 
 
@@ -42,10 +45,10 @@ def test_the_required_cases_are_shipped():
 
 @pytest.fixture(scope="module")
 def shipped():
-    return {path.stem: load_case(path) for path in CASES}
+    return {path.stem: load_case(path) for path in ONE_FEEDER}
 
 
-@pytest.mark.parametrize("path", CASES, ids=[p.stem for p in CASES])
+@pytest.mark.parametrize("path", ONE_FEEDER, ids=[p.stem for p in ONE_FEEDER])
 def test_every_shipped_case_loads_and_builds(shipped, path):
     from hybrid.options import HybridOptions
 
@@ -67,7 +70,7 @@ def test_every_shipped_case_loads_and_builds(shipped, path):
     np.testing.assert_array_equal(short.price_per_mwh, problem.price_per_mwh[60:84])
 
 
-@pytest.mark.parametrize("path", CASES, ids=[p.stem for p in CASES])
+@pytest.mark.parametrize("path", ONE_FEEDER, ids=[p.stem for p in ONE_FEEDER])
 def test_hybrid_check_on_every_shipped_case(path):
     result = CliRunner().invoke(check, [str(path)], terminal_width=140)
     assert result.exit_code == 0, result.output + result.stderr

@@ -98,6 +98,19 @@ def test_shipped_multi_feeder_cases_solve_and_verify(tmp_path, path, window):
     assert len(signal["ensembles"]) == sum(f["n_ensembles"] for f in feeders)
 
 
+@pytest.mark.parametrize("path, feeders", [(MV, 2), (LV, 14)])
+def test_hybrid_check_lists_every_feeder_and_the_totals(path, feeders):
+    run = CliRunner().invoke(main, ["check", str(path)], env={"COLUMNS": "200"})
+    assert run.exit_code == 0, run.output
+    network = load_case(path).network()
+    for problem in network.feeders:
+        assert problem.feeder.name in run.output
+    assert f"{feeders} feeders" in run.output and "total" in run.output
+    assert str(sum(p.feeder.n_buses for p in network.feeders)) in run.output
+    if network.coupled:
+        assert "request on the sum of the imports" in run.output
+
+
 def test_exit_code_3_names_the_infeasible_feeder(tmp_path):
     run = CliRunner().invoke(main, [
         "solve", str(CIGRE), "--set", "feeder.split=\"feeders\"", "--set", "window=[65,66]",

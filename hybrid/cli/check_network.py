@@ -25,7 +25,8 @@ def print_network(case, built, reports: list[BaseCaseReport]) -> None:
                   title_justify="left", box=box.SIMPLE_HEAD)
     for column in ("feeder", "buses", "load MW", "ensembles", "devices", "lowest v pu",
                    "where", "import MW", "violations"):
-        table.add_column(column, justify="left" if column in ("feeder", "where") else "right")
+        table.add_column(column, justify="left" if column in ("feeder", "where") else "right",
+                         no_wrap=column == "feeder")
     totals = {"buses": 0, "load": 0.0, "ensembles": 0, "devices": 0.0, "violations": 0}
     natural_import = np.zeros(network.n_steps)
     for problem, report in zip(built.problems, reports, strict=True):
