@@ -27,11 +27,11 @@ schedule is at least ``shortfall``).
 from __future__ import annotations
 
 import weakref
-from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
+from hybrid.network.problem import NetworkProblem
 from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
 from hybrid.results import VIOLATION_COLUMNS, Diagnosis, empty_violations
 from hybrid.solver.status import SolveStatus
@@ -61,48 +61,29 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     return (sum_by_bus(low_mw, positions, n), sum_by_bus(high_mw, positions, n))
 
 
-@dataclass(frozen=True)
-class Extremes:
-    """The branch-flow sweeps at the devices' least (``low``) and largest (``high``)
-    consumption of every step (:class:`~networks.results.PowerFlowResult`, all steps)."""
-
-    low: object
-    high: object
-
-
-_EXTREMES: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
-
-
-def extremes(problem: HybridProblem) -> Extremes | None:
-    """The two sweeps of :class:`Extremes` (computed once per problem), or ``None`` when the
-    devices' ranges are not known (:func:`consumption_extremes`)."""
-    if problem in _EXTREMES:
-        return _EXTREMES[problem]
-    from networks.sweep import power_flow
-
-    loads = consumption_extremes(problem)
-    if loads is None:
-        return None
-    q_ratio = _q_ratio(problem)
-    low, high = (power_flow(problem.feeder, problem.base_p_mw + mw,
-                            problem.base_q_mvar + mw * q_ratio, on_failure="flag")
-                 for mw in loads)
-    found = Extremes(low, high)
-    _EXTREMES[problem] = found
-    return found
-
-
-def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
+def infeasibility_certificate(problem: HybridProblem | NetworkProblem) -> Diagnosis | None:
     """The limits that fail at the devices' extremes (see the module docstring), or ``None``
-    when none does (which does not prove feasibility)."""
-    found = extremes(problem)
-    if found is None:
-        return None
-    flows = {"low": found.low, "high": found.high}
+    when none does (which does not prove feasibility); for a network, every feeder's and the
+    request on the sum (:mod:`hybrid.network.feasibility`)."""
+    if isinstance(problem, NetworkProblem):
+        from hybrid.network.feasibility import network_certificate
+
+        return network_certificate(problem)
+    flows = extreme_flows(problem)
+    return None if flows is None else certificate(failed_limits(problem, flows))
+
+
+def failed_limits(problem: HybridProblem, flows: dict) -> list[pd.DataFrame]:
+    """The non-empty violation tables of every limit at the extreme ``flows``."""
     frames = [_voltage_rows(problem, flows["low"], "v_min"),
               _voltage_rows(problem, flows["high"], "v_max"),
               _current_rows(problem, flows["low"]),
               _request_rows(problem, flows)]
+    return [frame for frame in frames if not frame.empty]
+
+
+def certificate(frames: list[pd.DataFrame]) -> Diagnosis | None:
+    """The certificate of the violation tables ``frames`` (``None`` when there are none)."""
     frames = [frame for frame in frames if not frame.empty]
     if not frames:
         return None
@@ -111,16 +92,49 @@ def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
     return Diagnosis(table, SolveStatus.INFEASIBLE, float("nan"))
 
 
+_FLOWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def extreme_flows(problem: HybridProblem) -> dict | None:
+    """The sweeps ``{"low": ..., "high": ...}`` with every ensemble at its least (largest)
+    reachable consumption (:func:`consumption_extremes`), or ``None`` when not known; computed
+    once per problem."""
+    if problem in _FLOWS:
+        return _FLOWS[problem]
+    from networks.sweep import power_flow
+
+    extremes = consumption_extremes(problem)
+    if extremes is None:
+        return None
+    q_ratio = _q_ratio(problem)
+    flows = {side: power_flow(problem.feeder, problem.base_p_mw + ensemble_mw,
+                              problem.base_q_mvar + ensemble_mw * q_ratio, on_failure="flag")
+             for side, ensemble_mw in zip(("low", "high"), extremes)}
+    _FLOWS[problem] = flows
+    return flows
+
+
+def could_bind(problem: HybridProblem | NetworkProblem) -> bool:
+    """Whether some schedule could violate one of the problem's limits (a request always
+    could; unknown device ranges count as could)."""
+    if isinstance(problem, NetworkProblem):
+        return problem.coupled or any(could_bind(feeder) for feeder in problem.feeders)
+    if problem.requested_steps.size:
+        return True
+    masks = may_violate(problem)
+    return masks is None or any(mask.any() for mask in masks.values())
+
+
 def may_violate(problem: HybridProblem) -> dict[str, np.ndarray] | None:
     """Which entries of the network's limits some schedule could violate, ``(m, T)`` bool per
     limit (``v_min``, ``v_max``, ``i_max``): a voltage below ``v_min`` at the largest
     consumption, above ``v_max`` at the least, a current over its rating at either (a step
     whose sweep did not converge: everything). The elastic problem relaxes only these entries:
     the others hold for every schedule. ``None`` when the devices' ranges are not known."""
-    found = extremes(problem)
-    if found is None:
+    flows = extreme_flows(problem)
+    if flows is None:
         return None
-    low, high = found.low, found.high
+    low, high = flows["low"], flows["high"]
     broken = ~(low.converged & high.converged)[None, :]
     with np.errstate(invalid="ignore"):
         v_min = problem.v_min_pu[1:, None] - high.v_pu[:, 1:].T > -TOLERANCE_PU
@@ -184,18 +198,26 @@ def _current_rows(problem: HybridProblem, flow) -> pd.DataFrame:
 
 
 def _request_rows(problem: HybridProblem, flows: dict) -> pd.DataFrame:
+    root = int(problem.feeder.buses[0])
+    return request_rows(problem, flows["low"].p_head_mw, flows["high"].p_head_mw,
+                        ("substation", root, root))
+
+
+def request_rows(problem, low_mw: np.ndarray, high_mw: np.ndarray, element) -> pd.DataFrame:
+    """Steps whose exact request (``problem.request_mw``) lies outside the imports ``(T,)``
+    ``low_mw..high_mw`` at the devices' extremes, as rows of limit ``request`` at
+    ``element``."""
     steps = problem.requested_steps
     if steps.size == 0 or problem.deviation_penalty_per_mwh is not None:
         return empty_violations()
     request = problem.request_mw[steps]
-    low, high = flows["low"].p_head_mw[steps], flows["high"].p_head_mw[steps]
+    low, high = low_mw[steps], high_mw[steps]
     tolerance = REQUEST_RTOL * np.maximum(np.abs(request), 1.0)
     below = request < low - tolerance
     above = request > high + tolerance
     miss = below | above
     if not miss.any():
         return empty_violations()
-    root = int(problem.feeder.buses[0])
     reachable = np.where(below, low, high)[miss]
-    return _frame("request", [("substation", root, root)] * int(miss.sum()), steps[miss],
+    return _frame("request", [element] * int(miss.sum()), steps[miss],
                   request[miss], reachable, "MW")

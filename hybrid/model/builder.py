@@ -20,6 +20,13 @@ A :class:`ModelBuilder` is handed to every component of a problem specification 
 * ``add_load(position, p_pu, q_pu)``: a device's draw at a feeder bus, ``(1, T)`` per unit;
   the network component reads the sum with :meth:`nodal_loads`.
 
+**Scopes.** Inside ``with builder.scope("f3/"):`` every name a component declares or asks for
+(variable and constraint blocks, limits, objective terms, registered expressions) is prefixed
+with ``"f3/"``, and nodal loads and :attr:`ModelBuilder.shared` are kept per scope, so that the
+components of several feeders build unchanged into one model (one scope per feeder); a
+:class:`hybrid.model.solution.ScopedSolution` reads them back through the same prefix. Code
+outside a scope sees every block by its full name (``builder.block("f3/p_head")``).
+
 :meth:`finish` returns the :class:`BuiltModel`: the ``nlpsol`` problem, bounds, layouts and the
 records of every limit, from which :mod:`hybrid.model.solution` reads values and multipliers
 back by name.
@@ -27,7 +34,8 @@ back by name.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -197,7 +205,8 @@ class ModelBuilder:
         self.elastic_penalty = float(elastic_penalty)
         self.x_layout = Layout()
         self.g_layout = Layout()
-        self.shared: dict = {}
+        self._prefix = ""
+        self._shared: dict[str, dict] = {"": {}}
         self._symbols: list[ca.MX] = []
         self._blocks: dict[str, ca.MX] = {}
         self._lower: dict[str, np.ndarray] = {}
@@ -208,13 +217,49 @@ class ModelBuilder:
         self._terms: dict[str, ca.MX] = {}
         self._included: dict[str, bool] = {}
         self._limits: dict[str, LimitRecord] = {}
-        self._loads: list[tuple[int, ca.MX, ca.MX]] = []
+        self._loads: dict[str, list[tuple[int, ca.MX, ca.MX]]] = {"": []}
         self._expressions: dict[str, ca.MX] = {}
         self._limit_exprs: dict[str, ca.MX] = {}
+
+    # ---------------------------------------------------------------------------- scopes
+    @contextmanager
+    def scope(self, prefix: str) -> Iterator[ModelBuilder]:
+        """Prefix every name declared or looked up inside the block with ``prefix`` (nested
+        scopes add up); nodal loads and :attr:`shared` are the scope's own."""
+        outer = self._prefix
+        self._prefix = outer + str(prefix)
+        self._shared.setdefault(self._prefix, {})
+        self._loads.setdefault(self._prefix, [])
+        try:
+            yield self
+        finally:
+            self._prefix = outer
+
+    @property
+    def prefix(self) -> str:
+        """The current scope's prefix (``""`` outside every scope)."""
+        return self._prefix
+
+    @property
+    def shared(self) -> dict:
+        """Symbols components share within the current scope (``p_head``, ``p_nodes``, ...)."""
+        return self._shared[self._prefix]
+
+    def _scoped(self, name: str | None) -> str | None:
+        return None if name is None else self._prefix + name
+
+    @contextmanager
+    def _unscoped(self) -> Iterator[None]:
+        outer, self._prefix = self._prefix, ""
+        try:
+            yield
+        finally:
+            self._prefix = outer
 
     # ------------------------------------------------------------------------- variables
     def variable(self, name: str, rows: int, cols: int, lower=-np.inf, upper=np.inf) -> ca.MX:
         """A new ``(rows, cols)`` block of ``x`` with elementwise bounds (broadcast)."""
+        name = self._scoped(name)
         self.x_layout.add(name, rows, cols)
         symbol = ca.MX.sym(name, rows, cols)
         self._symbols.append(symbol)
@@ -224,8 +269,8 @@ class ModelBuilder:
         return symbol
 
     def block(self, name: str) -> ca.MX:
-        """The symbol of a variable block declared earlier."""
-        return self._blocks[name]
+        """The symbol of a variable block declared earlier (in the current scope)."""
+        return self._blocks[self._scoped(name)]
 
     @property
     def blocks(self) -> dict[str, ca.MX]:
@@ -234,6 +279,7 @@ class ModelBuilder:
 
     def bound(self, name: str, lower=None, upper=None) -> None:
         """Tighten the bounds of a variable block (``None`` leaves a side as it is)."""
+        name = self._scoped(name)
         if lower is not None:
             self._lower[name] = np.maximum(self._lower[name], np.asarray(lower, float))
         if upper is not None:
@@ -243,7 +289,7 @@ class ModelBuilder:
     def constraint(self, name: str, expr: ca.MX, lower, upper) -> None:
         """Rows ``lower <= expr <= upper`` of ``g`` (``expr`` any shape; bounds broadcast)."""
         rows, cols = expr.shape
-        self.g_layout.add(name, rows, cols)
+        self.g_layout.add(self._scoped(name), rows, cols)
         self._g.append(ca.vec(expr))
         shape = (rows, cols)
         self._lbg.append(np.broadcast_to(np.asarray(lower, float), shape).reshape(-1, order="F"))
@@ -265,6 +311,7 @@ class ModelBuilder:
         ``penalty_term``; otherwise the elastic model prices its slacks at
         ``elastic_penalty * penalty_scale`` under the term ``"elastic_penalty"``.
         """
+        local, name, variable = name, self._scoped(name), self._scoped(variable)
         rows, cols = expr.shape
         shape = (rows, cols)
         low = None if lower is None else np.array(np.broadcast_to(np.asarray(lower, float), shape))
@@ -290,7 +337,7 @@ class ModelBuilder:
             mask = np.zeros((kept.size, cols), dtype=bool)
         flat_mask = mask.reshape(-1, order="F")
         strict, relaxed = np.flatnonzero(~flat_mask), np.flatnonzero(flat_mask)
-        strict_constraint = self._strict_part(name, expr, kept, low, high, strict, variable)
+        strict_constraint = self._strict_part(local, expr, kept, low, high, strict, variable)
         weight = None
         sides: dict[str, str | None] = {"below": None, "above": None, "lower": None,
                                         "upper": None}
@@ -298,11 +345,11 @@ class ModelBuilder:
             if soft:
                 weight_array = np.broadcast_to(np.asarray(penalty, float), shape)[kept]
                 cost_weight = weight_array.reshape(-1, order="F")[relaxed][:, None]
-                term = penalty_term or f"penalty:{name}"
+                term = penalty_term or f"penalty:{local}"
             else:
                 weight = cost_weight = self.elastic_penalty * penalty_scale
                 term = "elastic_penalty"
-            sides = self._relaxed_part(name, expr, low, high, relaxed, cost_weight, term)
+            sides = self._relaxed_part(local, expr, low, high, relaxed, cost_weight, term, soft)
         self._limit_exprs[name] = expr
         self._limits[name] = LimitRecord(
             name=name, elements=tuple(elements[int(i)] for i in kept),
@@ -316,8 +363,8 @@ class ModelBuilder:
 
     def _strict_part(self, name: str, expr: ca.MX, kept: np.ndarray, low, high,
                      strict: np.ndarray, variable: str | None) -> str | None:
-        """The strict entries: bounds of ``variable`` (returns ``None``) or a constraint
-        (returns its name)."""
+        """The strict entries: bounds of ``variable`` (its full name; returns ``None``) or a
+        constraint (returns its full name). ``name`` is the limit's name in the scope."""
         if strict.size == 0:
             return None
         n_rows = kept.size
@@ -333,16 +380,17 @@ class ModelBuilder:
                                                          high[rows, cols])
             self._lower[variable], self._upper[variable] = full_low, full_high
             return None
-        constraint = f"limit:{name}"
         entries = ca.vec(expr)[[int(i) for i in strict]]
-        self.constraint(constraint, entries,
+        self.constraint(f"limit:{name}", entries,
                         -np.inf if low is None else low.reshape(-1, order="F")[strict, None],
                         np.inf if high is None else high.reshape(-1, order="F")[strict, None])
-        return constraint
+        return self._scoped(f"limit:{name}")
 
     def _relaxed_part(self, name: str, expr: ca.MX, low, high, relaxed: np.ndarray,
-                      weight, term: str) -> dict[str, str | None]:
-        """The relaxed entries: ``(k, 1)`` slacks, their constraints and their cost."""
+                      weight, term: str, soft: bool) -> dict[str, str | None]:
+        """The relaxed entries: ``(k, 1)`` slacks, their constraints and their cost (a soft
+        limit's term in the scope; the elastic penalty one term for the whole model). ``name``
+        is the limit's name in the scope; the names returned are full ones."""
         entries = ca.vec(expr)[[int(i) for i in relaxed]]
         k = relaxed.size
         low_k = None if low is None else low.reshape(-1, order="F")[relaxed][:, None]
@@ -356,24 +404,29 @@ class ModelBuilder:
                 slacks[side] = self.variable(names[side], k, 1, lower=0.0,
                                              upper=np.where(np.isfinite(bound), np.inf, 0.0))
         cost = sum((ca.sum1(weight * slack) for slack in slacks.values()), ca.MX(0))
-        self.objective(term, cost)
+        if soft:
+            self.objective(term, cost)
+        else:
+            with self._unscoped():
+                self.objective(term, cost)
         below, above = slacks.get("below"), slacks.get("above")
         if below is not None and above is not None and np.array_equal(low_k, high_k):
             names["lower"] = names["upper"] = f"limit:{name}:relaxed"
             self.constraint(names["lower"], entries + below - above, low_k, low_k)
-            return names
-        if below is not None:
-            names["lower"] = f"limit:{name}:lower"
-            self.constraint(names["lower"], entries + below, low_k, np.inf)
-        if above is not None:
-            names["upper"] = f"limit:{name}:upper"
-            self.constraint(names["upper"], entries - above, -np.inf, high_k)
-        return names
+        else:
+            if below is not None:
+                names["lower"] = f"limit:{name}:lower"
+                self.constraint(names["lower"], entries + below, low_k, np.inf)
+            if above is not None:
+                names["upper"] = f"limit:{name}:upper"
+                self.constraint(names["upper"], entries - above, -np.inf, high_k)
+        return {side: self._scoped(value) for side, value in names.items()}
 
     # -------------------------------------------------------------------- objective
     def objective(self, name: str, expr, include: bool = True) -> None:
         """Add ``expr`` (scalar, money) to the objective term ``name`` (created if new)."""
         expr = ca.MX(expr) if not isinstance(expr, ca.MX) else expr
+        name = self._scoped(name)
         if name in self._terms:
             if self._included[name] != include:  # one term cannot be both
                 raise ValueError(f"objective term {name!r} is both included and reported only")
@@ -385,24 +438,25 @@ class ModelBuilder:
     # ------------------------------------------------------------------- nodal loads
     def add_load(self, position: int, p_pu: ca.MX, q_pu: ca.MX) -> None:
         """A ``(1, T)`` draw at feeder position ``position`` (per unit, consumption positive)."""
-        self._loads.append((int(position), p_pu, q_pu))
+        self._loads[self._prefix].append((int(position), p_pu, q_pu))
 
     def nodal_loads(self, base_p_pu: np.ndarray, base_q_pu: np.ndarray) -> tuple[ca.MX, ca.MX]:
         """``(n, T)`` nodal active and reactive load: the base ``(n, T)`` plus every draw
-        declared with :meth:`add_load`, as one sparse product."""
+        declared with :meth:`add_load` in the current scope, as one sparse product."""
         n, n_steps = base_p_pu.shape
-        if not self._loads:
+        loads = self._loads[self._prefix]
+        if not loads:
             return ca.MX(ca.DM(base_p_pu)), ca.MX(ca.DM(base_q_pu))
-        positions = np.array([position for position, _, _ in self._loads])
-        columns = np.arange(len(self._loads))
-        to_bus = sparse_dm(positions, columns, np.ones(len(self._loads)), (n, len(self._loads)))
-        p = ca.vertcat(*[p for _, p, _ in self._loads])
-        q = ca.vertcat(*[q for _, _, q in self._loads])
+        positions = np.array([position for position, _, _ in loads])
+        columns = np.arange(len(loads))
+        to_bus = sparse_dm(positions, columns, np.ones(len(loads)), (n, len(loads)))
+        p = ca.vertcat(*[p for _, p, _ in loads])
+        q = ca.vertcat(*[q for _, _, q in loads])
         return (ca.DM(base_p_pu) + ca.mtimes(to_bus, p), ca.DM(base_q_pu) + ca.mtimes(to_bus, q))
 
     def expression(self, name: str, expr: ca.MX) -> None:
         """Register ``expr`` (a function of the variables) for numeric read-back."""
-        self._expressions[name] = expr
+        self._expressions[self._scoped(name)] = expr
 
     # --------------------------------------------------------------------------- finish
     def finish(self) -> BuiltModel:
@@ -427,7 +481,7 @@ class ModelBuilder:
             ubg=np.concatenate(self._ubg) if self._ubg else np.zeros(0),
             limits=dict(self._limits), terms=terms, term_names=names,
             included=tuple(self._included[name] for name in names), elastic=self.elastic,
-            expressions=expressions, limit_values=limit_values, shared=dict(self.shared),
+            expressions=expressions, limit_values=limit_values, shared=dict(self._shared[""]),
         )
 
 

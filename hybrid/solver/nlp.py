@@ -20,7 +20,7 @@ from collections.abc import Sequence
 import casadi as ca
 import numpy as np
 
-from hybrid.feasibility import infeasibility_certificate, may_violate
+from hybrid.feasibility import could_bind, infeasibility_certificate
 from hybrid.model.builder import BuiltModel
 from hybrid.model.readback import read_diagnosis, read_result
 from hybrid.model.solution import NLPSolution
@@ -136,6 +136,8 @@ class NLPBackend:
             x, lam_g, lam_x = outputs["x"], outputs["lam_g"], outputs["lam_x"]
         solution = NLPSolution(model, x, lam_g, lam_x)
         terms = model.objective_terms(x)
+        if diagnosis is None:  # a feasible point's slacks are rounding: no penalty to report
+            terms.pop("elastic_penalty", None)
         included = [n for n, inside in zip(model.term_names, model.included) if inside]
         return read_result(
             problem, components, solution, status=status, return_status=report.return_status,
@@ -159,8 +161,7 @@ def _elastic_first(problem: HybridProblem, options: HybridOptions, certificate) 
         return bool(options.elastic_first) and certificate is None
     if certificate is not None or options.formulation == "soc":
         return False
-    masks = may_violate(problem)
-    return masks is None or any(mask.any() for mask in masks.values())
+    return could_bind(problem)
 
 
 CERTIFICATE_STATUS = "Infeasibility_Certificate"
