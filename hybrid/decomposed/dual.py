@@ -1,0 +1,258 @@
+"""The dual of one linearisation, maximised by a projected Newton method on a working set.
+
+At an AC operating point ``u_s`` (consumptions ``y_s``) the import and the limited quantities
+are linearised with the exact branch-flow Jacobian ``J`` (:class:`Factorisation`):
+``g(y) ~ g_s + J (load(y) - load(y_s))``. The linearised problem
+
+    min_y  welfare(y) + price @ P_head(y)      s.t.  g(y) <= 0 (limits),  = 0 (request)
+
+has the concave dual ``d(mu) = min_y L(y, mu)`` over the multiplier box of
+:class:`~hybrid.decomposed.limits.Limits`. For given ``mu`` the minimiser decouples: one adjoint
+pass ``J^T (price e_head + mu)`` gives every bus's nodal price, each ensemble sees its price per
+step and answers by its closed-form DP (:mod:`hybrid.decomposed.chains`), and one tangent pass
+gives the linearised limits at the answer. By the envelope theorem ``grad d(mu) = g(y(mu))``.
+
+Second order: ``d^2 d / dmu_i dmu_j = sum_c a_ic a_jc H_c[k_i, k_j] / n_c`` with ``a_ic`` the
+sensitivity of limit ``i`` to ensemble ``c``'s consumption (one adjoint pass per limit) and
+``H_c`` the ensemble's consumption covariance (:mod:`hybrid.decomposed.curvature`) at the
+limits' steps. Only a *working set* enters the Newton system: limits with a multiplier off its
+bound and the most violated others (the rest keep their multiplier at zero, where the
+projected gradient already vanishes). The step maximises the quadratic model over the box
+(a small bound-constrained least-squares problem, ``scipy.optimize.lsq_linear``) and is
+backtracked until the dual increases (Armijo). The dual is concave and smooth, so the
+iteration ascends monotonically to its maximiser; near it the working set settles and the
+steps are Newton steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from hybrid.decomposed.branch_flow import Factorisation, OperatingPoint
+from hybrid.decomposed.curvature import hessian_blocks
+from hybrid.decomposed.limits import FAMILIES
+from hybrid.decomposed.reduced import Answer, Loads, ReducedProblem
+from hybrid.decomposed.settings import DecomposedSettings
+
+ARMIJO = 1e-4
+"""Fraction of the predicted first-order increase a backtracked step must achieve."""
+
+RIDGE = 1e-12
+"""Relative regularisation of the Newton system (its largest diagonal entry times this)."""
+
+
+@dataclass
+class Linearisation:
+    """An AC operating point with its factorised Jacobian: where the dual is formed.
+
+    ``y`` ``(C, T)`` the consumptions that make the point; ``answer`` the ensembles' paths
+    behind them when the point is a DP answer (``None`` for an extrapolated point);
+    ``p_head`` ``(T,)`` its import and ``g`` ``(N,)`` its exact limit values.
+    """
+
+    point: OperatingPoint
+    factor: Factorisation
+    loads: Loads
+    y: np.ndarray
+    answer: Answer | None
+    p_head: np.ndarray
+    g: np.ndarray
+
+
+@dataclass
+class Prices:
+    """Gradients of ``price @ P_head + mu @ g`` in the nodal loads (money per pu per step):
+    ``p``, ``q`` ``(m, T)`` of the non-root buses (level order), ``root`` ``(T,)``."""
+
+    p: np.ndarray
+    q: np.ndarray
+    root: np.ndarray
+
+
+@dataclass
+class Evaluation:
+    """The dual at ``mu``: the ensembles' answer, the linearised limits ``g`` and ``value``."""
+
+    mu: np.ndarray
+    prices: Prices
+    xi: np.ndarray
+    answer: Answer
+    g: np.ndarray
+    p_head: np.ndarray
+    value: float
+
+    def projected_gradient(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        """``(N,)`` the gradient with the components that point out of the box removed."""
+        g = self.g
+        out = np.where(self.mu <= lower, np.maximum(g, 0.0), g)
+        return np.where(self.mu >= upper, np.minimum(out, 0.0), out)
+
+
+def nodal_prices(reduced: ReducedProblem, factor: Factorisation, mu: np.ndarray) -> Prices:
+    """The adjoint pass: every bus's price for the import price and the multipliers ``mu``."""
+    w_v, w_l, w_head = reduced.limits.weights(mu)
+    head = reduced.head_price + w_head
+    weights = np.zeros(w_v.shape + (1, 4))
+    weights[..., 0, 2] = w_l
+    weights[..., 0, 3] = w_v
+    gradient = factor.adjoint(weights, head[:, None])[:, :, 0, :]
+    return Prices(gradient[..., 0], gradient[..., 1], head)
+
+
+def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Evaluation:
+    """The dual function, the ensembles' answer and the linearised limits at ``mu``."""
+    prices = nodal_prices(reduced, lin.factor, mu)
+    xi = reduced.sensitivities(prices.p, prices.q, prices.root) / reduced.n_devices[:, None]
+    answer = reduced.answer(xi)
+    dy = answer.y - lin.y
+    dp, dq, dp_root = reduced.load_changes(dy)
+    du = lin.factor.tangent(dp[:, :, None], dq[:, :, None])[:, :, 0, :]
+    point = lin.point
+    root_children = reduced.network.root_children
+    p_head = lin.p_head + dp_root + du[root_children, :, 0].sum(axis=0)
+    g = reduced.limits.values(point.v + du[..., 3], point.l + du[..., 2], p_head)
+    welfare = sum(
+        float(response.batch.n_devices @ (response.value - np.einsum(
+            "et,et->e", response.xi, response.consumption_kw)))
+        for response in answer.responses)
+    value = welfare + float(reduced.head_price @ p_head) + float(mu @ g)
+    return Evaluation(mu, prices, xi, answer, g, p_head, value)
+
+
+def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSettings
+                ) -> np.ndarray:
+    """Flat indices of the limits in the Newton system (sorted)."""
+    limits = reduced.limits
+    lower, upper = limits.lower, limits.upper
+    tol = settings.feasibility_tol
+    chosen = [np.flatnonzero(((ev.mu > lower) & (ev.mu < upper))
+                             | ((ev.mu >= upper) & (ev.g < -tol)))]
+    chosen.append(np.arange(limits.slices["request"].start, limits.slices["request"].stop))
+    per_step = settings.working_set_per_step
+    for name in FAMILIES[:3]:
+        part = limits.slices[name]
+        g = limits.block(ev.g, name)
+        at_lower = limits.block(ev.mu, name) <= limits.block(lower, name)
+        violation = np.where(at_lower & (g > tol), g, -np.inf)
+        if not np.isfinite(violation).any():
+            continue
+        count = min(per_step, violation.shape[0])
+        rows = np.argpartition(-violation, count - 1, axis=0)[:count]     # (count, T)
+        steps = np.broadcast_to(np.arange(limits.n_steps), rows.shape)
+        keep = np.isfinite(violation[rows, steps])
+        chosen.append(part.start + rows[keep] * limits.n_steps + steps[keep])
+    return np.unique(np.concatenate(chosen))
+
+
+def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray
+                        ) -> np.ndarray:
+    """``(C, W)`` ``a_ic``: change of limit ``index[i]`` per kW of one device of ensemble ``c``,
+    times its device count (one adjoint pass per limit, at the limit's own step)."""
+    node, step, component, sign = reduced.limits.locate(index)
+    width = index.shape[0]
+    weights = np.zeros((reduced.network.tree.n_branches, width, 1, 4))
+    on_node = node >= 0
+    weights[node[on_node], np.flatnonzero(on_node), 0, component[on_node]] = sign[on_node]
+    head = np.where(on_node, 0.0, 1.0)[:, None]
+    gradient = factor.steps(step).adjoint(weights, head)[:, :, 0, :]       # (m, W, 2)
+    return reduced.sensitivities(gradient[..., 0], gradient[..., 1], head[:, 0])
+
+
+def dual_hessian(reduced: ReducedProblem, ev: Evaluation, index: np.ndarray,
+                 sensitivity: np.ndarray) -> np.ndarray:
+    """``(W, W)`` the dual's Hessian on the working set ``index`` (negative semidefinite)."""
+    _, step, _, _ = reduced.limits.locate(index)
+    steps, position = np.unique(step, return_inverse=True)
+    hessian = np.zeros((index.shape[0], index.shape[0]))
+    for response in ev.answer.responses:
+        members = response.batch.members
+        a = sensitivity[members]                                            # (E, W)
+        scaled = a / reduced.n_devices[members, None]
+        blocks = hessian_blocks(response, steps)                            # (E, K, K)
+        for k in range(steps.shape[0]):
+            columns = np.flatnonzero(position == k)
+            weighted = scaled * blocks[:, position, k]                      # (E, W)
+            hessian[:, columns] += weighted.T @ a[:, columns]
+    return 0.5 * (hessian + hessian.T)
+
+
+def box_newton_step(hessian: np.ndarray, gradient: np.ndarray, lower: np.ndarray,
+                    upper: np.ndarray) -> tuple[np.ndarray, float]:
+    """Maximise ``gradient @ s + s @ hessian @ s / 2`` over ``lower <= s <= upper``.
+
+    Returns the step and the model's predicted increase.
+    """
+    curvature = -hessian
+    ridge = RIDGE * max(float(np.abs(np.diag(curvature)).max(initial=0.0)), 1e-300)
+    values, vectors = np.linalg.eigh(curvature)
+    values = np.maximum(values, 0.0) + ridge
+    root = np.sqrt(values)
+    matrix = root[:, None] * vectors.T                                      # R, R^T R = Q
+    target = (vectors.T @ gradient) / root                                  # R^{-T} g
+    lower = np.where(np.isfinite(lower), lower, -1e300)
+    upper = np.where(np.isfinite(upper), upper, 1e300)
+    found = lsq_linear(matrix, target, bounds=(lower, upper), method="bvls", tol=1e-14,
+                       lsmr_tol=None, max_iter=None)
+    step = np.clip(found.x, lower, upper)
+    predicted = float(gradient @ step + 0.5 * step @ hessian @ step)
+    return step, predicted
+
+
+@dataclass
+class InnerResult:
+    """One linearisation's dual iteration: its first and last evaluations and counts."""
+
+    first: Evaluation
+    last: Evaluation
+    iterations: int
+    evaluations: int
+    converged: bool
+    stalled: bool
+
+
+def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
+             settings: DecomposedSettings, first: Evaluation | None = None) -> InnerResult:
+    """Maximise the dual of ``lin`` from ``mu`` (warm start) by projected Newton steps."""
+    limits = reduced.limits
+    lower, upper = limits.lower, limits.upper
+    mu = np.clip(mu, lower, upper)
+    ev = first if first is not None else evaluate(reduced, lin, mu)
+    start = ev
+    evaluations = 1 if first is None else 0
+    tol = settings.feasibility_tol
+    for iteration in range(settings.max_inner + 1):
+        gradient = ev.projected_gradient(lower, upper)
+        worst = float(np.abs(gradient).max(initial=0.0))
+        if settings.verbose >= 2:
+            print(f"    dual {iteration}: value {ev.value:.12g}, projected gradient "
+                  f"{worst:.3g}, active {int(np.count_nonzero(ev.mu))}")
+        if worst <= tol:
+            return InnerResult(start, ev, iteration, evaluations, True, False)
+        if iteration == settings.max_inner:
+            break
+        index = working_set(reduced, ev, settings)
+        sensitivity = limit_sensitivities(reduced, lin.factor, index)
+        hessian = dual_hessian(reduced, ev, index, sensitivity)
+        step, predicted = box_newton_step(hessian, ev.g[index], lower[index] - ev.mu[index],
+                                          upper[index] - ev.mu[index])
+        slope = float(ev.g[index] @ step)
+        alpha = 1.0
+        accepted = None
+        for _ in range(settings.max_backtracks):
+            trial_mu = ev.mu.copy()
+            trial_mu[index] = np.clip(ev.mu[index] + alpha * step, lower[index], upper[index])
+            trial = evaluate(reduced, lin, trial_mu)
+            evaluations += 1
+            noise = 1e-13 * (abs(ev.value) + 1.0)
+            gain = trial.value - ev.value
+            if gain >= ARMIJO * alpha * slope - noise:
+                accepted = trial
+                break
+            alpha *= 0.5
+        if accepted is None:
+            return InnerResult(start, ev, iteration, evaluations, False, True)
+        ev = accepted
+    return InnerResult(start, ev, settings.max_inner, evaluations, False, False)

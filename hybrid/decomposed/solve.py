@@ -1,0 +1,187 @@
+"""``solve_decomposed``: the outer loop of linearisations around the exact branch flow.
+
+1. Start: every ensemble by DP at the substation price (no network), the AC power flow there.
+2. At the current AC point, factorise the exact branch-flow Jacobian and maximise the dual of
+   the linearised problem from the previous multipliers (:mod:`hybrid.decomposed.dual`).
+3. The dual's answer (the ensembles' DP paths) is the next point: solve its AC power flow by
+   Newton from the current one, re-linearise, repeat.
+4. Stop when the *exact* problem's KKT conditions hold at the current point with the current
+   multipliers: the ensembles' answer to the exact prices there (with marginal losses) changes
+   no consumption by more than ``stationarity_tol``, and every limit holds (or, at an elastic
+   multiplier bound, is missed: infeasible) with complementarity, to ``feasibility_tol``.
+
+Step 4 is checked by the first evaluation of each linearisation's dual, so it costs nothing
+extra; at a fixed point of steps 2-3 the linearisation is exact there, so its KKT conditions
+are the exact problem's.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from hybrid.decomposed import settings as status_codes
+from hybrid.decomposed.anderson import Anderson
+from hybrid.decomposed.assemble import elastic_violations, solution_of
+from hybrid.decomposed.branch_flow import OperatingPoint, newton_power_flow
+from hybrid.decomposed.dual import Linearisation, evaluate, maximise
+from hybrid.decomposed.reduced import Answer, ReducedProblem
+from hybrid.decomposed.settings import DecomposedSettings
+from hybrid.decomposed.solution import DecomposedSolution
+from hybrid.problem import HybridProblem
+from networks.errors import PowerFlowError
+
+
+def linearise(reduced: ReducedProblem, y: np.ndarray, answer: Answer | None,
+              start: OperatingPoint | None) -> tuple[Linearisation, int]:
+    """The AC point of consumptions ``y`` ``(C, T)`` (Newton from ``start``) and its Jacobian;
+    ``answer`` the ensembles' paths behind ``y`` if it is a DP answer."""
+    loads = reduced.loads(y)
+    point, factor, steps = newton_power_flow(reduced.network, loads.p, loads.q, start)
+    p_head = reduced.network.import_pu(point, loads.p_root)
+    g = reduced.limits.values(point.v, point.l, p_head)
+    return Linearisation(point, factor, loads, y, answer, p_head, g), steps
+
+
+def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None = None
+                     ) -> DecomposedSolution:
+    """Solve ``problem`` by price decomposition around the exact branch flow (see the module
+    docstring and ``docs/decomposed.md``). Never raises for a failed solve: read ``status``."""
+    settings = DecomposedSettings() if settings is None else settings
+    clock = time.perf_counter
+    started = clock()
+    timings = {"build": 0.0, "start": 0.0, "dual": 0.0, "power_flow": 0.0}
+    iterations = {"outer": 0, "inner": 0, "dp": 0, "power_flow": 0}
+    reduced = ReducedProblem(problem, settings.penalty)
+    cluster = None
+    if settings.scheduler is not None:
+        from hybrid.decomposed.distributed import distribute
+
+        cluster = distribute(reduced, settings)
+    try:
+        timings["build"] = clock() - started
+        return _iterate(reduced, settings, timings, iterations, started)
+    finally:
+        if cluster is not None:
+            cluster.close()
+
+
+def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dict,
+             iterations: dict, started: float) -> DecomposedSolution:
+    clock = time.perf_counter
+    solve_started = clock()
+    limits = reduced.limits
+    flat = np.tile(reduced.head_price, (reduced.network.tree.n_branches, 1))
+    xi = reduced.sensitivities(flat, np.zeros_like(flat), reduced.head_price)
+    answer = reduced.answer(xi / reduced.n_devices[:, None])
+    iterations["dp"] += 1
+    try:
+        lin, steps = linearise(reduced, answer.y, answer, None)
+    except PowerFlowError as exc:
+        return _no_point(reduced, f"the natural consumption has no branch-flow solution: {exc}",
+                         timings, iterations, solve_started)
+    iterations["power_flow"] += steps
+    timings["start"] = clock() - solve_started
+    mu = np.clip(np.zeros(limits.size), limits.lower, limits.upper)
+    status, message = status_codes.ITERATION_LIMIT, (
+        f"no KKT point within {settings.max_outer} linearisations")
+    mixing = Anderson(settings.anderson_depth)
+    kkt = {}
+    for outer in range(settings.max_outer + 1):
+        tick = clock()
+        first = evaluate(reduced, lin, mu)
+        iterations["dp"] += 1
+        stationarity = float((np.abs(first.answer.y - lin.y)
+                              / reduced.peak_kw[:, None]).max(initial=0.0))
+        exact = _exact_residual(reduced, lin, mu)
+        kkt = {"primal": exact, "stationarity": stationarity}
+        timings["dual"] += clock() - tick
+        if settings.verbose:
+            print(f"outer {outer}: stationarity {stationarity:.3g}, limits {exact:.3g}, "
+                  f"active {int(np.count_nonzero(mu))}")
+        if stationarity <= settings.stationarity_tol and exact <= settings.feasibility_tol:
+            status, message = status_codes.OPTIMAL, "KKT conditions of the exact problem hold"
+            break
+        if outer == settings.max_outer:
+            break
+        tick = clock()
+        inner = maximise(reduced, lin, mu, settings, first=first)
+        timings["dual"] += clock() - tick
+        iterations["outer"] += 1
+        iterations["inner"] += inner.iterations
+        iterations["dp"] += inner.evaluations
+        if inner.stalled:
+            status, message = status_codes.STALLED, "a dual step could not be backtracked"
+        mu = inner.last.mu
+        tick = clock()
+        y_next = mixing.step(lin.y, inner.last.answer.y)
+        try:
+            lin, steps = linearise(reduced, y_next, None, lin.point)
+        except PowerFlowError:
+            mixing.reset()
+            try:
+                lin, steps = linearise(reduced, inner.last.answer.y, inner.last.answer,
+                                       lin.point)
+            except PowerFlowError as exc:
+                status = status_codes.POWER_FLOW_FAILED
+                message = f"the dual's answer has no branch-flow solution: {exc}"
+                timings["power_flow"] += clock() - tick
+                break
+        timings["power_flow"] += clock() - tick
+        iterations["power_flow"] += steps
+    # Report the ensembles' answer to the exact prices of the last point, at its own AC point.
+    tick = clock()
+    try:
+        final_lin, steps = linearise(reduced, first.answer.y, first.answer, lin.point)
+    except PowerFlowError as exc:
+        return _no_point(reduced, f"{message}; the last answer has no branch-flow solution: "
+                         f"{exc}", timings, iterations, solve_started)
+    iterations["power_flow"] += steps
+    final = evaluate(reduced, final_lin, mu)
+    iterations["dp"] += 1
+    kkt["stationarity_reported"] = float(
+        (np.abs(final.answer.y - final_lin.y) / reduced.peak_kw[:, None]).max(initial=0.0))
+    timings["power_flow"] += clock() - tick
+    if status == status_codes.OPTIMAL and elastic_violations(reduced, final_lin).size:
+        status = status_codes.INFEASIBLE
+        message = "some limits cannot be met at the elastic penalty: see the diagnosis"
+    return _finish(reduced, final_lin, final, status, message, timings, iterations, kkt,
+                   solve_started)
+
+
+def _exact_residual(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
+    """Largest KKT residual of the limits at the point itself (exact values) with ``mu``: the
+    violation where a multiplier is at its lower bound, ``|g|`` between the bounds, nothing
+    beyond ``g``'s sign at the upper (elastic) bound."""
+    limits = reduced.limits
+    g = lin.g
+    residual = np.where(mu <= limits.lower, np.maximum(g, 0.0), g)
+    residual = np.where(mu >= limits.upper, np.minimum(residual, 0.0), residual)
+    return float(np.abs(residual).max(initial=0.0))
+
+
+def _finish(reduced: ReducedProblem, lin: Linearisation, ev, status: str, message: str,
+            timings: dict, iterations: dict, kkt: dict, solve_started: float
+            ) -> DecomposedSolution:
+    tick = time.perf_counter()
+    solution = solution_of(reduced, lin, ev, status, message, dict(iterations), timings, kkt)
+    timings["assemble"] = time.perf_counter() - tick
+    timings["solve"] = time.perf_counter() - solve_started
+    return solution
+
+
+def _no_point(reduced: ReducedProblem, message: str, timings: dict, iterations: dict,
+              solve_started: float) -> DecomposedSolution:
+    """The branch flow has no solution at the very first loads: nothing to report but NaN."""
+    problem = reduced.problem
+    T, n = problem.n_steps, problem.feeder.n_buses
+    nan = np.full((n - 1, T), np.nan)
+    values = {"p_head": np.full((1, T), np.nan), "v": nan, "l": nan.copy(), "P": nan.copy(),
+              "Q": nan.copy()}
+    timings["solve"] = time.perf_counter() - solve_started
+    return DecomposedSolution(
+        status=status_codes.POWER_FLOW_FAILED, message=message, values=values,
+        dlmp_per_mwh=np.full((T, n), np.nan), multipliers={}, objective=np.nan,
+        energy_cost=np.nan, welfare_cost=np.nan, request_cost=np.nan,
+        iterations=dict(iterations), timings=timings)
