@@ -31,7 +31,7 @@ def values_of(reduced: ReducedProblem, lin: Linearisation) -> dict[str, np.ndarr
     for response in lin.answer.responses:
         flows = response.flows
         for local, member in enumerate(response.batch.members):
-            values[f"flows:{problem.ensembles[member].name}"] = flows[local].T.copy()
+            values[f"flows:{problem.ensembles[member].name}"] = flows[:, :, local].T.copy()
     limits = reduced.limits
     if problem.mode == "demand_response" and problem.deviation_penalty_per_mwh is not None:
         deviation = lin.p_head[limits.requested] - limits.target_pu

@@ -131,61 +131,112 @@ class OperatingPoint:
 class Factorisation:
     """The branch-flow Jacobian at one operating point, factorised along the tree.
 
-    ``G`` ``(m, B, 4, 4)`` the inverses of the eliminated diagonal blocks and ``w`` ``(m, B, 4)``
-    ``= G c`` their parent columns, for ``B`` steps. :meth:`steps` selects steps (for
-    constraints that live at one step each).
+    Eliminating the children of node ``j`` leaves its block
+
+        [[1, 0, -r, -a], [0, 1, -x, -c], [2r, 2x, -z2, 1], [-2P, -2Q, s, 0]]
+
+    (``a = g - sum over children of w[0]``, ``c = -b - sum of w[1]``, ``s = v[i] / tap^2``).
+    Rows 0 and 1 give ``P`` and ``Q`` from ``l`` and ``v``, which leaves the 2x2 system
+    ``[[z2, kappa], [sigma, -tau]]`` with ``kappa = 1 + 2 (r a + x c)``, ``sigma = s - 2 (r P +
+    x Q)``, ``tau = 2 (P a + Q c)`` and determinant ``delta = -z2 tau - kappa sigma``; block
+    solves and their transposes are a few elementwise operations. ``w`` ``(m, B, 4)`` is each
+    block's response to its parent's voltage column ``(0, 0, -1/tap^2, l/tap^2)``. Arrays are
+    ``(m, B)`` for ``B`` steps; :meth:`steps` selects steps (for limits that live at one step
+    each).
     """
 
     network: TreeNetwork
-    G: np.ndarray
+    a: np.ndarray
+    c: np.ndarray
+    P2: np.ndarray
+    Q2: np.ndarray
+    kappa: np.ndarray
+    sigma: np.ndarray
+    tau: np.ndarray
+    delta: np.ndarray
     w: np.ndarray
 
     @classmethod
     def at(cls, network: TreeNetwork, point: OperatingPoint) -> Factorisation:
         m, n_steps = point.P.shape
         tree = network.tree
-        v_send = network.sending_voltage(point.v)
-        D = np.zeros((m, n_steps, 4, 4))
-        D[..., 0, 0] = 1.0
-        D[..., 0, 2] = -network.r[:, None]
-        D[..., 0, 3] = -network.g[:, None]
-        D[..., 1, 1] = 1.0
-        D[..., 1, 2] = -network.x[:, None]
-        D[..., 1, 3] = network.b[:, None]
-        D[..., 2, 0] = 2 * network.r[:, None]
-        D[..., 2, 1] = 2 * network.x[:, None]
-        D[..., 2, 2] = -network.z2[:, None]
-        D[..., 2, 3] = 1.0
-        D[..., 3, 0] = -2 * point.P
-        D[..., 3, 1] = -2 * point.Q
-        D[..., 3, 2] = v_send
-        c = np.zeros((m, n_steps, 4))
-        c[..., 2] = -network.inv_tap2[:, None]
-        c[..., 3] = point.l * network.inv_tap2[:, None]
-        G = np.empty_like(D)
-        w = np.empty_like(c)
+        r, x, z2 = network.r[:, None], network.x[:, None], network.z2[:, None]
+        sending = network.sending_voltage(point.v)
+        P2, Q2 = 2.0 * point.P, 2.0 * point.Q
+        column_v = network.inv_tap2[:, None] * np.ones((1, n_steps))
+        column_l = point.l * network.inv_tap2[:, None]
+        a = np.broadcast_to(network.g[:, None], (m, n_steps)).copy()
+        c = np.broadcast_to(-network.b[:, None], (m, n_steps)).copy()
+        kappa, sigma, tau, delta = (np.empty((m, n_steps)) for _ in range(4))
+        w = np.empty((m, n_steps, 4))
         for level in reversed(tree.levels):  # leaves first: children fold into their parent
-            nodes = level.nodes
-            G[nodes] = np.linalg.inv(D[nodes])
-            w[nodes] = np.einsum("ktij,ktj->kti", G[nodes], c[nodes])
+            k = level.nodes
+            kappa[k] = 1.0 + 2.0 * (r[k] * a[k] + x[k] * c[k])
+            sigma[k] = sending[k] - r[k] * P2[k] - x[k] * Q2[k]
+            tau[k] = P2[k] * a[k] + Q2[k] * c[k]
+            delta[k] = -z2[k] * tau[k] - kappa[k] * sigma[k]
+            h2, h3 = -column_v[k], column_l[k]
+            l_part = (-tau[k] * h2 - kappa[k] * h3) / delta[k]
+            v_part = (-sigma[k] * h2 + z2[k] * h3) / delta[k]
+            w[k, :, 0] = r[k] * l_part + a[k] * v_part
+            w[k, :, 1] = x[k] * l_part + c[k] * v_part
+            w[k, :, 2] = l_part
+            w[k, :, 3] = v_part
             if level.parent_slice is not None:
-                D[level.parents, :, 0:2, 3] += tree.sum_children(level, w[nodes][..., 0:2])
-        return cls(network, G, w)
+                pulled = tree.sum_children(level, w[k][..., 0:2])
+                a[level.parents] -= pulled[..., 0]
+                c[level.parents] -= pulled[..., 1]
+        return cls(network, a, c, P2, Q2, kappa, sigma, tau, delta, w)
 
     def steps(self, index: np.ndarray) -> Factorisation:
         """The factorisation of the steps ``index`` (``(B',)``, repeats allowed)."""
-        return Factorisation(self.network, self.G[:, index], self.w[:, index])
+        return Factorisation(self.network, *(getattr(self, name)[:, index] for name in (
+            "a", "c", "P2", "Q2", "kappa", "sigma", "tau", "delta", "w")))
+
+    def _block(self, k: slice, f: np.ndarray) -> np.ndarray:
+        """Solve the eliminated blocks of nodes ``k`` for ``f`` ``(k, B, R, 4)``."""
+        network = self.network
+        r, x, z2 = (values[k, None, None] for values in (network.r, network.x, network.z2))
+        a, c, P2, Q2, kappa, sigma, tau, delta = (
+            values[k][..., None] for values in (self.a, self.c, self.P2, self.Q2, self.kappa,
+                                                self.sigma, self.tau, self.delta))
+        f0, f1 = f[..., 0], f[..., 1]
+        h2 = f[..., 2] - 2.0 * (r * f0 + x * f1)
+        h3 = f[..., 3] + P2 * f0 + Q2 * f1
+        out = np.empty_like(f)
+        out[..., 2] = (-tau * h2 - kappa * h3) / delta
+        out[..., 3] = (-sigma * h2 + z2 * h3) / delta
+        out[..., 0] = f0 + r * out[..., 2] + a * out[..., 3]
+        out[..., 1] = f1 + x * out[..., 2] + c * out[..., 3]
+        return out
+
+    def _block_transposed(self, k: slice, y: np.ndarray) -> np.ndarray:
+        """Solve the transposed eliminated blocks of nodes ``k`` for ``y`` ``(k, B, R, 4)``."""
+        network = self.network
+        r, x, z2 = (values[k, None, None] for values in (network.r, network.x, network.z2))
+        a, c, P2, Q2, kappa, sigma, tau, delta = (
+            values[k][..., None] for values in (self.a, self.c, self.P2, self.Q2, self.kappa,
+                                                self.sigma, self.tau, self.delta))
+        y0, y1 = y[..., 0], y[..., 1]
+        k2 = y[..., 2] + r * y0 + x * y1
+        k3 = y[..., 3] + a * y0 + c * y1
+        out = np.empty_like(y)
+        out[..., 2] = (-tau * k2 - sigma * k3) / delta
+        out[..., 3] = (-kappa * k2 + z2 * k3) / delta
+        out[..., 0] = y0 - 2.0 * r * out[..., 2] + P2 * out[..., 3]
+        out[..., 1] = y1 - 2.0 * x * out[..., 2] + Q2 * out[..., 3]
+        return out
 
     def solve(self, f: np.ndarray) -> np.ndarray:
         """``u`` ``(m, B, R, 4)`` with ``J u = f`` for ``f`` ``(m, B, R, 4)`` (``R`` right-hand
         sides per step)."""
         tree = self.network.tree
-        G, w = self.G, self.w
+        w = self.w
         f = f.copy()
         u = np.empty_like(f)
         for level in reversed(tree.levels):
             nodes = level.nodes
-            u[nodes] = np.einsum("ktij,ktrj->ktri", G[nodes], f[nodes])
+            u[nodes] = self._block(nodes, f[nodes])
             if level.parent_slice is not None:
                 f[level.parents, ..., 0:2] += tree.sum_children(level, u[nodes][..., 0:2])
         for level in tree.levels[1:]:
@@ -209,7 +260,7 @@ class Factorisation:
         non-root bus (the root's are ``head_weight`` and 0).
         """
         tree = self.network.tree
-        G, w = self.G, self.w
+        w = self.w
         bar = weights.copy()
         bar[self.network.root_children, ..., 0] += head_weight
         for level in reversed(tree.levels):  # reverse of the pass down: leaves first
@@ -221,7 +272,7 @@ class Factorisation:
             rhs = bar[level.nodes]
             if level.parent_slice is not None:
                 rhs[..., 0:2] += out[level.parent_slice][level.parent_of][..., 0:2]
-            out[level.nodes] = np.einsum("ktji,ktrj->ktri", G[level.nodes], rhs)
+            out[level.nodes] = self._block_transposed(level.nodes, rhs)
         return out[..., 0:2]
 
 

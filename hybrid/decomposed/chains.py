@@ -6,32 +6,44 @@ per-device price ``xi[c, k]`` (money per kW of one device in step ``k``) ensembl
 
     min  sum_k xi[c, k] eps @ rho[k]  +  welfare_weight * KL  (gamma-weighted, nats per device)
 
-in closed form (the per-source soft-min of :mod:`hybrid.dp.per_source`, of which the linearly
-solvable scalar case is a special case), all ensembles and support edges at once: one backward
-step is a handful of numpy operations on ``(E, edges)`` arrays, in the log domain with a
-per-source max shift (``exp`` of non-positive numbers only, so neither long horizons nor large
-prices overflow or underflow). Flows live on the support edges of
-:func:`hybrid.formulation.ensemble_flows.support_edges` (source-major, so each source's edges
-are contiguous and one ``reduceat`` per step forms every soft-min).
+in closed form, all ensembles at once. Arrays are laid out state-major, ``(T, S, E)`` and
+``(T, m, E)`` for ``E`` ensembles and ``m`` support edges, so that one step of every ensemble is
+a few small matrix products with the ``(S, m)`` incidence matrices (BLAS, no Python loop over
+ensembles or edges). Two kernels:
 
-Welfare weights per transition (``gamma[t, a, b]`` varying along ``a``) have no closed form; such
-ensembles are answered one by one by :func:`hybrid.dp.solve_mdp` (exact, slower).
+* **linearly solvable** (one weight ``gamma`` per ensemble): ``z[t] = pbar^T (E[t] z[t+1])``
+  with ``E[t] = exp(-(U[t] - min U[t]) / gamma) <= 1`` and ``z`` renormalised every step (the
+  scales' logarithms carried apart), as :mod:`hybrid.dp.scalar`; the policy
+  ``p[t, e] = pbar[e] (E[t] z[t+1])[dst e] / z_unnormalised[t, src e]`` and the forward pass
+  are then vectorised over the steps or cost one product per step;
+* **per source** (``gamma[t, b]``): the closed-form soft-min of :mod:`hybrid.dp.per_source`
+  in the log domain, shifted by each ensemble's cheapest state.
+
+Either kernel checks for underflow (an entry below ``TINY``: states some ``700 gamma`` dearer
+than the cheapest) and recomputes the ensembles concerned with a per-source max shift, so any
+price is safe. Welfare weights per transition have no closed form; such ensembles are answered
+one by one by :func:`hybrid.dp.solve_mdp` (exact, slower).
 
 Natural dynamics: :func:`edge_log_pbar` returns ``log pbar`` per step and support edge, one row
-for a static chain (broadcast over the steps) or ``T`` rows for a ``(T, S, S)`` transition with
-the same support every step, so that time-varying chains are a drop-in.
+for a static chain or ``T`` rows for a ``(T, S, S)`` transition with the same support every
+step; the kernels read the row of each step through :func:`step_row`, so a time-varying chain
+is a drop-in.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
 from hybrid.ensemble import Ensemble
 from hybrid.formulation.ensemble_flows import SupportEdges, support_edges
 from hybrid.gamma import resolve_gamma
-from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem
+from hybrid.problem import BusEnsemble, HybridProblem
+
+TINY = 1e-290
+"""Smallest sum accepted in the fast kernels before the per-source shift takes over."""
 
 
 def edge_log_pbar(ensemble: Ensemble, edges: SupportEdges, n_steps: int) -> np.ndarray:
@@ -45,8 +57,7 @@ def edge_log_pbar(ensemble: Ensemble, edges: SupportEdges, n_steps: int) -> np.n
         return edges.log_pbar[None, :].copy()
     if pbar.shape[0] != n_steps:
         raise ValueError(f"transition: expected {n_steps} steps, got {pbar.shape[0]}")
-    values = pbar[:, edges.dst, edges.src]
-    return np.log(values)
+    return np.log(pbar[:, edges.dst, edges.src])
 
 
 def step_row(array: np.ndarray, t: int) -> np.ndarray:
@@ -69,17 +80,20 @@ class ChainBatch:
     power_kw:
         ``(S,)`` power of one device in each state.
     initial:
-        ``(E, S)`` each ensemble's ``rho[0]``.
+        ``(S, E)`` each ensemble's ``rho[0]``.
     n_devices:
         ``(E,)`` device counts.
     log_pbar:
         ``(1, m)`` or ``(T, m)`` natural log-probabilities (:func:`edge_log_pbar`).
     gamma_edges:
-        ``(E, T, m)`` welfare weight of every flow, money per nat per device
+        ``(T, m, E)`` welfare weight of every flow, money per nat per device
         (``welfare_weight_per_nat * gamma``).
     gamma_source:
-        ``(E, T, S)`` the same per source state when every member's weights are constant along
+        ``(T, S, E)`` the same per source state when every member's weights are constant along
         the destination (the closed form applies); ``None`` otherwise.
+    gamma_scalar:
+        ``(E,)`` one weight per ensemble when every member's weights are constant (the linearly
+        solvable kernel applies); ``None`` otherwise.
     """
 
     members: np.ndarray
@@ -91,6 +105,9 @@ class ChainBatch:
     log_pbar: np.ndarray
     gamma_edges: np.ndarray
     gamma_source: np.ndarray | None
+    gamma_scalar: np.ndarray | None
+    fallbacks: int = field(default=0, init=False)
+    """Ensemble-evaluations that needed the per-source shift (underflow in the fast kernel)."""
 
     @property
     def size(self) -> int:
@@ -100,43 +117,90 @@ class ChainBatch:
     def n_states(self) -> int:
         return self.edges.n_states
 
-    @property
+    @cached_property
+    def from_source(self) -> np.ndarray:
+        """``(S, m)`` 0/1: edge ``e`` leaves state ``src[e]``."""
+        return _incidence(self.edges.src, self.n_states)
+
+    @cached_property
+    def into(self) -> np.ndarray:
+        """``(S, m)`` 0/1: edge ``e`` arrives in state ``dst[e]``."""
+        return _incidence(self.edges.dst, self.n_states)
+
+    @cached_property
     def starts(self) -> np.ndarray:
         """``(S,)`` first edge of each source state (every source has at least one edge)."""
         return np.searchsorted(self.edges.src, np.arange(self.n_states))
 
-    @property
-    def into(self) -> np.ndarray:
-        """``(m, S)`` 0/1 matrix: edge ``e`` arrives in state ``dst[e]``."""
-        into = np.zeros((self.edges.n_edges, self.n_states))
-        into[np.arange(self.edges.n_edges), self.edges.dst] = 1.0
-        return into
-
     def respond(self, xi: np.ndarray) -> BatchResponse:
         """Every member's optimal path against per-device prices ``xi`` ``(E, T)`` (money per
         kW of one device per step)."""
-        cost = xi[:, :, None] * self.power_kw[None, None, :]
-        if self.gamma_source is not None:
-            value, log_p = _backward(self.log_pbar, self.edges, self.starts, cost,
-                                     self.gamma_source)
-            p = np.exp(log_p)
+        xi_t = np.ascontiguousarray(xi.T)                                   # (T, E)
+        if self.gamma_scalar is not None:
+            value, p = self._linear(xi_t)
+        elif self.gamma_source is not None:
+            value, p = _log_domain(self, xi_t, self.gamma_source)
         else:
-            value, p, log_p = _one_by_one(self, cost)
-        rho = _forward(p, self.initial, self.edges.src, self.into)
-        return BatchResponse(self, xi, objective_value(value, self.initial), rho, p, log_p)
+            value, p = _one_by_one(self, xi_t)
+        rho = self._forward(p)
+        return BatchResponse(self, xi, value, rho, p)
 
+    def _linear(self, xi_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The linearly solvable kernel; ensembles that underflow go to the log domain."""
+        edges = self.edges
+        gamma = self.gamma_scalar
+        n_steps, n_ens = xi_t.shape
+        if self.log_pbar.shape[0] > 1:
+            return _log_domain(self, xi_t, np.broadcast_to(gamma, (n_steps, self.n_states,
+                                                                   n_ens)))
+        cost = self.power_kw[None, :, None] * xi_t[:, None, :]               # (T, S, E)
+        low = cost.min(axis=1)                                              # (T, E)
+        with np.errstate(under="ignore"):
+            weights = np.exp(-(cost - low[:, None, :]) / gamma)             # E[t] <= 1
+        pbar_t = np.zeros((self.n_states, self.n_states))
+        pbar_t[edges.src, edges.dst] = edges.pbar                           # pbar^T
+        tilted = np.empty_like(weights)                                     # E[t] z[t+1]
+        sums = np.empty_like(weights)                                       # pbar^T (E z)
+        log_scale = np.empty((n_steps, n_ens))
+        z = np.ones((self.n_states, n_ens))
+        with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
+            for t in range(n_steps - 1, -1, -1):
+                np.multiply(weights[t], z, out=tilted[t])
+                np.matmul(pbar_t, tilted[t], out=sums[t])
+                scale = sums[t].max(axis=0)
+                log_scale[t] = np.log(scale)
+                z = sums[t] / scale
+        bad = (sums.min(axis=(0, 1)) < TINY) | ~np.isfinite(log_scale).all(axis=0)
+        with np.errstate(divide="ignore"):
+            log_z0 = np.log(z)
+        value = -gamma * (log_z0 + (log_scale - low / gamma).sum(axis=0))   # V[0], (S, E)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p = edges.pbar[None, :, None] * tilted[:, edges.dst] / sums[:, edges.src]
+        if bad.any():
+            rows = np.flatnonzero(bad)
+            self.fallbacks += rows.size
+            value[:, rows], p[:, :, rows] = _log_domain(
+                self, xi_t[:, rows], np.broadcast_to(gamma[rows], (n_steps, self.n_states,
+                                                                   rows.size)), rows)
+        return value, p
 
-def objective_value(value: np.ndarray, initial: np.ndarray) -> np.ndarray:
-    """``(E,)`` optimal objective ``rho[0] @ V[0]`` per device."""
-    return np.einsum("es,es->e", initial, value)
+    def _forward(self, p: np.ndarray) -> np.ndarray:
+        """``(T+1, S, E)`` distributions from edge probabilities ``p`` ``(T, m, E)``."""
+        n_steps, _, n_ens = p.shape
+        rho = np.empty((n_steps + 1, self.n_states, n_ens))
+        rho[0] = self.initial
+        src, into = self.edges.src, self.into
+        for t in range(n_steps):
+            np.matmul(into, p[t] * rho[t, src], out=rho[t + 1])
+        return rho
 
 
 @dataclass
 class BatchResponse:
     """The batch's optimal paths at prices ``xi`` ``(E, T)``.
 
-    ``value`` ``(E,)`` optimal objective per device (money); ``rho`` ``(E, T+1, S)``;
-    ``p`` and ``log_p`` ``(E, T, m)`` transition probabilities on the support edges.
+    ``value`` ``(S, E)`` optimal cost-to-go ``V[0]`` per device (money); ``rho``
+    ``(T+1, S, E)``; ``p`` ``(T, m, E)`` transition probabilities on the support edges.
     """
 
     batch: ChainBatch
@@ -144,128 +208,145 @@ class BatchResponse:
     value: np.ndarray
     rho: np.ndarray
     p: np.ndarray
-    log_p: np.ndarray
 
     @property
+    def objective(self) -> np.ndarray:
+        """``(E,)`` optimal objective per device, ``rho[0] @ V[0]`` (money)."""
+        return np.einsum("se,se->e", self.batch.initial, self.value)
+
+    @cached_property
     def consumption_kw(self) -> np.ndarray:
         """``(E, T)`` expected power of one device in steps ``k = 1..T``: ``eps @ rho[k]``."""
-        return self.rho[:, 1:] @ self.batch.power_kw
+        return np.ascontiguousarray((self.batch.power_kw @ self.rho[1:]).T)
 
     @property
     def flows(self) -> np.ndarray:
-        """``(E, T, m)`` flows ``p[t, e] rho[t, src[e]]`` per device."""
-        return self.p * self.rho[:, :-1, self.batch.edges.src]
+        """``(T, m, E)`` flows ``p[t, e] rho[t, src[e]]`` per device."""
+        return self.p * self.rho[:-1, self.batch.edges.src]
 
     def welfare(self) -> np.ndarray:
         """``(E,)`` welfare cost per device: ``sum gamma n (log p - log pbar)``, money."""
-        ratio = self.log_p - self.batch.log_pbar[None]
-        terms = np.where(self.p > 0, self.batch.gamma_edges * self.flows * ratio, 0.0)
-        return terms.sum(axis=(1, 2))
+        p = self.p
+        with np.errstate(divide="ignore"):
+            ratio = np.log(p) - self.batch.log_pbar[:, :, None]
+        terms = np.where(p > 0, self.batch.gamma_edges * self.flows * ratio, 0.0)
+        return terms.sum(axis=(0, 1))
 
     def transitions(self, index: int) -> np.ndarray:
         """``(T, S, S)`` transition matrices of member ``index``."""
         edges = self.batch.edges
-        out = np.zeros((self.p.shape[1], edges.n_states, edges.n_states))
-        out[:, edges.dst, edges.src] = self.p[index]
+        out = np.zeros((self.p.shape[0], edges.n_states, edges.n_states))
+        out[:, edges.dst, edges.src] = self.p[:, :, index]
         return out
 
 
-def _backward(log_pbar: np.ndarray, edges: SupportEdges, starts: np.ndarray, cost: np.ndarray,
-              gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-form backward pass for ``(E, T, S)`` costs and per-source weights.
+def _incidence(index: np.ndarray, n_states: int) -> np.ndarray:
+    out = np.zeros((n_states, index.shape[0]))
+    out[index, np.arange(index.shape[0])] = 1.0
+    return out
+
+
+def _log_domain(batch: ChainBatch, xi_t: np.ndarray, gamma: np.ndarray,
+                rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-form per-source kernel for prices ``xi_t`` ``(T, E')`` and ``gamma`` ``(T, S, E')``
+    (the batch's members ``rows``, default all).
 
     ``V[t, b] = min W - gamma[t, b] log sum_{e from b} pbar[e] exp(-(W[dst e] - min W) /
-    gamma[t, b])`` with ``W = cost[t] + V[t+1]``; returns ``V[0]`` ``(E, S)`` and
-    ``log p`` ``(E, T, m)``.
+    gamma[t, b])`` with ``W = U[t] + V[t+1]``; a step whose sum underflows for some source is
+    redone with a per-source max shift. Returns ``V[0]`` ``(S, E')`` and ``p`` ``(T, m, E')``.
     """
-    n_ens, n_steps, _ = cost.shape
+    edges = batch.edges
     src, dst = edges.src, edges.dst
-    log_p = np.empty((n_ens, n_steps, edges.n_edges))
-    value = np.zeros((n_ens, edges.n_states))
-    maximum, add, exp, log = np.maximum.reduceat, np.add.reduceat, np.exp, np.log
-    for t in range(n_steps - 1, -1, -1):
-        w = cost[:, t] + value
-        low = w.min(axis=1, keepdims=True)
-        g = gamma[:, t]
-        x = step_row(log_pbar, t) - (w - low)[:, dst] / g[:, src]
-        top = maximum(x, starts, axis=1)
-        lse = top + log(add(exp(x - top[:, src]), starts, axis=1))
-        log_p[:, t] = x - lse[:, src]
-        value = low - g * lse
-    return value, log_p
+    n_steps, n_ens = xi_t.shape
+    from_source = batch.from_source
+    power = batch.power_kw[:, None]
+    p = np.empty((n_steps, edges.n_edges, n_ens))
+    value = np.zeros((batch.n_states, n_ens))
+    exp, log = np.exp, np.log
+    with np.errstate(under="ignore"):
+        for t in range(n_steps - 1, -1, -1):
+            w = power * xi_t[t] + value
+            low = w.min(axis=0)
+            g = gamma[t]
+            x = step_row(batch.log_pbar, t)[:, None] - (w - low)[dst] / g[src]
+            e = exp(x)
+            s = from_source @ e
+            if s.min() < TINY:
+                if rows is None:
+                    batch.fallbacks += n_ens
+                top = np.maximum.reduceat(x, batch.starts, axis=0)
+                e = exp(x - top[src])
+                lse = top + log(np.add.reduceat(e, batch.starts, axis=0))
+                p[t] = e / np.exp(lse - top)[src]
+            else:
+                lse = log(s)
+                p[t] = e / s[src]
+            value = low - g * lse
+    return value, p
 
 
-def _forward(p: np.ndarray, initial: np.ndarray, src: np.ndarray, into: np.ndarray
-             ) -> np.ndarray:
-    """``(E, T+1, S)`` distributions from edge probabilities ``p`` ``(E, T, m)``."""
-    n_ens, n_steps, _ = p.shape
-    rho = np.empty((n_ens, n_steps + 1, initial.shape[1]))
-    rho[:, 0] = initial
-    for t in range(n_steps):
-        rho[:, t + 1] = (p[:, t] * rho[:, t, src]) @ into
-    return rho
-
-
-def _one_by_one(batch: ChainBatch, cost: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _one_by_one(batch: ChainBatch, xi_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-transition weights: each member by :func:`hybrid.dp.solve_mdp`."""
     from hybrid.dp import solve_mdp
 
     edges = batch.edges
-    n_ens, n_steps, _ = cost.shape
-    value = np.empty((n_ens, edges.n_states))
-    p = np.empty((n_ens, n_steps, edges.n_edges))
+    n_steps, n_ens = xi_t.shape
+    value = np.empty((edges.n_states, n_ens))
+    p = np.empty((n_steps, edges.n_edges, n_ens))
     gamma_full = np.ones((n_steps, edges.n_states, edges.n_states))
     for index, item in enumerate(batch.items):
-        gamma_full[:, edges.dst, edges.src] = batch.gamma_edges[index]
+        gamma_full[:, edges.dst, edges.src] = batch.gamma_edges[:, :, index]
         ensemble = Ensemble(item.ensemble.transition, item.ensemble.power,
-                            batch.initial[index])
-        solution = solve_mdp(ensemble, cost=cost[index], gamma=gamma_full)
-        value[index] = solution.value[0]
-        p[index] = solution.transitions[:, edges.dst, edges.src]
-    with np.errstate(divide="ignore"):
-        log_p = np.log(p)
-    return value, p, log_p
+                            batch.initial[:, index])
+        cost = np.outer(xi_t[:, index], batch.power_kw)
+        solution = solve_mdp(ensemble, cost=cost, gamma=gamma_full)
+        value[:, index] = solution.value[0]
+        p[:, :, index] = solution.transitions[:, edges.dst, edges.src]
+    return value, p
 
 
 def chain_batches(problem: HybridProblem) -> list[ChainBatch]:
-    """Group ``problem.ensembles`` by chain (same ``pbar`` and state powers)."""
+    """Group ``problem.ensembles`` by chain (same ``pbar`` and state powers) and by the kernel
+    their welfare weights allow (linearly solvable, per source, per transition)."""
     n_steps = problem.n_steps
     groups: dict[tuple, list[int]] = {}
     for index, item in enumerate(problem.ensembles):
         ensemble = item.ensemble
+        regime = resolve_gamma(item.gamma, n_steps, ensemble.support).regime
         key = (np.asarray(ensemble.transition).tobytes(), np.shape(ensemble.transition),
-               np.asarray(ensemble.power).tobytes())
+               np.asarray(ensemble.power).tobytes(), regime)
         groups.setdefault(key, []).append(index)
-    batches = []
-    for indices in groups.values():
-        items = [problem.ensembles[i] for i in indices]
-        ensemble = items[0].ensemble
-        edges = support_edges(ensemble.transition if np.ndim(ensemble.transition) == 2
-                              else ensemble.transition[0])
-        gamma_edges = np.empty((len(items), n_steps, edges.n_edges))
-        per_source: list[np.ndarray] | None = []
-        for k, item in enumerate(items):
-            resolved = resolve_gamma(item.gamma, n_steps, ensemble.support)
-            weight = item.welfare_weight_per_nat
-            gamma_edges[k] = weight * resolved.full[:, edges.dst, edges.src]
-            if resolved.per_source is None or per_source is None:
-                per_source = None
-            else:
-                per_source.append(weight * resolved.per_source)
-        batches.append(ChainBatch(
-            members=np.asarray(indices, dtype=np.intp), items=items, edges=edges,
-            power_kw=np.asarray(ensemble.power, float),
-            initial=np.stack([np.asarray(item.ensemble.initial, float) for item in items]),
-            n_devices=np.array([item.n_devices for item in items], dtype=float),
-            log_pbar=edge_log_pbar(ensemble, edges, n_steps), gamma_edges=gamma_edges,
-            gamma_source=None if per_source is None else np.stack(per_source),
-        ))
-    return batches
+    return [_batch(problem, indices, n_steps) for indices in groups.values()]
 
 
-def device_price_scale(problem: HybridProblem) -> float:
-    """Money per kW of one device per step, per unit of nodal price (money per pu): a nodal
-    price ``pi`` (money per pu of power over one step) costs one device ``pi / (1000 base)``
-    per kW."""
-    return 1.0 / (KW_PER_MW * problem.feeder.base_mva)
+def _batch(problem: HybridProblem, indices: list[int], n_steps: int) -> ChainBatch:
+    items = [problem.ensembles[i] for i in indices]
+    ensemble = items[0].ensemble
+    pbar = np.asarray(ensemble.transition)
+    edges = support_edges(pbar if pbar.ndim == 2 else pbar[0])
+    n_ens = len(items)
+    gamma_edges = np.empty((n_steps, edges.n_edges, n_ens))
+    per_source = np.empty((n_steps, edges.n_states, n_ens))
+    scalar = np.empty(n_ens)
+    closed_form, linear = True, True
+    for k, item in enumerate(items):
+        resolved = resolve_gamma(item.gamma, n_steps, ensemble.support)
+        weight = item.welfare_weight_per_nat
+        gamma_edges[:, :, k] = weight * resolved.full[:, edges.dst, edges.src]
+        if resolved.per_source is None:
+            closed_form = linear = False
+            continue
+        per_source[:, :, k] = weight * resolved.per_source
+        if resolved.scalar is None:
+            linear = False
+        else:
+            scalar[k] = weight * resolved.scalar
+    return ChainBatch(
+        members=np.asarray(indices, dtype=np.intp), items=items, edges=edges,
+        power_kw=np.asarray(ensemble.power, float),
+        initial=np.stack([np.asarray(item.ensemble.initial, float) for item in items], axis=1),
+        n_devices=np.array([item.n_devices for item in items], dtype=float),
+        log_pbar=edge_log_pbar(ensemble, edges, n_steps), gamma_edges=gamma_edges,
+        gamma_source=per_source if closed_form else None,
+        gamma_scalar=scalar if linear else None,
+    )

@@ -7,12 +7,13 @@ semiseparable matrix of :class:`hybrid.tracking.dual.DualHessian`:
     dy[s] / dxi[s'] = eps^T Phi(s+1, s'+1) M[s'+1] eps      (s' <= s, symmetric),
     M[m+1] = p[m] M[m] p[m]^T + L[m],   L[t] = q diag(rho[t] / sum_a q) q^T - diag(q rho[t]),
 
-with ``q = p[t] / gamma[t]`` and ``Phi(n, m) = p[n-1] ... p[m]`` (negative semidefinite: minus
-a covariance of the consumption along the optimal path measure, weighted by ``1 / gamma``).
+with ``q = p[t] / gamma[t]`` and ``Phi(n, m) = p[n-1] ... p[m]``: minus a covariance of the
+consumption along the optimal path measure, weighted by ``1 / gamma`` (negative semidefinite).
 The dual Newton method needs it only at the ``K`` distinct steps of its working set, for every
-ensemble: :func:`hessian_blocks` forms ``(E, K, K)`` in ``O(E S^3 s_K + E K S^2 (s_K - s_1))``
-work, the recursion for ``M`` up to the last step plus one propagation per working-set step
-over the window it spans, never a ``T x T`` matrix per ensemble.
+ensemble: :func:`hessian_blocks` forms ``(E, K, K)`` by the recursion for ``M`` up to the last
+of those steps and one forward propagation per step over the window the steps span, all
+ensembles at once as stacked ``S x S`` products: ``O(E S^3 s_K + E K S^2 (s_K - s_1))`` work,
+never a ``T x T`` matrix per ensemble.
 """
 
 from __future__ import annotations
@@ -22,12 +23,23 @@ import numpy as np
 from hybrid.decomposed.chains import BatchResponse
 
 
-def _full(edge_values: np.ndarray, response: BatchResponse) -> np.ndarray:
-    """``(E, S, S)`` matrices from ``(E, m)`` values on the support edges."""
-    edges = response.batch.edges
-    out = np.zeros((edge_values.shape[0], edges.n_states, edges.n_states))
-    out[:, edges.dst, edges.src] = edge_values
-    return out
+CHUNK = 16
+"""Steps whose transition matrices are stacked at once (bounds the temporaries to
+``CHUNK * E * S^2`` numbers)."""
+
+
+def _stacked(response: BatchResponse, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, E, S, S)`` transition matrices ``p[a, b]`` of steps ``start..stop-1`` and the same
+    divided by the welfare weights, ``q = p / gamma``."""
+    batch = response.batch
+    edges = batch.edges
+    n_ens = response.p.shape[2]
+    p = np.zeros((stop - start, n_ens, edges.n_states, edges.n_states))
+    p[:, :, edges.dst, edges.src] = np.swapaxes(response.p[start:stop], 1, 2)
+    q = np.zeros_like(p)
+    q[:, :, edges.dst, edges.src] = np.swapaxes(
+        response.p[start:stop] / batch.gamma_edges[start:stop], 1, 2)
+    return p, q
 
 
 def hessian_blocks(response: BatchResponse, steps: np.ndarray) -> np.ndarray:
@@ -40,33 +52,42 @@ def hessian_blocks(response: BatchResponse, steps: np.ndarray) -> np.ndarray:
     steps = np.asarray(steps, dtype=np.intp)
     n_ens = response.xi.shape[0]
     last = int(steps[-1])
-    index = np.arange(batch.n_states)
-    weights = np.empty((n_ens, last + 1, batch.n_states))
-    moment = None
-    for t in range(last + 1):
-        p = _full(response.p[:, t], response)
-        q_edges = response.p[:, t] / batch.gamma_edges[:, t]
-        q = _full(q_edges, response)
-        rho = response.rho[:, t]
-        q_sum = np.add.reduceat(q_edges, batch.starts, axis=1)
-        block = np.einsum("eab,eb,ecb->eac", q, rho / q_sum, q)
-        block[:, index, index] -= np.einsum("eab,eb->ea", q, rho)
-        moment = block if moment is None else p @ moment @ np.swapaxes(p, 1, 2) + block
-        weights[:, t] = moment @ eps
+    n_states = batch.n_states
+    diagonal = np.arange(n_states)
     k = steps.shape[0]
     out = np.zeros((n_ens, k, k))
-    carried = np.zeros((n_ens, k, batch.n_states))
+    # Products write into buffers allocated once: fresh (E, S, S) temporaries every step would
+    # cost more in page faults than the products themselves.
+    moment = np.zeros((n_ens, n_states, n_states))
+    half = np.empty_like(moment)
+    block = np.empty_like(moment)
+    carried = np.zeros((n_ens, k, n_states))
+    moved = np.empty_like(carried)
     position = {int(s): i for i, s in enumerate(steps)}
     active = 0
-    for t in range(int(steps[0]), last + 1):
-        if active:
-            p = _full(response.p[:, t], response)
-            carried[:, :active] = carried[:, :active] @ np.swapaxes(p, 1, 2)
-        if t in position:
-            i = position[t]
-            carried[:, i] = weights[:, t]
-            active = i + 1
-            out[:, :active, i] = carried[:, :active] @ eps
+    for start in range(0, last + 1, CHUNK):
+        stop = min(start + CHUNK, last + 1)
+        p, q = _stacked(response, start, stop)
+        p_t = np.ascontiguousarray(np.swapaxes(p, 2, 3))
+        q_t = np.ascontiguousarray(np.swapaxes(q, 2, 3))
+        rho = np.ascontiguousarray(np.swapaxes(response.rho[start:stop], 1, 2))  # (t, E, S)
+        share = rho / q.sum(axis=2)
+        for t in range(start, stop):
+            i = t - start
+            np.multiply(q[i], share[i][:, None, :], out=half)
+            np.matmul(half, q_t[i], out=block)
+            block[:, diagonal, diagonal] -= np.matmul(q[i], rho[i][:, :, None])[:, :, 0]
+            np.matmul(p[i], moment, out=half)
+            np.matmul(half, p_t[i], out=moment)
+            moment += block
+            if active:
+                np.matmul(carried[:, :active], p_t[i], out=moved[:, :active])
+                carried, moved = moved, carried
+            if t in position:
+                j = position[t]
+                np.matmul(moment, eps, out=carried[:, j])
+                active = j + 1
+                out[:, :active, j] = carried[:, :active] @ eps
     upper = np.triu_indices(k, 1)
     out[:, upper[1], upper[0]] = out[:, upper[0], upper[1]]
     return out

@@ -115,7 +115,7 @@ def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Eva
     p_head = lin.p_head + dp_root + du[root_children, :, 0].sum(axis=0)
     g = reduced.limits.values(point.v + du[..., 3], point.l + du[..., 2], p_head)
     welfare = sum(
-        float(response.batch.n_devices @ (response.value - np.einsum(
+        float(response.batch.n_devices @ (response.objective - np.einsum(
             "et,et->e", response.xi, response.consumption_kw)))
         for response in answer.responses)
     value = welfare + float(reduced.head_price @ p_head) + float(mu @ g)
@@ -213,9 +213,35 @@ class InnerResult:
     stalled: bool
 
 
+@dataclass
+class HessianCache:
+    """The last dual Hessian and its working set, reused while the set stays the same (for at
+    most ``settings.hessian_reuse`` Newton steps): the curvature changes little between close
+    iterates, and the line search keeps a step with a stale Hessian an ascent step."""
+
+    index: np.ndarray | None = None
+    hessian: np.ndarray | None = None
+    uses: int = 0
+    computed: int = 0
+
+    def get(self, reduced: ReducedProblem, lin: Linearisation, ev: Evaluation,
+            index: np.ndarray, reuse: int) -> np.ndarray:
+        if (self.index is not None and self.uses < reuse and index.shape == self.index.shape
+                and np.array_equal(index, self.index)):
+            self.uses += 1
+            return self.hessian
+        sensitivity = limit_sensitivities(reduced, lin.factor, index)
+        self.index, self.uses = index, 1
+        self.hessian = dual_hessian(reduced, ev, index, sensitivity)
+        self.computed += 1
+        return self.hessian
+
+
 def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
-             settings: DecomposedSettings, first: Evaluation | None = None) -> InnerResult:
+             settings: DecomposedSettings, first: Evaluation | None = None,
+             cache: HessianCache | None = None) -> InnerResult:
     """Maximise the dual of ``lin`` from ``mu`` (warm start) by projected Newton steps."""
+    cache = HessianCache() if cache is None else cache
     limits = reduced.limits
     lower, upper = limits.lower, limits.upper
     mu = np.clip(mu, lower, upper)
@@ -234,8 +260,7 @@ def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
         if iteration == settings.max_inner:
             break
         index = working_set(reduced, ev, settings)
-        sensitivity = limit_sensitivities(reduced, lin.factor, index)
-        hessian = dual_hessian(reduced, ev, index, sensitivity)
+        hessian = cache.get(reduced, lin, ev, index, settings.hessian_reuse)
         step, predicted = box_newton_step(hessian, ev.g[index], lower[index] - ev.mu[index],
                                           upper[index] - ev.mu[index])
         slope = float(ev.g[index] @ step)

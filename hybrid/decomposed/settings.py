@@ -39,6 +39,9 @@ class DecomposedSettings:
     anderson_depth:
         Differences kept by the Anderson acceleration of the outer loop
         (:mod:`hybrid.decomposed.anderson`); 0 is the plain fixed-point iteration.
+    hessian_reuse:
+        Dual Newton steps that may share one Hessian while the working set stays the same (1:
+        a fresh Hessian every step).
     working_set_per_step:
         Violated limits per family and step that enter the dual Newton system at once (the most
         violated first; limits with a positive multiplier always do).
@@ -53,13 +56,14 @@ class DecomposedSettings:
     """
 
     feasibility_tol: float = 1e-9
-    stationarity_tol: float = 1e-9
+    stationarity_tol: float = 1e-8
     max_outer: int = 50
     max_inner: int = 60
     max_backtracks: int = 30
     penalty: float = DEFAULT_ELASTIC_PENALTY
     anderson_depth: int = 8
-    working_set_per_step: int = 3
+    hessian_reuse: int = 3
+    working_set_per_step: int = 1
     scheduler: str | None = None
     n_workers: int | None = None
     verbose: int = 0
@@ -69,7 +73,8 @@ class DecomposedSettings:
             value = getattr(self, name)
             if not value > 0:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        for name in ("max_outer", "max_inner", "max_backtracks", "working_set_per_step"):
+        for name in ("max_outer", "max_inner", "max_backtracks", "hessian_reuse",
+                     "working_set_per_step"):
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")

@@ -25,7 +25,7 @@ from hybrid.decomposed import settings as status_codes
 from hybrid.decomposed.anderson import Anderson
 from hybrid.decomposed.assemble import elastic_violations, solution_of
 from hybrid.decomposed.branch_flow import OperatingPoint, newton_power_flow
-from hybrid.decomposed.dual import Linearisation, evaluate, maximise
+from hybrid.decomposed.dual import HessianCache, Linearisation, evaluate, maximise
 from hybrid.decomposed.reduced import Answer, ReducedProblem
 from hybrid.decomposed.settings import DecomposedSettings
 from hybrid.decomposed.solution import DecomposedSolution
@@ -87,6 +87,7 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
     status, message = status_codes.ITERATION_LIMIT, (
         f"no KKT point within {settings.max_outer} linearisations")
     mixing = Anderson(settings.anderson_depth)
+    cache = HessianCache()
     kkt = {}
     for outer in range(settings.max_outer + 1):
         tick = clock()
@@ -106,7 +107,7 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
         if outer == settings.max_outer:
             break
         tick = clock()
-        inner = maximise(reduced, lin, mu, settings, first=first)
+        inner = maximise(reduced, lin, mu, settings, first=first, cache=cache)
         timings["dual"] += clock() - tick
         iterations["outer"] += 1
         iterations["inner"] += inner.iterations
@@ -138,6 +139,7 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
         return _no_point(reduced, f"{message}; the last answer has no branch-flow solution: "
                          f"{exc}", timings, iterations, solve_started)
     iterations["power_flow"] += steps
+    iterations["hessians"] = cache.computed
     final = evaluate(reduced, final_lin, mu)
     iterations["dp"] += 1
     kkt["stationarity_reported"] = float(
