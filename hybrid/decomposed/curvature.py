@@ -22,7 +22,6 @@ import numpy as np
 
 from hybrid.decomposed.chains import BatchResponse
 
-
 CHUNK = 16
 """Steps whose transition matrices are stacked at once (bounds the temporaries to
 ``CHUNK * E * S^2`` numbers)."""
