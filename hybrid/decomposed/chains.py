@@ -227,9 +227,9 @@ class BatchResponse:
     def welfare(self) -> np.ndarray:
         """``(E,)`` welfare cost per device: ``sum gamma n (log p - log pbar)``, money."""
         p = self.p
-        with np.errstate(divide="ignore"):
-            ratio = np.log(p) - self.batch.log_pbar[:, :, None]
-        terms = np.where(p > 0, self.batch.gamma_edges * self.flows * ratio, 0.0)
+        positive = p > 0
+        ratio = np.log(np.where(positive, p, 1.0)) - self.batch.log_pbar[:, :, None]
+        terms = np.where(positive, self.batch.gamma_edges * self.flows * ratio, 0.0)
         return terms.sum(axis=(0, 1))
 
     def transitions(self, index: int) -> np.ndarray:

@@ -249,6 +249,7 @@ def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
     start = ev
     evaluations = 1 if first is None else 0
     tol = settings.feasibility_tol
+    limit = settings.max_inner
     for iteration in range(settings.max_inner + 1):
         gradient = ev.projected_gradient(lower, upper)
         worst = float(np.abs(gradient).max(initial=0.0))
@@ -257,7 +258,10 @@ def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
                   f"{worst:.3g}, active {int(np.count_nonzero(ev.mu))}")
         if worst <= tol:
             return InnerResult(start, ev, iteration, evaluations, True, False)
-        if iteration == settings.max_inner:
+        if np.any((ev.mu >= upper) & (ev.g > tol)):
+            # Elastic: limits missed at the penalty. The outer loop re-linearises soon anyway.
+            limit = min(limit, settings.max_inner_elastic)
+        if iteration >= limit:
             break
         index = working_set(reduced, ev, settings)
         hessian = cache.get(reduced, lin, ev, index, settings.hessian_reuse)
@@ -280,4 +284,4 @@ def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
         if accepted is None:
             return InnerResult(start, ev, iteration, evaluations, False, True)
         ev = accepted
-    return InnerResult(start, ev, settings.max_inner, evaluations, False, False)
+    return InnerResult(start, ev, iteration, evaluations, False, False)

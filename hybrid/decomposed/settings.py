@@ -28,6 +28,9 @@ class DecomposedSettings:
         Linearisations of the branch flow (outer iterations) before ``"iteration_limit"``.
     max_inner:
         Dual Newton iterations per linearisation.
+    max_inner_elastic:
+        Dual Newton iterations per linearisation once some limit is missed with its multiplier
+        at the penalty (the elastic regime, where the outer loop moves the point a lot).
     max_backtracks:
         Halvings of a dual Newton step before the iteration gives up on that linearisation.
     penalty:
@@ -36,6 +39,16 @@ class DecomposedSettings:
         deviation: the upper bound of those multipliers. A limit whose multiplier reaches it
         cannot be met at that price (status ``"infeasible"``, with a diagnosis). The default is
         the NLP's elastic penalty; ``inf`` makes every limit hard.
+    infeasible_patience, infeasible_rtol:
+        Stop as ``"infeasible"`` once some limits have been missed with their multipliers at
+        the penalty for this many consecutive linearisations and their total violation changed
+        by less than this fraction in the last one (or for three times as many, however it
+        changed). The elastic problem's own optimum is not
+        sought further: with multipliers at the penalty the curvature the linearisation leaves
+        out is large, and the outer iteration converges slowly there (docs/decomposed.md).
+    elastic_damping:
+        Step length of the outer iteration (towards the dual's answer) while some limit is
+        missed with its multiplier at the penalty; 1 keeps the accelerated step.
     anderson_depth:
         Differences kept by the Anderson acceleration of the outer loop
         (:mod:`hybrid.decomposed.anderson`); 0 is the plain fixed-point iteration.
@@ -59,8 +72,12 @@ class DecomposedSettings:
     stationarity_tol: float = 1e-8
     max_outer: int = 50
     max_inner: int = 60
+    max_inner_elastic: int = 8
     max_backtracks: int = 30
     penalty: float = DEFAULT_ELASTIC_PENALTY
+    infeasible_patience: int = 4
+    infeasible_rtol: float = 1e-2
+    elastic_damping: float = 0.3
     anderson_depth: int = 8
     hessian_reuse: int = 3
     working_set_per_step: int = 1
@@ -69,12 +86,13 @@ class DecomposedSettings:
     verbose: int = 0
 
     def __post_init__(self) -> None:
-        for name in ("feasibility_tol", "stationarity_tol", "penalty"):
+        for name in ("feasibility_tol", "stationarity_tol", "penalty", "infeasible_rtol",
+                     "elastic_damping"):
             value = getattr(self, name)
             if not value > 0:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        for name in ("max_outer", "max_inner", "max_backtracks", "hessian_reuse",
-                     "working_set_per_step"):
+        for name in ("max_outer", "max_inner", "max_inner_elastic", "max_backtracks", "hessian_reuse",
+                     "infeasible_patience", "working_set_per_step"):
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")

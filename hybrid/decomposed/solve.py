@@ -88,6 +88,7 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
         f"no KKT point within {settings.max_outer} linearisations")
     mixing = Anderson(settings.anderson_depth)
     cache = HessianCache()
+    history: list[float] = []
     kkt = {}
     for outer in range(settings.max_outer + 1):
         tick = clock()
@@ -104,6 +105,15 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
         if stationarity <= settings.stationarity_tol and exact <= settings.feasibility_tol:
             status, message = status_codes.OPTIMAL, "KKT conditions of the exact problem hold"
             break
+        missed = _missed_at_penalty(reduced, lin, mu)
+        history = history + [missed] if missed else []
+        if _settled(history, settings):
+            status = status_codes.INFEASIBLE
+            message = (f"limits cannot be met: their multipliers have stayed at the elastic "
+                       f"penalty for {len(history)} linearisations with a total violation "
+                       f"steady to {settings.infeasible_rtol:g} (the diagnosis is that "
+                       f"point's, not a KKT point of the elastic problem)")
+            break
         if outer == settings.max_outer:
             break
         tick = clock()
@@ -116,7 +126,13 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
             status, message = status_codes.STALLED, "a dual step could not be backtracked"
         mu = inner.last.mu
         tick = clock()
-        y_next = mixing.step(lin.y, inner.last.answer.y)
+        if missed and settings.elastic_damping < 1.0:
+            # Limits missed at the penalty: their neglected curvature is large, so the plain
+            # or accelerated step overshoots; a damped step does not.
+            mixing.reset()
+            y_next = lin.y + settings.elastic_damping * (inner.last.answer.y - lin.y)
+        else:
+            y_next = mixing.step(lin.y, inner.last.answer.y)
         try:
             lin, steps = linearise(reduced, y_next, None, lin.point)
         except PowerFlowError:
@@ -150,6 +166,26 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
         message = "some limits cannot be met at the elastic penalty: see the diagnosis"
     return _finish(reduced, final_lin, final, status, message, timings, iterations, kkt,
                    solve_started)
+
+
+def _missed_at_penalty(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
+    """Total violation (pu^2 and pu) of the limits missed at the point whose multipliers sit
+    at the elastic bound; 0 when there are none."""
+    limits = reduced.limits
+    index = elastic_violations(reduced, lin)
+    at_bound = (mu[index] >= limits.upper[index]) | (mu[index] <= limits.lower[index])
+    return float(np.abs(lin.g[index[at_bound]]).sum())
+
+
+def _settled(history: list[float], settings: DecomposedSettings) -> bool:
+    """Whether the violations at the penalty have persisted long enough and stopped changing
+    (or persisted three times that long)."""
+    if len(history) < settings.infeasible_patience:
+        return False
+    if len(history) >= 3 * settings.infeasible_patience:
+        return True
+    last, before = history[-1], history[-2]
+    return abs(last - before) <= settings.infeasible_rtol * max(last, before)
 
 
 def _exact_residual(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
