@@ -144,7 +144,13 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
         steps = np.broadcast_to(np.arange(limits.n_steps), rows.shape)
         keep = np.isfinite(violation[rows, steps])
         chosen.append(part.start + rows[keep] * limits.n_steps + steps[keep])
-    return np.unique(np.concatenate(chosen))
+    index = np.unique(np.concatenate(chosen))
+    if index.size > settings.max_working_set:
+        # Keep the multipliers off their bounds, then the most violated limits.
+        inside = (ev.mu[index] > lower[index]) & (ev.mu[index] < upper[index])
+        priority = np.where(inside, np.inf, ev.g[index])
+        index = np.sort(index[np.argsort(-priority, kind="stable")[:settings.max_working_set]])
+    return index
 
 
 def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray

@@ -41,20 +41,25 @@ class DecomposedSettings:
         the NLP's elastic penalty; ``inf`` makes every limit hard.
     infeasible_patience, infeasible_rtol:
         Stop as ``"infeasible"`` once some limits have been missed with their multipliers at
-        the penalty for this many consecutive linearisations and their total violation changed
-        by less than this fraction in the last one (or for three times as many, however it
-        changed). The elastic problem's own optimum is not
-        sought further: with multipliers at the penalty the curvature the linearisation leaves
-        out is large, and the outer iteration converges slowly there (docs/decomposed.md).
+        the penalty for this many consecutive linearisations and their total violation has
+        stopped shrinking: it changed by less than this fraction in the last one, or the
+        smallest of the last ``infeasible_patience`` is no better than before them. The
+        elastic problem's own optimum is not sought further: with multipliers at the penalty
+        the curvature the linearisation leaves out is large, and the outer iteration converges
+        slowly there, so the diagnosis is that of the point reached (docs/decomposed.md).
     elastic_damping:
-        Step length of the outer iteration (towards the dual's answer) while some limit is
-        missed with its multiplier at the penalty; 1 keeps the accelerated step.
+        Step length of the outer iteration (towards the dual's answer) when the violation of
+        the limits missed at the penalty grew in the last linearisation; 1 keeps the
+        accelerated step.
     anderson_depth:
         Differences kept by the Anderson acceleration of the outer loop
         (:mod:`hybrid.decomposed.anderson`); 0 is the plain fixed-point iteration.
     hessian_reuse:
         Dual Newton steps that may share one Hessian while the working set stays the same (1:
         a fresh Hessian every step).
+    max_working_set:
+        Largest working set (multipliers off their bounds first, then the most violated
+        limits): bounds the dense Newton system when very many limits are missed.
     working_set_per_step:
         Violated limits per family and step that enter the dual Newton system at once (the most
         violated first; limits with a positive multiplier always do).
@@ -81,6 +86,7 @@ class DecomposedSettings:
     anderson_depth: int = 8
     hessian_reuse: int = 3
     working_set_per_step: int = 1
+    max_working_set: int = 200
     scheduler: str | None = None
     n_workers: int | None = None
     verbose: int = 0
@@ -91,8 +97,9 @@ class DecomposedSettings:
             value = getattr(self, name)
             if not value > 0:
                 raise ValueError(f"{name}: expected a positive number, got {value!r}")
-        for name in ("max_outer", "max_inner", "max_inner_elastic", "max_backtracks", "hessian_reuse",
-                     "infeasible_patience", "working_set_per_step"):
+        for name in ("max_outer", "max_inner", "max_inner_elastic", "max_backtracks",
+                     "hessian_reuse", "infeasible_patience", "working_set_per_step",
+                     "max_working_set"):
             value = getattr(self, name)
             if int(value) != value or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")

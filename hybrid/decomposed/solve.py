@@ -126,9 +126,9 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
             status, message = status_codes.STALLED, "a dual step could not be backtracked"
         mu = inner.last.mu
         tick = clock()
-        if missed and settings.elastic_damping < 1.0:
-            # Limits missed at the penalty: their neglected curvature is large, so the plain
-            # or accelerated step overshoots; a damped step does not.
+        if _oscillating(history) and settings.elastic_damping < 1.0:
+            # Limits missed at the penalty, and more so than before: their neglected curvature
+            # is large, so the accelerated step overshoots; a damped step does not.
             mixing.reset()
             y_next = lin.y + settings.elastic_damping * (inner.last.answer.y - lin.y)
         else:
@@ -178,14 +178,23 @@ def _missed_at_penalty(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarr
 
 
 def _settled(history: list[float], settings: DecomposedSettings) -> bool:
-    """Whether the violations at the penalty have persisted long enough and stopped changing
-    (or persisted three times that long)."""
-    if len(history) < settings.infeasible_patience:
+    """Whether the violations at the penalty have persisted for ``infeasible_patience``
+    linearisations and stopped shrinking: the last changed by less than ``infeasible_rtol``, or
+    the smallest of the last ``infeasible_patience`` is no better than the one before them."""
+    patience = settings.infeasible_patience
+    if len(history) < patience:
         return False
-    if len(history) >= 3 * settings.infeasible_patience:
-        return True
     last, before = history[-1], history[-2]
-    return abs(last - before) <= settings.infeasible_rtol * max(last, before)
+    if abs(last - before) <= settings.infeasible_rtol * max(last, before):
+        return True
+    earlier = history[:-patience]
+    return bool(earlier) and min(history[-patience:]) >= (1 - settings.infeasible_rtol) * min(
+        earlier)
+
+
+def _oscillating(history: list[float]) -> bool:
+    """Whether the violation at the penalty grew in the last linearisation."""
+    return len(history) >= 2 and history[-1] > history[-2]
 
 
 def _exact_residual(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
