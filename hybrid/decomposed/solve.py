@@ -109,7 +109,8 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
         history = history + [missed] if missed else []
         if _settled(history, settings):
             status = status_codes.INFEASIBLE
-            message = (f"limits cannot be met: their multipliers have stayed at the elastic "
+            message = (f"some limits or requested steps cannot be met: their multipliers have "
+                       f"stayed at the elastic "
                        f"penalty for {len(history)} linearisations with a total violation "
                        f"steady to {settings.infeasible_rtol:g} (the diagnosis is that "
                        f"point's, not a KKT point of the elastic problem)")
@@ -163,7 +164,8 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
     timings["power_flow"] += clock() - tick
     if status == status_codes.OPTIMAL and elastic_violations(reduced, final_lin).size:
         status = status_codes.INFEASIBLE
-        message = "some limits cannot be met at the elastic penalty: see the diagnosis"
+        message = ("some limits or requested steps cannot be met at the elastic penalty: see "
+                   "the diagnosis")
     return _finish(reduced, final_lin, final, status, message, timings, iterations, kkt,
                    solve_started)
 

@@ -1,0 +1,188 @@
+"""The decomposed solver against the NLP (``hybrid.solve.solve_hybrid``) on the same problems.
+
+Tolerances (the acceptance of the decomposed solver): objective 1e-6 relative, voltages 1e-6
+pu, DLMPs 1e-5 of the largest DLMP (Ipopt stops at ``tol = 1e-8``; the decomposed solver at
+its KKT tolerances, 1e-9 pu^2 on the limits and 1e-8 on the consumptions). Horizons are one day
+in hourly steps (24), so that the evening peak and its binding limits are inside.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import given, note, settings
+from hypothesis import strategies as st
+
+import networks
+from hybrid.decomposed import DECOMPOSED_STATUS, solve_decomposed
+from hybrid.instances import standard_problem
+from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
+from hybrid.solve import solve_hybrid
+from hybrid.solver.ipopt import SolveStatus
+from tests.networks.feeder_factory import random_tree_net
+
+OBJECTIVE_RTOL = 1e-6
+VOLTAGE_ATOL_PU = 1e-6
+DLMP_RTOL = 1e-5
+MARGIN_PU = 0.004
+"""A lower voltage limit this far above the unconstrained optimum's lowest voltage binds (at
+most a fifth of the drop from the root, for small feeders)."""
+
+
+def day(feeder, **kwargs) -> HybridProblem:
+    return standard_problem(feeder, n_steps=24, step_minutes=60, **kwargs)
+
+
+def binding_v_min(problem: HybridProblem) -> float:
+    """A lower voltage limit just above the lowest voltage of the optimum without limits."""
+    free = dataclasses.replace(problem, v_min_pu=0.5, v_max_pu=1.5)
+    solution = solve_decomposed(free)
+    assert solution.status == "optimal", solution.message
+    lowest = float(np.sqrt(solution.values["v"]).min())
+    return lowest + min(MARGIN_PU, 0.2 * (problem.feeder.v_root_pu - lowest))
+
+
+def binding(feeder, **kwargs) -> HybridProblem:
+    """The day with a lower voltage limit that binds at the evening peak."""
+    return day(feeder, v_min_pu=binding_v_min(day(feeder, **kwargs)), **kwargs)
+
+
+def assert_agrees_with_nlp(problem: HybridProblem, binds: tuple[str, ...] = ("v_min",)):
+    solution = solve_decomposed(problem)
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    assert result.status is SolveStatus.OPTIMAL
+    assert solution.status == "optimal", solution.message
+    assert DECOMPOSED_STATUS[solution.status] is result.status
+    for name in binds:
+        assert np.abs(solution.multipliers[name]).max() > 0, f"{name} does not bind"
+    assert solution.objective == pytest.approx(result.objective, rel=OBJECTIVE_RTOL)
+    assert solution.energy_cost == pytest.approx(result.energy_cost, rel=OBJECTIVE_RTOL)
+    assert solution.welfare_cost == pytest.approx(result.welfare_cost, rel=10 * OBJECTIVE_RTOL,
+                                                  abs=OBJECTIVE_RTOL * abs(result.objective))
+    v_pu = np.sqrt(solution.values["v"]).T
+    np.testing.assert_allclose(v_pu, result.v_pu[:, 1:], atol=VOLTAGE_ATOL_PU)
+    np.testing.assert_allclose(solution.values["p_head"][0] * problem.feeder.base_mva,
+                               result.p_head_mw, atol=1e-6 * np.abs(result.p_head_mw).max())
+    scale = np.abs(result.dlmp_per_mwh).max()
+    np.testing.assert_allclose(solution.dlmp_per_mwh, result.dlmp_per_mwh,
+                               atol=DLMP_RTOL * scale)
+    return solution, result
+
+
+@pytest.mark.parametrize("name", ["ieee33", "ieee69", "cigre-mv"])
+def test_price_mode_with_binding_v_min(name):
+    assert_agrees_with_nlp(binding(networks.load(name)))
+
+
+def test_blocks_have_the_nlp_layout():
+    problem = binding(networks.load("ieee33"))
+    solution = solve_decomposed(problem)
+    T, m = problem.n_steps, problem.feeder.n_branches
+    for name in ("v", "l", "P", "Q"):
+        assert solution.values[name].shape == (m, T)
+    assert solution.values["p_head"].shape == (1, T)
+    for item in problem.ensembles:
+        flows = solution.values[f"flows:{item.name}"]
+        assert flows.shape == (int(item.ensemble.support.sum()), T)
+        assert flows.min() >= 0
+    assert solution.dlmp_per_mwh.shape == (T, problem.feeder.n_buses)
+    np.testing.assert_allclose(solution.dlmp_per_mwh[:, 0], problem.price_per_mwh, rtol=1e-12)
+
+
+def test_current_limit_binds_with_voltage_limit():
+    feeder = networks.load("ieee33")
+    problem = binding(feeder)
+    free = solve_decomposed(dataclasses.replace(problem, v_min_pu=0.5))
+    peak = np.sqrt(free.values["l"].max(axis=1))
+    i_max = np.full(feeder.n_branches, np.inf)
+    i_max[[0, 5]] = 0.97 * peak[[0, 5]]
+    limited = dataclasses.replace(feeder, i_max_pu=i_max)
+    assert_agrees_with_nlp(dataclasses.replace(problem, feeder=limited),
+                           binds=("v_min", "i_max"))
+
+
+def demand_response(feeder, penalty: float | None) -> HybridProblem:
+    """Shed 1 % of the natural import from 17:00 to 20:00, with a lower voltage limit that
+    binds in demand-response mode."""
+    problem = day(feeder)
+    natural = np.full(problem.n_steps, np.nan)
+    natural[0] = 0.0  # a zero-welfare request that the natural chains meet approximately
+    free = solve_decomposed(dataclasses.replace(problem, mode="demand_response",
+                                                request_mw=natural, v_min_pu=0.5,
+                                                deviation_penalty_per_mwh=1e-9))
+    request = np.full(problem.n_steps, np.nan)
+    request[17:20] = 0.99 * free.values["p_head"][0, 17:20] * feeder.base_mva
+    asked = dataclasses.replace(problem, mode="demand_response", request_mw=request,
+                                deviation_penalty_per_mwh=penalty)
+    return dataclasses.replace(asked, v_min_pu=binding_v_min(asked))
+
+
+@pytest.mark.parametrize("penalty", [None, 20.0])
+def test_demand_response_on_ieee33(penalty):
+    solution, result = assert_agrees_with_nlp(demand_response(networks.load("ieee33"), penalty))
+    assert solution.request_cost == pytest.approx(result.request_cost, rel=1e-5, abs=1e-6)
+    if penalty is None:
+        assert solution.request_cost == 0.0
+        requested = ~np.isnan(result.request_mw)
+        np.testing.assert_allclose(solution.values["p_head"][0, requested]
+                                   * result.feeder.base_mva, result.request_mw[requested],
+                                   atol=1e-8)
+    else:
+        assert solution.values["over"].shape == (1, 3)
+
+
+@settings(max_examples=4, deadline=None)
+@given(n_buses=st.integers(6, 25), seed=st.integers(0, 2**32 - 1),
+       mode=st.sampled_from(["price", "demand_response"]))
+def test_random_feeders_agree_with_nlp(n_buses, seed, mode):
+    """Where the NLP solves, the answers agree; where it finds the combination of request and
+    binding limit infeasible (small feeders with a request at the peak), so does the
+    decomposed solver."""
+    print(f"random feeder: {n_buses} buses, seed {seed}, {mode}")
+    net = random_tree_net(np.random.default_rng(seed), n_buses, load_mw=0.25)
+    feeder = networks.load(net, name=f"random-{n_buses}")
+    problem = binding(feeder) if mode == "price" else demand_response(feeder, None)
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    note(f"NLP: {result.status.value}")
+    if result.status is SolveStatus.INFEASIBLE:
+        assert solve_decomposed(problem).status == "infeasible"
+    else:
+        assert_agrees_with_nlp(problem)
+
+
+def test_infeasible_voltage_limit_is_diagnosed():
+    """The NLP's elastic re-solve and the decomposed solver agree that, and where, the limit
+    cannot be met; the decomposed shortfalls are those of the point it stops at."""
+    problem = day(networks.load("ieee33"), v_min_pu=0.9314)
+    solution = solve_decomposed(problem)
+    result = solve_hybrid(problem)
+    assert result.status is SolveStatus.INFEASIBLE
+    assert solution.status == "infeasible"
+    assert DECOMPOSED_STATUS[solution.status] is SolveStatus.INFEASIBLE
+    diagnosis = solution.diagnosis
+    assert diagnosis is not None and not diagnosis.feasible
+    table = diagnosis.violations
+    assert (table["limit"] == "v_min").all()
+    assert (table["reachable_v_pu"] < table["limit_pu"]).all()
+    assert (table["shortfall_pu"] > 0).all()
+    worst = result.diagnosis.violations.loc[result.diagnosis.violations["shortfall_pu"].idxmax()]
+    assert ((table["bus"] == worst["bus"]) & (table["step"] == worst["step"])).any()
+
+
+def test_infeasible_current_limit_names_the_branch():
+    feeder = networks.load("ieee33")
+    problem = day(feeder, v_min_pu=0.85)
+    free = solve_decomposed(problem)
+    i_max = np.full(feeder.n_branches, np.inf)
+    i_max[0] = 0.6 * np.sqrt(free.values["l"][0].max())
+    limited = dataclasses.replace(problem, feeder=dataclasses.replace(feeder, i_max_pu=i_max))
+    solution = solve_decomposed(limited)
+    assert solution.status == "infeasible"
+    currents = solution.diagnosis.current_violations
+    assert not currents.empty
+    assert set(currents["to_bus"]) == {int(feeder.buses[1])}
+    assert (currents["reachable_i_pu"] > currents["limit_pu"]).all()
+    assert "current limits" in solution.diagnosis.summary()

@@ -1,0 +1,145 @@
+"""The decomposed solver's parts against independent methods.
+
+* tree passes: the factorised branch-flow Jacobian's tangent solve against central finite
+  differences of the Newton power flow (2e-6 relative), its adjoint against the tangent (the
+  dot-product identity, 1e-10), the Newton power flow against ``networks.sweep`` (1e-10 pu);
+* batched DP against ``hybrid.dp.solve_mdp`` in every gamma regime, also at prices 1e4 times
+  larger (objective 1e-12 relative, distributions and policies 1e-10);
+* the batched consumption covariance against ``hybrid.tracking.dual.DualHessian`` (1e-10
+  relative).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import networks
+from hybrid.decomposed import DECOMPOSED_STATUS, DecomposedSettings
+from hybrid.decomposed import settings as status_codes
+from hybrid.decomposed.branch_flow import TreeNetwork, newton_power_flow
+from hybrid.decomposed.chains import chain_batches
+from hybrid.decomposed.curvature import hessian_blocks
+from hybrid.dp import solve_mdp
+from hybrid.instances import standard_problem
+from hybrid.problem import BusEnsemble, HybridProblem
+from hybrid.tracking.dual import DualHessian
+from networks.sweep import power_flow
+from tests.networks.feeder_factory import random_tree_net
+
+
+def _loads(feeder, network, rng, n_steps):
+    scale = rng.uniform(0.4, 1.3, (n_steps, feeder.n_buses))
+    p_mw, q_mvar = scale * feeder.p_load_mw, scale * feeder.q_load_mvar
+    tree = network.tree
+    base = feeder.base_mva
+    return p_mw, q_mvar, tree.to_levels(p_mw[:, 1:].T / base), tree.to_levels(q_mvar[:, 1:].T
+                                                                            / base)
+
+
+def _check_tree_passes(feeder, seed):
+    print(f"feeder {feeder.name}, seed {seed}")
+    rng = np.random.default_rng(seed)
+    network = TreeNetwork.from_feeder(feeder)
+    n_steps = 3
+    p_mw, q_mvar, p, q = _loads(feeder, network, rng, n_steps)
+    point, factor, _ = newton_power_flow(network, p, q)
+    flow = power_flow(feeder, p_mw, q_mvar)
+    v = network.tree.from_levels(point.v)
+    np.testing.assert_allclose(v, flow.v_sq_pu[:, 1:].T, atol=1e-10)
+
+    dp, dq = rng.normal(size=p.shape), rng.normal(size=p.shape)
+    du = factor.tangent(dp[:, :, None], dq[:, :, None])[:, :, 0, :]
+    h = 1e-6 * max(float(np.abs(p).max()), 1e-3)
+    plus, _, _ = newton_power_flow(network, p + h * dp, q + h * dq, point)
+    minus, _, _ = newton_power_flow(network, p - h * dp, q - h * dq, point)
+    finite = (plus.stacked() - minus.stacked()) / (2 * h)
+    np.testing.assert_allclose(du, finite, atol=2e-6 * np.abs(finite).max())
+
+    weights = rng.normal(size=p.shape + (1, 4))
+    head = rng.normal(size=(n_steps, 1))
+    gradient = factor.adjoint(weights, head)[:, :, 0, :]
+    du_head = du[network.root_children, :, 0].sum(axis=0)
+    forward = (weights[:, :, 0, :] * du).sum(axis=(0, 2)) + head[:, 0] * du_head
+    backward = (gradient[..., 0] * dp + gradient[..., 1] * dq).sum(axis=0)
+    np.testing.assert_allclose(backward, forward, rtol=1e-10, atol=1e-12)
+
+
+@settings(max_examples=8, deadline=None)
+@given(n_buses=st.integers(2, 40), seed=st.integers(0, 2**32 - 1))
+def test_tree_passes_on_random_feeders(n_buses, seed):
+    net = random_tree_net(np.random.default_rng(seed), n_buses)
+    _check_tree_passes(networks.load(net, name=f"random-{n_buses}"), seed)
+
+
+@pytest.mark.parametrize("name", ["ieee33", "cigre-mv", "dickert-lv"])
+def test_tree_passes_on_library_feeders(name):
+    """Transformers (taps, magnetising shunts) and line charging included."""
+    _check_tree_passes(networks.load(name), 7)
+
+
+def _problem_with_every_regime(n_steps):
+    problem = standard_problem(networks.load("ieee33"), n_steps=n_steps, step_minutes=60)
+    items = list(problem.ensembles[:3])
+    chain = items[0].ensemble
+    rng = np.random.default_rng(3)
+    items.append(BusEnsemble("per-source", items[1].bus, chain, 40.0,
+                             gamma=np.where(chain.power > 0, 1.0, 2.5)))
+    items.append(BusEnsemble("per-transition", items[2].bus, chain, 40.0,
+                             gamma=rng.uniform(0.5, 2.0, (n_steps, 8, 8))))
+    return HybridProblem(problem.feeder, items, 60.0, problem.price_per_mwh,
+                         problem.base_p_mw, problem.base_q_mvar)
+
+
+@pytest.mark.parametrize("price_scale", [1.0, 1e4])
+def test_batched_dp_equals_solve_mdp(price_scale):
+    problem = _problem_with_every_regime(24)
+    batches = chain_batches(problem)
+    kinds = sorted((b.gamma_scalar is not None, b.gamma_source is not None) for b in batches)
+    assert kinds == [(False, False), (False, True), (True, True)]
+    rng = np.random.default_rng(11)
+    for batch in batches:
+        xi = price_scale * rng.uniform(0.0, 0.05, (batch.size, problem.n_steps))
+        response = batch.respond(xi)
+        welfare = response.welfare()
+        for local, item in enumerate(batch.items):
+            gamma = item.welfare_weight_per_nat * np.asarray(item.gamma, dtype=float)
+            exact = solve_mdp(item.ensemble, cost=np.outer(xi[local], item.ensemble.power),
+                              gamma=gamma)
+            assert response.objective[local] == pytest.approx(exact.objective, rel=1e-12)
+            assert welfare[local] == pytest.approx(exact.welfare, rel=1e-9, abs=1e-12)
+            np.testing.assert_allclose(response.rho[:, :, local], exact.rho, atol=1e-10)
+            np.testing.assert_allclose(response.transitions(local), exact.transitions,
+                                       atol=1e-10)
+
+
+def test_covariance_blocks_equal_dual_hessian():
+    problem = _problem_with_every_regime(24)
+    steps = np.array([2, 9, 10, 17, 23])
+    rng = np.random.default_rng(5)
+    for batch in chain_batches(problem):
+        response = batch.respond(rng.uniform(0.0, 0.05, (batch.size, problem.n_steps)))
+        blocks = hessian_blocks(response, steps)
+        for local in range(batch.size):
+            gamma_full = np.ones((problem.n_steps, 8, 8))
+            gamma_full[:, batch.edges.dst, batch.edges.src] = batch.gamma_edges[:, :, local]
+            dense = DualHessian.at(response.transitions(local), response.rho[:, :, local],
+                                   gamma_full, batch.power_kw).dense()
+            np.testing.assert_allclose(blocks[local], dense[np.ix_(steps, steps)],
+                                       atol=1e-10 * np.abs(dense).max())
+
+
+def test_every_status_is_mapped():
+    statuses = {value for name, value in vars(status_codes).items()
+                if name.isupper() and isinstance(value, str)}
+    assert statuses == set(DECOMPOSED_STATUS)
+
+
+@pytest.mark.parametrize("field, value", [("feasibility_tol", 0.0), ("max_outer", 0),
+                                          ("anderson_depth", -1), ("n_workers", 0),
+                                          ("elastic_damping", -0.5)])
+def test_settings_reject_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        DecomposedSettings(**{field: value})
