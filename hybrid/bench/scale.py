@@ -9,13 +9,20 @@ lowest voltage of the unconstrained optimum.
 Every row runs in a fresh process (so that its peak memory is its own): build the problem,
 solve (decomposed, or the NLP up to :data:`NLP_BUS_CAP` buses), and verify: the pandapower AC
 power flow at the optimal injections (``networks.reference.reference_power_flow``) against the
-solver's voltages. ``vs_nlp`` is the NLP's solve time over the decomposed solver's on the same
-instance in the same run; ``objective_gap`` their relative objective difference.
+solver's voltages. Build is the decomposed solver's set-up, or the NLP's CasADi build plus
+Ipopt set-up; solve includes the NLP's warm start. ``vs_decomposed`` is a row's build plus
+solve time over the decomposed solver's on the same instance in the same run;
+``objective_gap`` the relative objective difference to the decomposed solver's.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+import resource
+import time
+from pathlib import Path
 
 import numpy as np
 
@@ -125,3 +132,162 @@ def synthetic_feeder(n_buses: int, seed: int = 0):
     from networks.load import load
 
     return load(synthetic_net(n_buses, seed), name=f"synthetic-{n_buses}-s{seed}")
+
+
+def _instance(feeder_name: str, n_steps: int):
+    """The benchmark problem on ``feeder_name`` (``synthetic-N`` or a library feeder)."""
+    from hybrid.instances import standard_problem
+    from networks.load import load
+
+    if feeder_name.startswith("synthetic-"):
+        feeder = synthetic_feeder(int(feeder_name.split("-")[1]), seed=0)
+    else:
+        feeder = load(feeder_name)
+    problem = standard_problem(feeder, n_steps=n_steps, v_min_pu=0.8)
+    return standard_problem(feeder, n_steps=n_steps, v_min_pu=binding_v_min(problem))
+
+
+def binding_v_min(problem) -> float:
+    """:data:`V_MIN_MARGIN_PU` above the lowest voltage of the optimum without a lower limit."""
+    from hybrid.decomposed import solve_decomposed
+
+    solution = solve_decomposed(problem)
+    if solution.status != "optimal":
+        raise RuntimeError(f"{problem.name}: the optimum without a lower voltage limit is "
+                           f"{solution.status}: {solution.message}")
+    return float(np.sqrt(solution.values["v"]).min()) + V_MIN_MARGIN_PU
+
+
+def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndarray
+                    ) -> tuple[float, float]:
+    """Seconds of the pandapower check at the optimal injections, and its voltage mismatch."""
+    from networks.reference import reference_power_flow
+
+    started = time.perf_counter()
+    reference = reference_power_flow(problem.feeder, p_mw, q_mvar, on_failure="flag")
+    seconds = time.perf_counter() - started
+    mismatch = (float(np.abs(reference.v_pu - v_pu).max()) if reference.all_converged
+                else float("inf"))
+    return seconds, mismatch
+
+
+def _nodal_injections(problem, solution) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(T, n)`` loads in MW/Mvar and voltages in pu of a decomposed solution."""
+    p_mw = problem.base_p_mw.copy()
+    q_mvar = problem.base_q_mvar.copy()
+    for item, position in zip(problem.ensembles, problem.bus_of_ensemble):
+        power_kw = _consumption_kw(item, solution.values[f"flows:{item.name}"])
+        p_mw[:, position] += power_kw * item.n_devices / 1000.0
+        q_mvar[:, position] += power_kw * item.n_devices / 1000.0 * item.q_per_p
+    v_pu = np.hstack([np.full((problem.n_steps, 1), problem.feeder.v_root_pu),
+                      np.sqrt(solution.values["v"]).T])
+    return p_mw, q_mvar, v_pu
+
+
+def _consumption_kw(item, flows: np.ndarray) -> np.ndarray:
+    """``(T,)`` expected power of one device from its ``(E_c, T)`` support-edge flows."""
+    from hybrid.formulation.ensemble_flows import support_edges
+
+    edges = support_edges(item.ensemble.transition)
+    return np.asarray(item.ensemble.power)[edges.dst] @ flows
+
+
+def _run_one(config: dict) -> dict:
+    """One row (in a child process): build, solve, verify."""
+    started = time.perf_counter()
+    problem = _instance(config["feeder"], config["steps"])
+    row = dict(config)
+    row["instance_seconds"] = time.perf_counter() - started
+    row["buses"] = problem.feeder.n_buses
+    row["ensembles"] = len(problem.ensembles)
+    row["variables"] = problem.n_steps * (1 + 4 * problem.feeder.n_branches + sum(
+        int(item.ensemble.support.sum()) for item in problem.ensembles))
+    if config["method"] == "decomposed":
+        from hybrid.decomposed import solve_decomposed
+
+        solution = solve_decomposed(problem)
+        row.update(status=solution.status, outer=solution.iterations["outer"],
+                   inner=solution.iterations["inner"], dp=solution.iterations["dp"],
+                   build_seconds=solution.timings["build"],
+                   solve_seconds=solution.timings["solve"], objective=solution.objective)
+        p_mw, q_mvar, v_pu = _nodal_injections(problem, solution)
+        row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
+            problem, p_mw, q_mvar, v_pu)
+    else:
+        from hybrid.options import HybridOptions
+        from hybrid.solve import solve_hybrid
+
+        result = solve_hybrid(problem, HybridOptions(verify=False))
+        timings = result.timings
+        row.update(status=result.status.value, outer=None, inner=result.iterations, dp=None,
+                   build_seconds=timings["build"] + timings["setup"],
+                   solve_seconds=timings["warm_start"] + timings["solve"],
+                   objective=result.objective)
+        row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
+            problem, result.p_mw, result.q_mvar, result.v_pu)
+    row["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return row
+
+
+def _configurations(quick: bool) -> list[dict]:
+    sizes = ([("ieee33", 33), ("synthetic-300", 300)] if quick else
+             [("ieee33", 33), ("ieee69", 69), ("synthetic-300", 300), ("synthetic-1000", 1000),
+              ("synthetic-2000", 2000), ("synthetic-5000", 5000)])
+    steps = 24 if quick else 96
+    rows = []
+    for name, buses in sizes:
+        rows.append({"feeder": name, "steps": steps, "method": "decomposed"})
+        if buses <= NLP_BUS_CAP:
+            rows.append({"feeder": name, "steps": steps, "method": "nlp"})
+    return rows
+
+
+def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
+    """Run every configuration once in a fresh process; print and return the rows."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from hybrid.bench import write_rows
+
+    console = Console(width=220)
+    context = multiprocessing.get_context("spawn")
+    rows = []
+    for config in _configurations(quick):
+        with context.Pool(1) as pool:
+            rows.append(pool.apply(_run_one, (config,)))
+        console.log(f"{config} done: solve {rows[-1]['solve_seconds']:.2f} s")
+    decomposed = {r["feeder"]: r for r in rows if r["method"] == "decomposed"}
+    for r in rows:
+        r["total_seconds"] = r["build_seconds"] + r["solve_seconds"]
+    for r in rows:
+        mine = decomposed[r["feeder"]]
+        r["vs_decomposed"] = r["total_seconds"] / mine["total_seconds"]
+        r["objective_gap"] = (r["objective"] - mine["objective"]) / abs(mine["objective"])
+    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores")
+    columns = ["feeder", "buses", "steps", "ensembles", "variables", "method", "status",
+               "outer", "inner", "dp", "build_seconds", "solve_seconds", "total_seconds",
+               "verify_seconds",
+               "peak_memory_mb", "objective", "objective_gap", "vs_decomposed",
+               "pandapower_mismatch_pu"]
+    for column in columns:
+        table.add_column(_HEADERS.get(column, column), justify="right")
+    for r in rows:
+        table.add_row(*(_format(r.get(c)) for c in columns))
+    console.print(table)
+    if json_path is not None:
+        write_rows(rows, json_path)
+    return rows
+
+
+_HEADERS = {"build_seconds": "build s", "solve_seconds": "solve s", "total_seconds": "total s",
+            "verify_seconds": "verify s",
+            "peak_memory_mb": "peak MB", "objective_gap": "obj gap", "vs_decomposed": "x dec",
+            "pandapower_mismatch_pu": "pp |dv|"}
+
+
+def _format(value) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.10g}" if abs(value) >= 1000 else f"{value:.3g}"
+    return str(value)

@@ -39,5 +39,6 @@ for _module, _help in {
     "engine": "DP regimes, lambda root-finding (Newton vs gradient descent) and tracking.",
     "networks": "Branch-flow sweep against a loop of pandapower power flows.",
     "nlp": "The hybrid NLP on ieee33/ieee69: warm vs cold, against a conic baseline.",
+    "scale": "The decomposed solver against the NLP from 33 to 5,000 buses at 96 steps.",
 }.items():
     bench.add_command(_runner(_module, _help))
