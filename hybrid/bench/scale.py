@@ -62,31 +62,29 @@ def synthetic_net(n_buses: int, seed: int):
     n_feeders = math.ceil((n_buses - 1) / BUSES_PER_FEEDER)
     sizes = np.full(n_feeders, (n_buses - 1) // n_feeders)
     sizes[: (n_buses - 1) - sizes.sum()] += 1
-    parent = [-1]
-    kind = [""]
-    feeder_of = [-1]
+    parent, kind, feeder_of = [-1], [""], [-1]
+
+    def chain(attach: int, length: int, label: str, feeder: int) -> list[int]:
+        """Append ``length`` buses in a row below ``attach``; return them."""
+        added = []
+        for _ in range(length):
+            parent.append(attach)
+            kind.append(label)
+            feeder_of.append(feeder)
+            attach = len(parent) - 1
+            added.append(attach)
+        return added
+
     for f, size in enumerate(sizes):
         trunk = min(int(size), max(2, int(round(2 * math.sqrt(size)))))
-        previous = 0
-        trunk_buses = []
-        for _ in range(trunk):
-            parent.append(previous)
-            kind.append("trunk")
-            feeder_of.append(f)
-            previous = len(parent) - 1
-            trunk_buses.append(previous)
+        trunk_buses = chain(0, trunk, "trunk", f)
         lateral_buses: list[int] = []
         remaining = int(size) - trunk
         while remaining > 0:
             pool = trunk_buses if (not lateral_buses or rng.random() < 0.7) else lateral_buses
             attach = int(pool[int(rng.integers(len(pool)))])
             length = min(remaining, int(rng.integers(2, 9)))
-            for _ in range(length):
-                parent.append(attach)
-                kind.append("lateral")
-                feeder_of.append(f)
-                attach = len(parent) - 1
-                lateral_buses.append(attach)
+            lateral_buses += chain(attach, length, "lateral", f)
             remaining -= length
     n = len(parent)
     buses = pp.create_buses(net, n, vn_kv=SYNTHETIC_KV, name=[f"b{j}" for j in range(n)])
@@ -245,7 +243,6 @@ def _configurations(quick: bool) -> list[dict]:
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     """Run every configuration once in a fresh process; print and return the rows."""
     from rich.console import Console
-    from rich.table import Table
 
     from hybrid.bench import write_rows
 
@@ -263,31 +260,36 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
         mine = decomposed[r["feeder"]]
         r["vs_decomposed"] = r["total_seconds"] / mine["total_seconds"]
         r["objective_gap"] = (r["objective"] - mine["objective"]) / abs(mine["objective"])
-    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores")
-    columns = ["feeder", "buses", "steps", "ensembles", "variables", "method", "status",
-               "outer", "inner", "dp", "build_seconds", "solve_seconds", "total_seconds",
-               "verify_seconds",
-               "peak_memory_mb", "objective", "objective_gap", "vs_decomposed",
-               "pandapower_mismatch_pu"]
-    for column in columns:
-        table.add_column(_HEADERS.get(column, column), justify="right")
-    for r in rows:
-        table.add_row(*(_format(r.get(c)) for c in columns))
-    console.print(table)
+    console.print(_table(rows))
     if json_path is not None:
         write_rows(rows, json_path)
     return rows
 
 
-_HEADERS = {"build_seconds": "build s", "solve_seconds": "solve s", "total_seconds": "total s",
-            "verify_seconds": "verify s",
-            "peak_memory_mb": "peak MB", "objective_gap": "obj gap", "vs_decomposed": "x dec",
-            "pandapower_mismatch_pu": "pp |dv|"}
+COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
+           ("ensembles", "ensembles"), ("variables", "variables"), ("method", "method"),
+           ("status", "status"), ("outer", "outer"), ("inner", "inner"), ("dp", "dp"),
+           ("build_seconds", "build s"), ("solve_seconds", "solve s"),
+           ("total_seconds", "total s"), ("verify_seconds", "verify s"),
+           ("peak_memory_mb", "peak MB"), ("objective", "objective"),
+           ("objective_gap", "obj gap"), ("vs_decomposed", "x dec"),
+           ("pandapower_mismatch_pu", "pp |dv|"))
+"""The table's columns: row key and header."""
+
+
+def _table(rows: list[dict]):
+    from rich.table import Table
+
+    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores")
+    for _, header in COLUMNS:
+        table.add_column(header, justify="right")
+    for r in rows:
+        table.add_row(*(_format(r.get(key)) for key, _ in COLUMNS))
+    return table
 
 
 def _format(value) -> str:
-    if value is None:
-        return "-"
+    """A table cell: objectives to 10 digits, other numbers to 3, ``-`` where missing."""
     if isinstance(value, float):
         return f"{value:.10g}" if abs(value) >= 1000 else f"{value:.3g}"
-    return str(value)
+    return "-" if value is None else str(value)

@@ -193,13 +193,16 @@ class Factorisation:
         return Factorisation(self.network, *(getattr(self, name)[:, index] for name in (
             "a", "c", "P2", "Q2", "kappa", "sigma", "tau", "delta", "w")))
 
+    def _coefficients(self, k: slice) -> tuple[np.ndarray, ...]:
+        """The block coefficients of nodes ``k``, shaped to broadcast over ``(k, B, R)``."""
+        network = self.network
+        constants = tuple(values[k, None, None] for values in (network.r, network.x, network.z2))
+        return constants + tuple(values[k][..., None] for values in (
+            self.a, self.c, self.P2, self.Q2, self.kappa, self.sigma, self.tau, self.delta))
+
     def _block(self, k: slice, f: np.ndarray) -> np.ndarray:
         """Solve the eliminated blocks of nodes ``k`` for ``f`` ``(k, B, R, 4)``."""
-        network = self.network
-        r, x, z2 = (values[k, None, None] for values in (network.r, network.x, network.z2))
-        a, c, P2, Q2, kappa, sigma, tau, delta = (
-            values[k][..., None] for values in (self.a, self.c, self.P2, self.Q2, self.kappa,
-                                                self.sigma, self.tau, self.delta))
+        r, x, z2, a, c, P2, Q2, kappa, sigma, tau, delta = self._coefficients(k)
         f0, f1 = f[..., 0], f[..., 1]
         h2 = f[..., 2] - 2.0 * (r * f0 + x * f1)
         h3 = f[..., 3] + P2 * f0 + Q2 * f1
@@ -212,11 +215,7 @@ class Factorisation:
 
     def _block_transposed(self, k: slice, y: np.ndarray) -> np.ndarray:
         """Solve the transposed eliminated blocks of nodes ``k`` for ``y`` ``(k, B, R, 4)``."""
-        network = self.network
-        r, x, z2 = (values[k, None, None] for values in (network.r, network.x, network.z2))
-        a, c, P2, Q2, kappa, sigma, tau, delta = (
-            values[k][..., None] for values in (self.a, self.c, self.P2, self.Q2, self.kappa,
-                                                self.sigma, self.tau, self.delta))
+        r, x, z2, a, c, P2, Q2, kappa, sigma, tau, delta = self._coefficients(k)
         y0, y1 = y[..., 0], y[..., 1]
         k2 = y[..., 2] + r * y0 + x * y1
         k3 = y[..., 3] + a * y0 + c * y1
