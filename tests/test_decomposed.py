@@ -186,3 +186,15 @@ def test_infeasible_current_limit_names_the_branch():
     assert set(currents["to_bus"]) == {int(feeder.buses[1])}
     assert (currents["reachable_i_pu"] > currents["limit_pu"]).all()
     assert "current limits" in solution.diagnosis.summary()
+
+
+def test_dask_workers_give_the_same_answer():
+    """The ensembles answered on a local Dask cluster: the same solution to rounding."""
+    problem = day(networks.load("ieee33"), v_min_pu=0.92)
+    here = solve_decomposed(problem)
+    from hybrid.decomposed import DecomposedSettings
+
+    there = solve_decomposed(problem, DecomposedSettings(scheduler="local", n_workers=2))
+    assert there.status == here.status == "optimal"
+    assert there.objective == pytest.approx(here.objective, rel=1e-12)
+    np.testing.assert_allclose(there.values["v"], here.values["v"], atol=1e-12)

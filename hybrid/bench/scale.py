@@ -293,3 +293,36 @@ def _format(value) -> str:
     if isinstance(value, float):
         return f"{value:.10g}" if abs(value) >= 1000 else f"{value:.3g}"
     return "-" if value is None else str(value)
+
+
+def figure(json_path: Path | str, png_path: Path | str) -> None:
+    """Log-log plot of build plus solve time against buses for both methods, from the rows
+    that :func:`run` wrote to ``json_path`` (written to a temporary file, then renamed)."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = json.loads(Path(json_path).read_text())
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    for method, marker in (("decomposed", "o"), ("nlp", "s")):
+        chosen = sorted((r for r in rows if r["method"] == method), key=lambda r: r["buses"])
+        ax.loglog([r["buses"] for r in chosen], [r["total_seconds"] for r in chosen],
+                  marker=marker, label=method)
+    buses = np.array(sorted({r["buses"] for r in rows}), dtype=float)
+    first = min((r for r in rows if r["method"] == "decomposed"), key=lambda r: r["buses"])
+    ax.loglog(buses, first["total_seconds"] * buses / first["buses"], ":", color="grey",
+              label="linear in buses")
+    steps = rows[0]["steps"]
+    ax.set_xlabel("buses")
+    ax.set_ylabel(f"build + solve seconds ({steps} steps)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    png_path = Path(png_path)
+    temporary = png_path.with_name(f".{png_path.stem}.part.png")
+    fig.savefig(temporary, dpi=120)
+    plt.close(fig)
+    temporary.replace(png_path)
