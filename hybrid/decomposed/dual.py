@@ -167,20 +167,21 @@ def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: n
     return reduced.sensitivities(gradient[..., 0], gradient[..., 1], head[:, 0])
 
 
-def dual_hessian(reduced: ReducedProblem, ev: Evaluation, index: np.ndarray,
-                 sensitivity: np.ndarray) -> np.ndarray:
-    """``(W, W)`` the dual's Hessian on the working set ``index`` (negative semidefinite)."""
+def dual_hessian(reduced: ReducedProblem, index: np.ndarray, sensitivity: np.ndarray,
+                 steps: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
+    """``(W, W)`` the dual's Hessian on the working set ``index`` (negative semidefinite) from
+    the sensitivities ``(C, W)`` and each batch's covariance blocks ``(E, K, K)`` at the sorted
+    ``steps`` (which must hold every step of the working set)."""
     _, step, _, _ = reduced.limits.locate(index)
-    steps, position = np.unique(step, return_inverse=True)
+    position = np.searchsorted(steps, step)
     hessian = np.zeros((index.shape[0], index.shape[0]))
-    for response in ev.answer.responses:
-        members = response.batch.members
+    for batch, block in zip(reduced.batches, blocks):
+        members = batch.members
         a = sensitivity[members]                                            # (E, W)
         scaled = a / reduced.n_devices[members, None]
-        blocks = hessian_blocks(response, steps)                            # (E, K, K)
-        for k in range(steps.shape[0]):
+        for k in np.unique(position):
             columns = np.flatnonzero(position == k)
-            weighted = scaled * blocks[:, position, k]                      # (E, W)
+            weighted = scaled * block[:, position, k]                       # (E, W)
             hessian[:, columns] += weighted.T @ a[:, columns]
     return 0.5 * (hessian + hessian.T)
 
@@ -221,26 +222,28 @@ class InnerResult:
 
 @dataclass
 class HessianCache:
-    """The last dual Hessian and its working set, reused while the set stays the same (for at
-    most ``settings.hessian_reuse`` Newton steps): the curvature changes little between close
-    iterates, and the line search keeps a step with a stale Hessian an ascent step."""
+    """The ensembles' covariance blocks at the last working set's steps, reused for at most
+    ``settings.hessian_reuse`` Newton steps while the working set's steps stay among them: the
+    covariances change little between close iterates (the sensitivities are recomputed every
+    time), and the line search keeps a step with slightly stale curvature an ascent step."""
 
-    index: np.ndarray | None = None
-    hessian: np.ndarray | None = None
+    steps: np.ndarray | None = None
+    blocks: list[np.ndarray] | None = None
     uses: int = 0
     computed: int = 0
 
     def get(self, reduced: ReducedProblem, lin: Linearisation, ev: Evaluation,
             index: np.ndarray, reuse: int) -> np.ndarray:
-        if (self.index is not None and self.uses < reuse and index.shape == self.index.shape
-                and np.array_equal(index, self.index)):
-            self.uses += 1
-            return self.hessian
+        _, step, _, _ = reduced.limits.locate(index)
+        needed = np.unique(step)
+        if not (self.steps is not None and self.uses < reuse
+                and np.isin(needed, self.steps).all()):
+            self.steps, self.uses = needed, 0
+            self.blocks = [hessian_blocks(response, needed) for response in ev.answer.responses]
+            self.computed += 1
+        self.uses += 1
         sensitivity = limit_sensitivities(reduced, lin.factor, index)
-        self.index, self.uses = index, 1
-        self.hessian = dual_hessian(reduced, ev, index, sensitivity)
-        self.computed += 1
-        return self.hessian
+        return dual_hessian(reduced, index, sensitivity, self.steps, self.blocks)
 
 
 def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
