@@ -29,6 +29,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import lsq_linear
 
 from hybrid.decomposed.branch_flow import Factorisation, OperatingPoint
@@ -194,6 +195,13 @@ def box_newton_step(hessian: np.ndarray, gradient: np.ndarray, lower: np.ndarray
     """
     curvature = -hessian
     ridge = RIDGE * max(float(np.abs(np.diag(curvature)).max(initial=0.0)), 1e-300)
+    try:  # the unconstrained Newton step, when it stays in the box, is the model's maximiser
+        factor = cho_factor(curvature + ridge * np.eye(curvature.shape[0]))
+        step = cho_solve(factor, gradient)
+        if np.all(step >= lower) and np.all(step <= upper):
+            return step, float(gradient @ step + 0.5 * step @ hessian @ step)
+    except np.linalg.LinAlgError:
+        pass
     values, vectors = np.linalg.eigh(curvature)
     values = np.maximum(values, 0.0) + ridge
     root = np.sqrt(values)
