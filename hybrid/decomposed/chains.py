@@ -54,7 +54,7 @@ def edge_log_pbar(ensemble: Ensemble, edges: SupportEdges, n_steps: int) -> np.n
     """
     pbar = np.asarray(ensemble.transition, dtype=float)
     if pbar.ndim == 2:
-        return edges.log_pbar[None, :].copy()
+        return np.atleast_2d(np.asarray(edges.log_pbar).T)[:1].copy()
     if pbar.shape[0] != n_steps:
         raise ValueError(f"transition: expected {n_steps} steps, got {pbar.shape[0]}")
     return np.log(pbar[:, edges.dst, edges.src])
@@ -158,7 +158,7 @@ class ChainBatch:
         with np.errstate(under="ignore"):
             weights = np.exp(-(cost - low[:, None, :]) / gamma)             # E[t] <= 1
         pbar_t = np.zeros((self.n_states, self.n_states))
-        pbar_t[edges.src, edges.dst] = edges.pbar                           # pbar^T
+        pbar_t[edges.src, edges.dst] = np.exp(self.log_pbar[0])             # pbar^T
         tilted = np.empty_like(weights)                                     # E[t] z[t+1]
         sums = np.empty_like(weights)                                       # pbar^T (E z)
         log_scale = np.empty((n_steps, n_ens))
@@ -175,7 +175,7 @@ class ChainBatch:
             log_z0 = np.log(z)
         value = -gamma * (log_z0 + (log_scale - low / gamma).sum(axis=0))   # V[0], (S, E)
         with np.errstate(invalid="ignore", divide="ignore"):
-            p = edges.pbar[None, :, None] * tilted[:, edges.dst] / sums[:, edges.src]
+            p = np.exp(self.log_pbar[0])[None, :, None] * tilted[:, edges.dst] / sums[:, edges.src]
         if bad.any():
             rows = np.flatnonzero(bad)
             self.fallbacks += rows.size

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
 
-from hybrid.formulation.hybrid_nlp import DEFAULT_ELASTIC_PENALTY
+from hybrid.options import DEFAULT_ELASTIC_PENALTY
 from hybrid.solver.ipopt import SolveStatus
 
 
