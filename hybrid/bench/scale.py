@@ -1,0 +1,328 @@
+"""``hybrid bench scale``: the decomposed solver against the NLP from 33 to thousands of buses.
+
+Instances: :func:`hybrid.instances.standard_problem` (an 8-state AC ensemble at every load bus,
+40 % of each bus's peak load controllable, 96 quarter hours) on the library feeders ``ieee33``
+and ``ieee69`` and on seeded synthetic MV feeders (:func:`synthetic_feeder`), each with a lower
+voltage limit that binds: :func:`binding_v_min` puts it :data:`V_MIN_MARGIN_PU` above the
+lowest voltage of the unconstrained optimum.
+
+Every row runs in a fresh process (so that its peak memory is its own): build the problem,
+solve (decomposed, or the NLP up to :data:`NLP_BUS_CAP` buses), and verify: the pandapower AC
+power flow at the optimal injections (``networks.reference.reference_power_flow``) against the
+solver's voltages. Build is the decomposed solver's set-up, or the NLP's CasADi build plus
+Ipopt set-up; solve includes the NLP's warm start. ``vs_decomposed`` is a row's build plus
+solve time over the decomposed solver's on the same instance in the same run;
+``objective_gap`` the relative objective difference to the decomposed solver's.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import os
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+SYNTHETIC_KV = 20.0
+"""Nominal voltage of the synthetic feeders."""
+
+BUSES_PER_FEEDER = 150
+"""Buses per radial feeder leaving the synthetic substation (a 20 kV feeder carries a few MW)."""
+
+TARGET_LOWEST_V_PU = 0.93
+"""Each synthetic feeder's loads are scaled so that its lowest voltage at nominal load is this."""
+
+V_MIN_MARGIN_PU = 0.004
+"""The binding lower limit: this much above the lowest voltage of the unconstrained optimum."""
+
+NLP_BUS_CAP = 1000
+"""Largest feeder (buses) on which the NLP runs as the reference."""
+
+
+def synthetic_net(n_buses: int, seed: int):
+    """A seeded radial 20 kV pandapower net of ``n_buses`` buses (the root included).
+
+    A substation bus (the external grid at 1.02 pu) feeds ``ceil((n - 1) / BUSES_PER_FEEDER)``
+    feeders. Each feeder is an overhead trunk of ``2 sqrt(size)`` sections (0.5-1.2 km, r 0.31
+    ohm/km, x 0.38 ohm/km, 400 A: 95 mm^2 aluminium) with laterals of 2-8 buses hanging off random
+    trunk or lateral buses, built of 0.3-0.8 km sections (r 0.45-0.65 ohm/km, x 0.38-0.42
+    ohm/km, 200 A: 50-70 mm^2).
+    Every non-root bus has a load of 15-90 kW at power factor 0.95; each feeder's loads are then
+    scaled so that its lowest voltage at nominal load is :data:`TARGET_LOWEST_V_PU`.
+    """
+    import pandapower as pp
+
+    if n_buses < 2:
+        raise ValueError(f"n_buses: expected at least 2, got {n_buses}")
+    rng = np.random.default_rng(seed)
+    net = pp.create_empty_network(name=f"synthetic-{n_buses}-s{seed}", sn_mva=10.0)
+    n_feeders = math.ceil((n_buses - 1) / BUSES_PER_FEEDER)
+    sizes = np.full(n_feeders, (n_buses - 1) // n_feeders)
+    sizes[: (n_buses - 1) - sizes.sum()] += 1
+    parent, kind, feeder_of = [-1], [""], [-1]
+
+    def chain(attach: int, length: int, label: str, feeder: int) -> list[int]:
+        """Append ``length`` buses in a row below ``attach``; return them."""
+        added = []
+        for _ in range(length):
+            parent.append(attach)
+            kind.append(label)
+            feeder_of.append(feeder)
+            attach = len(parent) - 1
+            added.append(attach)
+        return added
+
+    for f, size in enumerate(sizes):
+        trunk = min(int(size), max(2, int(round(2 * math.sqrt(size)))))
+        trunk_buses = chain(0, trunk, "trunk", f)
+        lateral_buses: list[int] = []
+        remaining = int(size) - trunk
+        while remaining > 0:
+            pool = trunk_buses if (not lateral_buses or rng.random() < 0.7) else lateral_buses
+            attach = int(pool[int(rng.integers(len(pool)))])
+            length = min(remaining, int(rng.integers(2, 9)))
+            lateral_buses += chain(attach, length, "lateral", f)
+            remaining -= length
+    n = len(parent)
+    buses = pp.create_buses(net, n, vn_kv=SYNTHETIC_KV, name=[f"b{j}" for j in range(n)])
+    pp.create_ext_grid(net, bus=int(buses[0]), vm_pu=1.02)
+    child = np.arange(1, n)
+    trunk_line = np.array([kind[j] == "trunk" for j in child])
+    length = np.where(trunk_line, rng.uniform(0.5, 1.2, n - 1), rng.uniform(0.3, 0.8, n - 1))
+    r = np.where(trunk_line, 0.31, rng.uniform(0.45, 0.65, n - 1))
+    x = np.where(trunk_line, 0.38, rng.uniform(0.38, 0.42, n - 1))
+    pp.create_lines_from_parameters(
+        net, from_buses=buses[np.asarray(parent[1:])], to_buses=buses[child], length_km=length,
+        r_ohm_per_km=r, x_ohm_per_km=x, c_nf_per_km=10.0,
+        max_i_ka=np.where(trunk_line, 0.4, 0.2))
+    p_mw = rng.uniform(0.015, 0.09, n - 1)
+    pp.create_loads(net, buses=buses[child], p_mw=p_mw, q_mvar=p_mw * math.tan(math.acos(0.95)))
+    _scale_to_target(net, np.asarray(feeder_of[1:]))
+    return net
+
+
+def _scale_to_target(net, feeder_of: np.ndarray) -> None:
+    """Scale each feeder's loads so that its lowest voltage at nominal load is the target."""
+    from networks.convert import from_pandapower
+    from networks.sweep import power_flow
+
+    for _ in range(3):  # the drop is nearly linear in the load: a few fixed-point rounds
+        feeder = from_pandapower(net)
+        flow = power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar)
+        v = flow.v_pu[0]
+        position_of_bus = feeder.merged
+        order = np.array([position_of_bus[int(b)] for b in net.load.bus])
+        drop = float(feeder.v_root_pu) - v
+        for f in np.unique(feeder_of):
+            positions = order[feeder_of == f]
+            lowest_drop = drop[positions].max()
+            factor = (float(feeder.v_root_pu) - TARGET_LOWEST_V_PU) / lowest_drop
+            rows = net.load.index[feeder_of == f]
+            net.load.loc[rows, "p_mw"] *= factor
+            net.load.loc[rows, "q_mvar"] *= factor
+
+
+def synthetic_feeder(n_buses: int, seed: int = 0):
+    """The :class:`~networks.feeder.Feeder` of :func:`synthetic_net`."""
+    from networks.load import load
+
+    return load(synthetic_net(n_buses, seed), name=f"synthetic-{n_buses}-s{seed}")
+
+
+def _instance(feeder_name: str, n_steps: int):
+    """The benchmark problem on ``feeder_name`` (``synthetic-N`` or a library feeder)."""
+    from hybrid.instances import standard_problem
+    from networks.load import load
+
+    if feeder_name.startswith("synthetic-"):
+        feeder = synthetic_feeder(int(feeder_name.split("-")[1]), seed=0)
+    else:
+        feeder = load(feeder_name)
+    problem = standard_problem(feeder, n_steps=n_steps, v_min_pu=0.8)
+    return standard_problem(feeder, n_steps=n_steps, v_min_pu=binding_v_min(problem))
+
+
+def binding_v_min(problem) -> float:
+    """:data:`V_MIN_MARGIN_PU` above the lowest voltage of the optimum without a lower limit."""
+    from hybrid.decomposed import solve_decomposed
+
+    solution = solve_decomposed(problem)
+    if solution.status != "optimal":
+        raise RuntimeError(f"{problem.name}: the optimum without a lower voltage limit is "
+                           f"{solution.status}: {solution.message}")
+    return float(np.sqrt(solution.values["v"]).min()) + V_MIN_MARGIN_PU
+
+
+def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndarray
+                    ) -> tuple[float, float]:
+    """Seconds of the pandapower check at the optimal injections, and its voltage mismatch."""
+    from networks.reference import reference_power_flow
+
+    started = time.perf_counter()
+    reference = reference_power_flow(problem.feeder, p_mw, q_mvar, on_failure="flag")
+    seconds = time.perf_counter() - started
+    mismatch = (float(np.abs(reference.v_pu - v_pu).max()) if reference.all_converged
+                else float("inf"))
+    return seconds, mismatch
+
+
+def _nodal_injections(problem, solution) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(T, n)`` loads in MW/Mvar and voltages in pu of a decomposed solution."""
+    p_mw = problem.base_p_mw.copy()
+    q_mvar = problem.base_q_mvar.copy()
+    for item, position in zip(problem.ensembles, problem.bus_of_ensemble):
+        power_kw = _consumption_kw(item, solution.values[f"flows:{item.name}"])
+        p_mw[:, position] += power_kw * item.n_devices / 1000.0
+        q_mvar[:, position] += power_kw * item.n_devices / 1000.0 * item.q_per_p
+    v_pu = np.hstack([np.full((problem.n_steps, 1), problem.feeder.v_root_pu),
+                      np.sqrt(solution.values["v"]).T])
+    return p_mw, q_mvar, v_pu
+
+
+def _consumption_kw(item, flows: np.ndarray) -> np.ndarray:
+    """``(T,)`` expected power of one device from its ``(E_c, T)`` support-edge flows."""
+    from hybrid.formulation.ensemble_flows import support_edges
+
+    edges = support_edges(item.ensemble.transition)
+    return np.asarray(item.ensemble.power)[edges.dst] @ flows
+
+
+def _run_one(config: dict) -> dict:
+    """One row (in a child process): build, solve, verify."""
+    started = time.perf_counter()
+    problem = _instance(config["feeder"], config["steps"])
+    row = dict(config)
+    row["instance_seconds"] = time.perf_counter() - started
+    row["buses"] = problem.feeder.n_buses
+    row["ensembles"] = len(problem.ensembles)
+    row["variables"] = problem.n_steps * (1 + 4 * problem.feeder.n_branches + sum(
+        int(item.ensemble.support.sum()) for item in problem.ensembles))
+    if config["method"] == "decomposed":
+        from hybrid.decomposed import solve_decomposed
+
+        solution = solve_decomposed(problem)
+        row.update(status=solution.status, outer=solution.iterations["outer"],
+                   inner=solution.iterations["inner"], dp=solution.iterations["dp"],
+                   build_seconds=solution.timings["build"],
+                   solve_seconds=solution.timings["solve"], objective=solution.objective)
+        p_mw, q_mvar, v_pu = _nodal_injections(problem, solution)
+        row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
+            problem, p_mw, q_mvar, v_pu)
+    else:
+        from hybrid.options import HybridOptions
+        from hybrid.solve import solve_hybrid
+
+        result = solve_hybrid(problem, HybridOptions(verify=False))
+        timings = result.timings
+        row.update(status=result.status.value, outer=None, inner=result.iterations, dp=None,
+                   build_seconds=timings["build"] + timings["setup"],
+                   solve_seconds=timings["warm_start"] + timings["solve"],
+                   objective=result.objective)
+        row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
+            problem, result.p_mw, result.q_mvar, result.v_pu)
+    row["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    return row
+
+
+def _configurations(quick: bool) -> list[dict]:
+    sizes = ([("ieee33", 33), ("synthetic-300", 300)] if quick else
+             [("ieee33", 33), ("ieee69", 69), ("synthetic-300", 300), ("synthetic-1000", 1000),
+              ("synthetic-2000", 2000), ("synthetic-5000", 5000)])
+    steps = 24 if quick else 96
+    rows = []
+    for name, buses in sizes:
+        rows.append({"feeder": name, "steps": steps, "method": "decomposed"})
+        if buses <= NLP_BUS_CAP:
+            rows.append({"feeder": name, "steps": steps, "method": "nlp"})
+    return rows
+
+
+def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
+    """Run every configuration once in a fresh process; print and return the rows."""
+    from rich.console import Console
+
+    from hybrid.bench import write_rows
+
+    console = Console(width=220)
+    context = multiprocessing.get_context("spawn")
+    rows = []
+    for config in _configurations(quick):
+        with context.Pool(1) as pool:
+            rows.append(pool.apply(_run_one, (config,)))
+        console.log(f"{config} done: solve {rows[-1]['solve_seconds']:.2f} s")
+    decomposed = {r["feeder"]: r for r in rows if r["method"] == "decomposed"}
+    for r in rows:
+        r["total_seconds"] = r["build_seconds"] + r["solve_seconds"]
+    for r in rows:
+        mine = decomposed[r["feeder"]]
+        r["vs_decomposed"] = r["total_seconds"] / mine["total_seconds"]
+        r["objective_gap"] = (r["objective"] - mine["objective"]) / abs(mine["objective"])
+    console.print(_table(rows))
+    if json_path is not None:
+        write_rows(rows, json_path)
+    return rows
+
+
+COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
+           ("ensembles", "ensembles"), ("variables", "variables"), ("method", "method"),
+           ("status", "status"), ("outer", "outer"), ("inner", "inner"), ("dp", "dp"),
+           ("build_seconds", "build s"), ("solve_seconds", "solve s"),
+           ("total_seconds", "total s"), ("verify_seconds", "verify s"),
+           ("peak_memory_mb", "peak MB"), ("objective", "objective"),
+           ("objective_gap", "obj gap"), ("vs_decomposed", "x dec"),
+           ("pandapower_mismatch_pu", "pp |dv|"))
+"""The table's columns: row key and header."""
+
+
+def _table(rows: list[dict]):
+    from rich.table import Table
+
+    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores")
+    for _, header in COLUMNS:
+        table.add_column(header, justify="right")
+    for r in rows:
+        table.add_row(*(_format(r.get(key)) for key, _ in COLUMNS))
+    return table
+
+
+def _format(value) -> str:
+    """A table cell: objectives to 10 digits, other numbers to 3, ``-`` where missing."""
+    if isinstance(value, float):
+        return f"{value:.10g}" if abs(value) >= 1000 else f"{value:.3g}"
+    return "-" if value is None else str(value)
+
+
+def figure(json_path: Path | str, png_path: Path | str) -> None:
+    """Log-log plot of build plus solve time against buses for both methods, from the rows
+    that :func:`run` wrote to ``json_path`` (written to a temporary file, then renamed)."""
+    import json
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = json.loads(Path(json_path).read_text())
+    fig, ax = plt.subplots(figsize=(6.0, 4.2))
+    for method, marker in (("decomposed", "o"), ("nlp", "s")):
+        chosen = sorted((r for r in rows if r["method"] == method), key=lambda r: r["buses"])
+        ax.loglog([r["buses"] for r in chosen], [r["total_seconds"] for r in chosen],
+                  marker=marker, label=method)
+    buses = np.array(sorted({r["buses"] for r in rows}), dtype=float)
+    first = min((r for r in rows if r["method"] == "decomposed"), key=lambda r: r["buses"])
+    ax.loglog(buses, first["total_seconds"] * buses / first["buses"], ":", color="grey",
+              label="linear in buses")
+    steps = rows[0]["steps"]
+    ax.set_xlabel("buses")
+    ax.set_ylabel(f"build + solve seconds ({steps} steps)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    png_path = Path(png_path)
+    temporary = png_path.with_name(f".{png_path.stem}.part.png")
+    fig.savefig(temporary, dpi=120)
+    plt.close(fig)
+    temporary.replace(png_path)

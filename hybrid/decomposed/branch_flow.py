@@ -1,0 +1,334 @@
+"""Exact branch flow on the tree: Newton power flow and the Jacobian's forward and adjoint solves.
+
+The equations are those of :mod:`networks.feeder` (squared voltages ``v``, squared currents
+``l``, ideal taps on the parent side, shunts lumped at buses). Per non-root bus ``j`` fed by
+branch ``e`` from bus ``i`` the unknowns are ``u_j = (P[e], Q[e], l[e], v[j])`` and the
+residuals, in this order (the NLP's ``balance_p``, ``balance_q``, ``drop``, ``current``)::
+
+    P - p[j] - g[j] v[j] - sum_children P - r l
+    Q - q[j] + b[j] v[j] - sum_children Q - x l
+    v[j] - v[i] / tap^2 + 2 (r P + x Q) - (r^2 + x^2) l
+    l v[i] / tap^2 - P^2 - Q^2
+
+Their Jacobian in ``u`` is block-sparse along the tree: a 4x4 diagonal block ``D_j``, a column
+``c_j = (0, 0, -1/tap^2, l/tap^2)`` on the parent's ``v[i]``, and ``-1`` on the children's
+``P``, ``Q``. Block Gaussian elimination from the leaves to the root (no fill: each eliminated
+child only changes its parent's ``v`` column) factorises it in ``O(n)`` per step; a forward
+(tangent) solve and an adjoint (transposed) solve are then one pass up and one pass down the
+tree (:class:`TreeLevels`), all steps and right-hand sides at once. No ``n x n`` matrix is ever
+formed.
+
+Arrays in this module are in *level order* (:mod:`hybrid.decomposed.tree`) unless a function
+says otherwise, shaped ``(m, T, ...)``: node first, then step.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from hybrid.decomposed.tree import TreeLevels
+from networks.errors import PowerFlowError
+from networks.feeder import Feeder
+
+NEWTON_TOLERANCE_PU = 1e-12
+"""Largest branch-flow residual (per unit) at which the Newton power flow stops."""
+
+NEWTON_MAX_ITER = 30
+"""Newton iterations before the power flow restarts from :func:`networks.sweep.power_flow`."""
+
+
+@dataclass(frozen=True)
+class TreeNetwork:
+    """The numbers of one feeder's branch-flow equations, in level order.
+
+    ``r``, ``x``, ``z2 = r^2 + x^2``, ``inv_tap2 = 1 / tap^2`` ``(m,)`` per branch; ``g``, ``b``
+    ``(m,)`` the shunts of each branch's child bus; ``g_root``, ``b_root`` and ``v_root_sq`` of
+    the root; ``children`` ``(m, m)`` sparse, ``children[e, e'] = 1`` when node ``e'`` is a
+    child of node ``e``; ``root_children`` the slice of the root's children.
+    """
+
+    feeder: Feeder
+    tree: TreeLevels
+    r: np.ndarray
+    x: np.ndarray
+    z2: np.ndarray
+    inv_tap2: np.ndarray
+    g: np.ndarray
+    b: np.ndarray
+    g_root: float
+    b_root: float
+    v_root_sq: float
+    children: sp.csr_array
+
+    @classmethod
+    def from_feeder(cls, feeder: Feeder) -> TreeNetwork:
+        tree = TreeLevels.from_parent(feeder.parent)
+        m = tree.n_branches
+        order = tree.order
+        r = np.asarray(feeder.r_pu, float)[order]
+        x = np.asarray(feeder.x_pu, float)[order]
+        has_parent = tree.parent >= 0
+        children = sp.csr_array(
+            (np.ones(int(has_parent.sum())), (tree.parent[has_parent],
+                                              np.flatnonzero(has_parent))), shape=(m, m))
+        return cls(
+            feeder=feeder, tree=tree, r=r, x=x, z2=r**2 + x**2,
+            inv_tap2=1.0 / np.asarray(feeder.tap, float)[order] ** 2,
+            g=np.asarray(feeder.g_pu, float)[1:][order],
+            b=np.asarray(feeder.b_pu, float)[1:][order],
+            g_root=float(feeder.g_pu[0]), b_root=float(feeder.b_pu[0]),
+            v_root_sq=float(feeder.v_root_pu) ** 2, children=children,
+        )
+
+    @property
+    def root_children(self) -> slice:
+        return self.tree.levels[0].nodes if self.tree.levels else slice(0, 0)
+
+    def sending_voltage(self, v: np.ndarray) -> np.ndarray:
+        """``(m, T)`` ``v[i] / tap^2`` of each branch's parent ``i`` from the non-root ``v``."""
+        parent = self.tree.parent
+        v_parent = np.where((parent >= 0)[:, None], v[np.maximum(parent, 0)], self.v_root_sq)
+        return v_parent * self.inv_tap2[:, None]
+
+    def residuals(self, point: OperatingPoint, p: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """``(m, T, 4)`` residuals at ``point`` for non-root nodal loads ``p``, ``q`` ``(m, T)``."""
+        P, Q, l, v = point.P, point.Q, point.l, point.v
+        r, x = self.r[:, None], self.x[:, None]
+        out = np.empty(P.shape + (4,))
+        out[..., 0] = P - p - self.g[:, None] * v - self.children @ P - r * l
+        out[..., 1] = Q - q + self.b[:, None] * v - self.children @ Q - x * l
+        out[..., 2] = v - self.sending_voltage(v) + 2 * (r * P + x * Q) - self.z2[:, None] * l
+        out[..., 3] = l * self.sending_voltage(v) - P**2 - Q**2
+        return out
+
+    def import_pu(self, point: OperatingPoint, p_root: np.ndarray) -> np.ndarray:
+        """``(T,)`` root import ``p[0] + g[0] v[0] + sum over the root's branches of P``."""
+        return p_root + self.g_root * self.v_root_sq + point.P[self.root_children].sum(axis=0)
+
+
+@dataclass
+class OperatingPoint:
+    """An AC operating point of ``T`` steps in level order: ``(m, T)`` ``P``, ``Q`` (sending
+    end), ``l`` (squared current), ``v`` (squared voltage of each branch's child bus), per unit."""
+
+    P: np.ndarray
+    Q: np.ndarray
+    l: np.ndarray
+    v: np.ndarray
+
+    def stacked(self) -> np.ndarray:
+        return np.stack([self.P, self.Q, self.l, self.v], axis=-1)
+
+    @classmethod
+    def from_stacked(cls, u: np.ndarray) -> OperatingPoint:
+        return cls(u[..., 0].copy(), u[..., 1].copy(), u[..., 2].copy(), u[..., 3].copy())
+
+
+@dataclass(frozen=True)
+class Factorisation:
+    """The branch-flow Jacobian at one operating point, factorised along the tree.
+
+    Eliminating the children of node ``j`` leaves its block
+
+        [[1, 0, -r, -a], [0, 1, -x, -c], [2r, 2x, -z2, 1], [-2P, -2Q, s, 0]]
+
+    (``a = g - sum over children of w[0]``, ``c = -b - sum of w[1]``, ``s = v[i] / tap^2``).
+    Rows 0 and 1 give ``P`` and ``Q`` from ``l`` and ``v``, which leaves the 2x2 system
+    ``[[z2, kappa], [sigma, -tau]]`` with ``kappa = 1 + 2 (r a + x c)``, ``sigma = s - 2 (r P +
+    x Q)``, ``tau = 2 (P a + Q c)`` and determinant ``delta = -z2 tau - kappa sigma``; block
+    solves and their transposes are a few elementwise operations. ``w`` ``(m, B, 4)`` is each
+    block's response to its parent's voltage column ``(0, 0, -1/tap^2, l/tap^2)``. Arrays are
+    ``(m, B)`` for ``B`` steps; :meth:`steps` selects steps (for limits that live at one step
+    each).
+    """
+
+    network: TreeNetwork
+    a: np.ndarray
+    c: np.ndarray
+    P2: np.ndarray
+    Q2: np.ndarray
+    kappa: np.ndarray
+    sigma: np.ndarray
+    tau: np.ndarray
+    delta: np.ndarray
+    w: np.ndarray
+
+    @classmethod
+    def at(cls, network: TreeNetwork, point: OperatingPoint) -> Factorisation:
+        m, n_steps = point.P.shape
+        tree = network.tree
+        r, x, z2 = network.r[:, None], network.x[:, None], network.z2[:, None]
+        sending = network.sending_voltage(point.v)
+        P2, Q2 = 2.0 * point.P, 2.0 * point.Q
+        column_v = network.inv_tap2[:, None] * np.ones((1, n_steps))
+        column_l = point.l * network.inv_tap2[:, None]
+        a = np.broadcast_to(network.g[:, None], (m, n_steps)).copy()
+        c = np.broadcast_to(-network.b[:, None], (m, n_steps)).copy()
+        kappa, sigma, tau, delta = (np.empty((m, n_steps)) for _ in range(4))
+        w = np.empty((m, n_steps, 4))
+        for level in reversed(tree.levels):  # leaves first: children fold into their parent
+            k = level.nodes
+            kappa[k] = 1.0 + 2.0 * (r[k] * a[k] + x[k] * c[k])
+            sigma[k] = sending[k] - r[k] * P2[k] - x[k] * Q2[k]
+            tau[k] = P2[k] * a[k] + Q2[k] * c[k]
+            delta[k] = -z2[k] * tau[k] - kappa[k] * sigma[k]
+            h2, h3 = -column_v[k], column_l[k]
+            l_part = (-tau[k] * h2 - kappa[k] * h3) / delta[k]
+            v_part = (-sigma[k] * h2 + z2[k] * h3) / delta[k]
+            w[k, :, 0] = r[k] * l_part + a[k] * v_part
+            w[k, :, 1] = x[k] * l_part + c[k] * v_part
+            w[k, :, 2] = l_part
+            w[k, :, 3] = v_part
+            if level.parent_slice is not None:
+                pulled = tree.sum_children(level, w[k][..., 0:2])
+                a[level.parents] -= pulled[..., 0]
+                c[level.parents] -= pulled[..., 1]
+        return cls(network, a, c, P2, Q2, kappa, sigma, tau, delta, w)
+
+    def steps(self, index: np.ndarray) -> Factorisation:
+        """The factorisation of the steps ``index`` (``(B',)``, repeats allowed)."""
+        return Factorisation(self.network, *(getattr(self, name)[:, index] for name in (
+            "a", "c", "P2", "Q2", "kappa", "sigma", "tau", "delta", "w")))
+
+    def _coefficients(self, k: slice) -> tuple[np.ndarray, ...]:
+        """The block coefficients of nodes ``k``, shaped to broadcast over ``(k, B, R)``."""
+        network = self.network
+        constants = tuple(values[k, None, None] for values in (network.r, network.x, network.z2))
+        return constants + tuple(values[k][..., None] for values in (
+            self.a, self.c, self.P2, self.Q2, self.kappa, self.sigma, self.tau, self.delta))
+
+    def _block(self, k: slice, f: np.ndarray) -> np.ndarray:
+        """Solve the eliminated blocks of nodes ``k`` for ``f`` ``(k, B, R, 4)``."""
+        r, x, z2, a, c, P2, Q2, kappa, sigma, tau, delta = self._coefficients(k)
+        f0, f1 = f[..., 0], f[..., 1]
+        h2 = f[..., 2] - 2.0 * (r * f0 + x * f1)
+        h3 = f[..., 3] + P2 * f0 + Q2 * f1
+        out = np.empty_like(f)
+        out[..., 2] = (-tau * h2 - kappa * h3) / delta
+        out[..., 3] = (-sigma * h2 + z2 * h3) / delta
+        out[..., 0] = f0 + r * out[..., 2] + a * out[..., 3]
+        out[..., 1] = f1 + x * out[..., 2] + c * out[..., 3]
+        return out
+
+    def _block_transposed(self, k: slice, y: np.ndarray) -> np.ndarray:
+        """Solve the transposed eliminated blocks of nodes ``k`` for ``y`` ``(k, B, R, 4)``."""
+        r, x, z2, a, c, P2, Q2, kappa, sigma, tau, delta = self._coefficients(k)
+        y0, y1 = y[..., 0], y[..., 1]
+        k2 = y[..., 2] + r * y0 + x * y1
+        k3 = y[..., 3] + a * y0 + c * y1
+        out = np.empty_like(y)
+        out[..., 2] = (-tau * k2 - sigma * k3) / delta
+        out[..., 3] = (-kappa * k2 + z2 * k3) / delta
+        out[..., 0] = y0 - 2.0 * r * out[..., 2] + P2 * out[..., 3]
+        out[..., 1] = y1 - 2.0 * x * out[..., 2] + Q2 * out[..., 3]
+        return out
+
+    def solve(self, f: np.ndarray) -> np.ndarray:
+        """``u`` ``(m, B, R, 4)`` with ``J u = f`` for ``f`` ``(m, B, R, 4)`` (``R`` right-hand
+        sides per step)."""
+        tree = self.network.tree
+        w = self.w
+        f = f.copy()
+        u = np.empty_like(f)
+        for level in reversed(tree.levels):
+            nodes = level.nodes
+            u[nodes] = self._block(nodes, f[nodes])
+            if level.parent_slice is not None:
+                f[level.parents, ..., 0:2] += tree.sum_children(level, u[nodes][..., 0:2])
+        for level in tree.levels[1:]:
+            v_parent = u[level.parent_slice][level.parent_of][..., 3]           # (k, B, R)
+            u[level.nodes] -= w[level.nodes][:, :, None, :] * v_parent[..., None]
+        return u
+
+    def tangent(self, dp: np.ndarray, dq: np.ndarray) -> np.ndarray:
+        """``du`` ``(m, B, R, 4)`` = ``(dP, dQ, dl, dv)`` for non-root load changes ``dp``, ``dq``
+        ``(m, B, R)`` per unit."""
+        f = np.zeros(dp.shape + (4,))
+        f[..., 0] = dp
+        f[..., 1] = dq
+        return self.solve(f)
+
+    def adjoint(self, weights: np.ndarray, head_weight: np.ndarray) -> np.ndarray:
+        """Gradient of ``phi = sum weights * u + head_weight * P_head`` in the nodal loads.
+
+        ``weights`` ``(m, B, R, 4)`` on ``(P, Q, l, v)``, ``head_weight`` ``(B, R)`` on the root
+        import. Returns ``(m, B, R, 2)``: ``d phi / d p[j]`` and ``d phi / d q[j]`` of every
+        non-root bus (the root's are ``head_weight`` and 0).
+        """
+        tree = self.network.tree
+        w = self.w
+        bar = weights.copy()
+        bar[self.network.root_children, ..., 0] += head_weight
+        for level in reversed(tree.levels):  # reverse of the pass down: leaves first
+            if level.parent_slice is not None:
+                pull = np.einsum("kti,ktri->ktr", w[level.nodes], bar[level.nodes])
+                bar[level.parents, ..., 3] -= tree.sum_children(level, pull)
+        out = np.empty_like(bar)
+        for level in tree.levels:  # reverse of the pass up: root first
+            rhs = bar[level.nodes]
+            if level.parent_slice is not None:
+                rhs[..., 0:2] += out[level.parent_slice][level.parent_of][..., 0:2]
+            out[level.nodes] = self._block_transposed(level.nodes, rhs)
+        return out[..., 0:2]
+
+
+def newton_power_flow(network: TreeNetwork, p: np.ndarray, q: np.ndarray,
+                      start: OperatingPoint | None = None,
+                      tolerance: float = NEWTON_TOLERANCE_PU,
+                      max_iter: int = NEWTON_MAX_ITER) -> tuple[OperatingPoint, Factorisation, int]:
+    """Solve the branch-flow equations for non-root loads ``p``, ``q`` ``(m, T)`` (level order,
+    per unit) by Newton's method from ``start`` (default: the sweep of :mod:`networks.sweep`).
+
+    Returns the point, the factorised Jacobian there and the number of Newton steps. Restarts
+    once from the sweep if Newton does not converge from ``start``; raises
+    :class:`~networks.errors.PowerFlowError` (from the sweep, naming the steps) if the loads
+    have no solution.
+    """
+    if start is not None:
+        found = _newton(network, p, q, start, tolerance, max_iter)
+        if found is not None:
+            return found
+    found = _newton(network, p, q, _sweep_point(network, p, q), tolerance, max_iter)
+    if found is None:
+        raise PowerFlowError(f"branch-flow Newton on feeder {network.feeder.name!r} did not "
+                             f"reach {tolerance:g} pu from the sweep's solution")
+    return found
+
+
+def _newton(network: TreeNetwork, p: np.ndarray, q: np.ndarray, start: OperatingPoint,
+            tolerance: float, max_iter: int
+            ) -> tuple[OperatingPoint, Factorisation, int] | None:
+    point = start
+    for iteration in range(max_iter + 1):
+        residual = network.residuals(point, p, q)
+        worst = float(np.abs(residual).max(initial=0.0))
+        if worst <= tolerance:
+            return point, Factorisation.at(network, point), iteration
+        if not np.isfinite(worst) or iteration == max_iter:
+            return None
+        factor = Factorisation.at(network, point)
+        step = factor.solve(-residual[:, :, None, :])[:, :, 0, :]
+        point = OperatingPoint.from_stacked(point.stacked() + step)
+    return None
+
+
+def _sweep_point(network: TreeNetwork, p: np.ndarray, q: np.ndarray) -> OperatingPoint:
+    """The sweep's solution at level-order loads ``p``, ``q`` (per unit) as a start for Newton."""
+    from networks.sweep import power_flow
+
+    feeder = network.feeder
+    tree = network.tree
+    base = feeder.base_mva
+    n_steps = p.shape[1]
+    p_mw = np.zeros((n_steps, feeder.n_buses))
+    q_mvar = np.zeros((n_steps, feeder.n_buses))
+    p_mw[:, 1:] = tree.from_levels(p).T * base
+    q_mvar[:, 1:] = tree.from_levels(q).T * base
+    flow = power_flow(feeder, p_mw, q_mvar)
+    point = OperatingPoint(
+        P=tree.to_levels(flow.p_mw.T / base), Q=tree.to_levels(flow.q_mvar.T / base),
+        l=tree.to_levels(flow.l_pu.T), v=tree.to_levels(flow.v_sq_pu[:, 1:].T))
+    return point
