@@ -62,14 +62,14 @@ class BranchFlowData:
     @classmethod
     def from_feeder(cls, feeder: Feeder) -> BranchFlowData:
         m = feeder.n_branches
-        parent = feeder.branch_from
-        non_root = parent > 0
-        branches = np.arange(m)
-        # Branch e' leaves bus parent[e'+1]; that bus is the child of branch parent[e'+1] - 1.
-        children = sparse_dm(parent[non_root] - 1, branches[non_root], np.ones(non_root.sum()),
-                             (m, m))
-        parent_of_branch = sparse_dm(branches[non_root], parent[non_root] - 1,
-                                     np.ones(non_root.sum()), (m, m))
+        non_root = feeder.branch_from > 0
+        # The feeder's children incidence C (n, m), C[i, e'] = 1 when branch e' leaves bus i;
+        # its non-root rows are branch -> child-branch (bus j is the child of branch j - 1).
+        children_of_bus = feeder.tree.children_matrix.tocoo()
+        below = children_of_bus.row > 0
+        rows, cols = children_of_bus.row[below] - 1, children_of_bus.col[below]
+        children = sparse_dm(rows, cols, np.ones(rows.size), (m, m))
+        parent_of_branch = sparse_dm(cols, rows, np.ones(rows.size), (m, m))
         return cls(
             n_buses=feeder.n_buses,
             v_root_sq=float(feeder.v_root_pu) ** 2,
