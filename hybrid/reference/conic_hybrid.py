@@ -5,6 +5,10 @@ Ipopt: the same data, written again in cvxpy's modelling language (exponential c
 welfare, second-order cones for ``P^2 + Q^2 <= l v / tap^2``). Used by the tests and as the
 baseline of ``hybrid bench nlp``. cvxpy and Clarabel are test dependencies
 (``pip install -e ".[test]"``).
+
+The branch-flow equations and the ensemble's cones are written here again on purpose, from the
+feeder's arrays, instead of reusing :mod:`hybrid.formulation` or the components: a reference
+that shared the NLP's code could share its mistakes.
 """
 
 from __future__ import annotations
