@@ -7,6 +7,7 @@ prints its tables and returns its rows.
 from __future__ import annotations
 
 import importlib
+import inspect
 from pathlib import Path
 
 import click
@@ -16,6 +17,9 @@ _JSON = click.option(
     help="Also write the rows as a JSON list to this file.",
 )
 _QUICK = click.option("--quick", is_flag=True, help="Smaller sizes, for a smoke run.")
+_REPEATS = click.option("--repeats", type=click.IntRange(min=1), default=None,
+                        help="Runs per row, each in a fresh process (the table quotes medians; "
+                             "benchmarks that repeat in-process ignore it).")
 
 
 @click.group()
@@ -26,10 +30,13 @@ def bench() -> None:
 def _runner(module: str, help_text: str) -> click.Command:
     @_JSON
     @_QUICK
-    def command(json_path: Path | None, quick: bool) -> None:
+    @_REPEATS
+    def command(json_path: Path | None, quick: bool, repeats: int | None) -> None:
         if json_path is not None:
             json_path.parent.mkdir(parents=True, exist_ok=True)
-        importlib.import_module(f"hybrid.bench.{module}").run(quick=quick, json_path=json_path)
+        run = importlib.import_module(f"hybrid.bench.{module}").run
+        extra = {"repeats": repeats} if "repeats" in inspect.signature(run).parameters else {}
+        run(quick=quick, json_path=json_path, **extra)
 
     command.__doc__ = help_text
     return click.command(name=module.replace("_", "-"))(command)
