@@ -26,13 +26,18 @@ PAIRS = (
     ("ieee33-voltage-limited-dr", None, "feasible"),
     ("ieee33-voltage-limited-dr", {"v_min_pu": 0.995}, "obvious"),
     ("ieee33-voltage-limited-dr", {"v_min_pu": 0.925}, "subtle"),
+    ("ieee33-voltage-limited-dr", {"v_min_pu": 0.925, "solver.elastic_first": False},
+     "subtle, strict first"),
     ("ieee33-price-response", None, "feasible"),
     ("ieee33-price-response", {"v_min_pu": 0.95}, "obvious"),
     ("kerber-lv-current-limits", None, "feasible"),
     ("kerber-lv-current-limits", {"load_scale": 3.0}, "obvious"),
     ("kerber-lv-current-limits", {"load_scale": 2.2}, "subtle"),
+    ("kerber-lv-current-limits", {"load_scale": 2.2, "solver.elastic_first": False},
+     "subtle, strict first"),
 )
-"""``(case, overrides, kind)``: the feasible twin first, then its infeasible variants."""
+"""``(case, overrides, kind)``: the feasible twin first, then its infeasible variants (the
+subtle ones also with the strict problem first, the policy before ``elastic_first = "auto"``)."""
 
 
 def _run_one(config: dict) -> dict:
