@@ -159,12 +159,18 @@ def _initial_states(initial, n_states: int, n_devices: int | None, rng: np.rando
         return rng.choice(n_states, size=n, p=rho0 / rho0.sum())
     if sampling != "counts":
         raise InputError(f"initial_sampling: expected 'counts' or 'random', got {sampling!r}")
-    ideal = n * rho0
+    return rng.permutation(np.repeat(np.arange(n_states), rounded_counts(rho0, n)))
+
+
+def rounded_counts(distribution: np.ndarray, n_devices: int) -> np.ndarray:
+    """``(S,)`` integer devices per state closest to ``n_devices * distribution`` that sum to
+    ``n_devices``: the floors, plus one for the largest remainders (ties: the lower state)."""
+    ideal = int(n_devices) * np.asarray(distribution, dtype=float)
     counts = np.floor(ideal).astype(np.int64)
-    remainder = n - int(counts.sum())
+    remainder = int(n_devices) - int(counts.sum())
     if remainder > 0:
         counts[np.argsort(counts - ideal, kind="stable")[:remainder]] += 1
-    return rng.permutation(np.repeat(np.arange(n_states), counts))
+    return counts
 
 
 def alias_tables(distributions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

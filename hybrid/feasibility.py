@@ -137,8 +137,8 @@ def may_violate(problem: HybridProblem) -> dict[str, np.ndarray] | None:
     low, high = flows["low"], flows["high"]
     broken = ~(low.converged & high.converged)[None, :]
     with np.errstate(invalid="ignore"):
-        v_min = problem.v_min_pu[1:, None] - high.v_pu[:, 1:].T > -TOLERANCE_PU
-        v_max = low.v_pu[:, 1:].T - problem.v_max_pu[1:, None] > -TOLERANCE_PU
+        v_min = problem.v_min_by_step_pu[:, 1:].T - high.v_pu[:, 1:].T > -TOLERANCE_PU
+        v_max = low.v_pu[:, 1:].T - problem.v_max_by_step_pu[:, 1:].T > -TOLERANCE_PU
         ratings = problem.enforced_ratings_pu[:, None]
         i_max = (np.sqrt(np.maximum(high.l_pu.T, 0.0)) - ratings > -TOLERANCE_PU) | (
             np.sqrt(np.maximum(low.l_pu.T, 0.0)) - ratings > -TOLERANCE_PU)

@@ -88,6 +88,14 @@ def crossed_limits(v_min_pu, v_max_pu) -> int | None:
     return int(crossed[0]) if crossed.size else None
 
 
+def voltage_limits_by_step(limit: np.ndarray, margin: np.ndarray | None, n_steps: int,
+                           sign: float) -> np.ndarray:
+    """``(T, n)`` per-bus ``limit`` ``(n,)`` moved by ``sign * margin`` ``(T, n)`` (no margin:
+    the limit at every step)."""
+    limit = np.broadcast_to(np.asarray(limit, dtype=float), (n_steps, np.size(limit)))
+    return limit.copy() if margin is None else limit + sign * np.asarray(margin)
+
+
 @dataclass(eq=False)
 class HybridProblem:
     """Everything the hybrid NLP needs, validated on construction.
@@ -126,6 +134,17 @@ class HybridProblem:
         Demand-response mode only: the request is on the sum of several feeders' imports and
         is held by the :class:`hybrid.network.NetworkProblem` that holds this feeder; this
         feeder has no request of its own (``request_mw`` is all NaN, no deviation penalty).
+    violation_probability:
+        Risk-limited voltages (docs/operation.md): the largest probability of a voltage
+        violation per bus and step that finite fleets and forecast errors may give, in
+        ``(0, 0.5)``; ``None``: the mean-field limits alone.
+        :func:`hybrid.operation.risk.solve_risk_limited` turns it into :attr:`v_margin_pu`.
+    forecast:
+        The forecast-error model of the base load and price
+        (:class:`hybrid.operation.forecast.ForecastError`), or ``None``: exact forecasts.
+    v_margin_pu:
+        ``(T, n)`` non-negative tightening of both voltage limits per step and bus, pu: the
+        NLP enforces ``v_min_pu + margin <= v <= v_max_pu - margin``. ``None``: no margin.
     """
 
     feeder: Feeder
@@ -144,6 +163,9 @@ class HybridProblem:
     start_hour: float = 0.0
     devices: Sequence = ()
     shared_request: bool = False
+    violation_probability: float | None = None
+    forecast: object | None = None
+    v_margin_pu: np.ndarray | None = None
     bus_of_ensemble: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -169,6 +191,7 @@ class HybridProblem:
             )
         self._check_ensembles()
         self._check_mode(n_steps)
+        self._check_risk(n_steps, n)
 
     @property
     def n_steps(self) -> int:
@@ -179,6 +202,16 @@ class HybridProblem:
     def step_hours(self) -> float:
         """Step length in hours."""
         return self.step_minutes / 60.0
+
+    @property
+    def v_min_by_step_pu(self) -> np.ndarray:
+        """``(T, n)`` lower voltage limit the NLP enforces: ``v_min_pu`` plus the margin."""
+        return voltage_limits_by_step(self.v_min_pu, self.v_margin_pu, self.n_steps, +1.0)
+
+    @property
+    def v_max_by_step_pu(self) -> np.ndarray:
+        """``(T, n)`` upper voltage limit the NLP enforces: ``v_max_pu`` minus the margin."""
+        return voltage_limits_by_step(self.v_max_pu, self.v_margin_pu, self.n_steps, -1.0)
 
     @property
     def enforced_ratings_pu(self) -> np.ndarray:
@@ -288,6 +321,25 @@ class HybridProblem:
         if penalty is not None and not (np.isfinite(penalty) and penalty > 0):
             raise InputError(
                 f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")
+
+    def _check_risk(self, n_steps: int, n_buses: int) -> None:
+        eps = self.violation_probability
+        if eps is not None and not (0 < eps < 0.5):
+            raise InputError(f"violation_probability: expected a number in (0, 0.5), got {eps}")
+        if self.v_margin_pu is None:
+            return
+        margin = as_finite_array("v_margin_pu", self.v_margin_pu, ndim=2)
+        if margin.shape != (n_steps, n_buses) or (margin < 0).any():
+            raise InputError(f"v_margin_pu: expected non-negative numbers of shape (T={n_steps}, "
+                             f"buses={n_buses}), got shape {margin.shape}")
+        self.v_margin_pu = margin
+        low, high = self.v_min_by_step_pu[:, 1:], self.v_max_by_step_pu[:, 1:]
+        if (low >= high).any():
+            t, j = (int(i) for i in np.argwhere(low >= high)[0])
+            raise InputError(
+                f"v_margin_pu: at bus {self.feeder.buses[j + 1]}, step {t + 1} the margin "
+                f"{margin[t, j + 1]:.4g} pu crosses the voltage limits "
+                f"[{self.v_min_pu[j + 1]}, {self.v_max_pu[j + 1]}]: the risk limit cannot be met")
 
     def _check_shared_request(self, n_steps: int) -> None:
         if self.mode != "demand_response":

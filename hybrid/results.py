@@ -246,6 +246,26 @@ class HybridResult:
     diagnosis: Diagnosis | None = None
     verification_skipped: bool = False
     """The checks were turned off (``HybridOptions(verify=False)``): not verified, not failed."""
+    v_margin_pu: np.ndarray | None = None
+    """``(T, n)`` risk margin on both voltage limits the solve enforced (``None``: none)."""
+    violation_probability: float | None = None
+    """The risk limit the margin was made for (``None``: mean-field limits)."""
+    forecast: object | None = None
+    """The problem's forecast-error model (:class:`hybrid.operation.forecast.ForecastError`)."""
+
+    @property
+    def v_min_by_step_pu(self) -> np.ndarray:
+        """``(T, n)`` lower voltage limit enforced at each step (``v_min_pu`` plus any margin)."""
+        from hybrid.problem import voltage_limits_by_step
+
+        return voltage_limits_by_step(self.v_min_pu, self.v_margin_pu, self.n_steps, +1.0)
+
+    @property
+    def v_max_by_step_pu(self) -> np.ndarray:
+        """``(T, n)`` upper voltage limit enforced at each step (``v_max_pu`` minus any margin)."""
+        from hybrid.problem import voltage_limits_by_step
+
+        return voltage_limits_by_step(self.v_max_pu, self.v_margin_pu, self.n_steps, -1.0)
 
     # ------------------------------------------------------------------ network arrays
     @property

@@ -78,8 +78,8 @@ def _network_checks(result: HybridResult) -> dict[str, Check]:
                                                    ", ".join(families))
 
     v = result.v_pu[:, 1:]
-    low = float(np.max(result.v_min_pu[None, 1:] - v, initial=0.0))
-    high = float(np.max(v - result.v_max_pu[None, 1:], initial=0.0))
+    low = float(np.max(result.v_min_by_step_pu[:, 1:] - v, initial=0.0))
+    high = float(np.max(v - result.v_max_by_step_pu[:, 1:], initial=0.0))
     checks["voltage_limits"] = Check.at_most(max(low, high, 0.0), VOLTAGE_LIMIT_TOLERANCE_PU)
 
     rated = np.isfinite(result.i_max_pu)

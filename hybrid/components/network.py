@@ -11,8 +11,8 @@ blocks are called, which limits apply and how a result is read. Blocks (``m = n 
 branches, one column per step, per unit of the feeder's bases): ``p_head`` (1, T), ``v``,
 ``l``, ``P``, ``Q`` (m, T). Constraints: ``head`` (1, T), ``balance_p``, ``balance_q``,
 ``drop``, ``current`` (m, T). Limits: ``v_min``, ``v_max`` on ``v`` (squared voltages, reported
-in pu of magnitude), ``i_max`` on ``l`` where a branch has a rating and the problem enforces
-ratings.
+in pu of magnitude; per bus and step, tightened by any risk margin ``v_margin_pu``), ``i_max``
+on ``l`` where a branch has a rating and the problem enforces ratings.
 
 DLMPs: the multiplier of a bus's active-power balance is the marginal cost of one more pu of
 load there for one step, so ``dlmp = -lambda / (base_mva * step_hours)`` money per MWh (the
@@ -84,9 +84,9 @@ class BranchFlowNetwork:
 
         relax = self._relax() if model.elastic else {}
         buses = bus_elements(problem)
-        model.limit("v_min", v, elements=buses, lower=problem.v_min_pu[1:, None] ** 2,
+        model.limit("v_min", v, elements=buses, lower=problem.v_min_by_step_pu[:, 1:].T ** 2,
                     variable="v", relax=relax.get("v_min"), report=_magnitude, unit="pu")
-        model.limit("v_max", v, elements=buses, upper=problem.v_max_pu[1:, None] ** 2,
+        model.limit("v_max", v, elements=buses, upper=problem.v_max_by_step_pu[:, 1:].T ** 2,
                     variable="v", relax=relax.get("v_max"), report=_magnitude, unit="pu")
         ratings = problem.enforced_ratings_pu
         if np.isfinite(ratings).any():

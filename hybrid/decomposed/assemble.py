@@ -108,11 +108,12 @@ def diagnosis_of(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
     family = limits.family_of(index)
     point = lin.point
     voltage_rows = []
-    for name, limit in (("v_min", problem.v_min_pu), ("v_max", problem.v_max_pu)):
+    for name, limit in (("v_min", problem.v_min_by_step_pu),
+                        ("v_max", problem.v_max_by_step_pu)):
         pick = family == name
         branch = tree.order[node[pick]]
         reachable = np.sqrt(np.maximum(point.v[node[pick], step[pick]], 0.0))
-        limit_pu = limit[1:][branch]
+        limit_pu = limit[step[pick], branch + 1]
         voltage_rows.append(pd.DataFrame({
             "step": step[pick] + 1, "bus": buses[branch + 1], "limit": name,
             "limit_pu": limit_pu, "reachable_v_pu": reachable,

@@ -44,7 +44,8 @@ class Limits:
     n_steps, n_branches:
         ``T`` and ``m``.
     v_min_sq, v_max_sq:
-        ``(m,)`` squared voltage limits of each node (level order).
+        ``(m, T)`` squared voltage limits of each node (level order) and step (any risk
+        margin included).
     rated:
         ``(m_i,)`` level-order nodes whose branch current is limited; ``i_max_sq`` their limits.
     requested:
@@ -72,8 +73,8 @@ class Limits:
         feeder = problem.feeder
         T, m = problem.n_steps, feeder.n_branches
         order = tree.order
-        v_min_sq = problem.v_min_pu[1:][order] ** 2
-        v_max_sq = problem.v_max_pu[1:][order] ** 2
+        v_min_sq = problem.v_min_by_step_pu[:, 1:].T[order] ** 2
+        v_max_sq = problem.v_max_by_step_pu[:, 1:].T[order] ** 2
         i_max = np.asarray(feeder.i_max_pu, float)[order]
         rated = (np.flatnonzero(np.isfinite(i_max)) if problem.current_limits
                  else np.zeros(0, dtype=np.intp))
@@ -113,8 +114,8 @@ class Limits:
         """``(N,)`` ``g`` at squared voltages ``v`` and currents ``l`` ``(m, T)`` (level order)
         and the import ``p_head`` ``(T,)`` per unit."""
         return np.concatenate([
-            (self.v_min_sq[:, None] - v).ravel(),
-            (v - self.v_max_sq[:, None]).ravel(),
+            (self.v_min_sq - v).ravel(),
+            (v - self.v_max_sq).ravel(),
             (l[self.rated] - self.i_max_sq[:, None]).ravel(),
             p_head[self.requested] - self.target_pu,
         ])

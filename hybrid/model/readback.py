@@ -69,7 +69,8 @@ def read_result(problem: HybridProblem, components: Sequence, solution: Solution
         deviation_penalty_per_mwh=problem.deviation_penalty_per_mwh,
         v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
         i_max_pu=problem.enforced_ratings_pu, iterations=iterations, timings=timings,
-        solver_stats=solver_stats, diagnosis=diagnosis,
+        solver_stats=solver_stats, diagnosis=diagnosis, v_margin_pu=problem.v_margin_pu,
+        violation_probability=problem.violation_probability, forecast=problem.forecast,
     )
 
 
