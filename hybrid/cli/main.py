@@ -8,6 +8,7 @@ from hybrid.cli.bench import bench
 from hybrid.cli.check import check
 from hybrid.cli.feeders import feeders
 from hybrid.cli.paper import paper
+from hybrid.cli.simulate import simulate
 from hybrid.cli.solve import solve
 from hybrid.cli.study import study
 
@@ -18,5 +19,5 @@ def main() -> None:
     """Grid-aware optimiser for ensembles of cycling loads."""
 
 
-for command in (solve, study, check, feeders, paper, bench):
+for command in (solve, study, check, feeders, paper, bench, simulate):
     main.add_command(command)
