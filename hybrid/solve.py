@@ -31,8 +31,16 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     problem like the others) or objective terms; the NLP backend only.
     ``progress(stage, iteration, objective)`` is called as the solver iterates; ``stage`` is
     ``"soc"``, ``"nlp"`` or ``"elastic"`` for the NLP backend.
+    A problem with ``violation_probability`` and no ``v_margin_pu`` yet is solved with risk-
+    limited voltages (:func:`hybrid.operation.risk.solve_risk_limited`: solves iterated with
+    their margins).
     """
     options = HybridOptions() if options is None else options
+    if getattr(problem, "violation_probability", None) is not None \
+            and problem.v_margin_pu is None:
+        from hybrid.operation.risk import solve_risk_limited
+
+        return solve_risk_limited(problem, options, extra, progress)
     result = backend(choose_method(problem, options)).solve(problem, options, extra, progress)
     result.verification_skipped = not options.verify
     if options.verify and result.solved:

@@ -412,10 +412,20 @@ def _feeder_arguments(case: Case, place: _Place, profiles: Profiles, start_hour:
         feeder=feeder, ensembles=ensembles, step_minutes=horizon.step_minutes,
         price_per_mwh=price[solved], base_p_mw=base_p[solved], base_q_mvar=base_q[solved],
         v_min_pu=v_min, v_max_pu=v_max, current_limits=spec.limits.current_limits,
+        violation_probability=spec.limits.violation_probability, forecast=_forecast(spec),
         name=case.name if len(place.feeders) == 1 else f"{case.name}/{feeder.name}",
         start_hour=start_hour,
     )
     return arguments, tuple(groups)
+
+
+def _forecast(spec):
+    """The case's forecast-error model, or ``None`` without a ``[forecast]`` table."""
+    if spec.forecast is None:
+        return None
+    from hybrid.operation.forecast import ForecastError
+
+    return ForecastError(**spec.forecast.model_dump())
 
 
 def _nominal(case: Case, feeder: Feeder) -> tuple[np.ndarray, np.ndarray]:

@@ -479,11 +479,25 @@ class LimitsSpec(_Table):
     current_limits: bool = True
     """Enforce the feeder's branch current ratings where it has them."""
     per_bus: list[BusLimitSpec] = Field(default_factory=list)
+    violation_probability: Annotated[float, Field(gt=0, lt=0.5, allow_inf_nan=False)] | None \
+        = None
+    """Risk-limited voltages: the largest probability of a voltage violation per bus and step
+    that finite fleets and the ``[forecast]`` errors may give (docs/operation.md)."""
 
     @model_validator(mode="after")
     def _ordered(self) -> LimitsSpec:
         _check_order(self.v_min_pu, self.v_max_pu)
         return self
+
+
+class ForecastSpec(_Table):
+    """``[forecast]``: forecast errors of base load and price
+    (:class:`hybrid.operation.forecast.ForecastError`; docs/operation.md)."""
+
+    base_load_rel_std: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.05
+    price_rel_std: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.10
+    autocorrelation: Annotated[float, Field(ge=0, lt=1, allow_inf_nan=False)] = 0.9
+    bus_correlation: Annotated[float, Field(ge=0, le=1, allow_inf_nan=False)] = 0.0
 
 
 class RequestSpec(_Table):
@@ -575,6 +589,8 @@ class CaseSpec(_Table):
     limits: LimitsSpec = Field(default_factory=LimitsSpec)
     mode: ModeSpec = Field(default_factory=ModeSpec)
     solver: SolverSpec = Field(default_factory=SolverSpec)
+    forecast: ForecastSpec | None = None
+    """Forecast errors for simulations and risk limits; absent: exact forecasts."""
 
     @field_validator("ensembles")
     @classmethod

@@ -4,17 +4,19 @@ The schedule's ``rho`` is what infinitely many devices would do. Here every ense
 integer number of devices ``N``, each drawing its next state on its own from the column of its
 current state (the paper's level (c)), by the one device simulator
 :func:`hybrid.devices.simulate_devices`. ``runs`` independent fleets are simulated as one
-population of ``runs * N`` devices (device ``i`` belongs to run ``i // N``), so one call per
-ensemble covers every run.
+population of ``runs * N`` devices (run ``r``'s devices contiguous), so one call per ensemble
+covers every run.
 
 Where ``N`` comes from: the ensemble's ``n_devices`` (the case's expected count, written in
 ``ensembles.csv`` and ``signal.json``) rounded to the nearest integer, unless the caller gives
-its own count per ensemble (``n_devices={"ac@18": 40}``). The initial states are the
-schedule's ``rho[0]`` in integer counts (:func:`hybrid.devices.rounded_counts`: ``N rho0``
-rounded so that the counts sum to ``N``), the same in every run: the fleet is measured at the
-start, its future is random. Each simulated device carries the weight ``n_devices / N``
-(:func:`device_weight`), so that the fleet's expected power is the schedule's exactly and a
-growing ``N`` tends to the mean-field answer at the same load.
+its own count per ensemble (``n_devices={"ac@18": 40}``). The initial state of every device
+is drawn independently from the schedule's ``rho[0]`` (``rho[0]`` is a distribution: with
+ten devices and eight states, rounding ``N rho[0]`` to counts would move the fleet's mean
+power by several per cent), so that every device's state during step ``k`` is distributed as
+``rho[k]`` exactly and the fleet's counts are multinomial ``(N, rho[k])``. Each simulated
+device carries the weight ``n_devices / N`` (:func:`device_weight`), so that the fleet's
+expected power is the schedule's exactly and a growing ``N`` tends to the mean-field answer at
+the same load.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hybrid.devices import rounded_counts, simulate_devices
+from hybrid.devices import simulate_devices
 from hybrid.errors import InputError
 from hybrid.problem import KW_PER_MW
 
@@ -85,30 +87,26 @@ def fleet_sizes(ensembles: Sequence[FleetEnsemble],
     return sizes
 
 
-def states_of_counts(counts: np.ndarray) -> np.ndarray:
-    """``(runs * N,)`` device states of ``(runs, S)`` integer counts with the same total ``N``
-    per run: run ``r``'s devices are ``r * N .. (r + 1) * N - 1``, in state order."""
+def states_of_counts(counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Device states of ``(runs, S)`` integer counts: ``(states, run_of)``, both
+    ``(sum of counts,)``, run ``r``'s devices contiguous and in state order."""
     counts = np.asarray(counts)
     if counts.ndim != 2 or not np.issubdtype(counts.dtype, np.integer) or (counts < 0).any():
         raise InputError(f"counts: expected a (runs, S) array of non-negative integers, got "
                          f"shape {counts.shape} and dtype {counts.dtype}")
-    totals = counts.sum(axis=1)
-    if (totals != totals[0]).any():
-        raise InputError(f"counts: every run needs the same number of devices, got totals "
-                         f"{sorted(set(totals.tolist()))[:5]}")
-    n_states = counts.shape[1]
-    return np.repeat(np.tile(np.arange(n_states), counts.shape[0]), counts.ravel())
+    runs, n_states = counts.shape
+    states = np.repeat(np.tile(np.arange(n_states), runs), counts.ravel())
+    return states, np.repeat(np.arange(runs), counts.sum(axis=1))
 
 
-def counts_of_states(states: np.ndarray, runs: int, n_states: int) -> np.ndarray:
-    """``(..., runs, S)`` devices per state of ``(..., runs * N)`` states laid out as in
-    :func:`states_of_counts`."""
+def counts_of_states(states: np.ndarray, run_of: np.ndarray, runs: int, n_states: int
+                     ) -> np.ndarray:
+    """``(..., runs, S)`` devices per state of ``(..., devices)`` states whose devices belong to
+    the runs ``run_of`` ``(devices,)``."""
     states = np.asarray(states, dtype=np.intp)
-    lead = states.shape[:-1]
-    flat = states.reshape(-1, runs, states.shape[-1] // runs)
-    keys = flat + (np.arange(runs) * n_states)[None, :, None]
-    out = np.stack([np.bincount(row.ravel(), minlength=runs * n_states) for row in keys])
-    return out.reshape(*lead, runs, n_states)
+    flat = states.reshape(-1, states.shape[-1]) + (np.asarray(run_of) * n_states)[None, :]
+    out = np.stack([np.bincount(row, minlength=runs * n_states) for row in flat])
+    return out.reshape(*states.shape[:-1], runs, n_states)
 
 
 def step_fleet(counts: np.ndarray, matrix: np.ndarray,
@@ -119,7 +117,7 @@ def step_fleet(counts: np.ndarray, matrix: np.ndarray,
     ----------
     counts:
         ``(runs, S)`` or ``(S,)`` non-negative integers: how many devices are in each state
-        during step ``t`` (every run the same total ``N``).
+        during step ``t`` (runs may hold different numbers of devices).
     matrix:
         ``(S, S)`` column-stochastic broadcast ``matrix[a, b] = P(b -> a)`` applied at ``t``
         (``signal.json``'s ``matrices[t]``, ``EnsembleResult.transitions[t]``).
@@ -144,26 +142,27 @@ def step_fleet(counts: np.ndarray, matrix: np.ndarray,
         raise InputError(f"matrix: expected shape ({n_states}, {n_states}) for counts of "
                          f"{n_states} states, got {matrix.shape}")
     runs = counts.shape[0]
-    states = states_of_counts(counts)
+    states, run_of = states_of_counts(counts)
     if states.size == 0:
         out = np.zeros_like(counts, dtype=np.int64)
     else:
         run = simulate_devices(matrix[None], states, seed=seed)
-        out = counts_of_states(run.states[1], runs, n_states)
+        out = counts_of_states(run.states[1], run_of, runs, n_states)
     return out[0] if single else out
 
 
 def simulate_fleet(ensemble: FleetEnsemble, n_devices: int, runs: int,
                    seed: int | np.random.Generator | None = None) -> FleetRun:
-    """``runs`` fleets of ``n_devices`` devices following ``ensemble.transitions`` from the
-    rounded initial counts (module docstring)."""
+    """``runs`` fleets of ``n_devices`` devices following ``ensemble.transitions``, every
+    device's initial state drawn from ``ensemble.initial`` (module docstring)."""
     transitions = np.asarray(ensemble.transitions, dtype=float)
     T, n_states = transitions.shape[0], transitions.shape[1]
     if n_devices == 0:
         return FleetRun(np.zeros((runs, T + 1, n_states), dtype=np.int64), np.zeros((runs, T)))
-    start = np.tile(rounded_counts(ensemble.initial, n_devices), (runs, 1))
-    run = simulate_devices(transitions, states_of_counts(start), seed=seed)
-    counts = np.moveaxis(counts_of_states(run.states, runs, n_states), 0, 1)
+    run = simulate_devices(transitions, ensemble.initial, n_devices=runs * n_devices,
+                           seed=seed, initial_sampling="random")
+    run_of = np.repeat(np.arange(runs), n_devices)
+    counts = np.moveaxis(counts_of_states(run.states, run_of, runs, n_states), 0, 1)
     return FleetRun(counts=counts, power_kw=counts[:, 1:] @ np.asarray(ensemble.state_power_kw))
 
 
