@@ -147,6 +147,9 @@ def summary_dict(result: HybridResult) -> dict:
         data["request_steps"] = int(given.sum())
         data["request_deviation_mwh"] = float(deviation.sum() * hours)
         data["request_max_deviation_mw"] = float(deviation.max(initial=0.0))
+    if "risk" in result.solver_stats:  # risk-limited voltages: the iteration of the margins
+        data["risk"] = {"violation_probability": result.violation_probability,
+                        **result.solver_stats["risk"]}
     verification = data.setdefault("verification", {})
     verification.setdefault("pandapower_max_voltage_mismatch_pu", {
         "value": None, "tolerance": None, "passed": None,
