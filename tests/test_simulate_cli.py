@@ -119,3 +119,22 @@ def test_risk_limited_schedule_meets_its_violation_probability(solved):
     assert before.max() > 0.3
     assert after.max() <= 0.05 + 4 * np.sqrt(0.05 * 0.95 / runs)
     assert limited.objective > deterministic.objective
+
+
+def test_a_folder_of_two_feeders_is_simulated_feeder_by_feeder(tmp_path):
+    """cigre-mv cut into its two transformer feeders (coupled by the request): one table
+    with a feeder column, every feeder's every bus at every step."""
+    out = tmp_path / "two"
+    case = Path(__file__).parent.parent / "cases" / "cigre-mv-demand-response.toml"
+    solved = run("solve", str(case), "--out", str(out), "--set", "feeder.split=feeders",
+                 "--set", "window=[64,66]", "--quiet", "--no-figures")
+    assert solved.exit_code == 0, solved.output
+    result = run("simulate", str(out), "--runs", "10", "--seed", "1", "--no-figures",
+                 "--quiet")
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(out / "simulation.csv")
+    assert table.columns[0] == "feeder"
+    nodes = pd.read_csv(out / "nodes.csv")
+    assert len(table) == len(nodes)
+    summary = json.loads((out / "simulation.json").read_text())
+    assert len(summary["feeders"]) == 2
