@@ -138,3 +138,22 @@ def test_a_folder_of_two_feeders_is_simulated_feeder_by_feeder(tmp_path):
     assert len(table) == len(nodes)
     summary = json.loads((out / "simulation.json").read_text())
     assert len(summary["feeders"]) == 2
+
+
+def test_case_keys_of_the_forecast_and_the_risk_limit():
+    """[forecast] and [limits] violation_probability reach the problem; bad values are
+    CaseErrors naming the key."""
+    from hybrid.cases import load_case
+    from hybrid.errors import InputError
+
+    case = load_case(CASE)
+    problem = case.problem({"window": [72, 73], "forecast.base_load_rel_std": 0.03,
+                            "limits.violation_probability": 0.1})
+    assert problem.forecast.base_load_rel_std == 0.03
+    assert problem.forecast.autocorrelation == 0.9  # the documented default
+    assert problem.violation_probability == 0.1
+    assert case.problem({"window": [72, 73]}).forecast is None
+    for key, value in (("forecast.autocorrelation", 1.0), ("limits.violation_probability", 0.5),
+                       ("forecast.bus_correlation", -0.1)):
+        with pytest.raises(InputError, match=key.split(".")[-1]):
+            case.problem({"window": [72, 73], key: value})

@@ -108,16 +108,16 @@ def _q_per_p(ensemble) -> float:
 
 # --------------------------------------------------------------------- problem.json
 def problem_document(result: HybridResult) -> dict:
-    """The ``problem.json`` of a result: the feeder's per-unit data, the forecast base load,
-    prices, request, limits, each ensemble's power factor and the forecast model (JSON-ready;
-    ``inf`` ratings as ``null``)."""
-    schedule = schedule_of_result(result) if result.solved else None
+    """The ``problem.json`` of a solved result: the feeder's per-unit data, the forecast base
+    load, prices, request, limits, each ensemble's power factor and the forecast model
+    (JSON-ready; ``inf`` ratings as ``null``)."""
+    from hybrid.export.tables import json_ready
+
+    schedule = schedule_of_result(result)
     feeder = result.feeder
-    T, n = result.p_mw.shape
-    base_p = schedule.base_p_mw if schedule else np.full((T, n), np.nan)
-    base_q = schedule.base_q_mvar if schedule else np.full((T, n), np.nan)
+    T = result.n_steps
     forecast = result.forecast
-    return _json({
+    return json_ready({
         "schema": PROBLEM_SCHEMA, "schema_version": PROBLEM_SCHEMA_VERSION,
         "case": result.name, "mode": result.mode, "step_minutes": float(result.step_minutes),
         "start_hour": float(result.start_hour),
@@ -128,7 +128,7 @@ def problem_document(result: HybridResult) -> dict:
             "merged": {str(k): int(v) for k, v in feeder.merged.items()},
             **{key: np.asarray(getattr(feeder, key)) for key in _FEEDER_ARRAYS},
         },
-        "base_p_mw": base_p, "base_q_mvar": base_q,
+        "base_p_mw": schedule.base_p_mw, "base_q_mvar": schedule.base_q_mvar,
         "price_per_mwh": np.asarray(result.price_per_mwh, float),
         "request_mw": (np.asarray(result.request_mw, float) if result.request_mw is not None
                        else np.full(T, np.nan)),
@@ -141,21 +141,6 @@ def problem_document(result: HybridResult) -> dict:
         "ensembles": [{"name": e.name, "bus": int(e.bus), "q_per_p": _q_per_p(e)}
                       for e in result.ensembles],
     })
-
-
-def _json(value):
-    """numpy to lists, non-finite numbers to ``None``."""
-    if isinstance(value, dict):
-        return {k: _json(v) for k, v in value.items()}
-    if isinstance(value, np.ndarray):
-        return _json(value.tolist())
-    if isinstance(value, list | tuple):
-        return [_json(v) for v in value]
-    if isinstance(value, float | np.floating):
-        return float(value) if np.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
 
 
 def _array(document: dict, key: str, where: Path, missing: float = np.nan) -> np.ndarray:
