@@ -131,7 +131,18 @@ def step_fleet(counts: np.ndarray, matrix: np.ndarray,
         ``(runs, S)`` (or ``(S,)`` for ``(S,)`` input) int64 counts during step ``t + 1``. Each
         device moves independently by :func:`hybrid.devices.simulate_devices`, so the counts
         out of state ``b`` are multinomial ``(counts[b], matrix[:, b])``; the total per run is
-        kept.
+        kept. The fleet's power during step ``t + 1`` is ``out @ state_power_kw`` (kW, one
+        device's power per state).
+
+    Raises
+    ------
+    InputError
+        ``counts`` not non-negative integers of shape ``(runs, S)`` or ``(S,)``; ``matrix`` not
+        ``(S, S)``, with a negative entry or a column not summing to 1 within 1e-9.
+
+    A closed loop measures the counts, re-solves from ``rho = counts / N`` and broadcasts the
+    new first matrix: ``counts = step_fleet(counts, matrices[0], rng)`` once per step with
+    one ``rng = numpy.random.default_rng(seed)`` for the whole day.
     """
     counts = np.asarray(counts)
     single = counts.ndim == 1
