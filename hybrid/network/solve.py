@@ -16,6 +16,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+from hybrid.errors import InputError
 from hybrid.network.problem import NetworkProblem
 from hybrid.network.results import NetworkResult, worst_status
 from hybrid.options import HybridOptions
@@ -38,6 +39,10 @@ def solve_network(network: NetworkProblem, options: HybridOptions | None = None,
     """
     options = HybridOptions() if options is None else options
     if network.coupled:
+        if any(f.violation_probability is not None for f in network.feeders):
+            raise InputError("limits.violation_probability: risk-limited voltages are solved "
+                             "feeder by feeder; feeders coupled by a request on the sum of "
+                             "their imports are not supported yet")
         return _solve_coupled(network, options, progress)
     jobs = [(problem, options) for problem in network.feeders]
     started = time.perf_counter()
