@@ -157,3 +157,33 @@ def test_case_keys_of_the_forecast_and_the_risk_limit():
                        ("forecast.bus_correlation", -0.1)):
         with pytest.raises(InputError, match=key.split(".")[-1]):
             case.problem({"window": [72, 73], key: value})
+
+
+def test_per_step_margins_hold_in_the_nlp_and_the_decomposed_solver():
+    """A margin that changes at step 4 tightens v_min per step in both solvers: the same
+    objective (relative 1e-6), every voltage at or above its per-step limit (1e-7 pu), and the
+    verification checks the tightened limits."""
+    import dataclasses
+
+    from hybrid.cases import load_case
+    from hybrid.decomposed.solve import solve_decomposed
+    from hybrid.solve import solve_hybrid
+    from hybrid.verify import verify
+
+    case = load_case(CASE)
+    overrides = {"window": [72, 79], "v_min_pu": 0.915}
+    problem = case.problem(overrides)
+    margin = np.zeros((problem.n_steps, problem.feeder.n_buses))
+    margin[:, 1:] = 0.003
+    margin[3:, 1:] = 0.004
+    tightened = dataclasses.replace(problem, v_margin_pu=margin)
+    nlp = solve_hybrid(tightened, case.options(overrides))
+    assert nlp.ok
+    assert (nlp.v_pu[:, 1:] >= nlp.v_min_by_step_pu[:, 1:] - 1e-7).all()
+    assert nlp.v_min_by_step_pu[5, 17] == pytest.approx(0.919)
+    decomposed = solve_decomposed(tightened)
+    assert decomposed.objective == pytest.approx(nlp.objective, rel=1e-6)
+    plain = solve_hybrid(problem, case.options(overrides))
+    assert plain.objective < nlp.objective
+    plain.v_margin_pu = margin  # the untightened schedule against the tightened limits
+    assert not verify(plain)["voltage_limits"].passed
