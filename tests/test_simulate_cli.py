@@ -187,3 +187,15 @@ def test_per_step_margins_hold_in_the_nlp_and_the_decomposed_solver():
     assert plain.objective < nlp.objective
     plain.v_margin_pu = margin  # the untightened schedule against the tightened limits
     assert not verify(plain)["voltage_limits"].passed
+
+
+def test_a_damaged_problem_json_exits_2(tmp_path, solved):
+    copy = tmp_path / "damaged"
+    copy.mkdir()
+    for path in solved.iterdir():
+        (copy / path.name).write_bytes(path.read_bytes())
+    document = json.loads((copy / "problem.json").read_text())
+    del document["feeder"]["r_pu"]
+    (copy / "problem.json").write_text(json.dumps(document))
+    result = run("simulate", str(copy), "--runs", "2")
+    assert result.exit_code == 2 and "r_pu" in result.output

@@ -172,6 +172,15 @@ def read_problem(path: str | Path) -> dict:
         raise InputError(f"{path}: expected schema {PROBLEM_SCHEMA!r} version "
                          f"{PROBLEM_SCHEMA_VERSION}, got {document.get('schema')!r} version "
                          f"{document.get('schema_version')!r}")
+    try:
+        return _problem_arrays(document, path)
+    except InputError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: damaged ({type(exc).__name__}: {exc})") from None
+
+
+def _problem_arrays(document: dict, path: Path) -> dict:
     f = document["feeder"]
     arrays = {key: _array(f, key, path, np.inf) for key in _FEEDER_ARRAYS}
     feeder = Feeder(
