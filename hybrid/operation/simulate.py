@@ -184,6 +184,12 @@ class Simulation:
             "energy_cost_p05": float(np.nanquantile(cost, 0.05)),
             "energy_cost_p95": float(np.nanquantile(cost, 0.95)),
         }
+        eps = s.violation_probability
+        if eps is not None:  # a risk-limited schedule: how many bus-steps measure above it
+            out["violation_probability_limit"] = float(eps)
+            out["bus_steps_above_limit"] = int((p > eps).sum())
+            out["bus_steps_above_limit_2se"] = int((p - 2 * proportion_se(p, self.runs)
+                                                    > eps).sum())
         if requested.any():
             out["request_max_deviation_mw_mean"] = float(np.nanmean(deviation.max(axis=1)))
             out["request_deviation_mwh_mean"] = float(np.nanmean(deviation.sum(axis=1))
