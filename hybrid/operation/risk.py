@@ -20,7 +20,7 @@ propagated through the feeder linearised at the schedule (docs/operation.md):
   the path shared by the root-to-``j`` and root-to-``k`` paths. For independent buses
   ``sum_k R(j, k)^2 s[k]`` is one path sum of ``(R[c]^2 - R[parent c]^2) S[c]``, ``S`` the
   subtree sums of ``s`` (group the buses ``k`` by the bus where their path leaves ``j``'s), so
-  the whole ``(T, n)`` array costs two subtree and three path sums: no ``n x n`` matrix.
+  the whole ``(T, n)`` array costs five subtree and four path sums: no ``n x n`` matrix.
   ``sigma_v = sigma(v^2) / (2 v)`` at the scheduled magnitude.
 * **losses.** LinDistFlow's sensitivities are those of an unloaded feeder; at the evening peak
   the losses make the voltage about 8 % more sensitive on ieee33. :func:`loss_factor` scales
