@@ -33,7 +33,7 @@ import pandas as pd
 
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
-from hybrid.results import VIOLATION_COLUMNS, Diagnosis, empty_violations
+from hybrid.results import Diagnosis, empty_violations, violation_rows
 from hybrid.solver.status import SolveStatus
 
 TOLERANCE_PU = 1e-6
@@ -87,9 +87,7 @@ def certificate(frames: list[pd.DataFrame]) -> Diagnosis | None:
     frames = [frame for frame in frames if not frame.empty]
     if not frames:
         return None
-    table = pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
-                                                             ignore_index=True)
-    return Diagnosis(table, SolveStatus.INFEASIBLE, float("nan"))
+    return Diagnosis.from_rows(frames, SolveStatus.INFEASIBLE, float("nan"))
 
 
 _FLOWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -156,13 +154,8 @@ def _q_ratio(problem: HybridProblem) -> np.ndarray:
 
 
 def _frame(limit: str, elements, steps, limit_value, reachable, unit: str) -> pd.DataFrame:
-    elements = list(elements)
-    return pd.DataFrame({
-        "limit": limit, "element": [e[0] for e in elements], "index": [e[1] for e in elements],
-        "bus": [e[2] for e in elements], "step": np.asarray(steps) + 1,
-        "limit_value": limit_value, "reachable_value": reachable,
-        "shortfall": np.abs(np.asarray(limit_value) - np.asarray(reachable)), "unit": unit,
-    }, columns=list(VIOLATION_COLUMNS))
+    """:func:`~hybrid.results.violation_rows` at 0-based ``steps``."""
+    return violation_rows(limit, elements, np.asarray(steps) + 1, limit_value, reachable, unit)
 
 
 def _voltage_rows(problem: HybridProblem, flow, limit: str) -> pd.DataFrame:

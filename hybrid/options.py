@@ -3,13 +3,17 @@
 :class:`HybridOptions` holds what every solver shares (the method, the formulation, the
 handling of infeasibility, verification); each backend has its own settings dataclass:
 :class:`NLPSettings` (with Ipopt's own :class:`hybrid.solver.ipopt.IpoptSettings`) for the
-monolithic NLP. Reading these settings imports no solver.
+monolithic NLP, :class:`DecomposedSettings` for the decomposed solver
+(:mod:`hybrid.decomposed`). Reading these settings imports no solver.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Literal
+
+import numpy as np
 
 from hybrid.solver.ipopt_settings import IpoptSettings
 
@@ -53,6 +57,109 @@ class NLPSettings:
     warm_mu_init: float = 1e-4
 
 
+@dataclass(frozen=True)
+class DecomposedSettings:
+    """How :func:`hybrid.decomposed.solve_decomposed` iterates and when it stops.
+
+    Attributes
+    ----------
+    feasibility_tol:
+        Largest violation of a limit at the returned point (the squared voltage or squared
+        current in pu^2, the request in pu of power; 1e-9 pu^2 is about 5e-10 pu of voltage),
+        and of the linearised limits when the inner dual iteration stops.
+    stationarity_tol:
+        Largest change of any ensemble's consumption (relative to its largest state power)
+        between the returned point and the ensembles' answer to the exact prices there: the
+        stationarity part of the exact problem's KKT conditions.
+    max_outer:
+        Linearisations of the branch flow (outer iterations) before ``"iteration_limit"``.
+    max_inner:
+        Dual Newton iterations per linearisation.
+    max_inner_elastic:
+        Dual Newton iterations per linearisation once some limit is missed with its multiplier
+        at the penalty (the elastic regime, where the outer loop moves the point a lot).
+    max_backtracks:
+        Halvings of a dual Newton step before the iteration gives up on that linearisation.
+    penalty:
+        Exact penalty of the elastic problem, money per pu^2 of squared-voltage or
+        squared-current violation per bus (branch) and step, and per pu of an exact request's
+        deviation: the upper bound of those multipliers. A limit whose multiplier reaches it
+        cannot be met at that price (status ``"infeasible"``, with a diagnosis). The default is
+        the NLP's elastic penalty; ``inf`` makes every limit hard. Through
+        :func:`hybrid.solve.solve_hybrid` the one :attr:`HybridOptions.elastic_penalty` of
+        every backend sets it (a case file's ``[solver] elastic_penalty``).
+    infeasible_patience, infeasible_rtol:
+        Stop as ``"infeasible"`` once some limits have been missed with their multipliers at
+        the penalty for this many consecutive linearisations and their total violation has
+        stopped shrinking: it changed by less than this fraction in the last one, or the
+        smallest of the last ``infeasible_patience`` is no better than before them. The
+        elastic problem's own optimum is not sought further: with multipliers at the penalty
+        the curvature the linearisation leaves out is large, and the outer iteration converges
+        slowly there, so the diagnosis is that of the point reached (docs/decomposed.md).
+    elastic_damping:
+        Step length of the outer iteration (towards the dual's answer) when the violation of
+        the limits missed at the penalty grew in the last linearisation; 1 keeps the
+        accelerated step.
+    anderson_depth:
+        Differences kept by the Anderson acceleration of the outer loop
+        (:mod:`hybrid.decomposed.anderson`); 0 is the plain fixed-point iteration.
+    hessian_reuse:
+        Dual Newton steps that may share one Hessian while the working set stays the same (1:
+        a fresh Hessian every step).
+    max_working_set:
+        Largest working set (multipliers off their bounds first, then the most violated
+        limits): bounds the dense Newton system when very many limits are missed.
+    working_set_per_step:
+        Violated limits per family and step that enter the dual Newton system at once (the most
+        violated first; limits with a positive multiplier always do).
+    scheduler:
+        ``None``: answer the ensembles in this process. ``"local"``: a local Dask cluster of
+        ``n_workers`` processes; any other string: the address of a Dask scheduler. Each chain's
+        ensembles are split into ``n_workers`` chunks, one task per chunk and evaluation.
+    n_workers:
+        Workers of the local cluster and chunks per chain (default: the number of cores).
+    verbose:
+        0 silent; 1 one line per linearisation; 2 also one per dual Newton iteration.
+    """
+
+    feasibility_tol: float = 1e-9
+    stationarity_tol: float = 1e-8
+    max_outer: int = 50
+    max_inner: int = 60
+    max_inner_elastic: int = 8
+    max_backtracks: int = 30
+    penalty: float = DEFAULT_ELASTIC_PENALTY
+    infeasible_patience: int = 4
+    infeasible_rtol: float = 1e-2
+    elastic_damping: float = 0.3
+    anderson_depth: int = 8
+    hessian_reuse: int = 3
+    working_set_per_step: int = 1
+    max_working_set: int = 200
+    scheduler: str | None = None
+    n_workers: int | None = None
+    verbose: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("feasibility_tol", "stationarity_tol", "penalty", "infeasible_rtol",
+                     "elastic_damping"):
+            value = getattr(self, name)
+            if not value > 0:
+                raise ValueError(f"{name}: expected a positive number, got {value!r}")
+        for name in ("max_outer", "max_inner", "max_inner_elastic", "max_backtracks",
+                     "hessian_reuse", "infeasible_patience", "working_set_per_step",
+                     "max_working_set"):
+            value = getattr(self, name)
+            if int(value) != value or value < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        if int(self.anderson_depth) != self.anderson_depth or self.anderson_depth < 0:
+            raise ValueError(f"anderson_depth: expected an integer >= 0, got "
+                             f"{self.anderson_depth!r}")
+        if self.n_workers is not None and (int(self.n_workers) != self.n_workers
+                                           or self.n_workers < 1):
+            raise ValueError(f"n_workers: expected a positive integer, got {self.n_workers!r}")
+
+
 @dataclass
 class HybridOptions:
     """How :func:`hybrid.solve.solve_hybrid` solves and checks a problem.
@@ -61,11 +168,22 @@ class HybridOptions:
     ----------
     method:
         The solver backend: ``"nlp"`` (one CasADi NLP solved by Ipopt), ``"decomposed"``
-        (per-node DP coordinated by nodal prices) or ``"auto"`` (chosen by size).
+        (per-node DP coordinated by nodal prices, :mod:`hybrid.decomposed`) or ``"auto"``: the
+        decomposed solver unless the problem needs what only the NLP has
+        (:func:`hybrid.solve.choose_method`, docs/decomposed.md).
     formulation:
-        ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation.
+        ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation (NLP only).
     nlp:
         Settings of the NLP backend.
+    decomposed:
+        Settings of the decomposed backend (its ``penalty`` is set from
+        :attr:`elastic_penalty`).
+    decomposed_start:
+        Initial multipliers of the decomposed solver (a receding-horizon caller's previous
+        ``result.multipliers``, shifted to this problem's steps): a mapping with the keys and
+        shapes of :attr:`hybrid.decomposed.DecomposedSolution.multipliers` (``"v_min"``,
+        ``"v_max"``, ``"i_max"`` ``(T, n-1)``, ``"request"`` ``(R,)``; a missing key starts at
+        zero). ``None`` (default): from zero. Ignored by the NLP.
     diagnose_infeasible:
         When the strict problem is infeasible, solve the elastic problem (every limit relaxed
         with penalised slacks) and report which limits cannot be met where, and by how much.
@@ -94,6 +212,8 @@ class HybridOptions:
     method: Method = "nlp"
     formulation: Formulation = "exact"
     nlp: NLPSettings = field(default_factory=NLPSettings)
+    decomposed: DecomposedSettings = field(default_factory=DecomposedSettings)
+    decomposed_start: Mapping[str, np.ndarray] | None = None
     diagnose_infeasible: bool = True
     elastic_penalty: float = DEFAULT_ELASTIC_PENALTY
     elastic_first: bool | Literal["auto"] = "auto"

@@ -121,6 +121,17 @@ class Diagnosis:
     status: SolveStatus
     objective: float
 
+    @classmethod
+    def from_rows(cls, frames: list[pd.DataFrame], status: SolveStatus, objective: float
+                  ) -> Diagnosis:
+        """The diagnosis whose table is ``frames`` (tables of :data:`VIOLATION_COLUMNS`, e.g.
+        from :func:`violation_rows`) in one, sorted by limit, step and bus."""
+        frames = [frame for frame in frames if not frame.empty]
+        table = (pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
+                                                                  ignore_index=True)
+                 if frames else empty_violations())
+        return cls(table, status, objective)
+
     @property
     def feasible(self) -> bool:
         """Whether the elastic problem met every limit."""
@@ -178,6 +189,20 @@ LIMIT_WORDS = {
     "request": "steps where the request cannot be met",
 }
 """How :meth:`Diagnosis.summary` names each limit class."""
+
+
+def violation_rows(limit: str, elements, steps, limit_value, reachable, unit: str
+                   ) -> pd.DataFrame:
+    """Rows of :attr:`Diagnosis.table` for one limit: ``elements`` one ``(kind, index, bus)``
+    per row, ``steps`` 1-based, ``limit_value`` and ``reachable`` in ``unit`` (the shortfall is
+    their distance)."""
+    elements = list(elements)
+    return pd.DataFrame({
+        "limit": limit, "element": [e[0] for e in elements], "index": [e[1] for e in elements],
+        "bus": [e[2] for e in elements], "step": np.asarray(steps, dtype=np.int64),
+        "limit_value": limit_value, "reachable_value": reachable,
+        "shortfall": np.abs(np.asarray(limit_value) - np.asarray(reachable)), "unit": unit,
+    }, columns=list(VIOLATION_COLUMNS))
 
 
 def empty_violations() -> pd.DataFrame:
@@ -246,6 +271,12 @@ class HybridResult:
     diagnosis: Diagnosis | None = None
     verification_skipped: bool = False
     """The checks were turned off (``HybridOptions(verify=False)``): not verified, not failed."""
+    multipliers: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """The decomposed solver's limit multipliers (empty for the NLP): ``"v_min"``,
+    ``"v_max"``, ``"i_max"`` ``(T, n-1)`` money per pu^2 of squared voltage (current) of each
+    non-root bus (branch), ``"request"`` ``(R,)`` money per pu of import at each requested step
+    (:attr:`hybrid.decomposed.DecomposedSolution.multipliers`). Shifted to a later problem's
+    steps, they are its ``HybridOptions.decomposed_start``."""
 
     # ------------------------------------------------------------------ network arrays
     @property

@@ -10,15 +10,25 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
+from hybrid.network.problem import NetworkProblem
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress, backend
 
 
-def choose_method(problem: HybridProblem, options: HybridOptions) -> str:
-    """The backend ``options.method`` names (``"auto"``: the NLP, the only backend yet)."""
-    return "nlp" if options.method == "auto" else options.method
+def choose_method(problem: HybridProblem | NetworkProblem, options: HybridOptions,
+                  extra: Sequence = ()) -> str:
+    """The backend ``options.method`` names; ``"auto"``: the decomposed solver unless the
+    problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: the SOC
+    formulation, ``extra`` hooks, ``least_violation``, devices that are not Markov ensembles,
+    feeders coupled by a request on their sum). Measured in docs/decomposed.md ("Choosing the
+    method"): it is faster than the NLP at every size and agrees with it to 1e-6."""
+    if options.method != "auto":
+        return options.method
+    from hybrid.solver.decomposed import nlp_only
+
+    return "nlp" if nlp_only(problem, options, extra) else "decomposed"
 
 
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
@@ -28,12 +38,14 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
 
     ``extra``: components or hooks ``hook(builder)`` added to the problem's specification
     (:mod:`hybrid.model.specification`): extra constraints, limits (relaxed by the elastic
-    problem like the others) or objective terms; the NLP backend only.
+    problem like the others) or objective terms; the NLP backend only (``"auto"`` picks it).
     ``progress(stage, iteration, objective)`` is called as the solver iterates; ``stage`` is
-    ``"soc"``, ``"nlp"`` or ``"elastic"`` for the NLP backend.
+    ``"soc"``, ``"nlp"`` or ``"elastic"`` for the NLP backend, ``"decomposed"`` (with the
+    dual value of each linearisation) for the decomposed one.
     """
     options = HybridOptions() if options is None else options
-    result = backend(choose_method(problem, options)).solve(problem, options, extra, progress)
+    result = backend(choose_method(problem, options, extra)).solve(problem, options, extra,
+                                                                   progress)
     result.verification_skipped = not options.verify
     if options.verify and result.solved:
         from hybrid.verify import verify

@@ -181,11 +181,13 @@ def test_infeasible_current_limit_names_the_branch():
     limited = dataclasses.replace(problem, feeder=dataclasses.replace(feeder, i_max_pu=i_max))
     solution = solve_decomposed(limited)
     assert solution.status == "infeasible"
-    currents = solution.diagnosis.current_violations
+    currents = solution.diagnosis.of("i_max")
     assert not currents.empty
-    assert set(currents["to_bus"]) == {int(feeder.buses[1])}
-    assert (currents["reachable_i_pu"] > currents["limit_pu"]).all()
-    assert "current limits" in solution.diagnosis.summary()
+    assert set(currents["bus"]) == {int(feeder.buses[1])}
+    kind, index = feeder.branch_elements[0]
+    assert set(zip(currents["element"], currents["index"])) == {(str(kind), int(index))}
+    assert (currents["reachable_value"] > currents["limit_value"]).all()
+    assert "current ratings" in solution.diagnosis.summary()
 
 
 def test_dask_workers_give_the_same_answer():

@@ -17,7 +17,8 @@ from hybrid.solver.status import SolveStatus
 __all__ = ["exit_code", "input_errors", "network_exit_code", "parse_overrides",
            "print_network_outcome", "print_outcome", "solver_progress"]
 
-STAGES = {"soc": "SOC relaxation", "nlp": "exact NLP", "elastic": "elastic NLP"}
+STAGES = {"soc": "SOC relaxation", "nlp": "exact NLP", "elastic": "elastic NLP",
+          "decomposed": "decomposed solver (dual value)"}
 
 
 def parse_overrides(settings: Sequence[str]) -> dict:

@@ -20,8 +20,7 @@ measured behaviour are in ``docs/decomposed.md``. Modules:
 """
 
 from hybrid.decomposed.settings import DECOMPOSED_STATUS, DecomposedSettings
-from hybrid.decomposed.solution import DecomposedDiagnosis, DecomposedSolution
+from hybrid.decomposed.solution import DecomposedSolution
 from hybrid.decomposed.solve import solve_decomposed
 
-__all__ = ["DECOMPOSED_STATUS", "DecomposedDiagnosis", "DecomposedSettings",
-           "DecomposedSolution", "solve_decomposed"]
+__all__ = ["DECOMPOSED_STATUS", "DecomposedSettings", "DecomposedSolution", "solve_decomposed"]

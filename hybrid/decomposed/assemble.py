@@ -3,13 +3,18 @@ nodal prices, multipliers, costs and the elastic diagnosis."""
 
 from __future__ import annotations
 
-import numpy as np
-import pandas as pd
+from collections.abc import Mapping
 
+import numpy as np
+
+from hybrid.components.network import branch_elements, bus_elements
 from hybrid.decomposed.dual import Evaluation, Linearisation
 from hybrid.decomposed.reduced import ReducedProblem
-from hybrid.decomposed.solution import DecomposedDiagnosis, DecomposedSolution
-from hybrid.solver.ipopt import SolveStatus
+from hybrid.decomposed.solution import DecomposedSolution
+from hybrid.errors import InputError
+from hybrid.problem import HybridProblem
+from hybrid.results import Diagnosis, violation_rows
+from hybrid.solver.status import SolveStatus
 
 REPORT_TOLERANCE = 1e-7
 """A limit violated by more than this (pu^2 of squared voltage or current, pu of request) is a
@@ -54,6 +59,39 @@ def multipliers_of(reduced: ReducedProblem, mu: np.ndarray) -> dict[str, np.ndar
     }
 
 
+def flat_multipliers(reduced: ReducedProblem, start: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The flat multiplier vector of ``start`` (the inverse of :func:`multipliers_of`: keys and
+    shapes of :attr:`DecomposedSolution.multipliers`, a missing key is zero), clipped into the
+    multipliers' boxes. Raises :class:`~hybrid.errors.InputError` for an unknown key or a
+    wrong shape."""
+    limits = reduced.limits
+    tree = reduced.network.tree
+    T, m = limits.n_steps, limits.n_branches
+    shapes = {"v_min": (T, m), "v_max": (T, m), "i_max": (T, m),
+              "request": (limits.requested.size,)}
+    unknown = sorted(set(start) - set(shapes))
+    if unknown:
+        raise InputError(f"decomposed start: unknown multipliers {unknown}; expected "
+                         f"{sorted(shapes)}")
+    mu = np.zeros(limits.size)
+    for name, shape in shapes.items():
+        if name not in start:
+            continue
+        value = np.asarray(start[name], dtype=float)
+        if value.shape != shape:
+            raise InputError(f"decomposed start[{name!r}]: expected shape {shape} (steps x "
+                             f"branches, or requested steps), got {value.shape}")
+        if not np.isfinite(value).all():
+            raise InputError(f"decomposed start[{name!r}]: not finite at (step, branch) "
+                             f"{tuple(int(i) for i in np.argwhere(~np.isfinite(value))[0])}")
+        if name == "request":
+            mu[limits.slices[name]] = value
+            continue
+        levels = tree.to_levels(value.T)
+        mu[limits.slices[name]] = (levels[limits.rated] if name == "i_max" else levels).ravel()
+    return np.clip(mu, limits.lower, limits.upper)
+
+
 def dlmp_of(reduced: ReducedProblem, ev: Evaluation) -> np.ndarray:
     """``(T, n)`` nodal prices in money per MWh from an evaluation's nodal prices."""
     tree = reduced.network.tree
@@ -61,27 +99,38 @@ def dlmp_of(reduced: ReducedProblem, ev: Evaluation) -> np.ndarray:
     return prices.T / reduced.money_per_pu
 
 
+def terms_of(problem: HybridProblem, p_head_pu: np.ndarray, welfare: dict[str, float]
+             ) -> tuple[dict[str, float], list[str]]:
+    """The objective terms (money) of a point with import ``p_head_pu`` ``(T,)`` (per unit) and
+    each ensemble's welfare cost, named as the NLP names them (``energy_cost``,
+    ``welfare:<ensemble>``, ``request_cost`` for a penalised request), and the names of those
+    in the objective (the energy cost in price mode only)."""
+    base, hours = problem.feeder.base_mva, problem.step_hours
+    terms = {"energy_cost": float(problem.price_per_mwh @ p_head_pu) * base * hours}
+    terms.update({f"welfare:{name}": float(cost) for name, cost in welfare.items()})
+    steps = problem.requested_steps
+    if problem.deviation_penalty_per_mwh is not None and steps.size:
+        deviation_mw = p_head_pu[steps] * base - problem.request_mw[steps]
+        terms["request_cost"] = float(problem.deviation_penalty_per_mwh * hours
+                                      * np.abs(deviation_mw).sum())
+    included = [name for name in terms if name != "energy_cost" or problem.mode == "price"]
+    return terms, included
+
+
 def costs_of(reduced: ReducedProblem, lin: Linearisation) -> dict[str, float]:
     """Energy, welfare and request costs (money) of the point, as :class:`HybridResult` has
     them, and the welfare of each ensemble."""
     problem = reduced.problem
-    base, hours = problem.feeder.base_mva, problem.step_hours
-    energy = float(problem.price_per_mwh @ lin.p_head) * base * hours
     by_ensemble = {}
     for response in lin.answer.responses:
         per_device = response.welfare()
         for local, member in enumerate(response.batch.members):
             item = problem.ensembles[member]
             by_ensemble[item.name] = float(per_device[local] * item.n_devices)
-    welfare = float(sum(by_ensemble.values()))
-    request = 0.0
-    if problem.mode == "demand_response" and problem.deviation_penalty_per_mwh is not None:
-        limits = reduced.limits
-        deviation_mw = (lin.p_head[limits.requested] - limits.target_pu) * base
-        request = float(problem.deviation_penalty_per_mwh * hours * np.abs(deviation_mw).sum())
-    objective = (energy if problem.mode == "price" else 0.0) + welfare + request
-    return {"objective": objective, "energy_cost": energy, "welfare_cost": welfare,
-            "request_cost": request, "by_ensemble": by_ensemble}
+    terms, included = terms_of(problem, lin.p_head, by_ensemble)
+    return {"objective": float(sum(terms[name] for name in included)),
+            "energy_cost": terms["energy_cost"], "welfare_cost": float(sum(by_ensemble.values())),
+            "request_cost": terms.get("request_cost", 0.0), "by_ensemble": by_ensemble}
 
 
 def elastic_violations(reduced: ReducedProblem, lin: Linearisation) -> np.ndarray:
@@ -95,50 +144,36 @@ def elastic_violations(reduced: ReducedProblem, lin: Linearisation) -> np.ndarra
     return np.flatnonzero(missed)
 
 
-def diagnosis_of(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
-                 objective: float) -> DecomposedDiagnosis:
-    """The violated limits at the elastic optimum, per bus (branch) and step, by how much."""
+def diagnosis_of(reduced: ReducedProblem, lin: Linearisation, objective: float) -> Diagnosis:
+    """The violated limits at the point, as the generic table of
+    :class:`~hybrid.results.Diagnosis`: each bus (``v_min``, ``v_max``), branch (``i_max``) and
+    exact request's step (``request``, at the substation) missed by more than
+    :data:`REPORT_TOLERANCE`, the value reached there and by how much it falls short."""
     problem = reduced.problem
     limits = reduced.limits
     tree = reduced.network.tree
     feeder = problem.feeder
-    buses = np.asarray(feeder.buses)
     index = elastic_violations(reduced, lin)
     node, step, _, _ = limits.locate(index)
     family = limits.family_of(index)
     point = lin.point
-    voltage_rows = []
-    for name, limit in (("v_min", problem.v_min_pu), ("v_max", problem.v_max_pu)):
+    frames = []
+    for name, limit_pu, squared, elements in (
+            ("v_min", problem.v_min_pu[1:], point.v, bus_elements(problem)),
+            ("v_max", problem.v_max_pu[1:], point.v, bus_elements(problem)),
+            ("i_max", problem.enforced_ratings_pu, point.l, branch_elements(problem))):
         pick = family == name
         branch = tree.order[node[pick]]
-        reachable = np.sqrt(np.maximum(point.v[node[pick], step[pick]], 0.0))
-        limit_pu = limit[1:][branch]
-        voltage_rows.append(pd.DataFrame({
-            "step": step[pick] + 1, "bus": buses[branch + 1], "limit": name,
-            "limit_pu": limit_pu, "reachable_v_pu": reachable,
-            "shortfall_pu": np.abs(limit_pu - reachable)}))
-    violations = pd.concat(voltage_rows, ignore_index=True).sort_values(
-        ["step", "bus"], ignore_index=True)
-    pick = family == "i_max"
-    branch = tree.order[node[pick]]
-    current = np.sqrt(np.maximum(point.l[node[pick], step[pick]], 0.0))
-    i_max = np.asarray(feeder.i_max_pu, float)[branch]
-    currents = pd.DataFrame({
-        "step": step[pick] + 1, "to_bus": buses[branch + 1], "limit": "i_max",
-        "limit_pu": i_max, "reachable_i_pu": current, "excess_pu": current - i_max,
-    }).sort_values(["step", "to_bus"], ignore_index=True)
-    columns = ["step", "requested_mw", "reachable_mw", "shortfall_mw"]
-    requests = pd.DataFrame(columns=columns)
-    if problem.deviation_penalty_per_mwh is None:
-        pick = family == "request"
-        base = feeder.base_mva
-        requested = problem.request_mw[step[pick]] if pick.any() else np.zeros(0)
-        reached = lin.p_head[step[pick]] * base
-        requests = pd.DataFrame({"step": step[pick] + 1, "requested_mw": requested,
-                                 "reachable_mw": reached,
-                                 "shortfall_mw": np.abs(reached - requested)}, columns=columns)
-    return DecomposedDiagnosis(violations, SolveStatus.INFEASIBLE, objective,
-                               request_violations=requests, current_violations=currents)
+        reached = np.sqrt(np.maximum(squared[node[pick], step[pick]], 0.0))
+        frames.append(violation_rows(name, [elements[b] for b in branch], step[pick] + 1,
+                                     limit_pu[branch], reached, "pu"))
+    pick = family == "request"
+    root = int(feeder.buses[0])
+    frames.append(violation_rows(
+        "request", [("substation", root, root)] * int(pick.sum()), step[pick] + 1,
+        problem.request_mw[step[pick]] if pick.any() else np.zeros(0),
+        lin.p_head[step[pick]] * feeder.base_mva, "MW"))
+    return Diagnosis.from_rows(frames, SolveStatus.INFEASIBLE, objective)
 
 
 def penalty_cost(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
@@ -155,7 +190,7 @@ def solution_of(reduced: ReducedProblem, lin: Linearisation, ev: Evaluation, sta
     costs = costs_of(reduced, lin)
     diagnosis = None
     if elastic_violations(reduced, lin).size:
-        diagnosis = diagnosis_of(reduced, lin, ev.mu,
+        diagnosis = diagnosis_of(reduced, lin,
                                  costs["objective"] + penalty_cost(reduced, lin, ev.mu))
     return DecomposedSolution(
         status=status, message=message, values=values_of(reduced, lin),

@@ -5,39 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import pandas as pd
 
 from hybrid.results import Diagnosis
-
-
-@dataclass
-class DecomposedDiagnosis(Diagnosis):
-    """Where the limits cannot be met: the elastic optimum's violated limits.
-
-    ``violations`` (voltages) and ``request_violations`` as in :class:`hybrid.results.Diagnosis`;
-    ``current_violations`` one row per branch and step whose current limit is exceeded:
-    ``step`` (1-based), ``to_bus`` (pandapower index of the branch's child bus), ``limit``
-    (``"i_max"``), ``limit_pu``, ``reachable_i_pu`` and ``excess_pu``.
-    """
-
-    current_violations: pd.DataFrame = field(default_factory=pd.DataFrame)
-
-    @property
-    def feasible(self) -> bool:
-        return super().feasible and self.current_violations.empty
-
-    def summary(self) -> str:
-        parts = [] if super().feasible else [super().summary()]
-        if not self.current_violations.empty:
-            table = self.current_violations
-            worst = table.loc[table["excess_pu"].idxmax()]
-            branches = sorted(table["to_bus"].unique().tolist())
-            parts.append(
-                f"{len(table)} branch-steps exceed their current limits (branches to buses "
-                f"{branches[:12]}{'...' if len(branches) > 12 else ''}); worst: the branch to "
-                f"bus {int(worst['to_bus'])} at step {int(worst['step'])} carries "
-                f"{worst['reachable_i_pu']:.4f} pu against i_max {worst['limit_pu']:.4f} pu")
-        return "; ".join(parts) or "the elastic problem met every limit and the whole request"
 
 
 @dataclass
@@ -74,7 +43,8 @@ class DecomposedSolution:
         Seconds: ``"build"``, ``"start"`` (the first DP and power flow), ``"dual"``,
         ``"power_flow"``, ``"solve"`` (everything after build), ``"assemble"``.
     diagnosis:
-        When infeasible, the violated limits at the elastic optimum.
+        When limits are missed, the generic :class:`~hybrid.results.Diagnosis` table of the
+        point reached (limit, element, bus, step, limit value, value reached, shortfall).
     """
 
     status: str
@@ -88,7 +58,7 @@ class DecomposedSolution:
     request_cost: float
     iterations: dict[str, int]
     timings: dict[str, float]
-    diagnosis: DecomposedDiagnosis | None = None
+    diagnosis: Diagnosis | None = None
     welfare_by_ensemble: dict[str, float] = field(default_factory=dict)
     """Money of each ensemble's welfare term."""
     kkt: dict[str, float] = field(default_factory=dict)

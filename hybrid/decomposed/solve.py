@@ -18,12 +18,13 @@ are the exact problem's.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Mapping
 
 import numpy as np
 
 from hybrid.decomposed import settings as status_codes
 from hybrid.decomposed.anderson import Anderson
-from hybrid.decomposed.assemble import elastic_violations, solution_of
+from hybrid.decomposed.assemble import elastic_violations, flat_multipliers, solution_of
 from hybrid.decomposed.branch_flow import OperatingPoint, newton_power_flow
 from hybrid.decomposed.dual import HessianCache, Linearisation, evaluate, maximise
 from hybrid.decomposed.reduced import Answer, ReducedProblem
@@ -44,16 +45,27 @@ def linearise(reduced: ReducedProblem, y: np.ndarray, answer: Answer | None,
     return Linearisation(point, factor, loads, y, answer, p_head, g), steps
 
 
-def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None = None
+def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None = None,
+                     start: Mapping[str, np.ndarray] | None = None,
+                     progress: Callable[[str, int, float], None] | None = None
                      ) -> DecomposedSolution:
     """Solve ``problem`` by price decomposition around the exact branch flow (see the module
-    docstring and ``docs/decomposed.md``). Never raises for a failed solve: read ``status``."""
+    docstring and ``docs/decomposed.md``). Never raises for a failed solve: read ``status``.
+
+    ``start``: initial multipliers, with the keys and shapes of
+    :attr:`DecomposedSolution.multipliers` (a receding-horizon caller's previous ones shifted
+    to this problem's steps; a missing key starts at zero); ``None``: from zero. Raises
+    :class:`~hybrid.errors.InputError` for a wrong key or shape. ``progress(stage, iteration,
+    value)`` is called once per linearisation with stage ``"decomposed"`` and the dual value
+    there (money; it rises towards the optimum)."""
     settings = DecomposedSettings() if settings is None else settings
     clock = time.perf_counter
     started = clock()
     timings = {"build": 0.0, "start": 0.0, "dual": 0.0, "power_flow": 0.0}
     iterations = {"outer": 0, "inner": 0, "dp": 0, "power_flow": 0}
     reduced = ReducedProblem(problem, settings.penalty)
+    mu0 = (np.clip(np.zeros(reduced.limits.size), reduced.limits.lower, reduced.limits.upper)
+           if start is None else flat_multipliers(reduced, start))
     cluster = None
     if settings.scheduler is not None:
         from hybrid.decomposed.distributed import distribute
@@ -61,17 +73,17 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
         cluster = distribute(reduced, settings)
     try:
         timings["build"] = clock() - started
-        return _iterate(reduced, settings, timings, iterations, started)
+        return _iterate(reduced, settings, mu0, timings, iterations, progress)
     finally:
         if cluster is not None:
             cluster.close()
 
 
-def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dict,
-             iterations: dict, started: float) -> DecomposedSolution:
+def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
+             timings: dict, iterations: dict, progress: Callable | None
+             ) -> DecomposedSolution:
     clock = time.perf_counter
     solve_started = clock()
-    limits = reduced.limits
     flat = np.tile(reduced.head_price, (reduced.network.tree.n_branches, 1))
     xi = reduced.sensitivities(flat, np.zeros_like(flat), reduced.head_price)
     answer = reduced.answer(xi / reduced.n_devices[:, None])
@@ -83,7 +95,6 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
                          timings, iterations, solve_started)
     iterations["power_flow"] += steps
     timings["start"] = clock() - solve_started
-    mu = np.clip(np.zeros(limits.size), limits.lower, limits.upper)
     status, message = status_codes.ITERATION_LIMIT, (
         f"no KKT point within {settings.max_outer} linearisations")
     mixing = Anderson(settings.anderson_depth)
@@ -99,6 +110,8 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, timings: dic
         exact = _exact_residual(reduced, lin, mu)
         kkt = {"primal": exact, "stationarity": stationarity}
         timings["dual"] += clock() - tick
+        if progress is not None:
+            progress("decomposed", outer, first.value)
         if settings.verbose:
             print(f"outer {outer}: stationarity {stationarity:.3g}, limits {exact:.3g}, "
                   f"active {int(np.count_nonzero(mu))}")

@@ -11,14 +11,13 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-import pandas as pd
 
 from hybrid.components.network import BranchFlowNetwork
 from hybrid.model.builder import BuiltModel
 from hybrid.model.solution import Solution
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem, sum_by_bus
-from hybrid.results import VIOLATION_COLUMNS, Diagnosis, HybridResult, empty_violations
+from hybrid.results import Diagnosis, HybridResult, violation_rows
 from hybrid.solver.status import SolveStatus
 
 SLACK_REPORT_TOLERANCE = 1e-7
@@ -95,14 +94,6 @@ def read_diagnosis(model: BuiltModel, x: np.ndarray, status: SolveStatus,
             limit_value = record.report(record.side(bound)[hit])
             reachable = record.report(value[hit])
             elements = [record.elements[r] for r in flat % n_rows]
-            frames.append(pd.DataFrame({
-                "limit": record.name, "element": [e[0] for e in elements],
-                "index": [e[1] for e in elements], "bus": [e[2] for e in elements],
-                "step": record.steps[flat // n_rows], "limit_value": limit_value,
-                "reachable_value": reachable, "shortfall": np.abs(limit_value - reachable),
-                "unit": record.unit,
-            }, columns=list(VIOLATION_COLUMNS)))
-    table = (pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
-                                                              ignore_index=True)
-             if frames else empty_violations())
-    return Diagnosis(table, status, objective)
+            frames.append(violation_rows(record.name, elements, record.steps[flat // n_rows],
+                                         limit_value, reachable, record.unit))
+    return Diagnosis.from_rows(frames, status, objective)

@@ -37,6 +37,7 @@ class SolverBackend(Protocol):
 
 BACKENDS: dict[str, str] = {
     "nlp": "hybrid.solver.nlp:NLPBackend",
+    "decomposed": "hybrid.solver.decomposed:DecomposedBackend",
 }
 """Backend name -> ``module:class`` (imported on first use)."""
 

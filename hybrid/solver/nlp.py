@@ -32,7 +32,7 @@ from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress
 from hybrid.solver.ipopt import IPOPT_STATUS, SolveReport, nlpsol_options, solve_nlp
 from hybrid.solver.progress import IterationProgress
-from hybrid.solver.status import USABLE, SolveStatus
+from hybrid.solver.status import CERTIFICATE_STATUS, USABLE, SolveStatus
 
 SUSPECT = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.ITERATION_LIMIT)
 """Outcomes of the strict solve after which the elastic problem runs: a local infeasibility
@@ -162,11 +162,6 @@ def _elastic_first(problem: HybridProblem, options: HybridOptions, certificate) 
     if certificate is not None or options.formulation == "soc":
         return False
     return could_bind(problem)
-
-
-CERTIFICATE_STATUS = "Infeasibility_Certificate"
-"""``return_status`` of a problem proven infeasible before any solve
-(:mod:`hybrid.feasibility`)."""
 
 
 def _certified() -> SolveReport:

@@ -34,3 +34,8 @@ class SolveStatus(enum.Enum):
 
 USABLE = (SolveStatus.OPTIMAL, SolveStatus.ACCEPTABLE)
 """The statuses whose point is a solution."""
+
+
+CERTIFICATE_STATUS = "Infeasibility_Certificate"
+"""``return_status`` of a problem proven infeasible before any solve
+(:mod:`hybrid.feasibility`), whichever backend."""

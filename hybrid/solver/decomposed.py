@@ -1,0 +1,140 @@
+"""The decomposed backend: :func:`hybrid.decomposed.solve_decomposed` behind the solver seam.
+
+The solve chain:
+
+1. the infeasibility certificate (:mod:`hybrid.feasibility`): a problem whose limits fail even
+   at the devices' extremes is reported at once, with the certificate's diagnosis and the
+   devices' warm start as its (unsolved) point, as the NLP backend does;
+2. the decomposed solver, with :attr:`HybridOptions.decomposed` (its elastic penalty the one
+   :attr:`HybridOptions.elastic_penalty`) from :attr:`HybridOptions.decomposed_start`;
+3. its blocks (the NLP's names and shapes) and its coordination prices as the ``head`` and
+   ``balance_p`` multipliers of a :class:`~hybrid.model.solution.NamedSolution`, read back by
+   the components like the NLP's (:func:`hybrid.model.readback.read_result`), so that the
+   result, its verification and every export are the same.
+
+What only the NLP does (:func:`nlp_only`): the SOC formulation, extra constraint hooks, the
+least-violation point of a proven-infeasible problem, devices that are not Markov ensembles,
+and feeders coupled by a request on the sum of their imports.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+from hybrid.decomposed.settings import DECOMPOSED_STATUS
+from hybrid.errors import InputError
+from hybrid.network.problem import NetworkProblem
+from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
+from hybrid.results import HybridResult
+from hybrid.solver.backend import Progress
+from hybrid.solver.status import CERTIFICATE_STATUS, SolveStatus
+
+
+def nlp_only(problem: HybridProblem | NetworkProblem, options: HybridOptions,
+             extra: Sequence = ()) -> list[str]:
+    """Why ``problem`` under ``options`` needs the NLP backend: one phrase per reason (empty
+    when the decomposed solver covers it)."""
+    reasons = []
+    if isinstance(problem, NetworkProblem):
+        reasons.append("feeders coupled by a request on the sum of their imports")
+    else:
+        if problem.devices:
+            reasons.append("devices that are not Markov ensembles "
+                           f"({', '.join(sorted({type(d).__name__ for d in problem.devices}))})")
+        if problem.shared_request:
+            reasons.append("a request shared with other feeders")
+    if options.formulation != "exact":
+        reasons.append(f"formulation = {options.formulation!r}")
+    if extra:
+        reasons.append("extra constraint hooks")
+    if options.least_violation:
+        reasons.append("least_violation (the NLP's elastic least-violation point)")
+    return reasons
+
+
+class DecomposedBackend:
+    """Price decomposition around the exact branch flow (see the module docstring)."""
+
+    name = "decomposed"
+    status_map = DECOMPOSED_STATUS
+
+    def solve(self, problem: HybridProblem, options: HybridOptions, extra: Sequence = (),
+              progress: Progress | None = None) -> HybridResult:
+        from hybrid.decomposed import solve_decomposed
+        from hybrid.feasibility import infeasibility_certificate
+        from hybrid.model.specification import specification
+
+        reasons = nlp_only(problem, options, extra)
+        if reasons:
+            raise InputError(f"method = 'decomposed' cannot solve {problem.name!r}: it has "
+                             f"{'; '.join(reasons)}; use method = 'nlp' (or 'auto')")
+        components = specification(problem, "exact")
+        started = time.perf_counter()
+        certificate = infeasibility_certificate(problem)
+        seconds = time.perf_counter() - started
+        if certificate is not None:
+            return _certified(problem, components, certificate, seconds, self.name)
+        settings = dataclasses.replace(options.decomposed, penalty=options.elastic_penalty)
+        solution = solve_decomposed(problem, settings, start=options.decomposed_start,
+                                    progress=progress)
+        return _read(problem, components, solution, seconds, self.name,
+                     warm=options.decomposed_start is not None)
+
+
+def _read(problem: HybridProblem, components: list, solution, certificate_seconds: float,
+          method: str, warm: bool) -> HybridResult:
+    """The :class:`HybridResult` of a :class:`~hybrid.decomposed.DecomposedSolution`."""
+    from hybrid.decomposed.assemble import terms_of
+    from hybrid.model.readback import read_result
+    from hybrid.model.solution import NamedSolution
+
+    money_per_pu = problem.feeder.base_mva * problem.step_hours
+    dlmp = solution.dlmp_per_mwh
+    named = NamedSolution(solution.values, {
+        "head": -dlmp[:, :1].T * money_per_pu, "balance_p": -dlmp[:, 1:].T * money_per_pu})
+    terms, included = terms_of(problem, solution.values["p_head"][0],
+                               solution.welfare_by_ensemble)
+    if solution.diagnosis is not None:
+        terms["elastic_penalty"] = solution.diagnosis.objective - solution.objective
+    timings = dict(solution.timings)
+    timings["warm_start"] = timings.pop("start", 0.0)
+    result = read_result(
+        problem, components, named, status=DECOMPOSED_STATUS[solution.status],
+        return_status=solution.status, method=method, start="multipliers" if warm else "warm",
+        objective_terms=terms, included=included, iterations=solution.iterations["outer"],
+        timings={"certificate": certificate_seconds, **timings},
+        solver_stats={"path": "decomposed", "message": solution.message,
+                      "iterations": dict(solution.iterations), "kkt": dict(solution.kkt)},
+        diagnosis=solution.diagnosis)
+    result.multipliers = {name: np.array(value) for name, value in solution.multipliers.items()}
+    return result
+
+
+def _certified(problem: HybridProblem, components: list, certificate, seconds: float,
+               method: str) -> HybridResult:
+    """A problem proven infeasible before any solve: the certificate's diagnosis at the
+    devices' warm start (each alone against the substation price, the sweep at their loads)."""
+    from hybrid.decomposed.assemble import terms_of
+    from hybrid.model.readback import read_devices, read_result
+    from hybrid.model.solution import NamedSolution
+    from hybrid.model.start import start_values
+
+    started = time.perf_counter()
+    values = start_values(problem, components, "warm")
+    T, m = problem.n_steps, problem.feeder.n_branches
+    named = NamedSolution(values, {"head": np.zeros((1, T)), "balance_p": np.zeros((m, T))})
+    welfare = {d.name: d.cost for d in read_devices(components, named)}
+    terms, included = terms_of(problem, values["p_head"][0], welfare)
+    return read_result(
+        problem, components, named, status=SolveStatus.INFEASIBLE,
+        return_status=CERTIFICATE_STATUS, method=method, start="warm", objective_terms=terms,
+        included=included, iterations=0,
+        timings={"certificate": seconds, "warm_start": time.perf_counter() - started},
+        solver_stats={"path": "certificate",
+                      "message": "limits fail at the devices' extremes (hybrid.feasibility)"},
+        diagnosis=certificate)
