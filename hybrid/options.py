@@ -179,11 +179,13 @@ class HybridOptions:
         Settings of the decomposed backend (its ``penalty`` is set from
         :attr:`elastic_penalty`).
     decomposed_start:
-        Initial multipliers of the decomposed solver (a receding-horizon caller's previous
-        ``result.multipliers``, shifted to this problem's steps): a mapping with the keys and
-        shapes of :attr:`hybrid.decomposed.DecomposedSolution.multipliers` (``"v_min"``,
-        ``"v_max"``, ``"i_max"`` ``(T, n-1)``, ``"request"`` ``(R,)``; a missing key starts at
-        zero). ``None`` (default): from zero. Ignored by the NLP.
+        Where the decomposed solver starts (a receding-horizon caller's previous
+        ``result.warm_start``, shifted to this problem's steps): a mapping with the keys and
+        shapes of :attr:`hybrid.decomposed.DecomposedSolution.start`, the multipliers
+        ``"v_min"``, ``"v_max"``, ``"i_max"`` ``(T, n-1)``, ``"request"`` ``(R,)`` (a missing
+        one starts at zero) and optionally ``"consumption_kw"`` ``(C, T)``. ``None``
+        (default): zero multipliers at the ensembles' answer to the substation price. What it
+        saves is measured in docs/decomposed.md ("Warm start"). Ignored by the NLP.
     diagnose_infeasible:
         When the strict problem is infeasible, solve the elastic problem (every limit relaxed
         with penalised slacks) and report which limits cannot be met where, and by how much.

@@ -271,12 +271,13 @@ class HybridResult:
     diagnosis: Diagnosis | None = None
     verification_skipped: bool = False
     """The checks were turned off (``HybridOptions(verify=False)``): not verified, not failed."""
-    multipliers: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
-    """The decomposed solver's limit multipliers (empty for the NLP): ``"v_min"``,
-    ``"v_max"``, ``"i_max"`` ``(T, n-1)`` money per pu^2 of squared voltage (current) of each
-    non-root bus (branch), ``"request"`` ``(R,)`` money per pu of import at each requested step
-    (:attr:`hybrid.decomposed.DecomposedSolution.multipliers`). Shifted to a later problem's
-    steps, they are its ``HybridOptions.decomposed_start``."""
+    warm_start: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    """What a later decomposed solve may start from (empty for the NLP): the decomposed
+    solver's limit multipliers ``"v_min"``, ``"v_max"``, ``"i_max"`` ``(T, n-1)`` (money per
+    pu^2 of squared voltage or current of each non-root bus or branch), ``"request"`` ``(R,)``
+    (money per pu of import at each requested step) and ``"consumption_kw"`` ``(C, T)`` (each
+    ensemble's draw per device): :attr:`hybrid.decomposed.DecomposedSolution.start`. Shifted
+    to a later problem's steps, they are its ``HybridOptions.decomposed_start``."""
 
     # ------------------------------------------------------------------ network arrays
     @property

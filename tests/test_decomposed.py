@@ -45,6 +45,22 @@ def binding_v_min(problem: HybridProblem) -> float:
     return lowest + min(MARGIN_PU, 0.2 * (problem.feeder.v_root_pu - lowest))
 
 
+def reachable_binding_v_min(problem: HybridProblem, share: float = 0.25) -> float:
+    """A lower voltage limit that binds and that the devices can meet: the optimum's lowest
+    voltage raised by ``share`` of what the devices could lift it there at most (every
+    ensemble at its least consumption, :func:`hybrid.feasibility.extreme_flows`, each step on
+    its own)."""
+    from hybrid.feasibility import extreme_flows
+
+    free = dataclasses.replace(problem, v_min_pu=0.5, v_max_pu=1.5)
+    solution = solve_decomposed(free)
+    assert solution.status == "optimal", solution.message
+    v_pu = np.sqrt(solution.values["v"])
+    branch, step = np.unravel_index(np.argmin(v_pu), v_pu.shape)
+    lifted = float(extreme_flows(free)["low"].v_pu[step, branch + 1])
+    return float(v_pu[branch, step]) + share * max(lifted - float(v_pu[branch, step]), 0.0)
+
+
 def binding(feeder, **kwargs) -> HybridProblem:
     """The day with a lower voltage limit that binds at the evening peak."""
     return day(feeder, v_min_pu=binding_v_min(day(feeder, **kwargs)), **kwargs)
@@ -52,7 +68,7 @@ def binding(feeder, **kwargs) -> HybridProblem:
 
 def assert_agrees_with_nlp(problem: HybridProblem, binds: tuple[str, ...] = ("v_min",)):
     solution = solve_decomposed(problem)
-    result = solve_hybrid(problem, HybridOptions(verify=False))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     assert result.status is SolveStatus.OPTIMAL
     assert solution.status == "optimal", solution.message
     assert DECOMPOSED_STATUS[solution.status] is result.status
@@ -136,16 +152,26 @@ def test_demand_response_on_ieee33(penalty):
 
 @settings(max_examples=4, deadline=None)
 @given(n_buses=st.integers(6, 25), seed=st.integers(0, 2**32 - 1),
-       mode=st.sampled_from(["price", "demand_response"]))
-def test_random_feeders_agree_with_nlp(n_buses, seed, mode):
+       mode=st.sampled_from(["price", "demand_response"]),
+       penalty=st.sampled_from([None, 20.0]))
+def test_random_feeders_agree_with_nlp(n_buses, seed, mode, penalty):
     """Where the NLP solves, the answers agree; where it finds the combination of request and
-    binding limit infeasible (small feeders with a request at the peak), so does the
-    decomposed solver."""
-    print(f"random feeder: {n_buses} buses, seed {seed}, {mode}")
+    binding limit infeasible, so does the decomposed solver. The limit is raised by a quarter of
+    what the devices could lift the lowest voltage at most: with the fixed margin of
+    :func:`binding` (4 mV) about half the price examples of these small feeders were
+    infeasible (60 drawn: the devices cannot lift the voltage that far), so agreement at the
+    optimum was rarely tested; now every price example drawn (12) was feasible. In
+    demand-response mode the lowest voltage falls in the requested evening steps, where the
+    request holds the import: with an exact request the limit cannot be met, and with a
+    penalised one (20 per MWh) a violation of a few 1e-5 pu costs less at the elastic penalty
+    than deviating, so both solvers report those examples infeasible (every one of 20 drawn);
+    the agreement of the optimum in that mode is tested on ieee33 above."""
+    print(f"random feeder: {n_buses} buses, seed {seed}, {mode}, penalty {penalty}")
     net = random_tree_net(np.random.default_rng(seed), n_buses, load_mw=0.25)
     feeder = networks.load(net, name=f"random-{n_buses}")
-    problem = binding(feeder) if mode == "price" else demand_response(feeder, None)
-    result = solve_hybrid(problem, HybridOptions(verify=False))
+    problem = day(feeder) if mode == "price" else demand_response(feeder, penalty)
+    problem = dataclasses.replace(problem, v_min_pu=reachable_binding_v_min(problem))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     note(f"NLP: {result.status.value}")
     if result.status is SolveStatus.INFEASIBLE:
         assert solve_decomposed(problem).status == "infeasible"
@@ -158,7 +184,7 @@ def test_infeasible_voltage_limit_is_diagnosed():
     cannot be met; the decomposed shortfalls are those of the point it stops at."""
     problem = day(networks.load("ieee33"), v_min_pu=0.9314)
     solution = solve_decomposed(problem)
-    result = solve_hybrid(problem)
+    result = solve_hybrid(problem, HybridOptions(method="nlp"))
     assert result.status is SolveStatus.INFEASIBLE
     assert solution.status == "infeasible"
     assert DECOMPOSED_STATUS[solution.status] is SolveStatus.INFEASIBLE

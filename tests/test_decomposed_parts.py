@@ -23,6 +23,7 @@ from hybrid.decomposed.branch_flow import TreeNetwork, newton_power_flow
 from hybrid.decomposed.chains import chain_batches
 from hybrid.decomposed.curvature import hessian_blocks
 from hybrid.dp import solve_mdp
+from hybrid.ensemble import Ensemble
 from hybrid.instances import standard_problem
 from hybrid.problem import BusEnsemble, HybridProblem
 from hybrid.tracking.dual import DualHessian
@@ -113,6 +114,38 @@ def test_batched_dp_equals_solve_mdp(price_scale):
             np.testing.assert_allclose(response.rho[:, :, local], exact.rho, atol=1e-10)
             np.testing.assert_allclose(response.transitions(local), exact.transitions,
                                        atol=1e-10)
+
+
+@pytest.mark.parametrize("gamma_kind", ["scalar", "per-source"])
+def test_batched_dp_on_a_support_that_changes_with_the_step(gamma_kind):
+    """A ``(T, S, S)`` chain whose possible transitions differ from step to step (a water
+    heater under a draw profile, a TCL under the weather): the batch runs on the union of the
+    supports, and its answer is :func:`solve_mdp`'s (objective 1e-12 relative, paths 1e-10)."""
+    problem = standard_problem(networks.load("ieee33"), n_steps=12, step_minutes=60)
+    chain = problem.ensembles[0].ensemble
+    rng = np.random.default_rng(17)
+    pbar = np.repeat(np.asarray(chain.transition, float)[None], problem.n_steps, axis=0)
+    for t in range(0, problem.n_steps, 2):  # drop one possible transition at every other step
+        src = int(rng.integers(pbar.shape[1]))
+        column = pbar[t, :, src]
+        dst = int(rng.choice(np.flatnonzero(column > 0)))
+        if np.count_nonzero(column) > 1:
+            column[dst] = 0.0
+            column /= column.sum()
+    ensemble = Ensemble(pbar, chain.power, chain.initial)
+    gamma = 1.0 if gamma_kind == "scalar" else np.where(chain.power > 0, 1.0, 2.5)
+    item = BusEnsemble("varying", problem.ensembles[0].bus, ensemble, 30.0, gamma=gamma)
+    varying = HybridProblem(problem.feeder, [item], 60.0, problem.price_per_mwh,
+                            problem.base_p_mw, problem.base_q_mvar)
+    (batch,) = chain_batches(varying)
+    xi = rng.uniform(0.0, 0.05, (1, varying.n_steps))
+    response = batch.respond(xi)
+    exact = solve_mdp(ensemble, cost=np.outer(xi[0], ensemble.power),
+                      gamma=item.welfare_weight_per_nat * np.asarray(gamma, dtype=float))
+    assert response.objective[0] == pytest.approx(exact.objective, rel=1e-12)
+    assert response.welfare()[0] == pytest.approx(exact.welfare, rel=1e-9)
+    np.testing.assert_allclose(response.rho[:, :, 0], exact.rho, atol=1e-10)
+    np.testing.assert_allclose(response.transitions(0), exact.transitions, atol=1e-10)
 
 
 def test_covariance_blocks_equal_dual_hessian():

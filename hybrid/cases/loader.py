@@ -147,7 +147,7 @@ class Case:
 
     def options(self, overrides: dict[str, Any] | None = None) -> HybridOptions:
         """The :class:`~hybrid.options.HybridOptions` of ``[solver]``, with ``overrides``."""
-        from hybrid.options import HybridOptions, NLPSettings
+        from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
         from hybrid.solver.ipopt_settings import IpoptSettings
 
         spec = apply_overrides(self.spec, overrides, self.path).solver
@@ -168,6 +168,7 @@ class Case:
             method=spec.method, formulation=spec.formulation,
             nlp=NLPSettings(start=spec.start,
                             ipopt=IpoptSettings(**settings, extra=dict(spec.ipopt))),
+            decomposed=DecomposedSettings(**spec.decomposed.model_dump(exclude_none=True)),
             diagnose_infeasible=spec.diagnose_infeasible, elastic_first=spec.elastic_first,
             least_violation=spec.least_violation, verify=spec.verify, **extra,
         )

@@ -531,11 +531,44 @@ class ModeSpec(_Table):
 IpoptValue = str | int | float
 
 
+PositiveInt = Annotated[int, Field(gt=0)]
+
+
+class DecomposedSpec(_Table):
+    """``[solver.decomposed]``: settings of the decomposed solver
+    (:class:`hybrid.options.DecomposedSettings`, whose defaults apply to absent keys; its
+    elastic penalty is ``[solver] elastic_penalty``)."""
+
+    feasibility_tol: PositiveFloat | None = None
+    """Largest limit violation at the returned point, pu^2 (squared voltage or current)."""
+    stationarity_tol: PositiveFloat | None = None
+    """Largest consumption change of an ensemble's answer to the exact prices, relative."""
+    max_outer: PositiveInt | None = None
+    """Linearisations before ``iteration_limit``."""
+    max_inner: PositiveInt | None = None
+    """Dual Newton iterations per linearisation."""
+    max_inner_elastic: PositiveInt | None = None
+    """The same once limits are missed at the penalty."""
+    max_backtracks: PositiveInt | None = None
+    infeasible_patience: PositiveInt | None = None
+    infeasible_rtol: PositiveFloat | None = None
+    elastic_damping: ShareFloat | None = None
+    anderson_depth: Annotated[int, Field(ge=0)] | None = None
+    hessian_reuse: PositiveInt | None = None
+    working_set_per_step: PositiveInt | None = None
+    max_working_set: PositiveInt | None = None
+    scheduler: str | None = Field(default=None, min_length=1)
+    """``"local"`` (a local Dask cluster) or a Dask scheduler's address; absent: this process."""
+    n_workers: PositiveInt | None = None
+    verbose: Annotated[int, Field(ge=0, le=2)] | None = None
+
+
 class SolverSpec(_Table):
     """``[solver]``: options of the solve chain (:class:`hybrid.options.HybridOptions`)."""
 
     method: Literal["nlp", "decomposed", "auto"] = "auto"
-    """The solver: one NLP by Ipopt, the decomposed solver, or chosen by size."""
+    """The solver: one NLP by Ipopt, the decomposed solver, or ``"auto"``: the decomposed
+    one unless the case needs the NLP (:func:`hybrid.solve.choose_method`)."""
     formulation: Literal["exact", "soc"] = "exact"
     start: Literal["warm", "cold", "soc"] = "warm"
     diagnose_infeasible: bool = True
@@ -554,6 +587,8 @@ class SolverSpec(_Table):
     print_level: Annotated[int, Field(ge=0, le=12)] | None = None
     ipopt: dict[str, IpoptValue] = Field(default_factory=dict)
     """Further Ipopt options, passed through unchanged."""
+    decomposed: DecomposedSpec = Field(default_factory=DecomposedSpec)
+    """Settings of the decomposed solver."""
 
 
 class CaseSpec(_Table):

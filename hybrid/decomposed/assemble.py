@@ -61,29 +61,34 @@ def multipliers_of(reduced: ReducedProblem, mu: np.ndarray) -> dict[str, np.ndar
 
 def flat_multipliers(reduced: ReducedProblem, start: Mapping[str, np.ndarray]) -> np.ndarray:
     """The flat multiplier vector of ``start`` (the inverse of :func:`multipliers_of`: keys and
-    shapes of :attr:`DecomposedSolution.multipliers`, a missing key is zero), clipped into the
-    multipliers' boxes. Raises :class:`~hybrid.errors.InputError` for an unknown key or a
-    wrong shape."""
+    shapes of :attr:`DecomposedSolution.start`, a missing multiplier is zero), clipped into the
+    multipliers' boxes; ``start["consumption_kw"]``, if given, is checked for its shape
+    ``(C, T)``. Raises :class:`~hybrid.errors.InputError` for an unknown key or a wrong
+    shape."""
     limits = reduced.limits
     tree = reduced.network.tree
     T, m = limits.n_steps, limits.n_branches
     shapes = {"v_min": (T, m), "v_max": (T, m), "i_max": (T, m),
               "request": (limits.requested.size,)}
-    unknown = sorted(set(start) - set(shapes))
+    unknown = sorted(set(start) - set(shapes) - {"consumption_kw"})
     if unknown:
-        raise InputError(f"decomposed start: unknown multipliers {unknown}; expected "
-                         f"{sorted(shapes)}")
+        raise InputError(f"decomposed start: unknown keys {unknown}; expected "
+                         f"{sorted(shapes) + ['consumption_kw']}")
     mu = np.zeros(limits.size)
-    for name, shape in shapes.items():
+    shapes_all = {**shapes, "consumption_kw": (len(reduced.problem.ensembles), T)}
+    for name, shape in shapes_all.items():
         if name not in start:
             continue
         value = np.asarray(start[name], dtype=float)
         if value.shape != shape:
             raise InputError(f"decomposed start[{name!r}]: expected shape {shape} (steps x "
-                             f"branches, or requested steps), got {value.shape}")
+                             f"branches, requested steps, or ensembles x steps), got "
+                             f"{value.shape}")
         if not np.isfinite(value).all():
             raise InputError(f"decomposed start[{name!r}]: not finite at (step, branch) "
                              f"{tuple(int(i) for i in np.argwhere(~np.isfinite(value))[0])}")
+        if name == "consumption_kw":
+            continue
         if name == "request":
             mu[limits.slices[name]] = value
             continue
@@ -198,5 +203,5 @@ def solution_of(reduced: ReducedProblem, lin: Linearisation, ev: Evaluation, sta
         objective=costs["objective"], energy_cost=costs["energy_cost"],
         welfare_cost=costs["welfare_cost"], request_cost=costs["request_cost"],
         iterations=iterations, timings=timings, diagnosis=diagnosis,
-        welfare_by_ensemble=costs["by_ensemble"], kkt=kkt,
+        welfare_by_ensemble=costs["by_ensemble"], consumption_kw=lin.y.copy(), kkt=kkt,
     )

@@ -50,14 +50,16 @@ def edge_log_pbar(ensemble: Ensemble, edges: SupportEdges, n_steps: int) -> np.n
     """``(1, m)`` or ``(T, m)`` ``log pbar[t, dst[e], src[e]]`` on the support edges.
 
     A static ``(S, S)`` chain gives one row (used at every step); a ``(T, S, S)`` chain one row
-    per step (its support must be the same at every step: that of ``edges``).
+    per step on the union of its steps' supports (``edges``), ``-inf`` where an edge is not
+    possible at that step (its transition probability is then 0).
     """
     pbar = np.asarray(ensemble.transition, dtype=float)
     if pbar.ndim == 2:
         return np.atleast_2d(np.asarray(edges.log_pbar).T)[:1].copy()
     if pbar.shape[0] != n_steps:
         raise ValueError(f"transition: expected {n_steps} steps, got {pbar.shape[0]}")
-    return np.log(pbar[:, edges.dst, edges.src])
+    with np.errstate(divide="ignore"):
+        return np.log(pbar[:, edges.dst, edges.src])
 
 
 def step_row(array: np.ndarray, t: int) -> np.ndarray:
@@ -228,7 +230,8 @@ class BatchResponse:
         """``(E,)`` welfare cost per device: ``sum gamma n (log p - log pbar)``, money."""
         p = self.p
         positive = p > 0
-        ratio = np.log(np.where(positive, p, 1.0)) - self.batch.log_pbar[:, :, None]
+        log_pbar = np.where(positive, self.batch.log_pbar[:, :, None], 0.0)  # -inf off a step's
+        ratio = np.log(np.where(positive, p, 1.0)) - log_pbar                 # support: p = 0
         terms = np.where(positive, self.batch.gamma_edges * self.flows * ratio, 0.0)
         return terms.sum(axis=(0, 1))
 
@@ -323,7 +326,7 @@ def _batch(problem: HybridProblem, indices: list[int], n_steps: int) -> ChainBat
     items = [problem.ensembles[i] for i in indices]
     ensemble = items[0].ensemble
     pbar = np.asarray(ensemble.transition)
-    edges = support_edges(pbar if pbar.ndim == 2 else pbar[0])
+    edges = support_edges(pbar)  # with a time-varying pbar, the union of its steps' supports
     n_ens = len(items)
     gamma_edges = np.empty((n_steps, edges.n_edges, n_ens))
     per_source = np.empty((n_steps, edges.n_states, n_ens))

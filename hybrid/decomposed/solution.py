@@ -61,7 +61,18 @@ class DecomposedSolution:
     diagnosis: Diagnosis | None = None
     welfare_by_ensemble: dict[str, float] = field(default_factory=dict)
     """Money of each ensemble's welfare term."""
+    consumption_kw: np.ndarray | None = None
+    """``(C, T)`` each ensemble's consumption per device, kW, in problem order."""
     kkt: dict[str, float] = field(default_factory=dict)
     """The exact problem's KKT residuals at the returned point: ``"primal"`` (largest limit
     violation beyond the elastic ones, pu^2 or pu), ``"stationarity"`` (largest consumption
     change of an ensemble's answer to the exact prices, relative to its peak state power)."""
+
+    @property
+    def start(self) -> dict[str, np.ndarray]:
+        """What a later solve may start from (``solve_decomposed(..., start=...)`` once shifted
+        to its steps): :attr:`multipliers` and ``"consumption_kw"``."""
+        start = {name: np.array(value) for name, value in self.multipliers.items()}
+        if self.consumption_kw is not None:
+            start["consumption_kw"] = np.array(self.consumption_kw)
+        return start

@@ -54,7 +54,10 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
 
     ``start``: initial multipliers, with the keys and shapes of
     :attr:`DecomposedSolution.multipliers` (a receding-horizon caller's previous ones shifted
-    to this problem's steps; a missing key starts at zero); ``None``: from zero. Raises
+    to this problem's steps; a missing key starts at zero), and optionally
+    ``"consumption_kw"`` ``(C, T)``, the first point's consumptions (else the ensembles' answer
+    to the start's prices): :attr:`DecomposedSolution.start` holds both. ``None``: from zero
+    multipliers and the ensembles' answer to the substation price. Raises
     :class:`~hybrid.errors.InputError` for a wrong key or shape. ``progress(stage, iteration,
     value)`` is called once per linearisation with stage ``"decomposed"`` and the dual value
     there (money; it rises towards the optimum)."""
@@ -73,14 +76,14 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
         cluster = distribute(reduced, settings)
     try:
         timings["build"] = clock() - started
-        return _iterate(reduced, settings, mu0, timings, iterations, progress)
+        return _iterate(reduced, settings, mu0, start, timings, iterations, progress)
     finally:
         if cluster is not None:
             cluster.close()
 
 
 def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
-             timings: dict, iterations: dict, progress: Callable | None
+             warm: Mapping | None, timings: dict, iterations: dict, progress: Callable | None
              ) -> DecomposedSolution:
     clock = time.perf_counter
     solve_started = clock()
@@ -94,6 +97,16 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
         return _no_point(reduced, f"the natural consumption has no branch-flow solution: {exc}",
                          timings, iterations, solve_started)
     iterations["power_flow"] += steps
+    if warm is not None:
+        # Start from the given consumptions, or the ensembles' answer to the given prices.
+        answer = None if "consumption_kw" in warm else evaluate(reduced, lin, mu).answer
+        y = answer.y if answer is not None else np.asarray(warm["consumption_kw"], float)
+        iterations["dp"] += answer is not None
+        try:
+            lin, steps = linearise(reduced, y, answer, lin.point)
+            iterations["power_flow"] += steps
+        except PowerFlowError:
+            pass  # keep the substation-price point
     timings["start"] = clock() - solve_started
     status, message = status_codes.ITERATION_LIMIT, (
         f"no KKT point within {settings.max_outer} linearisations")

@@ -111,7 +111,7 @@ def _read(problem: HybridProblem, components: list, solution, certificate_second
         solver_stats={"path": "decomposed", "message": solution.message,
                       "iterations": dict(solution.iterations), "kkt": dict(solution.kkt)},
         diagnosis=solution.diagnosis)
-    result.multipliers = {name: np.array(value) for name, value in solution.multipliers.items()}
+    result.warm_start = solution.start
     return result
 
 
