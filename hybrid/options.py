@@ -65,7 +65,7 @@ class DecomposedSettings:
     ----------
     feasibility_tol:
         Largest violation of a limit at the returned point (the squared voltage or squared
-        current in pu^2, the request in pu of power; 1e-9 pu^2 is about 5e-10 pu of voltage),
+        current in pu^2, the request in MW; 1e-9 pu^2 is about 5e-10 pu of voltage),
         and of the linearised limits when the inner dual iteration stops.
     stationarity_tol:
         Largest change of any ensemble's consumption (relative to its largest state power)

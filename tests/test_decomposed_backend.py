@@ -201,3 +201,22 @@ def test_cli_infeasible_exits_3_with_a_diagnosis(tmp_path):
     diagnosis = pd.read_csv(out / "diagnosis.csv")
     assert {"limit", "element", "bus", "step", "shortfall"} <= set(diagnosis.columns)
     assert (diagnosis["limit"] == "v_min").all() and (diagnosis["shortfall"] > 0).all()
+
+
+@pytest.mark.parametrize("case, window", [("ieee33-price-response", "[69,80]"),
+                                          ("ieee33-voltage-limited-dr", "[69,80]"),
+                                          ("ieee33-summer-day", "[69,80]"),
+                                          ("cigre-mv-demand-response", "[63,74]")])
+def test_shipped_cases_keep_their_results_under_auto(case, window):
+    """``method = "auto"`` (the case files' default) picks the decomposed solver on the
+    one-feeder cases and keeps the NLP's objective (1e-6 relative) and voltages (1e-6 pu),
+    over the evening window of each day (the whole days: docs/decomposed.md)."""
+    loaded = load_case(Path(__file__).parent.parent / "cases" / f"{case}.toml")
+    problem = loaded.problem({"window": json.loads(window)})
+    options = loaded.options()
+    assert options.method == "auto" and choose_method(problem, options) == "decomposed"
+    auto = solve_hybrid(problem, dataclasses.replace(options, verify=False))
+    nlp = solve_hybrid(problem, dataclasses.replace(options, method="nlp", verify=False))
+    assert auto.method == "decomposed" and auto.status is nlp.status is SolveStatus.OPTIMAL
+    assert auto.objective == pytest.approx(nlp.objective, rel=OBJECTIVE_RTOL)
+    np.testing.assert_allclose(auto.v_pu, nlp.v_pu, atol=VOLTAGE_ATOL_PU)

@@ -269,7 +269,7 @@ def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
     limit = settings.max_inner
     for iteration in range(settings.max_inner + 1):
         gradient = ev.projected_gradient(lower, upper)
-        worst = float(np.abs(gradient).max(initial=0.0))
+        worst = float(np.abs(gradient * limits.unit_scale).max(initial=0.0))
         if settings.verbose >= 2:
             print(f"    dual {iteration}: value {ev.value:.12g}, projected gradient "
                   f"{worst:.3g}, active {int(np.count_nonzero(ev.mu))}")

@@ -53,6 +53,10 @@ class Limits:
         family -> slice of the flat vector.
     lower, upper:
         ``(N,)`` bounds of the multipliers.
+    unit_scale:
+        ``(N,)`` factor from ``g`` to the unit its tolerance is stated in: 1 for the limits
+        (pu^2), ``base_mva`` for the request (MW; on a 100 MVA base 1e-9 pu of import is 1e-7
+        MW, which at a deviation penalty of 1000 per MWh moved cigre-mv's objective by 3e-6).
     """
 
     n_steps: int
@@ -66,6 +70,7 @@ class Limits:
     slices: dict[str, slice]
     lower: np.ndarray
     upper: np.ndarray
+    unit_scale: np.ndarray
 
     @classmethod
     def of(cls, problem: HybridProblem, tree: TreeLevels, penalty: float) -> Limits:
@@ -96,8 +101,10 @@ class Limits:
             bound = float(penalty)
         lower[slices["request"]] = -bound
         upper[slices["request"]] = bound
+        unit_scale = np.ones(start)
+        unit_scale[slices["request"]] = feeder.base_mva
         return cls(T, m, v_min_sq, v_max_sq, rated, i_max[rated] ** 2, requested, target,
-                   slices, lower, upper)
+                   slices, lower, upper, unit_scale)
 
     @property
     def size(self) -> int:

@@ -120,7 +120,10 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
         iterations["dp"] += 1
         stationarity = float((np.abs(first.answer.y - lin.y)
                               / reduced.peak_kw[:, None]).max(initial=0.0))
-        exact = _exact_residual(reduced, lin, mu)
+        # The limits at the point, and (linearised) at the answer that will be reported: on a
+        # large base a consumption change within stationarity_tol still moves a penalised
+        # request's deviation (cigre-mv, 100 MVA: 3e-6 of the objective).
+        exact = max(_exact_residual(reduced, lin.g, mu), _exact_residual(reduced, first.g, mu))
         kkt = {"primal": exact, "stationarity": stationarity}
         timings["dual"] += clock() - tick
         if progress is not None:
@@ -225,15 +228,15 @@ def _oscillating(history: list[float]) -> bool:
     return len(history) >= 2 and history[-1] > history[-2]
 
 
-def _exact_residual(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
-    """Largest KKT residual of the limits at the point itself (exact values) with ``mu``: the
-    violation where a multiplier is at its lower bound, ``|g|`` between the bounds, nothing
-    beyond ``g``'s sign at the upper (elastic) bound."""
+def _exact_residual(reduced: ReducedProblem, g: np.ndarray, mu: np.ndarray) -> float:
+    """Largest KKT residual of the limits ``g`` (at the point itself, or linearised at an
+    answer) with ``mu``, in the units of the tolerance: the violation where a multiplier is at
+    its lower bound, ``|g|`` between the bounds, nothing beyond ``g``'s sign at the upper
+    (elastic) bound."""
     limits = reduced.limits
-    g = lin.g
     residual = np.where(mu <= limits.lower, np.maximum(g, 0.0), g)
     residual = np.where(mu >= limits.upper, np.minimum(residual, 0.0), residual)
-    return float(np.abs(residual).max(initial=0.0))
+    return float(np.abs(residual * limits.unit_scale).max(initial=0.0))
 
 
 def _finish(reduced: ReducedProblem, lin: Linearisation, ev, status: str, message: str,
