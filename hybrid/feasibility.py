@@ -53,7 +53,11 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     n, T = problem.feeder.n_buses, problem.n_steps
     low_mw, high_mw = np.zeros((T, 0)), np.zeros((T, 0))
     if problem.ensembles:
-        ranges = [consumption_range(item.ensemble, T) for item in problem.ensembles]
+        by_chain: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # ensembles sharing a chain
+        for item in problem.ensembles:
+            if id(item.ensemble) not in by_chain:
+                by_chain[id(item.ensemble)] = consumption_range(item.ensemble, T)
+        ranges = [by_chain[id(item.ensemble)] for item in problem.ensembles]
         scale = np.array([item.n_devices / KW_PER_MW for item in problem.ensembles])
         low_mw = np.stack([low for low, _ in ranges], axis=1) * scale
         high_mw = np.stack([high for _, high in ranges], axis=1) * scale

@@ -168,9 +168,10 @@ class HybridOptions:
     ----------
     method:
         The solver backend: ``"nlp"`` (one CasADi NLP solved by Ipopt), ``"decomposed"``
-        (per-node DP coordinated by nodal prices, :mod:`hybrid.decomposed`) or ``"auto"``: the
-        decomposed solver unless the problem needs what only the NLP has
-        (:func:`hybrid.solve.choose_method`, docs/decomposed.md).
+        (per-node DP coordinated by nodal prices, :mod:`hybrid.decomposed`) or ``"auto"``
+        (default, as in case files): the decomposed solver unless the problem needs what only
+        the NLP has (:func:`hybrid.solve.choose_method`; the rule and its measurement are in
+        docs/decomposed.md, "Choosing the method").
     formulation:
         ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation (NLP only).
     nlp:
@@ -211,7 +212,7 @@ class HybridOptions:
         Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
     """
 
-    method: Method = "nlp"
+    method: Method = "auto"
     formulation: Formulation = "exact"
     nlp: NLPSettings = field(default_factory=NLPSettings)
     decomposed: DecomposedSettings = field(default_factory=DecomposedSettings)

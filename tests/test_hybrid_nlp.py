@@ -52,7 +52,8 @@ def assert_equals_per_node_dp(problem: HybridProblem, result) -> None:
 def test_one_bus_lossless_reproduces_dp(start):
     feeder = chain_feeder([-1, 0], 0.0, 0.0, [0.0, 0.5])
     problem = small_problem(feeder, n_steps=12)
-    result = solve_hybrid(problem, HybridOptions(nlp=NLPSettings(start=start), verify=False))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", nlp=NLPSettings(start=start),
+                                                 verify=False))
     assert_equals_per_node_dp(problem, result)
 
 
@@ -63,7 +64,7 @@ def test_lossless_feeder_equals_per_node_dp(n_buses, n_steps, seed):
     parent = np.array([-1] + [int(rng.integers(0, j)) for j in range(1, n_buses)])
     feeder = chain_feeder(parent, 0.0, 0.0, np.r_[0.0, rng.uniform(0.1, 0.5, n_buses - 1)])
     problem = small_problem(feeder, n_steps=n_steps, n_devices=float(rng.uniform(10, 300)))
-    result = solve_hybrid(problem, HybridOptions(verify=False))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     assert_equals_per_node_dp(problem, result)
     # Without losses or binding limits, every bus's marginal price is the substation's.
     np.testing.assert_allclose(result.dlmp_per_mwh, np.tile(problem.price_per_mwh[:, None],
@@ -84,7 +85,7 @@ def test_time_varying_dynamics_on_a_lossless_feeder_equal_per_node_dp(data):
         feeder, [BusEnsemble(item.name, item.bus, chain, item.n_devices)
                  for item in problem.ensembles], 15.0, problem.price_per_mwh,
         problem.base_p_mw, problem.base_q_mvar)
-    result = solve_hybrid(problem, HybridOptions(verify=False))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     assert_equals_per_node_dp(problem, result)
     impossible = ~chain.step_support(n_steps)
     assert all(not e.transitions[impossible].any() for e in result.ensembles)
@@ -94,7 +95,8 @@ def test_lossy_feeder_verifies_against_pandapower():
     feeder = chain_feeder([-1, 0, 1, 1, 3], [0.02, 0.03, 0.02, 0.04], [0.02, 0.02, 0.01, 0.03],
                           [0.0, 0.4, 0.3, 0.2, 0.5])
     feeder = _with_pandapower_net(feeder)
-    result = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.9))
+    result = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.9),
+                          HybridOptions(method="nlp"))
     assert result.status is SolveStatus.OPTIMAL
     assert result.verified, {k: c for k, c in result.checks.items() if not c.passed}
     assert result.checks["pandapower_max_voltage_mismatch_pu"].value <= 1e-6
@@ -106,11 +108,11 @@ def test_soc_relaxation_matches_conic_solver():
     feeder = chain_feeder([-1, 0, 1, 2], [0.03, 0.03, 0.03], [0.02, 0.02, 0.02],
                           [0.0, 0.5, 0.5, 0.5])
     problem = small_problem(feeder, n_steps=6, v_min_pu=0.905)
-    relaxed = solve_hybrid(problem, HybridOptions(formulation="soc", verify=False))
+    relaxed = solve_hybrid(problem, HybridOptions(method="nlp", formulation="soc", verify=False))
     conic = solve_soc_conic(problem)
     assert conic.status == "optimal"
     assert relaxed.objective == pytest.approx(conic.objective, rel=1e-5)
-    exact = solve_hybrid(problem, HybridOptions(verify=False))
+    exact = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     if relaxed.soc_gap_pu < 1e-6:
         assert exact.objective == pytest.approx(relaxed.objective, rel=1e-6)
     assert exact.objective >= relaxed.objective * (1 - 1e-7)
@@ -122,7 +124,7 @@ def test_tightening_lower_voltage_limit_never_lowers_objective():
     objectives = []
     for v_min in (0.88, 0.895, 0.9, 0.905):
         result = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=v_min),
-                              HybridOptions(verify=False))
+                              HybridOptions(method="nlp", verify=False))
         assert result.status is SolveStatus.OPTIMAL, v_min
         objectives.append(result.objective)
     assert all(b >= a * (1 - 1e-8) for a, b in zip(objectives, objectives[1:])), objectives
@@ -133,7 +135,7 @@ def test_unreachable_voltage_limit_is_infeasible_with_diagnosis():
     feeder = chain_feeder([-1, 0, 1, 2], [0.05, 0.05, 0.05], [0.03, 0.03, 0.03],
                           [0.0, 0.8, 0.8, 0.8])
     problem = small_problem(feeder, n_steps=4, v_min_pu=0.985)
-    result = solve_hybrid(problem, HybridOptions(verify=False))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     assert result.status is SolveStatus.INFEASIBLE
     assert result.diagnosis is not None
     violations = result.diagnosis.violations
@@ -147,14 +149,14 @@ def test_unreachable_voltage_limit_is_infeasible_with_diagnosis():
 def test_demand_response_request_is_followed_exactly():
     feeder = chain_feeder([-1, 0, 1], [0.01, 0.01], [0.01, 0.01], [0.0, 0.5, 0.5])
     problem = small_problem(feeder, n_steps=8)
-    natural = solve_hybrid(problem, HybridOptions(verify=False))
+    natural = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     request = natural.p_head_mw.copy()
     request[:] = np.nan
     request[4:6] = natural.p_head_mw[4:6] - 0.05
     dr = HybridProblem(problem.feeder, problem.ensembles, problem.step_minutes,
                        problem.price_per_mwh, problem.base_p_mw, problem.base_q_mvar,
                        mode="demand_response", request_mw=request)
-    result = solve_hybrid(dr, HybridOptions(verify=False))
+    result = solve_hybrid(dr, HybridOptions(method="nlp", verify=False))
     assert result.status is SolveStatus.OPTIMAL
     np.testing.assert_allclose(result.p_head_mw[4:6], request[4:6], atol=1e-7)
 
@@ -190,7 +192,7 @@ def test_ensemble_starting_with_empty_states_solves():
     problem = small_problem(feeder, n_steps=6)
     problem.ensembles[0] = BusEnsemble("e1", 1, Ensemble(chain.transition, chain.power, rho0),
                                        100.0)
-    result = solve_hybrid(problem, HybridOptions(verify=False))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     assert_equals_per_node_dp(problem, result)
 
 
@@ -198,10 +200,10 @@ def test_ensemble_starting_with_empty_states_solves():
 def test_infeasibility_policies_agree(elastic_first):
     feeder = chain_feeder([-1, 0, 1, 2], [0.03, 0.03, 0.03], [0.02, 0.02, 0.02],
                           [0.0, 0.5, 0.5, 0.5])
-    options = HybridOptions(elastic_first=elastic_first, verify=False)
+    options = HybridOptions(method="nlp", elastic_first=elastic_first, verify=False)
     feasible = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.9), options)
     strict = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.9),
-                          HybridOptions(verify=False))
+                          HybridOptions(method="nlp", verify=False))
     assert feasible.status is SolveStatus.OPTIMAL
     assert feasible.objective == pytest.approx(strict.objective, rel=1e-6)
     infeasible = solve_hybrid(small_problem(feeder, n_steps=6, v_min_pu=0.95), options)
@@ -218,7 +220,8 @@ def test_request_beyond_the_ensembles_is_infeasible_with_request_diagnosis():
                        problem.price_per_mwh, problem.base_p_mw, problem.base_q_mvar,
                        mode="demand_response", request_mw=request)
     for elastic_first in (False, True):
-        result = solve_hybrid(dr, HybridOptions(verify=False, elastic_first=elastic_first))
+        result = solve_hybrid(dr, HybridOptions(method="nlp", verify=False,
+                                                elastic_first=elastic_first))
         assert result.status is SolveStatus.INFEASIBLE
         missed = result.diagnosis.request_violations
         assert list(missed["step"]) == [4]
@@ -236,7 +239,7 @@ def test_two_ensembles_at_one_bus_are_each_their_own_dp():
                           welfare_weight_per_nat=0.2, gamma=2.0)
     problem = HybridProblem(feeder, [*base.ensembles, heaters], base.step_minutes,
                             base.price_per_mwh, base.base_p_mw, base.base_q_mvar)
-    result = solve_hybrid(problem, HybridOptions(verify=False))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     assert_equals_per_node_dp(problem, result)
     # Reactive power follows each ensemble's own power factor.
     q_ac = result.ensembles[0].p_mw * problem.ensembles[0].q_per_p
@@ -262,7 +265,7 @@ def feasibility_boundary(feeder, v_free: float, width: float) -> tuple[float, fl
     while infeasible - feasible > width:
         v_min = 0.5 * (feasible + infeasible)
         result = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=v_min),
-                              HybridOptions(verify=False, elastic_first=True))
+                              HybridOptions(method="nlp", verify=False, elastic_first=True))
         assert result.status in (SolveStatus.OPTIMAL, SolveStatus.INFEASIBLE), result.status
         if result.status is SolveStatus.OPTIMAL:
             feasible = v_min
@@ -286,7 +289,7 @@ def test_tightening_v_min_inside_the_feasible_range_raises_the_objective(seed, l
     tighter one.
     """
     feeder = random_feeder(seed)
-    options = HybridOptions(verify=False)
+    options = HybridOptions(method="nlp", verify=False)
     free = solve_hybrid(small_problem(feeder, n_steps=4, v_min_pu=0.85), options)
     assert free.status is SolveStatus.OPTIMAL
     v_free = float(free.v_pu[:, 1:].min())

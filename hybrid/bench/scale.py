@@ -169,27 +169,6 @@ def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndar
     return seconds, mismatch
 
 
-def _nodal_injections(problem, solution) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(T, n)`` loads in MW/Mvar and voltages in pu of a decomposed solution."""
-    p_mw = problem.base_p_mw.copy()
-    q_mvar = problem.base_q_mvar.copy()
-    for item, position in zip(problem.ensembles, problem.bus_of_ensemble):
-        power_kw = _consumption_kw(item, solution.values[f"flows:{item.name}"])
-        p_mw[:, position] += power_kw * item.n_devices / 1000.0
-        q_mvar[:, position] += power_kw * item.n_devices / 1000.0 * item.q_per_p
-    v_pu = np.hstack([np.full((problem.n_steps, 1), problem.feeder.v_root_pu),
-                      np.sqrt(solution.values["v"]).T])
-    return p_mw, q_mvar, v_pu
-
-
-def _consumption_kw(item, flows: np.ndarray) -> np.ndarray:
-    """``(T,)`` expected power of one device from its ``(E_c, T)`` support-edge flows."""
-    from hybrid.formulation.ensemble_flows import support_edges
-
-    edges = support_edges(item.ensemble.transition)
-    return np.asarray(item.ensemble.power)[edges.dst] @ flows
-
-
 def _run_one(config: dict) -> dict:
     """One row (in a child process): build, solve, verify."""
     started = time.perf_counter()
@@ -200,29 +179,26 @@ def _run_one(config: dict) -> dict:
     row["ensembles"] = len(problem.ensembles)
     row["variables"] = problem.n_steps * (1 + 4 * problem.feeder.n_branches + sum(
         int(item.ensemble.support.sum()) for item in problem.ensembles))
+    from hybrid.options import HybridOptions
+    from hybrid.solve import solve_hybrid
+
+    started = time.perf_counter()
+    result = solve_hybrid(problem, HybridOptions(method=config["method"], verify=False))
+    wall = time.perf_counter() - started
+    timings = result.timings
     if config["method"] == "decomposed":
-        from hybrid.decomposed import solve_decomposed
-
-        solution = solve_decomposed(problem)
-        row.update(status=solution.status, outer=solution.iterations["outer"],
-                   inner=solution.iterations["inner"], dp=solution.iterations["dp"],
-                   build_seconds=solution.timings["build"],
-                   solve_seconds=solution.timings["solve"], objective=solution.objective)
-        p_mw, q_mvar, v_pu = _nodal_injections(problem, solution)
-        row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
-            problem, p_mw, q_mvar, v_pu)
+        counts = result.solver_stats.get("iterations", {})
+        build = timings.get("certificate", 0.0) + timings.get("build", 0.0)
+        row.update(status=result.status.value, outer=counts.get("outer"),
+                   inner=counts.get("inner"), dp=counts.get("dp"), build_seconds=build,
+                   solve_seconds=wall - build, objective=result.objective)
     else:
-        from hybrid.options import HybridOptions
-        from hybrid.solve import solve_hybrid
-
-        result = solve_hybrid(problem, HybridOptions(verify=False))
-        timings = result.timings
         row.update(status=result.status.value, outer=None, inner=result.iterations, dp=None,
                    build_seconds=timings["build"] + timings["setup"],
                    solve_seconds=timings["warm_start"] + timings["solve"],
                    objective=result.objective)
-        row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
-            problem, result.p_mw, result.q_mvar, result.v_pu)
+    row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
+        problem, result.p_mw, result.q_mvar, result.v_pu)
     row["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return row
 

@@ -155,7 +155,6 @@ class EnsembleFlows:
         self.edges = support_edges(ensemble.transition)
         self.map_mode = map_mode
         self._mapped: dict[int, ca.Function] = {}
-        self.step_welfare = self._build_step_welfare()
 
     # ----------------------------------------------------------------------------- sizes
     @property
@@ -251,6 +250,12 @@ class EnsembleFlows:
         if n_steps not in self._mapped:
             self._mapped[n_steps] = self.step_welfare.map(n_steps, self.map_mode)
         return self._mapped[n_steps]
+
+    @cached_property
+    def step_welfare(self) -> ca.Function:
+        """The one-step KL welfare as a CasADi ``Function``, built on first use (reading a
+        result back needs none: at 1,000 ensembles building them took 1.7 s)."""
+        return self._build_step_welfare()
 
     def _build_step_welfare(self) -> ca.Function:
         m = self.n_edges
