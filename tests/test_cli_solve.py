@@ -75,8 +75,8 @@ def test_solver_failure_exits_4_with_its_status_and_no_signal(setting, status, r
                                                               tmp_path):
     out = tmp_path / "failed"
     result = CliRunner().invoke(main, ["solve", str(PRICE_CASE), "--out", str(out), "--set",
-                                       "window=[1,4]", "--set", setting, "--quiet",
-                                       "--no-figures"])
+                                       "window=[1,4]", "--set", setting, "--set", "method=nlp",
+                                       "--quiet", "--no-figures"])  # Ipopt's own limits
     assert result.exit_code == 4, result.output
     assert result.stderr.startswith(f"{status}: ") and return_status in result.stderr
     assert "Traceback" not in result.output
