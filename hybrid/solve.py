@@ -15,6 +15,7 @@ from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress, backend
+from hybrid.solver.status import USABLE, SolveStatus
 
 
 def choose_method(problem: HybridProblem | NetworkProblem, options: HybridOptions,
@@ -34,7 +35,9 @@ def choose_method(problem: HybridProblem | NetworkProblem, options: HybridOption
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
                  extra: Sequence = (), progress: Progress | None = None) -> HybridResult:
     """Solve ``problem`` and return its verified result (never raises for a failed solve:
-    read ``result.status`` and ``result.ok``).
+    read ``result.status`` and ``result.ok``). With ``method = "auto"``, a decomposed solve
+    that neither converges nor ends infeasible is repeated by the NLP
+    (``solver_stats["fallback_from_decomposed"]`` says so).
 
     ``extra``: components or hooks ``hook(builder)`` added to the problem's specification
     (:mod:`hybrid.model.specification`): extra constraints, limits (relaxed by the elastic
@@ -44,8 +47,17 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     dual value of each linearisation) for the decomposed one.
     """
     options = HybridOptions() if options is None else options
-    result = backend(choose_method(problem, options, extra)).solve(problem, options, extra,
-                                                                   progress)
+    method = choose_method(problem, options, extra)
+    result = backend(method).solve(problem, options, extra, progress)
+    if (options.method == "auto" and method == "decomposed"
+            and result.status not in (*USABLE, SolveStatus.INFEASIBLE)):
+        # auto: a decomposed solve that neither converged nor proved the limits unattainable
+        # (it stalled or hit its iteration limit) is handed to the NLP.
+        first = {"return_status": result.return_status,
+                 "seconds": result.timings.get("solve", float("nan")),
+                 "message": result.solver_stats.get("message", "")}
+        result = backend("nlp").solve(problem, options, extra, progress)
+        result.solver_stats["fallback_from_decomposed"] = first
     result.verification_skipped = not options.verify
     if options.verify and result.solved:
         from hybrid.verify import verify

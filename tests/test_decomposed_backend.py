@@ -126,6 +126,19 @@ def test_auto_picks_the_nlp_only_where_needed():
             solve_hybrid(problem, dataclasses.replace(options, method="decomposed"), extra)
 
 
+def test_auto_hands_an_unfinished_decomposed_solve_to_the_nlp():
+    """One linearisation is not enough on this problem: asked for explicitly, the decomposed
+    solver reports its iteration limit; under ``auto`` the NLP solves it and says why."""
+    problem = binding(networks.load("ieee33"))
+    short = DecomposedSettings(max_outer=1)
+    alone = solve_hybrid(problem, HybridOptions(method="decomposed", decomposed=short,
+                                                verify=False))
+    assert alone.status is SolveStatus.ITERATION_LIMIT
+    auto = solve_hybrid(problem, HybridOptions(method="auto", decomposed=short, verify=False))
+    assert auto.method == "nlp" and auto.status is SolveStatus.OPTIMAL
+    assert auto.solver_stats["fallback_from_decomposed"]["return_status"] == "iteration_limit"
+
+
 def test_warm_start_from_the_result():
     """Started from its own result's ``warm_start``, the solver is at a KKT point at once (no
     linearisation) and returns the same point; from the multipliers alone it returns it too;

@@ -21,8 +21,9 @@ diagnosis."""
 ITERATION_LIMIT = "iteration_limit"
 """``max_outer`` linearisations without meeting the tolerances."""
 STALLED = "stalled"
-"""A linearisation's dual iteration made no progress (a step could not be backtracked to an
-ascent); the point is the best found."""
+"""No progress: a linearisation's dual step could not be backtracked to an ascent, or the outer
+iteration did not halve its KKT residual in ``STALL_WINDOW`` linearisations
+(:mod:`hybrid.decomposed.solve`); the point is the last one."""
 POWER_FLOW_FAILED = "power_flow_failed"
 """The branch flow has no solution at an iterate (voltage collapse) even after backtracking."""
 

@@ -113,6 +113,7 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
     mixing = Anderson(settings.anderson_depth)
     cache = HessianCache()
     history: list[float] = []
+    residuals: list[float] = []
     kkt = {}
     for outer in range(settings.max_outer + 1):
         tick = clock()
@@ -133,6 +134,13 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
                   f"active {int(np.count_nonzero(mu))}")
         if stationarity <= settings.stationarity_tol and exact <= settings.feasibility_tol:
             status, message = status_codes.OPTIMAL, "KKT conditions of the exact problem hold"
+            break
+        residuals.append(max(stationarity, exact))
+        if _no_progress(residuals):
+            status = status_codes.STALLED
+            message = (f"no progress towards a KKT point: the largest KKT residual of the last "
+                       f"{STALL_WINDOW} linearisations ({min(residuals[-STALL_WINDOW:]):.3g}) "
+                       f"is no better than half the one before them")
             break
         missed = _missed_at_penalty(reduced, lin, mu)
         history = history + [missed] if missed else []
@@ -197,6 +205,20 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
                    "the diagnosis")
     return _finish(reduced, final_lin, final, status, message, timings, iterations, kkt,
                    solve_started)
+
+
+STALL_WINDOW = 8
+"""Linearisations without halving the smallest KKT residual before the solver stops as
+``"stalled"`` (an outer iteration that oscillates: measured on kerber-lv-current-limits at
+twice its load, where the residual stayed between 0.6 and 1.2 for 50 linearisations)."""
+
+
+def _no_progress(residuals: list[float]) -> bool:
+    """Whether the last :data:`STALL_WINDOW` KKT residuals are all above half the smallest
+    one before them."""
+    if len(residuals) <= STALL_WINDOW:
+        return False
+    return min(residuals[-STALL_WINDOW:]) > 0.5 * min(residuals[:-STALL_WINDOW])
 
 
 def _missed_at_penalty(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
