@@ -83,13 +83,7 @@ class LimitRecord:
         ``g`` blocks of the relaxed entries' lower and upper sides (the same block for an
         equality), else ``None``.
     below, above:
-        ``(k, 1)`` slack blocks of the relaxed entries, else ``None``. A slack variable is
-        held in money (its value times ``slack_scale`` model units' cost), so that its
-        objective gradient is 1 whatever the penalty: a large penalty would otherwise set
-        Ipopt's gradient-based objective scaling and loosen its tolerance by as much.
-    slack_scale:
-        ``(k,)`` money per model unit of slack of each relaxed entry (the penalty; 1 where it
-        is 0): a slack's value in model units is its variable divided by this.
+        ``(k, 1)`` slack blocks of the relaxed entries, else ``None``.
     soft:
         The limit has its own penalty (it is relaxed in every model).
     weight:
@@ -114,7 +108,6 @@ class LimitRecord:
     upper_constraint: str | None
     below: str | None
     above: str | None
-    slack_scale: np.ndarray
     soft: bool
     weight: float | None
     report: Callable[[np.ndarray], np.ndarray]
@@ -130,10 +123,6 @@ class LimitRecord:
         if bound is None:
             return np.full(self.relaxed.size, np.nan)
         return bound.reshape(-1, order="F")[self.relaxed]
-
-    def slack(self, layout, x: np.ndarray, block: str) -> np.ndarray:
-        """``(k,)`` the slack ``block`` of ``x`` in model units."""
-        return layout.view(x, block)[:, 0] / self.slack_scale
 
 
 @dataclass
@@ -182,12 +171,10 @@ class BuiltModel:
             value = self.limit_value(record.name, x).reshape(-1, order="F")[record.relaxed]
             if record.below is not None:
                 gap = np.nan_to_num(record.side(record.lower) - value, nan=0.0)
-                self.x_layout.fill(x, record.below,
-                                   (np.maximum(gap, 0.0) * record.slack_scale)[:, None])
+                self.x_layout.fill(x, record.below, np.maximum(gap, 0.0)[:, None])
             if record.above is not None:
                 gap = np.nan_to_num(value - record.side(record.upper), nan=0.0)
-                self.x_layout.fill(x, record.above,
-                                   (np.maximum(gap, 0.0) * record.slack_scale)[:, None])
+                self.x_layout.fill(x, record.above, np.maximum(gap, 0.0)[:, None])
 
     def point(self, values: dict[str, np.ndarray]) -> np.ndarray:
         """``x`` from blocks by name (missing blocks 0), slacks filled, clipped to the bounds."""
@@ -354,7 +341,6 @@ class ModelBuilder:
         weight = None
         sides: dict[str, str | None] = {"below": None, "above": None, "lower": None,
                                         "upper": None}
-        slack_scale = np.ones(relaxed.size)
         if relaxed.size:
             if soft:
                 weight_array = np.broadcast_to(np.asarray(penalty, float), shape)[kept]
@@ -363,11 +349,7 @@ class ModelBuilder:
             else:
                 weight = cost_weight = self.elastic_penalty * penalty_scale
                 term = "elastic_penalty"
-            slack_scale = np.broadcast_to(np.asarray(cost_weight, float).reshape(-1),
-                                          relaxed.shape).copy()
-            slack_scale[slack_scale <= 0] = 1.0
-            sides = self._relaxed_part(local, expr, low, high, relaxed, cost_weight,
-                                       slack_scale, term, soft)
+            sides = self._relaxed_part(local, expr, low, high, relaxed, cost_weight, term, soft)
         self._limit_exprs[name] = expr
         self._limits[name] = LimitRecord(
             name=name, elements=tuple(elements[int(i)] for i in kept),
@@ -376,7 +358,7 @@ class ModelBuilder:
             variable=variable if strict_constraint is None and strict.size else None,
             strict_constraint=strict_constraint, lower_constraint=sides["lower"],
             upper_constraint=sides["upper"], below=sides["below"], above=sides["above"],
-            slack_scale=slack_scale, soft=soft, weight=weight, report=report or _identity, unit=unit,
+            soft=soft, weight=weight, report=report or _identity, unit=unit,
         )
 
     def _strict_part(self, name: str, expr: ca.MX, kept: np.ndarray, low, high,
@@ -405,10 +387,8 @@ class ModelBuilder:
         return self._scoped(f"limit:{name}")
 
     def _relaxed_part(self, name: str, expr: ca.MX, low, high, relaxed: np.ndarray,
-                      weight, slack_scale: np.ndarray, term: str, soft: bool
-                      ) -> dict[str, str | None]:
-        """The relaxed entries: ``(k, 1)`` slacks (in money: ``slack_scale`` ``(k,)`` money
-        per model unit), their constraints and their cost (a soft
+                      weight, term: str, soft: bool) -> dict[str, str | None]:
+        """The relaxed entries: ``(k, 1)`` slacks, their constraints and their cost (a soft
         limit's term in the scope; the elastic penalty one term for the whole model). ``name``
         is the limit's name in the scope; the names returned are full ones."""
         entries = ca.vec(expr)[[int(i) for i in relaxed]]
@@ -423,9 +403,7 @@ class ModelBuilder:
                 names[side] = f"slack:{name}:{side}"
                 slacks[side] = self.variable(names[side], k, 1, lower=0.0,
                                              upper=np.where(np.isfinite(bound), np.inf, 0.0))
-        cost = sum((ca.sum1((weight / slack_scale[:, None]) * slack)
-                    for slack in slacks.values()), ca.MX(0))
-        slacks = {side: slack / slack_scale[:, None] for side, slack in slacks.items()}
+        cost = sum((ca.sum1(weight * slack) for slack in slacks.values()), ca.MX(0))
         if soft:
             self.objective(term, cost)
         else:

@@ -87,7 +87,7 @@ def read_diagnosis(model: BuiltModel, x: np.ndarray, status: SolveStatus,
             block = getattr(record, side)
             if block is None:
                 continue
-            slack = record.slack(model.x_layout, x, block)
+            slack = model.x_layout.view(x, block)[:, 0]
             hit = np.flatnonzero(slack > SLACK_REPORT_TOLERANCE)
             if hit.size == 0:
                 continue

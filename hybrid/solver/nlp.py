@@ -194,6 +194,26 @@ def penalty_is_exact(model: BuiltModel, outputs: dict) -> bool:
     return True
 
 
+def objective_scaling_factor(model: BuiltModel, ipopt_options: dict) -> float:
+    """Ipopt's ``obj_scaling_factor`` that undoes what the elastic penalty does to its
+    gradient-based scaling.
+
+    Ipopt scales the objective down until its largest gradient entry at the start is
+    ``nlp_scaling_max_gradient`` (100), and tests its tolerance on the scaled problem. A slack
+    priced at the penalty (1e4) would set that scale alone, loosening the tolerance a hundred
+    times: on ieee33 (a day, binding v_min) the elastic optimum's import was 7e-6 MW off the
+    strict optimum. The factor multiplies Ipopt's own, so that the penalty's gradient no longer
+    shrinks the objective. (Holding the slacks in money units instead made Ipopt declare some
+    elastic problems infeasible.)
+    """
+    if ipopt_options.get("nlp_scaling_method", "gradient-based") != "gradient-based":
+        return 1.0
+    largest = max((float(np.max(record.weight)) for record in model.limits.values()
+                   if record.weight is not None), default=0.0)
+    target = float(ipopt_options.get("nlp_scaling_max_gradient", 100.0))
+    return max(1.0, largest / target)
+
+
 def _run(model: BuiltModel, x0: np.ndarray, options: HybridOptions, warm_multipliers: dict,
          progress: Progress | None = None, stage: str = "nlp"
          ) -> tuple[dict | None, SolveReport, float]:
@@ -207,6 +227,9 @@ def _run(model: BuiltModel, x0: np.ndarray, options: HybridOptions, warm_multipl
         solver_options["ipopt"] = {"mu_init": settings.warm_mu_init, **solver_options["ipopt"]}
     if warm_multipliers:
         solver_options["ipopt"] = {"warm_start_init_point": "yes", **solver_options["ipopt"]}
+    factor = objective_scaling_factor(model, solver_options["ipopt"])
+    if factor != 1.0:
+        solver_options["ipopt"] = {"obj_scaling_factor": factor, **solver_options["ipopt"]}
     started = time.perf_counter()
     solver = ca.nlpsol("hybrid", "ipopt", model.nlp, solver_options)
     setup = time.perf_counter() - started
