@@ -174,15 +174,16 @@ def _format(value) -> str:
 
 
 def _print(title: str, rows: list[dict], columns: list[str]) -> None:
-    from rich.console import Console
     from rich.table import Table
+
+    from hybrid.cli.console import console as make_console
 
     table = Table(title=title)
     for column in columns:
         table.add_column(column)
     for row in rows:
         table.add_row(*(_format(row.get(column)) for column in columns))
-    console = Console()
+    console = make_console()
     console.width = max(console.width, 190)
     console.print(table)
 

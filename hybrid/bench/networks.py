@@ -128,9 +128,9 @@ def _split_rows(repeats: int) -> list[dict]:
 
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     """Time the three power flows on each feeder; print a table and return its rows."""
-    from rich.console import Console
     from rich.table import Table
 
+    from hybrid.cli.console import console as make_console
     from networks.load import load
     from networks.synthetic import synthetic
 
@@ -153,7 +153,7 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
         table.add_column(header, justify="right")
     for row in rows:
         table.add_row(*(_format(row[c] * 1e3 if c.endswith("_s") else row[c]) for c in columns))
-    console = Console()
+    console = make_console()
     console.width = max(console.width, 120)
     console.print(table)
 

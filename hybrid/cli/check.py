@@ -14,6 +14,7 @@ from pathlib import Path
 import click
 import numpy as np
 
+from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
 
 _TOLERANCE_PU = 1e-9
@@ -158,9 +159,8 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
 
 
 def _print(case, built, report: BaseCaseReport, per_bus: bool) -> None:
-    from rich.console import Console
 
-    console = Console()
+    console = make_console()
     spec, problem = case.spec, built.problem
     console.print(f"[bold]{case.name}[/bold]  ({case.path})")
     if spec.description:

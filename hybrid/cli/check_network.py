@@ -10,12 +10,12 @@ from hybrid.cli.check import BaseCaseReport, clock
 def print_network(case, built, reports: list[BaseCaseReport]) -> None:
     """Each feeder with its buses, load, ensembles and base case; the totals; the mode."""
     from rich import box
-    from rich.console import Console
     from rich.table import Table
 
     from hybrid.cases.natural import natural_injections
+    from hybrid.cli.console import console as make_console
 
-    console = Console()
+    console = make_console()
     network = built.network
     console.print(f"[bold]{case.name}[/bold]  ({case.path})")
     if case.spec.description:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
 
 
@@ -45,11 +46,10 @@ def feeders(no_sizes: bool) -> None:
 
     A case can also name a pandapower JSON file instead (docs/case-files.md).
     """
-    from rich.console import Console
     from rich.table import Table
 
     rows = feeder_rows(sizes=not no_sizes)
-    console = Console()
+    console = make_console()
     console.width = max(console.width, 132)  # the Kerber names and nine columns
     if not no_sizes:
         table = Table(title="Library feeders (networks.list_feeders)", title_justify="left")

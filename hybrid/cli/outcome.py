@@ -7,9 +7,9 @@ import contextlib
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from rich.console import Console
 from rich.table import Table
 
+from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import exit_code_for, input_errors
 from hybrid.results import HybridResult
 from hybrid.solver.status import SolveStatus
@@ -42,7 +42,7 @@ def solver_progress(quiet: bool, title: str) -> Iterator:
     if quiet:
         yield None
         return
-    console = Console(stderr=True)
+    console = make_console(stderr=True)
     with console.status(title) as status:
         def progress(stage: str, iteration: int, objective: float) -> None:
             status.update(f"{title}: {STAGES.get(stage, stage)}, iteration {iteration}, "
@@ -53,7 +53,7 @@ def solver_progress(quiet: bool, title: str) -> Iterator:
 
 def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> None:
     """The headline figures, failed checks and any diagnosis (diagnosis and failures always)."""
-    console = Console(stderr=True)
+    console = make_console(stderr=True)
     failed = {name: check for name, check in result.checks.items() if not check.passed}
     if not quiet:
         table = Table(show_header=False, box=None)
@@ -67,9 +67,9 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
             table.add_row(f"check {name}",
                           f"{check.value:.3g} (tolerance {check.tolerance:.3g}) "
                           f"{'ok' if check.passed else 'FAILED'}")
-        Console().print(table)
+        make_console().print(table)
         if out_dir is not None:
-            Console().print(f"results written to {out_dir}")
+            make_console().print(f"results written to {out_dir}")
     if result.diagnosis is not None and not result.diagnosis.feasible:
         console.print(f"[bold red]infeasible[/]: {result.diagnosis.summary()}")
         for _, rows in result.diagnosis.table.groupby("limit", sort=False):
@@ -101,7 +101,7 @@ def print_network_outcome(result, out_dir: Path | None, quiet: bool) -> None:
     if len(result.feeders) == 1 and not result.coupled:
         print_outcome(result.feeders[0], out_dir, quiet)
         return
-    console = Console(stderr=True)
+    console = make_console(stderr=True)
     if not quiet:
         table = Table(title=f"{result.name}: {len(result.feeders)} feeders"
                             f"{' (coupled by the request on the sum)' if result.coupled else ''}")
@@ -118,12 +118,13 @@ def print_network_outcome(result, out_dir: Path | None, quiet: bool) -> None:
                       f"{min(f.v_pu[:, 1:].min() for f in result.feeders):.4f}",
                       f"{result.p_head_mw.sum() * hours:.4g}",
                       "yes" if result.verified else "no")
-        Console().print(table)
+        out = make_console()
+        out.print(table)
         for name, check in result.checks.items():
-            Console().print(f"check {name}: {check.value:.3g} (tolerance {check.tolerance:.3g})"
-                            f" {'ok' if check.passed else 'FAILED'}")
+            out.print(f"check {name}: {check.value:.3g} (tolerance {check.tolerance:.3g})"
+                      f" {'ok' if check.passed else 'FAILED'}")
         if out_dir is not None:
-            Console().print(f"results written to {out_dir}")
+            out.print(f"results written to {out_dir}")
     if result.infeasible_where:
         console.print(f"[bold red]infeasible[/]: {result.infeasible_where}")
     for feeder in result.feeders:

@@ -37,8 +37,9 @@ def paper(out_dir: Path, seed: int, steps: int, devices: int, quiet: bool) -> No
 
 
 def _print_summary(data: dict, written: Path) -> None:
-    from rich.console import Console
     from rich.table import Table
+
+    from hybrid.cli.console import console as make_console
 
     runs, natural = data["runs"], data["natural"]
     table = Table(title=f"Paper section 5, T = {data['n_steps']}, seed = {data['seed']}")
@@ -61,7 +62,7 @@ def _print_summary(data: dict, written: Path) -> None:
     table.add_row("devices: max |error| / se", "-", *(
         f"{run['devices']['max_standard_errors']:.2f}" if run["devices"] else "-"
         for run in runs.values()))
-    console = Console()
+    console = make_console()
     console.print(table)
     claim = data["claim"]
     verdict = "holds" if claim["holds"] else "does NOT hold"

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import click
 
+from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import (
     EXIT_INTERRUPTED,
     EXIT_SOLVED,
@@ -152,12 +153,11 @@ def _solve_all(problems, scheduler, workers, quiet, finished):
 
     if quiet:
         return run_study(problems, scheduler=scheduler, n_workers=workers, on_done=finished)
-    from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     with Progress("[progress.description]{task.description}", BarColumn(),
                   MofNCompleteColumn(), TimeElapsedColumn(), transient=False,
-                  console=Console(stderr=True)) as progress:
+                  console=make_console(stderr=True)) as progress:
         task = progress.add_task("variants", total=len(problems))
 
         def done(variant, result):
@@ -176,7 +176,6 @@ SHOWN = ("variant", "status", "objective", "welfare", "lowest_v_pu", "dlmp_max_p
 
 
 def _print_table(table) -> None:
-    from rich.console import Console
     from rich.table import Table
 
     shown = [column for column in SHOWN if column in table.columns]
@@ -185,7 +184,7 @@ def _print_table(table) -> None:
         out.add_column(column.replace("_", " "), justify="right", no_wrap=column == "variant")
     for _, row in table.iterrows():
         out.add_row(*(_fmt(row[column]) for column in shown))
-    Console(width=max(120, 14 * len(shown))).print(out)
+    make_console(width=max(120, 14 * len(shown))).print(out)
 
 
 def _fmt(value) -> str:
