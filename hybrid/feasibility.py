@@ -33,7 +33,7 @@ import pandas as pd
 
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
-from hybrid.results import VIOLATION_COLUMNS, Diagnosis, empty_violations
+from hybrid.results import Diagnosis, empty_violations, violation_rows
 from hybrid.solver.status import SolveStatus
 
 TOLERANCE_PU = 1e-6
@@ -53,7 +53,11 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     n, T = problem.feeder.n_buses, problem.n_steps
     low_mw, high_mw = np.zeros((T, 0)), np.zeros((T, 0))
     if problem.ensembles:
-        ranges = [consumption_range(item.ensemble, T) for item in problem.ensembles]
+        by_chain: dict[int, tuple[np.ndarray, np.ndarray]] = {}  # ensembles sharing a chain
+        for item in problem.ensembles:
+            if id(item.ensemble) not in by_chain:
+                by_chain[id(item.ensemble)] = consumption_range(item.ensemble, T)
+        ranges = [by_chain[id(item.ensemble)] for item in problem.ensembles]
         scale = np.array([item.n_devices / KW_PER_MW for item in problem.ensembles])
         low_mw = np.stack([low for low, _ in ranges], axis=1) * scale
         high_mw = np.stack([high for _, high in ranges], axis=1) * scale
@@ -87,9 +91,7 @@ def certificate(frames: list[pd.DataFrame]) -> Diagnosis | None:
     frames = [frame for frame in frames if not frame.empty]
     if not frames:
         return None
-    table = pd.concat(frames, ignore_index=True).sort_values(["limit", "step", "bus"],
-                                                             ignore_index=True)
-    return Diagnosis(table, SolveStatus.INFEASIBLE, float("nan"))
+    return Diagnosis.from_rows(frames, SolveStatus.INFEASIBLE, float("nan"))
 
 
 _FLOWS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -156,13 +158,8 @@ def _q_ratio(problem: HybridProblem) -> np.ndarray:
 
 
 def _frame(limit: str, elements, steps, limit_value, reachable, unit: str) -> pd.DataFrame:
-    elements = list(elements)
-    return pd.DataFrame({
-        "limit": limit, "element": [e[0] for e in elements], "index": [e[1] for e in elements],
-        "bus": [e[2] for e in elements], "step": np.asarray(steps) + 1,
-        "limit_value": limit_value, "reachable_value": reachable,
-        "shortfall": np.abs(np.asarray(limit_value) - np.asarray(reachable)), "unit": unit,
-    }, columns=list(VIOLATION_COLUMNS))
+    """:func:`~hybrid.results.violation_rows` at 0-based ``steps``."""
+    return violation_rows(limit, elements, np.asarray(steps) + 1, limit_value, reachable, unit)
 
 
 def _voltage_rows(problem: HybridProblem, flow, limit: str) -> pd.DataFrame:

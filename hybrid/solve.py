@@ -10,27 +10,41 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
+from hybrid.network.problem import NetworkProblem
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress, backend
+from hybrid.solver.status import USABLE, SolveStatus
 
 
-def choose_method(problem: HybridProblem, options: HybridOptions) -> str:
-    """The backend ``options.method`` names (``"auto"``: the NLP, the only backend yet)."""
-    return "nlp" if options.method == "auto" else options.method
+def choose_method(problem: HybridProblem | NetworkProblem, options: HybridOptions,
+                  extra: Sequence = ()) -> str:
+    """The backend ``options.method`` names; ``"auto"``: the decomposed solver unless the
+    problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: the SOC
+    formulation, ``extra`` hooks, ``least_violation``, devices that are not Markov ensembles,
+    feeders coupled by a request on their sum). Measured in docs/decomposed.md ("Choosing the
+    method"): it is faster than the NLP at every size and agrees with it to 1e-6."""
+    if options.method != "auto":
+        return options.method
+    from hybrid.solver.decomposed import nlp_only
+
+    return "nlp" if nlp_only(problem, options, extra) else "decomposed"
 
 
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
                  extra: Sequence = (), progress: Progress | None = None) -> HybridResult:
     """Solve ``problem`` and return its verified result (never raises for a failed solve:
-    read ``result.status`` and ``result.ok``).
+    read ``result.status`` and ``result.ok``). With ``method = "auto"``, a decomposed solve
+    that neither converges nor ends infeasible is repeated by the NLP
+    (``solver_stats["fallback_from_decomposed"]`` says so).
 
     ``extra``: components or hooks ``hook(builder)`` added to the problem's specification
     (:mod:`hybrid.model.specification`): extra constraints, limits (relaxed by the elastic
-    problem like the others) or objective terms; the NLP backend only.
+    problem like the others) or objective terms; the NLP backend only (``"auto"`` picks it).
     ``progress(stage, iteration, objective)`` is called as the solver iterates; ``stage`` is
-    ``"soc"``, ``"nlp"`` or ``"elastic"`` for the NLP backend.
+    ``"soc"``, ``"nlp"`` or ``"elastic"`` for the NLP backend, ``"decomposed"`` (with the
+    dual value of each linearisation) for the decomposed one.
     A problem with ``violation_probability`` and no ``v_margin_pu`` yet is solved with risk-
     limited voltages (:func:`hybrid.operation.risk.solve_risk_limited`: solves iterated with
     their margins).
@@ -41,7 +55,17 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
         from hybrid.operation.risk import solve_risk_limited
 
         return solve_risk_limited(problem, options, extra, progress)
-    result = backend(choose_method(problem, options)).solve(problem, options, extra, progress)
+    method = choose_method(problem, options, extra)
+    result = backend(method).solve(problem, options, extra, progress)
+    if (options.method == "auto" and method == "decomposed"
+            and result.status not in (*USABLE, SolveStatus.INFEASIBLE)):
+        # auto: a decomposed solve that neither converged nor proved the limits unattainable
+        # (it stalled or hit its iteration limit) is handed to the NLP.
+        first = {"return_status": result.return_status,
+                 "seconds": result.timings.get("solve", float("nan")),
+                 "message": result.solver_stats.get("message", "")}
+        result = backend("nlp").solve(problem, options, extra, progress)
+        result.solver_stats["fallback_from_decomposed"] = first
     result.verification_skipped = not options.verify
     if options.verify and result.solved:
         from hybrid.verify import verify
