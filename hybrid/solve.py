@@ -10,6 +10,8 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 
+import numpy as np
+
 from hybrid.network.problem import NetworkProblem
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
@@ -23,13 +25,32 @@ def choose_method(problem: HybridProblem | NetworkProblem, options: HybridOption
     """The backend ``options.method`` names; ``"auto"``: the decomposed solver unless the
     problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: the SOC
     formulation, ``extra`` hooks, ``least_violation``, devices that are not Markov ensembles,
-    feeders coupled by a request on their sum). Measured in docs/decomposed.md ("Choosing the
-    method"): it is faster than the NLP at every size and agrees with it to 1e-6."""
+    feeders coupled by a request on their sum) or some schedule could overload a branch
+    (:func:`current_limits_could_bind`). Measured in docs/decomposed.md ("Choosing the
+    method"): elsewhere it is faster than the NLP at every size and agrees with it to 1e-6."""
     if options.method != "auto":
         return options.method
     from hybrid.solver.decomposed import nlp_only
 
-    return "nlp" if nlp_only(problem, options, extra) else "decomposed"
+    if nlp_only(problem, options, extra) or current_limits_could_bind(problem):
+        return "nlp"
+    return "decomposed"
+
+
+def current_limits_could_bind(problem: HybridProblem | NetworkProblem) -> bool:
+    """Whether some schedule could take a branch over its rating
+    (:func:`hybrid.feasibility.may_violate`). ``auto`` gives such problems to the NLP: on the
+    shipped current-limited LV case the decomposed solver was no faster when feasible (6.7 s
+    against 6.4 s) and, at 2.2 times its load, oscillated between linearisations until it
+    stopped stalled after 29 s, where the NLP proved it infeasible in 2.5 s."""
+    from hybrid.feasibility import may_violate
+
+    if isinstance(problem, NetworkProblem):
+        return any(current_limits_could_bind(feeder) for feeder in problem.feeders)
+    if problem.enforced_ratings_pu is None or not np.isfinite(problem.enforced_ratings_pu).any():
+        return False
+    masks = may_violate(problem)
+    return masks is None or bool(masks["i_max"].any())
 
 
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,

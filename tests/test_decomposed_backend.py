@@ -27,7 +27,7 @@ from hybrid.cli.main import main
 from hybrid.errors import InputError
 from hybrid.instances import standard_problem
 from hybrid.options import DecomposedSettings, HybridOptions
-from hybrid.solve import choose_method, solve_hybrid
+from hybrid.solve import choose_method, current_limits_could_bind, solve_hybrid
 from hybrid.solver.backend import BACKENDS, backend
 from hybrid.solver.status import SolveStatus
 from tests.test_decomposed import binding, demand_response
@@ -126,6 +126,19 @@ def test_auto_picks_the_nlp_only_where_needed():
             solve_hybrid(problem, dataclasses.replace(options, method="decomposed"), extra)
 
 
+def test_auto_gives_overloadable_branches_to_the_nlp():
+    """A branch that some schedule could overload sends ``auto`` to the NLP (the decomposed
+    solver stalls on such limits when they cannot be met); without current limits the same
+    feeder goes to the decomposed solver."""
+    loaded = load_case(Path(__file__).parent.parent / "cases" / "kerber-lv-current-limits.toml")
+    problem = loaded.problem({})
+    assert current_limits_could_bind(problem)
+    assert choose_method(problem, HybridOptions(method="auto")) == "nlp"
+    unrated = dataclasses.replace(problem, current_limits=False)
+    assert not current_limits_could_bind(unrated)
+    assert choose_method(unrated, HybridOptions(method="auto")) == "decomposed"
+
+
 def test_auto_hands_an_unfinished_decomposed_solve_to_the_nlp():
     """One linearisation is not enough on this problem: asked for explicitly, the decomposed
     solver reports its iteration limit; under ``auto`` the NLP solves it and says why."""
@@ -216,19 +229,23 @@ def test_cli_infeasible_exits_3_with_a_diagnosis(tmp_path):
     assert (diagnosis["limit"] == "v_min").all() and (diagnosis["shortfall"] > 0).all()
 
 
-@pytest.mark.parametrize("case, window", [("ieee33-price-response", "[69,80]"),
-                                          ("ieee33-voltage-limited-dr", "[69,80]"),
-                                          ("ieee33-summer-day", "[69,80]"),
-                                          ("cigre-mv-demand-response", "[63,74]")])
-def test_shipped_cases_keep_their_results_under_auto(case, window):
+@pytest.mark.parametrize("case, window, picks", [
+    ("ieee33-price-response", "[69,80]", "decomposed"),
+    ("ieee33-voltage-limited-dr", "[69,80]", "decomposed"),
+    ("ieee33-summer-day", "[69,80]", "decomposed"),
+    ("cigre-mv-demand-response", "[63,74]", "nlp"),   # its lines could be overloaded
+])
+def test_shipped_cases_keep_their_results_under_auto(case, window, picks):
     """``method = "auto"`` (the case files' default) picks the decomposed solver on the
-    one-feeder cases and keeps the NLP's objective (1e-6 relative) and voltages (1e-6 pu),
-    over the evening window of each day (the whole days: docs/decomposed.md)."""
+    one-feeder cases whose branches no schedule can overload, and either method keeps the
+    NLP's objective (1e-6 relative) and voltages (1e-6 pu), over the evening window of each
+    day (the whole days: docs/decomposed.md)."""
     loaded = load_case(Path(__file__).parent.parent / "cases" / f"{case}.toml")
     problem = loaded.problem({"window": json.loads(window)})
     options = loaded.options()
-    assert options.method == "auto" and choose_method(problem, options) == "decomposed"
-    auto = solve_hybrid(problem, dataclasses.replace(options, verify=False))
+    assert options.method == "auto" and choose_method(problem, options) == picks
+    auto = solve_hybrid(problem, dataclasses.replace(options, method="decomposed",
+                                                     verify=False))
     nlp = solve_hybrid(problem, dataclasses.replace(options, method="nlp", verify=False))
     assert auto.method == "decomposed" and auto.status is nlp.status is SolveStatus.OPTIMAL
     assert auto.objective == pytest.approx(nlp.objective, rel=OBJECTIVE_RTOL)

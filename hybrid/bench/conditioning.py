@@ -53,11 +53,12 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
     """Every feeder, horizon and base once in a fresh process; print and return the rows."""
     steps = (24,) if quick else (24, 96)
     rows = []
-    for feeder in FEEDERS[:2] if quick else FEEDERS:
-        for n_steps in steps:
+    for n_steps in steps:  # every feeder's short day first: the 96-step rows are the long ones
+        for feeder in FEEDERS[:2] if quick else FEEDERS:
             for base in ("own", "net.sn_mva"):
                 config = {"feeder": feeder, "steps": n_steps, "base": base}
                 rows.append(run_isolated(_run_one, config, repeats or 1)[-1])
+                print(" ".join(f"{key}={value}" for key, value in rows[-1].items()), flush=True)
     own = {(r["feeder"], r["steps"]): r["wall_seconds"] for r in rows if r["base"] == "own"}
     for row in rows:
         row["vs_own"] = row["wall_seconds"] / own[(row["feeder"], row["steps"])]
