@@ -1,0 +1,97 @@
+"""The remaining horizon of a problem, and the previous solution shifted onto it.
+
+At step ``k`` of the day (0-based: the devices are in their state during step ``k``, ``rho[k]``,
+and transition ``k`` is the next to broadcast) the problem left to solve is steps ``k..T-1`` of
+every time-varying input: prices, base loads, the request, a time-varying natural chain
+``pbar[k:]`` and per-step welfare weights ``gamma[k:]``, with the ensembles starting from the
+measured distribution instead of their planned one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from hybrid.ensemble import Ensemble
+from hybrid.errors import InputError
+from hybrid.problem import BusEnsemble, HybridProblem
+
+
+def remaining_problem(problem: HybridProblem, first: int,
+                      initial: Sequence[np.ndarray] | None = None) -> HybridProblem:
+    """Steps ``first..T-1`` of ``problem`` as a problem of its own (its clock starting at step
+    ``first``), each ensemble starting from ``initial[i]`` ``(S_i,)`` (default: its own
+    initial distribution when ``first == 0``, else the planned one is the caller's to give).
+
+    In demand-response mode a remaining horizon without any requested step has nothing to
+    follow: it becomes the same problem in price mode at a zero price (least welfare cost under
+    the limits, which is what demand-response mode minimises when no step is requested).
+    """
+    T = problem.n_steps
+    if not (0 <= first < T):
+        raise InputError(f"first: expected a step in 0..{T - 1}, got {first}")
+    if problem.devices:
+        raise InputError("operate: only Markov ensembles can be operated step by step; the "
+                         f"problem also has devices {[d.name for d in problem.devices]}")
+    if problem.shared_request:
+        raise InputError("operate: a feeder whose request is shared with other feeders cannot "
+                         "be operated on its own")
+    if initial is None:
+        initial = [item.ensemble.initial for item in problem.ensembles]
+    if len(initial) != len(problem.ensembles):
+        raise InputError(f"initial: expected {len(problem.ensembles)} distributions, one per "
+                         f"ensemble, got {len(initial)}")
+    steps = slice(first, T)
+    ensembles = [_remaining_ensemble(item, first, rho0)
+                 for item, rho0 in zip(problem.ensembles, initial, strict=True)]
+    mode, price = problem.mode, problem.price_per_mwh[steps]
+    request, penalty = problem.request_mw, problem.deviation_penalty_per_mwh
+    if mode == "demand_response":
+        request = request[steps]
+        if np.isnan(request).all():
+            mode, price, request, penalty = "price", np.zeros_like(price), None, None
+    return HybridProblem(
+        feeder=problem.feeder, ensembles=ensembles, step_minutes=problem.step_minutes,
+        price_per_mwh=price, base_p_mw=problem.base_p_mw[steps],
+        base_q_mvar=problem.base_q_mvar[steps], v_min_pu=problem.v_min_pu,
+        v_max_pu=problem.v_max_pu, current_limits=problem.current_limits, mode=mode,
+        request_mw=request, deviation_penalty_per_mwh=penalty,
+        name=problem.name, start_hour=(problem.start_hour + first * problem.step_hours) % 24.0,
+    )
+
+
+def _remaining_ensemble(item: BusEnsemble, first: int, initial: np.ndarray) -> BusEnsemble:
+    chain = item.ensemble
+    if chain.time_varying:
+        remaining = chain.window(first, chain.horizon, initial)
+    else:
+        remaining = Ensemble(chain.transition, chain.power, initial)
+    gamma = np.asarray(item.gamma, dtype=float)
+    if gamma.ndim >= 2:  # (T, S) or (T, S, S): per step
+        gamma = gamma[first:]
+    return BusEnsemble(name=item.name, bus=item.bus, ensemble=remaining,
+                       n_devices=item.n_devices, power_factor=item.power_factor,
+                       welfare_weight_per_nat=item.welfare_weight_per_nat,
+                       gamma=gamma if gamma.ndim else item.gamma, group=item.group)
+
+
+def shift_multipliers(multipliers: Mapping[str, np.ndarray], requested_steps: np.ndarray,
+                      steps: int = 1) -> dict[str, np.ndarray]:
+    """A solution's multipliers (:attr:`hybrid.decomposed.DecomposedSolution.multipliers`)
+    moved onto the horizon that starts ``steps`` later: the limits' ``(T, n-1)`` blocks lose
+    their first ``steps`` rows, the request's ``(R,)`` entries (one per 0-based step of
+    ``requested_steps``, in order) those of the steps that are past."""
+    requested_steps = np.asarray(requested_steps, dtype=int)
+    shifted = {}
+    for name, value in multipliers.items():
+        value = np.asarray(value)
+        if name == "request":
+            if value.shape != requested_steps.shape:
+                raise InputError(f"multipliers['request']: expected shape "
+                                 f"{requested_steps.shape}, one per requested step, got "
+                                 f"{value.shape}")
+            shifted[name] = value[requested_steps >= steps].copy()
+        else:
+            shifted[name] = value[steps:].copy()
+    return shifted
