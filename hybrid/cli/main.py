@@ -7,6 +7,7 @@ import click
 from hybrid.cli.bench import bench
 from hybrid.cli.check import check
 from hybrid.cli.feeders import feeders
+from hybrid.cli.operate import operate
 from hybrid.cli.paper import paper
 from hybrid.cli.solve import solve
 from hybrid.cli.study import study
@@ -18,5 +19,5 @@ def main() -> None:
     """Grid-aware optimiser for ensembles of cycling loads."""
 
 
-for command in (solve, study, check, feeders, paper, bench):
+for command in (solve, study, check, feeders, paper, bench, operate):
     main.add_command(command)
