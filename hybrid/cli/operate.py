@@ -30,13 +30,22 @@ from hybrid.cli.outcome import input_errors, parse_overrides
 @click.option("--fleet-scale", type=click.FloatRange(min=0, min_open=True), default=1.0,
               show_default=True,
               help="Simulated devices per device of the case (large: near the mean field).")
+@click.option("--load-error", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Relative standard deviation of the base-load forecast error per step "
+                   "(0 with --price-error 0: perfect forecasts).")
+@click.option("--price-error", type=click.FloatRange(min=0), default=0.0, show_default=True,
+              help="Relative standard deviation of the price forecast error per step.")
+@click.option("--autocorrelation", type=click.FloatRange(min=0, max=1, max_open=True),
+              default=0.9, show_default=True,
+              help="Step-to-step correlation of the forecast errors (Gaussian AR(1)).")
 @click.option("--cold", is_flag=True, help="Re-solve without the shifted previous solution.")
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
               help="Override a case key for this run (repeatable).")
 @click.option("--no-figures", is_flag=True, help="Skip operation.png.")
 @click.option("--quiet", is_flag=True, help="No progress or summary; errors still on stderr.")
 def operate(case: Path, out_dir: Path | None, seed: int, runs: int, method: str,
-            fleet_scale: float, cold: bool, settings: tuple[str, ...], no_figures: bool,
+            fleet_scale: float, load_error: float, price_error: float, autocorrelation: float,
+            cold: bool, settings: tuple[str, ...], no_figures: bool,
             quiet: bool) -> None:
     """Operate CASE's day step by step: at each step re-solve the rest of the day from the
     measured state of a simulated finite fleet and broadcast the first step (closed loop),
@@ -50,6 +59,7 @@ def operate(case: Path, out_dir: Path | None, seed: int, runs: int, method: str,
     from hybrid.cases import load_case
     from hybrid.export.writer import check_destination
     from hybrid.operation.export import write_operation
+    from hybrid.operation.forecast import ForecastError
     from hybrid.operation.receding import operate as run_operation
     from hybrid.operation.tables import summary
 
@@ -59,12 +69,16 @@ def operate(case: Path, out_dir: Path | None, seed: int, runs: int, method: str,
         problem = loaded.problem(overrides)
         options = loaded.options(overrides)
         out_dir = check_destination(out_dir or Path("results") / f"{loaded.name}-operation")
+        forecast = None
+        if load_error or price_error:
+            forecast = ForecastError(base_load_rel_std=load_error, price_rel_std=price_error,
+                                     autocorrelation=autocorrelation)
 
     with solver_errors(), input_errors():
         progress = None if quiet else _progress
         operation = run_operation(problem, options, method=method, runs=runs, seed=seed,
                                   fleet_scale=fleet_scale, warm_start=not cold,
-                                  progress=progress)
+                                  forecast=forecast, progress=progress)
         if not operation.plan.solved:
             status = operation.plan.status
             fail(f"the plan of the day is {status.value} ({operation.plan.message}): nothing "

@@ -71,20 +71,29 @@ class LoopOutcome:
                 "import_mwh": self.import_mwh}
 
 
-def network_at(problem: HybridProblem, ensemble_p_mw: np.ndarray) -> PowerFlowResult:
-    """The branch flow at the base load plus the ensembles' draws ``(T, C)`` MW."""
+def network_at(problem: HybridProblem, ensemble_p_mw: np.ndarray, base_p_mw: np.ndarray,
+               base_q_mvar: np.ndarray) -> PowerFlowResult:
+    """The branch flow at the base load ``(T, n)`` plus the ensembles' draws ``(T, C)`` MW."""
     feeder = problem.feeder
     positions = problem.bus_of_ensemble
     q_per_p = np.array([item.q_per_p for item in problem.ensembles])
-    p = problem.base_p_mw + sum_by_bus(ensemble_p_mw, positions, feeder.n_buses)
-    q = problem.base_q_mvar + sum_by_bus(ensemble_p_mw * q_per_p, positions, feeder.n_buses)
+    p = base_p_mw + sum_by_bus(ensemble_p_mw, positions, feeder.n_buses)
+    q = base_q_mvar + sum_by_bus(ensemble_p_mw * q_per_p, positions, feeder.n_buses)
     return power_flow(feeder, p, q, on_failure="flag")
 
 
-def outcome_of(problem: HybridProblem, loop: LoopRun, planned: bool = False) -> LoopOutcome:
-    """The realised outcome of ``loop`` (``planned``: at the draws its plans expected)."""
-    draws = loop.planned_ensemble_p_mw if planned else loop.ensemble_p_mw
-    flow = network_at(problem, draws)
+def outcome_of(realised: HybridProblem, loop: LoopRun, planned: bool = False) -> LoopOutcome:
+    """What ``loop`` realised on the day ``realised`` (the problem with the realised base load
+    and price); ``planned``: what its plans expected instead (their draws, base loads and
+    prices)."""
+    problem = realised
+    if planned:
+        flow = network_at(problem, loop.planned_ensemble_p_mw, loop.planned_base_p_mw,
+                          loop.planned_base_q_mvar)
+        price = loop.planned_price_per_mwh
+    else:
+        flow = network_at(problem, loop.ensemble_p_mw, problem.base_p_mw, problem.base_q_mvar)
+        price = problem.price_per_mwh
     v = flow.v_pu
     v_miss = np.maximum(problem.v_min_pu - VIOLATION_TOL_PU - v,
                         v - problem.v_max_pu - VIOLATION_TOL_PU)
@@ -94,7 +103,7 @@ def outcome_of(problem: HybridProblem, loop: LoopRun, planned: bool = False) -> 
     rating = problem.enforced_ratings_pu
     i_miss = np.where(np.isnan(i), np.inf, np.maximum(i - rating - VIOLATION_TOL_PU, 0.0))
     hours = problem.step_hours
-    energy = float(np.nansum(problem.price_per_mwh * flow.p_head_mw) * hours)
+    energy = float(np.nansum(price * flow.p_head_mw) * hours)
     deviation = 0.0
     requested = problem.requested_steps
     if requested.size:

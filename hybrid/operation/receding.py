@@ -2,37 +2,47 @@
 
 ``operate(problem, options)`` solves the day once (the open-loop plan), then for each run
 simulates two copies of the same finite fleet (integer devices per ensemble, each following
-the broadcast matrices on its own, :mod:`hybrid.devices`):
+the broadcast matrices on its own: :func:`hybrid.operation.fleet.step_fleet`):
 
 * **closed loop**: at each step ``k`` the remaining horizon ``k..T-1`` is re-solved from the
   measured distribution of the fleet (device counts / ``N``,
-  :func:`hybrid.operation.horizon.remaining_problem`), warm-started from the previous
-  solution's multipliers shifted by one step, and the first step's matrices are broadcast. A
-  re-solve that fails (any status but optimal or acceptable) is recorded and the last good
-  plan's matrices for that step are broadcast instead.
+  :func:`hybrid.operation.horizon.remaining_problem`) and the updated forecasts, warm-started
+  from the previous solution's multipliers shifted onto the new horizon, and the first step's
+  matrices are broadcast. A re-solve that fails (any status but optimal or acceptable) is
+  recorded and the last good plan's matrices for that step are broadcast instead.
 * **open loop**: the plan's matrices of step ``k`` are broadcast, whatever the fleet does.
 
-The two loops share their random numbers: the initial placement of the devices and, at each
-step ``k`` and ensemble ``i``, one generator (:func:`step_rng`) that draws every device's
-next state, so their difference is the control's and not the luck's.
+The two loops share their random numbers: at each step ``k`` and ensemble ``i`` one generator
+(:func:`step_rng`) draws every device's next state, and one per run draws the forecast errors,
+so their difference is the control's and not the luck's.
 
-Forecasts are perfect here: the realised base load and prices are the problem's.
+Forecasts: without a model (``forecast=None``) they are perfect: the realised base load and
+price are the problem's. With a :class:`hybrid.operation.forecast.ForecastError` the realised
+values are the problem's times ``1 + e`` (its Gaussian AR(1) errors, drawn once per run), and
+the forecast at step ``k`` for step ``k + h`` is the conditional mean under that model given
+the error observed during step ``k - 1``: the problem's value times ``1 + a^(h+1) e[k-1]``
+(``a`` the model's autocorrelation; each bus's error is AR(1) with that coefficient whatever the
+bus correlation). The open loop keeps the day-ahead forecast (the problem's values).
 
 Fleet size: ensemble ``i`` of ``n_i`` (possibly fractional) devices is simulated by
-``N_i = max(1, round(fleet_scale * n_i))`` devices, each standing for ``n_i / N_i`` of them,
-so its realised draw is ``n_i * (counts / N_i) @ power``. ``fleet_scale = 1`` is the fleet
-itself; a large ``fleet_scale`` approaches the mean field (the plan).
+``N_i = max(1, round(fleet_scale * n_i))`` devices, each standing for ``n_i / N_i`` of them
+(:func:`hybrid.operation.fleet.device_weight`'s convention), so its realised draw is
+``n_i * (counts / N_i) @ power``; the initial counts are ``rho0`` rounded
+(:func:`hybrid.devices.rounded_counts`). ``fleet_scale = 1`` is the fleet itself; a large
+``fleet_scale`` approaches the mean field (the plan).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hybrid.devices import simulate_devices
+from hybrid.devices import rounded_counts
 from hybrid.errors import InputError
+from hybrid.operation.fleet import step_fleet
+from hybrid.operation.forecast import ForecastError
 from hybrid.operation.horizon import remaining_problem, shift_multipliers
 from hybrid.operation.plan import Plan, solve_plan
 from hybrid.options import HybridOptions
@@ -57,6 +67,10 @@ class LoopRun:
         ``(T, C)`` realised draw of every ensemble during steps ``1..T``, MW.
     planned_ensemble_p_mw:
         ``(T, C)`` the draw the broadcast plan expected for that step, MW.
+    planned_base_p_mw, planned_base_q_mvar:
+        ``(T, n)`` the base load that plan expected for that step (its forecast).
+    planned_price_per_mwh:
+        ``(T,)`` the price that plan expected for that step.
     statuses:
         ``T`` solver statuses of the re-solves (closed loop; the plan's for the open loop).
     seconds:
@@ -72,6 +86,9 @@ class LoopRun:
     counts: list[np.ndarray]
     ensemble_p_mw: np.ndarray
     planned_ensemble_p_mw: np.ndarray
+    planned_base_p_mw: np.ndarray
+    planned_base_q_mvar: np.ndarray
+    planned_price_per_mwh: np.ndarray
     statuses: list[SolveStatus]
     seconds: np.ndarray
     fallback: np.ndarray
@@ -83,8 +100,9 @@ class Operation:
     """What :func:`operate` did: the open-loop plan and, per run, both loops.
 
     ``fleet_sizes`` ``(C,)`` simulated devices per ensemble; ``runs`` a list of
-    ``{"closed": LoopRun, "open": LoopRun}``; empty when the plan itself could not be solved
-    (read ``plan.status``).
+    ``{"closed": LoopRun, "open": LoopRun}``; ``realised`` per run the problem with the
+    realised base load and price (the problem itself under perfect forecasts). Both empty when
+    the plan itself could not be solved (read ``plan.status``).
     """
 
     problem: HybridProblem
@@ -94,7 +112,9 @@ class Operation:
     fleet_scale: float
     fleet_sizes: np.ndarray
     warm_start: bool
+    forecast: ForecastError | None = None
     runs: list[dict[str, LoopRun]] = field(default_factory=list)
+    realised: list[HybridProblem] = field(default_factory=list)
 
     @property
     def failed_steps(self) -> list[tuple[int, int, str]]:
@@ -108,18 +128,32 @@ def fleet_sizes(problem: HybridProblem, fleet_scale: float) -> np.ndarray:
     """``(C,)`` simulated devices per ensemble, ``max(1, round(fleet_scale * n_devices))``."""
     if not (np.isfinite(fleet_scale) and fleet_scale > 0):
         raise InputError(f"fleet_scale: expected a positive number, got {fleet_scale}")
-    return np.array([max(1, int(round(fleet_scale * item.n_devices)))
+    return np.array([max(1, int(np.floor(fleet_scale * item.n_devices + 0.5)))
                      for item in problem.ensembles], dtype=int)
+
+
+def step_rng(seed: int, run: int, step: int, ensemble: int) -> np.random.Generator:
+    """The generator of ensemble ``ensemble``'s draws at 0-based ``step`` of ``run``, the same
+    in both loops: ``SeedSequence(seed, spawn_key=(run, 1, step, ensemble))``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 1, step,
+                                                                          ensemble)))
+
+
+def forecast_rng(seed: int, run: int) -> np.random.Generator:
+    """The generator of ``run``'s forecast errors: ``SeedSequence(seed, spawn_key=(run, 0))``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 0)))
 
 
 def operate(problem: HybridProblem, options: HybridOptions | None = None, *,
             method: str = "decomposed", runs: int = 1, seed: int = 0,
             fleet_scale: float = 1.0, warm_start: bool = True,
+            forecast: ForecastError | None = None,
             progress: StepProgress | None = None) -> Operation:
     """Operate ``problem``'s day ``runs`` times in closed and open loop (module docstring).
 
     ``method``: the solver of the plan and of every re-solve (``"decomposed"`` or ``"nlp"``);
-    ``warm_start``: pass the shifted multipliers of the previous re-solve (decomposed only).
+    ``warm_start``: pass the shifted multipliers of the previous re-solve (decomposed only);
+    ``forecast``: the forecast-error model (``None``: perfect forecasts).
     """
     options = HybridOptions() if options is None else options
     if isinstance(runs, bool) or int(runs) != runs or runs < 1:
@@ -130,53 +164,67 @@ def operate(problem: HybridProblem, options: HybridOptions | None = None, *,
     sizes = fleet_sizes(problem, fleet_scale)
     plan = solve_plan(problem, options, method)
     operation = Operation(problem, plan, method, int(seed), float(fleet_scale), sizes,
-                          warm_start)
+                          warm_start, forecast)
     if not plan.solved:
         return operation
     for run in range(int(runs)):
-        initial = _initial_states(problem, sizes, int(seed), run)
+        errors = _forecast_errors(problem, forecast, int(seed), run)
+        initial = [rounded_counts(item.ensemble.initial, int(n))
+                   for item, n in zip(problem.ensembles, sizes, strict=True)]
+        operation.realised.append(_realised(problem, errors))
         operation.runs.append({
-            "closed": _closed_loop(problem, options, method, plan, initial, sizes, int(seed),
-                                   run, warm_start, progress),
-            "open": _open_loop(problem, plan, initial, sizes, int(seed), run),
+            "closed": _closed_loop(problem, options, method, plan, initial, errors, forecast,
+                                   int(seed), run, warm_start, progress),
+            "open": _open_loop(problem, plan, initial, int(seed), run),
         })
     return operation
 
 
-def step_rng(seed: int, run: int, step: int, ensemble: int) -> np.random.Generator:
-    """The generator of ensemble ``ensemble``'s draws at 0-based ``step`` of ``run`` (``step =
-    -1``: the initial placement), the same in both loops: ``SeedSequence(seed, spawn_key=(run,
-    step + 1, ensemble))``."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, step + 1,
-                                                                          ensemble)))
+def _forecast_errors(problem: HybridProblem, forecast: ForecastError | None, seed: int,
+                     run: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(T, n)`` relative base-load errors and ``(T,)`` price errors of ``run``."""
+    T, n = problem.n_steps, problem.feeder.n_buses
+    if forecast is None:
+        return np.zeros((T, n)), np.zeros(T)
+    rng = forecast_rng(seed, run)
+    return (forecast.base_load_errors(rng, 1, T, n)[0], forecast.price_errors(rng, 1, T)[0])
 
 
-def _initial_states(problem: HybridProblem, sizes: np.ndarray, seed: int, run: int
-                    ) -> list[np.ndarray]:
-    """Each ensemble's devices placed by counts ``round(N rho0)`` in random order."""
-    states = []
-    for i, (item, n) in enumerate(zip(problem.ensembles, sizes, strict=True)):
-        natural = item.ensemble.transitions(problem.n_steps)[:1]
-        rng = step_rng(seed, run, -1, i)
-        states.append(simulate_devices(natural, item.ensemble.initial, int(n),
-                                       seed=rng).states[0].astype(np.intp))
-    return states
+def _realised(problem: HybridProblem, errors: tuple[np.ndarray, np.ndarray]) -> HybridProblem:
+    load, price = errors
+    if not (load.any() or price.any()):
+        return problem
+    return replace(problem, base_p_mw=problem.base_p_mw * (1 + load),
+                   base_q_mvar=problem.base_q_mvar * (1 + load),
+                   price_per_mwh=problem.price_per_mwh * (1 + price))
 
 
-def _step(problem: HybridProblem, states: list[np.ndarray], matrices: list[np.ndarray],
-          seed: int, run: int, step: int) -> list[np.ndarray]:
-    """Every device's next state under the broadcast ``matrices`` (one per ensemble)."""
-    moved = []
-    for i, (current, matrix) in enumerate(zip(states, matrices, strict=True)):
-        rng = step_rng(seed, run, step, i)
-        moved.append(simulate_devices(matrix[None], current, seed=rng).states[1]
-                     .astype(np.intp))
-    return moved
+def forecast_at(problem: HybridProblem, errors: tuple[np.ndarray, np.ndarray],
+                forecast: ForecastError | None, step: int) -> HybridProblem:
+    """The day as forecast at 0-based ``step``: steps ``step..T-1`` of the base load and price
+    scaled by ``1 + a^(h+1) e[step-1]`` (module docstring); the problem itself at step 0 or
+    without a model. Steps before ``step`` keep the day-ahead values (they are past)."""
+    if forecast is None or step == 0:
+        return problem
+    load, price = errors
+    decay = np.ones(problem.n_steps)
+    decay[step:] = forecast.autocorrelation ** np.arange(1, problem.n_steps - step + 1)
+    decay[:step] = 0.0
+    return replace(problem,
+                   base_p_mw=problem.base_p_mw * (1 + decay[:, None] * load[step - 1]),
+                   base_q_mvar=problem.base_q_mvar * (1 + decay[:, None] * load[step - 1]),
+                   price_per_mwh=problem.price_per_mwh * (1 + decay * price[step - 1]))
 
 
-def _distributions(problem: HybridProblem, states: list[np.ndarray]) -> list[np.ndarray]:
-    return [np.bincount(s, minlength=item.ensemble.n_states) / s.size
-            for item, s in zip(problem.ensembles, states, strict=True)]
+def _step(counts: list[np.ndarray], matrices: list[np.ndarray], seed: int, run: int,
+          step: int) -> list[np.ndarray]:
+    """Every ensemble's devices per state after the broadcast ``matrices``."""
+    return [step_fleet(c, matrix, seed=step_rng(seed, run, step, i))
+            for i, (c, matrix) in enumerate(zip(counts, matrices, strict=True))]
+
+
+def _distributions(counts: list[np.ndarray]) -> list[np.ndarray]:
+    return [c / c.sum() for c in counts]
 
 
 def _draw_mw(problem: HybridProblem, rho: list[np.ndarray]) -> np.ndarray:
@@ -189,57 +237,66 @@ class _Recorder:
     """The arrays of one loop, filled step by step."""
 
     def __init__(self, name: str, problem: HybridProblem, initial: list[np.ndarray]):
-        T = problem.n_steps
+        T, n = problem.n_steps, problem.feeder.n_buses
         self.problem = problem
         self.name = name
         self.transitions = [np.empty((T, e.ensemble.n_states, e.ensemble.n_states))
                             for e in problem.ensembles]
         self.counts = [np.empty((T + 1, e.ensemble.n_states), dtype=np.int64)
                        for e in problem.ensembles]
-        for c, s, e in zip(self.counts, initial, problem.ensembles, strict=True):
-            c[0] = np.bincount(s, minlength=e.ensemble.n_states)
+        for c, start in zip(self.counts, initial, strict=True):
+            c[0] = start
         C = len(problem.ensembles)
         self.p_mw = np.empty((T, C))
         self.planned = np.empty((T, C))
+        self.base_p = np.empty((T, n))
+        self.base_q = np.empty((T, n))
+        self.price = np.empty(T)
         self.statuses: list[SolveStatus] = []
         self.seconds = np.zeros(T)
         self.fallback = np.zeros(T, dtype=bool)
         self.messages: dict[int, str] = {}
 
     def record(self, k: int, matrices: list[np.ndarray], planned_mw: np.ndarray,
-               states: list[np.ndarray]) -> None:
-        for i, (matrix, s) in enumerate(zip(matrices, states, strict=True)):
+               counts: list[np.ndarray], expected: HybridProblem) -> None:
+        for i, (matrix, c) in enumerate(zip(matrices, counts, strict=True)):
             self.transitions[i][k] = matrix
-            self.counts[i][k + 1] = np.bincount(s, minlength=matrix.shape[0])
+            self.counts[i][k + 1] = c
         self.planned[k] = planned_mw
-        self.p_mw[k] = _draw_mw(self.problem, _distributions(self.problem, states))
+        self.p_mw[k] = _draw_mw(self.problem, _distributions(counts))
+        self.base_p[k] = expected.base_p_mw[k]
+        self.base_q[k] = expected.base_q_mvar[k]
+        self.price[k] = expected.price_per_mwh[k]
 
     def done(self) -> LoopRun:
         return LoopRun(self.name, self.transitions, self.counts, self.p_mw, self.planned,
-                       self.statuses, self.seconds, self.fallback, self.messages)
+                       self.base_p, self.base_q, self.price, self.statuses, self.seconds,
+                       self.fallback, self.messages)
 
 
-def _open_loop(problem: HybridProblem, plan: Plan, initial: list[np.ndarray],
-               sizes: np.ndarray, seed: int, run: int) -> LoopRun:
+def _open_loop(problem: HybridProblem, plan: Plan, initial: list[np.ndarray], seed: int,
+               run: int) -> LoopRun:
     loop = _Recorder("open", problem, initial)
-    states = initial
+    counts = initial
     for k in range(problem.n_steps):
         matrices = [t[k] for t in plan.transitions]
-        states = _step(problem, states, matrices, seed, run, k)
-        loop.record(k, matrices, plan.ensemble_p_mw[k], states)
+        counts = _step(counts, matrices, seed, run, k)
+        loop.record(k, matrices, plan.ensemble_p_mw[k], counts, problem)
         loop.statuses.append(plan.status)
     return loop.done()
 
 
 def _closed_loop(problem: HybridProblem, options: HybridOptions, method: str, plan: Plan,
-                 initial: list[np.ndarray], sizes: np.ndarray, seed: int, run: int,
-                 warm_start: bool, progress: StepProgress | None) -> LoopRun:
+                 initial: list[np.ndarray], errors: tuple[np.ndarray, np.ndarray],
+                 forecast: ForecastError | None, seed: int, run: int, warm_start: bool,
+                 progress: StepProgress | None) -> LoopRun:
     loop = _Recorder("closed", problem, initial)
-    states = initial
-    good, good_first = plan, 0  # the last plan that solved, and the step it starts at
+    counts = initial
+    good, good_first, good_day = plan, 0, problem  # the last plan that solved, its forecast
     previous, previous_first, previous_requested = plan, 0, problem.requested_steps
     for k in range(problem.n_steps):
-        remaining = remaining_problem(problem, k, _distributions(problem, states))
+        day = forecast_at(problem, errors, forecast, k)
+        remaining = remaining_problem(day, k, _distributions(counts))
         start = None
         if warm_start and previous.multipliers:
             start = shift_multipliers(previous.multipliers, previous_requested,
@@ -248,15 +305,15 @@ def _closed_loop(problem: HybridProblem, options: HybridOptions, method: str, pl
         loop.statuses.append(current.status)
         loop.seconds[k] = current.seconds
         if current.solved:
-            good, good_first = current, k
+            good, good_first, good_day = current, k, day
             previous, previous_first = current, k
             previous_requested = remaining.requested_steps
         else:
             loop.fallback[k] = True
             loop.messages[k] = current.message
         matrices = [t[k - good_first] for t in good.transitions]
-        states = _step(problem, states, matrices, seed, run, k)
-        loop.record(k, matrices, good.ensemble_p_mw[k - good_first], states)
+        counts = _step(counts, matrices, seed, run, k)
+        loop.record(k, matrices, good.ensemble_p_mw[k - good_first], counts, good_day)
         if progress is not None:
             progress(run, k, problem.n_steps, current)
     return loop.done()

@@ -15,9 +15,9 @@ LOOPS = ("closed", "open")
 
 def outcomes(operation: Operation) -> list[dict[str, tuple[LoopOutcome, LoopOutcome]]]:
     """Per run and loop ``(planned, realised)`` outcomes."""
-    problem = operation.problem
-    return [{name: (outcome_of(problem, run[name], planned=True), outcome_of(problem, run[name]))
-             for name in LOOPS} for run in operation.runs]
+    return [{name: (outcome_of(day, run[name], planned=True), outcome_of(day, run[name]))
+             for name in LOOPS} for run, day in zip(operation.runs, operation.realised,
+                                                    strict=True)]
 
 
 def operation_table(operation: Operation, results: list | None = None) -> pd.DataFrame:
@@ -54,15 +54,18 @@ def import_table(operation: Operation, results: list | None = None) -> pd.DataFr
     request = (problem.request_mw if problem.mode == "demand_response"
                else np.full(T, np.nan))
     frames = []
-    for r, pair in enumerate(results):
+    for r, (run, pair, day) in enumerate(zip(operation.runs, results, operation.realised,
+                                             strict=True)):
         for name in LOOPS:
             planned, realised = pair[name]
+            planned_price = run[name].planned_price_per_mwh
             frames.append(pd.DataFrame({
                 "run": r, "loop": name, "step": np.arange(1, T + 1),
                 "planned_import_mw": planned.p_head_mw, "realised_import_mw": realised.p_head_mw,
-                "request_mw": request, "price_per_mwh": problem.price_per_mwh,
-                "planned_cost": problem.price_per_mwh * planned.p_head_mw * hours,
-                "realised_cost": problem.price_per_mwh * realised.p_head_mw * hours,
+                "request_mw": request, "planned_price_per_mwh": planned_price,
+                "realised_price_per_mwh": day.price_per_mwh,
+                "planned_cost": planned_price * planned.p_head_mw * hours,
+                "realised_cost": day.price_per_mwh * realised.p_head_mw * hours,
             }))
     return pd.concat(frames, ignore_index=True)
 
@@ -87,7 +90,7 @@ def summary(operation: Operation, results: list | None = None) -> dict:
         "schema": "hybrid/operation", "schema_version": 1, "case": problem.name,
         "mode": problem.mode, "n_steps": problem.n_steps, "step_minutes": problem.step_minutes,
         "method": operation.method, "warm_start": operation.warm_start,
-        "forecasts": "perfect", "seed": operation.seed, "runs": len(operation.runs),
+        "forecasts": _forecasts(operation), "seed": operation.seed, "runs": len(operation.runs),
         "fleet_scale": operation.fleet_scale,
         "simulated_devices": int(operation.fleet_sizes.sum()),
         "plan_status": operation.plan.status.value,
@@ -100,3 +103,13 @@ def summary(operation: Operation, results: list | None = None) -> dict:
                          for r, k, status in operation.failed_steps],
         "plan": plan, "closed": loops["closed"], "open": loops["open"],
     }
+
+
+def _forecasts(operation: Operation) -> dict | str:
+    """``"perfect"``, or the forecast-error model's parameters."""
+    if operation.forecast is None:
+        return "perfect"
+    model = operation.forecast
+    return {"model": "gaussian_ar1", "base_load_rel_std": model.base_load_rel_std,
+            "price_rel_std": model.price_rel_std, "autocorrelation": model.autocorrelation,
+            "bus_correlation": model.bus_correlation}
