@@ -3,7 +3,8 @@
 At step ``k`` of the day (0-based: the devices are in their state during step ``k``, ``rho[k]``,
 and transition ``k`` is the next to broadcast) the problem left to solve is steps ``k..T-1`` of
 every time-varying input: prices, base loads, the request, a time-varying natural chain
-``pbar[k:]`` and per-step welfare weights ``gamma[k:]``, with the ensembles starting from the
+``pbar[k:]``, per-step welfare weights ``gamma[k:]`` and voltage margins ``v_margin_pu[k:]``,
+with the ensembles starting from the
 measured distribution instead of their planned one.
 """
 
@@ -58,6 +59,8 @@ def remaining_problem(problem: HybridProblem, first: int,
         v_max_pu=problem.v_max_pu, current_limits=problem.current_limits, mode=mode,
         request_mw=request, deviation_penalty_per_mwh=penalty,
         name=problem.name, start_hour=(problem.start_hour + first * problem.step_hours) % 24.0,
+        violation_probability=problem.violation_probability, forecast=problem.forecast,
+        v_margin_pu=None if problem.v_margin_pu is None else problem.v_margin_pu[steps],
     )
 
 

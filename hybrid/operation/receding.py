@@ -34,6 +34,7 @@ Fleet size: ensemble ``i`` of ``n_i`` (possibly fractional) devices is simulated
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -153,9 +154,11 @@ def operate(problem: HybridProblem, options: HybridOptions | None = None, *,
 
     ``method``: the solver of the plan and of every re-solve (``"decomposed"`` or ``"nlp"``);
     ``warm_start``: pass the shifted multipliers of the previous re-solve (decomposed only);
-    ``forecast``: the forecast-error model (``None``: perfect forecasts).
+    ``forecast``: the forecast-error model (``None``: the problem's own, ``problem.forecast``;
+    perfect forecasts when that is ``None`` too).
     """
     options = HybridOptions() if options is None else options
+    forecast = problem.forecast if forecast is None else forecast
     if isinstance(runs, bool) or int(runs) != runs or runs < 1:
         raise InputError(f"runs: expected a positive integer, got {runs!r}")
     if isinstance(seed, bool) or int(seed) != seed or seed < 0:
@@ -286,6 +289,20 @@ def _open_loop(problem: HybridProblem, plan: Plan, initial: list[np.ndarray], se
     return loop.done()
 
 
+def _resolve(problem: HybridProblem, options: HybridOptions, method: str,
+             start: dict | None) -> Plan:
+    """One re-solve; a solver that raises (anything but bad input) is a failed plan, so that
+    the run goes on with the last good one."""
+    started = time.perf_counter()
+    try:
+        return solve_plan(problem, options, method, start)
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - a failed re-solve must not lose the run
+        return Plan([], np.zeros((problem.n_steps, 0)), SolveStatus.SOLVER_ERROR,
+                    time.perf_counter() - started, message=f"{type(exc).__name__}: {exc}")
+
+
 def _closed_loop(problem: HybridProblem, options: HybridOptions, method: str, plan: Plan,
                  initial: list[np.ndarray], errors: tuple[np.ndarray, np.ndarray],
                  forecast: ForecastError | None, seed: int, run: int, warm_start: bool,
@@ -301,7 +318,7 @@ def _closed_loop(problem: HybridProblem, options: HybridOptions, method: str, pl
         if warm_start and previous.multipliers:
             start = shift_multipliers(previous.multipliers, previous_requested,
                                       k - previous_first)
-        current = solve_plan(remaining, options, method, start)
+        current = _resolve(remaining, options, method, start)
         loop.statuses.append(current.status)
         loop.seconds[k] = current.seconds
         if current.solved:
