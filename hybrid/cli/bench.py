@@ -49,5 +49,6 @@ for _module, _help in {
     "infeasible": "Time to an infeasibility verdict against the feasible twin of each case.",
     "conditioning": "The NLP on LV feeders per unit of their own base against net.sn_mva.",
     "scale": "The decomposed solver against the NLP from 33 to 5,000 buses at 96 steps.",
+    "operation": "Receding horizon: seconds per re-solve of the day, decomposed and NLP.",
 }.items():
     bench.add_command(_runner(_module, _help))

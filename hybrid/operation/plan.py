@@ -77,17 +77,25 @@ def solve_plan(problem: HybridProblem, options: HybridOptions, method: str,
     return _decomposed(problem, options, start, started)
 
 
-def _decomposed(problem: HybridProblem, options: HybridOptions,
-                start: Mapping[str, np.ndarray] | None, started: float) -> Plan:
+def warm_start_available() -> bool:
+    """Whether :func:`hybrid.decomposed.solve_decomposed` takes a ``start`` (the previous
+    solution's multipliers); without it every re-solve starts cold."""
     import inspect
 
+    from hybrid.decomposed import solve_decomposed
+
+    return "start" in inspect.signature(solve_decomposed).parameters
+
+
+def _decomposed(problem: HybridProblem, options: HybridOptions,
+                start: Mapping[str, np.ndarray] | None, started: float) -> Plan:
     from hybrid.decomposed import DECOMPOSED_STATUS, DecomposedSettings, solve_decomposed
     from hybrid.model.readback import read_devices
     from hybrid.model.solution import NamedSolution
 
     settings = DecomposedSettings(penalty=options.elastic_penalty)
     arguments = {}
-    if start is not None and "start" in inspect.signature(solve_decomposed).parameters:
+    if start is not None and warm_start_available():
         arguments["start"] = start
     solution = solve_decomposed(problem, settings, **arguments)
     status = DECOMPOSED_STATUS[solution.status]
