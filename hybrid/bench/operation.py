@@ -2,8 +2,8 @@
 
 For each case, the day is operated once (:func:`hybrid.operation.receding.operate`, one run,
 seed 0, the fleet of the case, perfect forecasts) with the decomposed solver, cold (every
-re-solve from scratch) and, when :func:`hybrid.decomposed.solve_decomposed` takes a ``start``,
-warm (from the previous re-solve's multipliers shifted by one step). Each row gives the re-solve
+re-solve from zero multipliers) and warm (from the previous re-solve's multipliers shifted by
+one step, ``HybridOptions.decomposed_start``). Each row gives the re-solve
 seconds over the day's steps (median, 90th percentile, max; the plan's read-back included).
 The NLP row re-solves the remaining horizon at every ``T/8``-th step from the plan's own
 distribution there (a full NLP day would take minutes); ``vs decomposed`` divides each row's
@@ -46,7 +46,7 @@ def _stats(seconds: np.ndarray) -> dict:
 def _case_rows(name: str, window: list[int] | None) -> list[dict]:
     from hybrid.cases import load_case
     from hybrid.operation.horizon import remaining_problem
-    from hybrid.operation.plan import solve_plan, warm_start_available
+    from hybrid.operation.plan import solve_plan
     from hybrid.operation.receding import operate
 
     case = load_case(CASES / f"{name}.toml")
@@ -55,9 +55,8 @@ def _case_rows(name: str, window: list[int] | None) -> list[dict]:
     T = problem.n_steps
     label = f"{name} ({T} steps)"
     rows = []
-    starts = ("cold", "warm") if warm_start_available() else ("cold",)
     cold = None
-    for start in starts:
+    for start in ("cold", "warm"):
         operation = operate(problem, options, method="decomposed", seed=0,
                             warm_start=start == "warm")
         closed = operation.runs[0]["closed"]
