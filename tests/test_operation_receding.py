@@ -231,3 +231,34 @@ def test_operate_bad_input_exits_2(tmp_path, arguments):
 def test_operate_missing_case_exits_2(tmp_path):
     result = run("operate", str(tmp_path / "nope.toml"), "--quiet")
     assert result.exit_code == 2
+
+
+# -- updated forecasts -------------------------------------------------------------------------
+
+AR1_SLOPE_ATOL = 0.02
+"""Regression slope of 20,000 AR(1) draws against the model's conditional mean (its standard
+error is about 0.005 here)."""
+
+
+def test_updated_forecast_is_the_conditional_mean():
+    from hybrid.operation.forecast import ForecastError, ar1_series
+    from hybrid.operation.receding import forecast_at
+
+    model = ForecastError(base_load_rel_std=0.05, price_rel_std=0.1, autocorrelation=0.8)
+    problem = small_problem(feeder(), n_steps=8)
+    rng = np.random.default_rng()
+    step = int(rng.integers(1, 7))
+    load = rng.normal(0, 0.05, (8, 4))
+    price = rng.normal(0, 0.1, 8)
+    day = forecast_at(problem, (load, price), model, step)
+    ratio = day.price_per_mwh / problem.price_per_mwh - 1
+    np.testing.assert_array_equal(day.base_p_mw[:step], problem.base_p_mw[:step])
+    # independent: regress simulated AR(1) errors h+1 steps ahead on the last observed one
+    series = ar1_series(rng, (20000, 8), model.autocorrelation)
+    for h in range(8 - step):
+        slope = np.polyfit(series[:, step - 1], series[:, step + h], 1)[0]
+        assert ratio[step + h] / price[step - 1] == pytest.approx(slope, abs=AR1_SLOPE_ATOL)
+        loaded = problem.base_p_mw[step + h] > 0  # the root carries no base load
+        np.testing.assert_allclose(
+            day.base_p_mw[step + h, loaded] / problem.base_p_mw[step + h, loaded] - 1,
+            ratio[step + h] / price[step - 1] * load[step - 1, loaded], rtol=1e-9, atol=1e-15)

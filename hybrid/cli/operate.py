@@ -99,8 +99,12 @@ def operate(case: Path, out_dir: Path | None, seed: int, runs: int, method: str,
 
 
 def _progress(run: int, step: int, n_steps: int, plan) -> None:
-    click.echo(f"\rrun {run}: step {step + 1}/{n_steps} {plan.status.value} "
-               f"{plan.seconds:.2f} s", nl=step + 1 == n_steps, err=True)
+    """One line per re-solve, rewritten in place on a terminal."""
+    line = f"run {run}: step {step + 1}/{n_steps} {plan.status.value} {plan.seconds:.2f} s"
+    if click.get_text_stream("stderr").isatty():
+        click.echo(f"\r{line}", nl=step + 1 == n_steps, err=True)
+    else:
+        click.echo(line, err=True)
 
 
 def _print(facts: dict, out_dir: Path) -> None:

@@ -22,8 +22,9 @@ from hybrid.problem import BusEnsemble, HybridProblem
 def remaining_problem(problem: HybridProblem, first: int,
                       initial: Sequence[np.ndarray] | None = None) -> HybridProblem:
     """Steps ``first..T-1`` of ``problem`` as a problem of its own (its clock starting at step
-    ``first``), each ensemble starting from ``initial[i]`` ``(S_i,)`` (default: its own
-    initial distribution when ``first == 0``, else the planned one is the caller's to give).
+    ``first``), each ensemble starting from ``initial[i]`` ``(S_i,)``, its distribution at
+    ``first`` (the measured one in operation; default: the ensembles' own initial
+    distributions, which is the day itself at ``first = 0``).
 
     In demand-response mode a remaining horizon without any requested step has nothing to
     follow: it becomes the same problem in price mode at a zero price (least welfare cost under
