@@ -9,6 +9,7 @@ from hybrid.cli.check import check
 from hybrid.cli.feeders import feeders
 from hybrid.cli.operate import operate
 from hybrid.cli.paper import paper
+from hybrid.cli.simulate import simulate
 from hybrid.cli.solve import solve
 from hybrid.cli.study import study
 
@@ -19,5 +20,5 @@ def main() -> None:
     """Grid-aware optimiser for ensembles of cycling loads."""
 
 
-for command in (solve, study, check, feeders, paper, bench, operate):
+for command in (solve, study, check, feeders, paper, bench, simulate, operate):
     main.add_command(command)
