@@ -262,3 +262,27 @@ def test_updated_forecast_is_the_conditional_mean():
         np.testing.assert_allclose(
             day.base_p_mw[step + h, loaded] / problem.base_p_mw[step + h, loaded] - 1,
             ratio[step + h] / price[step - 1] * load[step - 1, loaded], rtol=1e-9, atol=1e-15)
+
+
+def test_operate_failed_resolve_exits_4_and_writes(tmp_path, monkeypatch):
+    solve = receding.solve_plan
+    calls = []
+
+    def failing(problem_k, options, method, start=None):
+        calls.append(problem_k.n_steps)
+        if len(calls) == 3:  # the second re-solve (step 2, 1-based)
+            raise RuntimeError("lost the solver")
+        return solve(problem_k, options, method, start)
+
+    monkeypatch.setattr(receding, "solve_plan", failing)
+    out = tmp_path / "op"
+    result = CliRunner().invoke(main, ["operate", DR_CASE, "--set", "window=[69,72]", "--out",
+                                       str(out), "--quiet", "--no-figures"])
+    assert result.exit_code == 4, result.output
+    assert "step 2" in result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed_steps"] == [{"run": 0, "step": 2, "status": "solver_error"}]
+    table = pd.read_csv(out / "operation.csv")
+    closed = table[table["loop"] == "closed"]
+    assert closed.loc[closed["step"] == 2, "fallback"].all()
+    assert not closed.loc[closed["step"] != 2, "fallback"].any()
