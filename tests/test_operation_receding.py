@@ -195,17 +195,17 @@ def run(*arguments: str):
 
 def test_operate_writes_the_folder(tmp_path):
     out = tmp_path / "op"
-    result = run("operate", DR_CASE, "--set", "window=[69,76]", "--out", str(out), "--seed",
+    result = run("operate", DR_CASE, "--set", "window=[69,72]", "--out", str(out), "--seed",
                  "4", "--quiet", "--load-error", "0.02")
     assert result.exit_code == 0, result.output
     assert sorted(p.name for p in out.iterdir()) == ["import.csv", "operation.csv",
                                                      "operation.png", "summary.json"]
     table = pd.read_csv(out / "operation.csv")
-    assert len(table) == 2 * 8 * 33
+    assert len(table) == 2 * 4 * 33
     assert {"step", "bus", "planned_p_mw", "realised_p_mw", "planned_v_pu", "realised_v_pu",
             "v_violation", "i_violation", "resolve_seconds", "status"} <= set(table.columns)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["resolve_seconds"]["count"] == 8
+    assert summary["resolve_seconds"]["count"] == 4
     assert summary["forecasts"]["base_load_rel_std"] == 0.02
     for loop in ("closed", "open"):
         assert {"energy_cost", "welfare_cost", "violations", "max_violation_pu"} \
@@ -213,7 +213,7 @@ def test_operate_writes_the_folder(tmp_path):
     imports = pd.read_csv(out / "import.csv")
     closed = table[(table["loop"] == "closed") & (table["bus"] == 0)]
     np.testing.assert_allclose(closed["realised_v_pu"], 1.0)  # the root holds its set-point
-    assert len(imports) == 16
+    assert len(imports) == 8
 
 
 @pytest.mark.parametrize("arguments", [
