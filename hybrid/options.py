@@ -65,7 +65,7 @@ class DecomposedSettings:
     ----------
     feasibility_tol:
         Largest violation of a limit at the returned point (the squared voltage or squared
-        current in pu^2, the request in pu of power; 1e-9 pu^2 is about 5e-10 pu of voltage),
+        current in pu^2, the request in MW; 1e-9 pu^2 is about 5e-10 pu of voltage),
         and of the linearised limits when the inner dual iteration stops.
     stationarity_tol:
         Largest change of any ensemble's consumption (relative to its largest state power)
@@ -168,9 +168,10 @@ class HybridOptions:
     ----------
     method:
         The solver backend: ``"nlp"`` (one CasADi NLP solved by Ipopt), ``"decomposed"``
-        (per-node DP coordinated by nodal prices, :mod:`hybrid.decomposed`) or ``"auto"``: the
-        decomposed solver unless the problem needs what only the NLP has
-        (:func:`hybrid.solve.choose_method`, docs/decomposed.md).
+        (per-node DP coordinated by nodal prices, :mod:`hybrid.decomposed`) or ``"auto"``
+        (default, as in case files): the decomposed solver unless the problem needs what only
+        the NLP has (:func:`hybrid.solve.choose_method`; the rule and its measurement are in
+        docs/decomposed.md, "Choosing the method").
     formulation:
         ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation (NLP only).
     nlp:
@@ -179,11 +180,13 @@ class HybridOptions:
         Settings of the decomposed backend (its ``penalty`` is set from
         :attr:`elastic_penalty`).
     decomposed_start:
-        Initial multipliers of the decomposed solver (a receding-horizon caller's previous
-        ``result.multipliers``, shifted to this problem's steps): a mapping with the keys and
-        shapes of :attr:`hybrid.decomposed.DecomposedSolution.multipliers` (``"v_min"``,
-        ``"v_max"``, ``"i_max"`` ``(T, n-1)``, ``"request"`` ``(R,)``; a missing key starts at
-        zero). ``None`` (default): from zero. Ignored by the NLP.
+        Where the decomposed solver starts (a receding-horizon caller's previous
+        ``result.warm_start``, shifted to this problem's steps): a mapping with the keys and
+        shapes of :attr:`hybrid.decomposed.DecomposedSolution.start`, the multipliers
+        ``"v_min"``, ``"v_max"``, ``"i_max"`` ``(T, n-1)``, ``"request"`` ``(R,)`` (a missing
+        one starts at zero) and optionally ``"consumption_kw"`` ``(C, T)``. ``None``
+        (default): zero multipliers at the ensembles' answer to the substation price. What it
+        saves is measured in docs/decomposed.md ("Warm start"). Ignored by the NLP.
     diagnose_infeasible:
         When the strict problem is infeasible, solve the elastic problem (every limit relaxed
         with penalised slacks) and report which limits cannot be met where, and by how much.
@@ -209,7 +212,7 @@ class HybridOptions:
         Run the checks of :mod:`hybrid.verify` (pandapower included) on the result.
     """
 
-    method: Method = "nlp"
+    method: Method = "auto"
     formulation: Formulation = "exact"
     nlp: NLPSettings = field(default_factory=NLPSettings)
     decomposed: DecomposedSettings = field(default_factory=DecomposedSettings)

@@ -97,9 +97,11 @@ def test_remaining_horizon_is_the_rest_of_the_day(problem, data):
         assert rest.mode == "price" and not rest.price_per_mwh.any()
     # multipliers of the full day moved onto the rest: each row/entry is its step's
     multipliers = {"v_min": np.arange(T)[:, None] * np.ones((1, 3)),
-                   "request": requested.astype(float)}
+                   "request": requested.astype(float),
+                   "consumption_kw": np.ones((2, 1)) * np.arange(T)[None, :]}
     shifted = shift_multipliers(multipliers, requested, first)
     np.testing.assert_array_equal(shifted["v_min"][:, 0], np.arange(first, T))
+    np.testing.assert_array_equal(shifted["consumption_kw"][1], np.arange(first, T))
     np.testing.assert_array_equal(shifted["request"], left)
 
 

@@ -51,5 +51,6 @@ for _module, _help in {
     "scale": "The decomposed solver against the NLP from 33 to 5,000 buses at 96 steps.",
     "operation": "Receding horizon: seconds per re-solve of the day, decomposed and NLP.",
     "simulate": "Monte Carlo of a schedule on ieee33: vectorised over runs vs one at a time.",
+    "warm": "The decomposed solver's warm start: the same window and one an hour later.",
 }.items():
     bench.add_command(_runner(_module, _help))

@@ -54,7 +54,10 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
 
     ``start``: initial multipliers, with the keys and shapes of
     :attr:`DecomposedSolution.multipliers` (a receding-horizon caller's previous ones shifted
-    to this problem's steps; a missing key starts at zero); ``None``: from zero. Raises
+    to this problem's steps; a missing key starts at zero), and optionally
+    ``"consumption_kw"`` ``(C, T)``, the first point's consumptions (else the ensembles' answer
+    to the start's prices): :attr:`DecomposedSolution.start` holds both. ``None``: from zero
+    multipliers and the ensembles' answer to the substation price. Raises
     :class:`~hybrid.errors.InputError` for a wrong key or shape. ``progress(stage, iteration,
     value)`` is called once per linearisation with stage ``"decomposed"`` and the dual value
     there (money; it rises towards the optimum)."""
@@ -73,14 +76,14 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
         cluster = distribute(reduced, settings)
     try:
         timings["build"] = clock() - started
-        return _iterate(reduced, settings, mu0, timings, iterations, progress)
+        return _iterate(reduced, settings, mu0, start, timings, iterations, progress)
     finally:
         if cluster is not None:
             cluster.close()
 
 
 def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
-             timings: dict, iterations: dict, progress: Callable | None
+             warm: Mapping | None, timings: dict, iterations: dict, progress: Callable | None
              ) -> DecomposedSolution:
     clock = time.perf_counter
     solve_started = clock()
@@ -94,12 +97,23 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
         return _no_point(reduced, f"the natural consumption has no branch-flow solution: {exc}",
                          timings, iterations, solve_started)
     iterations["power_flow"] += steps
+    if warm is not None:
+        # Start from the given consumptions, or the ensembles' answer to the given prices.
+        answer = None if "consumption_kw" in warm else evaluate(reduced, lin, mu).answer
+        y = answer.y if answer is not None else np.asarray(warm["consumption_kw"], float)
+        iterations["dp"] += answer is not None
+        try:
+            lin, steps = linearise(reduced, y, answer, lin.point)
+            iterations["power_flow"] += steps
+        except PowerFlowError:
+            pass  # keep the substation-price point
     timings["start"] = clock() - solve_started
     status, message = status_codes.ITERATION_LIMIT, (
         f"no KKT point within {settings.max_outer} linearisations")
     mixing = Anderson(settings.anderson_depth)
     cache = HessianCache()
     history: list[float] = []
+    residuals: list[float] = []
     kkt = {}
     for outer in range(settings.max_outer + 1):
         tick = clock()
@@ -107,7 +121,10 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
         iterations["dp"] += 1
         stationarity = float((np.abs(first.answer.y - lin.y)
                               / reduced.peak_kw[:, None]).max(initial=0.0))
-        exact = _exact_residual(reduced, lin, mu)
+        # The limits at the point, and (linearised) at the answer that will be reported: on a
+        # large base a consumption change within stationarity_tol still moves a penalised
+        # request's deviation (cigre-mv, 100 MVA: 3e-6 of the objective).
+        exact = max(_exact_residual(reduced, lin.g, mu), _exact_residual(reduced, first.g, mu))
         kkt = {"primal": exact, "stationarity": stationarity}
         timings["dual"] += clock() - tick
         if progress is not None:
@@ -117,6 +134,13 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
                   f"active {int(np.count_nonzero(mu))}")
         if stationarity <= settings.stationarity_tol and exact <= settings.feasibility_tol:
             status, message = status_codes.OPTIMAL, "KKT conditions of the exact problem hold"
+            break
+        residuals.append(max(stationarity, exact))
+        if _no_progress(residuals):
+            status = status_codes.STALLED
+            message = (f"no progress towards a KKT point: the largest KKT residual of the last "
+                       f"{STALL_WINDOW} linearisations ({min(residuals[-STALL_WINDOW:]):.3g}) "
+                       f"is no better than half the one before them")
             break
         missed = _missed_at_penalty(reduced, lin, mu)
         history = history + [missed] if missed else []
@@ -183,6 +207,20 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
                    solve_started)
 
 
+STALL_WINDOW = 8
+"""Linearisations without halving the smallest KKT residual before the solver stops as
+``"stalled"`` (an outer iteration that oscillates: measured on kerber-lv-current-limits at
+twice its load, where the residual stayed between 0.6 and 1.2 for 50 linearisations)."""
+
+
+def _no_progress(residuals: list[float]) -> bool:
+    """Whether the last :data:`STALL_WINDOW` KKT residuals are all above half the smallest
+    one before them."""
+    if len(residuals) <= STALL_WINDOW:
+        return False
+    return min(residuals[-STALL_WINDOW:]) > 0.5 * min(residuals[:-STALL_WINDOW])
+
+
 def _missed_at_penalty(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
     """Total violation (pu^2 and pu) of the limits missed at the point whose multipliers sit
     at the elastic bound; 0 when there are none."""
@@ -212,15 +250,15 @@ def _oscillating(history: list[float]) -> bool:
     return len(history) >= 2 and history[-1] > history[-2]
 
 
-def _exact_residual(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> float:
-    """Largest KKT residual of the limits at the point itself (exact values) with ``mu``: the
-    violation where a multiplier is at its lower bound, ``|g|`` between the bounds, nothing
-    beyond ``g``'s sign at the upper (elastic) bound."""
+def _exact_residual(reduced: ReducedProblem, g: np.ndarray, mu: np.ndarray) -> float:
+    """Largest KKT residual of the limits ``g`` (at the point itself, or linearised at an
+    answer) with ``mu``, in the units of the tolerance: the violation where a multiplier is at
+    its lower bound, ``|g|`` between the bounds, nothing beyond ``g``'s sign at the upper
+    (elastic) bound."""
     limits = reduced.limits
-    g = lin.g
     residual = np.where(mu <= limits.lower, np.maximum(g, 0.0), g)
     residual = np.where(mu >= limits.upper, np.minimum(residual, 0.0), residual)
-    return float(np.abs(residual).max(initial=0.0))
+    return float(np.abs(residual * limits.unit_scale).max(initial=0.0))
 
 
 def _finish(reduced: ReducedProblem, lin: Linearisation, ev, status: str, message: str,

@@ -82,10 +82,11 @@ def _remaining_ensemble(item: BusEnsemble, first: int, initial: np.ndarray) -> B
 
 def shift_multipliers(multipliers: Mapping[str, np.ndarray], requested_steps: np.ndarray,
                       steps: int = 1) -> dict[str, np.ndarray]:
-    """A solution's multipliers (:attr:`hybrid.decomposed.DecomposedSolution.multipliers`)
-    moved onto the horizon that starts ``steps`` later: the limits' ``(T, n-1)`` blocks lose
-    their first ``steps`` rows, the request's ``(R,)`` entries (one per 0-based step of
-    ``requested_steps``, in order) those of the steps that are past."""
+    """A decomposed solution's warm start (:attr:`hybrid.results.HybridResult.warm_start`:
+    its multipliers and consumptions) moved onto the horizon that starts ``steps`` later: the
+    limits' ``(T, n-1)`` blocks lose their first ``steps`` rows, the ensembles'
+    ``"consumption_kw"`` ``(C, T)`` its first ``steps`` columns, the request's ``(R,)`` entries
+    (one per 0-based step of ``requested_steps``, in order) those of the steps that are past."""
     requested_steps = np.asarray(requested_steps, dtype=int)
     shifted = {}
     for name, value in multipliers.items():
@@ -96,6 +97,8 @@ def shift_multipliers(multipliers: Mapping[str, np.ndarray], requested_steps: np
                                  f"{requested_steps.shape}, one per requested step, got "
                                  f"{value.shape}")
             shifted[name] = value[requested_steps >= steps].copy()
+        elif name == "consumption_kw":
+            shifted[name] = value[:, steps:].copy()
         else:
             shifted[name] = value[steps:].copy()
     return shifted

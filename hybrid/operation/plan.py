@@ -4,7 +4,7 @@ planned draw of every ensemble, the solver's status, its seconds and multipliers
 Both methods go through :func:`hybrid.solve.solve_hybrid` (the backend of ``method``,
 verification off: the fleet and the branch flow of :mod:`hybrid.operation.outcome` are the
 check); the decomposed backend takes the previous solution's multipliers as
-``HybridOptions.decomposed_start`` and returns its own in ``HybridResult.multipliers``.
+``HybridOptions.decomposed_start`` and returns its own in ``HybridResult.warm_start``.
 """
 
 from __future__ import annotations
@@ -40,7 +40,8 @@ class Plan:
     seconds:
         Wall-clock seconds of the solve (reading back included).
     multipliers:
-        The decomposed solver's multipliers (``{}`` for the NLP): the next step's warm start.
+        What the decomposed solver's next solve may start from (``HybridResult.warm_start``:
+        its limit multipliers and each ensemble's consumption; ``{}`` for the NLP).
     message:
         The solver's own words on its outcome.
     """
@@ -76,4 +77,4 @@ def solve_plan(problem: HybridProblem, options: HybridOptions, method: str,
     p_mw = np.stack([e.p_mw for e in ensembles], axis=1)
     message = str(result.solver_stats.get("message", result.return_status))
     return Plan(transitions, p_mw, result.status, time.perf_counter() - started,
-                multipliers=dict(result.multipliers), message=message)
+                multipliers=dict(result.warm_start), message=message)
