@@ -17,6 +17,7 @@ import numpy as np
 
 from hybrid.ensemble import Ensemble, as_finite_array
 from hybrid.errors import InputError
+from hybrid.voltage_limits import StepVoltageLimits
 from networks.feeder import Feeder
 
 Mode = Literal["price", "demand_response"]
@@ -88,16 +89,8 @@ def crossed_limits(v_min_pu, v_max_pu) -> int | None:
     return int(crossed[0]) if crossed.size else None
 
 
-def voltage_limits_by_step(limit: np.ndarray, margin: np.ndarray | None, n_steps: int,
-                           sign: float) -> np.ndarray:
-    """``(T, n)`` per-bus ``limit`` ``(n,)`` moved by ``sign * margin`` ``(T, n)`` (no margin:
-    the limit at every step)."""
-    limit = np.broadcast_to(np.asarray(limit, dtype=float), (n_steps, np.size(limit)))
-    return limit.copy() if margin is None else limit + sign * np.asarray(margin)
-
-
 @dataclass(eq=False)
-class HybridProblem:
+class HybridProblem(StepVoltageLimits):
     """Everything the hybrid NLP needs, validated on construction.
 
     Parameters
@@ -202,16 +195,6 @@ class HybridProblem:
     def step_hours(self) -> float:
         """Step length in hours."""
         return self.step_minutes / 60.0
-
-    @property
-    def v_min_by_step_pu(self) -> np.ndarray:
-        """``(T, n)`` lower voltage limit the NLP enforces: ``v_min_pu`` plus the margin."""
-        return voltage_limits_by_step(self.v_min_pu, self.v_margin_pu, self.n_steps, +1.0)
-
-    @property
-    def v_max_by_step_pu(self) -> np.ndarray:
-        """``(T, n)`` upper voltage limit the NLP enforces: ``v_max_pu`` minus the margin."""
-        return voltage_limits_by_step(self.v_max_pu, self.v_margin_pu, self.n_steps, -1.0)
 
     @property
     def enforced_ratings_pu(self) -> np.ndarray:

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from hybrid.solver.status import SolveStatus
+from hybrid.voltage_limits import StepVoltageLimits
 from networks.feeder import Feeder
 
 COLUMN_SUM_TOLERANCE = 1e-9
@@ -233,7 +234,7 @@ class NetworkState:
 
 
 @dataclass
-class HybridResult:
+class HybridResult(StepVoltageLimits):
     """Everything a hybrid solve produced (see the module docstring for conventions).
 
     Attributes beyond the arrays of :class:`NetworkState`: ``devices`` (one
@@ -284,20 +285,6 @@ class HybridResult:
     """The risk limit the margin was made for (``None``: mean-field limits)."""
     forecast: object | None = None
     """The problem's forecast-error model (:class:`hybrid.operation.forecast.ForecastError`)."""
-
-    @property
-    def v_min_by_step_pu(self) -> np.ndarray:
-        """``(T, n)`` lower voltage limit enforced at each step (``v_min_pu`` plus any margin)."""
-        from hybrid.problem import voltage_limits_by_step
-
-        return voltage_limits_by_step(self.v_min_pu, self.v_margin_pu, self.n_steps, +1.0)
-
-    @property
-    def v_max_by_step_pu(self) -> np.ndarray:
-        """``(T, n)`` upper voltage limit enforced at each step (``v_max_pu`` minus any margin)."""
-        from hybrid.problem import voltage_limits_by_step
-
-        return voltage_limits_by_step(self.v_max_pu, self.v_margin_pu, self.n_steps, -1.0)
 
     # ------------------------------------------------------------------ network arrays
     @property

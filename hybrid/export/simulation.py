@@ -34,24 +34,21 @@ SECTION_END = "<!-- /hybrid:simulation -->"
 def simulation_table(simulations: Sequence[Simulation]) -> pd.DataFrame:
     """Every feeder's :meth:`Simulation.table` stacked, with a ``feeder`` column first when
     there are several."""
-    if len(simulations) == 1:
-        return simulations[0].table()
-    frames = []
-    for s in simulations:
-        table = s.table()
-        table.insert(0, "feeder", s.schedule.feeder.name)
-        frames.append(table)
-    return pd.concat(frames, ignore_index=True)
+    return _stacked(simulations, lambda simulation: simulation.table())
 
 
 def import_table(simulations: Sequence[Simulation]) -> pd.DataFrame:
     """Every feeder's :meth:`Simulation.import_table`, with ``feeder`` first when several."""
+    return _stacked(simulations, lambda simulation: simulation.import_table())
+
+
+def _stacked(simulations: Sequence[Simulation], table_of) -> pd.DataFrame:
     if len(simulations) == 1:
-        return simulations[0].import_table()
+        return table_of(simulations[0])
     frames = []
-    for s in simulations:
-        table = s.import_table()
-        table.insert(0, "feeder", s.schedule.feeder.name)
+    for simulation in simulations:
+        table = table_of(simulation)
+        table.insert(0, "feeder", simulation.schedule.feeder.name)
         frames.append(table)
     return pd.concat(frames, ignore_index=True)
 
