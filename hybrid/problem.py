@@ -204,6 +204,18 @@ class HybridProblem(StepVoltageLimits):
             return np.full(self.feeder.n_branches, np.inf)
         return np.asarray(self.feeder.i_max_pu, dtype=float)
 
+    def nodal_loads(self, ensemble_p_mw: np.ndarray, base_p_mw: np.ndarray | None = None,
+                    base_q_mvar: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(T, n)`` nodal ``p_mw``, ``q_mvar``: the base load (the problem's unless given)
+        plus the ensembles' draws ``(T, E)`` MW at their buses, reactive power at each
+        ensemble's ``q_per_p``."""
+        q_per_p = np.array([item.q_per_p for item in self.ensembles])
+        n = self.feeder.n_buses
+        base_p = self.base_p_mw if base_p_mw is None else base_p_mw
+        base_q = self.base_q_mvar if base_q_mvar is None else base_q_mvar
+        return (base_p + sum_by_bus(ensemble_p_mw, self.bus_of_ensemble, n),
+                base_q + sum_by_bus(ensemble_p_mw * q_per_p, self.bus_of_ensemble, n))
+
     @property
     def requested_steps(self) -> np.ndarray:
         """0-based steps with a request (demand-response mode; empty in price mode)."""

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
+from hybrid.problem import KW_PER_MW, HybridProblem
 from networks.results import PowerFlowResult
 
 
@@ -22,12 +22,7 @@ def natural_power_kw(problem: HybridProblem) -> np.ndarray:
 def natural_injections(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray]:
     """``(T, n)`` nodal ``p_mw``, ``q_mvar``: base load plus the uncontrolled ensembles."""
     n_devices = np.array([item.n_devices for item in problem.ensembles])
-    q_per_p = np.array([item.q_per_p for item in problem.ensembles])
-    ensemble_mw = natural_power_kw(problem) * n_devices / KW_PER_MW
-    n = problem.feeder.n_buses
-    positions = problem.bus_of_ensemble
-    return (problem.base_p_mw + sum_by_bus(ensemble_mw, positions, n),
-            problem.base_q_mvar + sum_by_bus(ensemble_mw * q_per_p, positions, n))
+    return problem.nodal_loads(natural_power_kw(problem) * n_devices / KW_PER_MW)
 
 
 def base_case_flow(problem: HybridProblem) -> PowerFlowResult:

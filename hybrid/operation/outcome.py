@@ -18,7 +18,7 @@ import numpy as np
 from hybrid.gamma import resolve_gamma
 from hybrid.objective import welfare as welfare_nats
 from hybrid.operation.receding import LoopRun
-from hybrid.problem import HybridProblem, sum_by_bus
+from hybrid.problem import HybridProblem
 from networks.results import PowerFlowResult
 from networks.sweep import power_flow
 
@@ -74,12 +74,8 @@ class LoopOutcome:
 def network_at(problem: HybridProblem, ensemble_p_mw: np.ndarray, base_p_mw: np.ndarray,
                base_q_mvar: np.ndarray) -> PowerFlowResult:
     """The branch flow at the base load ``(T, n)`` plus the ensembles' draws ``(T, C)`` MW."""
-    feeder = problem.feeder
-    positions = problem.bus_of_ensemble
-    q_per_p = np.array([item.q_per_p for item in problem.ensembles])
-    p = base_p_mw + sum_by_bus(ensemble_p_mw, positions, feeder.n_buses)
-    q = base_q_mvar + sum_by_bus(ensemble_p_mw * q_per_p, positions, feeder.n_buses)
-    return power_flow(feeder, p, q, on_failure="flag")
+    p, q = problem.nodal_loads(ensemble_p_mw, base_p_mw, base_q_mvar)
+    return power_flow(problem.feeder, p, q, on_failure="flag")
 
 
 def outcome_of(realised: HybridProblem, loop: LoopRun, planned: bool = False) -> LoopOutcome:
