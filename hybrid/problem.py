@@ -1,7 +1,7 @@
 """The hybrid problem's data: a feeder, ensembles at its buses, profiles, limits and the mode.
 
 This module holds data and its consistency checks only; the maths lives in
-:mod:`hybrid.formulation`, the solver settings in :mod:`hybrid.solver`.
+:mod:`hybrid.model.maths`, the solver settings in :mod:`hybrid.solver`.
 
 Units: powers in MW and Mvar at the feeder level, kW per device inside an ensemble, prices in
 money per MWh, welfare weights in money per nat per device, voltages in pu.
@@ -66,8 +66,9 @@ class BusEnsemble:
         return float(np.tan(np.arccos(self.power_factor)))
 
     def block(self, problem: HybridProblem):
-        """The ensemble's component (:class:`hybrid.components.markov.MarkovEnsembleBlock`)."""
-        from hybrid.components.markov import MarkovEnsembleBlock
+        """The ensemble's component (a
+        :class:`hybrid.model.components.markov.MarkovEnsembleBlock`)."""
+        from hybrid.model.components.markov import MarkovEnsembleBlock
 
         return MarkovEnsembleBlock(problem, self)
 
@@ -121,7 +122,7 @@ class HybridProblem(StepVoltageLimits):
     start_hour:
         Clock time at the start of step 1, hours in ``[0, 24)`` (for tables and figures).
     devices:
-        Further devices of any kind (:class:`hybrid.components.base.Device`: each makes its
+        Further devices of any kind (:class:`hybrid.model.components.base.Device`: each makes its
         own block of the NLP); the Markov ensembles are in ``ensembles``.
     shared_request:
         Demand-response mode only: the request is on the sum of several feeders' imports and

@@ -42,7 +42,7 @@ class Check:
 
 @dataclass
 class EnsembleResult:
-    """One Markov ensemble's optimal path (a :class:`hybrid.components.base.DeviceResult`).
+    """One Markov ensemble's optimal path (a :class:`hybrid.model.components.base.DeviceResult`).
 
     ``rho`` ``(T+1, S)``; ``transitions`` ``(T, S, S)``, the broadcast matrices (columns sum to
     1); ``power_kw`` ``(T,)`` expected power per device; ``p_mw``, ``q_mvar`` ``(T,)`` of all its
@@ -238,7 +238,7 @@ class HybridResult(StepVoltageLimits):
     """Everything a hybrid solve produced (see the module docstring for conventions).
 
     Attributes beyond the arrays of :class:`NetworkState`: ``devices`` (one
-    :class:`~hybrid.components.base.DeviceResult` per device block, Markov ensembles first),
+    :class:`~hybrid.model.components.base.DeviceResult` per device block, Markov ensembles first),
     ``objective_terms`` (money per named term: ``energy_cost``, ``welfare:<ensemble>``,
     ``request_cost``, ``elastic_penalty``; ``objective`` sums those in the objective), the
     limits it was solved under (``v_min_pu``, ``v_max_pu`` ``(n,)``, ``i_max_pu`` ``(n - 1,)``,

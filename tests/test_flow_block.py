@@ -1,4 +1,4 @@
-"""The ensemble flow block (hybrid.formulation.ensemble_flows) against numpy and hybrid.objective.
+"""The ensemble flow block (hybrid.model.maths.ensemble_flows) against numpy and hybrid.objective.
 
 Tolerances: block expressions evaluated by CasADi agree with numpy / hybrid.objective to 1e-12
 (relative to the magnitude of the quantity, at least 1); round trips to 1e-12.
@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
-from hybrid.formulation import MAP_MODES, EnsembleFlows, support_edges
 from hybrid.gamma import resolve_gamma
+from hybrid.model.maths import MAP_MODES, EnsembleFlows, support_edges
 from hybrid.objective import energy_cost, welfare
 from tests import strategies
 

@@ -1,7 +1,7 @@
 """A decomposed solver for the hybrid problem: nodal prices, closed-form DPs, exact branch flow.
 
 ``solve_decomposed(problem, settings)`` solves the same :class:`~hybrid.problem.HybridProblem`
-as the NLP of :mod:`hybrid.formulation.hybrid_nlp` and returns its variable blocks, nodal prices
+as the NLP of :mod:`hybrid.model.maths.hybrid_nlp` and returns its variable blocks, nodal prices
 and multipliers (:class:`DecomposedSolution`). The method, its convergence argument and its
 measured behaviour are in ``docs/decomposed.md``. Modules:
 

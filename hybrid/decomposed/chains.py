@@ -38,8 +38,8 @@ from functools import cached_property
 import numpy as np
 
 from hybrid.ensemble import Ensemble
-from hybrid.formulation.ensemble_flows import SupportEdges, support_edges
 from hybrid.gamma import resolve_gamma
+from hybrid.model.maths.ensemble_flows import SupportEdges, support_edges
 from hybrid.problem import BusEnsemble, HybridProblem
 
 TINY = 1e-290

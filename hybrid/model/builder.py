@@ -41,8 +41,8 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from hybrid.formulation.branch_flow import sparse_dm
-from hybrid.formulation.layout import Layout
+from hybrid.model.maths.branch_flow import sparse_dm
+from hybrid.model.maths.layout import Layout
 
 Element = tuple[str, int, int]
 """An element of the feeder a limit applies to, as ``(kind, pandapower index, bus)``:

@@ -12,8 +12,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hybrid.components.network import BranchFlowNetwork
 from hybrid.model.builder import BuiltModel
+from hybrid.model.formulations.branch_flow import BranchFlowNetwork
 from hybrid.model.solution import Solution
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem, sum_by_bus

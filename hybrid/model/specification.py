@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
-from hybrid.components.network import BranchFlowNetwork
-from hybrid.components.substation import ImportRequest, SubstationEnergy
 from hybrid.model.builder import BuiltModel, ModelBuilder
+from hybrid.model.components.substation import ImportRequest, SubstationEnergy
+from hybrid.model.formulations.branch_flow import BranchFlowNetwork
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 

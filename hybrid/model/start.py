@@ -12,8 +12,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from hybrid.components.base import StartPoint
 from hybrid.model.builder import BuiltModel
+from hybrid.model.components.base import StartPoint
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 

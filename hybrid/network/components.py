@@ -62,7 +62,7 @@ class NetworkRequest:
         self.network = network
 
     def build(self, model: ModelBuilder) -> None:
-        from hybrid.components.substation import request_limit
+        from hybrid.model.components.substation import request_limit
 
         network = self.network
         base = network.base_mva

@@ -7,7 +7,7 @@ baseline of ``hybrid bench nlp``. cvxpy and Clarabel are test dependencies
 (``pip install -e ".[test]"``).
 
 The branch-flow equations and the ensemble's cones are written here again on purpose, from the
-feeder's arrays, instead of reusing :mod:`hybrid.formulation` or the components: a reference
+feeder's arrays, instead of reusing :mod:`hybrid.model.maths` or the components: a reference
 that shared the NLP's code could share its mistakes.
 """
 
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from hybrid.formulation.ensemble_flows import support_edges
 from hybrid.gamma import resolve_gamma
+from hybrid.model.maths.ensemble_flows import support_edges
 from hybrid.problem import KW_PER_MW, HybridProblem
 from networks.residuals import children_sum_matrix
 

@@ -1,7 +1,7 @@
 """The ensemble problem solved directly as a convex program in flow variables (Ipopt).
 
 The independent reference for the DP and tracking solvers: the same problem, a different method.
-In flows ``N`` ``(m, T)`` on the support of ``pbar`` (:mod:`hybrid.formulation.ensemble_flows`)
+In flows ``N`` ``(m, T)`` on the support of ``pbar`` (:mod:`hybrid.model.maths.ensemble_flows`)
 the problem is
 
     minimise   sum_{e,t} U[t, dst[e]] N[e, t] + welfare(N)            (price response)
@@ -38,8 +38,8 @@ import numpy as np
 
 from hybrid.ensemble import Ensemble, as_finite_array
 from hybrid.errors import InputError
-from hybrid.formulation.ensemble_flows import EnsembleFlows
 from hybrid.gamma import check_cost, resolve_gamma
+from hybrid.model.maths.ensemble_flows import EnsembleFlows
 from hybrid.objective import energy_cost, welfare
 from hybrid.solution import MDPSolution
 from hybrid.solver.ipopt import (

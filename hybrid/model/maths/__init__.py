@@ -1,10 +1,10 @@
 """CasADi building blocks of the optimisation problems (pure maths: no solver calls).
 
-* :mod:`hybrid.formulation.ensemble_flows`: one ensemble in flow variables on the support of
+* :mod:`hybrid.model.maths.ensemble_flows`: one ensemble in flow variables on the support of
   its chain, with linear dynamics and the convex welfare mapped over the horizon.
 """
 
-from hybrid.formulation.ensemble_flows import (
+from hybrid.model.maths.ensemble_flows import (
     MAP_MODES,
     EnsembleFlows,
     SupportEdges,

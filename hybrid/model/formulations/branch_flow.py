@@ -6,7 +6,7 @@ Formulations (``formulation``):
   radial feeder;
 * ``"soc"``: its convex relaxation ``l v_parent / tap^2 >= P^2 + Q^2`` (the gap is reported).
 
-The maths of one step is :mod:`hybrid.formulation.branch_flow`; this module decides what the
+The maths of one step is :mod:`hybrid.model.maths.branch_flow`; this module decides what the
 blocks are called, which limits apply and how a result is read. Blocks (``m = n - 1``
 branches, one column per step, per unit of the feeder's bases): ``p_head`` (1, T), ``v``,
 ``l``, ``P``, ``Q`` (m, T). Constraints: ``head`` (1, T), ``balance_p``, ``balance_q``,
@@ -23,9 +23,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.components.base import StartPoint
-from hybrid.formulation.branch_flow import BranchFlowData
 from hybrid.model.builder import ModelBuilder
+from hybrid.model.components.base import StartPoint
+from hybrid.model.maths.branch_flow import BranchFlowData
 from hybrid.model.solution import Solution
 from hybrid.problem import HybridProblem
 from hybrid.results import NetworkState

@@ -1,6 +1,6 @@
 """A Markov ensemble at a bus as a component: flows, dynamics, welfare, its draw, start, result.
 
-The maths is :class:`hybrid.formulation.ensemble_flows.EnsembleFlows` (flows ``N`` on the
+The maths is :class:`hybrid.model.maths.ensemble_flows.EnsembleFlows` (flows ``N`` on the
 support of the chain, linear dynamics, the convex KL welfare mapped over the horizon). This
 block names them ``flows:<name>`` (``(E, T)`` per device) and ``dynamics:<name>``, prices the
 welfare of all ``n_devices`` devices at ``welfare_weight_per_nat`` under the objective term
@@ -15,10 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.components.base import StartPoint
-from hybrid.formulation.ensemble_flows import EnsembleFlows
 from hybrid.gamma import resolve_gamma
 from hybrid.model.builder import ModelBuilder
+from hybrid.model.components.base import StartPoint
+from hybrid.model.maths.ensemble_flows import EnsembleFlows
 from hybrid.model.solution import Solution
 from hybrid.objective import welfare as welfare_nats
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem

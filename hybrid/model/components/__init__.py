@@ -1,0 +1,1 @@
+"""Device blocks and the substation as components of the model (build, start, read)."""

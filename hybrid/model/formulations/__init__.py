@@ -1,0 +1,1 @@
+"""Network formulations: the feeder as a component of the model, one module per formulation."""
