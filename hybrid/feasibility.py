@@ -27,14 +27,14 @@ schedule is at least ``shortfall``).
 from __future__ import annotations
 
 import weakref
+from functools import singledispatch
 
 import numpy as np
 import pandas as pd
 
-from hybrid.network.problem import NetworkProblem
 from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
 from hybrid.results import Diagnosis, empty_violations, violation_rows
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 TOLERANCE_PU = 1e-6
 """A limit counts as failed only when missed by more than this (pu of voltage or current)."""
@@ -65,14 +65,11 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     return (sum_by_bus(low_mw, positions, n), sum_by_bus(high_mw, positions, n))
 
 
-def infeasibility_certificate(problem: HybridProblem | NetworkProblem) -> Diagnosis | None:
+@singledispatch
+def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
     """The limits that fail at the devices' extremes (see the module docstring), or ``None``
-    when none does (which does not prove feasibility); for a network, every feeder's and the
-    request on the sum (:mod:`hybrid.network.feasibility`)."""
-    if isinstance(problem, NetworkProblem):
-        from hybrid.network.feasibility import network_certificate
-
-        return network_certificate(problem)
+    when none does (which does not prove feasibility); a network of feeders registers its own
+    (:mod:`hybrid.network.feasibility`: every feeder's and the request on the sum)."""
     flows = extreme_flows(problem)
     return None if flows is None else certificate(failed_limits(problem, flows))
 
@@ -116,11 +113,10 @@ def extreme_flows(problem: HybridProblem) -> dict | None:
     return flows
 
 
-def could_bind(problem: HybridProblem | NetworkProblem) -> bool:
+@singledispatch
+def could_bind(problem: HybridProblem) -> bool:
     """Whether some schedule could violate one of the problem's limits (a request always
     could; unknown device ranges count as could)."""
-    if isinstance(problem, NetworkProblem):
-        return problem.coupled or any(could_bind(feeder) for feeder in problem.feeders)
     if problem.requested_steps.size:
         return True
     masks = may_violate(problem)

@@ -15,7 +15,7 @@ from typing import Literal
 
 import numpy as np
 
-from hybrid.solver.ipopt_settings import IpoptSettings
+from hybrid.ipopt_settings import IpoptSettings
 
 Method = Literal["nlp", "decomposed", "auto"]
 Formulation = Literal["exact", "soc"]

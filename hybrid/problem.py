@@ -65,13 +65,6 @@ class BusEnsemble:
         """Reactive power drawn per unit of active power, ``tan(acos(pf))``."""
         return float(np.tan(np.arccos(self.power_factor)))
 
-    def block(self, problem: HybridProblem):
-        """The ensemble's component (a
-        :class:`hybrid.model.components.markov.MarkovEnsembleBlock`)."""
-        from hybrid.model.components.markov import MarkovEnsembleBlock
-
-        return MarkovEnsembleBlock(problem, self)
-
 
 def sum_by_bus(values: np.ndarray, positions: Sequence[int], n_buses: int) -> np.ndarray:
     """``(T, n)`` sums of ``(T, k)`` per-device ``values`` at their feeder ``positions`` (the one
@@ -135,7 +128,7 @@ class HybridProblem(StepVoltageLimits):
         :func:`hybrid.operation.risk.solve_risk_limited` turns it into :attr:`v_margin_pu`.
     forecast:
         The forecast-error model of the base load and price
-        (:class:`hybrid.operation.forecast.ForecastError`), or ``None``: exact forecasts.
+        (:class:`hybrid.forecast.ForecastError`), or ``None``: exact forecasts.
     v_margin_pu:
         ``(T, n)`` non-negative tightening of both voltage limits per step and bus, pu: the
         NLP enforces ``v_min_pu + margin <= v <= v_max_pu - margin``. ``None``: no margin.
@@ -223,10 +216,6 @@ class HybridProblem(StepVoltageLimits):
         if self.mode != "demand_response":
             return np.zeros(0, dtype=int)
         return np.flatnonzero(~np.isnan(self.request_mw))
-
-    def blocks(self) -> list:
-        """One device block per ensemble and device, ensembles first."""
-        return [item.block(self) for item in (*self.ensembles, *self.devices)]
 
     def _profile(self, key: str, value, n_steps: int, n_buses: int) -> np.ndarray:
         array = as_finite_array(key, value, ndim=2)

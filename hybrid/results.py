@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 from hybrid.voltage_limits import StepVoltageLimits
 from networks.feeder import Feeder
 
@@ -284,7 +284,7 @@ class HybridResult(StepVoltageLimits):
     violation_probability: float | None = None
     """The risk limit the margin was made for (``None``: mean-field limits)."""
     forecast: object | None = None
-    """The problem's forecast-error model (:class:`hybrid.operation.forecast.ForecastError`)."""
+    """The problem's forecast-error model (:class:`hybrid.forecast.ForecastError`)."""
 
     # ------------------------------------------------------------------ network arrays
     @property

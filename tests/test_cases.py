@@ -20,7 +20,8 @@ from pydantic import BaseModel
 
 from hybrid.cases import ALIASES, CaseError, CaseSpec, apply_overrides, load_case, parse_value
 from hybrid.cases.natural import natural_injections, natural_power_kw
-from hybrid.cli.check import base_case_report, bus_ranges, check
+from hybrid.cli.base_case import base_case_report
+from hybrid.cli.check import bus_ranges, check
 from hybrid.cli.feeders import feeders
 from hybrid.problem import KW_PER_MW, HybridProblem
 

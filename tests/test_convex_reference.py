@@ -25,7 +25,7 @@ from hybrid.errors import InputError, SolverError
 from hybrid.gamma import resolve_gamma
 from hybrid.objective import energy_cost, welfare
 from hybrid.reference import REFERENCE_SETTINGS, solve_convex
-from hybrid.solver import IpoptError, IpoptSettings, SolveStatus
+from hybrid.solver.ipopt import IpoptError, IpoptSettings, SolveStatus
 from tests import strategies
 
 
@@ -267,7 +267,7 @@ def test_results_and_cache():
 
 def test_numerical_failure_is_retried_once_with_the_adaptive_barrier(monkeypatch):
     from hybrid.reference import convex
-    from hybrid.solver import SolveReport
+    from hybrid.solver.ipopt import SolveReport
 
     calls = []
     real = convex.solve_nlp

@@ -29,7 +29,7 @@ from hybrid.instances import standard_problem
 from hybrid.options import DecomposedSettings, HybridOptions
 from hybrid.solve import choose_method, current_limits_could_bind, solve_hybrid
 from hybrid.solver.backend import BACKENDS, backend
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 from tests.test_decomposed import binding, demand_response
 
 OBJECTIVE_RTOL = 1e-6

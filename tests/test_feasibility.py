@@ -28,7 +28,7 @@ from hybrid.cases import load_case
 from hybrid.feasibility import infeasibility_certificate, may_violate
 from hybrid.options import HybridOptions
 from hybrid.solve import solve_hybrid
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 from hybrid.tracking.reachability import consumption_range, flow_network
 from tests.hybrid_cases import chain_feeder, small_problem
 from tests.strategies import ensembles

@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from hybrid.errors import SolverError
-from hybrid.solver import (
+from hybrid.solver.ipopt import (
+    CASADI_EXCEPTION,
+    CASADI_ILL_POSED,
     IPOPT_STATUS,
     AcceptableSolutionWarning,
     IpoptError,
@@ -27,7 +29,6 @@ from hybrid.solver import (
     nlpsol_options,
     solve_nlp,
 )
-from hybrid.solver.ipopt import CASADI_EXCEPTION, CASADI_ILL_POSED
 
 S = SolveStatus
 EXPECTED = {

@@ -22,7 +22,7 @@ from hybrid.network.split import split_problem
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.solve import solve_hybrid
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 OBJECTIVE_RTOL = 1e-6
 """Tree against split network: the same optimum, to Ipopt's tolerance (1e-8) with margin."""

@@ -14,8 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import binom
 
+from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import FleetEnsemble, fleet_sizes, simulate_fleet, step_fleet
-from hybrid.operation.forecast import ForecastError
 from hybrid.operation.risk import (
     fleet_power_variance_mw2,
     squared_voltage_std_pu,

@@ -17,14 +17,14 @@ from hypothesis import strategies as st
 from hybrid.cli.main import main
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
-from hybrid.operation import receding
-from hybrid.operation.horizon import remaining_problem, shift_multipliers
-from hybrid.operation.outcome import outcome_of
-from hybrid.operation.plan import Plan
-from hybrid.operation.receding import operate
 from hybrid.options import HybridOptions
 from hybrid.problem import BusEnsemble, HybridProblem
-from hybrid.solver.status import SolveStatus
+from hybrid.receding import loop as receding
+from hybrid.receding.horizon import remaining_problem, shift_multipliers
+from hybrid.receding.loop import operate
+from hybrid.receding.outcome import outcome_of
+from hybrid.receding.plan import Plan
+from hybrid.status import SolveStatus
 from tests.hybrid_cases import chain_feeder, small_problem
 from tests.strategies import simplex_points, supports, varying_chains
 
@@ -243,8 +243,8 @@ error is about 0.005 here)."""
 
 
 def test_updated_forecast_is_the_conditional_mean():
-    from hybrid.operation.forecast import ForecastError, ar1_series
-    from hybrid.operation.receding import forecast_at
+    from hybrid.forecast import ForecastError, ar1_series
+    from hybrid.receding.loop import forecast_at
 
     model = ForecastError(base_load_rel_std=0.05, price_rel_std=0.1, autocorrelation=0.8)
     problem = small_problem(feeder(), n_steps=8)

@@ -16,7 +16,8 @@ import pytest
 from click.testing import CliRunner
 
 from hybrid.cli.main import main
-from hybrid.operation.schedule import read_schedules, schedule_of_result
+from hybrid.export.read import read_schedules
+from hybrid.operation.schedule import schedule_of_result
 from hybrid.operation.simulate import simulate_schedule
 
 CASE = Path(__file__).parent.parent / "cases" / "ieee33-voltage-limited-dr.toml"

@@ -25,9 +25,9 @@ MAX_WALL_SECONDS = 600.0
 def _run_one(config: dict) -> dict:
     import networks.convert
     from hybrid.instances import standard_problem
+    from hybrid.ipopt_settings import IpoptSettings
     from hybrid.options import HybridOptions, NLPSettings
     from hybrid.solve import solve_hybrid
-    from hybrid.solver.ipopt_settings import IpoptSettings
     from networks.library import create_net
 
     sn_mva = float(create_net(config["feeder"]).sn_mva)

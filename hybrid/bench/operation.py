@@ -1,6 +1,6 @@
 """``hybrid bench operation``: how long each re-solve of the receding horizon takes.
 
-For each case, the day is operated once (:func:`hybrid.operation.receding.operate`, one run,
+For each case, the day is operated once (:func:`hybrid.receding.loop.operate`, one run,
 seed 0, the fleet of the case, perfect forecasts) with the decomposed solver, cold (every
 re-solve from zero multipliers) and warm (from the previous re-solve's multipliers shifted by
 one step, ``HybridOptions.decomposed_start``). Each row gives the re-solve
@@ -45,9 +45,9 @@ def _stats(seconds: np.ndarray) -> dict:
 
 def _case_rows(name: str, window: list[int] | None) -> list[dict]:
     from hybrid.cases import load_case
-    from hybrid.operation.horizon import remaining_problem
-    from hybrid.operation.plan import solve_plan
-    from hybrid.operation.receding import operate
+    from hybrid.receding.horizon import remaining_problem
+    from hybrid.receding.loop import operate
+    from hybrid.receding.plan import solve_plan
 
     case = load_case(CASES / f"{name}.toml")
     overrides = {"window": window} if window else None

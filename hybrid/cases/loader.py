@@ -147,8 +147,8 @@ class Case:
 
     def options(self, overrides: dict[str, Any] | None = None) -> HybridOptions:
         """The :class:`~hybrid.options.HybridOptions` of ``[solver]``, with ``overrides``."""
+        from hybrid.ipopt_settings import IpoptSettings
         from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
-        from hybrid.solver.ipopt_settings import IpoptSettings
 
         spec = apply_overrides(self.spec, overrides, self.path).solver
         settings = {key: value for key, value in {
@@ -424,7 +424,7 @@ def _forecast(spec):
     """The case's forecast-error model, or ``None`` without a ``[forecast]`` table."""
     if spec.forecast is None:
         return None
-    from hybrid.operation.forecast import ForecastError
+    from hybrid.forecast import ForecastError
 
     return ForecastError(**spec.forecast.model_dump())
 

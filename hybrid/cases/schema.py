@@ -492,7 +492,7 @@ class LimitsSpec(_Table):
 
 class ForecastSpec(_Table):
     """``[forecast]``: forecast errors of base load and price
-    (:class:`hybrid.operation.forecast.ForecastError`; docs/operation.md)."""
+    (:class:`hybrid.forecast.ForecastError`; docs/operation.md)."""
 
     base_load_rel_std: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.05
     price_rel_std: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.10

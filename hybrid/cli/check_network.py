@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.cli.check import BaseCaseReport, clock
+from hybrid.cli.base_case import BaseCaseReport, clock
 
 
 def print_network(case, built, reports: list[BaseCaseReport]) -> None:

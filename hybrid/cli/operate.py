@@ -58,10 +58,10 @@ def operate(case: Path, out_dir: Path | None, seed: int, runs: int, method: str,
     """
     from hybrid.cases import load_case
     from hybrid.export.writer import check_destination
-    from hybrid.operation.export import write_operation
-    from hybrid.operation.forecast import ForecastError
-    from hybrid.operation.receding import operate as run_operation
-    from hybrid.operation.tables import summary
+    from hybrid.forecast import ForecastError
+    from hybrid.receding.export import write_operation
+    from hybrid.receding.loop import operate as run_operation
+    from hybrid.receding.tables import summary
 
     with input_errors():
         overrides = parse_overrides(settings)

@@ -12,7 +12,7 @@ from rich.table import Table
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import exit_code_for, input_errors
 from hybrid.results import HybridResult
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 __all__ = ["exit_code", "input_errors", "network_exit_code", "parse_overrides",
            "print_network_outcome", "print_outcome", "solver_progress"]

@@ -29,8 +29,8 @@ def simulate(result_dir: Path, runs: int, seed: int | None, forecast: bool, no_f
     Exit codes: 0 simulated; 2 bad input (not a results folder, no signal.json or
     problem.json); 4 a failure while simulating or writing.
     """
+    from hybrid.export.read import read_schedules
     from hybrid.export.simulation import write_simulation
-    from hybrid.operation.schedule import read_schedules
     from hybrid.operation.simulate import simulate_schedule
 
     with input_errors():

@@ -14,7 +14,7 @@ from hybrid.errors import InputError
 from hybrid.model.formulations.branch_flow import branch_elements, bus_elements
 from hybrid.problem import HybridProblem
 from hybrid.results import Diagnosis, violation_rows
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 REPORT_TOLERANCE = 1e-7
 """A limit violated by more than this (pu^2 of squared voltage or current, pu of request) is a

@@ -7,7 +7,7 @@ from collections.abc import Mapping
 from types import MappingProxyType
 
 from hybrid.options import DecomposedSettings
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 __all__ = ["DECOMPOSED_STATUS", "INFEASIBLE", "ITERATION_LIMIT", "OPTIMAL", "POWER_FLOW_FAILED",
            "STALLED", "DecomposedSettings"]
@@ -34,4 +34,4 @@ DECOMPOSED_STATUS: Mapping[str, SolveStatus] = MappingProxyType({
     STALLED: SolveStatus.SOLVER_ERROR,
     POWER_FLOW_FAILED: SolveStatus.SOLVER_ERROR,
 })
-"""Every status string of the decomposed solver -> :class:`hybrid.solver.status.SolveStatus`."""
+"""Every status string of the decomposed solver -> :class:`hybrid.status.SolveStatus`."""

@@ -20,6 +20,7 @@ from hybrid.export import report as _report
 from hybrid.export import signal as _signal
 from hybrid.export import tables as _tables
 from hybrid.export.atomic import atomic_folder
+from hybrid.export.problem_json import PROBLEM_FILE, problem_document
 from hybrid.results import HybridResult
 
 SIGNAL_FORMATS = ("json", "parquet")
@@ -88,8 +89,6 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     if result.ok:  # a broadcast signal only from a verified solution
         write_signal(_signal.signal_document(result), folder, formats)
     if result.solved:  # what a simulation of the schedule needs beside the signal
-        from hybrid.operation.schedule import PROBLEM_FILE, problem_document
-
         with open(folder / PROBLEM_FILE, "w", encoding="utf-8") as handle:
             json.dump(problem_document(result), handle, allow_nan=False)
 

@@ -9,16 +9,16 @@ Every backend ends here: it hands a :class:`~hybrid.model.solution.Solution` to
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import singledispatch
 
 import numpy as np
 
 from hybrid.model.builder import BuiltModel
 from hybrid.model.formulations.branch_flow import BranchFlowNetwork
 from hybrid.model.solution import Solution
-from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem, sum_by_bus
 from hybrid.results import Diagnosis, HybridResult, violation_rows
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 SLACK_REPORT_TOLERANCE = 1e-7
 """Slack (model units: pu^2 for squared voltages and currents, pu for power) above which the
@@ -30,23 +30,15 @@ def read_devices(components: Sequence, solution: Solution) -> list:
     return [c.read(solution) for c in components if hasattr(c, "bus")]
 
 
+@singledispatch
 def read_result(problem: HybridProblem, components: Sequence, solution: Solution, *,
                 status: SolveStatus, return_status: str, method: str, start: str,
                 objective_terms: dict[str, float], included: Sequence[str],
                 iterations: int, timings: dict, solver_stats: dict,
                 diagnosis: Diagnosis | None = None) -> HybridResult:
     """The :class:`HybridResult` of ``solution`` (``included``: the terms in the objective);
-    for a :class:`~hybrid.network.NetworkProblem` its
-    :class:`~hybrid.network.results.NetworkResult`
+    a network of feeders registers its own
     (:func:`hybrid.network.readback.read_network_result`)."""
-    if isinstance(problem, NetworkProblem):
-        from hybrid.network.readback import read_network_result
-
-        return read_network_result(
-            problem, components, solution, status=status, return_status=return_status,
-            method=method, start=start, objective_terms=objective_terms, included=included,
-            iterations=iterations, timings=timings, solver_stats=solver_stats,
-            diagnosis=diagnosis)
     feeder = problem.feeder
     devices = read_devices(components, solution)
     positions = [feeder.position(d.bus) for d in devices]

@@ -10,11 +10,12 @@ other) entry of that list.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import singledispatch
 
 from hybrid.model.builder import BuiltModel, ModelBuilder
+from hybrid.model.components.markov import MarkovEnsembleBlock
 from hybrid.model.components.substation import ImportRequest, SubstationEnergy
 from hybrid.model.formulations.branch_flow import BranchFlowNetwork
-from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 
 Extra = Callable[[ModelBuilder], None]
@@ -34,17 +35,14 @@ class Hook:
         self.function(model)
 
 
-def specification(problem: HybridProblem | NetworkProblem, formulation: str = "exact",
+@singledispatch
+def specification(problem: HybridProblem, formulation: str = "exact",
                   extra: Sequence = ()) -> list:
-    """The components of ``problem``, in build order (a
-    :class:`~hybrid.network.NetworkProblem`: every feeder in its scope and the request on the
-    sum, :func:`hybrid.network.components.network_specification`)."""
-    if isinstance(problem, NetworkProblem):
-        from hybrid.network.components import network_specification
-
-        return network_specification(problem, formulation, extra)
+    """The components of ``problem``, in build order (a network of feeders registers its own:
+    every feeder in its scope and the request on the sum,
+    :func:`hybrid.network.components.network_specification`)."""
     return [
-        *problem.blocks(),                        # every device: flows, dynamics, cost, draw
+        *device_blocks(problem),                  # every device: flows, dynamics, cost, draw
         BranchFlowNetwork(problem, formulation),  # the feeder: branch flow, V and I limits
         SubstationEnergy(problem),                # the energy bought at the substation
         *([ImportRequest(problem)] if problem.mode == "demand_response" else []),
@@ -52,7 +50,14 @@ def specification(problem: HybridProblem | NetworkProblem, formulation: str = "e
     ]
 
 
-def assemble(problem: HybridProblem | NetworkProblem, components: Sequence, elastic: bool = False,
+def device_blocks(problem: HybridProblem) -> list:
+    """One block per device: a :class:`MarkovEnsembleBlock` per ensemble, then each further
+    device's own ``block(problem)``."""
+    return [*(MarkovEnsembleBlock(problem, item) for item in problem.ensembles),
+            *(device.block(problem) for device in problem.devices)]
+
+
+def assemble(problem: HybridProblem, components: Sequence, elastic: bool = False,
              elastic_penalty: float = 1e4) -> BuiltModel:
     """Build every component into one model."""
     builder = ModelBuilder(problem.n_steps, elastic=elastic, elastic_penalty=elastic_penalty)

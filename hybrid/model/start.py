@@ -9,26 +9,29 @@ limits start at the violation they must cover (:meth:`BuiltModel.point`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import singledispatch
 
 import numpy as np
 
 from hybrid.model.builder import BuiltModel
 from hybrid.model.components.base import StartPoint
-from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 
 STRATEGIES = ("warm", "cold")
 
 
-def start_values(problem: HybridProblem | NetworkProblem, components: Sequence, strategy: str
-                 ) -> dict[str, np.ndarray]:
-    """Start values by block name from every component's ``start``."""
+def check_strategy(strategy: str) -> None:
+    """Raise ``ValueError`` unless ``strategy`` is one of :data:`STRATEGIES`."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
-    if isinstance(problem, NetworkProblem):  # each feeder starts on its own
-        from hybrid.network.components import network_start_values
 
-        return network_start_values(components, strategy)
+
+@singledispatch
+def start_values(problem: HybridProblem, components: Sequence, strategy: str
+                 ) -> dict[str, np.ndarray]:
+    """Start values by block name from every component's ``start`` (a network of feeders
+    registers its own: each feeder starts on its own)."""
+    check_strategy(strategy)
     point = StartPoint(problem, strategy)
     for component in components:
         start = getattr(component, "start", None)

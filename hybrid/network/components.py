@@ -22,7 +22,10 @@ import casadi as ca
 import numpy as np
 
 from hybrid.model.builder import ModelBuilder
+from hybrid.model.components.substation import request_limit
 from hybrid.model.solution import ScopedSolution, Solution
+from hybrid.model.specification import Hook, specification
+from hybrid.model.start import check_strategy, start_values
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 
@@ -43,8 +46,6 @@ class FeederScope:
 
     def start_values(self, strategy: str) -> dict[str, np.ndarray]:
         """The feeder's start (:func:`hybrid.model.start.start_values`) under full names."""
-        from hybrid.model.start import start_values
-
         values = start_values(self.problem, self.components, strategy)
         return {self.prefix + name: value for name, value in values.items()}
 
@@ -62,8 +63,6 @@ class NetworkRequest:
         self.network = network
 
     def build(self, model: ModelBuilder) -> None:
-        from hybrid.model.components.substation import request_limit
-
         network = self.network
         base = network.base_mva
         total = ca.MX.zeros(1, network.n_steps)  # the sum of the imports, pu of `base`
@@ -73,19 +72,21 @@ class NetworkRequest:
         request_limit(model, total, network, base, ("network", 0, 0))
 
 
+@specification.register(NetworkProblem)
 def network_specification(network: NetworkProblem, formulation: str = "exact",
                           extra: Sequence = ()) -> list:
     """The components of the coupled ``network``, in build order."""
-    from hybrid.model.specification import Hook, specification
-
     scopes = [FeederScope(network.prefix(i), problem, specification(problem, formulation))
               for i, problem in enumerate(network.feeders)]
     return [*scopes, NetworkRequest(network),
             *(item if hasattr(item, "build") else Hook(item) for item in extra)]
 
 
-def network_start_values(components: Sequence, strategy: str) -> dict[str, np.ndarray]:
+@start_values.register(NetworkProblem)
+def network_start_values(network: NetworkProblem, components: Sequence, strategy: str
+                         ) -> dict[str, np.ndarray]:
     """Start values of every feeder by full block name."""
+    check_strategy(strategy)
     values: dict[str, np.ndarray] = {}
     for component in components:
         if isinstance(component, FeederScope):

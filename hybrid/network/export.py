@@ -107,17 +107,4 @@ def network_signal(result: NetworkResult) -> dict:
     return document
 
 
-def read_network_summary(out_dir: str | Path) -> dict:
-    """The ``summary.json`` of a results folder, with ``feeder_folders``: feeder name -> the
-    path of its folder (for a single-feeder folder: its one feeder -> ``out_dir``)."""
-    out_dir = Path(out_dir)
-    summary = json.loads((out_dir / SUMMARY_FILE).read_text(encoding="utf-8"))
-    if "feeders" in summary:
-        summary["feeder_folders"] = {f["feeder"]: out_dir / f["folder"]
-                                     for f in summary["feeders"]}
-    else:
-        summary["feeder_folders"] = {summary.get("case"): out_dir}
-    return summary
-
-
-__all__ = ["network_signal", "read_network_summary", "write_network_results"]
+__all__ = ["network_signal", "write_network_results"]

@@ -6,11 +6,19 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.feasibility import certificate, extreme_flows, failed_limits, request_rows
+from hybrid.feasibility import (
+    certificate,
+    could_bind,
+    extreme_flows,
+    failed_limits,
+    infeasibility_certificate,
+    request_rows,
+)
 from hybrid.network.problem import NetworkProblem
 from hybrid.results import Diagnosis
 
 
+@infeasibility_certificate.register(NetworkProblem)
 def network_certificate(network: NetworkProblem) -> Diagnosis | None:
     """The limits of ``network`` that fail at the devices' extremes, or ``None``."""
     frames = []
@@ -30,3 +38,9 @@ def network_certificate(network: NetworkProblem) -> Diagnosis | None:
     if known and network.coupled:
         frames.append(request_rows(network, low, high, ("network", 0, 0)))
     return certificate(frames)
+
+
+@could_bind.register(NetworkProblem)
+def network_could_bind(network: NetworkProblem) -> bool:
+    """A request on the sum always could bind; otherwise whether some feeder's limits could."""
+    return network.coupled or any(could_bind(feeder) for feeder in network.feeders)

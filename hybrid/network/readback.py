@@ -12,16 +12,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
+from hybrid.model.readback import read_result
 from hybrid.model.solution import Solution
 from hybrid.network.components import FeederScope
 from hybrid.network.problem import NetworkProblem
 from hybrid.network.results import NetworkResult
 from hybrid.results import Diagnosis
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 ELASTIC_TERM = "elastic_penalty"
 
 
+@read_result.register(NetworkProblem)
 def read_network_result(network: NetworkProblem, components: Sequence, solution: Solution, *,
                         status: SolveStatus, return_status: str, method: str, start: str,
                         objective_terms: dict[str, float], included: Sequence[str],
@@ -29,8 +31,6 @@ def read_network_result(network: NetworkProblem, components: Sequence, solution:
                         diagnosis: Diagnosis | None = None) -> NetworkResult:
     """The :class:`NetworkResult` of the coupled ``network``'s ``solution`` (arguments as
     :func:`hybrid.model.readback.read_result`'s, over the whole model)."""
-    from hybrid.model.readback import read_result
-
     scopes = [c for c in components if isinstance(c, FeederScope)]
     feeders = []
     for scope in scopes:

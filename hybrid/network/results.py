@@ -15,7 +15,7 @@ import pandas as pd
 
 from hybrid.network.problem import FeederSet
 from hybrid.results import VIOLATION_COLUMNS, Check, Diagnosis, HybridResult, empty_violations
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 STATUS_PRIORITY = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.TIME_LIMIT,
                    SolveStatus.ITERATION_LIMIT, SolveStatus.ACCEPTABLE, SolveStatus.OPTIMAL)

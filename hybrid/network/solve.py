@@ -19,9 +19,13 @@ from collections.abc import Callable
 from hybrid.errors import InputError
 from hybrid.network.problem import NetworkProblem
 from hybrid.network.results import NetworkResult, worst_status
+from hybrid.network.verify import network_checks
 from hybrid.options import HybridOptions
 from hybrid.results import HybridResult
-from hybrid.solver.backend import Progress
+from hybrid.solver.backend import Progress, backend
+from hybrid.solver.chain import choose_method, current_limits_could_bind
+from hybrid.solver.decomposed import problem_needs_nlp
+from hybrid.verify import verify
 
 
 def solve_network(network: NetworkProblem, options: HybridOptions | None = None, *,
@@ -71,11 +75,6 @@ def solve_network(network: NetworkProblem, options: HybridOptions | None = None,
 
 def _solve_coupled(network: NetworkProblem, options: HybridOptions,
                    progress: Progress | None) -> NetworkResult:
-    from hybrid.network.verify import network_checks
-    from hybrid.solve import choose_method
-    from hybrid.solver.backend import backend
-    from hybrid.verify import verify
-
     started = time.perf_counter()
     result = backend(choose_method(network, options)).solve(network, options, (), progress)
     for feeder in result.feeders:
@@ -89,3 +88,13 @@ def _solve_coupled(network: NetworkProblem, options: HybridOptions,
             result.timings["verify"] = time.perf_counter() - verified
     result.timings["wall"] = time.perf_counter() - started
     return result
+
+
+@current_limits_could_bind.register(NetworkProblem)
+def _network_current_limits_could_bind(network: NetworkProblem) -> bool:
+    return any(current_limits_could_bind(feeder) for feeder in network.feeders)
+
+
+@problem_needs_nlp.register(NetworkProblem)
+def _network_needs_nlp(network: NetworkProblem) -> list[str]:
+    return ["feeders coupled by a request on the sum of their imports"]

@@ -13,7 +13,7 @@ propagated through the feeder linearised at the schedule (docs/operation.md):
   ``Var = w^2 N (eps^2 . rho[k] - (eps . rho[k])^2)`` with ``eps`` one device's power per
   state and ``w = n_devices / N`` (:func:`hybrid.operation.fleet.device_weight`).
   The forecast error of the base load adds ``(rel_std p_base)^2`` per bus (the common share
-  ``c`` of :class:`~hybrid.operation.forecast.ForecastError` as one fully correlated term).
+  ``c`` of :class:`~hybrid.forecast.ForecastError` as one fully correlated term).
   Reactive power follows active power at each ensemble's (and bus's base load's) ratio.
 * **sensitivities.** Linearised branch flow (LinDistFlow, losses and taps left out):
   ``dv^2[j] = -2 sum_k (R(j, k) dp[k] + X(j, k) dq[k])`` with ``R(j, k)`` the resistance of
@@ -41,11 +41,12 @@ import numpy as np
 from scipy.stats import norm
 
 from hybrid.errors import InputError
+from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import device_weight, fleet_sizes
-from hybrid.operation.forecast import ForecastError
 from hybrid.operation.schedule import Schedule, schedule_of_result
 from hybrid.problem import KW_PER_MW, HybridProblem
 from hybrid.results import HybridResult
+from hybrid.solver.chain import solve_verified
 from networks.feeder import Feeder
 
 MARGIN_TOLERANCE_PU = 1e-4
@@ -188,8 +189,6 @@ def solve_risk_limited(problem: HybridProblem, options=None, extra=(), progress=
     it is. ``solver_stats["risk"]``: ``z``, ``solves``, ``changes_pu`` (largest margin
     change after each solve), ``max_margin_pu``, ``converged``, ``deterministic_objective``.
     """
-    from hybrid.solve import solve_hybrid
-
     eps = problem.violation_probability
     if eps is None:
         raise InputError("violation_probability: not set; nothing to limit")
@@ -199,7 +198,7 @@ def solve_risk_limited(problem: HybridProblem, options=None, extra=(), progress=
     solves = 0
     while True:
         current = dataclasses.replace(problem, v_margin_pu=margin, violation_probability=None)
-        result = solve_hybrid(current, options, extra, progress)
+        result = solve_verified(current, options, extra, progress)
         solves += 1
         if deterministic is None:
             deterministic = result.objective

@@ -3,32 +3,22 @@
 A :class:`Schedule` is the planned day of one feeder: its network, the forecast base load, the
 prices, the limits, the planned import and the broadcast of every ensemble. It is built from a
 :class:`hybrid.results.HybridResult` (:func:`schedule_of_result`) or read back from a results
-folder (:func:`read_schedules`): the broadcast from ``signal.json`` and everything else from
-``problem.json`` (schema ``hybrid/problem``, written by :func:`problem_document`; columns in
-docs/outputs.md), so that a folder alone can be simulated.
+folder (:func:`hybrid.export.problem_json.read_schedules`), so that a folder alone can be
+simulated.
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from hybrid.errors import InputError
+from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import FleetEnsemble
-from hybrid.operation.forecast import ForecastError
 from hybrid.problem import sum_by_bus
 from hybrid.results import HybridResult
 from networks.feeder import Feeder
-
-PROBLEM_FILE = "problem.json"
-PROBLEM_SCHEMA = "hybrid/problem"
-PROBLEM_SCHEMA_VERSION = 1
-_FEEDER_ARRAYS = ("buses", "vn_kv", "parent", "r_pu", "x_pu", "tap", "i_max_pu", "g_pu", "b_pu",
-                  "p_load_mw", "q_load_mvar")
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,164 +84,13 @@ def schedule_of_result(result: HybridResult) -> Schedule:
         ensembles=tuple(FleetEnsemble(
             name=e.name, bus=int(e.bus), position=p, n_devices=float(e.n_devices),
             transitions=np.asarray(e.transitions, float), initial=np.asarray(e.rho[0], float),
-            state_power_kw=np.asarray(e.state_power_kw, float), q_per_p=_q_per_p(e))
+            state_power_kw=np.asarray(e.state_power_kw, float), q_per_p=q_per_p_of(e))
             for e, p in zip(ensembles, positions, strict=True)),
         forecast=result.forecast, violation_probability=result.violation_probability)
 
 
-def _q_per_p(ensemble) -> float:
+def q_per_p_of(ensemble) -> float:
     """Mvar per MW of an ensemble's schedule (its power factor)."""
     p, q = np.asarray(ensemble.p_mw, float), np.asarray(ensemble.q_mvar, float)
     drawing = np.abs(p) > 1e-12
     return float(np.median(q[drawing] / p[drawing])) if drawing.any() else 0.0
-
-
-# --------------------------------------------------------------------- problem.json
-def problem_document(result: HybridResult) -> dict:
-    """The ``problem.json`` of a solved result: the feeder's per-unit data, the forecast base
-    load, prices, request, limits, each ensemble's power factor and the forecast model
-    (JSON-ready; ``inf`` ratings as ``null``)."""
-    from hybrid.export.tables import json_ready
-
-    schedule = schedule_of_result(result)
-    feeder = result.feeder
-    T = result.n_steps
-    forecast = result.forecast
-    return json_ready({
-        "schema": PROBLEM_SCHEMA, "schema_version": PROBLEM_SCHEMA_VERSION,
-        "case": result.name, "mode": result.mode, "step_minutes": float(result.step_minutes),
-        "start_hour": float(result.start_hour),
-        "feeder": {
-            "name": feeder.name, "base_mva": float(feeder.base_mva),
-            "v_root_pu": float(feeder.v_root_pu), "bus_names": list(feeder.bus_names),
-            "branch_elements": [[str(k), int(i)] for k, i in feeder.branch_elements],
-            "merged": {str(k): int(v) for k, v in feeder.merged.items()},
-            **{key: np.asarray(getattr(feeder, key)) for key in _FEEDER_ARRAYS},
-        },
-        "base_p_mw": schedule.base_p_mw, "base_q_mvar": schedule.base_q_mvar,
-        "price_per_mwh": np.asarray(result.price_per_mwh, float),
-        "request_mw": (np.asarray(result.request_mw, float) if result.request_mw is not None
-                       else np.full(T, np.nan)),
-        "v_min_pu": result.v_min_pu, "v_max_pu": result.v_max_pu, "i_max_pu": result.i_max_pu,
-        "v_margin_pu": result.v_margin_pu,
-        "violation_probability": result.violation_probability,
-        "forecast": None if forecast is None else {
-            key: float(getattr(forecast, key)) for key in
-            ("base_load_rel_std", "price_rel_std", "autocorrelation", "bus_correlation")},
-        "ensembles": [{"name": e.name, "bus": int(e.bus), "q_per_p": _q_per_p(e)}
-                      for e in result.ensembles],
-    })
-
-
-def _array(document: dict, key: str, where: Path, missing: float = np.nan) -> np.ndarray:
-    if key not in document:
-        raise InputError(f"{where}: key {key!r} missing")
-    value = document[key]
-    return np.array(_nulls(value, missing), dtype=float)
-
-
-def _nulls(value, missing: float):
-    if isinstance(value, list):
-        return [_nulls(v, missing) for v in value]
-    return missing if value is None else value
-
-
-def read_problem(path: str | Path) -> dict:
-    """``problem.json`` as a dict with its arrays as numpy arrays and ``feeder`` a
-    :class:`~networks.feeder.Feeder` (without a pandapower net)."""
-    path = Path(path)
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise InputError(f"{path}: not found; results folders written before problem.json "
-                         f"existed cannot be simulated: solve the case again") from None
-    except json.JSONDecodeError as exc:
-        raise InputError(f"{path}: not valid JSON ({exc})") from None
-    if document.get("schema") != PROBLEM_SCHEMA or \
-            document.get("schema_version") != PROBLEM_SCHEMA_VERSION:
-        raise InputError(f"{path}: expected schema {PROBLEM_SCHEMA!r} version "
-                         f"{PROBLEM_SCHEMA_VERSION}, got {document.get('schema')!r} version "
-                         f"{document.get('schema_version')!r}")
-    try:
-        return _problem_arrays(document, path)
-    except InputError:
-        raise
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{path}: damaged ({type(exc).__name__}: {exc})") from None
-
-
-def _problem_arrays(document: dict, path: Path) -> dict:
-    f = document["feeder"]
-    arrays = {key: _array(f, key, path, np.inf) for key in _FEEDER_ARRAYS}
-    feeder = Feeder(
-        name=f["name"], base_mva=float(f["base_mva"]),
-        buses=arrays["buses"].astype(int), bus_names=tuple(f["bus_names"]),
-        vn_kv=arrays["vn_kv"], v_root_pu=float(f["v_root_pu"]),
-        parent=arrays["parent"].astype(int), r_pu=arrays["r_pu"], x_pu=arrays["x_pu"],
-        tap=arrays["tap"], i_max_pu=arrays["i_max_pu"], g_pu=arrays["g_pu"], b_pu=arrays["b_pu"],
-        p_load_mw=arrays["p_load_mw"], q_load_mvar=arrays["q_load_mvar"],
-        branch_elements=tuple((str(k), int(i)) for k, i in f["branch_elements"]),
-        merged={int(k): int(v) for k, v in f["merged"].items()})
-    out = dict(document)
-    out["feeder"] = feeder
-    for key in ("base_p_mw", "base_q_mvar", "price_per_mwh", "request_mw", "v_min_pu",
-                "v_max_pu"):
-        out[key] = _array(document, key, path)
-    out["i_max_pu"] = _array(document, "i_max_pu", path, np.inf)
-    forecast = document.get("forecast")
-    out["forecast"] = None if forecast is None else ForecastError(**forecast)
-    return out
-
-
-def read_schedules(out_dir: str | Path) -> list[Schedule]:
-    """The schedule of every feeder of a results folder (one for a single-feeder folder):
-    ``problem.json`` of each feeder's folder, the broadcast of ``signal.json`` at the top,
-    the planned import of ``substation.csv``.
-
-    Raises
-    ------
-    InputError
-        The folder is not a results folder, has no ``signal.json`` (the solve was not
-        verified: nothing was broadcast) or no ``problem.json``.
-    """
-    from hybrid.export.signal import read_signal_json
-    from hybrid.network.export import read_network_summary
-
-    out_dir = Path(out_dir)
-    if not (out_dir / "summary.json").is_file():
-        raise InputError(f"{out_dir}: not a results folder (no summary.json)")
-    signal_path = out_dir / "signal.json"
-    if not signal_path.is_file():
-        raise InputError(f"{out_dir}: no signal.json; only a verified solve has a broadcast to "
-                         f"simulate (see summary.json's status and verification)")
-    signal = read_signal_json(signal_path)
-    folders = read_network_summary(out_dir)["feeder_folders"]
-    schedules = []
-    for folder in folders.values():
-        problem = read_problem(Path(folder) / PROBLEM_FILE)
-        feeder = problem["feeder"]
-        entries = [e for e in signal["ensembles"]
-                   if len(folders) == 1 or e.get("feeder") == feeder.name]
-        q_per_p = {e["name"]: float(e["q_per_p"]) for e in problem["ensembles"]}
-        substation = pd.read_csv(Path(folder) / "substation.csv")
-        ensembles = []
-        for e in entries:
-            if e["state_power_kw"] is None:
-                raise InputError(f"{signal_path}: ensemble {e['name']!r} has no state_power_kw")
-            ensembles.append(FleetEnsemble(
-                name=e["name"], bus=int(e["bus"]), position=feeder.position(int(e["bus"])),
-                n_devices=float(e["n_devices"]), transitions=np.asarray(e["matrices"], float),
-                initial=np.asarray(e["initial_distribution"], float),
-                state_power_kw=np.asarray(e["state_power_kw"], float),
-                q_per_p=q_per_p.get(e["name"], 0.0)))
-        schedules.append(Schedule(
-            name=problem["case"], feeder=feeder, step_minutes=float(problem["step_minutes"]),
-            start_hour=float(problem["start_hour"]), base_p_mw=problem["base_p_mw"],
-            base_q_mvar=problem["base_q_mvar"], price_per_mwh=problem["price_per_mwh"],
-            request_mw=problem["request_mw"],
-            p_head_mw=substation["p_head_mw"].to_numpy(float),
-            v_min_pu=problem["v_min_pu"], v_max_pu=problem["v_max_pu"],
-            i_max_pu=problem["i_max_pu"], ensembles=tuple(ensembles),
-            forecast=problem["forecast"],
-            violation_probability=problem.get("violation_probability")))
-    return schedules

@@ -5,7 +5,7 @@
 1. every ensemble becomes an integer fleet whose devices each follow the broadcast
    (:mod:`hybrid.operation.fleet`);
 2. optionally the base load and the price are the forecast times ``1 + e`` with ``e`` from the
-   forecast-error model (:mod:`hybrid.operation.forecast`);
+   forecast-error model (:mod:`hybrid.forecast`);
 3. the realised nodal loads of every run and step go through the exact branch-flow sweep
    (:func:`networks.sweep.power_flow`, all ``runs * T`` steps in one vectorised call).
 
@@ -26,8 +26,8 @@ import numpy as np
 import pandas as pd
 
 from hybrid.errors import InputError
+from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import fleet_loads, fleet_sizes
-from hybrid.operation.forecast import ForecastError
 from hybrid.operation.schedule import Schedule, schedule_of_result
 from hybrid.results import HybridResult
 

@@ -1,30 +1,4 @@
-"""Solver plumbing shared by every optimisation in :mod:`hybrid`: Ipopt settings, the
-``nlpsol`` call and the mapping of its return statuses."""
-
-from hybrid.solver.ipopt import (
-    IPOPT_STATUS,
-    AcceptableSolutionWarning,
-    IpoptError,
-    IpoptSettings,
-    SolveReport,
-    SolveStatus,
-    check_report,
-    map_status,
-    metis_available,
-    nlpsol_options,
-    solve_nlp,
-)
-
-__all__ = [
-    "IPOPT_STATUS",
-    "AcceptableSolutionWarning",
-    "IpoptError",
-    "IpoptSettings",
-    "SolveReport",
-    "SolveStatus",
-    "check_report",
-    "map_status",
-    "metis_available",
-    "nlpsol_options",
-    "solve_nlp",
-]
+"""Solver backends and their plumbing: the seam (:mod:`hybrid.solver.backend`), the NLP
+backend over Ipopt (:mod:`hybrid.solver.nlp`, :mod:`hybrid.solver.ipopt`), the decomposed
+backend (:mod:`hybrid.solver.decomposed`). Importing this package imports no solver: import
+the module you need."""

@@ -2,7 +2,7 @@
 
 A backend solves a :class:`~hybrid.problem.HybridProblem` and returns an unverified
 :class:`~hybrid.results.HybridResult`; it maps its own outcomes onto
-:class:`~hybrid.solver.status.SolveStatus` through a status map of its own and reads its
+:class:`~hybrid.status.SolveStatus` through a status map of its own and reads its
 settings from its own dataclass in :class:`~hybrid.options.HybridOptions`. Verification is
 the caller's (:func:`hybrid.solve.solve_hybrid`), the same for every backend.
 """
@@ -17,7 +17,7 @@ if TYPE_CHECKING:
     from hybrid.options import HybridOptions
     from hybrid.problem import HybridProblem
     from hybrid.results import HybridResult
-    from hybrid.solver.status import SolveStatus
+    from hybrid.status import SolveStatus
 
 Progress = Callable[[str, int, float], None]
 """``progress(stage, iteration, objective)``, called as a backend iterates."""

@@ -22,32 +22,37 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Sequence
+from functools import singledispatch
 
 import numpy as np
 
 from hybrid.decomposed.settings import DECOMPOSED_STATUS
 from hybrid.errors import InputError
-from hybrid.network.problem import NetworkProblem
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress
-from hybrid.solver.status import CERTIFICATE_STATUS, SolveStatus
+from hybrid.status import CERTIFICATE_STATUS, SolveStatus
 
 
-def nlp_only(problem: HybridProblem | NetworkProblem, options: HybridOptions,
+@singledispatch
+def problem_needs_nlp(problem: HybridProblem) -> list[str]:
+    """What in the problem itself (not its options) only the NLP solves, one phrase each; a
+    network of feeders coupled by a request on their sum registers its own."""
+    reasons = []
+    if problem.devices:
+        reasons.append("devices that are not Markov ensembles "
+                       f"({', '.join(sorted({type(d).__name__ for d in problem.devices}))})")
+    if problem.shared_request:
+        reasons.append("a request shared with other feeders")
+    return reasons
+
+
+def nlp_only(problem: HybridProblem, options: HybridOptions,
              extra: Sequence = ()) -> list[str]:
     """Why ``problem`` under ``options`` needs the NLP backend: one phrase per reason (empty
     when the decomposed solver covers it)."""
-    reasons = []
-    if isinstance(problem, NetworkProblem):
-        reasons.append("feeders coupled by a request on the sum of their imports")
-    else:
-        if problem.devices:
-            reasons.append("devices that are not Markov ensembles "
-                           f"({', '.join(sorted({type(d).__name__ for d in problem.devices}))})")
-        if problem.shared_request:
-            reasons.append("a request shared with other feeders")
+    reasons = problem_needs_nlp(problem)
     if options.formulation != "exact":
         reasons.append(f"formulation = {options.formulation!r}")
     if extra:

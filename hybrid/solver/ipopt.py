@@ -1,5 +1,5 @@
 """The ``nlpsol`` call and the mapping of Ipopt's return statuses (its settings are in
-:mod:`hybrid.solver.ipopt_settings`).
+:mod:`hybrid.ipopt_settings`).
 
 Every solve in :mod:`hybrid` goes through :func:`solve_nlp`, which never branches on casadi's
 ``stats()['success']`` (also true for "acceptable" and "feasible point found") but maps
@@ -26,13 +26,13 @@ import casadi as ca
 import numpy as np
 
 from hybrid.errors import SolverError
-from hybrid.solver.ipopt_settings import (  # noqa: F401 (re-exported)
+from hybrid.ipopt_settings import (  # noqa: F401 (re-exported)
     AUTOMATIC_PIVOT_ORDER,
     METIS_PIVOT_ORDER,
     IpoptSettings,
     metis_available,
 )
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 _S = SolveStatus
 IPOPT_STATUS: Mapping[str, SolveStatus] = MappingProxyType({

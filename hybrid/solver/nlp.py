@@ -32,7 +32,7 @@ from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress
 from hybrid.solver.ipopt import IPOPT_STATUS, SolveReport, nlpsol_options, solve_nlp
 from hybrid.solver.progress import IterationProgress
-from hybrid.solver.status import CERTIFICATE_STATUS, USABLE, SolveStatus
+from hybrid.status import CERTIFICATE_STATUS, USABLE, SolveStatus
 
 SUSPECT = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.ITERATION_LIMIT)
 """Outcomes of the strict solve after which the elastic problem runs: a local infeasibility

@@ -11,8 +11,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from hybrid.export.atomic import atomic_folder
-from hybrid.operation.receding import Operation
-from hybrid.operation.tables import import_table, operation_table, outcomes, summary
+from hybrid.receding.loop import Operation
+from hybrid.receding.tables import import_table, operation_table, outcomes, summary
 
 FILES = ("operation.csv", "import.csv", "summary.json", "operation.png")
 """What :func:`write_operation` writes (the figure only with ``figures=True``)."""

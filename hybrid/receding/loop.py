@@ -6,7 +6,7 @@ the broadcast matrices on its own: :func:`hybrid.operation.fleet.step_fleet`):
 
 * **closed loop**: at each step ``k`` the remaining horizon ``k..T-1`` is re-solved from the
   measured distribution of the fleet (device counts / ``N``,
-  :func:`hybrid.operation.horizon.remaining_problem`) and the updated forecasts, warm-started
+  :func:`hybrid.receding.horizon.remaining_problem`) and the updated forecasts, warm-started
   from the previous solution's multipliers shifted onto the new horizon, and the first step's
   matrices are broadcast. A re-solve that fails (any status but optimal or acceptable) is
   recorded and the last good plan's matrices for that step are broadcast instead.
@@ -17,7 +17,7 @@ The two loops share their random numbers: at each step ``k`` and ensemble ``i`` 
 so their difference is the control's and not the luck's.
 
 Forecasts: without a model (``forecast=None``) they are perfect: the realised base load and
-price are the problem's. With a :class:`hybrid.operation.forecast.ForecastError` the realised
+price are the problem's. With a :class:`hybrid.forecast.ForecastError` the realised
 values are the problem's times ``1 + e`` (its Gaussian AR(1) errors, drawn once per run), and
 the forecast at step ``k`` for step ``k + h`` is the conditional mean under that model given
 the error observed during step ``k - 1``: the problem's value times ``1 + a^(h+1) e[k-1]``
@@ -42,13 +42,13 @@ import numpy as np
 
 from hybrid.devices import rounded_counts
 from hybrid.errors import InputError
+from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import step_fleet
-from hybrid.operation.forecast import ForecastError
-from hybrid.operation.horizon import remaining_problem, shift_multipliers
-from hybrid.operation.plan import Plan, solve_plan
 from hybrid.options import HybridOptions
 from hybrid.problem import KW_PER_MW, HybridProblem
-from hybrid.solver.status import SolveStatus
+from hybrid.receding.horizon import remaining_problem, shift_multipliers
+from hybrid.receding.plan import Plan, solve_plan
+from hybrid.status import SolveStatus
 
 StepProgress = Callable[[int, int, int, Plan], None]
 """``progress(run, step, n_steps, plan)`` after each re-solve."""

@@ -2,7 +2,7 @@
 planned draw of every ensemble, the solver's status, its seconds and multipliers.
 
 Both methods go through :func:`hybrid.solve.solve_hybrid` (the backend of ``method``,
-verification off: the fleet and the branch flow of :mod:`hybrid.operation.outcome` are the
+verification off: the fleet and the branch flow of :mod:`hybrid.receding.outcome` are the
 check); the decomposed backend takes the previous solution's multipliers as
 ``HybridOptions.decomposed_start`` and returns its own in ``HybridResult.warm_start``.
 """
@@ -18,7 +18,8 @@ import numpy as np
 from hybrid.errors import InputError
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
-from hybrid.solver.status import SolveStatus
+from hybrid.solve import solve_hybrid
+from hybrid.status import SolveStatus
 
 METHODS = ("decomposed", "nlp")
 """Solvers :func:`solve_plan` can re-solve with."""
@@ -64,8 +65,6 @@ def solve_plan(problem: HybridProblem, options: HybridOptions, method: str,
     """Solve ``problem`` with ``method`` (one of :data:`METHODS`); ``start``: multipliers of
     the previous solution shifted onto this horizon (the decomposed solver's warm start; the
     NLP starts from its own warm start and ignores them)."""
-    from hybrid.solve import solve_hybrid
-
     if method not in METHODS:
         raise InputError(f"method: expected one of {list(METHODS)}, got {method!r}")
     started = time.perf_counter()

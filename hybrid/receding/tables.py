@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from hybrid.operation.outcome import LoopOutcome, outcome_of
-from hybrid.operation.receding import Operation
+from hybrid.receding.loop import Operation
+from hybrid.receding.outcome import LoopOutcome, outcome_of
 
 LOOPS = ("closed", "open")
 

@@ -17,8 +17,8 @@ import numpy as np
 
 from hybrid.gamma import resolve_gamma
 from hybrid.objective import welfare as welfare_nats
-from hybrid.operation.receding import LoopRun
 from hybrid.problem import HybridProblem
+from hybrid.receding.loop import LoopRun
 from networks.results import PowerFlowResult
 from networks.sweep import power_flow
 

@@ -1,0 +1,93 @@
+"""The solve chain at fixed limits: choose the backend, solve, hand a stalled decomposed solve to
+the NLP, verify the result.
+
+The backend (``options.method``, :mod:`hybrid.solver.backend`) builds, starts and solves the
+problem and reads its solution back; verification (:mod:`hybrid.verify`) is the same for
+every backend and runs on the result alone. Risk-limited voltages iterate this chain
+(:mod:`hybrid.operation.risk`); :func:`hybrid.solve.solve_hybrid` is the entry point that
+chooses between the two.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from functools import singledispatch
+
+import numpy as np
+
+from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
+from hybrid.results import HybridResult
+from hybrid.solver.backend import Progress, backend
+from hybrid.status import USABLE, SolveStatus
+
+
+def choose_method(problem: HybridProblem, options: HybridOptions,
+                  extra: Sequence = ()) -> str:
+    """The backend ``options.method`` names; ``"auto"``: the decomposed solver unless the
+    problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: the SOC
+    formulation, ``extra`` hooks, ``least_violation``, devices that are not Markov ensembles,
+    feeders coupled by a request on their sum) or some schedule could overload a branch
+    (:func:`current_limits_could_bind`). Measured in docs/decomposed.md ("Choosing the
+    method"): elsewhere it is faster than the NLP at every size and agrees with it to 1e-6."""
+    if options.method != "auto":
+        return options.method
+    from hybrid.solver.decomposed import nlp_only
+
+    if nlp_only(problem, options, extra) or current_limits_could_bind(problem):
+        return "nlp"
+    return "decomposed"
+
+
+@singledispatch
+def current_limits_could_bind(problem: HybridProblem) -> bool:
+    """Whether some schedule could take a branch over its rating
+    (:func:`hybrid.feasibility.may_violate`). ``auto`` gives such problems to the NLP: on the
+    shipped current-limited LV case the decomposed solver was no faster when feasible (6.7 s
+    against 6.4 s) and, at 2.2 times its load, oscillated between linearisations until it
+    stopped stalled after 29 s, where the NLP proved it infeasible in 2.5 s. A network of
+    feeders registers its own (any feeder's)."""
+    from hybrid.feasibility import may_violate
+
+    if problem.enforced_ratings_pu is None or not np.isfinite(problem.enforced_ratings_pu).any():
+        return False
+    masks = may_violate(problem)
+    return masks is None or bool(masks["i_max"].any())
+
+
+def solve_verified(problem: HybridProblem, options: HybridOptions | None = None,
+                   extra: Sequence = (), progress: Progress | None = None) -> HybridResult:
+    """Solve ``problem`` at its limits as they are and return its verified result (never
+    raises for a failed solve: read ``result.status`` and ``result.ok``). With
+    ``method = "auto"``, a decomposed solve that neither converges nor ends infeasible is
+    repeated by the NLP
+    (``solver_stats["fallback_from_decomposed"]`` says so).
+
+    ``extra``: components or hooks ``hook(builder)`` added to the problem's specification
+    (:mod:`hybrid.model.specification`): extra constraints, limits (relaxed by the elastic
+    problem like the others) or objective terms; the NLP backend only (``"auto"`` picks it).
+    ``progress(stage, iteration, objective)`` is called as the solver iterates; ``stage`` is
+    ``"soc"``, ``"nlp"`` or ``"elastic"`` for the NLP backend, ``"decomposed"`` (with the
+    dual value of each linearisation) for the decomposed one.
+    """
+    options = HybridOptions() if options is None else options
+    method = choose_method(problem, options, extra)
+    result = backend(method).solve(problem, options, extra, progress)
+    if (options.method == "auto" and method == "decomposed"
+            and result.status not in (*USABLE, SolveStatus.INFEASIBLE)):
+        # auto: a decomposed solve that neither converged nor proved the limits unattainable
+        # (it stalled or hit its iteration limit) is handed to the NLP.
+        first = {"return_status": result.return_status,
+                 "seconds": result.timings.get("solve", float("nan")),
+                 "message": result.solver_stats.get("message", "")}
+        result = backend("nlp").solve(problem, options, extra, progress)
+        result.solver_stats["fallback_from_decomposed"] = first
+    result.verification_skipped = not options.verify
+    if options.verify and result.solved:
+        from hybrid.verify import verify
+
+        started = time.perf_counter()
+        result.checks = verify(result)
+        result.timings["verify"] = time.perf_counter() - started
+    return result
