@@ -35,6 +35,8 @@ import pandas as pd
 from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
 from hybrid.results import Diagnosis, empty_violations, violation_rows
 from hybrid.status import SolveStatus
+from hybrid.tracking.reachability import consumption_range
+from networks.sweep import power_flow
 
 TOLERANCE_PU = 1e-6
 """A limit counts as failed only when missed by more than this (pu of voltage or current)."""
@@ -48,7 +50,6 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     whose ranges are not known."""
     if problem.devices:
         return None
-    from hybrid.tracking.reachability import consumption_range
 
     n, T = problem.feeder.n_buses, problem.n_steps
     low_mw, high_mw = np.zeros((T, 0)), np.zeros((T, 0))
@@ -100,7 +101,6 @@ def extreme_flows(problem: HybridProblem) -> dict | None:
     once per problem."""
     if problem in _FLOWS:
         return _FLOWS[problem]
-    from networks.sweep import power_flow
 
     extremes = consumption_extremes(problem)
     if extremes is None:

@@ -14,11 +14,11 @@ from collections.abc import Callable, Sequence
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
+from hybrid.solve import solve_hybrid
 
 
 def solve_one(problem: HybridProblem, options: HybridOptions) -> HybridResult:
     """What a worker runs (module-level so that Dask can pickle it)."""
-    from hybrid.solve import solve_hybrid
 
     return solve_hybrid(problem, options)
 
@@ -36,6 +36,7 @@ def solve_all(jobs: Sequence[tuple[HybridProblem, HybridOptions]], scheduler: st
     from a job or ``on_done``, or ``KeyboardInterrupt``), the pending jobs are cancelled and a
     local cluster is shut down before the exception propagates.
     """
+    # lazy: dask is loaded only for parallel runs
     from dask.distributed import Client, LocalCluster, as_completed
 
     if not jobs:

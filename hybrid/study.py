@@ -21,7 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from hybrid.cases import Case
+from hybrid.cases import Case, apply_overrides
+from hybrid.cases.overrides import parse_value
 from hybrid.errors import InputError
 from hybrid.options import HybridOptions
 from hybrid.parallel import solve_all, solve_one
@@ -39,7 +40,6 @@ class Variant:
 
 def parse_sweep(text: str) -> tuple[str, list]:
     """``"key=v1,v2,..."`` -> ``(key, [v1, v2, ...])`` with values parsed as TOML scalars."""
-    from hybrid.cases.overrides import parse_value
 
     key, separator, values = text.partition("=")
     key = key.strip()
@@ -81,7 +81,6 @@ def variant_fingerprint(case: Case, overrides: dict) -> str:
     """SHA-256 of what a variant is built from: the case with ``overrides`` applied, and the
     bytes of every file it names (profiles, a feeder file), so that ``hybrid study --resume``
     can tell whether a finished variant still belongs to the case."""
-    from hybrid.cases import apply_overrides
 
     spec = apply_overrides(case.spec, overrides, case.path).model_dump(mode="json")
     digest = hashlib.sha256(json.dumps(spec, sort_keys=True).encode())

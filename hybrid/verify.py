@@ -14,6 +14,8 @@ from __future__ import annotations
 import numpy as np
 
 from hybrid.results import Check, HybridResult
+from networks.reference import reference_power_flow
+from networks.residuals import branch_flow_residuals
 
 BRANCH_FLOW_TOLERANCE_PU = 1e-6
 VOLTAGE_LIMIT_TOLERANCE_PU = 1e-6
@@ -57,7 +59,6 @@ def _worse(a: Check, b: Check) -> bool:
 
 
 def _network_checks(result: HybridResult) -> dict[str, Check]:
-    from networks.residuals import branch_flow_residuals
 
     feeder = result.feeder
     base = feeder.base_mva
@@ -100,7 +101,6 @@ def _network_checks(result: HybridResult) -> dict[str, Check]:
 
 
 def _pandapower_checks(result: HybridResult) -> dict[str, Check]:
-    from networks.reference import reference_power_flow
 
     tolerance = PANDAPOWER_TOLERANCE_PU
     if result.feeder.net is None:

@@ -100,14 +100,16 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pandapower as pp
+import pandapower.networks as pn
 
 from networks.errors import InputError
+from networks.matpower import case_net
 
 DATA = Path(__file__).with_name("data")
 
 
 def _ieee33():
-    import pandapower.networks as pn
 
     net = pn.case33bw()
     # The published case has no line ratings; pandapower fills in a 99999 kA placeholder, which
@@ -123,8 +125,6 @@ def ieee69_data() -> dict:
 
 
 def _ieee69():
-    import numpy as np
-    import pandapower as pp
 
     data = ieee69_data()
     branches = np.asarray(data["branches"], dtype=float)
@@ -145,38 +145,32 @@ def _ieee69():
 
 
 def _cigre_mv(with_der):
-    import pandapower.networks as pn
 
     return pn.create_cigre_network_mv(with_der=with_der)
 
 
 def _dickert_lv():
-    import pandapower.networks as pn
 
     return pn.create_dickert_lv_network(feeders_range="middle", linetype="cable",
                                         customer="multiple", case="average")
 
 
 def _kerber_landnetz():
-    import pandapower.networks as pn
 
     return pn.create_kerber_landnetz_kabel_1()
 
 
 def _kerber_extreme(kind: str):
-    import pandapower.networks as pn
 
     return getattr(pn, "kb_extrem_" + kind.replace("-", "_"))()
 
 
 def _matpower(case: str):
-    from networks.matpower import case_net
 
     return case_net(case)
 
 
 def _mv_oberrhein():
-    import pandapower.networks as pn
 
     return pn.mv_oberrhein(scenario="load")
 
@@ -186,7 +180,6 @@ _SCHUTTERWALD_TIE = (13417, 3209)
 
 
 def _lv_schutterwald(include_heat_pumps: bool):
-    import pandapower.networks as pn
 
     net = pn.lv_schutterwald(include_heat_pumps=include_heat_pumps)
     line, bus = _SCHUTTERWALD_TIE
@@ -200,7 +193,6 @@ def _lv_schutterwald(include_heat_pumps: bool):
 
 
 def _ieee_european_lv():
-    import pandapower.networks as pn
 
     return pn.ieee_european_lv_asymmetric(scenario="on_peak_566")
 

@@ -6,6 +6,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import pandapower as pp
+
 from networks.convert import from_pandapower
 from networks.errors import InputError
 from networks.feeder import Feeder
@@ -31,7 +33,6 @@ def read_net(source, name: str | None = None) -> tuple[object, str | None]:
                 f"{str(source)!r} is neither a library feeder ({', '.join(list_feeders())}) nor "
                 "an existing pandapower JSON file"
             )
-        import pandapower as pp
 
         try:
             net = pp.from_json(str(path))

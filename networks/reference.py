@@ -29,6 +29,8 @@ import importlib.util
 import time
 
 import numpy as np
+import pandapower
+from pandapower.pypower import idx_brch
 
 from networks.errors import InputError, PowerFlowError
 from networks.residuals import result_residuals
@@ -65,7 +67,6 @@ def default_tolerance_mva(feeder) -> float:
 
 
 def _pandapower():
-    import pandapower
 
     return pandapower
 
@@ -76,7 +77,6 @@ def _branch_model(net, feeder) -> dict[str, np.ndarray]:
     Read from the ``_ppc`` of a solved net: rows of the branch table for each ``(kind, index)``
     of ``feeder.branch_elements``.
     """
-    from pandapower.pypower import idx_brch
 
     branch = net._ppc["branch"]
     lookup = net._pd2ppc_lookups["branch"]

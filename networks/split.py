@@ -51,6 +51,7 @@ from networks.convert import (
     _injections,
     _line_branches,
     _trafo_branches,
+    from_pandapower,
 )
 from networks.errors import InputError
 from networks.topology import _listing, merge_buses, radial_tree
@@ -250,7 +251,6 @@ def feeder_nets(net, name: str) -> list[tuple[str, object]]:
 
 def convert_parts(parts, trafo_model: str):
     """Convert ``(name, sub-net)`` pairs to feeders; far end buses are dropped quietly."""
-    from networks.convert import from_pandapower
 
     feeders = []
     for name, sub in parts:

@@ -36,8 +36,15 @@ import functools
 import math
 
 import numpy as np
+import pandapower as pp
+from scipy.optimize import brentq
 
+from networks.convert import per_unit_base_mva
 from networks.errors import InputError
+from networks.feeder import Feeder
+from networks.matpower import case_ppc
+from networks.sweep import power_flow
+from networks.tree import Tree
 
 SOURCES = ("case33bw", "case69", "case85", "case118zh", "case136ma", "case141")
 """MATPOWER radial cases the impedances and loads are drawn from."""
@@ -52,7 +59,6 @@ _BRANCH_WEIGHT = (1.0, 0.5, 0.25, 0.0)
 def published_samples() -> tuple[np.ndarray, np.ndarray]:
     """The pooled published data: ``(m, 2)`` in-service branch ``r, x`` in ohm per kV**2 and
     ``(k, 2)`` non-root bus loads ``p, q`` in MW, Mvar, from :data:`SOURCES`."""
-    from networks.matpower import case_ppc
 
     segments, loads = [], []
     for case in SOURCES:
@@ -156,12 +162,7 @@ def synthetic(
 def _impedance_scale(parent, z_ohm, load, vn_kv, v_root_pu, v_min_pu) -> float:
     """The factor on every impedance that puts the lowest voltage at nominal load at
     ``v_min_pu`` (Brent's method on the sweep; a collapsed step counts as 0 pu)."""
-    from scipy.optimize import brentq
 
-    from networks.convert import per_unit_base_mva
-    from networks.feeder import Feeder
-    from networks.sweep import power_flow
-    from networks.tree import Tree
 
     n = parent.shape[0]
     base = per_unit_base_mva(load[:, 0], load[:, 1])
@@ -192,7 +193,6 @@ def _impedance_scale(parent, z_ohm, load, vn_kv, v_root_pu, v_min_pu) -> float:
 
 
 def _net(parent, level, z_ohm, load, vn_kv, v_root_pu, name):
-    import pandapower as pp
 
     n = parent.shape[0]
     net = pp.create_empty_network(name=name, f_hz=50.0, sn_mva=1.0)

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import json
+import multiprocessing
 from pathlib import Path
+
+from rich.console import Console
+from rich.table import Table
 
 
 def write_rows(rows: list[dict], json_path: Path | str) -> None:
@@ -17,7 +21,6 @@ def write_rows(rows: list[dict], json_path: Path | str) -> None:
 def run_isolated(function, config: dict, repeats: int) -> list[dict]:
     """``function(config)`` in a fresh (spawned) process ``repeats`` times: each run's peak
     memory and imports are its own. Returns the rows."""
-    import multiprocessing
 
     context = multiprocessing.get_context("spawn")
     rows = []
@@ -39,8 +42,6 @@ def format_value(value) -> str:
 def print_table(title: str, rows: list[dict], columns: list[str],
                 headers: dict[str, str] | None = None) -> None:
     """Print ``rows`` as a rich table of ``columns`` (renamed by ``headers``)."""
-    from rich.console import Console
-    from rich.table import Table
 
     table = Table(title=title)
     for column in columns:

@@ -16,19 +16,19 @@ import os
 import time
 from pathlib import Path
 
+import networks.convert
 from hybrid.bench import print_table, run_isolated, write_rows
+from hybrid.instances import standard_problem
+from hybrid.ipopt_settings import IpoptSettings
+from hybrid.options import HybridOptions, NLPSettings
+from hybrid.solve import solve_hybrid
+from networks.library import create_net
 
 FEEDERS = ("kerber-landnetz", "dickert-lv", "ieee-european-lv")
 MAX_WALL_SECONDS = 600.0
 
 
 def _run_one(config: dict) -> dict:
-    import networks.convert
-    from hybrid.instances import standard_problem
-    from hybrid.ipopt_settings import IpoptSettings
-    from hybrid.options import HybridOptions, NLPSettings
-    from hybrid.solve import solve_hybrid
-    from networks.library import create_net
 
     sn_mva = float(create_net(config["feeder"]).sn_mva)
     if config["base"] == "net.sn_mva":

@@ -31,10 +31,16 @@ import time
 from pathlib import Path
 
 import numpy as np
+from rich.table import Table
 
 from hybrid.bench import write_rows
+from hybrid.bench.tracking_rows import tracking_table
+from hybrid.cli.console import console as make_console
+from hybrid.dp import solve_mdp
 from hybrid.dp.lambda_root import DEFAULT_TOL
 from hybrid.errors import SolverError
+from hybrid.experiments.paper import paper_cost, penalty_gamma
+from hybrid.tcl import on_states, tcl_chain
 
 GRADIENT_STEPS = (0.05, 0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 3.0)
 """Fixed steps tried for the paper's gradient descent (units of gamma)."""
@@ -42,8 +48,6 @@ GRADIENT_STEPS = (0.05, 0.1, 0.2, 0.5, 1.0, 1.5, 2.0, 3.0)
 
 def _problem(n_steps: int, seed: int = 0):
     """The paper's example: chain, cost and the three kinds of gamma."""
-    from hybrid.experiments.paper import paper_cost, penalty_gamma
-    from hybrid.tcl import on_states, tcl_chain
 
     ens = tcl_chain()
     n_states = ens.n_states
@@ -69,7 +73,6 @@ def _timed(function, repeats: int):
 
 def regime_rows(quick: bool) -> list[dict]:
     """Table 1: the three DP regimes at two horizons."""
-    from hybrid.dp import solve_mdp
 
     horizons = {96: 10 if quick else 50, 1_000 if quick else 10_000: 3 if quick else 7}
     rows = []
@@ -105,7 +108,6 @@ def lambda_rows(quick: bool) -> list[dict]:
 
 
 def _lambda_scenario(quick: bool, scenario: str, along: float) -> list[dict]:
-    from hybrid.dp import solve_mdp
 
     n_steps = 96
     repeats = 5 if quick else 21
@@ -151,11 +153,8 @@ def _lambda_scenario(quick: bool, scenario: str, along: float) -> list[dict]:
 
 
 def tracking_rows(quick: bool) -> list[dict]:
-    """Table 3: rows of the tracking helper's benchmark function, if it exists."""
-    try:
-        from hybrid.bench.tracking_rows import tracking_table
-    except ImportError:
-        return []
+    """Table 3: the tracking benchmark's rows (:mod:`hybrid.bench.tracking_rows`)."""
+
     return [{"table": "tracking", **row} for row in tracking_table(quick)]
 
 
@@ -174,9 +173,7 @@ def _format(value) -> str:
 
 
 def _print(title: str, rows: list[dict], columns: list[str]) -> None:
-    from rich.table import Table
 
-    from hybrid.cli.console import console as make_console
 
     table = Table(title=title)
     for column in columns:

@@ -19,6 +19,8 @@ import time
 from pathlib import Path
 
 from hybrid.bench import print_table, run_isolated, write_rows
+from hybrid.cases import load_case
+from hybrid.solve import solve_hybrid
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 
@@ -41,8 +43,6 @@ subtle ones also with the strict problem first, the policy before ``elastic_firs
 
 
 def _run_one(config: dict) -> dict:
-    from hybrid.cases import load_case
-    from hybrid.solve import solve_hybrid
 
     case = load_case(CASES / f"{config['case']}.toml")
     overrides = config["overrides"]

@@ -29,8 +29,17 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandapower as pp
+from rich.table import Table
 
+import networks.reference as reference_module
 from hybrid.bench import write_rows
+from hybrid.cli.console import console as make_console
+from networks.library import create_net
+from networks.load import load, load_feeders
+from networks.reference import reference_power_flow
+from networks.sweep import power_flow
+from networks.synthetic import synthetic
 
 FEEDERS = ("ieee33", "ieee69")
 SYNTHETIC = (1000, 10000)
@@ -45,7 +54,6 @@ def _profile(feeder, n_steps: int, seed: int = 0) -> tuple[np.ndarray, np.ndarra
 
 def _runpp_loop(feeder, p_mw: np.ndarray, q_mvar: np.ndarray) -> np.ndarray:
     """Plain pandapower loop: one load per bus, ``runpp`` with defaults at every step."""
-    import pandapower as pp
 
     net = copy.deepcopy(feeder.net)
     net.load["in_service"] = False
@@ -73,9 +81,6 @@ def _timed(function, repeats: int):
 
 def _feeder_rows(feeder, n_steps: int, sweep_repeats: int, pandapower_repeats: int,
                  plain_loop: bool = True) -> list[dict]:
-    import networks.reference as reference_module
-    from networks.reference import reference_power_flow
-    from networks.sweep import power_flow
 
     p_mw, q_mvar = _profile(feeder, n_steps)
     power_flow(feeder, p_mw, q_mvar)  # build and cache the tree operators
@@ -113,8 +118,6 @@ def _feeder_rows(feeder, n_steps: int, sweep_repeats: int, pandapower_repeats: i
 
 def _split_rows(repeats: int) -> list[dict]:
     """Seconds to split and convert each multi-feeder library net (already built)."""
-    from networks.library import create_net
-    from networks.load import load_feeders
 
     rows = []
     for name in MULTI_FEEDER:
@@ -128,11 +131,7 @@ def _split_rows(repeats: int) -> list[dict]:
 
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     """Time the three power flows on each feeder; print a table and return its rows."""
-    from rich.table import Table
 
-    from hybrid.cli.console import console as make_console
-    from networks.load import load
-    from networks.synthetic import synthetic
 
     n_steps = 24 if quick else 96
     sweep_repeats, pandapower_repeats = (5, 1) if quick else (20, 3)

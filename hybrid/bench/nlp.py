@@ -17,7 +17,14 @@ import statistics
 import time
 from pathlib import Path
 
+from rich.console import Console
+
 from hybrid.bench import print_table, run_isolated, write_rows
+from hybrid.instances import standard_problem
+from hybrid.options import HybridOptions, NLPSettings
+from hybrid.reference.conic_hybrid import solve_soc_conic
+from hybrid.solve import solve_hybrid
+from networks.load import load
 
 BINDING_V_MIN_PU = {"ieee33": 0.92, "ieee69": 0.918}
 """Lower voltage limits that bind on the standard day (unconstrained minima about 0.914 pu;
@@ -42,8 +49,6 @@ def _configurations(quick: bool) -> list[dict]:
 
 
 def _problem(case: str, steps: int):
-    from hybrid.instances import standard_problem
-    from networks.load import load
 
     step_minutes = 15.0 * 96 / steps if steps > 96 else 15.0
     return standard_problem(load(case), n_steps=steps, step_minutes=step_minutes,
@@ -57,15 +62,12 @@ def _run_one(config: dict) -> dict:
     instance_seconds = time.perf_counter() - started
     row = dict(config)
     if config["start"] == "conic":
-        from hybrid.reference.conic_hybrid import solve_soc_conic
 
         result = solve_soc_conic(problem)
         row.update(solver=result.solver, status=result.status, build_seconds=result.build_seconds,
                    setup_seconds=0.0, warm_start_seconds=0.0, solve_seconds=result.solve_seconds,
                    iterations=None, objective=result.objective)
     else:
-        from hybrid.options import HybridOptions, NLPSettings
-        from hybrid.solve import solve_hybrid
 
         result = solve_hybrid(problem, HybridOptions(
             method="nlp", formulation=config["formulation"],
@@ -95,7 +97,6 @@ def _median_row(rows: list[dict]) -> dict:
 def run(quick: bool = False, json_path: Path | None = None, repeats: int | None = None
         ) -> list[dict]:
     """Run every configuration ``repeats`` times in fresh processes; print and return rows."""
-    from rich.console import Console
 
     repeats = repeats or (1 if quick else 3)
     rows = []

@@ -19,6 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from hybrid.bench import print_table, write_rows
+from hybrid.cases import load_case
+from hybrid.receding.horizon import remaining_problem
+from hybrid.receding.loop import operate
+from hybrid.receding.plan import solve_plan
 
 CASES = Path(__file__).resolve().parents[2] / "cases"
 FULL = (("ieee33-voltage-limited-dr", None), ("ieee33-price-response", None))
@@ -44,10 +48,6 @@ def _stats(seconds: np.ndarray) -> dict:
 
 
 def _case_rows(name: str, window: list[int] | None) -> list[dict]:
-    from hybrid.cases import load_case
-    from hybrid.receding.horizon import remaining_problem
-    from hybrid.receding.loop import operate
-    from hybrid.receding.plan import solve_plan
 
     case = load_case(CASES / f"{name}.toml")
     overrides = {"window": window} if window else None

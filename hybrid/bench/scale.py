@@ -17,6 +17,7 @@ solve time over the decomposed solver's on the same instance in the same run;
 
 from __future__ import annotations
 
+import json
 import math
 import multiprocessing
 import os
@@ -25,6 +26,19 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandapower as pp
+from rich.console import Console
+from rich.table import Table
+
+from hybrid.bench import write_rows
+from hybrid.decomposed import solve_decomposed
+from hybrid.instances import standard_problem
+from hybrid.options import HybridOptions
+from hybrid.solve import solve_hybrid
+from networks.convert import from_pandapower
+from networks.load import load
+from networks.reference import reference_power_flow
+from networks.sweep import power_flow
 
 SYNTHETIC_KV = 20.0
 """Nominal voltage of the synthetic feeders."""
@@ -53,7 +67,6 @@ def synthetic_net(n_buses: int, seed: int):
     Every non-root bus has a load of 15-90 kW at power factor 0.95; each feeder's loads are then
     scaled so that its lowest voltage at nominal load is :data:`TARGET_LOWEST_V_PU`.
     """
-    import pandapower as pp
 
     if n_buses < 2:
         raise ValueError(f"n_buses: expected at least 2, got {n_buses}")
@@ -106,8 +119,6 @@ def synthetic_net(n_buses: int, seed: int):
 
 def _scale_to_target(net, feeder_of: np.ndarray) -> None:
     """Scale each feeder's loads so that its lowest voltage at nominal load is the target."""
-    from networks.convert import from_pandapower
-    from networks.sweep import power_flow
 
     for _ in range(3):  # the drop is nearly linear in the load: a few fixed-point rounds
         feeder = from_pandapower(net)
@@ -127,15 +138,12 @@ def _scale_to_target(net, feeder_of: np.ndarray) -> None:
 
 def synthetic_feeder(n_buses: int, seed: int = 0):
     """The :class:`~networks.feeder.Feeder` of :func:`synthetic_net`."""
-    from networks.load import load
 
     return load(synthetic_net(n_buses, seed), name=f"synthetic-{n_buses}-s{seed}")
 
 
 def _instance(feeder_name: str, n_steps: int):
     """The benchmark problem on ``feeder_name`` (``synthetic-N`` or a library feeder)."""
-    from hybrid.instances import standard_problem
-    from networks.load import load
 
     if feeder_name.startswith("synthetic-"):
         feeder = synthetic_feeder(int(feeder_name.split("-")[1]), seed=0)
@@ -147,7 +155,6 @@ def _instance(feeder_name: str, n_steps: int):
 
 def binding_v_min(problem) -> float:
     """:data:`V_MIN_MARGIN_PU` above the lowest voltage of the optimum without a lower limit."""
-    from hybrid.decomposed import solve_decomposed
 
     solution = solve_decomposed(problem)
     if solution.status != "optimal":
@@ -159,7 +166,6 @@ def binding_v_min(problem) -> float:
 def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndarray
                     ) -> tuple[float, float]:
     """Seconds of the pandapower check at the optimal injections, and its voltage mismatch."""
-    from networks.reference import reference_power_flow
 
     started = time.perf_counter()
     reference = reference_power_flow(problem.feeder, p_mw, q_mvar, on_failure="flag")
@@ -179,8 +185,6 @@ def _run_one(config: dict) -> dict:
     row["ensembles"] = len(problem.ensembles)
     row["variables"] = problem.n_steps * (1 + 4 * problem.feeder.n_branches + sum(
         int(item.ensemble.support.sum()) for item in problem.ensembles))
-    from hybrid.options import HybridOptions
-    from hybrid.solve import solve_hybrid
 
     started = time.perf_counter()
     result = solve_hybrid(problem, HybridOptions(method=config["method"], verify=False))
@@ -218,9 +222,7 @@ def _configurations(quick: bool) -> list[dict]:
 
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     """Run every configuration once in a fresh process; print and return the rows."""
-    from rich.console import Console
 
-    from hybrid.bench import write_rows
 
     console = Console(width=220)
     context = multiprocessing.get_context("spawn")
@@ -254,7 +256,6 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
 
 
 def _table(rows: list[dict]):
-    from rich.table import Table
 
     table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores")
     for _, header in COLUMNS:
@@ -274,12 +275,11 @@ def _format(value) -> str:
 def figure(json_path: Path | str, png_path: Path | str) -> None:
     """Log-log plot of build plus solve time against buses for both methods, from the rows
     that :func:`run` wrote to ``json_path`` (written to a temporary file, then renamed)."""
-    import json
 
-    import matplotlib
+    import matplotlib  # lazy: matplotlib is loaded only to draw figures
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # lazy: matplotlib is loaded only to draw figures
 
     rows = json.loads(Path(json_path).read_text())
     fig, ax = plt.subplots(figsize=(6.0, 4.2))

@@ -25,6 +25,13 @@ from pathlib import Path
 import numpy as np
 
 from hybrid.bench import print_table, write_rows
+from hybrid.instances import standard_problem
+from hybrid.operation.fleet import FleetEnsemble
+from hybrid.operation.risk import expected_loads
+from hybrid.operation.schedule import Schedule
+from hybrid.operation.simulate import simulate_schedule
+from networks.load import load
+from networks.sweep import power_flow
 
 LOOP_RUNS = 20
 
@@ -32,12 +39,6 @@ LOOP_RUNS = 20
 def natural_schedule(n_steps: int = 96):
     """The uncontrolled day of the standard ieee33 instance as a
     :class:`~hybrid.operation.schedule.Schedule` (every fleet follows its natural chain)."""
-    from hybrid.instances import standard_problem
-    from hybrid.operation.fleet import FleetEnsemble
-    from hybrid.operation.risk import expected_loads
-    from hybrid.operation.schedule import Schedule
-    from networks.load import load
-    from networks.sweep import power_flow
 
     problem = standard_problem(load("ieee33"), n_steps=n_steps)
     feeder = problem.feeder
@@ -72,7 +73,6 @@ def _median_seconds(function, repeats: int) -> float:
 
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     """Time both ways for a few run counts; print a table and return its rows."""
-    from hybrid.operation.simulate import simulate_schedule
 
     schedule = natural_schedule()
     repeats = 1 if quick else 3

@@ -27,6 +27,12 @@ import time
 
 import numpy as np
 
+import hybrid
+from hybrid.dp import solve_mdp
+from hybrid.experiments.paper import penalty_gamma
+from hybrid.gamma import resolve_gamma
+from hybrid.tcl import tcl_chain
+from hybrid.tracking.dual import DualHessian, evaluate, make_problem
 from hybrid.tracking.reachability import random_chain_consumption
 
 ASCENT_FRACTIONS = (1.0, 1.9)
@@ -45,7 +51,6 @@ def _targets(ensemble, n_steps: int) -> dict[str, np.ndarray]:
 
 
 def _gammas(n_states: int, n_steps: int) -> dict[str, object]:
-    from hybrid.experiments.paper import penalty_gamma
 
     return {"1": 1.0, "paper": penalty_gamma(n_steps, n_states)}
 
@@ -61,9 +66,6 @@ def _median_seconds(function, repeats: int):
 
 def _ascent(ensemble, target, gamma, fraction: float) -> dict:
     """The fixed-step outer loop; returns iterations, final relative residual, convergence."""
-    from hybrid.dp import solve_mdp
-    from hybrid.gamma import resolve_gamma
-    from hybrid.tracking.dual import DualHessian, evaluate, make_problem
 
     full = resolve_gamma(gamma, target.size, ensemble.support).full
     problem = make_problem(ensemble, gamma, full, target, solve_mdp)
@@ -92,9 +94,6 @@ def tracking_table(quick: bool) -> list[dict]:
     ``quick``: T = 96 only, 3 repeats, no ascent baseline at T > 96 (there never is one at
     T = 1000: it does not converge within the cap at T = 96 already for most targets).
     """
-    import hybrid
-    from hybrid.dp import solve_mdp
-    from hybrid.tcl import tcl_chain
 
     ensemble = tcl_chain()
     horizons = (96,) if quick else (96, 1000)

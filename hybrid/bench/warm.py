@@ -18,6 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from hybrid.bench import print_table, write_rows
+from hybrid.cases import load_case
+from hybrid.options import HybridOptions
+from hybrid.solve import solve_hybrid
 
 CASE = Path(__file__).resolve().parents[2] / "cases" / "ieee33-price-response.toml"
 SHIFT_STEPS = 4
@@ -42,9 +45,6 @@ def shifted(start: dict[str, np.ndarray], steps: int) -> dict[str, np.ndarray]:
 def run(quick: bool = False, json_path: Path | None = None, repeats: int | None = None
         ) -> list[dict]:
     """Solve the windows (see the module docstring); print and return the rows."""
-    from hybrid.cases import load_case
-    from hybrid.options import HybridOptions
-    from hybrid.solve import solve_hybrid
 
     repeats = repeats or 5
     width = 24 if quick else 92

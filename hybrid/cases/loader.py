@@ -18,6 +18,7 @@ from pydantic import ValidationError
 
 from hybrid.cases.elements import generation_mw, load_types, loads_of_type
 from hybrid.cases.errors import CaseError, format_validation_error, not_utf8
+from hybrid.cases.natural import base_case_flow
 from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
 from hybrid.cases.schema import (
@@ -29,9 +30,15 @@ from hybrid.cases.schema import (
 )
 from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT, InputError, PowerFlowError
+from hybrid.forecast import ForecastError
+from hybrid.ipopt_settings import IpoptSettings
 from hybrid.network.problem import NetworkProblem
+from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem, crossed_limits
+from hybrid.solver.ipopt import invalid_options
+from networks import list_feeders, load, load_feeders
 from networks.feeder import Feeder
+from networks.load import read_net
 
 if TYPE_CHECKING:
     from hybrid.options import HybridOptions
@@ -147,8 +154,6 @@ class Case:
 
     def options(self, overrides: dict[str, Any] | None = None) -> HybridOptions:
         """The :class:`~hybrid.options.HybridOptions` of ``[solver]``, with ``overrides``."""
-        from hybrid.ipopt_settings import IpoptSettings
-        from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
 
         spec = apply_overrides(self.spec, overrides, self.path).solver
         settings = {key: value for key, value in {
@@ -157,7 +162,6 @@ class Case:
         }.items() if value is not None}
         extra = {} if spec.elastic_penalty is None else {"elastic_penalty": spec.elastic_penalty}
         if spec.ipopt:
-            from hybrid.solver.ipopt import invalid_options
 
             refused = invalid_options(spec.ipopt)
             if refused:
@@ -219,8 +223,6 @@ def load_case(path: str | Path) -> Case:
 
 # --------------------------------------------------------------------------- building
 def _feeders(case: Case) -> list[Feeder]:
-    from networks import list_feeders, load, load_feeders
-    from networks.load import read_net
 
     spec = case.spec.feeder
     library = spec.source in list_feeders()
@@ -424,7 +426,6 @@ def _forecast(spec):
     """The case's forecast-error model, or ``None`` without a ``[forecast]`` table."""
     if spec.forecast is None:
         return None
-    from hybrid.forecast import ForecastError
 
     return ForecastError(**spec.forecast.model_dump())
 
@@ -629,7 +630,6 @@ def _limits(case: Case, place: _Place) -> tuple[np.ndarray, np.ndarray]:
 def _natural_import(case: Case, feeders: list[dict]) -> np.ndarray:
     """``(T,)`` the sum of the feeders' natural imports over the solved window, MW (the
     problems' keywords ``feeders``, the mode left out)."""
-    from hybrid.cases.natural import base_case_flow
 
     total = 0.0
     for arguments in feeders:

@@ -10,6 +10,7 @@ import numpy as np
 
 from hybrid.problem import KW_PER_MW, HybridProblem
 from networks.results import PowerFlowResult
+from networks.sweep import power_flow
 
 
 def natural_power_kw(problem: HybridProblem) -> np.ndarray:
@@ -27,7 +28,6 @@ def natural_injections(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray]:
 
 def base_case_flow(problem: HybridProblem) -> PowerFlowResult:
     """The branch-flow sweep at :func:`natural_injections` (raises if a step diverges)."""
-    from networks.sweep import power_flow
 
     p_mw, q_mvar = natural_injections(problem)
     return power_flow(problem.feeder, p_mw, q_mvar)

@@ -26,8 +26,8 @@ from pydantic import (
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
 from hybrid.problem import crossed_limits
-from hybrid.tcl import TCLParameters
-from hybrid.water_heater import WaterHeaterParameters
+from hybrid.tcl import TCLParameters, tcl_chain
+from hybrid.water_heater import WaterHeaterParameters, water_heater_chain
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 """Case and ensemble names: letters, digits, ``_``, ``.``, ``-`` (they become file names)."""
@@ -261,7 +261,6 @@ class _TCLTable(_Table):
 
     def build(self, context: ChainContext) -> Ensemble:
         """The TCL chain (:func:`hybrid.tcl.tcl_chain`)."""
-        from hybrid.tcl import TCLParameters, tcl_chain
 
         values = self.model_dump(exclude={"ambient_profile", "ambient_column"})
         values["step_minutes"] = context.step(values["step_minutes"])
@@ -285,7 +284,6 @@ class _WaterHeaterTable(_Table):
 
     def build(self, context: ChainContext) -> Ensemble:
         """The water-heater chain (:func:`hybrid.water_heater.water_heater_chain`)."""
-        from hybrid.water_heater import WaterHeaterParameters, water_heater_chain
 
         values = self.model_dump(exclude={"draw_profile", "draw_column"})
         values["step_minutes"] = context.step(values["step_minutes"])

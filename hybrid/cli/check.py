@@ -12,11 +12,17 @@ from pathlib import Path
 
 import click
 import numpy as np
+from rich import box
+from rich.table import Table
 
+from hybrid.cases import load_case, parse_assignment
+from hybrid.cases.natural import natural_power_kw
+from hybrid.cases.schema import ALL_LOADED
 from hybrid.cli.base_case import BaseCaseReport, Extreme, base_case_report, clock
 from hybrid.cli.check_network import print_network
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
+from hybrid.problem import KW_PER_MW
 
 
 def bus_ranges(buses) -> str:
@@ -50,7 +56,6 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
     Exit code 0 when the case is valid, 2 when it is not (the message names the file, the key
     and, for a CSV profile, the line).
     """
-    from hybrid.cases import load_case, parse_assignment
 
     overrides = dict(parse_assignment(text) for text in assignments)
     case = load_case(case_path).with_overrides(overrides)
@@ -93,7 +98,6 @@ def _print(case, built, report: BaseCaseReport, per_bus: bool) -> None:
 
 
 def _key_value_table(title: str):
-    from rich.table import Table
 
     table = Table(title=title, show_header=False, title_justify="left")
     table.add_column("key", style="bold")
@@ -158,11 +162,7 @@ def _horizon_table(case, built):
 
 
 def _ensemble_table(built):
-    from rich import box
-    from rich.table import Table
 
-    from hybrid.cases.natural import natural_power_kw
-    from hybrid.problem import KW_PER_MW
 
     problem = built.problem
     mean_kw = natural_power_kw(problem).mean(axis=0) if problem.ensembles else np.zeros(0)
@@ -198,7 +198,6 @@ def _ensemble_table(built):
 
 
 def _group_buses(group, members, width: int = 24) -> str:
-    from hybrid.cases.schema import ALL_LOADED
 
     if group.spec.buses == ALL_LOADED:
         return f"all loaded ({len(members)})"
@@ -207,10 +206,7 @@ def _group_buses(group, members, width: int = 24) -> str:
 
 
 def _per_bus_table(built):
-    from rich.table import Table
 
-    from hybrid.cases.natural import natural_power_kw
-    from hybrid.problem import KW_PER_MW
 
     problem = built.problem
     mean_kw = natural_power_kw(problem).mean(axis=0)

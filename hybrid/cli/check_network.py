@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import numpy as np
+from rich import box
+from rich.table import Table
 
+from hybrid.cases.natural import natural_injections
 from hybrid.cli.base_case import BaseCaseReport, clock
+from hybrid.cli.console import console as make_console
+from networks.sweep import power_flow
 
 
 def print_network(case, built, reports: list[BaseCaseReport]) -> None:
     """Each feeder with its buses, load, ensembles and base case; the totals; the mode."""
-    from rich import box
-    from rich.table import Table
 
-    from hybrid.cases.natural import natural_injections
-    from hybrid.cli.console import console as make_console
 
     console = make_console()
     network = built.network
@@ -68,8 +69,6 @@ def print_network(case, built, reports: list[BaseCaseReport]) -> None:
 
 
 def _import(problem) -> np.ndarray:
-    from hybrid.cases.natural import natural_injections
-    from networks.sweep import power_flow
 
     p_mw, q_mvar = natural_injections(problem)
     return power_flow(problem.feeder, p_mw, q_mvar, on_failure="flag").p_head_mw

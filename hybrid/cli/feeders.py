@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import click
 import numpy as np
+from rich.table import Table
 
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
+from networks import list_feeders, load_feeders
 
 
 def feeder_rows(sizes: bool = True) -> list[dict]:
@@ -14,7 +16,6 @@ def feeder_rows(sizes: bool = True) -> list[dict]:
     (how many :func:`networks.load_feeders` gives), ``buses`` (summed over its feeders, a
     shared root counted once), ``lines``, ``trafos``, ``rated_branches``, ``load_mw``,
     ``load_mvar``, ``kv`` (levels)."""
-    from networks import list_feeders, load_feeders
 
     rows = []
     for name, description in list_feeders().items():
@@ -46,7 +47,6 @@ def feeders(no_sizes: bool) -> None:
 
     A case can also name a pandapower JSON file instead (docs/case-files.md).
     """
-    from rich.table import Table
 
     rows = feeder_rows(sizes=not no_sizes)
     console = make_console()

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from hybrid.cases import load_case
 from hybrid.cli.errors import (
     EXIT_INFEASIBLE,
     EXIT_SOLVED,
@@ -15,6 +16,11 @@ from hybrid.cli.errors import (
     solver_errors,
 )
 from hybrid.cli.outcome import input_errors, parse_overrides
+from hybrid.export.writer import check_destination
+from hybrid.forecast import ForecastError
+from hybrid.receding.export import write_operation
+from hybrid.receding.loop import operate as run_operation
+from hybrid.receding.tables import summary
 
 
 @click.command()
@@ -56,12 +62,6 @@ def operate(case: Path, out_dir: Path | None, seed: int, runs: int, method: str,
     re-solve failed. A failed re-solve broadcasts the last good plan's step; the folder is
     written either way.
     """
-    from hybrid.cases import load_case
-    from hybrid.export.writer import check_destination
-    from hybrid.forecast import ForecastError
-    from hybrid.receding.export import write_operation
-    from hybrid.receding.loop import operate as run_operation
-    from hybrid.receding.tables import summary
 
     with input_errors():
         overrides = parse_overrides(settings)

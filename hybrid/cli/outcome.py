@@ -9,6 +9,7 @@ from pathlib import Path
 
 from rich.table import Table
 
+from hybrid.cases.overrides import parse_assignment
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import exit_code_for, input_errors
 from hybrid.results import HybridResult
@@ -23,7 +24,6 @@ STAGES = {"soc": "SOC relaxation", "nlp": "exact NLP", "elastic": "elastic NLP",
 
 def parse_overrides(settings: Sequence[str]) -> dict:
     """``["v_min_pu=0.94", ...]`` -> ``{"v_min_pu": 0.94, ...}`` (values in TOML syntax)."""
-    from hybrid.cases.overrides import parse_assignment
 
     return dict(parse_assignment(text) for text in settings)
 

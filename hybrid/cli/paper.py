@@ -5,8 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+from rich.table import Table
 
+from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import input_errors, solver_errors
+from hybrid.experiments.paper import run_paper_experiment, summary, write_outputs
 
 
 @click.command()
@@ -26,7 +29,6 @@ def paper(out_dir: Path, seed: int, steps: int, devices: int, quiet: bool) -> No
     Writes rho_no_penalty.png, rho_penalty.png (the paper's figures 2 and 3) and summary.json
     (objective, cost, welfare and homogeneity of both runs, and whether the paper's claim holds).
     """
-    from hybrid.experiments.paper import run_paper_experiment, summary, write_outputs
 
     with input_errors(), solver_errors():
         experiment = run_paper_experiment(n_steps=steps, seed=seed, n_devices=devices)
@@ -37,9 +39,7 @@ def paper(out_dir: Path, seed: int, steps: int, devices: int, quiet: bool) -> No
 
 
 def _print_summary(data: dict, written: Path) -> None:
-    from rich.table import Table
 
-    from hybrid.cli.console import console as make_console
 
     runs, natural = data["runs"], data["natural"]
     table = Table(title=f"Paper section 5, T = {data['n_steps']}, seed = {data['seed']}")

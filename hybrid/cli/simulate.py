@@ -7,6 +7,9 @@ from pathlib import Path
 import click
 
 from hybrid.cli.errors import input_errors, solver_errors
+from hybrid.export.read import read_schedules
+from hybrid.export.simulation import write_simulation
+from hybrid.operation.simulate import simulate_schedule
 
 
 @click.command()
@@ -29,9 +32,6 @@ def simulate(result_dir: Path, runs: int, seed: int | None, forecast: bool, no_f
     Exit codes: 0 simulated; 2 bad input (not a results folder, no signal.json or
     problem.json); 4 a failure while simulating or writing.
     """
-    from hybrid.export.read import read_schedules
-    from hybrid.export.simulation import write_simulation
-    from hybrid.operation.simulate import simulate_schedule
 
     with input_errors():
         schedules = read_schedules(result_dir)

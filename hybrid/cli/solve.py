@@ -7,6 +7,7 @@ from pathlib import Path
 
 import click
 
+from hybrid.cases import load_case
 from hybrid.cli.errors import solver_errors
 from hybrid.cli.outcome import (
     input_errors,
@@ -15,6 +16,9 @@ from hybrid.cli.outcome import (
     print_network_outcome,
     solver_progress,
 )
+from hybrid.export.writer import check_destination, check_formats
+from hybrid.network import solve_network
+from hybrid.network.export import write_network_results
 
 
 @click.command()
@@ -43,10 +47,6 @@ def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: 
     on the sum; diagnosis printed and written); 4 solver failure or a failed verification.
     A quick look at part of the day: --set window=[1,24].
     """
-    from hybrid.cases import load_case
-    from hybrid.export.writer import check_destination, check_formats
-    from hybrid.network import solve_network
-    from hybrid.network.export import write_network_results
 
     with input_errors():
         overrides = parse_overrides(settings)

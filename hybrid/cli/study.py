@@ -8,10 +8,15 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
+from dataclasses import replace
 from pathlib import Path
 
 import click
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.table import Table
 
+from hybrid.cases import load_case
+from hybrid.cases.overrides import resolve_key
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import (
     EXIT_INTERRUPTED,
@@ -21,6 +26,12 @@ from hybrid.cli.errors import (
     solver_errors,
 )
 from hybrid.cli.outcome import input_errors, parse_overrides
+from hybrid.errors import InputError
+from hybrid.export import write_results
+from hybrid.export.study_figure import write_study_figure
+from hybrid.export.study_folder import StudyFolder
+from hybrid.export.writer import check_destination, check_formats
+from hybrid.study import run_study, summary_row, variant_fingerprint, variants_from_sweeps
 
 STUDY_FIGURE = "study.png"
 
@@ -61,15 +72,7 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
     codes: 0 every variant solved or was diagnosed infeasible; 2 bad input; 4 a variant
     failed (solver error or verification); 130 interrupted (Ctrl-C or SIGTERM).
     """
-    from dataclasses import replace
 
-    from hybrid.cases import load_case
-    from hybrid.cases.overrides import resolve_key
-    from hybrid.errors import InputError
-    from hybrid.export import write_results
-    from hybrid.export.study_folder import StudyFolder
-    from hybrid.export.writer import check_destination, check_formats
-    from hybrid.study import summary_row, variant_fingerprint, variants_from_sweeps
 
     with input_errors():
         base = parse_overrides(settings)
@@ -118,7 +121,6 @@ def study(case: Path, sweeps: tuple[str, ...], settings: tuple[str, ...], out_di
     table = folder.table()
     with solver_errors():
         if len(sweeps) == 1 and not no_figures:
-            from hybrid.export.study_figure import write_study_figure
 
             write_study_figure(table, next(iter(variants[0].overrides)), out_dir / STUDY_FIGURE)
     if not quiet:
@@ -149,11 +151,9 @@ def stop_on_sigterm() -> Iterator[None]:
 
 def _solve_all(problems, scheduler, workers, quiet, finished):
     """Solve ``problems`` on Dask; ``finished(variant, result)`` as each one ends."""
-    from hybrid.study import run_study
 
     if quiet:
         return run_study(problems, scheduler=scheduler, n_workers=workers, on_done=finished)
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 
     with Progress("[progress.description]{task.description}", BarColumn(),
                   MofNCompleteColumn(), TimeElapsedColumn(), transient=False,
@@ -176,7 +176,6 @@ SHOWN = ("variant", "status", "objective", "welfare", "lowest_v_pu", "dlmp_max_p
 
 
 def _print_table(table) -> None:
-    from rich.table import Table
 
     shown = [column for column in SHOWN if column in table.columns]
     out = Table(title="study summary (all columns in summary.csv)")

@@ -32,6 +32,7 @@ import scipy.sparse as sp
 from hybrid.decomposed.tree import TreeLevels
 from networks.errors import PowerFlowError
 from networks.feeder import Feeder
+from networks.sweep import power_flow
 
 NEWTON_TOLERANCE_PU = 1e-12
 """Largest branch-flow residual (per unit) at which the Newton power flow stops."""
@@ -317,7 +318,6 @@ def _newton(network: TreeNetwork, p: np.ndarray, q: np.ndarray, start: Operating
 
 def _sweep_point(network: TreeNetwork, p: np.ndarray, q: np.ndarray) -> OperatingPoint:
     """The sweep's solution at level-order loads ``p``, ``q`` (per unit) as a start for Newton."""
-    from networks.sweep import power_flow
 
     feeder = network.feeder
     tree = network.tree

@@ -37,6 +37,7 @@ from functools import cached_property
 
 import numpy as np
 
+from hybrid.dp import solve_mdp
 from hybrid.ensemble import Ensemble
 from hybrid.gamma import resolve_gamma
 from hybrid.model.maths.ensemble_flows import SupportEdges, support_edges
@@ -290,7 +291,6 @@ def _log_domain(batch: ChainBatch, xi_t: np.ndarray, gamma: np.ndarray,
 
 def _one_by_one(batch: ChainBatch, xi_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-transition weights: each member by :func:`hybrid.dp.solve_mdp`."""
-    from hybrid.dp import solve_mdp
 
     edges = batch.edges
     n_steps, n_ens = xi_t.shape

@@ -40,6 +40,7 @@ class Distributed:
     """A Dask client (and its local cluster) answering the ensembles of ``reduced``."""
 
     def __init__(self, reduced: ReducedProblem, settings: DecomposedSettings):
+        # lazy: dask is loaded only for parallel runs
         from dask.distributed import Client, LocalCluster
 
         workers = settings.n_workers or os.cpu_count() or 1

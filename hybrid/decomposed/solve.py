@@ -26,6 +26,7 @@ from hybrid.decomposed import settings as status_codes
 from hybrid.decomposed.anderson import Anderson
 from hybrid.decomposed.assemble import elastic_violations, flat_multipliers, solution_of
 from hybrid.decomposed.branch_flow import OperatingPoint, newton_power_flow
+from hybrid.decomposed.distributed import distribute
 from hybrid.decomposed.dual import HessianCache, Linearisation, evaluate, maximise
 from hybrid.decomposed.reduced import Answer, ReducedProblem
 from hybrid.decomposed.settings import DecomposedSettings
@@ -71,7 +72,6 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
            if start is None else flat_multipliers(reduced, start))
     cluster = None
     if settings.scheduler is not None:
-        from hybrid.decomposed.distributed import distribute
 
         cluster = distribute(reduced, settings)
     try:

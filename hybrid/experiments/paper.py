@@ -24,8 +24,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import binom
 
 from hybrid.devices import simulate_devices
+from hybrid.dp import solve_mdp
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
 from hybrid.export.atomic import atomic_folder
@@ -105,7 +107,6 @@ def binomial_tails(counts: np.ndarray, rho: np.ndarray, n_devices: int) -> tuple
     the binomial (Hoeffding 1956), so ``smallest tail < alpha / m`` happens with probability at
     most ``alpha`` (union bound; up to the rounding of ``rho[0]`` to whole devices).
     """
-    from scipy.stats import binom
 
     inside = (rho > 0) & (rho < 1)
     x, p = counts[inside], rho[inside]
@@ -116,7 +117,6 @@ def binomial_tails(counts: np.ndarray, rho: np.ndarray, n_devices: int) -> tuple
 def run_paper_experiment(n_steps: int = 50, seed: int = 0, params: TCLParameters | None = None,
                          n_devices: int = 10_000) -> PaperExperiment:
     """Solve both runs and check each against ``n_devices`` simulated devices (0: no check)."""
-    from hybrid.dp import solve_mdp
 
     if isinstance(n_steps, bool) or int(n_steps) != n_steps or n_steps < 1:
         raise InputError(f"n_steps: expected an integer >= 1, got {n_steps!r}")
@@ -248,8 +248,9 @@ def write_outputs(experiment: PaperExperiment, out_dir: str | Path) -> Path:
 def _plot_rho(rho: np.ndarray, price: np.ndarray, title: str, step_minutes: float,
               y_max: float, path: Path) -> None:
     """Price on top, the ``S`` curves ``rho_a(t)`` below (on states solid, off states dashed)."""
+    # lazy: matplotlib is loaded only to draw figures
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # lazy: matplotlib is loaded only to draw figures
 
     n_steps, n_states = rho.shape[0] - 1, rho.shape[1]
     half = n_states // 2
@@ -281,6 +282,6 @@ def _plot_rho(rho: np.ndarray, price: np.ndarray, title: str, step_minutes: floa
 
 def _figure_color(cmap: str, index: int, count: int) -> tuple:
     """Colour ``index`` of ``count`` from the darker part of a matplotlib colormap."""
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # lazy: matplotlib is loaded only to draw figures
 
     return colormaps[cmap](0.4 + 0.6 * (index + 1) / count)

@@ -245,7 +245,7 @@ def default_state_buses(result: HybridResult, count: int = DEFAULT_STATE_BUSES) 
 def _state_styles(power: np.ndarray | None, n_states: int) -> list[tuple]:
     """Colour and line style per state: drawing states warm and solid, idle ones cool and
     dashed (the paper's figures); a qualitative palette when the state powers are unknown."""
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # lazy: matplotlib is loaded only to draw figures
 
     if power is None:
         palette = colormaps["tab10" if n_states <= 10 else "tab20"]

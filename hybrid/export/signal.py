@@ -162,8 +162,8 @@ def write_signal_parquet(document: dict, path: str | Path) -> Path:
     """Write the long form to ``path`` with the header in the key-value metadata."""
     if not parquet_available():
         raise InputError("format 'parquet' needs pyarrow: pip install 'hybrid[parquet]'")
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # lazy: pyarrow is the optional 'parquet' extra
+    import pyarrow.parquet as pq  # lazy: pyarrow is the optional 'parquet' extra
 
     path = Path(path)
     header = {key: value for key, value in document.items() if key != "ensembles"}
@@ -180,7 +180,7 @@ def read_signal_parquet(path: str | Path) -> tuple[pd.DataFrame, dict]:
     """The long table and the header of a ``signal.parquet``."""
     if not parquet_available():
         raise InputError("reading signal.parquet needs pyarrow: pip install 'hybrid[parquet]'")
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # lazy: pyarrow is the optional 'parquet' extra
 
     table = pq.read_table(path)
     header = json.loads((table.schema.metadata or {}).get(PARQUET_METADATA_KEY, b"{}"))

@@ -8,6 +8,7 @@ replaces) a *Simulation* section in ``report.html``. No other file of the folder
 
 from __future__ import annotations
 
+import base64
 import html
 import io
 import json
@@ -18,6 +19,7 @@ import pandas as pd
 
 from hybrid.errors import InputError
 from hybrid.export.atomic import write_bytes_atomic, write_text_atomic
+from hybrid.export.simulation_figures import import_fan_figure, violation_figure
 from hybrid.export.tables import json_ready
 from hybrid.export.writer import CSV_FLOAT_FORMAT, REPORT_FILE
 from hybrid.operation.simulate import Simulation
@@ -86,7 +88,6 @@ def write_simulation(simulations: Sequence[Simulation], out_dir: str | Path,
     written.append(out_dir / SIMULATION_JSON)
     images = {}
     if figures:
-        from hybrid.export.simulation_figures import import_fan_figure, violation_figure
 
         for name, make in ((HEATMAP_PNG, violation_figure), (FAN_PNG, import_fan_figure)):
             buffer = io.BytesIO()
@@ -104,7 +105,6 @@ def write_simulation(simulations: Sequence[Simulation], out_dir: str | Path,
 def report_section(summary: dict, images: dict[str, bytes]) -> str:
     """The *Simulation* section of ``report.html`` (between :data:`SECTION_START` and
     :data:`SECTION_END`)."""
-    import base64
 
     feeders = summary.get("feeders", [summary])
     rows = "".join(

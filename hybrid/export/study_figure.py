@@ -20,8 +20,9 @@ PANELS = (
 def write_study_figure(table: pd.DataFrame, key: str, path: Path) -> Path | None:
     """Draw the study's headline columns against the swept ``key``; ``None`` when ``key`` is
     not numeric (nothing is drawn)."""
+    # lazy: matplotlib is loaded only to draw figures
     from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # lazy: matplotlib is loaded only to draw figures
 
     values = pd.to_numeric(table[key], errors="coerce")
     if values.isna().any():

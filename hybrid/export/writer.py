@@ -20,6 +20,7 @@ from hybrid.export import report as _report
 from hybrid.export import signal as _signal
 from hybrid.export import tables as _tables
 from hybrid.export.atomic import atomic_folder
+from hybrid.export.figures import write_figures  # matplotlib only when drawing
 from hybrid.export.problem_json import PROBLEM_FILE, problem_document
 from hybrid.results import HybridResult
 
@@ -94,7 +95,6 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
 
     figure_paths = []
     if figures:
-        from hybrid.export.figures import write_figures  # matplotlib only when drawing
 
         figure_paths = write_figures(result, folder, states_buses)
 

@@ -36,6 +36,8 @@ from hybrid.export.writer import (
     write_results,
     write_signal,
 )
+from hybrid.network.figures import OVERVIEW_FILE, overview_figure
+from hybrid.network.report import network_report_html
 from hybrid.network.results import NetworkResult
 from hybrid.network.tables import (
     FEEDERS_FOLDER,
@@ -81,7 +83,6 @@ def _write_network(result: NetworkResult, folder: Path, formats: tuple[str, ...]
         write_signal(network_signal(result), folder, formats)
     figure_paths = []
     if figures:
-        from hybrid.network.figures import OVERVIEW_FILE, overview_figure
 
         path = folder / OVERVIEW_FILE
         overview_figure(result).savefig(path, dpi=110)
@@ -91,7 +92,6 @@ def _write_network(result: NetworkResult, folder: Path, formats: tuple[str, ...]
     summary["files"] = files
     (folder / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n",
                                        encoding="utf-8")
-    from hybrid.network.report import network_report_html
 
     (folder / REPORT_FILE).write_text(network_report_html(result, summary, figure_paths),
                                       encoding="utf-8")

@@ -21,7 +21,9 @@ from hybrid.network.problem import NetworkProblem
 from hybrid.network.results import NetworkResult, worst_status
 from hybrid.network.verify import network_checks
 from hybrid.options import HybridOptions
+from hybrid.parallel import solve_all
 from hybrid.results import HybridResult
+from hybrid.solve import solve_hybrid
 from hybrid.solver.backend import Progress, backend
 from hybrid.solver.chain import choose_method, current_limits_could_bind
 from hybrid.solver.decomposed import problem_needs_nlp
@@ -51,7 +53,6 @@ def solve_network(network: NetworkProblem, options: HybridOptions | None = None,
     jobs = [(problem, options) for problem in network.feeders]
     started = time.perf_counter()
     if len(jobs) == 1 or n_workers == 1:
-        from hybrid.solve import solve_hybrid
 
         results = []
         for index, (problem, feeder_options) in enumerate(jobs):
@@ -60,7 +61,6 @@ def solve_network(network: NetworkProblem, options: HybridOptions | None = None,
             if on_feeder is not None:
                 on_feeder(index, results[-1])
     else:
-        from hybrid.parallel import solve_all
 
         results = solve_all(jobs, scheduler, n_workers, on_feeder, key="feeder")
     return NetworkResult(

@@ -30,6 +30,7 @@ from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import fleet_loads, fleet_sizes
 from hybrid.operation.schedule import Schedule, schedule_of_result
 from hybrid.results import HybridResult
+from networks.sweep import power_flow
 
 SIMULATION_COLUMNS = (
     "step", "bus", "violation_probability", "violation_probability_se",
@@ -225,7 +226,6 @@ def simulate_schedule(result: HybridResult | Schedule, runs: int = 1000,
         Integer devices per ensemble name, overriding the rounded expected counts
         (:func:`hybrid.operation.fleet.fleet_sizes`).
     """
-    from networks.sweep import power_flow
 
     schedule = result if isinstance(result, Schedule) else schedule_of_result(result)
     if isinstance(runs, bool) or int(runs) != runs or runs < 1:

@@ -49,7 +49,7 @@ class ConicResult:
 def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: bool = False
                     ) -> ConicResult:
     """Solve the SOC relaxation of ``problem`` with cvxpy and ``solver``."""
-    import cvxpy as cp
+    import cvxpy as cp  # lazy: cvxpy is the optional conic reference (test extra)
 
     started = time.perf_counter()
     feeder = problem.feeder

@@ -13,6 +13,8 @@ import importlib
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Protocol
 
+from hybrid.errors import InputError
+
 if TYPE_CHECKING:
     from hybrid.options import HybridOptions
     from hybrid.problem import HybridProblem
@@ -44,7 +46,6 @@ BACKENDS: dict[str, str] = {
 
 def backend(name: str) -> SolverBackend:
     """The backend called ``name`` (one of :data:`BACKENDS`)."""
-    from hybrid.errors import InputError
 
     if name not in BACKENDS:
         raise InputError(f"method: expected one of {sorted(BACKENDS)} or 'auto', got {name!r}")

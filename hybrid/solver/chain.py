@@ -16,11 +16,14 @@ from functools import singledispatch
 
 import numpy as np
 
+from hybrid.feasibility import may_violate
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress, backend
+from hybrid.solver.decomposed import nlp_only
 from hybrid.status import USABLE, SolveStatus
+from hybrid.verify import verify
 
 
 def choose_method(problem: HybridProblem, options: HybridOptions,
@@ -33,7 +36,6 @@ def choose_method(problem: HybridProblem, options: HybridOptions,
     method"): elsewhere it is faster than the NLP at every size and agrees with it to 1e-6."""
     if options.method != "auto":
         return options.method
-    from hybrid.solver.decomposed import nlp_only
 
     if nlp_only(problem, options, extra) or current_limits_could_bind(problem):
         return "nlp"
@@ -48,7 +50,6 @@ def current_limits_could_bind(problem: HybridProblem) -> bool:
     against 6.4 s) and, at 2.2 times its load, oscillated between linearisations until it
     stopped stalled after 29 s, where the NLP proved it infeasible in 2.5 s. A network of
     feeders registers its own (any feeder's)."""
-    from hybrid.feasibility import may_violate
 
     if problem.enforced_ratings_pu is None or not np.isfinite(problem.enforced_ratings_pu).any():
         return False
@@ -85,7 +86,6 @@ def solve_verified(problem: HybridProblem, options: HybridOptions | None = None,
         result.solver_stats["fallback_from_decomposed"] = first
     result.verification_skipped = not options.verify
     if options.verify and result.solved:
-        from hybrid.verify import verify
 
         started = time.perf_counter()
         result.checks = verify(result)

@@ -26,8 +26,15 @@ from functools import singledispatch
 
 import numpy as np
 
+from hybrid.decomposed import solve_decomposed
+from hybrid.decomposed.assemble import terms_of
 from hybrid.decomposed.settings import DECOMPOSED_STATUS
 from hybrid.errors import InputError
+from hybrid.feasibility import infeasibility_certificate
+from hybrid.model.readback import read_devices, read_result
+from hybrid.model.solution import NamedSolution
+from hybrid.model.specification import specification
+from hybrid.model.start import start_values
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
@@ -70,9 +77,6 @@ class DecomposedBackend:
 
     def solve(self, problem: HybridProblem, options: HybridOptions, extra: Sequence = (),
               progress: Progress | None = None) -> HybridResult:
-        from hybrid.decomposed import solve_decomposed
-        from hybrid.feasibility import infeasibility_certificate
-        from hybrid.model.specification import specification
 
         reasons = nlp_only(problem, options, extra)
         if reasons:
@@ -94,9 +98,6 @@ class DecomposedBackend:
 def _read(problem: HybridProblem, components: list, solution, certificate_seconds: float,
           method: str, warm: bool) -> HybridResult:
     """The :class:`HybridResult` of a :class:`~hybrid.decomposed.DecomposedSolution`."""
-    from hybrid.decomposed.assemble import terms_of
-    from hybrid.model.readback import read_result
-    from hybrid.model.solution import NamedSolution
 
     money_per_pu = problem.feeder.base_mva * problem.step_hours
     dlmp = solution.dlmp_per_mwh
@@ -124,10 +125,6 @@ def _certified(problem: HybridProblem, components: list, certificate, seconds: f
                method: str) -> HybridResult:
     """A problem proven infeasible before any solve: the certificate's diagnosis at the
     devices' warm start (each alone against the substation price, the sweep at their loads)."""
-    from hybrid.decomposed.assemble import terms_of
-    from hybrid.model.readback import read_devices, read_result
-    from hybrid.model.solution import NamedSolution
-    from hybrid.model.start import start_values
 
     started = time.perf_counter()
     values = start_values(problem, components, "warm")

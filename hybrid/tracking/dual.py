@@ -49,6 +49,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hybrid.dp import solve_mdp
 from hybrid.ensemble import Ensemble
 from hybrid.solution import MDPSolution
 
@@ -58,7 +59,6 @@ DPSolver = Callable[..., MDPSolution]
 
 def default_solver() -> DPSolver:
     """The project's DP solver, :func:`hybrid.dp.solve_mdp` (imported on first use)."""
-    from hybrid.dp import solve_mdp
 
     return solve_mdp
 

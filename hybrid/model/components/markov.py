@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hybrid.dp import solve_mdp
 from hybrid.gamma import resolve_gamma
 from hybrid.model.builder import ModelBuilder
 from hybrid.model.components.base import StartPoint
@@ -73,7 +74,6 @@ class MarkovEnsembleBlock:
         problem, item = self.problem, self.item
         T = problem.n_steps
         if point.strategy == "warm":
-            from hybrid.dp import solve_mdp
 
             cost = (np.outer(problem.price_per_mwh, item.ensemble.power) / KW_PER_MW
                     * problem.step_hours)

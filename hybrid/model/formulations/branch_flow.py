@@ -23,12 +23,14 @@ from __future__ import annotations
 
 import numpy as np
 
+from hybrid.feasibility import may_violate
 from hybrid.model.builder import ModelBuilder
 from hybrid.model.components.base import StartPoint
 from hybrid.model.maths.branch_flow import BranchFlowData
 from hybrid.model.solution import Solution
 from hybrid.problem import HybridProblem
 from hybrid.results import NetworkState
+from networks.sweep import power_flow
 
 FORMULATIONS = ("exact", "soc")
 
@@ -98,7 +100,6 @@ class BranchFlowNetwork:
         """The limit entries some schedule could violate (:func:`hybrid.feasibility.may_violate`;
         all of them when the devices' ranges are unknown): the elastic problem relaxes only
         those."""
-        from hybrid.feasibility import may_violate
 
         return may_violate(self.problem) or {}
 
@@ -110,7 +111,6 @@ class BranchFlowNetwork:
         base = feeder.base_mva
         T, m = problem.n_steps, feeder.n_branches
         if point.strategy == "warm":
-            from networks.sweep import power_flow
 
             flow = power_flow(feeder, point.p_mw, point.q_mvar, on_failure="flag")
             if flow.all_converged:
