@@ -32,7 +32,7 @@ from functools import singledispatch
 import numpy as np
 import pandas as pd
 
-from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
+from hybrid.problem import KW_PER_MW, HybridProblem, NetworkProblem, sum_by_bus
 from hybrid.results import Diagnosis, empty_violations, violation_rows
 from hybrid.status import SolveStatus
 from hybrid.tracking.reachability import consumption_range
@@ -69,8 +69,8 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
 @singledispatch
 def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
     """The limits that fail at the devices' extremes (see the module docstring), or ``None``
-    when none does (which does not prove feasibility); a network of feeders registers its own
-    (:mod:`hybrid.network.feasibility`: every feeder's and the request on the sum)."""
+    when none does (which does not prove feasibility); of a network, every feeder's limits
+    under its scope and the request on the sum (:func:`network_certificate`)."""
     flows = extreme_flows(problem)
     return None if flows is None else certificate(failed_limits(problem, flows))
 
@@ -214,3 +214,32 @@ def request_rows(problem, low_mw: np.ndarray, high_mw: np.ndarray, element) -> p
     reachable = np.where(below, low, high)[miss]
     return _frame("request", [element] * int(miss.sum()), steps[miss],
                   request[miss], reachable, "MW")
+
+
+# ------------------------------------------------------------------ a network of feeders
+@infeasibility_certificate.register(NetworkProblem)
+def network_certificate(network: NetworkProblem) -> Diagnosis | None:
+    """The limits of ``network`` that fail at the devices' extremes, or ``None``."""
+    frames = []
+    low = np.zeros(network.n_steps)
+    high = np.zeros(network.n_steps)
+    known = True
+    for index, problem in enumerate(network.feeders):
+        flows = extreme_flows(problem)
+        if flows is None:
+            known = False
+            continue
+        for frame in failed_limits(problem, flows):
+            frame["limit"] = network.prefix(index) + frame["limit"].astype(str)
+            frames.append(frame)
+        low = low + flows["low"].p_head_mw
+        high = high + flows["high"].p_head_mw
+    if known and network.coupled:
+        frames.append(request_rows(network, low, high, ("network", 0, 0)))
+    return certificate(frames)
+
+
+@could_bind.register(NetworkProblem)
+def network_could_bind(network: NetworkProblem) -> bool:
+    """A request on the sum always could bind; otherwise whether some feeder's limits could."""
+    return network.coupled or any(could_bind(feeder) for feeder in network.feeders)

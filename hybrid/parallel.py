@@ -1,33 +1,23 @@
-"""Solve many hybrid problems on a Dask cluster: the variants of a study, the feeders of a
-network.
+"""Run one function over many jobs on a Dask cluster: the variants of a study, the feeders of a
+network (:func:`hybrid.solve.solve_all` runs :func:`hybrid.solve.solve_hybrid` here).
 
 Local processes by default (one thread each: Ipopt and MUMPS are single-threaded here), or an
 existing scheduler by address. Workers need no files: they receive the built problem and
-return the verified result (:func:`hybrid.solve.solve_hybrid`).
+return the verified result.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Callable, Sequence
-
-from hybrid.options import HybridOptions
-from hybrid.problem import HybridProblem
-from hybrid.results import HybridResult
-from hybrid.solve import solve_hybrid
+from typing import Any
 
 
-def solve_one(problem: HybridProblem, options: HybridOptions) -> HybridResult:
-    """What a worker runs (module-level so that Dask can pickle it)."""
-
-    return solve_hybrid(problem, options)
-
-
-def solve_all(jobs: Sequence[tuple[HybridProblem, HybridOptions]], scheduler: str | None = None,
-              n_workers: int | None = None,
-              on_done: Callable[[int, HybridResult], None] | None = None,
-              key: str = "problem") -> list[HybridResult]:
-    """Solve every ``(problem, options)`` of ``jobs`` on a Dask cluster; results in input order.
+def run_all(function: Callable[..., Any], jobs: Sequence[tuple], scheduler: str | None = None,
+            n_workers: int | None = None, on_done: Callable[[int, Any], None] | None = None,
+            key: str = "problem") -> list:
+    """``function(*job)`` for every ``job`` of ``jobs`` on a Dask cluster; results in input
+    order. ``function`` must be defined at module level (Dask pickles it by name).
 
     ``scheduler``: address of an existing Dask scheduler (``tcp://host:8786``); ``None`` starts a
     local cluster of ``n_workers`` processes (default: the number of cores, at most the number of
@@ -51,9 +41,8 @@ def solve_all(jobs: Sequence[tuple[HybridProblem, HybridOptions]], scheduler: st
             client = Client(cluster)
         else:
             client = Client(scheduler)
-        for index, (problem, options) in enumerate(jobs):
-            future = client.submit(solve_one, problem, options, key=f"{key}-{index}",
-                                   pure=False)
+        for index, job in enumerate(jobs):
+            future = client.submit(function, *job, key=f"{key}-{index}", pure=False)
             futures[future] = index
         results: list = [None] * len(jobs)
         for future in as_completed(futures):

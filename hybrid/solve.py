@@ -1,23 +1,41 @@
-"""``solve_hybrid``: the entry point of a solve.
+"""The entry points of a solve: ``solve_hybrid`` (one feeder), ``solve_network`` (a network of
+one or more feeders, what ``hybrid solve`` runs) and ``solve_all`` (many problems in parallel).
 
 A problem with risk-limited voltages (``violation_probability`` and no ``v_margin_pu`` yet) is
 solved by :func:`hybrid.operation.risk.solve_risk_limited` (solves iterated with their
 margins); every other problem by the solve chain :func:`hybrid.solver.chain.solve_verified`
 (choose the backend, solve, verify).
+
+``solve_network``:
+
+* **independent feeders** are separate problems: each is solved by :func:`solve_hybrid` (and
+  verified against pandapower on its own), in parallel on a Dask cluster
+  (:func:`hybrid.parallel.run_all`: local processes, or an existing scheduler) when there are
+  several, in this process otherwise;
+* **coupled feeders** (one request on the sum of the imports) are one problem: the backend
+  solves the whole network at once (the NLP backend: one NLP with every feeder in its own scope
+  plus the request on the sum, :mod:`hybrid.model.components.feeders`), exactly; then every
+  feeder's result is verified on its own and the request on the sum is checked
+  (:func:`hybrid.verify.network_checks`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 
+from hybrid.errors import InputError
 from hybrid.operation.risk import solve_risk_limited
 from hybrid.options import HybridOptions
-from hybrid.problem import HybridProblem
-from hybrid.results import HybridResult
-from hybrid.solver.backend import Progress
+from hybrid.parallel import run_all
+from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.results import HybridResult, NetworkResult, worst_status
+from hybrid.solver.backend import Progress, backend
 from hybrid.solver.chain import choose_method, current_limits_could_bind, solve_verified
+from hybrid.verify import network_checks, verify
 
-__all__ = ["choose_method", "current_limits_could_bind", "solve_hybrid", "solve_verified"]
+__all__ = ["choose_method", "current_limits_could_bind", "solve_all", "solve_hybrid",
+           "solve_network", "solve_verified"]
 
 
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
@@ -33,3 +51,73 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
             and problem.v_margin_pu is None:
         return solve_risk_limited(problem, options, extra, progress)
     return solve_verified(problem, options, extra, progress)
+
+
+def solve_all(jobs: Sequence[tuple[HybridProblem, HybridOptions]], scheduler: str | None = None,
+              n_workers: int | None = None,
+              on_done: Callable[[int, HybridResult], None] | None = None,
+              key: str = "problem") -> list[HybridResult]:
+    """:func:`solve_hybrid` of every ``(problem, options)`` of ``jobs`` on a Dask cluster
+    (:func:`hybrid.parallel.run_all`: ``scheduler``, ``n_workers``, ``on_done(index, result)``
+    as each finishes, ``key`` naming the tasks); results in input order."""
+    return run_all(solve_hybrid, jobs, scheduler, n_workers, on_done, key)
+
+
+def solve_network(network: NetworkProblem, options: HybridOptions | None = None, *,
+                  scheduler: str | None = None, n_workers: int | None = None,
+                  progress: Progress | None = None,
+                  on_feeder: Callable[[int, HybridResult], None] | None = None
+                  ) -> NetworkResult:
+    """Solve and verify every feeder of ``network`` (see the module docstring); never raises
+    for a failed solve: read ``result.status`` and ``result.ok``.
+
+    ``scheduler``, ``n_workers``: the Dask cluster of independent feeders (``n_workers=1``
+    solves them one after the other in this process); ``progress`` is passed to the solver
+    of a single or coupled problem; ``on_feeder(index, result)`` is called as each
+    independent feeder finishes.
+    """
+    options = HybridOptions() if options is None else options
+    if network.coupled:
+        if any(f.violation_probability is not None for f in network.feeders):
+            raise InputError("limits.violation_probability: risk-limited voltages are solved "
+                             "feeder by feeder; feeders coupled by a request on the sum of "
+                             "their imports are not supported yet")
+        return _solve_coupled(network, options, progress)
+    jobs = [(problem, options) for problem in network.feeders]
+    started = time.perf_counter()
+    if len(jobs) == 1 or n_workers == 1:
+
+        results = []
+        for index, (problem, feeder_options) in enumerate(jobs):
+            results.append(solve_hybrid(problem, feeder_options,
+                                        progress=progress if len(jobs) == 1 else None))
+            if on_feeder is not None:
+                on_feeder(index, results[-1])
+    else:
+
+        results = solve_all(jobs, scheduler, n_workers, on_feeder, key="feeder")
+    return NetworkResult(
+        name=network.name, feeders=results, coupled=False,
+        status=worst_status(r.status for r in results),
+        return_status=", ".join(sorted({r.return_status for r in results})),
+        method=results[0].method, objective=float(sum(r.objective for r in results)),
+        timings={"wall": time.perf_counter() - started},
+        iterations=max(r.iterations for r in results),
+    )
+
+
+def _solve_coupled(network: NetworkProblem, options: HybridOptions,
+                   progress: Progress | None) -> NetworkResult:
+    started = time.perf_counter()
+    result = backend(choose_method(network, options)).solve(network, options, (), progress)
+    for feeder in result.feeders:
+        feeder.verification_skipped = not options.verify
+    if result.solved:
+        result.checks = network_checks(result)
+        if options.verify:
+            verified = time.perf_counter()
+            for feeder in result.feeders:
+                feeder.checks = verify(feeder)
+            result.timings["verify"] = time.perf_counter() - verified
+    result.timings["wall"] = time.perf_counter() - started
+    return result

@@ -25,9 +25,9 @@ from hybrid.cases import Case, apply_overrides
 from hybrid.cases.overrides import parse_value
 from hybrid.errors import InputError
 from hybrid.options import HybridOptions
-from hybrid.parallel import solve_all, solve_one
 from hybrid.problem import HybridProblem
 from hybrid.results import HybridResult
+from hybrid.solve import solve_all, solve_hybrid
 
 
 @dataclass(frozen=True)
@@ -103,8 +103,8 @@ def _strings(node) -> Iterator[str]:
 
 
 def solve_variant(problem: HybridProblem, options: HybridOptions) -> HybridResult:
-    """What a worker runs: solve one variant (:func:`hybrid.parallel.solve_one`)."""
-    return solve_one(problem, options)
+    """What a worker runs: solve one variant (:func:`hybrid.solve.solve_hybrid`)."""
+    return solve_hybrid(problem, options)
 
 
 def run_study(
@@ -113,7 +113,7 @@ def run_study(
     n_workers: int | None = None,
     on_done: Callable[[Variant, HybridResult], None] | None = None,
 ) -> list[tuple[Variant, HybridResult]]:
-    """Solve every variant on a Dask cluster (:func:`hybrid.parallel.solve_all`); return
+    """Solve every variant on a Dask cluster (:func:`hybrid.solve.solve_all`); return
     ``(variant, result)`` in input order.
 
     ``scheduler``: address of an existing Dask scheduler (``tcp://host:8786``); ``None`` starts a

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.results import Check, HybridResult
+from hybrid.results import Check, HybridResult, NetworkResult
 from networks.reference import reference_power_flow
 from networks.residuals import branch_flow_residuals
 
@@ -131,3 +131,17 @@ def _pandapower_checks(result: HybridResult) -> dict[str, Check]:
                 max(loading, 0.0), CURRENT_LIMIT_RTOL,
                 "relative excess over the rating of pandapower's branch currents")
     return checks
+
+
+def network_checks(result: NetworkResult) -> dict[str, Check]:
+    """``network_request``: the largest deviation of the sum of the imports from an exact
+    request on it, MW (tolerance :data:`hybrid.verify.REQUEST_TOLERANCE_MW` per MW of the
+    largest import); nothing for independent feeders or a penalised request."""
+    if not result.coupled or result.deviation_penalty_per_mwh is not None:
+        return {}
+    total = result.p_head_mw
+    requested = ~np.isnan(result.request_mw)
+    deviation = float(np.abs(total[requested] - result.request_mw[requested]).max(initial=0.0))
+    scale = max(1.0, float(np.abs(total).max()))
+    return {"network_request": Check.at_most(deviation, REQUEST_TOLERANCE_MW * scale,
+                                             "largest deviation of the sum of the imports, MW")}

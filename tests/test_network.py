@@ -17,11 +17,10 @@ from hybrid.cases.natural import base_case_flow
 from hybrid.instances import standard_problem
 from hybrid.model.builder import ModelBuilder
 from hybrid.model.specification import specification
-from hybrid.network import NetworkProblem, solve_network
-from hybrid.network.split import split_problem
 from hybrid.options import HybridOptions
-from hybrid.problem import HybridProblem
-from hybrid.solve import solve_hybrid
+from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.problem.split import split_problem
+from hybrid.solve import solve_hybrid, solve_network
 from hybrid.status import SolveStatus
 
 OBJECTIVE_RTOL = 1e-6

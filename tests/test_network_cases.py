@@ -16,9 +16,9 @@ from hybrid.cases.elements import generation_mw, loads_of_type
 from hybrid.cases.natural import natural_power_kw
 from hybrid.cli.main import main
 from hybrid.errors import InputError
+from hybrid.export.network import write_network_results
 from hybrid.export.read import read_network_summary
-from hybrid.network import solve_network
-from hybrid.network.export import write_network_results
+from hybrid.solve import solve_network
 
 CASES = Path(__file__).resolve().parent.parent / "cases"
 LV = CASES / "lv-schutterwald-hp-winter-dr.toml"

@@ -32,9 +32,9 @@ from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT, InputError, PowerFlowError
 from hybrid.forecast import ForecastError
 from hybrid.ipopt_settings import IpoptSettings
-from hybrid.network.problem import NetworkProblem
 from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem, crossed_limits
+from hybrid.problem.network import NetworkProblem
 from hybrid.solver.ipopt import invalid_options
 from networks import list_feeders, load, load_feeders
 from networks.feeder import Feeder
@@ -94,7 +94,7 @@ class BuiltCase:
         if len(self.network.feeders) != 1:
             raise InputError(
                 f"case {self.network.name!r} has {len(self.network.feeders)} feeders: use its "
-                f"network (case.network(), hybrid.network.solve_network)")
+                f"network (case.network(), hybrid.solve.solve_network)")
         return self.network.feeders[0]
 
     @property
@@ -148,7 +148,7 @@ class Case:
         return self.with_overrides(overrides).build().problem
 
     def network(self, overrides: dict[str, Any] | None = None) -> NetworkProblem:
-        """The :class:`~hybrid.network.NetworkProblem` of the case (every feeder; one for a
+        """The :class:`~hybrid.problem.NetworkProblem` of the case (every feeder; one for a
         one-feeder case), with ``overrides`` applied."""
         return self.with_overrides(overrides).build().network
 

@@ -88,7 +88,7 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
 
 
 def network_exit_code(result) -> int:
-    """The exit code of a :class:`~hybrid.network.results.NetworkResult`: 0 when every feeder
+    """The exit code of a :class:`~hybrid.results.network.NetworkResult`: 0 when every feeder
     is solved and verified and the network's checks pass; 3 when any feeder or the request on
     the sum is infeasible; 4 otherwise."""
     if len(result.feeders) == 1 and not result.coupled:

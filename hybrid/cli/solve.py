@@ -16,9 +16,9 @@ from hybrid.cli.outcome import (
     print_network_outcome,
     solver_progress,
 )
+from hybrid.export.network import write_network_results
 from hybrid.export.writer import check_destination, check_formats
-from hybrid.network import solve_network
-from hybrid.network.export import write_network_results
+from hybrid.solve import solve_network
 
 
 @click.command()

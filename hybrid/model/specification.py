@@ -13,10 +13,11 @@ from collections.abc import Callable, Sequence
 from functools import singledispatch
 
 from hybrid.model.builder import BuiltModel, ModelBuilder
+from hybrid.model.components.feeders import FeederScope, NetworkRequest
 from hybrid.model.components.markov import MarkovEnsembleBlock
 from hybrid.model.components.substation import ImportRequest, SubstationEnergy
 from hybrid.model.formulations.branch_flow import BranchFlowNetwork
-from hybrid.problem import HybridProblem
+from hybrid.problem import HybridProblem, NetworkProblem
 
 Extra = Callable[[ModelBuilder], None]
 """An extra-constraint hook: called with the builder after every component has been built
@@ -40,7 +41,7 @@ def specification(problem: HybridProblem, formulation: str = "exact",
                   extra: Sequence = ()) -> list:
     """The components of ``problem``, in build order (a network of feeders registers its own:
     every feeder in its scope and the request on the sum,
-    :func:`hybrid.network.components.network_specification`)."""
+    :func:`hybrid.model.components.feeders.network_specification`)."""
     return [
         *device_blocks(problem),                  # every device: flows, dynamics, cost, draw
         BranchFlowNetwork(problem, formulation),  # the feeder: branch flow, V and I limits
@@ -64,3 +65,13 @@ def assemble(problem: HybridProblem, components: Sequence, elastic: bool = False
     for component in components:
         component.build(builder)
     return builder.finish()
+
+
+@specification.register(NetworkProblem)
+def network_specification(network: NetworkProblem, formulation: str = "exact",
+                          extra: Sequence = ()) -> list:
+    """The components of the coupled ``network``, in build order."""
+    scopes = [FeederScope(network.prefix(i), problem, specification(problem, formulation))
+              for i, problem in enumerate(network.feeders)]
+    return [*scopes, NetworkRequest(network),
+            *(item if hasattr(item, "build") else Hook(item) for item in extra)]

@@ -15,7 +15,8 @@ import numpy as np
 
 from hybrid.model.builder import BuiltModel
 from hybrid.model.components.base import StartPoint
-from hybrid.problem import HybridProblem
+from hybrid.model.components.feeders import FeederScope
+from hybrid.problem import HybridProblem, NetworkProblem
 
 STRATEGIES = ("warm", "cold")
 
@@ -29,8 +30,8 @@ def check_strategy(strategy: str) -> None:
 @singledispatch
 def start_values(problem: HybridProblem, components: Sequence, strategy: str
                  ) -> dict[str, np.ndarray]:
-    """Start values by block name from every component's ``start`` (a network of feeders
-    registers its own: each feeder starts on its own)."""
+    """Start values by block name from every component's ``start`` (of a network: each
+    feeder's own, :func:`network_start_values`)."""
     check_strategy(strategy)
     point = StartPoint(problem, strategy)
     for component in components:
@@ -44,3 +45,16 @@ def initial_point(model: BuiltModel, problem: HybridProblem, components: Sequenc
                   strategy: str) -> np.ndarray:
     """The model's ``x0`` for ``strategy``."""
     return model.point(start_values(problem, components, strategy))
+
+
+@start_values.register(NetworkProblem)
+def network_start_values(network: NetworkProblem, components: Sequence, strategy: str
+                         ) -> dict[str, np.ndarray]:
+    """Start values of every feeder by full block name."""
+    check_strategy(strategy)
+    values: dict[str, np.ndarray] = {}
+    for component in components:
+        if isinstance(component, FeederScope):  # each feeder starts on its own
+            own = start_values(component.problem, component.components, strategy)
+            values.update({component.prefix + name: value for name, value in own.items()})
+    return values

@@ -18,7 +18,7 @@ import numpy as np
 
 from hybrid.feasibility import may_violate
 from hybrid.options import HybridOptions
-from hybrid.problem import HybridProblem
+from hybrid.problem import HybridProblem, NetworkProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress, backend
 from hybrid.solver.decomposed import nlp_only
@@ -48,8 +48,8 @@ def current_limits_could_bind(problem: HybridProblem) -> bool:
     (:func:`hybrid.feasibility.may_violate`). ``auto`` gives such problems to the NLP: on the
     shipped current-limited LV case the decomposed solver was no faster when feasible (6.7 s
     against 6.4 s) and, at 2.2 times its load, oscillated between linearisations until it
-    stopped stalled after 29 s, where the NLP proved it infeasible in 2.5 s. A network of
-    feeders registers its own (any feeder's)."""
+    stopped stalled after 29 s, where the NLP proved it infeasible in 2.5 s. A network: any
+    feeder's."""
 
     if problem.enforced_ratings_pu is None or not np.isfinite(problem.enforced_ratings_pu).any():
         return False
@@ -91,3 +91,8 @@ def solve_verified(problem: HybridProblem, options: HybridOptions | None = None,
         result.checks = verify(result)
         result.timings["verify"] = time.perf_counter() - started
     return result
+
+
+@current_limits_could_bind.register(NetworkProblem)
+def _network_current_limits_could_bind(network: NetworkProblem) -> bool:
+    return any(current_limits_could_bind(feeder) for feeder in network.feeders)

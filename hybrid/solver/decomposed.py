@@ -36,7 +36,7 @@ from hybrid.model.solution import NamedSolution
 from hybrid.model.specification import specification
 from hybrid.model.start import start_values
 from hybrid.options import HybridOptions
-from hybrid.problem import HybridProblem
+from hybrid.problem import HybridProblem, NetworkProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress
 from hybrid.status import CERTIFICATE_STATUS, SolveStatus
@@ -44,8 +44,8 @@ from hybrid.status import CERTIFICATE_STATUS, SolveStatus
 
 @singledispatch
 def problem_needs_nlp(problem: HybridProblem) -> list[str]:
-    """What in the problem itself (not its options) only the NLP solves, one phrase each; a
-    network of feeders coupled by a request on their sum registers its own."""
+    """What in the problem itself (not its options) only the NLP solves, one phrase each (of a
+    network: the coupling by a request on the sum of the imports)."""
     reasons = []
     if problem.devices:
         reasons.append("devices that are not Markov ensembles "
@@ -53,6 +53,11 @@ def problem_needs_nlp(problem: HybridProblem) -> list[str]:
     if problem.shared_request:
         reasons.append("a request shared with other feeders")
     return reasons
+
+
+@problem_needs_nlp.register(NetworkProblem)
+def _network_needs_nlp(network: NetworkProblem) -> list[str]:
+    return ["feeders coupled by a request on the sum of their imports"]
 
 
 def nlp_only(problem: HybridProblem, options: HybridOptions,

@@ -15,8 +15,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from hybrid.errors import InputError
-from hybrid.network.problem import NetworkProblem
-from hybrid.problem import HybridProblem
+from hybrid.problem.feeder import HybridProblem
+from hybrid.problem.network import NetworkProblem
 from networks.feeder import Feeder
 
 

@@ -13,8 +13,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-from hybrid.network.problem import FeederSet
-from hybrid.results import VIOLATION_COLUMNS, Check, Diagnosis, HybridResult, empty_violations
+from hybrid.problem.network import FeederSet
+from hybrid.results.feeder import (
+    VIOLATION_COLUMNS,
+    Check,
+    Diagnosis,
+    HybridResult,
+    empty_violations,
+)
 from hybrid.status import SolveStatus
 
 STATUS_PRIORITY = (SolveStatus.INFEASIBLE, SolveStatus.SOLVER_ERROR, SolveStatus.TIME_LIMIT,

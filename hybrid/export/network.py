@@ -1,4 +1,4 @@
-"""Write a :class:`~hybrid.network.results.NetworkResult` to a results folder, all or nothing.
+"""Write a :class:`~hybrid.results.network.NetworkResult` to a results folder, all or nothing.
 
 A network of one feeder is written exactly as a single feeder's result
 (:func:`hybrid.export.write_results`). A network of several feeders (layout in
@@ -26,6 +26,16 @@ from pathlib import Path
 
 from hybrid.export import signal as _signal
 from hybrid.export.atomic import atomic_folder
+from hybrid.export.network_figures import OVERVIEW_FILE, overview_figure
+from hybrid.export.network_report import network_report_html
+from hybrid.export.network_tables import (
+    FEEDERS_FOLDER,
+    NETWORK_FILE,
+    combined_tables,
+    feeder_folder,
+    network_summary,
+    network_table,
+)
 from hybrid.export.writer import (
     CSV_FLOAT_FORMAT,
     REPORT_FILE,
@@ -36,17 +46,7 @@ from hybrid.export.writer import (
     write_results,
     write_signal,
 )
-from hybrid.network.figures import OVERVIEW_FILE, overview_figure
-from hybrid.network.report import network_report_html
-from hybrid.network.results import NetworkResult
-from hybrid.network.tables import (
-    FEEDERS_FOLDER,
-    NETWORK_FILE,
-    combined_tables,
-    feeder_folder,
-    network_summary,
-    network_table,
-)
+from hybrid.results.network import NetworkResult
 
 
 def write_network_results(result: NetworkResult, out_dir: str | Path, *,

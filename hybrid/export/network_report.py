@@ -16,7 +16,7 @@ from hybrid.export.report import (
     _summary_table,
     _verification_table,
 )
-from hybrid.network.results import NetworkResult
+from hybrid.results.network import NetworkResult
 
 FEEDER_COLUMNS = ("feeder", "status", "objective", "import_mwh", "lowest_v_pu", "losses_mwh",
                   "n_buses", "n_ensembles", "verified")

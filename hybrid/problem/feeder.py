@@ -119,7 +119,7 @@ class HybridProblem(StepVoltageLimits):
         own block of the NLP); the Markov ensembles are in ``ensembles``.
     shared_request:
         Demand-response mode only: the request is on the sum of several feeders' imports and
-        is held by the :class:`hybrid.network.NetworkProblem` that holds this feeder; this
+        is held by the :class:`hybrid.problem.NetworkProblem` that holds this feeder; this
         feeder has no request of its own (``request_mw`` is all NaN, no deviation penalty).
     violation_probability:
         Risk-limited voltages (docs/operation.md): the largest probability of a voltage

@@ -7,7 +7,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from hybrid.export.figures import _figure, _hours, _time_axis
-from hybrid.network.results import NetworkResult
+from hybrid.results.network import NetworkResult
 
 OVERVIEW_FILE = "overview.png"
 MAX_LABELLED_FEEDERS = 16

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hybrid.errors import InputError
-from hybrid.problem import HybridProblem
+from hybrid.problem.feeder import HybridProblem
 
 
 class FeederSet:

@@ -19,15 +19,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import casadi as ca
-import numpy as np
 
 from hybrid.model.builder import ModelBuilder
 from hybrid.model.components.substation import request_limit
 from hybrid.model.solution import ScopedSolution, Solution
-from hybrid.model.specification import Hook, specification
-from hybrid.model.start import check_strategy, start_values
-from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
+from hybrid.problem.network import NetworkProblem
 
 
 class FeederScope:
@@ -43,11 +40,6 @@ class FeederScope:
         with model.scope(self.prefix):
             for component in self.components:
                 component.build(model)
-
-    def start_values(self, strategy: str) -> dict[str, np.ndarray]:
-        """The feeder's start (:func:`hybrid.model.start.start_values`) under full names."""
-        values = start_values(self.problem, self.components, strategy)
-        return {self.prefix + name: value for name, value in values.items()}
 
     def solution(self, solution: Solution) -> ScopedSolution:
         """The feeder's part of ``solution``."""
@@ -70,25 +62,3 @@ class NetworkRequest:
             head = model.block(network.prefix(index) + "p_head")
             total = total + head * (problem.feeder.base_mva / base)
         request_limit(model, total, network, base, ("network", 0, 0))
-
-
-@specification.register(NetworkProblem)
-def network_specification(network: NetworkProblem, formulation: str = "exact",
-                          extra: Sequence = ()) -> list:
-    """The components of the coupled ``network``, in build order."""
-    scopes = [FeederScope(network.prefix(i), problem, specification(problem, formulation))
-              for i, problem in enumerate(network.feeders)]
-    return [*scopes, NetworkRequest(network),
-            *(item if hasattr(item, "build") else Hook(item) for item in extra)]
-
-
-@start_values.register(NetworkProblem)
-def network_start_values(network: NetworkProblem, components: Sequence, strategy: str
-                         ) -> dict[str, np.ndarray]:
-    """Start values of every feeder by full block name."""
-    check_strategy(strategy)
-    values: dict[str, np.ndarray] = {}
-    for component in components:
-        if isinstance(component, FeederScope):
-            values.update(component.start_values(strategy))
-    return values

@@ -10,7 +10,7 @@ import pandas as pd
 
 from hybrid.export import tables as _tables
 from hybrid.export.writer import TABLE_FILES
-from hybrid.network.results import NetworkResult
+from hybrid.results.network import NetworkResult
 
 NETWORK_FILE = "network.csv"
 NETWORK_COLUMNS = ("step", "start_hour", "price_per_mwh", "request_mw", "p_head_mw",
