@@ -45,7 +45,7 @@ def verify(result: HybridResult, pandapower: bool = True) -> dict[str, Check]:
 def _device_checks(result: HybridResult) -> dict[str, Check]:
     """Each check name of the devices, at its worst device."""
     worst: dict[str, tuple[Check, str]] = {}
-    for device in result.devices:
+    for device in result.device_results:
         for name, check in device.checks().items():
             if name not in worst or _worse(check, worst[name][0]):
                 worst[name] = (check, device.name)

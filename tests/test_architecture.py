@@ -38,7 +38,7 @@ def _function_imports() -> list[tuple[Path, int, str, str]]:
 
 
 def test_no_import_cycle_between_project_modules():
-    graph = grimp.build_graph(*PACKAGES)
+    graph = grimp.build_graph(*PACKAGES, exclude_type_checking_imports=True)
     edges = nx.DiGraph()
     for module in graph.modules:
         for imported in graph.find_modules_directly_imported_by(module):

@@ -90,7 +90,7 @@ def test_a_device_kind_defined_outside_the_package_solves_in_the_nlp(tmp_path):
     result = solve_hybrid(problem, HybridOptions(verify=False))
     result.checks = verify(result, pandapower=False)  # a handmade feeder has no net
     assert result.solved and result.verified, result.summary()
-    device = result.devices[-1]
+    device = result.device_results[-1]
     assert isinstance(device, CurtailableResult)
     expected = np.clip(problem.price_per_mwh * problem.step_hours / (2 * 40.0), 0.0, 0.2)
     np.testing.assert_allclose(device.shed_mw, expected, atol=SHED_ATOL_MW)

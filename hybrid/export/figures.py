@@ -20,7 +20,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from hybrid.errors import InputError
-from hybrid.export.tables import LIMIT_BAND_PU, device_p_by_bus, step_hours
+from hybrid.export.tables import LIMIT_BAND_PU, step_hours
 from hybrid.results import HybridResult
 
 FIGURE_FILES = {
@@ -115,7 +115,7 @@ def voltage_figure(result: HybridResult) -> Figure:
     _hatch_cells(ax, x_edges, at_low, "////", "black")
     _hatch_cells(ax, x_edges, at_high, "\\\\\\\\", "black")
     _hatch_cells(ax, x_edges, below | above, "xxxx", "magenta")
-    _bus_axis(ax, np.asarray(result.buses)[1:])
+    _bus_axis(ax, np.asarray(result.bus_indices)[1:])
     _time_axis(ax, result)
     ax.set_title(_title(result, f"voltage magnitude (limits {_limits(v_min)} to "
                  f"{_limits(v_max)} pu; lowest {v.min():.4f} pu, {int(at_low.sum())} bus-steps "
@@ -146,7 +146,7 @@ def substation_figure(result: HybridResult) -> Figure:
     """Import at the substation, stacked as base load + ensembles + losses, against the price
     (price mode) or the request (demand-response mode, the price on the right axis)."""
     edges = _hours(result)
-    ensemble = device_p_by_bus(result).sum(axis=1)
+    ensemble = result.substation["ensemble_p_mw"].to_numpy()
     load = np.asarray(result.p_mw).sum(axis=1)
     base = load - ensemble
     head = np.asarray(result.p_head_mw)
@@ -236,7 +236,7 @@ def default_state_buses(result: HybridResult, count: int = DEFAULT_STATE_BUSES) 
     hosts = sorted({int(e.bus) for e in result.ensembles})
     if not hosts:
         return []
-    column = {int(bus): j for j, bus in enumerate(result.buses)}
+    column = {int(bus): j for j, bus in enumerate(result.bus_indices)}
     lowest = np.asarray(result.v_pu).min(axis=0)[[column[b] for b in hosts]]
     order = np.argsort(lowest, kind="stable")[:count]
     return [hosts[i] for i in order]
@@ -276,7 +276,7 @@ def states_figure(result: HybridResult, buses: Sequence[int] | None = None) -> F
         raise InputError(f"states_buses: bus(es) {missing} host no ensemble; buses with "
                          f"ensembles: {sorted(by_bus)}")
     panels = [(bus, index) for bus in chosen for index in by_bus[bus]]
-    column = {int(bus): j for j, bus in enumerate(result.buses)}
+    column = {int(bus): j for j, bus in enumerate(result.bus_indices)}
     edges = _hours(result)
     figure = _figure(10.0, 1.8 + 2.4 * max(len(panels), 1))
     if not panels:
@@ -342,7 +342,7 @@ def dlmp_figure(result: HybridResult) -> Figure:
         low, high = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
         mesh = ax.pcolormesh(x_edges, y_edges, values, cmap=cmap, vmin=low,
                              vmax=max(high, low + 1e-6), shading="flat")
-        _bus_axis(ax, np.asarray(result.buses))
+        _bus_axis(ax, np.asarray(result.bus_indices))
         figure.colorbar(mesh, ax=ax, label=label)
     top.set_title(_title(result, "distribution locational marginal prices"), fontsize=11)
     bottom.set_title(f"premium over the substation (largest "
@@ -391,7 +391,7 @@ def feeder_figure(result: HybridResult) -> Figure:
     lowest = np.asarray(result.v_pu).min(axis=0)
     at_low = np.zeros(lowest.shape, bool)
     at_low[1:] = lowest[1:] <= np.asarray(result.v_min_pu)[1:] + LIMIT_BAND_PU
-    hosts = np.isin(np.asarray(result.buses), [int(e.bus) for e in result.ensembles])
+    hosts = np.isin(np.asarray(result.bus_indices), [int(e.bus) for e in result.ensembles])
     width = 3.0 + 0.32 * (position[:, 0].max() + 1)
     height = 2.0 + 0.3 * (np.ptp(position[:, 1]) + 1)
     figure = _figure(min(max(width, 7.0), 16.0), min(max(height, 4.0), 11.0))
@@ -409,7 +409,7 @@ def feeder_figure(result: HybridResult) -> Figure:
     ax.scatter(position[:1, 0], position[:1, 1], c=lowest[:1], cmap=VOLTAGE_CMAP, norm=norm,
                s=size * 1.5, marker="s", edgecolors="black", linewidths=1.5, zorder=2)
     if len(parent) <= 80:
-        for j, bus in enumerate(result.buses):
+        for j, bus in enumerate(result.bus_indices):
             ax.annotate(str(int(bus)), position[j], xytext=(0, 8.5), textcoords="offset points",
                         ha="center", fontsize=7)
     ax.set_xlim(position[:, 0].min() - 0.8, position[:, 0].max() + 0.8)

@@ -15,7 +15,6 @@ import math
 import numpy as np
 import pandas as pd
 
-from hybrid.problem import sum_by_bus
 from hybrid.results import HybridResult
 
 NODE_COLUMNS = ("step", "bus", "p_mw", "q_mvar", "v_pu", "dlmp_per_mwh")
@@ -35,73 +34,45 @@ def step_hours(result: HybridResult) -> float:
     return float(result.step_minutes) / 60.0
 
 
-def device_p_by_bus(result: HybridResult) -> np.ndarray:
-    """``(T, n)`` MW drawn by all devices (ensembles and other kinds) at each bus."""
-    devices = result.devices
-    values = (np.stack([np.asarray(d.p_mw, float) for d in devices], axis=1) if devices
-              else np.zeros((result.n_steps, 0)))
-    positions = [result.feeder.position(d.bus) for d in devices]
-    return sum_by_bus(values, positions, result.feeder.n_buses)
-
-
 def nodes_table(result: HybridResult) -> pd.DataFrame:
-    """One row per step and bus: the required :data:`NODE_COLUMNS` plus ``base_p_mw`` (the
-    uncontrollable load, ``p_mw - ensemble_p_mw``) and ``ensemble_p_mw`` (all ensembles at the
-    bus), so that ``p_mw = base_p_mw + ensemble_p_mw`` row by row."""
-    table = result.nodes()
-    ensemble = device_p_by_bus(result).ravel()
-    table["base_p_mw"] = table["p_mw"].to_numpy() - ensemble
-    table["ensemble_p_mw"] = ensemble
-    return table[list(NODE_COLUMNS + NODE_EXTRA_COLUMNS)]
+    """``nodes.csv``: one row per step and bus, the required :data:`NODE_COLUMNS` plus
+    ``base_p_mw`` and ``ensemble_p_mw`` (:attr:`HybridResult.buses`)."""
+    return _flat(result.buses)[list(NODE_COLUMNS + NODE_EXTRA_COLUMNS)]
 
 
 def states_table(result: HybridResult) -> pd.DataFrame:
-    """One row per step ``0..T``, bus, ensemble and state: ``probability`` (``rho[k, a]``)."""
-    return result.states()[list(STATE_COLUMNS)]
+    """``states.csv``: one row per step ``0..T``, bus, ensemble and state, ``probability``
+    (:attr:`HybridResult.states`), step by step in the result's ensemble order."""
+    table = _flat(result.states)
+    if table.empty:
+        return pd.DataFrame(columns=list(STATE_COLUMNS))
+    return table.sort_values("step", kind="stable", ignore_index=True)[list(STATE_COLUMNS)]
 
 
 def branches_table(result: HybridResult) -> pd.DataFrame:
-    """One row per step and branch: ``step, from_bus, to_bus, p_mw, q_mvar, i_pu, losses_mw``
-    (a branch is named by its child bus ``to_bus``; ``p_mw``/``q_mvar`` enter it at the parent
-    end; ``i_pu`` is the series current in the child-side base)."""
-    table = result.branches()
-    parents = np.asarray(result.buses)[np.asarray(result.feeder.parent)[1:]]
-    table.insert(1, "from_bus", np.tile(parents, result.n_steps))
-    return table
+    """``branches.csv``: one row per step and branch, ``step, from_bus, to_bus, p_mw, q_mvar,
+    i_pu, losses_mw`` (a branch is named by its child bus ``to_bus``; :attr:`HybridResult.
+    branches`)."""
+    table = _flat(result.branches).rename(columns={"branch": "to_bus"})
+    return table[["step", "from_bus", "to_bus", "p_mw", "q_mvar", "i_pu", "losses_mw"]]
 
 
 def ensembles_table(result: HybridResult) -> pd.DataFrame:
-    """One row per step ``1..T`` and ensemble: expected ``power_kw`` per device and ``p_mw`` of
-    all its ``n_devices`` devices."""
-    T = result.n_steps
-    frames = [pd.DataFrame({
-        "step": np.arange(1, T + 1), "ensemble": e.name, "bus": int(e.bus),
-        "n_devices": float(e.n_devices), "power_kw": np.asarray(e.power_kw, float),
-        "p_mw": np.asarray(e.p_mw, float),
-    }) for e in result.ensembles]
-    if not frames:
-        return pd.DataFrame(columns=list(ENSEMBLE_COLUMNS))
-    return pd.concat(frames, ignore_index=True).sort_values(  # the result's ensemble order
-        "step", kind="stable", ignore_index=True)[list(ENSEMBLE_COLUMNS)]
+    """``ensembles.csv``: one row per step ``1..T`` and Markov ensemble, the expected
+    ``power_kw`` per device and ``p_mw`` of all its ``n_devices`` devices."""
+    table = _flat(result.devices).rename(columns={"device": "ensemble"})
+    return table[table["kind"] == "markov"].reset_index(drop=True)[list(ENSEMBLE_COLUMNS)]
 
 
 def substation_table(result: HybridResult) -> pd.DataFrame:
-    """One row per step: price, request (empty where free or in price mode), import at the
-    substation, total nodal load, the ensembles' share of it, and losses (import minus load)."""
-    T = result.n_steps
-    load = result.p_mw.sum(axis=1)
-    request = (np.asarray(result.request_mw, float) if result.mode == "demand_response"
-               else np.full(T, np.nan))
-    return pd.DataFrame({
-        "step": np.arange(1, T + 1),
-        "start_hour": (result.start_hour + np.arange(T) * step_hours(result)) % 24.0,
-        "price_per_mwh": np.asarray(result.price_per_mwh, float),
-        "request_mw": request,
-        "p_head_mw": np.asarray(result.p_head_mw, float),
-        "load_p_mw": load,
-        "ensemble_p_mw": device_p_by_bus(result).sum(axis=1),
-        "losses_mw": np.asarray(result.p_head_mw, float) - load,
-    })
+    """``substation.csv``: one row per step (:attr:`HybridResult.substation`)."""
+    return _flat(result.substation)[list(SUBSTATION_COLUMNS)]
+
+
+def _flat(table: pd.DataFrame) -> pd.DataFrame:
+    """A result table with its index as columns and without the ``feeder`` level (the
+    multi-feeder exports add their own ``feeder`` column)."""
+    return table.reset_index().drop(columns="feeder")
 
 
 def diagnosis_table(result: HybridResult) -> pd.DataFrame | None:
@@ -130,12 +101,12 @@ def summary_dict(result: HybridResult) -> dict:
         "mode": result.mode,
         "n_steps": result.n_steps,
         "step_minutes": float(result.step_minutes),
-        "n_buses": int(np.asarray(result.buses).shape[0]),
+        "n_buses": int(np.asarray(result.bus_indices).shape[0]),
         "n_ensembles": len(result.ensembles),
         "import_mwh": float(np.sum(result.p_head_mw) * hours),
         "peak_import_mw": float(np.max(result.p_head_mw)),
         "ensemble_mwh": float(sum(np.sum(e.p_mw) for e in result.ensembles) * hours),
-        "lowest_v_bus": int(np.asarray(result.buses)[1:][bus_index]),
+        "lowest_v_bus": int(np.asarray(result.bus_indices)[1:][bus_index]),
         "lowest_v_step": int(step_index + 1),
         "bus_steps_at_v_min": int(at_low.sum()),
         "written_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),

@@ -9,6 +9,7 @@ Every backend ends here: it hands a :class:`~hybrid.model.solution.Solution` to
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field, replace
 from functools import singledispatch
 
 import numpy as np
@@ -31,14 +32,33 @@ def read_devices(components: Sequence, solution: Solution) -> list:
     return [c.read(solution) for c in components if hasattr(c, "bus")]
 
 
+@dataclass
+class SolverRun:
+    """What a backend's run produced besides the values: the record a result keeps of it.
+
+    ``status``, ``return_status`` (the solver's own word), ``method`` (the backend), ``start``
+    (its initial point); ``objective_terms`` money per named term, ``included`` the terms in
+    the objective; ``iterations``, ``timings`` (seconds by stage), ``solver_stats``; and the
+    ``diagnosis`` of an elastic solve or a certificate (``None`` otherwise).
+    """
+
+    status: SolveStatus
+    return_status: str
+    method: str
+    start: str
+    objective_terms: dict[str, float]
+    included: Sequence[str]
+    iterations: int = 0
+    timings: dict = field(default_factory=dict)
+    solver_stats: dict = field(default_factory=dict)
+    diagnosis: Diagnosis | None = None
+
+
 @singledispatch
-def read_result(problem: HybridProblem, components: Sequence, solution: Solution, *,
-                status: SolveStatus, return_status: str, method: str, start: str,
-                objective_terms: dict[str, float], included: Sequence[str],
-                iterations: int, timings: dict, solver_stats: dict,
-                diagnosis: Diagnosis | None = None) -> HybridResult:
-    """The :class:`HybridResult` of ``solution`` (``included``: the terms in the objective);
-    of a network, its :class:`~hybrid.results.NetworkResult` (:func:`read_network_result`)."""
+def read_result(problem: HybridProblem, components: Sequence, solution: Solution,
+                run: SolverRun) -> HybridResult:
+    """The :class:`HybridResult` of ``solution`` and its ``run``; of a network, its
+    :class:`~hybrid.results.NetworkResult` (:func:`read_network_result`)."""
     feeder = problem.feeder
     devices = read_devices(components, solution)
     positions = [feeder.position(d.bus) for d in devices]
@@ -50,17 +70,17 @@ def read_result(problem: HybridProblem, components: Sequence, solution: Solution
                                               positions, feeder.n_buses)
     network = next(c for c in components if isinstance(c, BranchFlowNetwork))
     return HybridResult(
-        name=problem.name, status=status, return_status=return_status, method=method,
-        formulation=network.formulation, start=start, mode=problem.mode, feeder=feeder,
-        network=network.read(solution, p_mw, q_mvar), devices=devices,
-        objective=float(sum(objective_terms[name] for name in included)),
-        objective_terms=dict(objective_terms), step_minutes=problem.step_minutes,
+        name=problem.name, status=run.status, return_status=run.return_status,
+        method=run.method, formulation=network.formulation, start=run.start, mode=problem.mode,
+        feeder=feeder, network=network.read(solution, p_mw, q_mvar), device_results=devices,
+        objective=float(sum(run.objective_terms[name] for name in run.included)),
+        objective_terms=dict(run.objective_terms), step_minutes=problem.step_minutes,
         start_hour=problem.start_hour, price_per_mwh=problem.price_per_mwh,
         request_mw=problem.request_mw if problem.mode == "demand_response" else None,
         deviation_penalty_per_mwh=problem.deviation_penalty_per_mwh,
         v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
-        i_max_pu=problem.enforced_ratings_pu, iterations=iterations, timings=timings,
-        solver_stats=solver_stats, diagnosis=diagnosis, v_margin_pu=problem.v_margin_pu,
+        i_max_pu=problem.enforced_ratings_pu, iterations=run.iterations, timings=run.timings,
+        solver_stats=run.solver_stats, diagnosis=run.diagnosis, v_margin_pu=problem.v_margin_pu,
         violation_probability=problem.violation_probability, forecast=problem.forecast,
     )
 
@@ -97,38 +117,34 @@ ELASTIC_TERM = "elastic_penalty"
 
 
 @read_result.register(NetworkProblem)
-def read_network_result(network: NetworkProblem, components: Sequence, solution: Solution, *,
-                        status: SolveStatus, return_status: str, method: str, start: str,
-                        objective_terms: dict[str, float], included: Sequence[str],
-                        iterations: int, timings: dict, solver_stats: dict,
-                        diagnosis: Diagnosis | None = None) -> NetworkResult:
-    """The :class:`NetworkResult` of the coupled ``network``'s ``solution`` (arguments as
-    :func:`hybrid.model.readback.read_result`'s, over the whole model)."""
+def read_network_result(network: NetworkProblem, components: Sequence, solution: Solution,
+                        run: SolverRun) -> NetworkResult:
+    """The :class:`NetworkResult` of the coupled ``network``'s ``solution`` (each feeder read
+    through its scope with its own terms and diagnosis rows, the rest the network's)."""
     scopes = [c for c in components if isinstance(c, FeederScope)]
     feeders = []
     for scope in scopes:
-        terms = _strip(objective_terms, scope.prefix)
-        feeders.append(read_result(
-            scope.problem, scope.components, scope.solution(solution), status=status,
-            return_status=return_status, method=method, start=start, objective_terms=terms,
-            included=[name for name in _strip(dict.fromkeys(included), scope.prefix)],
-            iterations=iterations, timings=dict(timings), solver_stats=solver_stats,
-            diagnosis=None if diagnosis is None else _part(diagnosis, scope.prefix),
-        ))
+        part = replace(
+            run, objective_terms=_strip(run.objective_terms, scope.prefix),
+            included=list(_strip(dict.fromkeys(run.included), scope.prefix)),
+            timings=dict(run.timings),
+            diagnosis=None if run.diagnosis is None else _part(run.diagnosis, scope.prefix))
+        feeders.append(read_result(scope.problem, scope.components, scope.solution(solution),
+                                   part))
     prefixes = tuple(scope.prefix for scope in scopes)
-    own = {name: value for name, value in objective_terms.items()
+    own = {name: value for name, value in run.objective_terms.items()
            if not name.startswith(prefixes)}
-    own_included = [name for name in included
+    own_included = [name for name in run.included
                     if not name.startswith(prefixes) and name != ELASTIC_TERM]
     return NetworkResult(
-        name=network.name, feeders=feeders, coupled=True, status=status,
-        return_status=return_status, method=method,
+        name=network.name, feeders=feeders, coupled=True, status=run.status,
+        return_status=run.return_status, method=run.method,
         objective=float(sum(r.objective for r in feeders)
                         + sum(own[name] for name in own_included)),
         request_mw=network.request_mw,
         deviation_penalty_per_mwh=network.deviation_penalty_per_mwh, objective_terms=own,
-        diagnosis=None if diagnosis is None else _network_part(diagnosis, prefixes),
-        timings=dict(timings), iterations=iterations,
+        diagnosis=None if run.diagnosis is None else _network_part(run.diagnosis, prefixes),
+        timings=dict(run.timings), iterations=run.iterations,
     )
 
 

@@ -11,10 +11,18 @@ Arrays use the feeder's bus order; steps are ``k = 1..T`` stored at index ``k - 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
 
+from hybrid.results.tables import (
+    branch_table,
+    bus_table,
+    device_table,
+    state_table,
+    substation_table,
+)
 from hybrid.status import SolveStatus
 from hybrid.voltage_limits import StepVoltageLimits
 from networks.feeder import Feeder
@@ -237,8 +245,9 @@ class NetworkState:
 class HybridResult(StepVoltageLimits):
     """Everything a hybrid solve produced (see the module docstring for conventions).
 
-    Attributes beyond the arrays of :class:`NetworkState`: ``devices`` (one
-    :class:`~hybrid.model.components.base.DeviceResult` per device block, Markov ensembles first),
+    Attributes beyond the arrays of :class:`NetworkState`: ``device_results`` (one
+    :class:`~hybrid.model.components.base.DeviceResult` per device block, Markov ensembles
+    first),
     ``objective_terms`` (money per named term: ``energy_cost``, ``welfare:<ensemble>``,
     ``request_cost``, ``elastic_penalty``; ``objective`` sums those in the objective), the
     limits it was solved under (``v_min_pu``, ``v_max_pu`` ``(n,)``, ``i_max_pu`` ``(n - 1,)``,
@@ -254,7 +263,7 @@ class HybridResult(StepVoltageLimits):
     mode: str
     feeder: Feeder = field(repr=False)
     network: NetworkState = field(repr=False)
-    devices: list = field(default_factory=list)
+    device_results: list = field(default_factory=list)
     objective: float = float("nan")
     objective_terms: dict[str, float] = field(default_factory=dict)
     step_minutes: float = 15.0
@@ -288,7 +297,7 @@ class HybridResult(StepVoltageLimits):
 
     # ------------------------------------------------------------------ network arrays
     @property
-    def buses(self) -> np.ndarray:
+    def bus_indices(self) -> np.ndarray:
         """``(n,)`` pandapower bus index of each feeder bus."""
         return np.asarray(self.feeder.buses)
 
@@ -345,8 +354,8 @@ class HybridResult(StepVoltageLimits):
 
     @property
     def ensembles(self) -> list[EnsembleResult]:
-        """The Markov ensembles among :attr:`devices`."""
-        return [d for d in self.devices if isinstance(d, EnsembleResult)]
+        """The Markov ensembles among :attr:`device_results`."""
+        return [d for d in self.device_results if isinstance(d, EnsembleResult)]
 
     @property
     def energy_cost(self) -> float:
@@ -367,7 +376,7 @@ class HybridResult(StepVoltageLimits):
     @property
     def device_cost(self) -> float:
         """Money of every device's own terms (the ensembles' welfare and any other kind's)."""
-        return float(sum(d.cost for d in self.devices))
+        return float(sum(d.cost for d in self.device_results))
 
     @property
     def losses_mwh(self) -> float:
@@ -432,41 +441,30 @@ class HybridResult(StepVoltageLimits):
         }
 
     # ------------------------------------------------------------------------- tables
-    def nodes(self) -> pd.DataFrame:
-        """One row per step and bus: ``step, bus, p_mw, q_mvar, v_pu, dlmp_per_mwh``."""
-        T, n = self.p_mw.shape
-        return pd.DataFrame({
-            "step": np.repeat(np.arange(1, T + 1), n),
-            "bus": np.tile(self.buses, T),
-            "p_mw": self.p_mw.ravel(),
-            "q_mvar": self.q_mvar.ravel(),
-            "v_pu": self.v_pu.ravel(),
-            "dlmp_per_mwh": self.dlmp_per_mwh.ravel(),
-        })
+    @cached_property
+    def buses(self) -> pd.DataFrame:
+        """Per bus and step: load, voltage, DLMP (:func:`hybrid.results.tables.bus_table`)."""
+        return bus_table(self)
 
-    def states(self) -> pd.DataFrame:
-        """One row per step (0..T), bus, ensemble and state: ``probability``."""
-        frames = []
-        for e in self.ensembles:
-            steps, n_states = e.rho.shape
-            frames.append(pd.DataFrame({
-                "step": np.repeat(np.arange(steps), n_states),
-                "bus": e.bus,
-                "ensemble": e.name,
-                "state": np.tile(np.arange(n_states), steps),
-                "probability": e.rho.ravel(),
-            }))
-        columns = ["step", "bus", "ensemble", "state", "probability"]
-        return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
-
+    @cached_property
     def branches(self) -> pd.DataFrame:
-        """One row per step and branch (named by its child bus): flows, current, losses."""
-        T, m = self.branch_p_mw.shape
-        return pd.DataFrame({
-            "step": np.repeat(np.arange(1, T + 1), m),
-            "to_bus": np.tile(self.buses[1:], T),
-            "p_mw": self.branch_p_mw.ravel(),
-            "q_mvar": self.branch_q_mvar.ravel(),
-            "i_pu": self.branch_i_pu.ravel(),
-            "losses_mw": self.branch_losses_mw.ravel(),
-        })
+        """Per branch and step: flows, current, losses
+        (:func:`hybrid.results.tables.branch_table`)."""
+        return branch_table(self)
+
+    @cached_property
+    def devices(self) -> pd.DataFrame:
+        """Per device block and step: its draw (:func:`hybrid.results.tables.device_table`)."""
+        return device_table(self)
+
+    @cached_property
+    def substation(self) -> pd.DataFrame:
+        """Per step: price, request, import, load, losses
+        (:func:`hybrid.results.tables.substation_table`)."""
+        return substation_table(self)
+
+    @cached_property
+    def states(self) -> pd.DataFrame:
+        """Per ensemble, state and step ``0..T``: ``rho``
+        (:func:`hybrid.results.tables.state_table`)."""
+        return state_table(self)

@@ -105,6 +105,28 @@ class NetworkResult(FeederSet):
         return (all(r.ok for r in self.feeders)
                 and all(c.passed for c in self.checks.values()))
 
+    # ------------------------------------------------------------ element tables
+    @property
+    def buses(self) -> pd.DataFrame:
+        """Every feeder's :attr:`HybridResult.buses`, stacked (the ``feeder`` index level)."""
+        return pd.concat([r.buses for r in self.feeders])
+
+    @property
+    def branches(self) -> pd.DataFrame:
+        """Every feeder's :attr:`HybridResult.branches`, stacked."""
+        return pd.concat([r.branches for r in self.feeders])
+
+    @property
+    def devices(self) -> pd.DataFrame:
+        """Every feeder's :attr:`HybridResult.devices`, stacked."""
+        return pd.concat([r.devices for r in self.feeders])
+
+    @property
+    def substation(self) -> pd.DataFrame:
+        """Every feeder's :attr:`HybridResult.substation`, stacked (one row per feeder and
+        step: its root bus)."""
+        return pd.concat([r.substation for r in self.feeders])
+
     def feeder(self, name: str) -> HybridResult:
         """The result of the feeder called ``name``."""
         for result in self.feeders:

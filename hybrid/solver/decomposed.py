@@ -31,7 +31,7 @@ from hybrid.decomposed.assemble import terms_of
 from hybrid.decomposed.settings import DECOMPOSED_STATUS
 from hybrid.errors import InputError
 from hybrid.feasibility import infeasibility_certificate
-from hybrid.model.readback import read_devices, read_result
+from hybrid.model.readback import SolverRun, read_devices, read_result
 from hybrid.model.solution import NamedSolution
 from hybrid.model.specification import specification
 from hybrid.model.start import start_values
@@ -114,14 +114,14 @@ def _read(problem: HybridProblem, components: list, solution, certificate_second
         terms["elastic_penalty"] = solution.diagnosis.objective - solution.objective
     timings = dict(solution.timings)
     timings["warm_start"] = timings.pop("start", 0.0)
-    result = read_result(
-        problem, components, named, status=DECOMPOSED_STATUS[solution.status],
-        return_status=solution.status, method=method, start="multipliers" if warm else "warm",
-        objective_terms=terms, included=included, iterations=solution.iterations["outer"],
+    result = read_result(problem, components, named, SolverRun(
+        status=DECOMPOSED_STATUS[solution.status], return_status=solution.status,
+        method=method, start="multipliers" if warm else "warm", objective_terms=terms,
+        included=included, iterations=solution.iterations["outer"],
         timings={"certificate": certificate_seconds, **timings},
         solver_stats={"path": "decomposed", "message": solution.message,
                       "iterations": dict(solution.iterations), "kkt": dict(solution.kkt)},
-        diagnosis=solution.diagnosis)
+        diagnosis=solution.diagnosis))
     result.warm_start = solution.start
     return result
 
@@ -137,11 +137,10 @@ def _certified(problem: HybridProblem, components: list, certificate, seconds: f
     named = NamedSolution(values, {"head": np.zeros((1, T)), "balance_p": np.zeros((m, T))})
     welfare = {d.name: d.cost for d in read_devices(components, named)}
     terms, included = terms_of(problem, values["p_head"][0], welfare)
-    return read_result(
-        problem, components, named, status=SolveStatus.INFEASIBLE,
-        return_status=CERTIFICATE_STATUS, method=method, start="warm", objective_terms=terms,
-        included=included, iterations=0,
+    return read_result(problem, components, named, SolverRun(
+        status=SolveStatus.INFEASIBLE, return_status=CERTIFICATE_STATUS, method=method,
+        start="warm", objective_terms=terms, included=included, iterations=0,
         timings={"certificate": seconds, "warm_start": time.perf_counter() - started},
         solver_stats={"path": "certificate",
                       "message": "limits fail at the devices' extremes (hybrid.feasibility)"},
-        diagnosis=certificate)
+        diagnosis=certificate))

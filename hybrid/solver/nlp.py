@@ -22,7 +22,7 @@ import numpy as np
 
 from hybrid.feasibility import could_bind, infeasibility_certificate
 from hybrid.model.builder import BuiltModel
-from hybrid.model.readback import read_diagnosis, read_result
+from hybrid.model.readback import SolverRun, read_diagnosis, read_result
 from hybrid.model.solution import NLPSolution
 from hybrid.model.specification import assemble, specification
 from hybrid.model.start import start_values
@@ -139,14 +139,12 @@ class NLPBackend:
         if diagnosis is None:  # a feasible point's slacks are rounding: no penalty to report
             terms.pop("elastic_penalty", None)
         included = [n for n, inside in zip(model.term_names, model.included) if inside]
-        return read_result(
-            problem, components, solution, status=status, return_status=report.return_status,
-            method=self.name, start=settings.start, objective_terms=terms,
+        return read_result(problem, components, solution, SolverRun(
+            status=status, return_status=report.return_status, method=self.name,
+            start=settings.start, objective_terms=terms,
             included=[n for n in included if n != "elastic_penalty"],
             iterations=report.iterations, timings=timings,
-            solver_stats={**report.as_info(), "path": path},
-            diagnosis=diagnosis,
-        )
+            solver_stats={**report.as_info(), "path": path}, diagnosis=diagnosis))
 
 
 def _elastic_first(problem: HybridProblem, options: HybridOptions, certificate) -> bool:
