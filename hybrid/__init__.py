@@ -1,7 +1,8 @@
 """hybrid: grid-aware optimisation of ensembles of cycling loads.
 
-The public names are loaded on first use, so that ``import hybrid`` stays fast and the CLI
-starts without importing CasADi or pandapower until a command needs them.
+The one-ensemble names (DP, tracking, the convex reference, chains, device sampling) are
+loaded on first use. The rest lives in its layer's module (docs/architecture.md): for
+instance ``hybrid.solve.solve_hybrid``, ``hybrid.problem.HybridProblem``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ _LAZY = {
     "solve_convex": "hybrid.reference",
     "tcl_chain": "hybrid.tcl",
     "TCLParameters": "hybrid.tcl",
-    "simulate_devices": "hybrid.devices",
+    "simulate_devices": "hybrid.device_sampling",
 }
 
 __all__ = [

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import hybrid
-from hybrid.devices import alias_tables, simulate_devices
+from hybrid.device_sampling import alias_tables, simulate_devices
 from hybrid.errors import InputError
 from hybrid.tcl import tcl_chain
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 from scipy.stats import binom
 
-from hybrid.devices import simulate_devices
+from hybrid.device_sampling import simulate_devices
 from hybrid.dp import solve_mdp
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError

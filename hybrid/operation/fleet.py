@@ -3,7 +3,7 @@
 The schedule's ``rho`` is what infinitely many devices would do. Here every ensemble has an
 integer number of devices ``N``, each drawing its next state on its own from the column of its
 current state (the paper's level (c)), by the one device simulator
-:func:`hybrid.devices.simulate_devices`. ``runs`` independent fleets are simulated as one
+:func:`hybrid.device_sampling.simulate_devices`. ``runs`` independent fleets are simulated as one
 population of ``runs * N`` devices (run ``r``'s devices contiguous), so one call per ensemble
 covers every run.
 
@@ -26,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hybrid.devices import simulate_devices
+from hybrid.device_sampling import simulate_devices
 from hybrid.errors import InputError
 from hybrid.problem import KW_PER_MW
 
@@ -129,7 +129,7 @@ def step_fleet(counts: np.ndarray, matrix: np.ndarray,
     -------
     numpy.ndarray
         ``(runs, S)`` (or ``(S,)`` for ``(S,)`` input) int64 counts during step ``t + 1``. Each
-        device moves independently by :func:`hybrid.devices.simulate_devices`, so the counts
+        device moves independently by :func:`hybrid.device_sampling.simulate_devices`, so the counts
         out of state ``b`` are multinomial ``(counts[b], matrix[:, b])``; the total per run is
         kept. The fleet's power during step ``t + 1`` is ``out @ state_power_kw`` (kW, one
         device's power per state).

@@ -28,7 +28,7 @@ Fleet size: ensemble ``i`` of ``n_i`` (possibly fractional) devices is simulated
 ``N_i = max(1, round(fleet_scale * n_i))`` devices, each standing for ``n_i / N_i`` of them
 (:func:`hybrid.operation.fleet.device_weight`'s convention), so its realised draw is
 ``n_i * (counts / N_i) @ power``; the initial counts are ``rho0`` rounded
-(:func:`hybrid.devices.rounded_counts`). ``fleet_scale = 1`` is the fleet itself; a large
+(:func:`hybrid.device_sampling.rounded_counts`). ``fleet_scale = 1`` is the fleet itself; a large
 ``fleet_scale`` approaches the mean field (the plan).
 """
 
@@ -40,7 +40,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hybrid.devices import rounded_counts
+from hybrid.device_sampling import rounded_counts
 from hybrid.errors import InputError
 from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import step_fleet
