@@ -26,6 +26,7 @@ import hybrid.feasibility
 import hybrid.solver.nlp
 from hybrid.cases import load_case
 from hybrid.feasibility import infeasibility_certificate, may_violate
+from hybrid.model.builder import Report
 from hybrid.options import HybridOptions
 from hybrid.solve import solve_hybrid
 from hybrid.status import SolveStatus
@@ -153,8 +154,8 @@ def test_an_extra_limit_is_relaxed_and_diagnosed_like_the_others():
     def import_cap(builder):
         cap = np.full((1, 4), np.inf)
         cap[0, 1] = 0.05 / feeder.base_mva  # far below the base load alone
-        builder.limit("extra:import_cap", builder.block("p_head"), upper=cap,
-                      elements=[("substation", 0, 0)], unit="pu")
+        builder.limit("extra:import_cap", builder.block("p_head"),
+                      Report([("substation", 0, 0)], unit="pu"), upper=cap)
 
     result = solve_hybrid(problem, HybridOptions(verify=False), extra=[import_cap])
     assert result.status is SolveStatus.INFEASIBLE

@@ -45,6 +45,31 @@ from hybrid.model.maths.branch_flow import sparse_dm
 from hybrid.model.maths.layout import Layout
 
 Element = tuple[str, int, int]
+
+
+def _identity(values: np.ndarray) -> np.ndarray:
+    return values
+
+
+@dataclass(frozen=True)
+class Report:
+    """How the diagnosis names a limit's entries and reads their values: ``elements`` label
+    its rows (``(kind, pandapower index, bus)``), ``steps`` its columns (1-based; default
+    ``1..cols``), ``convert`` turns model units into the reported ``unit``."""
+
+    elements: Sequence[Element]
+    steps: np.ndarray | None = None
+    unit: str = ""
+    convert: Callable[[np.ndarray], np.ndarray] = _identity
+
+
+@dataclass(frozen=True)
+class SoftPenalty:
+    """A soft limit: every violation allowed at ``money_per_unit`` (money per model unit, a
+    number or per entry), its cost reported as the objective term ``term``."""
+
+    money_per_unit: float | np.ndarray
+    term: str | None = None
 """An element of the feeder a limit applies to, as ``(kind, pandapower index, bus)``:
 ``("bus", 17, 17)``, ``("line", 5, 6)`` (a branch and its child bus), ``("trafo", 0, 1)``,
 ``("substation", 0, 0)`` (the root, for requests on the import)."""
@@ -196,7 +221,7 @@ class ModelBuilder:
     elastic:
         Relax every limit with penalised slacks.
     elastic_penalty:
-        Money per unit of slack (in each limit's model unit, times its ``penalty_scale``).
+        Money per unit of slack (in each limit's model unit).
     """
 
     def __init__(self, n_steps: int, elastic: bool = False, elastic_penalty: float = 1e4):
@@ -295,22 +320,20 @@ class ModelBuilder:
         self._lbg.append(np.broadcast_to(np.asarray(lower, float), shape).reshape(-1, order="F"))
         self._ubg.append(np.broadcast_to(np.asarray(upper, float), shape).reshape(-1, order="F"))
 
-    def limit(self, name: str, expr: ca.MX, *, elements: Sequence[Element], lower=None,
-              upper=None, variable: str | None = None, steps: np.ndarray | None = None,
-              relax: np.ndarray | None = None, penalty=None, penalty_scale: float = 1.0,
-              penalty_term: str | None = None,
-              report: Callable[[np.ndarray], np.ndarray] | None = None,
-              unit: str = "") -> None:
-        """An operating limit ``lower <= expr <= upper`` (see the module docstring).
+    def limit(self, name: str, expr: ca.MX, report: Report, *, lower=None, upper=None,
+              variable: str | None = None, relax: np.ndarray | None = None,
+              soft: SoftPenalty | None = None) -> None:
+        """An operating limit ``lower <= expr <= upper`` (see the module docstring), its
+        entries named and read for the diagnosis by ``report``.
 
         ``expr`` is ``(rows, cols)``; when it is the variable block ``variable``, strict entries
         become that block's bounds. Rows whose bounds are all infinite are dropped. ``relax``
         ``(rows, cols)`` bool marks the entries the elastic model relaxes (default all): the
-        others cannot be violated by any schedule and stay strict. ``penalty`` (money per
-        model unit, a number or ``(rows, cols)``) makes every entry soft, its cost reported as
-        ``penalty_term``; otherwise the elastic model prices its slacks at
-        ``elastic_penalty * penalty_scale`` under the term ``"elastic_penalty"``.
+        others cannot be violated by any schedule and stay strict. ``soft`` makes every entry
+        soft at its penalty; otherwise the elastic model prices its slacks at
+        ``elastic_penalty`` under the term ``"elastic_penalty"``.
         """
+        elements, steps = report.elements, report.steps
         local, name, variable = name, self._scoped(name), self._scoped(variable)
         rows, cols = expr.shape
         shape = (rows, cols)
@@ -328,8 +351,8 @@ class ModelBuilder:
             expr = expr[[int(i) for i in kept], :]
         low = None if low is None or not np.isfinite(low[kept]).any() else low[kept]
         high = None if high is None or not np.isfinite(high[kept]).any() else high[kept]
-        soft = penalty is not None
-        if soft or (self.elastic and relax is None):
+        is_soft = soft is not None
+        if is_soft or (self.elastic and relax is None):
             mask = np.ones((kept.size, cols), dtype=bool)
         elif self.elastic:
             mask = np.array(np.broadcast_to(np.asarray(relax, bool), shape))[kept]
@@ -342,14 +365,16 @@ class ModelBuilder:
         sides: dict[str, str | None] = {"below": None, "above": None, "lower": None,
                                         "upper": None}
         if relaxed.size:
-            if soft:
-                weight_array = np.broadcast_to(np.asarray(penalty, float), shape)[kept]
+            if is_soft:
+                weight_array = np.broadcast_to(np.asarray(soft.money_per_unit, float),
+                                               shape)[kept]
                 cost_weight = weight_array.reshape(-1, order="F")[relaxed][:, None]
-                term = penalty_term or f"penalty:{local}"
+                term = soft.term or f"penalty:{local}"
             else:
-                weight = cost_weight = self.elastic_penalty * penalty_scale
+                weight = cost_weight = self.elastic_penalty
                 term = "elastic_penalty"
-            sides = self._relaxed_part(local, expr, low, high, relaxed, cost_weight, term, soft)
+            sides = self._relaxed_part(local, expr, low, high, relaxed, cost_weight, term,
+                                       is_soft)
         self._limit_exprs[name] = expr
         self._limits[name] = LimitRecord(
             name=name, elements=tuple(elements[int(i)] for i in kept),
@@ -358,7 +383,7 @@ class ModelBuilder:
             variable=variable if strict_constraint is None and strict.size else None,
             strict_constraint=strict_constraint, lower_constraint=sides["lower"],
             upper_constraint=sides["upper"], below=sides["below"], above=sides["above"],
-            soft=soft, weight=weight, report=report or _identity, unit=unit,
+            soft=is_soft, weight=weight, report=report.convert, unit=report.unit,
         )
 
     def _strict_part(self, name: str, expr: ca.MX, kept: np.ndarray, low, high,
@@ -483,10 +508,6 @@ class ModelBuilder:
             included=tuple(self._included[name] for name in names), elastic=self.elastic,
             expressions=expressions, limit_values=limit_values, shared=dict(self._shared[""]),
         )
-
-
-def _identity(values: np.ndarray) -> np.ndarray:
-    return values
 
 
 def _function_name(name: str) -> str:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import casadi as ca
 
-from hybrid.model.builder import ModelBuilder
+from hybrid.model.builder import ModelBuilder, Report, SoftPenalty
 from hybrid.problem import HybridProblem
 
 
@@ -57,8 +57,8 @@ def request_limit(model: ModelBuilder, import_pu, holder, base_mva: float, eleme
     target = holder.request_mw[steps][None, :] / base_mva
     penalty = holder.deviation_penalty_per_mwh
     model.limit(
-        "request", import_pu[:, [int(k) for k in steps]], elements=[element], lower=target,
-        upper=target, steps=steps + 1, unit="MW", report=lambda pu: pu * base_mva,
-        penalty=None if penalty is None else penalty * holder.step_hours * base_mva,
-        penalty_term="request_cost",
-    )
+        "request", import_pu[:, [int(k) for k in steps]],
+        Report([element], steps=steps + 1, unit="MW", convert=lambda pu: pu * base_mva),
+        lower=target, upper=target,
+        soft=None if penalty is None else SoftPenalty(
+            penalty * holder.step_hours * base_mva, "request_cost"))

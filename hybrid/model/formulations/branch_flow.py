@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from hybrid.feasibility import may_violate
-from hybrid.model.builder import ModelBuilder
+from hybrid.model.builder import ModelBuilder, Report
 from hybrid.model.components.base import StartPoint
 from hybrid.model.maths.branch_flow import BranchFlowData
 from hybrid.model.solution import Solution
@@ -86,15 +86,16 @@ class BranchFlowNetwork:
 
         relax = self._relax() if model.elastic else {}
         buses = bus_elements(problem)
-        model.limit("v_min", v, elements=buses, lower=problem.v_min_by_step_pu[:, 1:].T ** 2,
-                    variable="v", relax=relax.get("v_min"), report=_magnitude, unit="pu")
-        model.limit("v_max", v, elements=buses, upper=problem.v_max_by_step_pu[:, 1:].T ** 2,
-                    variable="v", relax=relax.get("v_max"), report=_magnitude, unit="pu")
+        in_pu = Report(buses, unit="pu", convert=_magnitude)
+        model.limit("v_min", v, in_pu, lower=problem.v_min_by_step_pu[:, 1:].T ** 2,
+                    variable="v", relax=relax.get("v_min"))
+        model.limit("v_max", v, in_pu, upper=problem.v_max_by_step_pu[:, 1:].T ** 2,
+                    variable="v", relax=relax.get("v_max"))
         ratings = problem.enforced_ratings_pu
         if np.isfinite(ratings).any():
-            model.limit("i_max", l, elements=branch_elements(problem),
-                        upper=ratings[:, None] ** 2, variable="l", relax=relax.get("i_max"),
-                        report=_magnitude, unit="pu")
+            model.limit("i_max", l, Report(branch_elements(problem), unit="pu",
+                                           convert=_magnitude),
+                        upper=ratings[:, None] ** 2, variable="l", relax=relax.get("i_max"))
 
     def _relax(self) -> dict[str, np.ndarray]:
         """The limit entries some schedule could violate (:func:`hybrid.feasibility.may_violate`;
