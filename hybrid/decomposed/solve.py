@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,7 +28,14 @@ from hybrid.decomposed.anderson import Anderson
 from hybrid.decomposed.assemble import elastic_violations, flat_multipliers, solution_of
 from hybrid.decomposed.branch_flow import OperatingPoint, newton_power_flow
 from hybrid.decomposed.distributed import distribute
-from hybrid.decomposed.dual import HessianCache, Linearisation, evaluate, maximise
+from hybrid.decomposed.dual import (
+    Evaluation,
+    HessianCache,
+    InnerResult,
+    Linearisation,
+    evaluate,
+    maximise,
+)
 from hybrid.decomposed.reduced import Answer, ReducedProblem
 from hybrid.decomposed.settings import DecomposedSettings
 from hybrid.decomposed.solution import DecomposedSolution
@@ -82,53 +90,86 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
             cluster.close()
 
 
+@dataclass(frozen=True)
+class _Books:
+    """The running account of one solve: seconds per stage (``timings``), counts per kind
+    (``iterations``: outer, inner, dp, power_flow, hessians) and the ``time.perf_counter()``
+    at which the solve (after the build) began (``started``). The dicts fill as it goes."""
+
+    timings: dict
+    iterations: dict
+    started: float
+
+
+@dataclass(frozen=True)
+class _Stop:
+    """Where the outer loop stopped: the last AC point ``lin``, the first dual evaluation
+    there ``first``, the multipliers ``mu`` ``(limits,)``, why (``status``, ``message``) and
+    the KKT residuals at that point (``kkt``)."""
+
+    lin: Linearisation
+    first: Evaluation
+    mu: np.ndarray
+    status: str
+    message: str
+    kkt: dict
+
+
 def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
              warm: Mapping | None, timings: dict, iterations: dict, progress: Callable | None
              ) -> DecomposedSolution:
-    clock = time.perf_counter
-    solve_started = clock()
+    """The solve after the build: the starting point, the outer loop, the final report."""
+    books = _Books(timings, iterations, time.perf_counter())
+    try:
+        lin = _starting_point(reduced, mu, warm, books)
+    except PowerFlowError as exc:
+        return _no_point(reduced, f"the natural consumption has no branch-flow solution: {exc}",
+                         books)
+    books.timings["start"] = time.perf_counter() - books.started
+    cache = HessianCache()
+    stop = _outer_loop(reduced, settings, mu, lin, cache, progress, books)
+    return _report(reduced, stop, cache, books)
+
+
+def _starting_point(reduced: ReducedProblem, mu: np.ndarray, warm: Mapping | None,
+                    books: _Books) -> Linearisation:
+    """The first AC point: the ensembles' answer to the substation price (raises
+    :class:`PowerFlowError` if it has no branch flow), then, for a ``warm`` start, its
+    consumptions or the answer to its prices ``mu`` if that point has a branch flow."""
     flat = np.tile(reduced.head_price, (reduced.network.tree.n_branches, 1))
     xi = reduced.sensitivities(flat, np.zeros_like(flat), reduced.head_price)
     answer = reduced.answer(xi / reduced.n_devices[:, None])
-    iterations["dp"] += 1
-    try:
-        lin, steps = linearise(reduced, answer.y, answer, None)
-    except PowerFlowError as exc:
-        return _no_point(reduced, f"the natural consumption has no branch-flow solution: {exc}",
-                         timings, iterations, solve_started)
-    iterations["power_flow"] += steps
+    books.iterations["dp"] += 1
+    lin, steps = linearise(reduced, answer.y, answer, None)
+    books.iterations["power_flow"] += steps
     if warm is not None:
         # Start from the given consumptions, or the ensembles' answer to the given prices.
         answer = None if "consumption_kw" in warm else evaluate(reduced, lin, mu).answer
         y = answer.y if answer is not None else np.asarray(warm["consumption_kw"], float)
-        iterations["dp"] += answer is not None
+        books.iterations["dp"] += answer is not None
         try:
             lin, steps = linearise(reduced, y, answer, lin.point)
-            iterations["power_flow"] += steps
+            books.iterations["power_flow"] += steps
         except PowerFlowError:
             pass  # keep the substation-price point
-    timings["start"] = clock() - solve_started
+    return lin
+
+
+def _outer_loop(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
+                lin: Linearisation, cache: HessianCache, progress: Callable | None,
+                books: _Books) -> _Stop:
+    """Linearise, check the exact KKT conditions, maximise the dual, move: until they hold,
+    the solve stalls or is found infeasible, a power flow fails or ``max_outer`` is reached."""
     status, message = status_codes.ITERATION_LIMIT, (
         f"no KKT point within {settings.max_outer} linearisations")
     mixing = Anderson(settings.anderson_depth)
-    cache = HessianCache()
     history: list[float] = []
     residuals: list[float] = []
-    kkt = {}
     for outer in range(settings.max_outer + 1):
-        tick = clock()
-        first = evaluate(reduced, lin, mu)
-        iterations["dp"] += 1
-        stationarity = float((np.abs(first.answer.y - lin.y)
-                              / reduced.peak_kw[:, None]).max(initial=0.0))
-        # The limits at the point, and (linearised) at the answer that will be reported: on a
-        # large base a consumption change within stationarity_tol still moves a penalised
-        # request's deviation (cigre-mv, 100 MVA: 3e-6 of the objective).
-        exact = max(_exact_residual(reduced, lin.g, mu), _exact_residual(reduced, first.g, mu))
-        kkt = {"primal": exact, "stationarity": stationarity}
-        timings["dual"] += clock() - tick
+        first, kkt = _kkt_at(reduced, lin, mu, books)
         if progress is not None:
             progress("decomposed", outer, first.value)
+        stationarity, exact = kkt["stationarity"], kkt["primal"]
         if settings.verbose:
             print(f"outer {outer}: stationarity {stationarity:.3g}, limits {exact:.3g}, "
                   f"active {int(np.count_nonzero(mu))}")
@@ -137,33 +178,85 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
             break
         residuals.append(max(stationarity, exact))
         if _no_progress(residuals):
-            status = status_codes.STALLED
-            message = (f"no progress towards a KKT point: the largest KKT residual of the last "
-                       f"{STALL_WINDOW} linearisations ({min(residuals[-STALL_WINDOW:]):.3g}) "
-                       f"is no better than half the one before them")
+            status, message = status_codes.STALLED, _stalled_message(residuals)
             break
         missed = _missed_at_penalty(reduced, lin, mu)
         history = history + [missed] if missed else []
         if _settled(history, settings):
-            status = status_codes.INFEASIBLE
-            message = (f"some limits or requested steps cannot be met: their multipliers have "
-                       f"stayed at the elastic "
-                       f"penalty for {len(history)} linearisations with a total violation "
-                       f"steady to {settings.infeasible_rtol:g} (the diagnosis is that "
-                       f"point's, not a KKT point of the elastic problem)")
+            status, message = status_codes.INFEASIBLE, _infeasible_message(history, settings)
             break
         if outer == settings.max_outer:
             break
-        tick = clock()
-        inner = maximise(reduced, lin, mu, settings, first=first, cache=cache)
-        timings["dual"] += clock() - tick
-        iterations["outer"] += 1
-        iterations["inner"] += inner.iterations
-        iterations["dp"] += inner.evaluations
+        inner = _dual_step(reduced, lin, mu, settings, first, cache, books)
         if inner.stalled:
             status, message = status_codes.STALLED, "a dual step could not be backtracked"
         mu = inner.last.mu
-        tick = clock()
+        try:
+            lin = _next_point(reduced, lin, inner, history, mixing, settings, books)
+        except PowerFlowError as exc:
+            status = status_codes.POWER_FLOW_FAILED
+            message = f"the dual's answer has no branch-flow solution: {exc}"
+            break
+    return _Stop(lin, first, mu, status, message, kkt)
+
+
+def _kkt_at(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray, books: _Books
+            ) -> tuple[Evaluation, dict]:
+    """The first dual evaluation at ``lin`` with ``mu`` and the exact problem's KKT residuals
+    there: ``stationarity`` (largest consumption change of the answer, per unit of peak) and
+    ``primal`` (the limits' residual, in the tolerance's units)."""
+    tick = time.perf_counter()
+    first = evaluate(reduced, lin, mu)
+    books.iterations["dp"] += 1
+    stationarity = float((np.abs(first.answer.y - lin.y)
+                          / reduced.peak_kw[:, None]).max(initial=0.0))
+    # The limits at the point, and (linearised) at the answer that will be reported: on a
+    # large base a consumption change within stationarity_tol still moves a penalised
+    # request's deviation (cigre-mv, 100 MVA: 3e-6 of the objective).
+    exact = max(_exact_residual(reduced, lin.g, mu), _exact_residual(reduced, first.g, mu))
+    kkt = {"primal": exact, "stationarity": stationarity}
+    books.timings["dual"] += time.perf_counter() - tick
+    return first, kkt
+
+
+def _stalled_message(residuals: list[float]) -> str:
+    """Why the solve stopped as ``"stalled"`` when :func:`_no_progress` holds."""
+    return (f"no progress towards a KKT point: the largest KKT residual of the last "
+            f"{STALL_WINDOW} linearisations ({min(residuals[-STALL_WINDOW:]):.3g}) "
+            f"is no better than half the one before them")
+
+
+def _infeasible_message(history: list[float], settings: DecomposedSettings) -> str:
+    """Why the solve stopped as ``"infeasible"`` when :func:`_settled` holds."""
+    return (f"some limits or requested steps cannot be met: their multipliers have "
+            f"stayed at the elastic "
+            f"penalty for {len(history)} linearisations with a total violation "
+            f"steady to {settings.infeasible_rtol:g} (the diagnosis is that "
+            f"point's, not a KKT point of the elastic problem)")
+
+
+def _dual_step(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
+               settings: DecomposedSettings, first: Evaluation, cache: HessianCache,
+               books: _Books) -> InnerResult:
+    """The linearised problem's dual maximised from ``mu`` (its first evaluation given)."""
+    tick = time.perf_counter()
+    inner = maximise(reduced, lin, mu, settings, first=first, cache=cache)
+    books.timings["dual"] += time.perf_counter() - tick
+    books.iterations["outer"] += 1
+    books.iterations["inner"] += inner.iterations
+    books.iterations["dp"] += inner.evaluations
+    return inner
+
+
+def _next_point(reduced: ReducedProblem, lin: Linearisation, inner: InnerResult,
+                history: list[float], mixing: Anderson, settings: DecomposedSettings,
+                books: _Books) -> Linearisation:
+    """The next AC point: the dual's answer mixed with the current consumptions (damped while
+    limits missed at the penalty grow, else Anderson-accelerated), falling back to the plain
+    answer if the mixed point has no branch flow; raises :class:`PowerFlowError` if neither
+    has."""
+    tick = time.perf_counter()
+    try:
         if _oscillating(history) and settings.elastic_damping < 1.0:
             # Limits missed at the penalty, and more so than before: their neglected curvature
             # is large, so the accelerated step overshoots; a damped step does not.
@@ -175,36 +268,39 @@ def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarr
             lin, steps = linearise(reduced, y_next, None, lin.point)
         except PowerFlowError:
             mixing.reset()
-            try:
-                lin, steps = linearise(reduced, inner.last.answer.y, inner.last.answer,
-                                       lin.point)
-            except PowerFlowError as exc:
-                status = status_codes.POWER_FLOW_FAILED
-                message = f"the dual's answer has no branch-flow solution: {exc}"
-                timings["power_flow"] += clock() - tick
-                break
-        timings["power_flow"] += clock() - tick
-        iterations["power_flow"] += steps
-    # Report the ensembles' answer to the exact prices of the last point, at its own AC point.
-    tick = clock()
+            lin, steps = linearise(reduced, inner.last.answer.y, inner.last.answer, lin.point)
+    finally:
+        books.timings["power_flow"] += time.perf_counter() - tick
+    books.iterations["power_flow"] += steps
+    return lin
+
+
+def _report(reduced: ReducedProblem, stop: _Stop, cache: HessianCache, books: _Books
+            ) -> DecomposedSolution:
+    """The solution reported: the ensembles' answer to the exact prices of the last point, at
+    its own AC point (``"infeasible"`` rather than ``"optimal"`` if limits are missed there at
+    the elastic penalty)."""
+    tick = time.perf_counter()
     try:
-        final_lin, steps = linearise(reduced, first.answer.y, first.answer, lin.point)
+        final_lin, steps = linearise(reduced, stop.first.answer.y, stop.first.answer,
+                                     stop.lin.point)
     except PowerFlowError as exc:
-        return _no_point(reduced, f"{message}; the last answer has no branch-flow solution: "
-                         f"{exc}", timings, iterations, solve_started)
-    iterations["power_flow"] += steps
-    iterations["hessians"] = cache.computed
-    final = evaluate(reduced, final_lin, mu)
-    iterations["dp"] += 1
+        return _no_point(reduced, f"{stop.message}; the last answer has no branch-flow "
+                         f"solution: {exc}", books)
+    books.iterations["power_flow"] += steps
+    books.iterations["hessians"] = cache.computed
+    final = evaluate(reduced, final_lin, stop.mu)
+    books.iterations["dp"] += 1
+    kkt = stop.kkt
     kkt["stationarity_reported"] = float(
         (np.abs(final.answer.y - final_lin.y) / reduced.peak_kw[:, None]).max(initial=0.0))
-    timings["power_flow"] += clock() - tick
+    books.timings["power_flow"] += time.perf_counter() - tick
+    status, message = stop.status, stop.message
     if status == status_codes.OPTIMAL and elastic_violations(reduced, final_lin).size:
         status = status_codes.INFEASIBLE
         message = ("some limits or requested steps cannot be met at the elastic penalty: see "
                    "the diagnosis")
-    return _finish(reduced, final_lin, final, status, message, timings, iterations, kkt,
-                   solve_started)
+    return _finish(reduced, final_lin, final, status, message, kkt, books)
 
 
 STALL_WINDOW = 8
@@ -261,27 +357,29 @@ def _exact_residual(reduced: ReducedProblem, g: np.ndarray, mu: np.ndarray) -> f
     return float(np.abs(residual * limits.unit_scale).max(initial=0.0))
 
 
-def _finish(reduced: ReducedProblem, lin: Linearisation, ev, status: str, message: str,
-            timings: dict, iterations: dict, kkt: dict, solve_started: float
-            ) -> DecomposedSolution:
+def _finish(reduced: ReducedProblem, lin: Linearisation, ev: Evaluation, status: str,
+            message: str, kkt: dict, books: _Books) -> DecomposedSolution:
+    """The assembled solution at ``lin`` with its evaluation ``ev``; ``books`` gains the
+    ``assemble`` and ``solve`` seconds (the solution shares its ``timings``)."""
     tick = time.perf_counter()
-    solution = solution_of(reduced, lin, ev, status, message, dict(iterations), timings, kkt)
-    timings["assemble"] = time.perf_counter() - tick
-    timings["solve"] = time.perf_counter() - solve_started
+    solution = solution_of(reduced, lin, ev, status, message, dict(books.iterations),
+                           books.timings, kkt)
+    books.timings["assemble"] = time.perf_counter() - tick
+    books.timings["solve"] = time.perf_counter() - books.started
     return solution
 
 
-def _no_point(reduced: ReducedProblem, message: str, timings: dict, iterations: dict,
-              solve_started: float) -> DecomposedSolution:
+def _no_point(reduced: ReducedProblem, message: str, books: _Books) -> DecomposedSolution:
     """The branch flow has no solution at the very first loads: nothing to report but NaN."""
     problem = reduced.problem
     T, n = problem.n_steps, problem.feeder.n_buses
     nan = np.full((n - 1, T), np.nan)
     values = {"p_head": np.full((1, T), np.nan), "v": nan, "l": nan.copy(), "P": nan.copy(),
               "Q": nan.copy()}
-    timings["solve"] = time.perf_counter() - solve_started
+    timings = books.timings
+    timings["solve"] = time.perf_counter() - books.started
     return DecomposedSolution(
         status=status_codes.POWER_FLOW_FAILED, message=message, values=values,
         dlmp_per_mwh=np.full((T, n), np.nan), multipliers={}, objective=np.nan,
         energy_cost=np.nan, welfare_cost=np.nan, request_cost=np.nan,
-        iterations=dict(iterations), timings=timings)
+        iterations=dict(books.iterations), timings=timings)

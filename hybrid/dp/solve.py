@@ -9,15 +9,17 @@ returned path by :mod:`hybrid.objective`.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from hybrid.dp import per_source, per_transition, scalar
 from hybrid.dp.forward import forward
 from hybrid.dp.lambda_root import DEFAULT_TOL
+from hybrid.dp.per_transition import RootSettings
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
-from hybrid.gamma import check_cost, resolve_gamma
+from hybrid.gamma import Gamma, check_cost, resolve_gamma
 from hybrid.objective import energy_cost, welfare
 from hybrid.solution import MDPSolution
 
@@ -64,6 +66,34 @@ def solve_mdp(ensemble: Ensemble, cost, gamma, *, method: str | None = None,
     started = time.perf_counter()
     cost = check_cost(cost, ensemble.n_states)
     resolved = resolve_gamma(gamma, cost.shape[0], ensemble.support)
+    regime = _checked_regime(resolved, method)
+    root = _root_settings(lambda_method, lambda_step, lambda_tol)
+    n_steps = cost.shape[0]
+    pbar = ensemble.transitions(n_steps)
+    log_pbar = ensemble.log_transitions(n_steps)
+    prepared = time.perf_counter()
+    recursion = _recursion(regime, resolved, pbar, log_pbar, cost, root)
+    return _solution(ensemble, cost, resolved, regime, recursion, started, prepared)
+
+
+@dataclass(frozen=True)
+class _Recursion:
+    """The backward pass and its policy: ``vrel`` ``(T+1, S)`` and ``offset`` ``(T+1,)``
+    (``V = offset[:, None] + vrel``), ``transitions`` ``(T, S, S)``, the regime's statistics
+    ``info``, and the ``time.perf_counter()`` at which the backward pass and the policy were
+    done."""
+
+    vrel: np.ndarray
+    offset: np.ndarray
+    transitions: np.ndarray
+    info: dict
+    backward_done: float
+    policy_done: float
+
+
+def _checked_regime(resolved: Gamma, method: str | None) -> str:
+    """The regime to solve in: ``method``, or the one ``gamma``'s values need if ``None``;
+    :class:`InputError` if it is unknown or less general than needed."""
     regime = resolved.regime if method is None else method
     if regime not in REGIMES:
         raise InputError(f"method: expected None or one of {REGIMES}, got {method!r}")
@@ -71,20 +101,28 @@ def solve_mdp(ensemble: Ensemble, cost, gamma, *, method: str | None = None,
         raise InputError(
             f"method: {regime!r} cannot solve gamma of the {resolved.regime!r} regime"
         )
+    return regime
+
+
+def _root_settings(lambda_method: str, lambda_step: float | None, lambda_tol: float
+                   ) -> RootSettings:
+    """The per-transition regime's root-finder, its arguments checked (:class:`InputError`)."""
     if lambda_method not in LAMBDA_METHODS:
         raise InputError(f"lambda_method: expected one of {LAMBDA_METHODS}, got {lambda_method!r}")
     if lambda_method == "gradient" and not (lambda_step is not None and lambda_step > 0):
         raise InputError(f"lambda_step: gradient descent needs a positive step, got {lambda_step}")
     if not lambda_tol > 0:
         raise InputError(f"lambda_tol: expected a positive tolerance, got {lambda_tol}")
-    n_steps = cost.shape[0]
-    pbar = ensemble.transitions(n_steps)
-    log_pbar = ensemble.log_transitions(n_steps)
-    prepared = time.perf_counter()
+    return RootSettings(lambda_method, lambda_step, lambda_tol)
+
+
+def _recursion(regime: str, resolved: Gamma, pbar: np.ndarray, log_pbar: np.ndarray,
+               cost: np.ndarray, root: RootSettings) -> _Recursion:
+    """The backward pass of ``regime`` and the optimal transitions (``pbar``, ``log_pbar``
+    ``(T, S, S)``, ``cost`` ``(T, S)``)."""
     if regime == "per_transition":
         vrel, offset, transitions, info = per_transition.backward(
-            pbar, log_pbar, pbar > 0, cost, resolved.full, root=lambda_method,
-            step=lambda_step, tol=lambda_tol,
+            pbar, log_pbar, pbar > 0, cost, resolved.full, settings=root,
         )
         backward_done = time.perf_counter()
     else:
@@ -95,11 +133,19 @@ def solve_mdp(ensemble: Ensemble, cost, gamma, *, method: str | None = None,
             vrel, offset, info = per_source.backward(pbar, log_pbar, cost, per_state)
         backward_done = time.perf_counter()
         transitions = per_source.policy(log_pbar, cost, vrel, per_state)
-    policy_done = time.perf_counter()
+    return _Recursion(vrel, offset, transitions, info, backward_done, time.perf_counter())
+
+
+def _solution(ensemble: Ensemble, cost: np.ndarray, resolved: Gamma, regime: str,
+              recursion: _Recursion, started: float, prepared: float) -> MDPSolution:
+    """The forward pass, the objective on its path and the :class:`MDPSolution` with its
+    ``info`` (``started``, ``prepared``: ``time.perf_counter()`` at the start and after the
+    inputs were checked)."""
+    transitions, info = recursion.transitions, recursion.info
     rho = forward(transitions, ensemble.initial)
     forward_done = time.perf_counter()
 
-    value = offset[:, None] + vrel
+    value = recursion.offset[:, None] + recursion.vrel
     cost_value = energy_cost(cost, rho)
     welfare_value = welfare(ensemble, resolved.full, rho, transitions)
     objective = cost_value + welfare_value
@@ -112,9 +158,9 @@ def solve_mdp(ensemble: Ensemble, cost, gamma, *, method: str | None = None,
         column_error=float(np.abs(transitions.sum(axis=1) - 1.0).max()),
         seconds={
             "validate": prepared - started,
-            "backward": backward_done - prepared,
-            "policy": policy_done - backward_done,
-            "forward": forward_done - policy_done,
+            "backward": recursion.backward_done - prepared,
+            "policy": recursion.policy_done - recursion.backward_done,
+            "forward": forward_done - recursion.policy_done,
             "objective": finished - forward_done,
             "total": finished - started,
         },
