@@ -7,6 +7,8 @@ the rest of the bus's load follows a residential daily shape.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem
@@ -38,6 +40,16 @@ def day_ahead_price(n_steps: int, step_minutes: float, start_hour: float = 0.0) 
     return _bumps(hours % 24.0, 32.0, [(8.5, 1.2, 25.0), (19.0, 1.8, 75.0), (-1.0, 2.0, -6.0)])
 
 
+@dataclass(frozen=True)
+class ACDevices:
+    """The air conditioners of the standard instance's ensembles: their chain's parameters
+    (``tcl``; ``None``: :class:`TCLParameters` at the problem's step length) and the welfare
+    weight of each ensemble (money per nat)."""
+
+    tcl: TCLParameters | None = None
+    welfare_weight_per_nat: float = 0.05
+
+
 def standard_problem(
     feeder: Feeder,
     n_steps: int = 96,
@@ -45,17 +57,18 @@ def standard_problem(
     controllable_share: float = 0.4,
     v_min_pu: float = 0.95,
     v_max_pu: float = 1.05,
-    welfare_weight_per_nat: float = 0.05,
-    tcl: TCLParameters | None = None,
+    *,
+    devices: ACDevices = ACDevices(),
     name: str | None = None,
 ) -> HybridProblem:
     """The standard instance on ``feeder``: one AC ensemble per load bus.
 
     At every bus with positive nominal load, the ensemble's natural mean draw is
     ``controllable_share`` of the nominal (peak) load; the remaining share follows
-    :func:`residential_load_shape`, with the bus's nominal power factor.
+    :func:`residential_load_shape`, with the bus's nominal power factor. ``devices``: what the
+    ensembles are made of; ``name``: the problem's (default ``"<feeder>-<T>x<minutes>min"``).
     """
-    params = tcl or TCLParameters(step_minutes=step_minutes)
+    params = devices.tcl or TCLParameters(step_minutes=step_minutes)
     if params.step_minutes != step_minutes:
         raise ValueError("tcl.step_minutes must equal step_minutes")
     chain = tcl_chain(params)
@@ -72,7 +85,7 @@ def standard_problem(
         ensembles.append(BusEnsemble(
             name=f"ac{int(feeder.buses[position])}", bus=int(feeder.buses[position]),
             ensemble=chain, n_devices=p_kw / mean_kw, power_factor=float(pf),
-            welfare_weight_per_nat=welfare_weight_per_nat, group="ac",
+            welfare_weight_per_nat=devices.welfare_weight_per_nat, group="ac",
         ))
     return HybridProblem(
         feeder=feeder, ensembles=ensembles, step_minutes=step_minutes,

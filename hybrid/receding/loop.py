@@ -145,42 +145,82 @@ def forecast_rng(seed: int, run: int) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 0)))
 
 
-def operate(problem: HybridProblem, options: HybridOptions | None = None, *,
-            method: str = "decomposed", runs: int = 1, seed: int = 0,
-            fleet_scale: float = 1.0, warm_start: bool = True,
-            forecast: ForecastError | None = None,
-            progress: StepProgress | None = None) -> Operation:
-    """Operate ``problem``'s day ``runs`` times in closed and open loop (module docstring).
+@dataclass(frozen=True)
+class OperationSettings:
+    """How :func:`operate` runs the day (``runs`` and ``seed`` checked on construction).
 
     ``method``: the solver of the plan and of every re-solve (``"decomposed"`` or ``"nlp"``);
-    ``warm_start``: pass the shifted multipliers of the previous re-solve (decomposed only);
-    ``forecast``: the forecast-error model (``None``: the problem's own, ``problem.forecast``;
-    perfect forecasts when that is ``None`` too).
+    ``runs``: how many runs (a positive integer); ``seed``: the non-negative seed of every
+    draw; ``fleet_scale``: simulated devices per device (module docstring); ``warm_start``:
+    pass the shifted multipliers of the previous re-solve (decomposed only); ``forecast``: the
+    forecast-error model (``None``: the problem's own, ``problem.forecast``; perfect forecasts
+    when that is ``None`` too).
+    """
+
+    method: str = "decomposed"
+    runs: int = 1
+    seed: int = 0
+    fleet_scale: float = 1.0
+    warm_start: bool = True
+    forecast: ForecastError | None = None
+
+    def __post_init__(self):
+        runs, seed = self.runs, self.seed
+        if isinstance(runs, bool) or int(runs) != runs or runs < 1:
+            raise InputError(f"runs: expected a positive integer, got {runs!r}")
+        if isinstance(seed, bool) or int(seed) != seed or seed < 0:
+            raise InputError(f"seed: expected a non-negative integer, got {seed!r}")
+
+
+@dataclass(frozen=True)
+class _RunStart:
+    """What one run starts from: its index ``run``, the ``initial`` devices per state (one
+    ``(S_i,)`` integer array per ensemble) and its forecast ``errors`` (``(T, n)`` relative
+    base-load errors, ``(T,)`` price errors)."""
+
+    run: int
+    initial: list[np.ndarray]
+    errors: tuple[np.ndarray, np.ndarray]
+
+
+def operate(problem: HybridProblem, options: HybridOptions | None = None, *,
+            progress: StepProgress | None = None, **settings) -> Operation:
+    """Operate ``problem``'s day ``runs`` times in closed and open loop (module docstring).
+
+    ``settings``: any field of :class:`OperationSettings` (``method``, ``runs``, ``seed``,
+    ``fleet_scale``, ``warm_start``, ``forecast``); ``progress`` is called after each
+    re-solve (:data:`StepProgress`).
     """
     options = HybridOptions() if options is None else options
-    forecast = problem.forecast if forecast is None else forecast
-    if isinstance(runs, bool) or int(runs) != runs or runs < 1:
-        raise InputError(f"runs: expected a positive integer, got {runs!r}")
-    if isinstance(seed, bool) or int(seed) != seed or seed < 0:
-        raise InputError(f"seed: expected a non-negative integer, got {seed!r}")
+    settings = OperationSettings(**settings)
+    forecast = problem.forecast if settings.forecast is None else settings.forecast
     remaining_problem(problem, 0)  # rejects what cannot be operated before solving anything
-    sizes = fleet_sizes(problem, fleet_scale)
-    plan = solve_plan(problem, options, method)
-    operation = Operation(problem, plan, method, int(seed), float(fleet_scale), sizes,
-                          warm_start, forecast)
+    sizes = fleet_sizes(problem, settings.fleet_scale)
+    plan = solve_plan(problem, options, settings.method)
+    operation = Operation(problem, plan, settings.method, int(settings.seed),
+                          float(settings.fleet_scale), sizes, settings.warm_start, forecast)
     if not plan.solved:
         return operation
-    for run in range(int(runs)):
-        errors = _forecast_errors(problem, forecast, int(seed), run)
-        initial = [rounded_counts(item.ensemble.initial, int(n))
-                   for item, n in zip(problem.ensembles, sizes, strict=True)]
-        operation.realised.append(_realised(problem, errors))
-        operation.runs.append({
-            "closed": _closed_loop(problem, options, method, plan, initial, errors, forecast,
-                                   int(seed), run, warm_start, progress),
-            "open": _open_loop(problem, plan, initial, int(seed), run),
-        })
+    settings = replace(settings, seed=int(settings.seed), forecast=forecast)
+    for run in range(int(settings.runs)):
+        _operate_run(operation, options, settings, run, progress)
     return operation
+
+
+def _operate_run(operation: Operation, options: HybridOptions, settings: OperationSettings,
+                 run: int, progress: StepProgress | None) -> None:
+    """Run ``run`` of both loops from the rounded initial counts; appends to ``operation``'s
+    ``realised`` and ``runs``."""
+    problem = operation.problem
+    errors = _forecast_errors(problem, settings.forecast, settings.seed, run)
+    initial = [rounded_counts(item.ensemble.initial, int(n))
+               for item, n in zip(problem.ensembles, operation.fleet_sizes, strict=True)]
+    operation.realised.append(_realised(problem, errors))
+    operation.runs.append({
+        "closed": _closed_loop(problem, options, operation.plan, settings,
+                               _RunStart(run, initial, errors), progress),
+        "open": _open_loop(problem, operation.plan, initial, settings.seed, run),
+    })
 
 
 def _forecast_errors(problem: HybridProblem, forecast: ForecastError | None, seed: int,
@@ -303,34 +343,53 @@ def _resolve(problem: HybridProblem, options: HybridOptions, method: str,
                     time.perf_counter() - started, message=f"{type(exc).__name__}: {exc}")
 
 
-def _closed_loop(problem: HybridProblem, options: HybridOptions, method: str, plan: Plan,
-                 initial: list[np.ndarray], errors: tuple[np.ndarray, np.ndarray],
-                 forecast: ForecastError | None, seed: int, run: int, warm_start: bool,
+@dataclass(frozen=True)
+class _LastGood:
+    """The state of the closed loop: the last plan that solved (``plan``), the 0-based step
+    it was made at (``first``), the forecast day it was made for (``day``) and the requested
+    steps of its horizon (``requested``, for shifting its multipliers)."""
+
+    plan: Plan
+    first: int
+    day: HybridProblem
+    requested: np.ndarray
+
+
+def _closed_loop(problem: HybridProblem, options: HybridOptions, plan: Plan,
+                 settings: OperationSettings, start: _RunStart,
                  progress: StepProgress | None) -> LoopRun:
-    loop = _Recorder("closed", problem, initial)
-    counts = initial
-    good, good_first, good_day = plan, 0, problem  # the last plan that solved, its forecast
-    previous, previous_first, previous_requested = plan, 0, problem.requested_steps
+    """One run's closed loop: at each step the remaining horizon re-solved from the measured
+    fleet (:func:`_closed_step`), the last good plan's matrices broadcast."""
+    loop = _Recorder("closed", problem, start.initial)
+    counts = start.initial
+    good = _LastGood(plan, 0, problem, problem.requested_steps)
     for k in range(problem.n_steps):
-        day = forecast_at(problem, errors, forecast, k)
-        remaining = remaining_problem(day, k, _distributions(counts))
-        start = None
-        if warm_start and previous.multipliers:
-            start = shift_multipliers(previous.multipliers, previous_requested,
-                                      k - previous_first)
-        current = _resolve(remaining, options, method, start)
+        current, good = _closed_step(problem, options, settings, start, counts, good, k)
         loop.statuses.append(current.status)
         loop.seconds[k] = current.seconds
-        if current.solved:
-            good, good_first, good_day = current, k, day
-            previous, previous_first = current, k
-            previous_requested = remaining.requested_steps
-        else:
+        if not current.solved:
             loop.fallback[k] = True
             loop.messages[k] = current.message
-        matrices = [t[k - good_first] for t in good.transitions]
-        counts = _step(counts, matrices, seed, run, k)
-        loop.record(k, matrices, good.ensemble_p_mw[k - good_first], counts, good_day)
+        matrices = [t[k - good.first] for t in good.plan.transitions]
+        counts = _step(counts, matrices, settings.seed, start.run, k)
+        loop.record(k, matrices, good.plan.ensemble_p_mw[k - good.first], counts, good.day)
         if progress is not None:
-            progress(run, k, problem.n_steps, current)
+            progress(start.run, k, problem.n_steps, current)
     return loop.done()
+
+
+def _closed_step(problem: HybridProblem, options: HybridOptions, settings: OperationSettings,
+                 start: _RunStart, counts: list[np.ndarray], good: _LastGood, k: int
+                 ) -> tuple[Plan, _LastGood]:
+    """The re-solve at 0-based step ``k`` of the remaining horizon from the measured ``counts``
+    and the forecast at ``k`` (warm-started from ``good``'s shifted multipliers if asked), and
+    the loop's next state (``good`` itself if the re-solve failed)."""
+    day = forecast_at(problem, start.errors, settings.forecast, k)
+    remaining = remaining_problem(day, k, _distributions(counts))
+    warm = None
+    if settings.warm_start and good.plan.multipliers:
+        warm = shift_multipliers(good.plan.multipliers, good.requested, k - good.first)
+    current = _resolve(remaining, options, settings.method, warm)
+    if current.solved:
+        good = _LastGood(current, k, day, remaining.requested_steps)
+    return current, good

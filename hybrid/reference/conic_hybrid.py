@@ -46,31 +46,51 @@ class ConicResult:
     solver: str = "clarabel"
 
 
+@dataclass(frozen=True)
+class _Variables:
+    """The network's cvxpy variables, in pu: ``p_head`` ``(T,)`` the substation import, ``v``
+    and ``l`` ``(m, T)`` squared voltage (root excluded) and current, ``big_p``, ``big_q``
+    ``(m, T)`` the branches' sending-end flows; ``v_root`` the root's squared voltage."""
+
+    p_head: object
+    v: object
+    l: object
+    big_p: object
+    big_q: object
+    v_root: float
+
+
 def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: bool = False
                     ) -> ConicResult:
     """Solve the SOC relaxation of ``problem`` with cvxpy and ``solver``."""
     import cvxpy as cp  # lazy: cvxpy is the optional conic reference (test extra)
 
     started = time.perf_counter()
+    T, m = problem.n_steps, problem.feeder.n_buses - 1
+    variables = _Variables(cp.Variable(T), cp.Variable((m, T)), cp.Variable((m, T), nonneg=True),
+                           cp.Variable((m, T)), cp.Variable((m, T)),
+                           problem.feeder.v_root_pu**2)
+    p_nodes, q_nodes, welfare_terms, constraints = _ensembles(cp, problem)
+    constraints += _branch_flow(cp, problem, variables, p_nodes, q_nodes)
+    objective = _objective(cp, problem, variables.p_head, welfare_terms, constraints)
+    program = cp.Problem(cp.Minimize(objective), constraints)
+    build_seconds = time.perf_counter() - started
+
+    started = time.perf_counter()
+    _solve(cp, program, solver, verbose)
+    return _conic_result(program, variables, solver, build_seconds,
+                         time.perf_counter() - started, problem)
+
+
+def _ensembles(cp, problem: HybridProblem) -> tuple[object, object, list, list]:
+    """The ensembles' flow variables and master equations, welfare terms (money) and loads.
+
+    Returns the nodal loads ``p_nodes``, ``q_nodes`` ``(n, T)`` in pu (base loads plus the
+    ensembles' consumption, cvxpy expressions), the welfare terms and the constraints.
+    """
     feeder = problem.feeder
     T, n = problem.n_steps, feeder.n_buses
-    m = n - 1
     base = feeder.base_mva
-    hours = problem.step_hours
-    out_of = children_sum_matrix(np.asarray(feeder.parent))  # (n, m)
-    parent_pick = sp.csr_array(
-        (np.ones(m), (np.arange(m), np.asarray(feeder.branch_from))), shape=(m, n))
-    inv_tap_sq = 1.0 / np.asarray(feeder.tap, float)[:, None] ** 2
-    r, x = np.asarray(feeder.r_pu)[:, None], np.asarray(feeder.x_pu)[:, None]
-    g, b = np.asarray(feeder.g_pu)[:, None], np.asarray(feeder.b_pu)[:, None]
-    v_root = feeder.v_root_pu**2
-
-    p_head = cp.Variable(T)
-    v = cp.Variable((m, T))
-    l = cp.Variable((m, T), nonneg=True)
-    big_p, big_q = cp.Variable((m, T)), cp.Variable((m, T))
-    v_full = cp.vstack([np.full((1, T), v_root), v])
-
     constraints = []
     p_nodes = problem.base_p_mw.T / base
     q_nodes = problem.base_q_mvar.T / base
@@ -101,10 +121,27 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
         unit[bus] = share
         p_nodes = p_nodes + unit @ cp.reshape(consumption, (1, T), order="F")
         q_nodes = q_nodes + unit * item.q_per_p @ cp.reshape(consumption, (1, T), order="F")
+    return p_nodes, q_nodes, welfare_terms, constraints
 
+
+def _branch_flow(cp, problem: HybridProblem, variables: _Variables, p_nodes, q_nodes) -> list:
+    """The branch-flow equations, their SOC relaxation ``P^2 + Q^2 <= l v / tap^2``, the
+    voltage limits and (if the problem has them) the current limits, for nodal loads
+    ``p_nodes``, ``q_nodes`` ``(n, T)`` in pu."""
+    feeder = problem.feeder
+    m = feeder.n_buses - 1
+    out_of = children_sum_matrix(np.asarray(feeder.parent))  # (n, m)
+    parent_pick = sp.csr_array(
+        (np.ones(m), (np.arange(m), np.asarray(feeder.branch_from))), shape=(m, feeder.n_buses))
+    inv_tap_sq = 1.0 / np.asarray(feeder.tap, float)[:, None] ** 2
+    r, x = np.asarray(feeder.r_pu)[:, None], np.asarray(feeder.x_pu)[:, None]
+    g, b = np.asarray(feeder.g_pu)[:, None], np.asarray(feeder.b_pu)[:, None]
+    v_root, v, l = variables.v_root, variables.v, variables.l
+    big_p, big_q = variables.big_p, variables.big_q
+    v_full = cp.vstack([np.full((1, problem.n_steps), v_root), v])
     v_send = cp.multiply(inv_tap_sq, parent_pick @ v_full)
-    constraints += [
-        p_head == p_nodes[0, :] + g[0, 0] * v_root + out_of[[0], :] @ big_p,
+    constraints = [
+        variables.p_head == p_nodes[0, :] + g[0, 0] * v_root + out_of[[0], :] @ big_p,
         big_p == p_nodes[1:, :] + cp.multiply(g[1:], v) + out_of[1:, :] @ big_p
         + cp.multiply(r, l),
         big_q == q_nodes[1:, :] - cp.multiply(b[1:], v) + out_of[1:, :] @ big_q
@@ -122,7 +159,13 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
         finite = np.isfinite(i_max)
         if finite.any():
             constraints += [l[finite, :] <= (i_max[finite] ** 2)[:, None]]
+    return constraints
 
+
+def _objective(cp, problem: HybridProblem, p_head, welfare_terms: list, constraints: list):
+    """The objective (money): welfare plus the energy cost (price mode) or the request's
+    deviation penalty; an exact request appends ``p_head == request`` to ``constraints``."""
+    base, hours = problem.feeder.base_mva, problem.step_hours
     objective = sum(welfare_terms) if welfare_terms else 0
     if problem.mode == "price":
         objective = objective + base * hours * (problem.price_per_mwh @ p_head)
@@ -134,10 +177,12 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
         else:
             objective = objective + problem.deviation_penalty_per_mwh * hours * base * cp.sum(
                 cp.abs(p_head[requested] - target))
-    program = cp.Problem(cp.Minimize(objective), constraints)
-    build_seconds = time.perf_counter() - started
+    return objective
 
-    started = time.perf_counter()
+
+def _solve(cp, program, solver: str, verbose: bool) -> None:
+    """Solve ``program`` with ``solver``, retrying Clarabel with :data:`CLARABEL_RETRIES`
+    while it ends ``optimal_inaccurate``."""
     attempts = [{}] + (list(CLARABEL_RETRIES) if solver.upper() == "CLARABEL" else [])
     for options in attempts:
         with warnings.catch_warnings():
@@ -147,7 +192,13 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
                           **options)
         if program.status != cp.OPTIMAL_INACCURATE:
             break
-    solve_seconds = time.perf_counter() - started
+
+
+def _conic_result(program, variables: _Variables, solver: str, build_seconds: float,
+                  solve_seconds: float, problem: HybridProblem) -> ConicResult:
+    """The :class:`ConicResult` of the solved ``program`` (NaN values if it has none)."""
+    T, n, base = problem.n_steps, problem.feeder.n_buses, problem.feeder.base_mva
+    v, v_root = variables.v, variables.v_root
     solved = v.value is not None
     v_pu = (np.sqrt(np.maximum(np.vstack([np.full((1, T), v_root), v.value]), 0.0)).T
             if solved else np.full((T, n), np.nan))
@@ -155,6 +206,6 @@ def solve_soc_conic(problem: HybridProblem, solver: str = "CLARABEL", verbose: b
         status=str(program.status),
         objective=float(program.value) if solved else float("nan"),
         build_seconds=build_seconds, solve_seconds=solve_seconds,
-        p_head_mw=p_head.value * base if solved else np.full(T, np.nan), v_pu=v_pu,
+        p_head_mw=variables.p_head.value * base if solved else np.full(T, np.nan), v_pu=v_pu,
         solver=solver.lower(),
     )

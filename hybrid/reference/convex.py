@@ -38,7 +38,7 @@ import numpy as np
 
 from hybrid.ensemble import Ensemble, as_finite_array
 from hybrid.errors import InputError
-from hybrid.gamma import check_cost, resolve_gamma
+from hybrid.gamma import Gamma, check_cost, resolve_gamma
 from hybrid.model.maths.ensemble_flows import EnsembleFlows
 from hybrid.objective import energy_cost, welfare
 from hybrid.solution import MDPSolution
@@ -213,7 +213,48 @@ def solve_convex(ens: Ensemble, cost, gamma, target=None,
     """
     if not isinstance(ens, Ensemble):
         raise InputError(f"ens: expected a hybrid.Ensemble, got {type(ens).__name__}")
-    n_states = ens.n_states
+    cost, target = _checked_cost_and_target(ens.n_states, cost, target)
+    case = _Case(ens, cost, resolve_gamma(gamma, cost.shape[0], ens.support), target)
+    settings = REFERENCE_SETTINGS if settings is None else settings
+    block = EnsembleFlows(ens, map_mode=map_mode)  # cheap; the program's solver is cached
+    run = _run_attempts(case, block, _attempts(settings))
+    return _convex_solution(case, block, run)
+
+
+@dataclass(frozen=True)
+class _Case:
+    """One problem's data, checked: the ensemble, ``cost`` ``(T, S)``, its resolved gamma and
+    the ``(T,)`` ``target`` (``None`` for price response)."""
+
+    ens: Ensemble
+    cost: np.ndarray
+    resolved: Gamma
+    target: np.ndarray | None
+
+    @property
+    def n_steps(self) -> int:
+        """``T``."""
+        return self.cost.shape[0]
+
+
+@dataclass(frozen=True)
+class _Run:
+    """The Ipopt runs of one solve: the last run's ``outputs`` and ``report`` and its
+    ``settings``, every run's return status, the seconds spent building programs (0 for a
+    cached one), whether all were cached, and the kept dynamics rows ``(T, S)``."""
+
+    outputs: dict | None
+    report: SolveReport
+    settings: IpoptSettings
+    statuses: list
+    build_seconds: float
+    all_cached: bool
+    rows: np.ndarray
+
+
+def _checked_cost_and_target(n_states: int, cost, target) -> tuple[np.ndarray, np.ndarray | None]:
+    """``cost`` ``(T, S)`` (zeros when ``None`` with a target) and ``target`` ``(T,)`` or
+    ``None``, checked (:class:`InputError`)."""
     if target is not None:
         target = as_finite_array("target", target, ndim=1)
         if target.size == 0:
@@ -227,15 +268,23 @@ def solve_convex(ens: Ensemble, cost, gamma, target=None,
     n_steps = cost.shape[0]
     if target is not None and target.shape != (n_steps,):
         raise InputError(f"target: expected shape ({n_steps},) to match cost, got {target.shape}")
-    resolved = resolve_gamma(gamma, n_steps, ens.support)
-    settings = REFERENCE_SETTINGS if settings is None else settings
+    return cost, target
 
+
+def _attempts(settings: IpoptSettings) -> list[IpoptSettings]:
+    """The settings to run in turn: ``settings``, then, for :data:`REFERENCE_SETTINGS` only,
+    with each of :data:`FALLBACK_EXTRAS`."""
     attempts = [settings]
     if settings is REFERENCE_SETTINGS:
         attempts += [replace(settings, extra={**settings.extra, **extra})
                      for extra in FALLBACK_EXTRAS]
+    return attempts
 
-    block = EnsembleFlows(ens, map_mode=map_mode)  # cheap; the program's solver is cached
+
+def _run_attempts(case: _Case, block: EnsembleFlows, attempts: list[IpoptSettings]) -> _Run:
+    """Ipopt from the natural flows with each of ``attempts`` until one ends in other than a
+    numerical failure; :class:`IpoptError` unless the last is optimal or acceptable."""
+    ens, n_steps, target = case.ens, case.n_steps, case.target
     rows = block.reachable_states(n_steps)
     x0 = block.natural_flows(n_steps).ravel(order="F")
     free = block.reachable_flows(n_steps)
@@ -244,38 +293,47 @@ def solve_convex(ens: Ensemble, cost, gamma, target=None,
     all_cached = True
     statuses = []
     for attempt in attempts:
-        program, cached = _program(ens, n_steps, target is not None, attempt, map_mode, rows)
+        program, cached = _program(ens, n_steps, target is not None, attempt, block.map_mode,
+                                   rows)
         build_seconds += 0.0 if cached else program.build_seconds
         all_cached = all_cached and cached
         if parameters is None:
-            parameters = program.parameters(ens.initial, block.gamma_on_support(resolved.full),
-                                            block.cost_on_support(cost), target)
+            parameters = program.parameters(ens.initial,
+                                            block.gamma_on_support(case.resolved.full),
+                                            block.cost_on_support(case.cost), target)
         outputs, report = program.solve(x0, parameters, free)
         statuses.append(report.return_status)
         if report.status is not SolveStatus.SOLVER_ERROR:
             break
     check_report("solve_convex", report)
+    return _Run(outputs, report, attempt, statuses, build_seconds, all_cached, rows)
 
+
+def _convex_solution(case: _Case, block: EnsembleFlows, run: _Run) -> MDPSolution:
+    """The :class:`MDPSolution` of the flows found: the path rebuilt from them, objective,
+    cost and welfare evaluated on it, and :func:`solve_convex`'s ``info``."""
+    ens, cost, n_steps, target = case.ens, case.cost, case.n_steps, case.target
+    outputs = run.outputs
     # with bound_relax_factor = 0 Ipopt returns N >= 0; the clip only matters for user
     # settings that relax the bounds (it moves flows by at most that relaxation)
     flows = np.maximum(outputs["x"].reshape((block.n_edges, n_steps), order="F"), 0.0)
     _, transitions = block.path_from_flows(flows)
     rho = _propagate(ens.initial, transitions)
     cost_value = energy_cost(cost, rho)
-    welfare_value = welfare(ens, resolved.full, rho, transitions)
-    n_dynamics = int(rows.sum())
+    welfare_value = welfare(ens, case.resolved.full, rho, transitions)
+    n_dynamics = int(run.rows.sum())
     info = {
-        **report.as_info(),
-        "build_seconds": build_seconds,
-        "cached_build": all_cached,
-        "attempts": statuses,
+        **run.report.as_info(),
+        "build_seconds": run.build_seconds,
+        "cached_build": run.all_cached,
+        "attempts": run.statuses,
         "ipopt_objective": float(outputs["f"][0]),
         "dynamics_residual": float(np.max(np.abs(outputs["g"][:n_dynamics]))),
         "n_variables": block.n_variables(n_steps),
         "n_constraints": int(outputs["g"].size),
-        "map_mode": map_mode,
-        "tol": float(attempt.tol),
-        "gamma_regime": resolved.regime,
+        "map_mode": block.map_mode,
+        "tol": float(run.settings.tol),
+        "gamma_regime": case.resolved.regime,
     }
     if target is not None:
         info["target_residual"] = float(np.max(np.abs(rho[1:] @ ens.power - target)))
