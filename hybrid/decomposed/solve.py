@@ -118,40 +118,47 @@ class _Stop:
 def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
              warm: Mapping | None, timings: dict, iterations: dict, progress: Callable | None
              ) -> DecomposedSolution:
-    """The solve after the build: the starting point, the outer loop, the final report."""
+    """The solve after the build: the starting point (natural, then warm), the outer loop, the
+    final report."""
     books = _Books(timings, iterations, time.perf_counter())
     try:
-        lin = _starting_point(reduced, mu, warm, books)
+        lin = _natural_point(reduced, books)
     except PowerFlowError as exc:
         return _no_point(reduced, f"the natural consumption has no branch-flow solution: {exc}",
                          books)
+    if warm is not None:
+        lin = _warm_point(reduced, lin, mu, warm, books)
     books.timings["start"] = time.perf_counter() - books.started
     cache = HessianCache()
     stop = _outer_loop(reduced, settings, mu, lin, cache, progress, books)
     return _report(reduced, stop, cache, books)
 
 
-def _starting_point(reduced: ReducedProblem, mu: np.ndarray, warm: Mapping | None,
-                    books: _Books) -> Linearisation:
-    """The first AC point: the ensembles' answer to the substation price (raises
-    :class:`PowerFlowError` if it has no branch flow), then, for a ``warm`` start, its
-    consumptions or the answer to its prices ``mu`` if that point has a branch flow."""
+def _natural_point(reduced: ReducedProblem, books: _Books) -> Linearisation:
+    """The AC point of the ensembles' answer to the substation price (no network); raises
+    :class:`PowerFlowError` if it has no branch flow."""
     flat = np.tile(reduced.head_price, (reduced.network.tree.n_branches, 1))
     xi = reduced.sensitivities(flat, np.zeros_like(flat), reduced.head_price)
     answer = reduced.answer(xi / reduced.n_devices[:, None])
     books.iterations["dp"] += 1
     lin, steps = linearise(reduced, answer.y, answer, None)
     books.iterations["power_flow"] += steps
-    if warm is not None:
-        # Start from the given consumptions, or the ensembles' answer to the given prices.
-        answer = None if "consumption_kw" in warm else evaluate(reduced, lin, mu).answer
-        y = answer.y if answer is not None else np.asarray(warm["consumption_kw"], float)
-        books.iterations["dp"] += answer is not None
-        try:
-            lin, steps = linearise(reduced, y, answer, lin.point)
-            books.iterations["power_flow"] += steps
-        except PowerFlowError:
-            pass  # keep the substation-price point
+    return lin
+
+
+def _warm_point(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray, warm: Mapping,
+                books: _Books) -> Linearisation:
+    """The AC point of a ``warm`` start: its consumptions, or the ensembles' answer to its
+    prices ``mu``; ``lin`` (the natural point) if that has no branch flow."""
+    # Start from the given consumptions, or the ensembles' answer to the given prices.
+    answer = None if "consumption_kw" in warm else evaluate(reduced, lin, mu).answer
+    y = answer.y if answer is not None else np.asarray(warm["consumption_kw"], float)
+    books.iterations["dp"] += answer is not None
+    try:
+        lin, steps = linearise(reduced, y, answer, lin.point)
+        books.iterations["power_flow"] += steps
+    except PowerFlowError:
+        pass  # keep the substation-price point
     return lin
 
 
