@@ -1,0 +1,359 @@
+"""Three-phase unbalanced power flow of a :class:`ThreePhaseFeeder`, all steps at once.
+
+The network is linear (element primitives and the source admittance give the nodal
+admittance ``Y``, ``(K, K)``, siemens); the loads are not. With ``I_s`` the source's Norton
+current and ``I_L(V)`` the current the loads draw at voltages ``V``, the power flow solves
+
+    Y V = I_s - I_L(V)
+
+as a fixed point: ``V <- Y^-1 (I_s - I_L(V))``, ``Y`` factorised once (sparse LU,
+:func:`scipy.sparse.linalg.splu`) and every step's right-hand side solved together (one
+multi-RHS solve per iteration for all ``T`` steps). On a radial feeder ``Y`` is a tree of small
+dense blocks: the LU with a fill-reducing order has no fill beyond them, so each iteration is
+``O(K)`` work per step. This is the fixed point OpenDSS's own "normal" solution iterates (its
+load currents against a factorised ``Y``), so it converges wherever OpenDSS's does, in a
+number of iterations set by how heavily the feeder is loaded (IEEE 123: 9 at its file's loads
+to 1e-12 pu).
+
+Loads per node. ``p_mw``, ``q_mvar`` ``(T, K)`` over :attr:`~ThreePhaseFeeder.bus_phases`
+replace the feeder's own: at a node with nominal load, every load entry whose first terminal is
+that node is scaled by ``p[t, k] / p_load_mw[k]`` (the same for ``q``), its load model kept; at
+a node without, the load is constant power from the node to ground. Called with the feeder's
+own loads, the file's loads are reproduced exactly.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from networks.errors import InputError, PowerFlowError
+
+
+@dataclass(frozen=True, eq=False)
+class ThreePhaseResult:
+    """Result of :func:`power_flow_3ph` over ``T`` steps."""
+
+    bus_phases: tuple[tuple[str, int], ...]
+    v: np.ndarray
+    """``(T, K)`` complex node voltages (line to neutral), V."""
+    v_pu: np.ndarray
+    """``(T, K)`` magnitudes over each node's line-to-neutral base."""
+    branch_phases: tuple[tuple[str, int], ...]
+    i_branch: np.ndarray
+    """``(T, M)`` complex current into each branch at its terminal 1, per conductor, A."""
+    s_source_mva: np.ndarray
+    """``(T,)`` complex three-phase power the source delivers at its bus, MVA."""
+    p_load_mw: np.ndarray
+    q_load_mvar: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+    max_mismatch: float
+    """Largest nodal current-balance residual at the solution, pu of the feeder's current base."""
+    method: str = "three-phase fixed point"
+    info: dict = field(default_factory=dict)
+
+    @property
+    def i_branch_a(self) -> np.ndarray:
+        """``(T, M)`` branch current magnitudes, A."""
+        return np.abs(self.i_branch)
+
+    @property
+    def p_head_mw(self) -> np.ndarray:
+        return self.s_source_mva.real
+
+    @property
+    def losses_mw(self) -> np.ndarray:
+        """``(T,)`` source power minus the loads' drawn power, MW."""
+        return self.info["losses_mw"]
+
+
+def _operators(feeder):
+    """The factorised ``Y`` and the load incidence, kept with the feeder."""
+    cached = feeder.__dict__.get("_pf_ops")
+    if cached is None:
+        y = feeder.y_network_s.tocsc()
+        # factorise Y in per unit (scaled by the voltage bases on both sides), without row
+        # pivoting and in a symmetric fill-reducing order: Y is complex symmetric and
+        # diagonally dominant; pivoting across kV levels costs accuracy (1e-9 pu stalls)
+        vb = feeder.v_base_kv * 1e3
+        scale = sp.diags(vb)
+        lu = splu((scale @ y @ scale).tocsc(), permc_spec="MMD_AT_PLUS_A",
+                  diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        loads = feeder.loads
+        m = loads.n_entries
+        k = feeder.n_nodes
+        rows = np.r_[loads.node_a, loads.node_b[loads.node_b >= 0]]
+        cols = np.r_[np.arange(m), np.flatnonzero(loads.node_b >= 0)]
+        vals = np.r_[np.ones(m), -np.ones(int((loads.node_b >= 0).sum()))]
+        incidence = sp.csr_matrix((vals, (rows, cols)), shape=(k, m))
+        branch_rows = []
+        for element in feeder.branches:
+            n1 = element.n_terminal
+            keep = np.flatnonzero(element.nodes >= 0)
+            for c in range(n1):
+                if element.nodes[c] >= 0:
+                    branch_rows.append((element.y_prim_s[c, keep], element.nodes[keep]))
+        r = np.repeat(np.arange(len(branch_rows)), [len(n) for _, n in branch_rows])
+        cc = np.concatenate([n for _, n in branch_rows]) if branch_rows else np.zeros(0, int)
+        vv = np.concatenate([y for y, _ in branch_rows]) if branch_rows else np.zeros(0)
+        branch_op = sp.csr_matrix((vv, (r, cc)), shape=(len(branch_rows), k))
+        cached = {"lu": lu, "y": y, "solve": lambda b: vb[:, None] * lu.solve(vb[:, None] * b), "incidence": incidence, "branch": branch_op,
+                  "i_source": feeder.i_source_a}
+        feeder.__dict__["_pf_ops"] = cached
+    return cached
+
+
+def load_currents(feeder, v: np.ndarray, scale_p: np.ndarray, scale_q: np.ndarray,
+                  extra: np.ndarray, ops: dict | None = None) -> np.ndarray:
+    """``(K, T)`` current drawn from each node by the loads at node voltages ``v`` ``(K, T)``.
+
+    ``scale_p``, ``scale_q`` ``(m, T)`` scale each entry's nominal power; ``extra`` ``(K, T)``
+    complex constant-power load in VA at nodes without nominal load.
+    """
+    ops = ops or _operators(feeder)
+    loads = feeder.loads
+    inc = ops["incidence"]
+    v_entry = inc.T @ v  # (m, T) voltage across each entry
+    mag = np.abs(v_entry)
+    vb = loads.v_base_kv[:, None] * 1e3
+    u = mag / vb
+    s = np.zeros_like(v_entry)
+    if loads.n_entries:
+        zp = loads.coef_p[:, 0:1] * u ** loads.exp_p[:, 0:1]
+        ip = loads.coef_p[:, 1:2] * u ** loads.exp_p[:, 1:2]
+        pp = loads.coef_p[:, 2:3] * u ** loads.exp_p[:, 2:3]
+        zq = loads.coef_q[:, 0:1] * u ** loads.exp_q[:, 0:1]
+        iq = loads.coef_q[:, 1:2] * u ** loads.exp_q[:, 1:2]
+        pq = loads.coef_q[:, 2:3] * u ** loads.exp_q[:, 2:3]
+        p_va = loads.p_mw[:, None] * 1e6 * scale_p
+        q_va = loads.q_mvar[:, None] * 1e6 * scale_q
+        s = p_va * (zp + ip + pp) + 1j * q_va * (zq + iq + pq)
+        # constant power turns constant impedance outside [v_min, v_max]
+        out = loads.z_outside[:, None] & ((u < loads.v_min_pu[:, None])
+                                          | (u > loads.v_max_pu[:, None]))
+        if out.any():
+            edge = np.where(u < loads.v_min_pu[:, None], loads.v_min_pu[:, None],
+                            loads.v_max_pu[:, None])
+            s_z = (p_va + 1j * q_va) * (u / edge) ** 2
+            s = np.where(out, s_z, s)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        i_entry = np.where(mag > 0, np.conj(s / v_entry), 0)
+        i_extra = np.where(np.abs(v) > 0, np.conj(extra / v), 0)
+    return inc @ i_entry + i_extra
+
+
+def _as_loads(feeder, p_mw, q_mvar):
+    k = feeder.n_nodes
+    p = np.atleast_2d(np.asarray(p_mw, dtype=float))
+    q = np.atleast_2d(np.asarray(q_mvar, dtype=float))
+    if p.shape != q.shape or p.ndim != 2 or p.shape[1] != k:
+        raise InputError(f"p_mw and q_mvar must be (T, {k}) arrays over the feeder's nodes "
+                         f"(bus_phases); got {np.shape(p_mw)} and {np.shape(q_mvar)}")
+    if not (np.isfinite(p).all() and np.isfinite(q).all()):
+        raise InputError("p_mw and q_mvar must be finite")
+    return p, q
+
+
+def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
+                   max_iter: int = 200, on_failure: str = "raise") -> ThreePhaseResult:
+    """Solve the unbalanced power flow of ``feeder`` at ``T`` steps of nodal loads.
+
+    Parameters
+    ----------
+    feeder:
+        A :class:`~networks.threephase.feeder.ThreePhaseFeeder`.
+    p_mw, q_mvar:
+        ``(T, K)`` loads per node (consumption positive), MW and Mvar, see the module
+        docstring; ``(K,)`` is one step; default the feeder's own loads (one step).
+    tol_v_pu:
+        A step has converged once no node voltage moves by more than this (pu of its base).
+    max_iter:
+        Fixed-point iterations allowed.
+    on_failure:
+        ``"raise"`` (default) or ``"flag"`` (failed steps get ``converged = False`` and NaN).
+
+    Returns
+    -------
+    ThreePhaseResult
+    """
+    if on_failure not in ("raise", "flag"):
+        raise InputError(f"on_failure: expected 'raise' or 'flag', got {on_failure!r}")
+    started = time.perf_counter()
+    if p_mw is None:
+        p_mw = feeder.p_load_mw
+    if q_mvar is None:
+        q_mvar = feeder.q_load_mvar
+    p, q = _as_loads(feeder, p_mw, q_mvar)
+    n_steps = p.shape[0]
+    ops = _operators(feeder)
+    loads = feeder.loads
+    p_nom, q_nom = feeder.p_load_mw, feeder.q_load_mvar
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio_p = np.where(p_nom != 0, p / np.where(p_nom != 0, p_nom, 1), 0.0)
+        ratio_q = np.where(q_nom != 0, q / np.where(q_nom != 0, q_nom, 1), 0.0)
+    scale_p = ratio_p[:, loads.node_a].T
+    scale_q = ratio_q[:, loads.node_a].T
+    extra = (np.where(p_nom == 0, p, 0.0) + 1j * np.where(q_nom == 0, q, 0.0)).T * 1e6
+    i_s = ops["i_source"][:, None]
+    vb = feeder.v_base_kv[:, None] * 1e3
+    v = ops["solve"](np.repeat(i_s, n_steps, axis=1))
+    iterations = np.zeros(n_steps, dtype=int)
+    converged = np.zeros(n_steps, dtype=bool)
+    active = np.arange(n_steps)
+    for it in range(1, max_iter + 1):
+        i_l = load_currents(feeder, v[:, active], scale_p[:, active], scale_q[:, active],
+                            extra[:, active], ops)
+        new = ops["solve"](i_s - i_l)
+        change = (np.abs(new - v[:, active]) / vb).max(axis=0)
+        v[:, active] = new
+        bad = ~np.isfinite(change)
+        done = (change < tol_v_pu) & ~bad
+        finish = done | bad | (it == max_iter)
+        if finish.any():
+            steps = active[finish]
+            iterations[steps] = it
+            converged[steps] = done[finish]
+            active = active[~finish]
+        if active.size == 0:
+            break
+    # one last iteration with a step of iterative refinement: the LU's backward error, not the
+    # fixed point, limits the last digits where near-zero impedances (switches) couple nodes
+    b = i_s - load_currents(feeder, v, scale_p, scale_q, extra, ops)
+    v_all = ops["solve"](b)
+    v_all += ops["solve"](b - ops["y"] @ v_all)
+    v_all[:, ~converged] = np.nan
+    i_l = load_currents(feeder, v_all, scale_p, scale_q, extra, ops)
+    mismatch = ops["y"] @ v_all - i_s + i_l
+    i_base = feeder.base_mva * 1e6 / 3 / vb
+    max_mismatch = float(np.nanmax(np.abs(mismatch) / i_base)) if converged.any() else np.nan
+    i_branch = (ops["branch"] @ v_all).T
+    # power delivered by the source at its bus: V_s conj(Y_s (E - V_s))
+    vs = v_all[feeder.source_nodes]
+    i_src = feeder.y_source_s @ (feeder.e_source_v[:, None] - vs)
+    s_source = (vs * np.conj(i_src)).sum(axis=0) / 1e6
+    s_load = (v_all * np.conj(i_l)).sum(axis=0) / 1e6
+    result = ThreePhaseResult(
+        bus_phases=feeder.bus_phases, v=v_all.T, v_pu=(np.abs(v_all) / vb).T,
+        branch_phases=feeder.branch_phases, i_branch=i_branch, s_source_mva=s_source,
+        p_load_mw=p, q_load_mvar=q, converged=converged, iterations=iterations,
+        max_mismatch=max_mismatch,
+        info={"tol_v_pu": tol_v_pu, "max_iter": max_iter, "losses_mw": (s_source - s_load).real,
+              "seconds": time.perf_counter() - started})
+    if (~converged).any() and on_failure == "raise":
+        steps = np.flatnonzero(~converged)
+        raise PowerFlowError(
+            f"three-phase power flow of {feeder.name!r}: {steps.size} of {n_steps} steps did not "
+            f"converge to {tol_v_pu:g} pu in {max_iter} iterations (steps "
+            f"{', '.join(str(int(s)) for s in steps[:10])}); the loads are probably beyond the "
+            "feeder's voltage-collapse point")
+    return result
+
+
+def _tree(feeder):
+    """Buses in breadth-first order from the source, each with its parent bus and the
+    elements (a parallel group) that feed it; cached on the feeder."""
+    cached = feeder.__dict__.get("_bf_tree")
+    if cached is None:
+        groups: dict[tuple[str, str], list] = {}
+        adjacency: dict[str, list[str]] = {}
+        for element in feeder.branches:
+            a, b = element.buses
+            if a == b:
+                continue
+            groups.setdefault(tuple(sorted((a, b))), []).append(element)
+            adjacency.setdefault(a, []).append(b)
+            adjacency.setdefault(b, []).append(a)
+        order, parent = [feeder.source_bus], {feeder.source_bus: None}
+        for bus in order:
+            for other in adjacency.get(bus, []):
+                if other not in parent:
+                    parent[other] = bus
+                    order.append(other)
+        nodes_of: dict[str, list[int]] = {}
+        for k, (bus, _p) in enumerate(feeder.bus_phases):
+            nodes_of.setdefault(bus, []).append(k)
+        cached = (order, parent, groups, nodes_of)
+        feeder.__dict__["_bf_tree"] = cached
+    return cached
+
+
+def branch_flow_residuals(feeder, result: ThreePhaseResult, step: int = 0) -> dict:
+    """Residuals of the three-phase branch-flow equations at ``result``'s step ``step``.
+
+    The branch currents are the branch-flow variables: swept from the leaves by current
+    balance (each bus passes up its loads' and shunts' currents and its children's), so that
+    current balance holds by construction; the equations checked are then each branch's own:
+
+    - ``voltage_drop`` (lines and switches): ``V_i - V_j - Z I_series`` per phase, with
+      ``I_series = I_j + Y_sh/2 V_j`` and ``I_j`` the swept current into bus ``j`` (pu of the
+      line's voltage base);
+    - ``current_balance`` (transformers, regulators, parallel groups, the source): the current
+      the element's primitive passes at its child terminal against the swept current (pu of the
+      feeder's current base ``base_mva / 3 / v_base``), and at the source bus the source's
+      current against the current the feeder takes.
+
+    Returns the maxima as floats. Near-zero impedances (OpenDSS switches, 1e-7 ohm) make the
+    nodal form ``Y V - I`` lose digits (``|Y| |V|`` is large); this form does not.
+    """
+    v = result.v[step]
+    loads = feeder.loads
+    p_nom, q_nom = feeder.p_load_mw, feeder.q_load_mvar
+    p, q = result.p_load_mw[step], result.q_load_mvar[step]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rp = np.where(p_nom != 0, p / np.where(p_nom != 0, p_nom, 1), 0.0)
+        rq = np.where(q_nom != 0, q / np.where(q_nom != 0, q_nom, 1), 0.0)
+    extra = (np.where(p_nom == 0, p, 0.0) + 1j * np.where(q_nom == 0, q, 0.0)) * 1e6
+    down = load_currents(feeder, v[:, None], rp[loads.node_a][:, None],
+                         rq[loads.node_a][:, None], extra[:, None])[:, 0]
+    for element in feeder.elements:
+        if len(element.buses) == 1:
+            keep = element.nodes >= 0
+            vc = np.zeros(element.nodes.size, dtype=complex)
+            vc[keep] = v[element.nodes[keep]]
+            np.add.at(down, element.nodes[keep], (element.y_prim_s @ vc)[keep])
+    order, parent, groups, _nodes_of = _tree(feeder)
+    i_base = feeder.base_mva * 1e6 / 3 / (feeder.v_base_kv * 1e3)
+    drop = 0.0
+    balance = 0.0
+    for bus in reversed(order[1:]):
+        up = parent[bus]
+        members = groups[tuple(sorted((bus, up)))]
+        if len(members) == 1 and members[0].z_ohm is not None:
+            line = members[0]
+            n = line.n_terminal
+            child_first = line.buses[0] == bus
+            at_child = line.nodes[:n] if child_first else line.nodes[n:]
+            at_parent = line.nodes[n:] if child_first else line.nodes[:n]
+            if (at_child < 0).any() or (at_parent < 0).any():
+                raise InputError(f"{line.name}: a grounded line conductor is not supported")
+            vj, vi = v[at_child], v[at_parent]
+            series = down[at_child] + line.y_shunt_s @ vj / 2
+            r = vi - vj - line.z_ohm @ series
+            drop = max(drop, float(np.max(np.abs(r) / (feeder.v_base_kv[at_child] * 1e3))))
+            down[at_parent] += series + line.y_shunt_s @ vi / 2
+            continue
+        for element in members:
+            keep = element.nodes >= 0
+            vc = np.zeros(element.nodes.size, dtype=complex)
+            vc[keep] = v[element.nodes[keep]]
+            i_terminal = element.y_prim_s @ vc
+            n = element.n_terminal
+            child_first = element.buses[0] == bus
+            child = np.zeros(element.nodes.size, dtype=bool)
+            child[:n] = child_first
+            child[n:] = not child_first
+            # the element's current out of its child terminal feeds the child bus
+            np.add.at(down, element.nodes[child & keep], i_terminal[child & keep])
+            np.add.at(down, element.nodes[~child & keep], i_terminal[~child & keep])
+        nodes = np.asarray(_nodes_of[bus])
+        balance = max(balance, float(np.max(np.abs(down[nodes]) / i_base[nodes])))
+        down[nodes] = 0.0
+    s = feeder.source_nodes
+    i_source = feeder.y_source_s @ (feeder.e_source_v - v[s])
+    balance = max(balance, float(np.max(np.abs(i_source - down[s]) / i_base[s])))
+    return {"current_balance": balance, "voltage_drop": drop}
