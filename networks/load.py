@@ -24,6 +24,10 @@ def read_net(source, name: str | None = None) -> tuple[object, str | None]:
     """
     if isinstance(source, str) and source in list_feeders():
         return create_net(source), name or source
+    if isinstance(source, str) and source.startswith("simbench:"):
+        from networks.simbench import simbench_net
+
+        return simbench_net(source[len("simbench:"):]), name or source[len("simbench:"):]
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
         if not path.is_file():
@@ -53,7 +57,10 @@ def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
     ----------
     source:
         A library name (see :func:`networks.list_feeders`), a path to a pandapower JSON file
-        (``str`` or ``os.PathLike``), or a ``pandapowerNet`` (not modified).
+        (``str`` or ``os.PathLike``), or a ``pandapowerNet`` (not modified); a SimBench code
+        ``"simbench:<code>"``; a three-phase library name (``ieee13``, ``ieee34``,
+        ``ieee123``, ``ieee-european-lv-3ph``) or an OpenDSS ``.dss`` file, which give a
+        :class:`~networks.threephase.feeder.ThreePhaseFeeder` (:mod:`networks.threephase`).
     name:
         Feeder name; default the library name, the file stem or ``net.name``.
     trafo_model:
@@ -65,8 +72,25 @@ def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
         Unknown name or missing file, or a net the conversion rejects (a net with several
         external grids: use :func:`load_feeders`).
     """
+    three_phase = _three_phase(source, name)
+    if three_phase is not None:
+        return three_phase
     net, default = read_net(source, name)
     return from_pandapower(net, name=default, trafo_model=trafo_model)
+
+
+def _three_phase(source, name):
+    """The three-phase feeder of a three-phase library name or an OpenDSS ``.dss`` path, else
+    ``None`` (:mod:`networks.threephase`)."""
+    from networks.threephase.library import list_three_phase, load_three_phase
+
+    if isinstance(source, str) and source in list_three_phase():
+        return load_three_phase(source)
+    if isinstance(source, (str, os.PathLike)) and str(source).lower().endswith(".dss"):
+        from networks.threephase.opendss import from_opendss
+
+        return from_opendss(source, name=name)
+    return None
 
 
 def load_feeders(source, name: str | None = None, trafo_model: str = "t") -> list[Feeder]:

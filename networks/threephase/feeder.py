@@ -26,9 +26,9 @@ Loads (:class:`PhaseLoads`), one entry per load and phase: the entry draws
 ``node_b`` (``-1``: ground, a wye load; a node: a delta load across the pair), with
 ``v = |V_a - V_b| / v_base`` (the entry's own base, line-to-neutral for wye, line-to-line for
 delta); constant power is ``(0, 0, 1)`` on exponents ``(2, 1, 0)``, constant impedance
-``(1, 0, 0)``, constant current ``(0, 1, 0)``, a ZIP load its shares. A constant-power entry
-turns into the constant impedance that draws ``p0 + j q0`` at ``v_min_pu`` below it (and at
-``v_max_pu`` above), as OpenDSS's load model 1 does.
+``(1, 0, 0)``, constant current ``(0, 1, 0)``, a ZIP load its shares. An entry with
+``z_outside`` (OpenDSS's load models 1 and 5) turns into the constant impedance that draws its
+model's power at ``v_min_pu`` below it (and at ``v_max_pu`` above), as OpenDSS does.
 """
 
 from __future__ import annotations

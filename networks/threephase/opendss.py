@@ -16,8 +16,8 @@ element's primitive itself (:mod:`networks.threephase.primitives`):
   controls (``taps="settled"``), or as written in the file (``taps="file"``).
 - **Capacitors**: ``kvar`` and ``kV`` (their steps' states as in the file, no CapControl).
 - **Loads**: per phase, wye or delta, ``kW``/``kvar`` split evenly over the phases, the load
-  model (1 constant power with OpenDSS's constant-impedance fallback outside
-  ``[Vminpu, Vmaxpu]``, 2 constant impedance, 3 and 7 constant P with quadratic Q, 4 CVR
+  model (1 constant power and 5 constant current, both with OpenDSS's constant-impedance
+  fallback outside ``[Vminpu, Vmaxpu]``, matched at the edge; 2 constant impedance, 3 and 7 constant P with quadratic Q, 4 CVR
   exponents, 5 constant current, 6 constant power, 8 ZIP shares) and the daily load shape.
 - **The source** (``Vsource``): its Thevenin admittance (the ``YPrim`` block of its series
   impedance, which OpenDSS derives from ``MVAsc3``/``MVAsc1`` or ``Z1``/``Z0``) and its ideal
@@ -379,7 +379,7 @@ def _loads(dss, path, lookup, v_base_kv) -> tuple[PhaseLoads, dict]:
             rows["eq"].append(eq)
             rows["vmin"].append(dss.Loads.Vminpu())
             rows["vmax"].append(dss.Loads.Vmaxpu())
-            rows["zout"].append(model in (1, 6))
+            rows["zout"].append(model in (1, 5, 6))
             rows["shape"].append(daily.lower() if daily else None)
     as_f = lambda key: np.asarray(rows[key], dtype=float)  # noqa: E731
     loads = PhaseLoads(

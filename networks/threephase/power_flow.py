@@ -139,7 +139,10 @@ def load_currents(feeder, v: np.ndarray, scale_p: np.ndarray, scale_q: np.ndarra
         if out.any():
             edge = np.where(u < loads.v_min_pu[:, None], loads.v_min_pu[:, None],
                             loads.v_max_pu[:, None])
-            s_z = (p_va + 1j * q_va) * (u / edge) ** 2
+            # the power the entry's own model draws at the edge, then constant impedance
+            s_edge = p_va * (loads.coef_p[:, None, :] * edge[..., None] ** loads.exp_p[:, None, :]).sum(-1) \
+                + 1j * q_va * (loads.coef_q[:, None, :] * edge[..., None] ** loads.exp_q[:, None, :]).sum(-1)
+            s_z = s_edge * (u / edge) ** 2
             s = np.where(out, s_z, s)
     with np.errstate(divide="ignore", invalid="ignore"):
         i_entry = np.where(mag > 0, np.conj(s / v_entry), 0)

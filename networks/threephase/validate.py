@@ -79,10 +79,12 @@ def check_topology(feeder, where: str = "") -> list[str]:
         shown = ", ".join(f"{b}.{p}" for b, p in missing[:8]) + (", ..." if len(missing) > 8
                                                                   else "")
         at = sorted({e.name for e in feeder.elements
-                     if any(feeder.bus_phases[n] in missing for n in e.nodes if n >= 0)})
+                     if any(feeder.bus_phases[n] in missing for n in e.nodes if n >= 0)}
+                    | {name for name, a in zip(feeder.loads.names, feeder.loads.node_a)
+                       if feeder.bus_phases[a] in missing})
         raise InputError(
             f"{prefix}{len(missing)} node(s) are not connected to the source through any "
-            f"phase (isolated phase): {shown}; elements at them: {', '.join(at[:8]) or 'none'}")
+            f"phase (isolated phase) {shown}; elements at them: {', '.join(at[:8]) or 'none'}")
     return notes
 
 
