@@ -63,6 +63,7 @@ import pandas as pd
 
 from networks.errors import InputError
 from networks.feeder import Feeder
+from networks.parallel_branches import merge_parallel
 from networks.topology import _listing, merge_buses, radial_tree
 
 SUPPORTED = frozenset(
@@ -146,6 +147,7 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
     trafos = _trafo_branches(net, bus_live, vn, base_mva, trafo_model)
     branches = pd.concat([lines, trafos], ignore_index=True)
     linked = branches[branches["live_from"] & branches["live_to"]].reset_index(drop=True)
+    linked = merge_parallel(linked, kept)  # parallel lines and trafos: one exact branch each
     dangling = branches[branches["live_from"] ^ branches["live_to"]]
 
     loaded = {}

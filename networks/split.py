@@ -53,6 +53,7 @@ from networks.convert import (
     _trafo_branches,
 )
 from networks.errors import InputError
+from networks.parallel_branches import merge_parallel
 from networks.topology import _listing, merge_buses, radial_tree
 
 _BUS_ELEMENTS = ("load", "sgen", "storage", "motor", "asymmetric_load", "asymmetric_sgen",
@@ -102,7 +103,7 @@ def split_net(net, name: str) -> list[FeederPart]:
 
     branches = pd.concat([_line_branches(net, bus_live, vn, 1.0, float(net.f_hz)),
                           _trafo_branches(net, bus_live, vn, 1.0, "t")], ignore_index=True)
-    linked = branches[branches["live_from"] & branches["live_to"]]
+    linked = merge_parallel(branches[branches["live_from"] & branches["live_to"]], kept)
     dangling = branches[branches["live_from"] ^ branches["live_to"]]
     graph = nx.MultiGraph()
     graph.add_nodes_from(set(kept.values()))

@@ -1,4 +1,5 @@
-"""``from_opendss(path)``: an OpenDSS circuit -> :class:`~networks.threephase.feeder.ThreePhaseFeeder`.
+"""``from_opendss(path)``: an OpenDSS circuit as a three-phase feeder
+(:class:`~networks.threephase.feeder.ThreePhaseFeeder`).
 
 OpenDSSDirect.py (the ``opendssdirect.py`` package, which bundles the DSS C-API engine) parses
 the file and its redirects; the reader then takes each element's *data* from it and builds the
@@ -17,7 +18,8 @@ element's primitive itself (:mod:`networks.threephase.primitives`):
 - **Capacitors**: ``kvar`` and ``kV`` (their steps' states as in the file, no CapControl).
 - **Loads**: per phase, wye or delta, ``kW``/``kvar`` split evenly over the phases, the load
   model (1 constant power and 5 constant current, both with OpenDSS's constant-impedance
-  fallback outside ``[Vminpu, Vmaxpu]``, matched at the edge; 2 constant impedance, 3 and 7 constant P with quadratic Q, 4 CVR
+  fallback outside ``[Vminpu, Vmaxpu]``, matched at the edge; 2 constant impedance, 3 and 7
+  constant P with quadratic Q, 4 CVR
   exponents, 5 constant current, 6 constant power, 8 ZIP shares) and the daily load shape.
 - **The source** (``Vsource``): its Thevenin admittance (the ``YPrim`` block of its series
   impedance, which OpenDSS derives from ``MVAsc3``/``MVAsc1`` or ``Z1``/``Z0``) and its ideal

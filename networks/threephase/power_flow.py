@@ -102,7 +102,8 @@ def _operators(feeder):
         cc = np.concatenate([n for _, n in branch_rows]) if branch_rows else np.zeros(0, int)
         vv = np.concatenate([y for y, _ in branch_rows]) if branch_rows else np.zeros(0)
         branch_op = sp.csr_matrix((vv, (r, cc)), shape=(len(branch_rows), k))
-        cached = {"lu": lu, "y": y, "solve": lambda b: vb[:, None] * lu.solve(vb[:, None] * b), "incidence": incidence, "branch": branch_op,
+        cached = {"lu": lu, "y": y, "incidence": incidence, "branch": branch_op,
+                  "solve": lambda b: vb[:, None] * lu.solve(vb[:, None] * b),
                   "i_source": feeder.i_source_a}
         feeder.__dict__["_pf_ops"] = cached
     return cached
@@ -140,8 +141,10 @@ def load_currents(feeder, v: np.ndarray, scale_p: np.ndarray, scale_q: np.ndarra
             edge = np.where(u < loads.v_min_pu[:, None], loads.v_min_pu[:, None],
                             loads.v_max_pu[:, None])
             # the power the entry's own model draws at the edge, then constant impedance
-            s_edge = p_va * (loads.coef_p[:, None, :] * edge[..., None] ** loads.exp_p[:, None, :]).sum(-1) \
-                + 1j * q_va * (loads.coef_q[:, None, :] * edge[..., None] ** loads.exp_q[:, None, :]).sum(-1)
+            at = edge[..., None]
+            s_edge = (p_va * (loads.coef_p[:, None, :] * at ** loads.exp_p[:, None, :]).sum(-1)
+                      + 1j * q_va * (loads.coef_q[:, None, :] * at ** loads.exp_q[:, None, :])
+                      .sum(-1))
             s_z = s_edge * (u / edge) ** 2
             s = np.where(out, s_z, s)
     with np.errstate(divide="ignore", invalid="ignore"):
