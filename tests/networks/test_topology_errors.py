@@ -56,11 +56,15 @@ def test_closing_an_ieee33_tie_line_is_a_mesh_named_by_its_buses():
     assert all(graph.has_edge(u, v) for u, v in zip(cycle, cycle[1:] + cycle[:1], strict=True))
 
 
-def test_parallel_lines_are_a_mesh():
+def test_parallel_lines_merge_into_one_branch():
+    """Two lines between the same buses are one branch (networks.parallel_branches), not a
+    mesh; test_parallel_branches.py checks the merged feeder against pandapower."""
     net = small_net()
+    before = from_pandapower(net)
     pp.create_line_from_parameters(net, 1, 2, 0.1, 0.2, 0.08, 0.0, 0.3)
-    with pytest.raises(InputError, match=r"cycle through buses \[(1, 2|2, 1)\] via \[line"):
-        from_pandapower(net)
+    after = from_pandapower(net)
+    assert after.n_buses == before.n_buses
+    assert "parallel" not in str(after.branch_elements)
 
 
 def test_line_between_fused_buses_is_a_mesh():
