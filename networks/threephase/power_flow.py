@@ -82,8 +82,16 @@ def _operators(feeder):
         # diagonally dominant; pivoting across kV levels costs accuracy (1e-9 pu stalls)
         vb = feeder.v_base_kv * 1e3
         scale = sp.diags(vb)
-        lu = splu((scale @ y @ scale).tocsc(), permc_spec="MMD_AT_PLUS_A",
-                  diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+        scaled = (scale @ y @ scale).tocsc()
+        try:
+            lu = splu(scaled, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                      options={"SymmetricMode": True})
+        except RuntimeError:  # a zero pivot in that order: pivot after all
+            try:
+                lu = splu(scaled, permc_spec="COLAMD")
+            except RuntimeError as exc:
+                raise InputError(f"feeder {feeder.name!r}: the network admittance is singular "
+                                 "(a node without a path to ground or the source)") from exc
         loads = feeder.loads
         m = loads.n_entries
         k = feeder.n_nodes

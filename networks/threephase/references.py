@@ -82,10 +82,12 @@ def opendss_reference(feeder, multipliers=None, *, tolerance: float = 1e-12) -> 
             "seconds": seconds, "iterations": iterations}
 
 
-def runpp_3ph_reference(feeder, **options) -> dict:
+def runpp_3ph_reference(feeder, sn_mva: float = 1e-3, **options) -> dict:
     """pandapower's ``runpp_3ph`` on the net ``feeder`` was read from (a copy).
 
-    Returns ``v_pu`` ``(1, K)`` in the feeder's node order (phase magnitudes per unit of the
+    ``sn_mva`` replaces the net's power base for the run (see the code: pandapower's outer
+    iteration stops at a fixed per-unit mismatch). Returns ``v_pu`` ``(1, K)`` in the feeder's
+    node order (phase magnitudes per unit of the
     line-to-neutral base) and ``seconds``.
     """
     import copy
@@ -96,6 +98,10 @@ def runpp_3ph_reference(feeder, **options) -> dict:
     from pandapower.pf.runpp_3ph import runpp_3ph
 
     net = copy.deepcopy(net)
+    # runpp_3ph's outer loop stops at a fixed 3e-8 pu power mismatch on net.sn_mva; the
+    # results do not depend on sn_mva, so a small base makes that stop tight (3e-8 pu of
+    # 1 kVA), as OpenDSS's tolerance is set tight above
+    net.sn_mva = sn_mva
     started = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
