@@ -13,7 +13,8 @@ nominal power factor), up to four ways:
   with its defaults, read ``res_bus`` (library feeders only).
 
 Then the time to split each multi-feeder library net into its feeders and convert them
-(:func:`networks.load_feeders`, the net already built), medians over repeats.
+(:func:`networks.load_feeders`, the net already built), medians over repeats; then the
+three-phase power flow against OpenDSS (:mod:`hybrid.bench.threephase`).
 
 Timings are medians (and the best) over repeats in this process; ``x sweep`` is a method's
 median divided by the sweep's. ``max |dv|`` is the largest voltage difference of the method
@@ -167,6 +168,12 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
                             _format(row["best_s"] * 1e3))
     console.print(split_table)
     rows += [{"kind": "split", **row} for row in split]
+    from hybrid.bench.threephase import rows as three_phase_rows
+    from hybrid.bench.threephase import table as three_phase_table
+
+    three_phase = three_phase_rows(quick)
+    console.print(three_phase_table(three_phase))
+    rows += three_phase
     if json_path is not None:
         write_rows(rows, json_path)
     return rows

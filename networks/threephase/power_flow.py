@@ -77,44 +77,94 @@ def _operators(feeder):
     cached = feeder.__dict__.get("_pf_ops")
     if cached is None:
         y = feeder.y_network_s.tocsc()
-        # factorise Y in per unit (scaled by the voltage bases on both sides), without row
-        # pivoting and in a symmetric fill-reducing order: Y is complex symmetric and
-        # diagonally dominant; pivoting across kV levels costs accuracy (1e-9 pu stalls)
+        # factorise Y in per unit (scaled by the voltage bases on both sides), without
+        # pivoting across buses: by block elimination on the bus tree where Y has its
+        # structure (O(K) per solve), else by sparse LU in a symmetric order; pivoting across
+        # kV levels costs accuracy (1e-9 pu stalls)
         vb = feeder.v_base_kv * 1e3
         scale = sp.diags(vb)
-        scaled = (scale @ y @ scale).tocsc()
-        try:
-            lu = splu(scaled, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                      options={"SymmetricMode": True})
-        except RuntimeError:  # a zero pivot in that order: pivot after all
-            try:
-                lu = splu(scaled, permc_spec="COLAMD")
-            except RuntimeError as exc:
-                raise InputError(f"feeder {feeder.name!r}: the network admittance is singular "
-                                 "(a node without a path to ground or the source)") from exc
+        operators = _load_and_branch_operators(feeder)
+        # the loads' constant-impedance equivalent at nominal power and voltage goes into the
+        # factorised matrix (as OpenDSS does); the fixed point then only carries each load's
+        # departure from it, which contracts several times faster
         loads = feeder.loads
-        m = loads.n_entries
-        k = feeder.n_nodes
-        rows = np.r_[loads.node_a, loads.node_b[loads.node_b >= 0]]
-        cols = np.r_[np.arange(m), np.flatnonzero(loads.node_b >= 0)]
-        vals = np.r_[np.ones(m), -np.ones(int((loads.node_b >= 0).sum()))]
-        incidence = sp.csr_matrix((vals, (rows, cols)), shape=(k, m))
-        branch_rows = []
-        for element in feeder.branches:
-            n1 = element.n_terminal
-            keep = np.flatnonzero(element.nodes >= 0)
-            for c in range(n1):
-                if element.nodes[c] >= 0:
-                    branch_rows.append((element.y_prim_s[c, keep], element.nodes[keep]))
-        r = np.repeat(np.arange(len(branch_rows)), [len(n) for _, n in branch_rows])
-        cc = np.concatenate([n for _, n in branch_rows]) if branch_rows else np.zeros(0, int)
-        vv = np.concatenate([y for y, _ in branch_rows]) if branch_rows else np.zeros(0)
-        branch_op = sp.csr_matrix((vv, (r, cc)), shape=(len(branch_rows), k))
-        cached = {"lu": lu, "y": y, "incidence": incidence, "branch": branch_op,
-                  "solve": lambda b: vb[:, None] * lu.solve(vb[:, None] * b),
-                  "i_source": feeder.i_source_a}
+        y_entry = (loads.p_mw - 1j * loads.q_mvar) * 1e6 / (loads.v_base_kv * 1e3) ** 2
+        inc = operators["incidence"]
+        y_load = (inc @ sp.diags(y_entry) @ inc.T).tocsc()
+        scaled = (scale @ (y + y_load) @ scale).tocsc()
+        solver = _tree_solver(feeder, scaled)
+        if solver is not None:
+            solve = solver.solve
+        else:
+            solve = _superlu(feeder, scaled).solve
+        cached = {"y": y, "y_load": y_load,
+                  "solve": lambda b: vb[:, None] * solve(vb[:, None] * b)}
+        cached.update(operators)
+        cached["i_source"] = feeder.i_source_a
         feeder.__dict__["_pf_ops"] = cached
     return cached
+
+
+def _tree_solver(feeder, scaled):
+    """The block-tree elimination of ``scaled`` (:mod:`networks.threephase.tree_solve`), or
+    ``None`` where the admittance does not have the tree's structure."""
+    from networks.threephase.tree_solve import BlockTreeSolver
+
+    order, parent_of, _groups, nodes_of = _tree(feeder)
+    if len(order) != feeder.n_buses:
+        return None
+    position = {bus: i for i, bus in enumerate(order)}
+    parent = np.array([-1 if parent_of[b] is None else position[parent_of[b]] for b in order])
+    depth = np.zeros(len(order), dtype=int)
+    for i in range(1, len(order)):
+        depth[i] = depth[parent[i]] + 1
+    bus_of_node = np.empty(feeder.n_nodes, dtype=int)
+    slot_of_node = np.empty(feeder.n_nodes, dtype=int)
+    width = 1
+    for bus, nodes in nodes_of.items():
+        bus_of_node[nodes] = position[bus]
+        slot_of_node[nodes] = np.arange(len(nodes))
+        width = max(width, len(nodes))
+    try:
+        return BlockTreeSolver(scaled, bus_of_node, slot_of_node, parent, depth, width)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+
+
+def _superlu(feeder, scaled):
+    """Sparse LU of ``scaled`` (no row pivoting first, then with pivoting)."""
+    try:
+        return splu(scaled, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                    options={"SymmetricMode": True})
+    except RuntimeError:  # a zero pivot in that order: pivot after all
+        try:
+            return splu(scaled, permc_spec="COLAMD")
+        except RuntimeError as exc:
+            raise InputError(f"feeder {feeder.name!r}: the network admittance is singular "
+                             "(a node without a path to ground or the source)") from exc
+
+
+def _load_and_branch_operators(feeder) -> dict:
+    """Load incidence and the terminal-1 branch-current operator."""
+    loads = feeder.loads
+    m = loads.n_entries
+    k = feeder.n_nodes
+    rows = np.r_[loads.node_a, loads.node_b[loads.node_b >= 0]]
+    cols = np.r_[np.arange(m), np.flatnonzero(loads.node_b >= 0)]
+    vals = np.r_[np.ones(m), -np.ones(int((loads.node_b >= 0).sum()))]
+    incidence = sp.csr_matrix((vals, (rows, cols)), shape=(k, m))
+    branch_rows = []
+    for element in feeder.branches:
+        n1 = element.n_terminal
+        keep = np.flatnonzero(element.nodes >= 0)
+        for c in range(n1):
+            if element.nodes[c] >= 0:
+                branch_rows.append((element.y_prim_s[c, keep], element.nodes[keep]))
+    r = np.repeat(np.arange(len(branch_rows)), [len(n) for _, n in branch_rows])
+    cc = np.concatenate([n for _, n in branch_rows]) if branch_rows else np.zeros(0, int)
+    vv = np.concatenate([y for y, _ in branch_rows]) if branch_rows else np.zeros(0)
+    branch_op = sp.csr_matrix((vv, (r, cc)), shape=(len(branch_rows), k))
+    return {"incidence": incidence, "branch": branch_op}
 
 
 def load_currents(feeder, v: np.ndarray, scale_p: np.ndarray, scale_q: np.ndarray,
@@ -122,7 +172,7 @@ def load_currents(feeder, v: np.ndarray, scale_p: np.ndarray, scale_q: np.ndarra
     """``(K, T)`` current drawn from each node by the loads at node voltages ``v`` ``(K, T)``.
 
     ``scale_p``, ``scale_q`` ``(m, T)`` scale each entry's nominal power; ``extra`` ``(K, T)``
-    complex constant-power load in VA at nodes without nominal load.
+    complex constant-power load in VA at nodes without nominal load (``None``: none).
     """
     ops = ops or _operators(feeder)
     loads = feeder.loads
@@ -133,32 +183,46 @@ def load_currents(feeder, v: np.ndarray, scale_p: np.ndarray, scale_q: np.ndarra
     u = mag / vb
     s = np.zeros_like(v_entry)
     if loads.n_entries:
-        zp = loads.coef_p[:, 0:1] * u ** loads.exp_p[:, 0:1]
-        ip = loads.coef_p[:, 1:2] * u ** loads.exp_p[:, 1:2]
-        pp = loads.coef_p[:, 2:3] * u ** loads.exp_p[:, 2:3]
-        zq = loads.coef_q[:, 0:1] * u ** loads.exp_q[:, 0:1]
-        iq = loads.coef_q[:, 1:2] * u ** loads.exp_q[:, 1:2]
-        pq = loads.coef_q[:, 2:3] * u ** loads.exp_q[:, 2:3]
         p_va = loads.p_mw[:, None] * 1e6 * scale_p
         q_va = loads.q_mvar[:, None] * 1e6 * scale_q
-        s = p_va * (zp + ip + pp) + 1j * q_va * (zq + iq + pq)
+        s = p_va * _polynomial(loads.coef_p, loads.exp_p, u) \
+            + 1j * q_va * _polynomial(loads.coef_q, loads.exp_q, u)
         # constant power turns constant impedance outside [v_min, v_max]
-        out = loads.z_outside[:, None] & ((u < loads.v_min_pu[:, None])
-                                          | (u > loads.v_max_pu[:, None]))
-        if out.any():
-            edge = np.where(u < loads.v_min_pu[:, None], loads.v_min_pu[:, None],
-                            loads.v_max_pu[:, None])
-            # the power the entry's own model draws at the edge, then constant impedance
-            at = edge[..., None]
-            s_edge = (p_va * (loads.coef_p[:, None, :] * at ** loads.exp_p[:, None, :]).sum(-1)
-                      + 1j * q_va * (loads.coef_q[:, None, :] * at ** loads.exp_q[:, None, :])
-                      .sum(-1))
-            s_z = s_edge * (u / edge) ** 2
-            s = np.where(out, s_z, s)
+        if loads.z_outside.any():
+            vmin, vmax = loads.v_min_pu[:, None], loads.v_max_pu[:, None]
+            out = loads.z_outside[:, None] & ((u < vmin) | (u > vmax))
+            if out.any():
+                rows = np.flatnonzero(out.any(axis=1))
+                uo = u[rows]
+                edge = np.where(uo < vmin[rows], vmin[rows], vmax[rows])
+                # the power the entry's own model draws at the edge, then constant impedance
+                at = edge[..., None]
+                s_edge = (p_va[rows] * (loads.coef_p[rows, None, :]
+                                        * at ** loads.exp_p[rows, None, :]).sum(-1)
+                          + 1j * q_va[rows] * (loads.coef_q[rows, None, :]
+                                               * at ** loads.exp_q[rows, None, :]).sum(-1))
+                s[rows] = np.where(out[rows], s_edge * (uo / edge) ** 2, s[rows])
     with np.errstate(divide="ignore", invalid="ignore"):
-        i_entry = np.where(mag > 0, np.conj(s / v_entry), 0)
+        i_entry = np.conj(s) / np.conj(v_entry)
+        i_entry[mag == 0] = 0
+        if extra is None:
+            return inc @ i_entry
         i_extra = np.where(np.abs(v) > 0, np.conj(extra / v), 0)
     return inc @ i_entry + i_extra
+
+
+_STANDARD_EXPONENTS = np.array([2.0, 1.0, 0.0])
+
+
+def _polynomial(coef: np.ndarray, exp: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``(m, T)`` ``sum_k coef[:, k] u**exp[:, k]``, fast for the ZIP exponents (2, 1, 0)."""
+    standard = (exp == _STANDARD_EXPONENTS).all(axis=1)
+    out = coef[:, 0:1] * u * u + coef[:, 1:2] * u + coef[:, 2:3]
+    if not standard.all():
+        rows = np.flatnonzero(~standard)
+        uo = u[rows]
+        out[rows] = sum(coef[rows, k:k + 1] * uo ** exp[rows, k:k + 1] for k in range(3))
+    return out
 
 
 def _as_loads(feeder, p_mw, q_mvar):
@@ -174,7 +238,8 @@ def _as_loads(feeder, p_mw, q_mvar):
 
 
 def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
-                   max_iter: int = 200, on_failure: str = "raise") -> ThreePhaseResult:
+                   max_iter: int = 200, on_failure: str = "raise",
+                   anderson: bool = True) -> ThreePhaseResult:
     """Solve the unbalanced power flow of ``feeder`` at ``T`` steps of nodal loads.
 
     Parameters
@@ -190,6 +255,9 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
         Fixed-point iterations allowed.
     on_failure:
         ``"raise"`` (default) or ``"flag"`` (failed steps get ``converged = False`` and NaN).
+    anderson:
+        Accelerate the fixed point by Anderson mixing of its last three iterates (default; it
+        roughly halves the iterations), or plain fixed-point iteration.
 
     Returns
     -------
@@ -213,35 +281,42 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
     scale_p = ratio_p[:, loads.node_a].T
     scale_q = ratio_q[:, loads.node_a].T
     extra = (np.where(p_nom == 0, p, 0.0) + 1j * np.where(q_nom == 0, q, 0.0)).T * 1e6
+    extra_at = (lambda cols: extra[:, cols]) if extra.any() else (lambda cols: None)
     i_s = ops["i_source"][:, None]
     vb = feeder.v_base_kv[:, None] * 1e3
     v = ops["solve"](np.repeat(i_s, n_steps, axis=1))
     iterations = np.zeros(n_steps, dtype=int)
     converged = np.zeros(n_steps, dtype=bool)
     active = np.arange(n_steps)
+    history: list[tuple[np.ndarray, np.ndarray]] = []  # (f, g) of the last iterations
     for it in range(1, max_iter + 1):
-        i_l = load_currents(feeder, v[:, active], scale_p[:, active], scale_q[:, active],
-                            extra[:, active], ops)
-        new = ops["solve"](i_s - i_l)
-        change = (np.abs(new - v[:, active]) / vb).max(axis=0)
-        v[:, active] = new
+        x = v[:, active]
+        i_l = load_currents(feeder, x, scale_p[:, active], scale_q[:, active],
+                            extra_at(active), ops)
+        g = ops["solve"](i_s - i_l + ops["y_load"] @ x)
+        f = (g - x) / vb  # the fixed point's residual, pu
+        change = np.abs(f).max(axis=0)
+        v[:, active] = _anderson(history, f, g / vb) * vb if anderson else g
         bad = ~np.isfinite(change)
         done = (change < tol_v_pu) & ~bad
         finish = done | bad | (it == max_iter)
         if finish.any():
             steps = active[finish]
+            v[:, steps] = g[:, finish]
             iterations[steps] = it
             converged[steps] = done[finish]
             active = active[~finish]
+            history = [(hf[:, ~finish], hg[:, ~finish]) for hf, hg in history]
         if active.size == 0:
             break
     # one last iteration with a step of iterative refinement: the LU's backward error, not the
     # fixed point, limits the last digits where near-zero impedances (switches) couple nodes
-    b = i_s - load_currents(feeder, v, scale_p, scale_q, extra, ops)
+    b = i_s - load_currents(feeder, v, scale_p, scale_q, extra_at(slice(None)), ops) \
+        + ops["y_load"] @ v
     v_all = ops["solve"](b)
-    v_all += ops["solve"](b - ops["y"] @ v_all)
+    v_all += ops["solve"](b - (ops["y"] + ops["y_load"]) @ v_all)
     v_all[:, ~converged] = np.nan
-    i_l = load_currents(feeder, v_all, scale_p, scale_q, extra, ops)
+    i_l = load_currents(feeder, v_all, scale_p, scale_q, extra_at(slice(None)), ops)
     mismatch = ops["y"] @ v_all - i_s + i_l
     i_base = feeder.base_mva * 1e6 / 3 / vb
     max_mismatch = float(np.nanmax(np.abs(mismatch) / i_base)) if converged.any() else np.nan
@@ -294,6 +369,38 @@ def _tree(feeder):
         cached = (order, parent, groups, nodes_of)
         feeder.__dict__["_bf_tree"] = cached
     return cached
+
+
+ANDERSON_MEMORY = 3
+
+
+def _anderson(history: list, f: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Anderson mixing, per step (column): the next iterate from the map's values ``g`` and
+    residuals ``f`` ``(K, T)`` and the previous ones in ``history`` (updated in place).
+
+    With ``dF``, ``dG`` the differences of consecutive residuals and values, the real
+    coefficients ``gamma`` minimise ``|f - dF gamma|`` (least squares per column, on the real
+    and imaginary parts) and the iterate is ``g - dG gamma``.
+    """
+    history.append((f, g))
+    if len(history) > ANDERSON_MEMORY + 1:
+        del history[0]
+    if len(history) < 2:
+        return g
+    d_f = np.stack([history[i + 1][0] - history[i][0] for i in range(len(history) - 1)])
+    d_g = np.stack([history[i + 1][1] - history[i][1] for i in range(len(history) - 1)])
+    d_ft = np.ascontiguousarray(d_f.transpose(2, 0, 1))  # (T, m, K)
+    gram = np.matmul(d_ft.conj(), d_ft.transpose(0, 2, 1)).real
+    rhs = np.matmul(d_ft.conj(), f.T[:, :, None])[..., 0].real
+    m = gram.shape[-1]
+    ridge = 1e-12 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(m) + 1e-300
+    try:
+        gamma = np.linalg.solve(gram + ridge, rhs[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        return g
+    if not np.isfinite(gamma).all():
+        return g
+    return g - (d_g * gamma.T[:, None, :]).sum(axis=0)
 
 
 def branch_flow_residuals(feeder, result: ThreePhaseResult, step: int = 0) -> dict:

@@ -21,7 +21,8 @@ from networks.errors import InputError, PowerFlowError
 from networks.threephase.opendss import compile_file
 
 
-def opendss_reference(feeder, multipliers=None, *, tolerance: float = 1e-12) -> dict:
+def opendss_reference(feeder, multipliers=None, *, tolerance: float = 1e-12,
+                      currents: bool = True) -> dict:
     """OpenDSS's own solution of ``feeder``'s file at its loads (times ``multipliers``).
 
     Parameters
@@ -33,6 +34,8 @@ def opendss_reference(feeder, multipliers=None, *, tolerance: float = 1e-12) -> 
         at the file's loads.
     tolerance:
         OpenDSS's convergence tolerance (its default, 1e-4, is far looser than 1e-6 pu).
+    currents:
+        Read the branch currents too (``False``: ``i_branch`` is ``None``; for timing).
 
     Returns
     -------
@@ -69,6 +72,8 @@ def opendss_reference(feeder, multipliers=None, *, tolerance: float = 1e-12) -> 
         iterations[t] = dss.Solution.Iterations()
         raw = np.asarray(dss.Circuit.AllBusVolts())
         v_out[t] = (raw[0::2] + 1j * raw[1::2])[order]
+        if not currents:
+            continue
         column = 0
         for element in branches:
             dss.Circuit.SetActiveElement(element.name)
@@ -78,7 +83,8 @@ def opendss_reference(feeder, multipliers=None, *, tolerance: float = 1e-12) -> 
                 if element.nodes[c] >= 0:
                     i_out[t, column] = current[c]
                     column += 1
-    return {"v": v_out, "v_pu": np.abs(v_out) / (feeder.v_base_kv * 1e3), "i_branch": i_out,
+    return {"v": v_out, "v_pu": np.abs(v_out) / (feeder.v_base_kv * 1e3),
+            "i_branch": i_out if currents else None,
             "seconds": seconds, "iterations": iterations}
 
 
