@@ -142,6 +142,9 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
     """
     from hybrid.cases import load_case, parse_assignment
 
+    from hybrid.cli.check_threephase import preview_three_phase
+
+    preview_three_phase(case_path, quiet)  # a three-phase source: shown before the case
     overrides = dict(parse_assignment(text) for text in assignments)
     case = load_case(case_path).with_overrides(overrides)
     case.options()  # the solver's settings too (Ipopt options Ipopt refuses are bad input)

@@ -38,3 +38,19 @@ def load_three_phase(name: str):
     from networks.threephase.pandapower3ph import from_pandapower_3ph
 
     return from_pandapower_3ph(create_net("ieee-european-lv"), name=name)
+
+
+BALANCED_EQUIVALENT = {"ieee-european-lv-3ph": "ieee-european-lv"}
+"""Three-phase library feeders with a balanced library equivalent (the optimiser's feeder)."""
+
+
+def is_three_phase_source(source) -> bool:
+    """Whether ``source`` (a case's ``[feeder] source``) names a three-phase feeder: a
+    three-phase library name or an OpenDSS ``.dss`` file."""
+    text = str(source)
+    return text in THREE_PHASE_LIBRARY or text.lower().endswith(".dss")
+
+
+def balanced_equivalent(source) -> str | None:
+    """The balanced library feeder standing for a three-phase ``source``, or ``None``."""
+    return BALANCED_EQUIVALENT.get(str(source))

@@ -1,0 +1,49 @@
+"""Case files whose ``[feeder] source`` is a three-phase feeder: shown by check, refused by
+solve (exit 2, nothing written)."""
+
+from __future__ import annotations
+
+import shutil
+
+from click.testing import CliRunner
+
+from hybrid.cli.errors import EXIT_BAD_INPUT
+from hybrid.cli.main import main
+from networks.threephase.library import OPENDSS_DATA
+
+CASE = """name = "ieee13-3ph"
+[feeder]
+source = "feeders/IEEE13Nodeckt.dss"
+[horizon]
+steps = 4
+step_minutes = 60
+[prices]
+price_per_mwh = 40.0
+"""
+
+
+def _case(tmp_path):
+    shutil.copytree(OPENDSS_DATA / "ieee13", tmp_path / "feeders")
+    path = tmp_path / "case.toml"
+    path.write_text(CASE, encoding="utf-8")
+    return path
+
+
+def test_check_shows_three_phase_feeder_and_solve_refuses(tmp_path):
+    path = _case(tmp_path)
+    checked = CliRunner().invoke(main, ["check", str(path)])
+    assert checked.exit_code == EXIT_BAD_INPUT, checked.output
+    assert "three-phase feeder" in checked.output and "unbalance" in checked.output
+    out = tmp_path / "out"
+    solved = CliRunner().invoke(main, ["solve", str(path), "--out", str(out)])
+    assert solved.exit_code == EXIT_BAD_INPUT
+    assert "three-phase" in solved.output and not out.exists()
+
+
+def test_bad_dss_is_exit_2(tmp_path):
+    path = _case(tmp_path)
+    (tmp_path / "feeders" / "IEEE13Nodeckt.dss").write_text(
+        "clear\nnew circuit.x basekv=4.16 bus1=s\nredirect nowhere.dss\n", encoding="utf-8")
+    checked = CliRunner().invoke(main, ["check", str(path)])
+    assert checked.exit_code == EXIT_BAD_INPUT
+    assert "nowhere.dss" in checked.output
