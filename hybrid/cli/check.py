@@ -141,7 +141,6 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
     and, for a CSV profile, the line).
     """
     from hybrid.cases import load_case, parse_assignment
-
     from hybrid.cli.check_threephase import preview_three_phase
 
     preview_three_phase(case_path, quiet)  # a three-phase source: shown before the case

@@ -76,3 +76,6 @@ def feeders(no_sizes: bool) -> None:
     for row in rows:
         descriptions.add_row(row["name"], row["description"])
     console.print(descriptions)
+    from hybrid.cli.feeders_threephase import three_phase_table
+
+    console.print(three_phase_table())

@@ -243,7 +243,8 @@ class ThreePhaseFeeder:
         counts: dict[str, int] = {}
         for element in self.elements:
             counts[element.kind] = counts.get(element.kind, 0) + 1
-        kinds = ", ".join(f"{n} {k}s" for k, n in sorted(counts.items()))
+        kinds = ", ".join(f"{n} {k}{'es' if k.endswith('h') else 's'}"
+                          for k, n in sorted(counts.items()))
         return (f"three-phase feeder {self.name!r}: {self.n_buses} buses, {self.n_nodes} nodes "
                 f"(bus, phase), {kinds}; {self.loads.n_entries} load phases, "
                 f"{self.p_load_mw.sum():.4g} MW + j{self.q_load_mvar.sum():.4g} Mvar nominal")
