@@ -284,7 +284,9 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
     extra_at = (lambda cols: extra[:, cols]) if extra.any() else (lambda cols: None)
     i_s = ops["i_source"][:, None]
     vb = feeder.v_base_kv[:, None] * 1e3
-    v = ops["solve"](np.repeat(i_s, n_steps, axis=1))
+    if "v_no_load" not in ops:  # the start: the no-load voltages (transformer shifts in)
+        ops["v_no_load"] = ops["solve"](i_s)
+    v = np.repeat(ops["v_no_load"], n_steps, axis=1)
     iterations = np.zeros(n_steps, dtype=int)
     converged = np.zeros(n_steps, dtype=bool)
     active = np.arange(n_steps)
@@ -309,12 +311,11 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
             history = [(hf[:, ~finish], hg[:, ~finish]) for hf, hg in history]
         if active.size == 0:
             break
-    # one last iteration with a step of iterative refinement: the LU's backward error, not the
+    # one last iteration, as a step of iterative refinement: the LU's backward error, not the
     # fixed point, limits the last digits where near-zero impedances (switches) couple nodes
     b = i_s - load_currents(feeder, v, scale_p, scale_q, extra_at(slice(None)), ops) \
         + ops["y_load"] @ v
-    v_all = ops["solve"](b)
-    v_all += ops["solve"](b - (ops["y"] + ops["y_load"]) @ v_all)
+    v_all = v + ops["solve"](b - (ops["y"] + ops["y_load"]) @ v)
     v_all[:, ~converged] = np.nan
     i_l = load_currents(feeder, v_all, scale_p, scale_q, extra_at(slice(None)), ops)
     mismatch = ops["y"] @ v_all - i_s + i_l
@@ -376,23 +377,30 @@ ANDERSON_MEMORY = 3
 
 def _anderson(history: list, f: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Anderson mixing, per step (column): the next iterate from the map's values ``g`` and
-    residuals ``f`` ``(K, T)`` and the previous ones in ``history`` (updated in place).
+    residuals ``f`` ``(K, T)``; ``history`` (updated in place) holds the last pair and the
+    differences ``(dF, dG)`` of consecutive pairs.
 
-    With ``dF``, ``dG`` the differences of consecutive residuals and values, the real
-    coefficients ``gamma`` minimise ``|f - dF gamma|`` (least squares per column, on the real
-    and imaginary parts) and the iterate is ``g - dG gamma``.
+    The real coefficients ``gamma`` minimise ``|f - dF gamma|`` (least squares per column, on
+    the real and imaginary parts) and the iterate is ``g - dG gamma``.
     """
-    history.append((f, g))
-    if len(history) > ANDERSON_MEMORY + 1:
-        del history[0]
-    if len(history) < 2:
+    if not history:
+        history.append((f, g))
         return g
-    d_f = np.stack([history[i + 1][0] - history[i][0] for i in range(len(history) - 1)])
-    d_g = np.stack([history[i + 1][1] - history[i][1] for i in range(len(history) - 1)])
-    d_ft = np.ascontiguousarray(d_f.transpose(2, 0, 1))  # (T, m, K)
-    gram = np.matmul(d_ft.conj(), d_ft.transpose(0, 2, 1)).real
-    rhs = np.matmul(d_ft.conj(), f.T[:, :, None])[..., 0].real
-    m = gram.shape[-1]
+    last_f, last_g = history[0]
+    history[0] = (f, g)
+    history.append((f - last_f, g - last_g))
+    if len(history) > ANDERSON_MEMORY + 1:
+        del history[1]
+    d_f = [pair[0] for pair in history[1:]]
+    d_g = [pair[1] for pair in history[1:]]
+    m = len(d_f)
+    gram = np.empty((f.shape[1], m, m))
+    rhs = np.empty((f.shape[1], m))
+    for i in range(m):  # real inner products over the nodes, per step
+        rhs[:, i] = (d_f[i].real * f.real + d_f[i].imag * f.imag).sum(axis=0)
+        for j in range(i, m):
+            gram[:, i, j] = gram[:, j, i] = (d_f[i].real * d_f[j].real
+                                             + d_f[i].imag * d_f[j].imag).sum(axis=0)
     ridge = 1e-12 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(m) + 1e-300
     try:
         gamma = np.linalg.solve(gram + ridge, rhs[..., None])[..., 0]
@@ -400,7 +408,10 @@ def _anderson(history: list, f: np.ndarray, g: np.ndarray) -> np.ndarray:
         return g
     if not np.isfinite(gamma).all():
         return g
-    return g - (d_g * gamma.T[:, None, :]).sum(axis=0)
+    out = g.copy()
+    for i in range(m):
+        out -= d_g[i] * gamma[:, i]
+    return out
 
 
 def branch_flow_residuals(feeder, result: ThreePhaseResult, step: int = 0) -> dict:

@@ -23,6 +23,20 @@ import numpy as np
 import scipy.sparse as sp
 
 
+def _bmm(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Batched ``a @ b`` for ``a`` ``(n, w, w)`` and ``b`` ``(n, w, t)`` as ``w`` broadcast
+    multiply-adds (numpy's batched matmul of tiny matrices is far slower)."""
+    out = a[:, :, 0, None] * b[:, None, 0, :]
+    for j in range(1, a.shape[2]):
+        out += a[:, :, j, None] * b[:, None, j, :]
+    return out
+
+
+EXPLICIT_LIMIT = 2e6
+"""Largest number of entries of the explicit pass operators (see
+:meth:`BlockTreeSolver._explicit_operators`); above it the level passes run."""
+
+
 class BlockTreeSolver:
     """Factorisation of a tree-structured ``Y`` for repeated multi-RHS solves."""
 
@@ -73,6 +87,9 @@ class BlockTreeSolver:
         root = np.flatnonzero(depth == 0)
         dinv[root] = np.linalg.inv(d[root])
         self.dinv, self.u, self.levels, self.root = dinv, u, levels, root
+        self._explicit = None
+        if float((depth + 1).sum()) * w * w <= EXPLICIT_LIMIT:
+            self._explicit = self._explicit_operators(depth)
         # per level: a sparse map that sums children's terms into their parents
         self.gather = []
         for idx in levels:
@@ -80,8 +97,36 @@ class BlockTreeSolver:
             self.gather.append((uniq, sp.csr_matrix(
                 (np.ones(idx.size), (where, np.arange(idx.size))), shape=(uniq.size, idx.size))))
 
+    def _explicit_operators(self, depth: np.ndarray):
+        """The two passes as sparse matrices over the nodes, ``x = M (F b)``: ``F`` the forward
+        pass, ``M`` the block-diagonal ``D^-1`` and the backward pass. Each holds one block per
+        (bus, ancestor) pair, ``sum(depth + 1) W^2`` entries: worth it on small and shallow
+        feeders, where the level passes' numpy calls cost more than their arithmetic."""
+        n, w = self.n_bus, self.width
+        size = n * w
+
+        def blocks(values: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> sp.csr_matrix:
+            r = (rows[:, None, None] * w + np.arange(w)[None, :, None]).repeat(w, axis=2)
+            c = (cols[:, None, None] * w + np.arange(w)[None, None, :]).repeat(w, axis=1)
+            return sp.csr_matrix((values.ravel(), (r.ravel(), c.ravel())), shape=(size, size))
+
+        forward = sp.identity(size, dtype=complex, format="csr")
+        for idx in self.levels:  # leaves first: r_p -= G_c r_c
+            step = blocks(self.gain[idx], self.parent[idx], idx)
+            forward = forward - step @ forward
+        every = np.arange(n)
+        back = blocks(self.dinv, every, every)
+        for idx in reversed(self.levels):  # root side first: x_c = D_c^-1 (r_c - U_c x_p)
+            h = blocks(self.dinv[idx] @ self.u[idx], idx, self.parent[idx])
+            back = back - h @ back
+        slots = self.bus_of_node * w + self.slot_of_node
+        return back[slots, :].tocsr(), forward[:, slots].tocsr()
+
     def solve(self, b: np.ndarray) -> np.ndarray:
         """``x`` with ``Y x = b`` for ``b`` ``(K,)`` or ``(K, T)``."""
+        if self._explicit is not None:
+            back, forward = self._explicit
+            return back @ (forward @ b)
         one = b.ndim == 1
         b2 = b[:, None] if one else b
         t = b2.shape[1]
@@ -89,12 +134,11 @@ class BlockTreeSolver:
         r = np.zeros((self.n_bus, w, t), dtype=complex)
         r[self.bus_of_node, self.slot_of_node] = b2
         for idx, (uniq, gather) in zip(self.levels, self.gather, strict=True):
-            term = np.matmul(self.gain[idx], r[idx])
+            term = _bmm(self.gain[idx], r[idx])
             r[uniq] -= (gather @ term.reshape(idx.size, w * t)).reshape(uniq.size, w, t)
         x = np.zeros_like(r)
-        x[self.root] = np.matmul(self.dinv[self.root], r[self.root])
+        x[self.root] = _bmm(self.dinv[self.root], r[self.root])
         for idx in reversed(self.levels):  # root side first
-            x[idx] = np.matmul(self.dinv[idx], r[idx] - np.matmul(self.u[idx],
-                                                                   x[self.parent[idx]]))
+            x[idx] = _bmm(self.dinv[idx], r[idx] - _bmm(self.u[idx], x[self.parent[idx]]))
         out = x[self.bus_of_node, self.slot_of_node]
         return out[:, 0] if one else out
