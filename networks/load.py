@@ -50,7 +50,8 @@ def read_net(source, name: str | None = None) -> tuple[object, str | None]:
     )
 
 
-def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
+def load(source, name: str | None = None, trafo_model: str = "t", *,
+         three_phase: bool = False) -> Feeder:
     """Load a net that is one radial feeder.
 
     Parameters
@@ -65,6 +66,10 @@ def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
         Feeder name; default the library name, the file stem or ``net.name``.
     trafo_model:
         ``"t"`` (pandapower's default) or ``"pi"``, see :func:`networks.convert.from_pandapower`.
+    three_phase:
+        Read a pandapower net (name, file or net) as a three-phase feeder in pandapower's
+        asymmetric model (:func:`networks.threephase.pandapower3ph.from_pandapower_3ph`)
+        instead of its balanced equivalent.
 
     Raises
     ------
@@ -72,10 +77,14 @@ def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
         Unknown name or missing file, or a net the conversion rejects (a net with several
         external grids: use :func:`load_feeders`).
     """
-    three_phase = _three_phase(source, name)
-    if three_phase is not None:
-        return three_phase
+    unbalanced = _three_phase(source, name)
+    if unbalanced is not None:
+        return unbalanced
     net, default = read_net(source, name)
+    if three_phase:
+        from networks.threephase.pandapower3ph import from_pandapower_3ph
+
+        return from_pandapower_3ph(net, name=default)
     return from_pandapower(net, name=default, trafo_model=trafo_model)
 
 

@@ -220,6 +220,16 @@ class ThreePhaseFeeder:
             self.__dict__["_ynet"] = cached
         return cached
 
+    def z_pu(self, element: Element) -> np.ndarray:
+        """A line's series impedance matrix in per unit: ``z_ohm`` over the impedance base
+        ``v_base_kv**2 / (base_mva / 3)`` (line-to-neutral voltage, per-phase power) of its
+        terminal-1 nodes."""
+        if element.z_ohm is None:
+            raise ValueError(f"{element.name} has no series impedance matrix (not a line)")
+        n = element.n_terminal
+        v = self.v_base_kv[element.nodes[:n]]
+        return element.z_ohm / (v**2 / (self.base_mva / 3))
+
     @property
     def i_source_a(self) -> np.ndarray:
         """``(K,)`` Norton current of the source into the network, A."""

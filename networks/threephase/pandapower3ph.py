@@ -17,8 +17,8 @@ that its per-phase voltages are the independent reference:
   element is the phase-frame delta-wye unit of :func:`~networks.threephase.primitives.
   transformer_yprim` plus the zero-sequence shunt at the lv bus that brings its zero sequence
   to pandapower's.
-- **External grid**: the positive sequence held at ``vm_pu`` (an admittance 1e4 times the
-  grid's own, which moves the voltages by less than 1e-8 pu), negative and zero sequence
+- **External grid**: the positive sequence held at ``vm_pu`` (an admittance 1e6 times the
+  grid's own, which moves the voltages by about 1e-10 pu), negative and zero sequence
   through the grid's short-circuit impedance ``c vn**2 / s_sc_max_mva`` with ``c = 1.1`` and
   ``rx_max`` (``x0x_max``, ``r0x0_max`` for zero sequence), as ``runpp_3ph`` takes it.
 - **Loads**: ``asymmetric_load`` (wye: phase to ground; delta: across phase pairs) and
@@ -42,7 +42,7 @@ from networks.threephase.primitives import line_yprim, transformer_yprim
 from networks.threephase.sequence import sequence_to_phase
 from networks.threephase.validate import check_topology
 
-_POS_SEQ_STIFFNESS = 1e4
+_POS_SEQ_STIFFNESS = 1e6
 """Positive-sequence source admittance over the grid's own: a stiff ``vm_pu``."""
 
 

@@ -424,10 +424,14 @@ def branch_flow_residuals(feeder, result: ThreePhaseResult, step: int = 0) -> di
     - ``voltage_drop`` (lines and switches): ``V_i - V_j - Z I_series`` per phase, with
       ``I_series = I_j + Y_sh/2 V_j`` and ``I_j`` the swept current into bus ``j`` (pu of the
       line's voltage base);
-    - ``current_balance`` (transformers, regulators, parallel groups, the source): the current
-      the element's primitive passes at its child terminal against the swept current (pu of the
-      feeder's current base ``base_mva / 3 / v_base``), and at the source bus the source's
-      current against the current the feeder takes.
+    - ``current_balance`` (transformers, regulators, parallel groups): the current the
+      element's primitive passes at its child terminal against the swept current (pu of the
+      feeder's current base ``base_mva / 3 / v_base``);
+    - ``source_balance``: at the source bus, the source's current ``Y_s (E - V_s)`` against
+      the current the feeder takes (same base). A stiff source (pandapower's positive
+      sequence, an admittance 1e6 times the grid's) resolves its current only to
+      ``eps |Y_s| |V|``: 2e-5 pu on the European LV feeder, where the voltages still agree
+      with ``runpp_3ph`` to 2e-10.
 
     Returns the maxima as floats. Near-zero impedances (OpenDSS switches, 1e-7 ohm) make the
     nodal form ``Y V - I`` lose digits (``|Y| |V|`` is large); this form does not.
@@ -487,5 +491,5 @@ def branch_flow_residuals(feeder, result: ThreePhaseResult, step: int = 0) -> di
         down[nodes] = 0.0
     s = feeder.source_nodes
     i_source = feeder.y_source_s @ (feeder.e_source_v - v[s])
-    balance = max(balance, float(np.max(np.abs(i_source - down[s]) / i_base[s])))
-    return {"current_balance": balance, "voltage_drop": drop}
+    source = float(np.max(np.abs(i_source - down[s]) / i_base[s]))
+    return {"current_balance": balance, "voltage_drop": drop, "source_balance": source}

@@ -167,10 +167,10 @@ def test_create_net_returns_fresh_copies():
 
 
 def test_unknown_library_name_lists_the_library():
-    with pytest.raises(InputError, match="unknown library feeder 'ieee34'.*ieee33"):
-        create_net("ieee34")
+    with pytest.raises(InputError, match="unknown library feeder 'ieee999'.*ieee33"):
+        create_net("ieee999")
     with pytest.raises(InputError, match="neither a library feeder.*nor an existing"):
-        networks.load("ieee34")
+        networks.load("ieee999")
 
 
 PUBLISHED = {

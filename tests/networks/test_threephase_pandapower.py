@@ -18,7 +18,7 @@ def european():
 
 @pytest.mark.slow
 def test_european_lv_equals_runpp_3ph(european):
-    """Per-phase voltages equal runpp_3ph to 1e-6 pu (measured 6.8e-10); the worst phase
+    """Per-phase voltages equal runpp_3ph to 1e-6 pu (measured 1.5e-10); the worst phase
     drops below the balanced equivalent's lowest voltage, and the unbalance is reported."""
     ours = power_flow_3ph(european)
     ref = runpp_3ph_reference(european)
@@ -37,3 +37,21 @@ def test_three_phase_nodes_and_names(european):
     assert european.bus_phases[:3] == (("0", 1), ("0", 2), ("0", 3))
     assert european.p_load_mw.sum() == pytest.approx(
         european.net.asymmetric_load[["p_a_mw", "p_b_mw", "p_c_mw"]].to_numpy().sum())
+
+
+def test_load_three_phase_of_a_net():
+    """networks.load(net, three_phase=True): the asymmetric model of any pandapower net."""
+    import pandapower as pp
+
+    net = pp.create_empty_network()
+    a, b = pp.create_bus(net, 0.4), pp.create_bus(net, 0.4)
+    pp.create_ext_grid(net, a, s_sc_max_mva=100, rx_max=0.1, x0x_max=1.0, r0x0_max=0.1)
+    pp.create_line_from_parameters(net, a, b, 0.1, 0.2, 0.08, 0.0, 0.3, r0_ohm_per_km=0.6,
+                                   x0_ohm_per_km=0.25, c0_nf_per_km=0.0)
+    pp.create_asymmetric_load(net, b, p_a_mw=0.01, q_a_mvar=0.002)
+    feeder = networks.load(net, three_phase=True)
+    ours = networks.power_flow(feeder, feeder.p_load_mw, feeder.q_load_mvar)
+    ref = runpp_3ph_reference(feeder)
+    assert np.abs(ours.v_pu - ref["v_pu"]).max() <= 1e-9
+    line = feeder.branches[0]
+    assert feeder.z_pu(line).shape == (3, 3)

@@ -23,7 +23,7 @@ def test_random_feeders_residuals_and_opendss(tmp_path_factory, n_buses, seed, s
     feeder = synthetic_3ph(n_buses, seed)
     result = power_flow_3ph(feeder, scale * feeder.p_load_mw, scale * feeder.q_load_mvar)
     res = branch_flow_residuals(feeder, result)
-    assert res["voltage_drop"] <= 1e-9 and res["current_balance"] <= 1e-9, res
+    assert max(res.values()) <= 1e-9, res
     path = tmp_path_factory.mktemp("dss") / "random.dss"
     path.write_text(synthetic_dss(n_buses, seed), encoding="utf-8")
     read = from_opendss(path)
