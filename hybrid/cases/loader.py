@@ -223,7 +223,9 @@ def _feeders(case: Case) -> list[Feeder]:
     from networks.load import read_net
 
     spec = case.spec.feeder
-    source = _balanced_source(case, spec.source)
+    from hybrid.cases.three_phase import balanced_source
+
+    source = balanced_source(case, spec.source)  # a three-phase source: refused, or balanced
     library = source in list_feeders() or source.startswith("simbench:")
     source = source if library else (case.path.parent / source).resolve()
     cache_key = (str(source), spec.trafo_model, spec.split)
@@ -243,22 +245,6 @@ def _feeders(case: Case) -> list[Feeder]:
             raise case.error("feeder.source", str(exc)) from None
         case._feeders[cache_key] = feeders
     return case._feeders[cache_key]
-
-
-def _balanced_source(case: Case, source: str) -> str:
-    """``source``, or the balanced library equivalent of a three-phase one; a three-phase
-    source without one cannot be optimised yet (``hybrid check`` shows it)."""
-    from networks.threephase.library import balanced_equivalent, is_three_phase_source
-
-    if not is_three_phase_source(source):
-        return source
-    balanced = balanced_equivalent(source)
-    if balanced is None:
-        raise case.error("feeder.source", (
-            f"{source!r} is a three-phase feeder (networks.from_opendss); the optimiser takes "
-            "balanced feeders only for now, and this one has no balanced equivalent: "
-            "`hybrid check` shows its three-phase power flow, `hybrid solve` cannot run it"))
-    return balanced
 
 
 def _profiles(case: Case) -> Profiles:
