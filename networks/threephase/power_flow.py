@@ -6,14 +6,16 @@ current and ``I_L(V)`` the current the loads draw at voltages ``V``, the power f
 
     Y V = I_s - I_L(V)
 
-as a fixed point: ``V <- Y^-1 (I_s - I_L(V))``, ``Y`` factorised once (sparse LU,
-:func:`scipy.sparse.linalg.splu`) and every step's right-hand side solved together (one
-multi-RHS solve per iteration for all ``T`` steps). On a radial feeder ``Y`` is a tree of small
-dense blocks: the LU with a fill-reducing order has no fill beyond them, so each iteration is
-``O(K)`` work per step. This is the fixed point OpenDSS's own "normal" solution iterates (its
-load currents against a factorised ``Y``), so it converges wherever OpenDSS's does, in a
-number of iterations set by how heavily the feeder is loaded (IEEE 123: 9 at its file's loads
-to 1e-12 pu).
+as a fixed point, ``V <- (Y + Y_L)^-1 (I_s - I_L(V) + Y_L V)`` with ``Y_L`` the loads'
+constant-impedance equivalent at nominal power and voltage, accelerated by Anderson mixing of
+the last three iterates (:func:`_anderson`), every step's right-hand side solved together (one
+multi-RHS solve per iteration for all ``T`` steps). ``Y + Y_L`` is factorised once, in per unit:
+by block elimination on the bus tree (:mod:`networks.threephase.tree_solve`, no fill, ``O(K)``
+per step; on small feeders as two explicit sparse pass operators), or by sparse LU
+(:func:`scipy.sparse.linalg.splu`) where the admittance lacks the tree's structure. This is
+the fixed point OpenDSS's own "normal" solution iterates (its load currents against a
+factorised ``Y``), so it converges wherever OpenDSS's does, in a number of iterations set by
+how heavily the feeder is loaded (IEEE 123: 9 at its file's loads to 1e-12 pu, OpenDSS 11).
 
 Loads per node. ``p_mw``, ``q_mvar`` ``(T, K)`` over :attr:`~ThreePhaseFeeder.bus_phases`
 replace the feeder's own: at a node with nominal load, every load entry whose first terminal is
