@@ -6,11 +6,15 @@ See docs/feeders.md, section "Three-phase feeders".
 
 from networks.threephase.feeder import Element, PhaseLoads, ThreePhaseFeeder
 from networks.threephase.opendss import from_opendss
+from networks.threephase.pandapower3ph import from_pandapower_3ph
 from networks.threephase.power_flow import (
     ThreePhaseResult,
     branch_flow_residuals,
     power_flow_3ph,
 )
+from networks.threephase.references import opendss_reference, runpp_3ph_reference
+from networks.threephase.sequence import voltage_unbalance
+from networks.threephase.synthetic import synthetic_3ph, synthetic_dss
 
 __all__ = [
     "Element",
@@ -19,5 +23,11 @@ __all__ = [
     "ThreePhaseResult",
     "branch_flow_residuals",
     "from_opendss",
+    "from_pandapower_3ph",
+    "opendss_reference",
     "power_flow_3ph",
+    "runpp_3ph_reference",
+    "synthetic_3ph",
+    "synthetic_dss",
+    "voltage_unbalance",
 ]
