@@ -39,7 +39,7 @@ def preview_three_phase(case_path: Path, quiet: bool = False) -> None:
     low, high = int(v.argmin()), int(v.argmax())
     vuf = voltage_unbalance(feeder, flow.v)
     console = make_console()
-    console.print(f"[bold]three-phase feeder[/bold] {feeder.describe()}")
+    console.print(f"[bold]{feeder.describe()}[/bold]")
     console.print(
         f"power flow at its own loads: lowest {v[low]:.4f} pu at {feeder.bus_phases[low][0]}."
         f"{feeder.bus_phases[low][1]}, highest {v[high]:.4f} pu at "
