@@ -28,6 +28,7 @@ from hybrid.cases.schema import (
     ChainContext,
     EnsembleSpec,
 )
+from hybrid.cases.three_phase import balanced_source
 from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT, InputError, PowerFlowError
 from hybrid.forecast import ForecastError
@@ -225,8 +226,10 @@ def load_case(path: str | Path) -> Case:
 def _feeders(case: Case) -> list[Feeder]:
 
     spec = case.spec.feeder
-    library = spec.source in list_feeders()
-    source = spec.source if library else (case.path.parent / spec.source).resolve()
+
+    source = balanced_source(case, spec.source)  # a three-phase source: refused, or balanced
+    library = source in list_feeders() or source.startswith("simbench:")
+    source = source if library else (case.path.parent / source).resolve()
     cache_key = (str(source), spec.trafo_model, spec.split)
     if cache_key not in case._feeders:
         if not library and not Path(source).is_file():

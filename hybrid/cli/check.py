@@ -20,6 +20,7 @@ from hybrid.cases.natural import natural_power_kw
 from hybrid.cases.schema import ALL_LOADED
 from hybrid.cli.base_case import BaseCaseReport, Extreme, base_case_report, clock
 from hybrid.cli.check_network import print_network
+from hybrid.cli.check_threephase import preview_three_phase
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
 from hybrid.problem import KW_PER_MW
@@ -56,7 +57,7 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
     Exit code 0 when the case is valid, 2 when it is not (the message names the file, the key
     and, for a CSV profile, the line).
     """
-
+    preview_three_phase(case_path, quiet)  # a three-phase source: shown before the case
     overrides = dict(parse_assignment(text) for text in assignments)
     case = load_case(case_path).with_overrides(overrides)
     case.options()  # the solver's settings too (Ipopt options Ipopt refuses are bad input)

@@ -8,6 +8,7 @@ from rich.table import Table
 
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
+from hybrid.cli.feeders_threephase import three_phase_table
 from networks import list_feeders, load_feeders
 
 
@@ -76,3 +77,5 @@ def feeders(no_sizes: bool) -> None:
     for row in rows:
         descriptions.add_row(row["name"], row["description"])
     console.print(descriptions)
+
+    console.print(three_phase_table())
