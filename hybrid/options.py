@@ -18,7 +18,8 @@ import numpy as np
 from hybrid.solver.ipopt_settings import IpoptSettings
 
 Method = Literal["nlp", "decomposed", "auto"]
-Formulation = Literal["exact", "soc"]
+Formulation = str
+"""A registered network formulation: :func:`hybrid.model.formulations.formulation_names`."""
 Start = Literal["warm", "cold", "soc"]
 
 DEFAULT_ELASTIC_PENALTY = 1e4
@@ -173,7 +174,9 @@ class HybridOptions:
         the NLP has (:func:`hybrid.solve.choose_method`; the rule and its measurement are in
         docs/decomposed.md, "Choosing the method").
     formulation:
-        ``"exact"`` branch flow (default) or ``"soc"``, its convex relaxation (NLP only).
+        The network formulation, a registered name
+        (:func:`hybrid.model.formulations.formulation_names`): ``"exact"`` branch flow
+        (default), or another (NLP only), e.g. ``"soc"``, its convex relaxation.
     nlp:
         Settings of the NLP backend.
     decomposed:
@@ -222,6 +225,11 @@ class HybridOptions:
     elastic_first: bool | Literal["auto"] = "auto"
     least_violation: bool = False
     verify: bool = True
+
+    def __post_init__(self) -> None:
+        from hybrid.model.formulations import formulation_class
+
+        formulation_class(self.formulation)  # an unknown name lists the registered ones
 
     @property
     def start(self) -> str:

@@ -21,7 +21,6 @@ from hybrid.voltage_limits import StepVoltageLimits
 from networks.feeder import Feeder
 
 Mode = Literal["price", "demand_response"]
-Formulation = Literal["exact", "soc"]
 
 KW_PER_MW = 1000.0
 

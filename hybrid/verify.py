@@ -2,32 +2,28 @@
 
 :func:`verify` reads the :class:`~hybrid.results.HybridResult` alone (no solver, no problem):
 each device's own checks (for a Markov ensemble: stochastic broadcast matrices on the chain's
-support, the master equation), the branch-flow residuals of the network state, every limit the
-problem enforced (voltages, current ratings, an exact request), the SOC gap when relaxed, and an
-independent pandapower AC power flow at the optimal injections (voltages, import and branch
-currents). Each check returns its measured figure and tolerance; a result whose checks do not
-all pass is never reported as a success (:attr:`HybridResult.ok`).
+support, the master equation), the network formulation's own checks (its equations' residuals
+and, for a relaxation or an approximation, its gap: ``NetworkFormulation.checks``), every limit
+the problem enforced (voltages, current ratings, an exact request), and an independent
+pandapower AC power flow at the optimal injections (voltages, import and branch currents,
+compared as the formulation says: ``NetworkFormulation.reference_checks``). Each check returns
+its measured figure and tolerance; a result whose checks do not all pass is never reported as
+a success (:attr:`HybridResult.ok`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from hybrid.model.formulations import formulation_class
+from hybrid.model.formulations.base import PANDAPOWER_TOLERANCE_PU
 from hybrid.results import Check, HybridResult
 
-BRANCH_FLOW_TOLERANCE_PU = 1e-6
 VOLTAGE_LIMIT_TOLERANCE_PU = 1e-6
 CURRENT_LIMIT_RTOL = 1e-6
 """Largest relative excess of a branch current over its rating that passes."""
 REQUEST_TOLERANCE_MW = 1e-6
 """Largest deviation of the import from an exact request, per MW of the largest import."""
-SOC_GAP_TOLERANCE_PU = 1e-6
-PANDAPOWER_TOLERANCE_PU = 1e-6
-"""Optimiser against pandapower's AC power flow at the optimal injections. The branch-flow
-equations are exact AC power flow on a radial feeder, transformers included (the converter
-turns pandapower's T model into its exact Pi equivalent, docs/feeders.md): measured agreement
-is 1e-10 pu or better on every library feeder. The same tolerance applies to voltages (pu),
-branch currents (pu of the child-side base) and the import (per MW of the largest import)."""
 
 
 def verify(result: HybridResult, pandapower: bool = True) -> dict[str, Check]:
@@ -57,25 +53,7 @@ def _worse(a: Check, b: Check) -> bool:
 
 
 def _network_checks(result: HybridResult) -> dict[str, Check]:
-    from networks.residuals import branch_flow_residuals
-
-    feeder = result.feeder
-    base = feeder.base_mva
-    checks: dict[str, Check] = {}
-    residuals = branch_flow_residuals(
-        feeder, result.p_mw / base, result.q_mvar / base, result.v_pu**2, result.l_pu,
-        result.branch_p_mw / base, result.branch_q_mvar / base,
-    ).max_abs
-    if result.formulation == "soc":
-        gap = result.soc_gap_pu
-        checks["soc_gap"] = Check.at_most(gap, SOC_GAP_TOLERANCE_PU,
-                                          "relaxation is exact where the gap is zero")
-        families = [name for name in residuals if name != "current"]
-    else:
-        families = list(residuals)
-    worst = max(residuals[name] for name in families)
-    checks["branch_flow_residual"] = Check.at_most(worst, BRANCH_FLOW_TOLERANCE_PU,
-                                                   ", ".join(families))
+    checks = formulation_class(result.formulation).checks(result)
 
     v = result.v_pu[:, 1:]
     low = float(np.max(result.v_min_by_step_pu[:, 1:] - v, initial=0.0))
@@ -113,16 +91,9 @@ def _pandapower_checks(result: HybridResult) -> dict[str, Check]:
         return {"pandapower_max_voltage_mismatch_pu": Check(
             float("inf"), tolerance, False,
             f"pandapower did not converge at steps {(reference.failed_steps + 1).tolist()}")}
-    checks = {}
-    mismatch = float(np.abs(reference.v_pu - result.v_pu).max())
-    checks["pandapower_max_voltage_mismatch_pu"] = Check.at_most(mismatch, tolerance)
-    head = float(np.abs(reference.p_head_mw - result.p_head_mw).max())
-    checks["pandapower_max_import_mismatch_mw"] = Check.at_most(
-        head, tolerance * max(1.0, float(np.abs(result.p_head_mw).max())))
+    checks = formulation_class(result.formulation).reference_checks(result, reference)
     current = np.sqrt(np.maximum(reference.l_pu, 0.0))
     if current.size:
-        checks["pandapower_max_current_mismatch_pu"] = Check.at_most(
-            float(np.abs(current - result.branch_i_pu).max()), tolerance)
         rated = np.isfinite(result.i_max_pu)
         if rated.any():
             loading = float(np.max(current[:, rated] / result.i_max_pu[None, rated] - 1.0,

@@ -583,7 +583,9 @@ class SolverSpec(_Table):
     method: Literal["nlp", "decomposed", "auto"] = "auto"
     """The solver: one NLP by Ipopt, the decomposed solver, or ``"auto"``: the decomposed
     one unless the case needs the NLP (:func:`hybrid.solve.choose_method`)."""
-    formulation: Literal["exact", "soc"] = "exact"
+    formulation: str = "exact"
+    """The network formulation: a registered name
+    (:func:`hybrid.model.formulations.formulation_names`)."""
     start: Literal["warm", "cold", "soc"] = "warm"
     diagnose_infeasible: bool = True
     elastic_first: bool | Literal["auto"] = "auto"
@@ -603,6 +605,16 @@ class SolverSpec(_Table):
     """Further Ipopt options, passed through unchanged."""
     decomposed: DecomposedSpec = Field(default_factory=DecomposedSpec)
     """Settings of the decomposed solver."""
+
+    @field_validator("formulation")
+    @classmethod
+    def _registered(cls, value: str) -> str:
+        from hybrid.model.formulations import formulation_names
+
+        if value not in formulation_names():
+            raise ValueError(f"expected one of {', '.join(map(repr, formulation_names()))}, "
+                             f"got {value!r}")
+        return value
 
 
 class CaseSpec(_Table):

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from hybrid.model.builder import BuiltModel
-from hybrid.model.formulations.branch_flow import BranchFlowNetwork
+from hybrid.model.formulations import NetworkFormulation
 from hybrid.model.solution import Solution
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem, sum_by_bus
@@ -56,7 +56,7 @@ def read_result(problem: HybridProblem, components: Sequence, solution: Solution
     q_mvar = problem.base_q_mvar + sum_by_bus(np.stack([d.q_mvar for d in devices], axis=1)
                                               if devices else np.zeros((problem.n_steps, 0)),
                                               positions, feeder.n_buses)
-    network = next(c for c in components if isinstance(c, BranchFlowNetwork))
+    network = next(c for c in components if isinstance(c, NetworkFormulation))
     return HybridResult(
         name=problem.name, status=status, return_status=return_status, method=method,
         formulation=network.formulation, start=start, mode=problem.mode, feeder=feeder,

@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 
 from hybrid.model.builder import BuiltModel, ModelBuilder
 from hybrid.model.components.substation import ImportRequest, SubstationEnergy
-from hybrid.model.formulations.branch_flow import BranchFlowNetwork
+from hybrid.model.formulations import network
 from hybrid.network.problem import NetworkProblem
 from hybrid.problem import HybridProblem
 
@@ -45,7 +45,7 @@ def specification(problem: HybridProblem | NetworkProblem, formulation: str = "e
         return network_specification(problem, formulation, extra)
     return [
         *problem.blocks(),                        # every device: flows, dynamics, cost, draw
-        BranchFlowNetwork(problem, formulation),  # the feeder: branch flow, V and I limits
+        network(problem, formulation),            # the feeder in its formulation, V, I limits
         SubstationEnergy(problem),                # the energy bought at the substation
         *([ImportRequest(problem)] if problem.mode == "demand_response" else []),
         *(item if hasattr(item, "build") else Hook(item) for item in extra),

@@ -12,7 +12,8 @@ The solve chain:
    the components like the NLP's (:func:`hybrid.model.readback.read_result`), so that the
    result, its verification and every export are the same.
 
-What only the NLP does (:func:`nlp_only`): the SOC formulation, extra constraint hooks, the
+What only the NLP does (:func:`nlp_only`): formulations that are not the exact branch flow
+(``NetworkFormulation.exact``; the SOC relaxation is not), extra constraint hooks, the
 least-violation point of a proven-infeasible problem, devices that are not Markov ensembles,
 and feeders coupled by a request on the sum of their imports.
 """
@@ -48,7 +49,9 @@ def nlp_only(problem: HybridProblem | NetworkProblem, options: HybridOptions,
                            f"({', '.join(sorted({type(d).__name__ for d in problem.devices}))})")
         if problem.shared_request:
             reasons.append("a request shared with other feeders")
-    if options.formulation != "exact":
+    from hybrid.model.formulations import formulation_class
+
+    if not formulation_class(options.formulation).exact:
         reasons.append(f"formulation = {options.formulation!r}")
     if extra:
         reasons.append("extra constraint hooks")
@@ -73,7 +76,7 @@ class DecomposedBackend:
         if reasons:
             raise InputError(f"method = 'decomposed' cannot solve {problem.name!r}: it has "
                              f"{'; '.join(reasons)}; use method = 'nlp' (or 'auto')")
-        components = specification(problem, "exact")
+        components = specification(problem, options.formulation)
         started = time.perf_counter()
         certificate = infeasibility_certificate(problem)
         seconds = time.perf_counter() - started

@@ -5,7 +5,8 @@ The solve chain:
 1. the specification's components assembled into one model (:mod:`hybrid.model`);
 2. the initial point (:mod:`hybrid.model.start`): per-device DP at the substation price and a
    power flow at those injections, or a cold start;
-3. optionally the SOC relaxation from there, whose solution starts the exact NLP;
+3. optionally (``start = "soc"``) the registered convex relaxation of the formulation (the
+   SOC relaxation of the exact branch flow) from there, whose solution starts the NLP;
 4. Ipopt, its status mapped through :data:`hybrid.solver.ipopt.IPOPT_STATUS`;
 5. when the strict problem looks infeasible, the elastic problem (every limit relaxed with
    penalised slacks), which says which limits cannot be met where;
@@ -22,6 +23,7 @@ import numpy as np
 
 from hybrid.feasibility import could_bind, infeasibility_certificate
 from hybrid.model.builder import BuiltModel
+from hybrid.model.formulations import formulation_class, relaxation_of
 from hybrid.model.readback import read_diagnosis, read_result
 from hybrid.model.solution import NLPSolution
 from hybrid.model.specification import assemble, specification
@@ -56,7 +58,8 @@ class NLPBackend:
         components = specification(problem, options.formulation, extra)
 
         started = time.perf_counter()
-        certificate = infeasibility_certificate(problem)
+        certificate = (infeasibility_certificate(problem)
+                       if formulation_class(options.formulation).certified else None)
         elastic_first = _elastic_first(problem, options, certificate)
         timings["certificate"] = time.perf_counter() - started
 
@@ -70,8 +73,9 @@ class NLPBackend:
         timings["warm_start"] = time.perf_counter() - started
 
         multipliers = {}
-        if settings.start == "soc" and options.formulation == "exact" and certificate is None:
-            relaxed = assemble(problem, specification(problem, "soc", extra), elastic_first,
+        relaxation = relaxation_of(options.formulation) if settings.start == "soc" else None
+        if relaxation is not None and certificate is None:
+            relaxed = assemble(problem, specification(problem, relaxation, extra), elastic_first,
                                options.elastic_penalty)
             outputs, report, setup = _run(relaxed, relaxed.point(values), options, {},
                                           progress, "soc")
@@ -150,16 +154,17 @@ class NLPBackend:
 
 
 def _elastic_first(problem: HybridProblem, options: HybridOptions, certificate) -> bool:
-    """Whether to solve the elastic problem first: as asked, or with ``"auto"`` for the exact
-    formulation whenever a limit could be violated by some schedule
+    """Whether to solve the elastic problem first: as asked, or with ``"auto"`` for a
+    non-convex formulation (the exact one) whenever a limit could be violated by some schedule
     (:func:`hybrid.feasibility.may_violate`; when none can, the elastic problem has no slacks
-    and is the strict one). The SOC relaxation is convex: its strict solve either converges or
-    ends in Ipopt's infeasibility certificate, and its elastic optimum was measured less
+    and is the strict one). A convex formulation (``NetworkFormulation.convex``, the SOC
+    relaxation) is solved strictly first: its strict solve either converges or ends in Ipopt's
+    infeasibility certificate, and the SOC relaxation's elastic optimum was measured less
     accurate (a 4e-6 relative objective gap on ieee33 with a request, the relaxation's gap
     100 times larger)."""
     if options.elastic_first != "auto":
         return bool(options.elastic_first) and certificate is None
-    if certificate is not None or options.formulation == "soc":
+    if certificate is not None or formulation_class(options.formulation).convex:
         return False
     return could_bind(problem)
 
