@@ -18,7 +18,7 @@ from hybrid.model.formulations.base import (
     relaxation_of,
 )
 
-MODULES = ("exact", "soc")
+MODULES = ("exact", "soc", "lindistflow")
 """The modules of this package that register a formulation, in registration order."""
 
 for _module in MODULES:
