@@ -55,10 +55,8 @@ def _worse(a: Check, b: Check) -> bool:
 def _network_checks(result: HybridResult) -> dict[str, Check]:
     checks = formulation_class(result.formulation).checks(result)
 
-    v = result.v_pu[:, 1:]
-    low = float(np.max(result.v_min_by_step_pu[:, 1:] - v, initial=0.0))
-    high = float(np.max(v - result.v_max_by_step_pu[:, 1:], initial=0.0))
-    checks["voltage_limits"] = Check.at_most(max(low, high, 0.0), VOLTAGE_LIMIT_TOLERANCE_PU)
+    checks["voltage_limits"] = Check.at_most(voltage_excess_pu(result, result.v_pu),
+                                             VOLTAGE_LIMIT_TOLERANCE_PU)
 
     rated = np.isfinite(result.i_max_pu)
     if rated.any():
@@ -75,6 +73,15 @@ def _network_checks(result: HybridResult) -> dict[str, Check]:
         checks["request"] = Check.at_most(deviation, REQUEST_TOLERANCE_MW * scale,
                                           "largest deviation of the import, MW")
     return checks
+
+
+def voltage_excess_pu(result: HybridResult, v_pu: np.ndarray) -> float:
+    """The largest violation of ``result``'s voltage limits by the ``(T, n)`` voltages ``v_pu``
+    at the non-root buses (0 when they hold)."""
+    v = v_pu[:, 1:]
+    low = float(np.max(result.v_min_by_step_pu[:, 1:] - v, initial=0.0))
+    high = float(np.max(v - result.v_max_by_step_pu[:, 1:], initial=0.0))
+    return max(low, high, 0.0)
 
 
 def _pandapower_checks(result: HybridResult) -> dict[str, Check]:

@@ -141,7 +141,7 @@ class LinDistFlow(NetworkFormulation):
                          ) -> dict[str, Check]:
         """The linearisation error against pandapower's AC power flow (for information), and
         the voltage limits at pandapower's voltages (whether the schedule is feasible in AC)."""
-        from hybrid.verify import VOLTAGE_LIMIT_TOLERANCE_PU
+        from hybrid.verify import VOLTAGE_LIMIT_TOLERANCE_PU, voltage_excess_pu
 
         error = np.abs(reference.v_pu - result.v_pu)
         step, position = np.unravel_index(int(np.argmax(error)), error.shape)
@@ -157,11 +157,8 @@ class LinDistFlow(NetworkFormulation):
             checks["pandapower_max_current_mismatch_pu"] = informational(
                 float(np.abs(current - result.branch_i_pu).max()),
                 "LinDistFlow's current estimate against AC")
-        v = reference.v_pu[:, 1:]
-        low = float(np.max(result.v_min_by_step_pu[:, 1:] - v, initial=0.0))
-        high = float(np.max(v - result.v_max_by_step_pu[:, 1:], initial=0.0))
         checks["pandapower_voltage_limits"] = Check.at_most(
-            max(low, high, 0.0), VOLTAGE_LIMIT_TOLERANCE_PU,
+            voltage_excess_pu(result, reference.v_pu), VOLTAGE_LIMIT_TOLERANCE_PU,
             "largest violation of the voltage limits at pandapower's AC voltages, pu")
         return checks
 
