@@ -131,3 +131,28 @@ def test_decomposed_solver_refuses_lindistflow_and_auto_sends_it_to_the_nlp():
     with pytest.raises(InputError, match="formulation = 'lindistflow'"):
         solve_hybrid(problem, options)
     assert choose_method(problem, HybridOptions(formulation="lindistflow")) == "nlp"
+
+
+def test_a_formulation_defined_outside_the_package_is_used_everywhere(monkeypatch):
+    """The seam: a subclass registered by name is built, started, read back, verified and
+    accepted by the options, without any other code knowing of it."""
+    from hybrid.model.formulations import base, register
+    from hybrid.model.formulations.exact import BranchFlow
+
+    monkeypatch.setattr(base, "_REGISTRY", dict(base._REGISTRY))
+
+    @register
+    class ExactTwin(BranchFlow):
+        formulation = "exact-twin"
+        exact = False  # so only the NLP may solve it
+        summary = "the exact branch flow under another name"
+
+    assert "exact-twin" in formulation_names()
+    with pytest.raises(TypeError, match="registered twice"):
+        register(type("Other", (BranchFlow,), {"formulation": "exact-twin"}))
+    problem = standard_problem(networks.load("ieee33"), n_steps=4, v_min_pu=0.90)
+    twin = solve_hybrid(problem, HybridOptions(formulation="exact-twin"))
+    exact = solve_hybrid(problem, HybridOptions(method="nlp"))
+    assert twin.ok and twin.method == "nlp" and twin.formulation == "exact-twin"
+    assert twin.objective == pytest.approx(exact.objective, rel=1e-9)
+    assert twin.checks.keys() == exact.checks.keys()
