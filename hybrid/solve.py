@@ -23,9 +23,10 @@ from hybrid.solver.status import USABLE, SolveStatus
 def choose_method(problem: HybridProblem | NetworkProblem, options: HybridOptions,
                   extra: Sequence = ()) -> str:
     """The backend ``options.method`` names; ``"auto"``: the decomposed solver unless the
-    problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: the SOC
-    formulation, ``extra`` hooks, ``least_violation``, devices that are not Markov ensembles,
-    feeders coupled by a request on their sum) or some schedule could overload a branch
+    problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: a
+    formulation other than the exact branch flow, ``extra`` hooks, ``least_violation``,
+    devices that are not Markov ensembles, feeders coupled by a request on their sum) or some
+    schedule could overload a branch
     (:func:`current_limits_could_bind`). Measured in docs/decomposed.md ("Choosing the
     method"): elsewhere it is faster than the NLP at every size and agrees with it to 1e-6."""
     if options.method != "auto":
