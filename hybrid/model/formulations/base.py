@@ -21,6 +21,7 @@ option, case file and command that takes a ``formulation`` reads :func:`formulat
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -51,7 +52,7 @@ base) and the import (per MW of the largest import)."""
 _REGISTRY: dict[str, type[NetworkFormulation]] = {}
 
 
-class NetworkFormulation:
+class NetworkFormulation(ABC):
     """The radial feeder of ``problem`` as a component of the model (see the module docstring).
 
     Class attributes
@@ -92,22 +93,22 @@ class NetworkFormulation:
         self.data = BranchFlowData.from_feeder(problem.feeder)
 
     # ------------------------------------------------------------ what subclasses write
+    @abstractmethod
     def build(self, model: ModelBuilder) -> None:
         """Declare the formulation's variables, equations and limits."""
-        raise NotImplementedError
 
+    @abstractmethod
     def start(self, point: StartPoint) -> None:
         """Fill the formulation's blocks of the initial point."""
-        raise NotImplementedError
 
+    @abstractmethod
     def read(self, solution: Solution, p_mw: np.ndarray, q_mvar: np.ndarray) -> NetworkState:
         """The network's part of the result at the nodal loads the devices read back."""
-        raise NotImplementedError
 
     @classmethod
+    @abstractmethod
     def checks(cls, result: HybridResult) -> dict[str, Check]:
         """The formulation's own checks of ``result`` (its equations' residuals, a gap)."""
-        raise NotImplementedError
 
     @classmethod
     def reference_checks(cls, result: HybridResult, reference: PowerFlowResult
