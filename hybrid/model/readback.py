@@ -16,7 +16,7 @@ import numpy as np
 
 from hybrid.model.builder import BuiltModel
 from hybrid.model.components.feeders import FeederScope
-from hybrid.model.formulations.branch_flow import BranchFlowNetwork
+from hybrid.model.formulations import NetworkFormulation
 from hybrid.model.solution import Solution
 from hybrid.problem import HybridProblem, NetworkProblem, sum_by_bus
 from hybrid.results import Diagnosis, HybridResult, NetworkResult, violation_rows
@@ -68,7 +68,7 @@ def read_result(problem: HybridProblem, components: Sequence, solution: Solution
     q_mvar = problem.base_q_mvar + sum_by_bus(np.stack([d.q_mvar for d in devices], axis=1)
                                               if devices else np.zeros((problem.n_steps, 0)),
                                               positions, feeder.n_buses)
-    network = next(c for c in components if isinstance(c, BranchFlowNetwork))
+    network = next(c for c in components if isinstance(c, NetworkFormulation))
     return HybridResult(
         name=problem.name, status=run.status, return_status=run.return_status,
         method=run.method, formulation=network.formulation, start=run.start, mode=problem.mode,

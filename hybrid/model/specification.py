@@ -16,7 +16,7 @@ from hybrid.model.builder import BuiltModel, ModelBuilder
 from hybrid.model.components.feeders import FeederScope, NetworkRequest
 from hybrid.model.components.markov import MarkovEnsembleBlock
 from hybrid.model.components.substation import ImportRequest, SubstationEnergy
-from hybrid.model.formulations.branch_flow import BranchFlowNetwork
+from hybrid.model.formulations import network
 from hybrid.problem import HybridProblem, NetworkProblem
 
 Extra = Callable[[ModelBuilder], None]
@@ -44,7 +44,7 @@ def specification(problem: HybridProblem, formulation: str = "exact",
     :func:`hybrid.model.components.feeders.network_specification`)."""
     return [
         *device_blocks(problem),                  # every device: flows, dynamics, cost, draw
-        BranchFlowNetwork(problem, formulation),  # the feeder: branch flow, V and I limits
+        network(problem, formulation),            # the feeder in its formulation, V, I limits
         SubstationEnergy(problem),                # the energy bought at the substation
         *([ImportRequest(problem)] if problem.mode == "demand_response" else []),
         *(item if hasattr(item, "build") else Hook(item) for item in extra),

@@ -5,7 +5,6 @@ cut into its net's feeders (:mod:`hybrid.problem.split`)."""
 from hybrid.problem.feeder import (
     KW_PER_MW,
     BusEnsemble,
-    Formulation,
     HybridProblem,
     Mode,
     crossed_limits,
@@ -13,5 +12,5 @@ from hybrid.problem.feeder import (
 )
 from hybrid.problem.network import FeederSet, NetworkProblem
 
-__all__ = ["KW_PER_MW", "BusEnsemble", "FeederSet", "Formulation", "HybridProblem", "Mode",
+__all__ = ["KW_PER_MW", "BusEnsemble", "FeederSet", "HybridProblem", "Mode",
            "NetworkProblem", "crossed_limits", "sum_by_bus"]

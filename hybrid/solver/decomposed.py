@@ -12,7 +12,8 @@ The solve chain:
    the components like the NLP's (:func:`hybrid.model.readback.read_result`), so that the
    result, its verification and every export are the same.
 
-What only the NLP does (:func:`nlp_only`): the SOC formulation, extra constraint hooks, the
+What only the NLP does (:func:`nlp_only`): formulations that are not the exact branch flow
+(``NetworkFormulation.exact``; the SOC relaxation is not), extra constraint hooks, the
 least-violation point of a proven-infeasible problem, devices that are not Markov ensembles,
 and feeders coupled by a request on the sum of their imports.
 """
@@ -31,6 +32,7 @@ from hybrid.decomposed.assemble import terms_of
 from hybrid.decomposed.settings import DECOMPOSED_STATUS
 from hybrid.errors import InputError
 from hybrid.feasibility import infeasibility_certificate
+from hybrid.model.formulations import formulation_class
 from hybrid.model.readback import SolverRun, read_devices, read_result
 from hybrid.model.solution import NamedSolution
 from hybrid.model.specification import specification
@@ -65,7 +67,7 @@ def nlp_only(problem: HybridProblem, options: HybridOptions,
     """Why ``problem`` under ``options`` needs the NLP backend: one phrase per reason (empty
     when the decomposed solver covers it)."""
     reasons = problem_needs_nlp(problem)
-    if options.formulation != "exact":
+    if not formulation_class(options.formulation).exact:
         reasons.append(f"formulation = {options.formulation!r}")
     if extra:
         reasons.append("extra constraint hooks")
@@ -87,7 +89,7 @@ class DecomposedBackend:
         if reasons:
             raise InputError(f"method = 'decomposed' cannot solve {problem.name!r}: it has "
                              f"{'; '.join(reasons)}; use method = 'nlp' (or 'auto')")
-        components = specification(problem, "exact")
+        components = specification(problem, options.formulation)
         started = time.perf_counter()
         certificate = infeasibility_certificate(problem)
         seconds = time.perf_counter() - started
