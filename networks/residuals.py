@@ -102,7 +102,8 @@ def branch_flow_residuals(
         ``(T, n - 1)`` sending-end flows ``P``, ``Q`` of the series elements.
 
     One-dimensional arrays are read as a single step. Returns the residual of every equation,
-    ``(T, n - 1)`` per family (see the module docstring for the signs).
+    ``(T, n - 1)`` per family (see the module docstring for the signs), computed by
+    :meth:`BranchEquations.residuals` in feeder order.
     """
     n = feeder.n_buses
     p, q, v = (_as_2d(name, a, n) for name, a in (("p_pu", p_pu), ("q_pu", q_pu),
@@ -112,18 +113,91 @@ def branch_flow_residuals(
     steps = {a.shape[0] for a in (p, q, v, l, big_p, big_q)}
     if len(steps) != 1:
         raise InputError(f"branch_flow_residuals: arrays disagree on the number of steps {steps}")
-    parent = np.asarray(feeder.parent)
-    child_sum = feeder.tree.children_matrix
-    r, x, tap2 = feeder.r_pu, feeder.x_pu, np.asarray(feeder.tap) ** 2
-    g, b = feeder.g_pu, feeder.b_pu
-    out_p = (child_sum @ big_p.T).T[:, 1:]
-    out_q = (child_sum @ big_q.T).T[:, 1:]
-    v_child, v_send = v[:, 1:], v[:, parent[1:]] / tap2
-    active = big_p - (p[:, 1:] + g[1:] * v_child + out_p + r * l)
-    reactive = big_q - (q[:, 1:] - b[1:] * v_child + out_q + x * l)
-    voltage = v_child - (v_send - 2 * (r * big_p + x * big_q) + (r**2 + x**2) * l)
-    current = l * v_send - (big_p**2 + big_q**2)
-    return BranchFlowResiduals(active, reactive, voltage, current)
+    stacked = BranchEquations.of(feeder).residuals(
+        OperatingPoint(big_p.T, big_q.T, l.T, v[:, 1:].T), p[:, 1:].T, q[:, 1:].T, v[:, 0])
+    return BranchFlowResiduals(*(stacked[..., k].T.copy() for k in range(len(FAMILIES))))
+
+
+@dataclass
+class OperatingPoint:
+    """A branch-flow point of ``T`` steps, one row per branch in a :class:`BranchEquations`'
+    order: ``(m, T)`` sending-end ``P``, ``Q``, squared current ``l`` and squared voltage ``v``
+    of each branch's child bus, per unit."""
+
+    P: np.ndarray
+    Q: np.ndarray
+    l: np.ndarray
+    v: np.ndarray
+
+    def stacked(self) -> np.ndarray:
+        """``(m, T, 4)``: ``P``, ``Q``, ``l``, ``v`` along the last axis."""
+        return np.stack([self.P, self.Q, self.l, self.v], axis=-1)
+
+    @classmethod
+    def from_stacked(cls, u: np.ndarray):
+        """The point of a ``(m, T, 4)`` stack (copies)."""
+        return cls(u[..., 0].copy(), u[..., 1].copy(), u[..., 2].copy(), u[..., 3].copy())
+
+
+@dataclass(frozen=True)
+class BranchEquations:
+    """The numbers of a feeder's branch-flow equations, one row per branch in a chosen order.
+
+    ``r``, ``x``, ``z2 = r**2 + x**2``, ``inv_tap2 = 1 / tap**2`` ``(m,)`` per branch; ``g``,
+    ``b`` ``(m,)`` the shunts of each branch's child bus; ``parent`` ``(m,)`` the row of the
+    branch feeding each branch's parent bus (``-1`` where that is the root); ``children``
+    ``(m, m)`` sparse, ``children[e, e'] = 1`` when branch ``e'`` leaves the child bus of ``e``.
+    Build it with :meth:`of`.
+    """
+
+    r: np.ndarray
+    x: np.ndarray
+    z2: np.ndarray
+    inv_tap2: np.ndarray
+    g: np.ndarray
+    b: np.ndarray
+    parent: np.ndarray
+    children: sp.csr_array
+
+    @classmethod
+    def of(cls, feeder, order: np.ndarray | None = None) -> BranchEquations:
+        """The equations of ``feeder`` with row ``k`` for branch ``order[k]`` (default: feeder
+        order; :attr:`networks.tree.Tree.order` gives level order)."""
+        m = feeder.n_branches
+        order = np.arange(m) if order is None else np.asarray(order, dtype=np.intp)
+        rank = np.empty(m, dtype=np.intp)
+        rank[order] = np.arange(m)
+        up = np.asarray(feeder.parent, dtype=np.intp)[order + 1] - 1
+        parent = np.where(up >= 0, rank[np.maximum(up, 0)], -1)
+        has_parent = parent >= 0
+        children = sp.csr_array((np.ones(int(has_parent.sum())),
+                                 (parent[has_parent], np.flatnonzero(has_parent))), shape=(m, m))
+        r = np.asarray(feeder.r_pu, float)[order]
+        x = np.asarray(feeder.x_pu, float)[order]
+        return cls(r=r, x=x, z2=r**2 + x**2,
+                   inv_tap2=1.0 / np.asarray(feeder.tap, float)[order] ** 2,
+                   g=np.asarray(feeder.g_pu, float)[1:][order],
+                   b=np.asarray(feeder.b_pu, float)[1:][order], parent=parent, children=children)
+
+    def sending_voltage(self, v: np.ndarray, v_root) -> np.ndarray:
+        """``(m, T)`` ``v[i] / tap**2`` of each branch's parent bus ``i``, from the child-bus
+        ``v`` ``(m, T)`` and the root's ``v_root`` (a number or ``(T,)``)."""
+        parent = self.parent
+        v_parent = np.where((parent >= 0)[:, None], v[np.maximum(parent, 0)], v_root)
+        return v_parent * self.inv_tap2[:, None]
+
+    def residuals(self, point: OperatingPoint, p: np.ndarray, q: np.ndarray, v_root) -> np.ndarray:
+        """``(m, T, 4)`` residuals of the four families (module docstring) at ``point`` for the
+        child-bus loads ``p``, ``q`` ``(m, T)`` and the root's squared voltage ``v_root``."""
+        P, Q, l, v = point.P, point.Q, point.l, point.v
+        r, x = self.r[:, None], self.x[:, None]
+        sending = self.sending_voltage(v, v_root)
+        out = np.empty(P.shape + (4,))
+        out[..., 0] = P - p - self.g[:, None] * v - self.children @ P - r * l
+        out[..., 1] = Q - q + self.b[:, None] * v - self.children @ Q - x * l
+        out[..., 2] = v - sending + 2 * (r * P + x * Q) - self.z2[:, None] * l
+        out[..., 3] = l * sending - P**2 - Q**2
+        return out
 
 
 def result_residuals(feeder, result) -> BranchFlowResiduals:

@@ -3,9 +3,9 @@
 ``solve_decomposed(problem, settings)`` solves the same :class:`~hybrid.problem.HybridProblem`
 as the NLP of :mod:`hybrid.formulation.hybrid_nlp` and returns its variable blocks, nodal prices
 and multipliers (:class:`DecomposedSolution`). The method, its convergence argument and its
-measured behaviour are in ``docs/decomposed.md``. Modules:
+measured behaviour are in ``docs/decomposed.md``. The level order of the feeder's tree and the
+branch-flow equations it sweeps are :mod:`networks.tree` and :mod:`networks.residuals`. Modules:
 
-* :mod:`~hybrid.decomposed.tree`: level order of the feeder for O(n) passes;
 * :mod:`~hybrid.decomposed.branch_flow`: Newton power flow, the Jacobian's forward (tangent) and
   adjoint solves along the tree;
 * :mod:`~hybrid.decomposed.chains`: the ensembles of one chain answered by one batched DP;

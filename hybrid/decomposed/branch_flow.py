@@ -15,10 +15,11 @@ Their Jacobian in ``u`` is block-sparse along the tree: a 4x4 diagonal block ``D
 ``P``, ``Q``. Block Gaussian elimination from the leaves to the root (no fill: each eliminated
 child only changes its parent's ``v`` column) factorises it in ``O(n)`` per step; a forward
 (tangent) solve and an adjoint (transposed) solve are then one pass up and one pass down the
-tree (:class:`TreeLevels`), all steps and right-hand sides at once. No ``n x n`` matrix is ever
-formed.
+tree (the level order of :class:`networks.tree.Tree`), all steps and right-hand sides at once.
+No ``n x n`` matrix is ever formed. The residuals are those of
+:class:`networks.residuals.BranchEquations` in level order.
 
-Arrays in this module are in *level order* (:mod:`hybrid.decomposed.tree`) unless a function
+Arrays in this module are in *level order* (:mod:`networks.tree`) unless a function
 says otherwise, shaped ``(m, T, ...)``: node first, then step.
 """
 
@@ -27,11 +28,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
-from hybrid.decomposed.tree import TreeLevels
 from networks.errors import PowerFlowError
 from networks.feeder import Feeder
+from networks.residuals import BranchEquations, OperatingPoint
+from networks.tree import Tree
 
 NEWTON_TOLERANCE_PU = 1e-12
 """Largest branch-flow residual (per unit) at which the Newton power flow stops."""
@@ -42,89 +43,42 @@ NEWTON_MAX_ITER = 30
 
 @dataclass(frozen=True)
 class TreeNetwork:
-    """The numbers of one feeder's branch-flow equations, in level order.
+    """One feeder's branch-flow equations in level order, with its root.
 
-    ``r``, ``x``, ``z2 = r^2 + x^2``, ``inv_tap2 = 1 / tap^2`` ``(m,)`` per branch; ``g``, ``b``
-    ``(m,)`` the shunts of each branch's child bus; ``g_root``, ``b_root`` and ``v_root_sq`` of
-    the root; ``children`` ``(m, m)`` sparse, ``children[e, e'] = 1`` when node ``e'`` is a
-    child of node ``e``; ``root_children`` the slice of the root's children.
+    ``tree`` is the feeder's :class:`~networks.tree.Tree` (its level order); ``equations`` the
+    :class:`~networks.residuals.BranchEquations` with one row per level-order node; ``g_root``,
+    ``b_root`` and ``v_root_sq`` the shunts and squared voltage of the root.
     """
 
     feeder: Feeder
-    tree: TreeLevels
-    r: np.ndarray
-    x: np.ndarray
-    z2: np.ndarray
-    inv_tap2: np.ndarray
-    g: np.ndarray
-    b: np.ndarray
+    tree: Tree
+    equations: BranchEquations
     g_root: float
     b_root: float
     v_root_sq: float
-    children: sp.csr_array
 
     @classmethod
     def from_feeder(cls, feeder: Feeder) -> TreeNetwork:
-        tree = TreeLevels.from_parent(feeder.parent)
-        m = tree.n_branches
-        order = tree.order
-        r = np.asarray(feeder.r_pu, float)[order]
-        x = np.asarray(feeder.x_pu, float)[order]
-        has_parent = tree.parent >= 0
-        children = sp.csr_array(
-            (np.ones(int(has_parent.sum())), (tree.parent[has_parent],
-                                              np.flatnonzero(has_parent))), shape=(m, m))
-        return cls(
-            feeder=feeder, tree=tree, r=r, x=x, z2=r**2 + x**2,
-            inv_tap2=1.0 / np.asarray(feeder.tap, float)[order] ** 2,
-            g=np.asarray(feeder.g_pu, float)[1:][order],
-            b=np.asarray(feeder.b_pu, float)[1:][order],
-            g_root=float(feeder.g_pu[0]), b_root=float(feeder.b_pu[0]),
-            v_root_sq=float(feeder.v_root_pu) ** 2, children=children,
-        )
+        tree = feeder.tree
+        return cls(feeder=feeder, tree=tree, equations=BranchEquations.of(feeder, tree.order),
+                   g_root=float(feeder.g_pu[0]), b_root=float(feeder.b_pu[0]),
+                   v_root_sq=float(feeder.v_root_pu) ** 2)
 
     @property
     def root_children(self) -> slice:
-        return self.tree.levels[0].nodes if self.tree.levels else slice(0, 0)
+        return self.tree.level_slices[0].nodes if self.tree.level_slices else slice(0, 0)
 
     def sending_voltage(self, v: np.ndarray) -> np.ndarray:
         """``(m, T)`` ``v[i] / tap^2`` of each branch's parent ``i`` from the non-root ``v``."""
-        parent = self.tree.parent
-        v_parent = np.where((parent >= 0)[:, None], v[np.maximum(parent, 0)], self.v_root_sq)
-        return v_parent * self.inv_tap2[:, None]
+        return self.equations.sending_voltage(v, self.v_root_sq)
 
     def residuals(self, point: OperatingPoint, p: np.ndarray, q: np.ndarray) -> np.ndarray:
         """``(m, T, 4)`` residuals at ``point`` for non-root nodal loads ``p``, ``q`` ``(m, T)``."""
-        P, Q, l, v = point.P, point.Q, point.l, point.v
-        r, x = self.r[:, None], self.x[:, None]
-        out = np.empty(P.shape + (4,))
-        out[..., 0] = P - p - self.g[:, None] * v - self.children @ P - r * l
-        out[..., 1] = Q - q + self.b[:, None] * v - self.children @ Q - x * l
-        out[..., 2] = v - self.sending_voltage(v) + 2 * (r * P + x * Q) - self.z2[:, None] * l
-        out[..., 3] = l * self.sending_voltage(v) - P**2 - Q**2
-        return out
+        return self.equations.residuals(point, p, q, self.v_root_sq)
 
     def import_pu(self, point: OperatingPoint, p_root: np.ndarray) -> np.ndarray:
         """``(T,)`` root import ``p[0] + g[0] v[0] + sum over the root's branches of P``."""
         return p_root + self.g_root * self.v_root_sq + point.P[self.root_children].sum(axis=0)
-
-
-@dataclass
-class OperatingPoint:
-    """An AC operating point of ``T`` steps in level order: ``(m, T)`` ``P``, ``Q`` (sending
-    end), ``l`` (squared current), ``v`` (squared voltage of each branch's child bus), per unit."""
-
-    P: np.ndarray
-    Q: np.ndarray
-    l: np.ndarray
-    v: np.ndarray
-
-    def stacked(self) -> np.ndarray:
-        return np.stack([self.P, self.Q, self.l, self.v], axis=-1)
-
-    @classmethod
-    def from_stacked(cls, u: np.ndarray) -> OperatingPoint:
-        return cls(u[..., 0].copy(), u[..., 1].copy(), u[..., 2].copy(), u[..., 3].copy())
 
 
 @dataclass(frozen=True)
@@ -159,17 +113,17 @@ class Factorisation:
     @classmethod
     def at(cls, network: TreeNetwork, point: OperatingPoint) -> Factorisation:
         m, n_steps = point.P.shape
-        tree = network.tree
-        r, x, z2 = network.r[:, None], network.x[:, None], network.z2[:, None]
+        tree, equations = network.tree, network.equations
+        r, x, z2 = equations.r[:, None], equations.x[:, None], equations.z2[:, None]
         sending = network.sending_voltage(point.v)
         P2, Q2 = 2.0 * point.P, 2.0 * point.Q
-        column_v = network.inv_tap2[:, None] * np.ones((1, n_steps))
-        column_l = point.l * network.inv_tap2[:, None]
-        a = np.broadcast_to(network.g[:, None], (m, n_steps)).copy()
-        c = np.broadcast_to(-network.b[:, None], (m, n_steps)).copy()
+        column_v = equations.inv_tap2[:, None] * np.ones((1, n_steps))
+        column_l = point.l * equations.inv_tap2[:, None]
+        a = np.broadcast_to(equations.g[:, None], (m, n_steps)).copy()
+        c = np.broadcast_to(-equations.b[:, None], (m, n_steps)).copy()
         kappa, sigma, tau, delta = (np.empty((m, n_steps)) for _ in range(4))
         w = np.empty((m, n_steps, 4))
-        for level in reversed(tree.levels):  # leaves first: children fold into their parent
+        for level in reversed(tree.level_slices):  # leaves first: children fold into their parent
             k = level.nodes
             kappa[k] = 1.0 + 2.0 * (r[k] * a[k] + x[k] * c[k])
             sigma[k] = sending[k] - r[k] * P2[k] - x[k] * Q2[k]
@@ -195,8 +149,9 @@ class Factorisation:
 
     def _coefficients(self, k: slice) -> tuple[np.ndarray, ...]:
         """The block coefficients of nodes ``k``, shaped to broadcast over ``(k, B, R)``."""
-        network = self.network
-        constants = tuple(values[k, None, None] for values in (network.r, network.x, network.z2))
+        equations = self.network.equations
+        constants = tuple(values[k, None, None] for values in (equations.r, equations.x,
+                                                               equations.z2))
         return constants + tuple(values[k][..., None] for values in (
             self.a, self.c, self.P2, self.Q2, self.kappa, self.sigma, self.tau, self.delta))
 
@@ -233,12 +188,12 @@ class Factorisation:
         w = self.w
         f = f.copy()
         u = np.empty_like(f)
-        for level in reversed(tree.levels):
+        for level in reversed(tree.level_slices):
             nodes = level.nodes
             u[nodes] = self._block(nodes, f[nodes])
             if level.parent_slice is not None:
                 f[level.parents, ..., 0:2] += tree.sum_children(level, u[nodes][..., 0:2])
-        for level in tree.levels[1:]:
+        for level in tree.level_slices[1:]:
             v_parent = u[level.parent_slice][level.parent_of][..., 3]           # (k, B, R)
             u[level.nodes] -= w[level.nodes][:, :, None, :] * v_parent[..., None]
         return u
@@ -262,12 +217,12 @@ class Factorisation:
         w = self.w
         bar = weights.copy()
         bar[self.network.root_children, ..., 0] += head_weight
-        for level in reversed(tree.levels):  # reverse of the pass down: leaves first
+        for level in reversed(tree.level_slices):  # reverse of the pass down: leaves first
             if level.parent_slice is not None:
                 pull = np.einsum("kti,ktri->ktr", w[level.nodes], bar[level.nodes])
                 bar[level.parents, ..., 3] -= tree.sum_children(level, pull)
         out = np.empty_like(bar)
-        for level in tree.levels:  # reverse of the pass up: root first
+        for level in tree.level_slices:  # reverse of the pass up: root first
             rhs = bar[level.nodes]
             if level.parent_slice is not None:
                 rhs[..., 0:2] += out[level.parent_slice][level.parent_of][..., 0:2]

@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hybrid.decomposed.tree import TreeLevels
 from hybrid.problem import HybridProblem
+from networks.tree import Tree
 
 FAMILIES = ("v_min", "v_max", "i_max", "request")
 
@@ -74,7 +74,7 @@ class Limits:
     unit_scale: np.ndarray
 
     @classmethod
-    def of(cls, problem: HybridProblem, tree: TreeLevels, penalty: float) -> Limits:
+    def of(cls, problem: HybridProblem, tree: Tree, penalty: float) -> Limits:
         feeder = problem.feeder
         T, m = problem.n_steps, feeder.n_branches
         order = tree.order
