@@ -8,11 +8,13 @@ branches indexed by their child bus (branch ``e`` feeds bus ``e + 1``).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from networks.errors import InputError
+from networks.residuals import result_residuals
 
 
 @dataclass(frozen=True, eq=False)
@@ -119,3 +121,25 @@ def as_injections(feeder, p_mw, q_mvar) -> tuple[np.ndarray, np.ndarray]:
     if p.shape != q.shape:
         raise InputError(f"p_mw has shape {p.shape} but q_mvar has shape {q.shape}")
     return p, q
+
+
+def check_on_failure(on_failure: str) -> None:
+    """Raise :class:`~networks.errors.InputError` unless ``on_failure`` is ``"raise"`` or
+    ``"flag"`` (the two ways a power flow reports steps that did not converge)."""
+    if on_failure not in ("raise", "flag"):
+        raise InputError(f"on_failure: expected 'raise' or 'flag', got {on_failure!r}")
+
+
+def listed_steps(steps: np.ndarray) -> str:
+    """The first ten of ``steps`` for an error message, ``", ..."`` after them if there are more."""
+    return ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
+
+
+def finished(feeder, result: PowerFlowResult, started: float) -> PowerFlowResult:
+    """``result`` with its ``max_mismatch`` (the largest branch-flow residual of
+    :func:`networks.residuals.result_residuals`, NaN when no step converged) and
+    ``info["seconds"]`` since ``started`` (a :func:`time.perf_counter` reading)."""
+    if result.converged.any():
+        object.__setattr__(result, "max_mismatch", result_residuals(feeder, result).max)
+    result.info["seconds"] = time.perf_counter() - started
+    return result

@@ -23,12 +23,19 @@ sweeps, has no solution found (typically a voltage collapse) and is reported as 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
 from networks.errors import InputError, PowerFlowError
-from networks.residuals import result_residuals
-from networks.results import PowerFlowResult, as_injections
+from networks.results import (
+    PowerFlowResult,
+    as_injections,
+    check_on_failure,
+    finished,
+    listed_steps,
+)
+from networks.tree import Tree
 
 
 def power_flow(
@@ -68,108 +75,183 @@ def power_flow(
         ``method = "sweep"``; ``iterations[t]`` sweeps per step; ``max_mismatch`` the largest
         branch-flow residual at the returned point (per unit).
     """
-    if on_failure not in ("raise", "flag"):
-        raise InputError(f"on_failure: expected 'raise' or 'flag', got {on_failure!r}")
+    check_on_failure(on_failure)
     if not (tol_v_pu > 0 and max_iter >= 1):
         raise InputError(f"tol_v_pu must be > 0 and max_iter >= 1, got {tol_v_pu}, {max_iter}")
     started = time.perf_counter()
     p_load_mw, q_load_mvar = as_injections(feeder, p_mw, q_mvar)
-    tree = feeder.tree
     base = float(feeder.base_mva)
-    n_steps, n = p_load_mw.shape
     # internal layout (bus, step): the tree passes act on the leading axis
-    p = p_load_mw.T / base
-    q = q_load_mvar.T / base
-    r, x = feeder.r_pu[:, None], feeder.x_pu[:, None]
-    z2 = r**2 + x**2
-    g, b = feeder.g_pu[:, None], feeder.b_pu[:, None]
-    tap2 = np.asarray(feeder.tap, dtype=float)[:, None] ** 2
-    send = tree.parent[1:]
-    from_root = send == 0
-    # c[j]: product of tap**2 on the path root -> j, so that c[j] v[j] = c[i] v[i] - c[j] d[e]
-    c = np.exp(tree.path_sum(np.r_[0.0, np.log(tap2[:, 0])]))[1:, None]
-    v0 = float(feeder.v_root_pu) ** 2
+    p, q = p_load_mw.T / base, q_load_mvar.T / base
+    solved = _iterate(_Branches.of(feeder), p, q, tol_v_pu, max_iter)
+    result = finished(feeder, _result(feeder, solved, p_load_mw, q_load_mvar,
+                                      {"tol_v_pu": tol_v_pu, "max_iter": max_iter}), started)
+    if not solved.converged.all() and on_failure == "raise":
+        steps = np.flatnonzero(~solved.converged)
+        raise PowerFlowError(
+            f"branch-flow sweep on feeder {feeder.name!r}: {steps.size} of {p.shape[1]} steps "
+            f"did not converge to {tol_v_pu:g} pu in {max_iter} sweeps (steps "
+            f"{listed_steps(steps)}); the loads are probably beyond the feeder's "
+            "voltage-collapse point. Pass on_failure='flag' to get the converged steps with NaN "
+            "in the failed ones."
+        )
+    return result
 
-    v_all = np.empty((n, n_steps))
-    l_all = np.empty((n - 1, n_steps))
-    big_p_all = np.empty((n - 1, n_steps))
-    big_q_all = np.empty((n - 1, n_steps))
-    iterations = np.zeros(n_steps, dtype=int)
-    converged = np.zeros(n_steps, dtype=bool)
 
+@dataclass(frozen=True)
+class _Branches:
+    """The sweep's constants of one feeder: per-bus and per-branch columns ``(n or n - 1, 1)``
+    that broadcast over the steps, the tree, and ``c[j]`` the product of ``tap**2`` on the path
+    from the root to ``j`` (so that ``c[j] v[j] = c[i] v[i] - c[j] d[e]``)."""
+
+    tree: Tree
+    r: np.ndarray
+    x: np.ndarray
+    z2: np.ndarray
+    g: np.ndarray
+    b: np.ndarray
+    tap2: np.ndarray
+    c: np.ndarray
+    v0: float
+
+    @classmethod
+    def of(cls, feeder) -> _Branches:
+        tree = feeder.tree
+        r, x = feeder.r_pu[:, None], feeder.x_pu[:, None]
+        tap2 = np.asarray(feeder.tap, dtype=float)[:, None] ** 2
+        c = np.exp(tree.path_sum(np.r_[0.0, np.log(tap2[:, 0])]))[1:, None]
+        return cls(tree=tree, r=r, x=x, z2=r**2 + x**2, g=feeder.g_pu[:, None],
+                   b=feeder.b_pu[:, None], tap2=tap2, c=c, v0=float(feeder.v_root_pu) ** 2)
+
+    def flat_start(self, n_steps: int) -> np.ndarray:
+        """``(n, T)`` squared voltages with no load: ``v0`` behind the taps."""
+        v = np.empty((self.c.shape[0] + 1, n_steps))
+        v[0] = self.v0
+        v[1:] = self.v0 / self.c
+        return v
+
+    def backward(self, p: np.ndarray, q: np.ndarray, v: np.ndarray,
+                 l: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(n - 1, m)`` branch flows ``P``, ``Q``: one subtree sum of each bus's load, shunt
+        and series losses (``P`` and ``Q`` side by side in one pass)."""
+        n, m = v.shape
+        own = np.zeros((n, 2 * m))
+        own[1:, :m] = p[1:] + self.g[1:] * v[1:] + self.r * l
+        own[1:, m:] = q[1:] - self.b[1:] * v[1:] + self.x * l
+        flows = self.tree.subtree_sum(own)[1:]
+        return flows[:, :m], flows[:, m:]
+
+    def currents(self, big_p: np.ndarray, big_q: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``(n - 1, m)`` squared currents ``l = (P**2 + Q**2) tap**2 / v[i]``."""
+        return (big_p**2 + big_q**2) * self.tap2 / v[self.tree.parent[1:]]
+
+    def forward(self, big_p: np.ndarray, big_q: np.ndarray, l: np.ndarray) -> np.ndarray:
+        """``(n, m)`` squared voltages: one path sum of the drops ``c d`` from the root."""
+        n, m = l.shape[0] + 1, l.shape[1]
+        drop = np.zeros((n, m))
+        drop[1:] = self.c * (2 * (self.r * big_p + self.x * big_q) - self.z2 * l)
+        v = np.empty((n, m))
+        v[0] = self.v0
+        v[1:] = (self.v0 - self.tree.path_sum(drop)[1:]) / self.c
+        return v
+
+
+@dataclass
+class _Solved:
+    """The sweep's answer per step (``(n or n - 1, T)`` arrays), filled as steps finish."""
+
+    v: np.ndarray
+    l: np.ndarray
+    big_p: np.ndarray
+    big_q: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+
+    @classmethod
+    def empty(cls, n: int, n_steps: int) -> _Solved:
+        return cls(v=np.empty((n, n_steps)), l=np.empty((n - 1, n_steps)),
+                   big_p=np.empty((n - 1, n_steps)), big_q=np.empty((n - 1, n_steps)),
+                   iterations=np.zeros(n_steps, dtype=int),
+                   converged=np.zeros(n_steps, dtype=bool))
+
+    def store(self, steps: np.ndarray, sweep: int, done: np.ndarray,
+              arrays: tuple[np.ndarray, ...]) -> None:
+        """Record the finished ``steps`` after ``sweep`` sweeps: ``(v, l, P, Q)`` columns."""
+        self.iterations[steps] = sweep
+        self.converged[steps] = done
+        for target, values in zip((self.v, self.l, self.big_p, self.big_q), arrays, strict=True):
+            target[:, steps] = values
+
+    def blank_failed(self) -> None:
+        """NaN in every array of the steps that did not converge."""
+        failed = ~self.converged
+        for array in (self.v, self.l, self.big_p, self.big_q):
+            array[:, failed] = np.nan
+
+
+def _iterate(branches: _Branches, p: np.ndarray, q: np.ndarray, tol_v_pu: float,
+             max_iter: int) -> _Solved:
+    """Sweep all steps from the flat start until each converges, breaks or runs out of sweeps;
+    a step leaves the iteration as soon as it is finished."""
+    n, n_steps = p.shape
+    solved = _Solved.empty(n, n_steps)
     active = np.arange(n_steps)
-    v = np.empty((n, n_steps))
-    v[0] = v0
-    v[1:] = v0 / c
+    v = branches.flat_start(n_steps)
     l = np.zeros((n - 1, n_steps))
     magnitude = np.sqrt(v)
-    pa, qa = p, q
     for sweep in range(1, max_iter + 1):
-        m = active.size
-        own = np.zeros((n, 2 * m))
-        own[1:, :m] = pa[1:] + g[1:] * v[1:] + r * l
-        own[1:, m:] = qa[1:] - b[1:] * v[1:] + x * l
-        flows = tree.subtree_sum(own)[1:]
-        big_p, big_q = flows[:, :m], flows[:, m:]
-        l = (big_p**2 + big_q**2) * tap2 / v[send]
-        drop = np.zeros((n, m))
-        drop[1:] = c * (2 * (r * big_p + x * big_q) - z2 * l)
-        v = np.empty_like(v)
-        v[0] = v0
-        v[1:] = (v0 - tree.path_sum(drop)[1:]) / c
-        with np.errstate(invalid="ignore"):
-            new_magnitude = np.sqrt(v)
-            change = np.abs(new_magnitude - magnitude).max(axis=0)
-            broken = ~np.isfinite(change) | (v.min(axis=0) <= 0)
-        magnitude = new_magnitude
-        done = (change < tol_v_pu) & ~broken
-        finished = done | broken | (sweep == max_iter)
-        if finished.any():
-            steps = active[finished]
-            iterations[steps] = sweep
-            converged[steps] = done[finished]
-            v_all[:, steps] = v[:, finished]
-            l_all[:, steps] = l[:, finished]
-            big_p_all[:, steps] = big_p[:, finished]
-            big_q_all[:, steps] = big_q[:, finished]
-            keep = ~finished
-            active, v, l, pa, qa = active[keep], v[:, keep], l[:, keep], pa[:, keep], qa[:, keep]
+        big_p, big_q = branches.backward(p, q, v, l)
+        l = branches.currents(big_p, big_q, v)
+        v = branches.forward(big_p, big_q, l)
+        magnitude, done, broken = _convergence(v, magnitude, tol_v_pu)
+        over = done | broken | (sweep == max_iter)
+        if over.any():
+            solved.store(active[over], sweep, done[over],
+                         (v[:, over], l[:, over], big_p[:, over], big_q[:, over]))
+            keep = ~over
+            active, v, l, p, q = active[keep], v[:, keep], l[:, keep], p[:, keep], q[:, keep]
             magnitude = magnitude[:, keep]
         if active.size == 0:
             break
+    solved.blank_failed()
+    return solved
 
-    failed = ~converged
-    for array in (v_all, l_all, big_p_all, big_q_all):
-        array[:, failed] = np.nan
-    p_head = p[0] + feeder.g_pu[0] * v_all[0] + big_p_all[from_root].sum(axis=0)
-    q_head = q[0] - feeder.b_pu[0] * v_all[0] + big_q_all[from_root].sum(axis=0)
+
+def _convergence(v: np.ndarray, magnitude: np.ndarray,
+                 tol_v_pu: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The new voltage magnitudes, and per step whether they moved by less than ``tol_v_pu``
+    (``done``) or turned non-positive or non-finite (``broken``)."""
+    with np.errstate(invalid="ignore"):
+        new_magnitude = np.sqrt(v)
+        change = np.abs(new_magnitude - magnitude).max(axis=0)
+        broken = ~np.isfinite(change) | (v.min(axis=0) <= 0)
+    return new_magnitude, (change < tol_v_pu) & ~broken, broken
+
+
+def _result(feeder, solved: _Solved, p_load_mw: np.ndarray, q_load_mvar: np.ndarray,
+            info: dict) -> PowerFlowResult:
+    """The :class:`PowerFlowResult` of the sweep's answer (``max_mismatch`` still NaN)."""
+    base = float(feeder.base_mva)
+    from_root = feeder.tree.parent[1:] == 0
+    v = solved.v
+    p_head = (p_load_mw[:, 0] / base + feeder.g_pu[0] * v[0]
+              + solved.big_p[from_root].sum(axis=0))
+    q_head = (q_load_mvar[:, 0] / base - feeder.b_pu[0] * v[0]
+              + solved.big_q[from_root].sum(axis=0))
     p_head_mw = p_head * base
-    result = PowerFlowResult(
-        v_pu=np.sqrt(v_all).T,
-        p_mw=big_p_all.T * base,
-        q_mvar=big_q_all.T * base,
-        l_pu=l_all.T.copy(),
+    return PowerFlowResult(
+        v_pu=np.sqrt(v).T,
+        p_mw=solved.big_p.T * base,
+        q_mvar=solved.big_q.T * base,
+        l_pu=solved.l.T.copy(),
         losses_mw=p_head_mw - p_load_mw.sum(axis=1),
         p_head_mw=p_head_mw,
         q_head_mvar=q_head * base,
         p_load_mw=p_load_mw,
         q_load_mvar=q_load_mvar,
-        converged=converged,
-        iterations=iterations,
+        converged=solved.converged,
+        iterations=solved.iterations,
         max_mismatch=float("nan"),
         method="sweep",
-        info={"tol_v_pu": tol_v_pu, "max_iter": max_iter},
+        info=info,
     )
-    mismatch = result_residuals(feeder, result).max if converged.any() else float("nan")
-    object.__setattr__(result, "max_mismatch", mismatch)
-    result.info["seconds"] = time.perf_counter() - started
-    if failed.any() and on_failure == "raise":
-        steps = np.flatnonzero(failed)
-        shown = ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
-        raise PowerFlowError(
-            f"branch-flow sweep on feeder {feeder.name!r}: {steps.size} of {n_steps} steps did "
-            f"not converge to {tol_v_pu:g} pu in {max_iter} sweeps (steps {shown}); the loads "
-            "are probably beyond the feeder's voltage-collapse point. Pass on_failure='flag' to "
-            "get the converged steps with NaN in the failed ones."
-        )
-    return result

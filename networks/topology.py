@@ -61,7 +61,7 @@ def merge_buses(
 
 
 @dataclass(frozen=True)
-class Tree:
+class RadialTree:
     """A radial tree in feeder order.
 
     Attributes
@@ -92,7 +92,7 @@ def radial_tree(
     edges: Sequence[tuple[int, int]],
     labels: Sequence[str],
     loaded: Mapping[int, str] | None = None,
-) -> Tree:
+) -> RadialTree:
     """Check that the edges form one tree reaching every loaded bus, and order it.
 
     Parameters
@@ -111,7 +111,7 @@ def radial_tree(
 
     Returns
     -------
-    Tree
+    RadialTree
         Order is the lexicographic topological order by bus label: among the buses whose parent
         is already placed, the lowest label comes first (on a feeder numbered outwards this is
         the numbering itself).
@@ -131,23 +131,30 @@ def radial_tree(
         raise InputError(f"root bus {root} is not among the buses")
     for k, (a, b) in enumerate(edges):
         graph.add_edge(int(a), int(b), key=k)
-
     reached = nx.node_connected_component(graph, root)
-    n_edges = sum(1 for a, _b in edges if int(a) in reached)
-    cycle = None
-    if n_edges != len(reached) - 1:  # a connected graph is a tree iff it has n - 1 edges
-        cycle = nx.find_cycle(graph, source=root)  # searches the root's component only
-    if cycle:
-        cycle_buses = [int(u) for u, _v, _k in cycle]
-        elements = [labels[k] for _u, _v, k in cycle]
-        raise InputError(
-            "the in-service network is meshed, not radial: cycle through buses "
-            f"{_listing(cycle_buses, None)} via {_listing(elements, None)}; open a switch or set "
-            "an element out of service to make it a tree"
-        )
-
+    _check_acyclic(graph, root, reached, edges, labels)
     unreached = sorted(set(graph.nodes) - reached)
-    loaded = dict(loaded or {})
+    _check_stranded(root, unreached, dict(loaded or {}))
+    return _ordered(graph, root, edges, tuple(unreached))
+
+
+def _check_acyclic(graph: nx.MultiGraph, root: int, reached: set, edges, labels) -> None:
+    """Raise the mesh error if the root's component ``reached`` holds a cycle."""
+    n_edges = sum(1 for a, _b in edges if int(a) in reached)
+    if n_edges == len(reached) - 1:  # a connected graph is a tree iff it has n - 1 edges
+        return
+    cycle = nx.find_cycle(graph, source=root)  # searches the root's component only
+    cycle_buses = [int(u) for u, _v, _k in cycle]
+    elements = [labels[k] for _u, _v, k in cycle]
+    raise InputError(
+        "the in-service network is meshed, not radial: cycle through buses "
+        f"{_listing(cycle_buses, None)} via {_listing(elements, None)}; open a switch or set "
+        "an element out of service to make it a tree"
+    )
+
+
+def _check_stranded(root: int, unreached: list[int], loaded: dict[int, str]) -> None:
+    """Raise if a bus with load or generation is not connected to the root."""
     stranded = [b for b in unreached if b in loaded]
     if stranded:
         described = [f"bus {b} ({loaded[b]})" for b in stranded]
@@ -156,6 +163,9 @@ def radial_tree(
             f"{root} after switches and out-of-service elements: {_listing(described)}"
         )
 
+
+def _ordered(graph: nx.MultiGraph, root: int, edges, dropped: tuple[int, ...]) -> RadialTree:
+    """The root's component (a tree) in lexicographic topological order by bus label."""
     tree = nx.bfs_tree(graph, root)
     order = np.fromiter(nx.lexicographical_topological_sort(tree), dtype=np.int64)
     position = {int(b): i for i, b in enumerate(order)}
@@ -173,4 +183,4 @@ def radial_tree(
         parent[child] = up
         edge[child - 1] = k
         flipped[child - 1] = pa > pb
-    return Tree(order=order, parent=parent, edge=edge, reversed=flipped, dropped=tuple(unreached))
+    return RadialTree(order=order, parent=parent, edge=edge, reversed=flipped, dropped=dropped)
