@@ -27,12 +27,18 @@ from __future__ import annotations
 import copy
 import importlib.util
 import time
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from networks.errors import InputError, PowerFlowError
-from networks.residuals import result_residuals
-from networks.results import PowerFlowResult, as_injections
+from networks.results import (
+    PowerFlowResult,
+    as_injections,
+    check_on_failure,
+    finished,
+    listed_steps,
+)
 
 _NUMBA = importlib.util.find_spec("numba") is not None
 _INJECTIONS = ("load", "sgen", "storage", "motor", "asymmetric_load", "asymmetric_sgen")
@@ -131,17 +137,55 @@ def _prepare_net(feeder, p0: np.ndarray, q0: np.ndarray):
     return net, np.asarray(loads)
 
 
+@dataclass(frozen=True)
+class ReferenceOptions:
+    """How pandapower runs the reference power flow.
+
+    Attributes
+    ----------
+    tolerance_mva:
+        pandapower's convergence tolerance on the nodal power mismatch; ``None`` (default):
+        :func:`default_tolerance_mva` (1e-10 MVA, or the rounding floor of a feeder with very
+        short branches).
+    max_iteration:
+        Newton-Raphson iterations allowed per step.
+    recycle:
+        Reuse pandapower's internal model between steps (only the loads change), starting each
+        step from the previous solution; ``False`` rebuilds it at every step (slower, same
+        results).
+    trafo_model:
+        pandapower's transformer model, ``"t"`` (its default) or ``"pi"``: use the one the feeder
+        was converted with (:func:`networks.load`'s ``trafo_model``).
+    numba:
+        Use pandapower's numba kernels; ``None`` (default): when numba is installed
+        (:func:`numba_available`). Measured on a 1,000-bus feeder they save about a tenth of
+        the time (docs/performance.md): most of it is pandapower's per-call overhead.
+    """
+
+    tolerance_mva: float | None = None
+    max_iteration: int = 30
+    recycle: bool = True
+    trafo_model: str = "t"
+    numba: bool | None = None
+
+    def runpp_keywords(self, tolerance_mva: float) -> dict:
+        """The keywords of ``pandapower.runpp`` at ``tolerance_mva`` (raises if numba is asked
+        for but not installed)."""
+        if self.numba and not _NUMBA:
+            raise InputError("numba=True but numba is not installed (pip install numba)")
+        return dict(algorithm="nr", tolerance_mva=tolerance_mva,
+                    max_iteration=self.max_iteration, trafo_model=self.trafo_model,
+                    numba=_NUMBA if self.numba is None else bool(self.numba))
+
+
 def reference_power_flow(
     feeder,
     p_mw,
     q_mvar,
+    options: ReferenceOptions | None = None,
     *,
-    tolerance_mva: float | None = None,
-    max_iteration: int = 30,
-    recycle: bool = True,
-    trafo_model: str = "t",
     on_failure: str = "raise",
-    numba: bool | None = None,
+    **settings,
 ) -> PowerFlowResult:
     """pandapower Newton-Raphson power flows of ``feeder.net`` at ``T`` steps of nodal loads.
 
@@ -152,26 +196,14 @@ def reference_power_flow(
     p_mw, q_mvar:
         ``(T, n)`` nodal loads in feeder order, consumption positive, MW and Mvar (``(n,)``: one
         step). They replace every load and static generator of the net.
-    tolerance_mva:
-        pandapower's convergence tolerance on the nodal power mismatch; default
-        :func:`default_tolerance_mva` (1e-10 MVA, or the rounding floor of a feeder with
-        very short branches).
-    max_iteration:
-        Newton-Raphson iterations allowed per step.
-    recycle:
-        Reuse pandapower's internal model between steps (only the loads change), starting each
-        step from the previous solution; ``False`` rebuilds it at every step (slower, same
-        results).
-    trafo_model:
-        pandapower's transformer model, ``"t"`` (its default) or ``"pi"``: use the one the feeder
-        was converted with (:func:`networks.load`'s ``trafo_model``).
+    options:
+        How pandapower runs (:class:`ReferenceOptions`; default: its defaults).
     on_failure:
         ``"raise"`` (default) raises :class:`~networks.errors.PowerFlowError` naming the steps where
         pandapower did not converge; ``"flag"`` returns them as NaN with ``converged`` False.
-    numba:
-        Use pandapower's numba kernels; default when numba is installed
-        (:func:`numba_available`). Measured on a 1,000-bus feeder they save about a tenth of
-        the time (docs/performance.md): most of it is pandapower's per-call overhead.
+    settings:
+        Fields of :class:`ReferenceOptions` (``tolerance_mva``, ``max_iteration``, ``recycle``,
+        ``trafo_model``, ``numba``) that override those of ``options``.
 
     Returns
     -------
@@ -180,88 +212,126 @@ def reference_power_flow(
         ``max_mismatch`` the largest residual of the feeder's branch-flow equations at
         pandapower's solution (zero up to rounding when the feeder reproduces pandapower's model).
     """
-    if on_failure not in ("raise", "flag"):
-        raise InputError(f"on_failure: expected 'raise' or 'flag', got {on_failure!r}")
-    pp = _pandapower()
+    check_on_failure(on_failure)
+    options = replace(options or ReferenceOptions(), **settings)
     started = time.perf_counter()
     p_load_mw, q_load_mvar = as_injections(feeder, p_mw, q_mvar)
+    tolerance_mva = options.tolerance_mva
     if tolerance_mva is None:
         tolerance_mva = default_tolerance_mva(feeder)
-    n_steps, n = p_load_mw.shape
     net, loads = _prepare_net(feeder, p_load_mw[0], q_load_mvar[0])
+    runpp = options.runpp_keywords(tolerance_mva)
+    readings = _run_steps(feeder, (net, loads), (p_load_mw, q_load_mvar), runpp, options.recycle)
+    info = {"tolerance_mva": tolerance_mva, "recycle": options.recycle}
+    result = finished(feeder, _result(feeder, readings, p_load_mw, q_load_mvar, info), started)
+    if not readings.converged.all() and on_failure == "raise":
+        steps = np.flatnonzero(~readings.converged)
+        raise PowerFlowError(
+            f"pandapower power flow on feeder {feeder.name!r}: {steps.size} of "
+            f"{p_load_mw.shape[0]} steps did not converge in {options.max_iteration} iterations "
+            f"(steps {listed_steps(steps)}). Pass on_failure='flag' to get the converged steps "
+            "with NaN in the failed ones."
+        )
+    return result
+
+
+@dataclass
+class _Readings:
+    """What pandapower solved, step by step: bus voltages (magnitude, angle in degrees) of the
+    feeder's buses then of both ends of every branch, the import, the iterations, and the
+    branch model and the net (kept at the first solved step)."""
+
+    vm: np.ndarray
+    va: np.ndarray
+    head: np.ndarray
+    iterations: np.ndarray
+    converged: np.ndarray
+    model: dict | None = None
+    bus_rows: np.ndarray | None = None
+    net: object = None
+
+    @classmethod
+    def empty(cls, n_steps: int) -> _Readings:
+        vm = np.full((n_steps, 0), np.nan)
+        return cls(vm=vm, va=vm, head=np.full((n_steps, 2), np.nan),
+                   iterations=np.zeros(n_steps, dtype=int),
+                   converged=np.zeros(n_steps, dtype=bool))
+
+    def read(self, t: int, net, feeder) -> None:
+        """Record step ``t`` from the solved ``net``."""
+        if self.model is None:
+            self.net = net
+            self.model = _branch_model(net, feeder)
+            wanted = np.concatenate([np.asarray(feeder.buses, dtype=np.int64),
+                                     self.model["ends"].ravel()])
+            self.bus_rows = net.res_bus.index.get_indexer(wanted)
+            self.vm = np.full((self.vm.shape[0], wanted.shape[0]), np.nan)
+            self.va = self.vm.copy()
+        self.vm[t] = net.res_bus["vm_pu"].to_numpy()[self.bus_rows]
+        self.va[t] = net.res_bus["va_degree"].to_numpy()[self.bus_rows]
+        self.head[t] = (net.res_ext_grid["p_mw"].sum(), net.res_ext_grid["q_mvar"].sum())
+        self.iterations[t] = int(net._ppc.get("iterations", 0))
+        self.converged[t] = True
+
+
+def _run_steps(feeder, prepared: tuple, injections: tuple[np.ndarray, np.ndarray],
+               runpp: dict, recycle: bool) -> _Readings:
+    """Run pandapower on the ``prepared`` net and its reference loads at every step of the
+    ``(p_mw, q_mvar)`` ``injections``; a step after a solved one starts from its solution."""
+    net, loads = prepared
+    p_load_mw, q_load_mvar = injections
+    readings = _Readings.empty(p_load_mw.shape[0])
     load_rows = net.load.index.get_indexer(loads)
     p_column = net.load.columns.get_loc("p_mw")
     q_column = net.load.columns.get_loc("q_mvar")
-    if numba and not _NUMBA:
-        raise InputError("numba=True but numba is not installed (pip install numba)")
-    options = dict(algorithm="nr", tolerance_mva=tolerance_mva, max_iteration=max_iteration,
-                   trafo_model=trafo_model, numba=_NUMBA if numba is None else bool(numba))
-
-    model = None
-    bus_rows = None
-    vm = np.full((n_steps, 0), np.nan)
-    va = vm
-    head = np.full((n_steps, 2), np.nan)
-    iterations = np.zeros(n_steps, dtype=int)
-    converged = np.zeros(n_steps, dtype=bool)
     fresh = True
-    for t in range(n_steps):
+    for t in range(p_load_mw.shape[0]):
         net.load.iloc[load_rows, p_column] = p_load_mw[t]
         net.load.iloc[load_rows, q_column] = q_load_mvar[t]
-        try:
-            if fresh:
-                pp.runpp(net, init="auto", **options)
-            elif recycle:
-                pp.runpp(net, recycle={"bus_pq": True, "trafo": False, "gen": False}, **options)
-            else:
-                pp.runpp(net, init="results", **options)
-        except pp.LoadflowNotConverged:
-            fresh = True
-            continue
-        fresh = False
-        if model is None:
-            model = _branch_model(net, feeder)
-            wanted = np.concatenate([np.asarray(feeder.buses, dtype=np.int64),
-                                     model["ends"].ravel()])
-            bus_rows = net.res_bus.index.get_indexer(wanted)
-            vm = np.full((n_steps, wanted.shape[0]), np.nan)
-            va = vm.copy()
-        vm[t] = net.res_bus["vm_pu"].to_numpy()[bus_rows]
-        va[t] = net.res_bus["va_degree"].to_numpy()[bus_rows]
-        head[t] = (net.res_ext_grid["p_mw"].sum(), net.res_ext_grid["q_mvar"].sum())
-        iterations[t] = int(net._ppc.get("iterations", 0))
-        converged[t] = True
+        fresh = not _run_once(net, runpp, fresh, recycle)
+        if not fresh:
+            readings.read(t, net, feeder)
+    return readings
 
-    if model is None:
-        arrays = _empty(n_steps, n)
+
+def _run_once(net, runpp: dict, fresh: bool, recycle: bool) -> bool:
+    """One ``runpp`` of ``net``: from pandapower's own start if ``fresh``, else from the last
+    solution (recycling the model or not); whether it converged."""
+    pp = _pandapower()
+    try:
+        if fresh:
+            pp.runpp(net, init="auto", **runpp)
+        elif recycle:
+            pp.runpp(net, recycle={"bus_pq": True, "trafo": False, "gen": False}, **runpp)
+        else:
+            pp.runpp(net, init="results", **runpp)
+    except pp.LoadflowNotConverged:
+        return False
+    return True
+
+
+def _result(feeder, readings: _Readings, p_load_mw: np.ndarray, q_load_mvar: np.ndarray,
+            info: dict) -> PowerFlowResult:
+    """The :class:`PowerFlowResult` of the readings (``max_mismatch`` still NaN)."""
+    if readings.model is None:
+        arrays = _empty(p_load_mw.shape[0], feeder.n_buses)
     else:
-        arrays = _branch_quantities(feeder, net, model, vm, va)
-    arrays["v_pu"][~converged] = np.nan
-    result = PowerFlowResult(
+        arrays = _branch_quantities(feeder, readings)
+    arrays["v_pu"][~readings.converged] = np.nan
+    head = readings.head
+    return PowerFlowResult(
         **arrays,
         losses_mw=head[:, 0] - p_load_mw.sum(axis=1),
         p_head_mw=head[:, 0],
         q_head_mvar=head[:, 1],
         p_load_mw=p_load_mw,
         q_load_mvar=q_load_mvar,
-        converged=converged,
-        iterations=iterations,
+        converged=readings.converged,
+        iterations=readings.iterations,
         max_mismatch=float("nan"),
         method="pandapower",
-        info={"tolerance_mva": tolerance_mva, "recycle": recycle},
+        info=info,
     )
-    if converged.any():
-        object.__setattr__(result, "max_mismatch", result_residuals(feeder, result).max)
-    result.info["seconds"] = time.perf_counter() - started
-    if not converged.all() and on_failure == "raise":
-        steps = np.flatnonzero(~converged)
-        shown = ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
-        raise PowerFlowError(
-            f"pandapower power flow on feeder {feeder.name!r}: {steps.size} of {n_steps} steps "
-            f"did not converge in {max_iteration} iterations (steps {shown}). Pass "
-            "on_failure='flag' to get the converged steps with NaN in the failed ones."
-        )
-    return result
 
 
 def _empty(n_steps: int, n: int) -> dict[str, np.ndarray]:
@@ -270,8 +340,9 @@ def _empty(n_steps: int, n: int) -> dict[str, np.ndarray]:
     return {"v_pu": bus, "p_mw": branch, "q_mvar": branch.copy(), "l_pu": branch.copy()}
 
 
-def _branch_quantities(feeder, net, model, vm, va) -> dict[str, np.ndarray]:
+def _branch_quantities(feeder, readings: _Readings) -> dict[str, np.ndarray]:
     """Voltages in the feeder's bases and sending-end series flows from pandapower's solution."""
+    net, model, vm, va = readings.net, readings.model, readings.vm, readings.va
     n = feeder.n_buses
     net_vn_kv = net.bus["vn_kv"].to_numpy()[net.bus.index.get_indexer(feeder.buses)]
     v_pu = vm[:, :n] * net_vn_kv / feeder.vn_kv
