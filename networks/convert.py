@@ -119,6 +119,59 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
         Unsupported, meshed, disconnected or multiply-fed input (the message names elements and
         buses).
     """
+    f_hz = _check_net(net, trafo_model)
+    bus_live, vn = _bus_table(net)
+    root_bus, v_root = _root(net, bus_live)
+    live = net.bus.index[bus_live.to_numpy()].to_numpy(dtype=np.int64)
+    kept = merge_buses(live, _fused_pairs(net, bus_live, vn), prefer=[root_bus])
+    p_mw, q_mvar, what = _injections(net, bus_live)
+    base_mva = per_unit_base_mva(p_mw.to_numpy(), q_mvar.to_numpy(), _ratings_mva(net, vn))
+    branches = pd.concat([_line_branches(net, bus_live, vn, base_mva, f_hz),
+                          _trafo_branches(net, bus_live, vn, base_mva, trafo_model)],
+                         ignore_index=True)
+    linked = branches[branches["live_from"] & branches["live_to"]].reset_index(drop=True)
+    tree = _radial(kept, kept[root_bus], linked, what)
+    order = tree.order
+    position = {int(b): i for i, b in enumerate(order)}
+    # the feeder position of each pandapower bus that is kept (-1: dropped)
+    at = np.vectorize(lambda b: position.get(kept.get(int(b), -1), -1), otypes=[np.int64])
+    chosen = linked.iloc[tree.edge]
+    tap, z, y_bus = _series_and_ends(chosen, tree)
+    dangling = branches[branches["live_from"] ^ branches["live_to"]]
+    near = np.where(dangling["live_from"], dangling["from_bus"], dangling["to_bus"])
+    _add_at(y_bus, at(near.astype(np.int64)), _open_end_admittance(dangling))
+    shunt_bus, y_shunt = _shunts(net, bus_live, vn, base_mva)
+    _add_at(y_bus, at(shunt_bus), y_shunt)
+    p_load, q_load = np.zeros(order.shape[0]), np.zeros(order.shape[0])
+    _add_at(p_load, at(p_mw.index.to_numpy()), p_mw.to_numpy(dtype=float))
+    _add_at(q_load, at(q_mvar.index.to_numpy()), q_mvar.to_numpy(dtype=float))
+    vn_kv = vn.loc[order].to_numpy(dtype=float)
+    return Feeder(
+        name=str(name or getattr(net, "name", "") or "feeder"),
+        base_mva=base_mva,
+        buses=order.copy(),
+        bus_names=_bus_names(net.bus, order),
+        vn_kv=vn_kv,
+        v_root_pu=v_root,
+        parent=tree.parent.copy(),
+        r_pu=z.real.copy(),
+        x_pu=z.imag.copy(),
+        tap=tap,
+        i_max_pu=_ratings_pu(chosen, tree.reversed, base_mva, vn_kv[1:]),
+        g_pu=y_bus.real.copy(),
+        b_pu=y_bus.imag.copy(),
+        p_load_mw=p_load,
+        q_load_mvar=q_load,
+        branch_elements=tuple(
+            (str(k), int(i)) for k, i in zip(chosen["kind"], chosen["index"], strict=True)
+        ),
+        merged={int(b): position[k] for b, k in kept.items() if k in position},
+        net=copy.deepcopy(net),
+    )
+
+
+def _check_net(net, trafo_model: str) -> float:
+    """Validate what the conversion needs of ``net`` as a whole; its frequency ``f_hz``."""
     if trafo_model not in TRAFO_MODELS:
         raise InputError(f"trafo_model must be one of {TRAFO_MODELS}, got {trafo_model!r}")
     for table in ("bus", "line", "ext_grid", "switch"):
@@ -130,28 +183,27 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
     f_hz = float(net.f_hz)
     _check_unsupported(net)
     _check_bus_references(net)
+    return f_hz
 
+
+def _bus_table(net) -> tuple[pd.Series, pd.Series]:
+    """Per pandapower bus: whether it is in service, and its ``vn_kv``."""
     bus = net.bus
-    bus_live = pd.Series(bus["in_service"].to_numpy(dtype=bool), index=bus.index)
-    live = bus.index[bus_live.to_numpy()].to_numpy(dtype=np.int64)
-    vn = bus["vn_kv"].astype(float)
+    return (pd.Series(bus["in_service"].to_numpy(dtype=bool), index=bus.index),
+            bus["vn_kv"].astype(float))
 
-    root_bus, v_root = _root(net, bus_live)
-    kept = merge_buses(live, _fused_pairs(net, bus_live, vn), prefer=[root_bus])
-    root = kept[root_bus]
 
-    p_mw, q_mvar, what = _injections(net, bus_live)
-    base_mva = per_unit_base_mva(p_mw.to_numpy(), q_mvar.to_numpy(), _ratings_mva(net, vn))
-    lines = _line_branches(net, bus_live, vn, base_mva, f_hz)
-    trafos = _trafo_branches(net, bus_live, vn, base_mva, trafo_model)
-    branches = pd.concat([lines, trafos], ignore_index=True)
-    linked = branches[branches["live_from"] & branches["live_to"]].reset_index(drop=True)
-    dangling = branches[branches["live_from"] ^ branches["live_to"]]
+def _bus_names(bus: pd.DataFrame, order: np.ndarray) -> tuple[str, ...]:
+    """The name of each feeder bus (its pandapower index where it has none)."""
+    names = bus["name"].loc[order]
+    return tuple(str(b) if pd.isna(nm) else str(nm) for b, nm in zip(order, names, strict=True))
 
-    loaded = {}
+
+def _radial(kept: dict[int, int], root: int, linked: pd.DataFrame, what: dict[int, str]):
+    """The tree of the live branches between the kept buses (warns of dropped buses)."""
+    loaded: dict[int, list[str]] = {}
     for b, text in what.items():
         loaded.setdefault(kept[b], []).append(text)
-
     edges = list(zip(linked["from_bus"].map(kept), linked["to_bus"].map(kept), strict=True))
     tree = radial_tree(root, sorted(set(kept.values())), edges, list(linked["label"]),
                        {b: ", ".join(v) for b, v in loaded.items()})
@@ -160,17 +212,14 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
             f"dropped {len(tree.dropped)} bus(es) without load that are not connected to the "
             f"root bus {root}: {_listing(list(tree.dropped))}",
             ConversionWarning,
-            stacklevel=2,
+            stacklevel=3,
         )
+    return tree
 
-    order = tree.order
-    n = order.shape[0]
-    position = {int(b): i for i, b in enumerate(order)}
-    merged = {int(b): position[k] for b, k in kept.items() if k in position}
-    vn_kv = vn.loc[order].to_numpy(dtype=float)
 
-    # Branches in feeder order, referred so that the ideal ratio sits on the parent side.
-    chosen = linked.iloc[tree.edge]
+def _series_and_ends(chosen: pd.DataFrame, tree) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Branches in feeder order, referred so that the ideal ratio sits on the parent side: the
+    ratio and series impedance of each, and their end shunts summed per feeder bus."""
     flip = tree.reversed
     t = chosen["tap"].to_numpy(dtype=float)
     z = chosen["r_pu"].to_numpy(dtype=float) + 1j * chosen["x_pu"].to_numpy(dtype=float)
@@ -178,60 +227,24 @@ def from_pandapower(net, name: str | None = None, trafo_model: str = "t") -> Fee
     y_to = chosen["y_to"].to_numpy(dtype=complex)
     tap = np.where(flip, 1.0 / t, t)
     z = np.where(flip, t**2 * z, z)
-    children = np.arange(1, n)
-    parents = tree.parent[1:]
+    n = tree.order.shape[0]
     y_bus = np.zeros(n, dtype=complex)
-    np.add.at(y_bus, parents, np.where(flip, y_to, y_from))
-    np.add.at(y_bus, children, np.where(flip, y_from, y_to))
+    np.add.at(y_bus, tree.parent[1:], np.where(flip, y_to, y_from))
+    np.add.at(y_bus, np.arange(1, n), np.where(flip, y_from, y_to))
+    return tap, z, y_bus
 
-    # Dangling branches: their input admittance at the connected end, if that end is kept.
-    near = np.where(dangling["live_from"], dangling["from_bus"], dangling["to_bus"])
-    near = near.astype(np.int64)
-    at = np.array([position.get(kept.get(int(b), -1), -1) for b in near], dtype=np.int64)
-    y_in = _open_end_admittance(dangling)
-    np.add.at(y_bus, at[at >= 0], y_in[at >= 0])
 
-    # Shunt elements.
-    shunt_bus, y_shunt = _shunts(net, bus_live, vn, base_mva)
-    at = np.array([position.get(kept[int(b)], -1) for b in shunt_bus], dtype=np.int64)
-    np.add.at(y_bus, at[at >= 0], y_shunt[at >= 0])
+def _add_at(total: np.ndarray, at: np.ndarray, values: np.ndarray) -> None:
+    """Add ``values`` into ``total`` at the feeder positions ``at``, skipping those at ``-1``."""
+    np.add.at(total, at[at >= 0], values[at >= 0])
 
-    p_load = np.zeros(n)
-    q_load = np.zeros(n)
-    at = np.array([position.get(kept[int(b)], -1) for b in p_mw.index], dtype=np.int64)
-    np.add.at(p_load, at[at >= 0], p_mw.to_numpy(dtype=float)[at >= 0])
-    np.add.at(q_load, at[at >= 0], q_mvar.to_numpy(dtype=float)[at >= 0])
 
-    # Ratings on the child side.
-    i_base_ka = base_mva / (math.sqrt(3.0) * vn_kv[1:])
+def _ratings_pu(chosen: pd.DataFrame, flip: np.ndarray, base_mva: float,
+                vn_kv_child: np.ndarray) -> np.ndarray:
+    """Current rating of each branch on its child side, per unit; ``inf`` where unknown."""
+    i_base_ka = base_mva / (math.sqrt(3.0) * vn_kv_child)
     i_max_ka = np.where(flip, chosen["i_max_from_ka"], chosen["i_max_to_ka"]).astype(float)
-    i_max_pu = np.where(np.isfinite(i_max_ka) & (i_max_ka > 0), i_max_ka / i_base_ka, np.inf)
-
-    names = bus["name"].loc[order]
-    bus_names = tuple(str(b) if pd.isna(nm) else str(nm)
-                      for b, nm in zip(order, names, strict=True))
-    return Feeder(
-        name=str(name or getattr(net, "name", "") or "feeder"),
-        base_mva=base_mva,
-        buses=order.copy(),
-        bus_names=bus_names,
-        vn_kv=vn_kv,
-        v_root_pu=v_root,
-        parent=tree.parent.copy(),
-        r_pu=z.real.copy(),
-        x_pu=z.imag.copy(),
-        tap=tap,
-        i_max_pu=i_max_pu,
-        g_pu=y_bus.real.copy(),
-        b_pu=y_bus.imag.copy(),
-        p_load_mw=p_load,
-        q_load_mvar=q_load,
-        branch_elements=tuple(
-            (str(k), int(i)) for k, i in zip(chosen["kind"], chosen["index"], strict=True)
-        ),
-        merged=merged,
-        net=copy.deepcopy(net),
-    )
+    return np.where(np.isfinite(i_max_ka) & (i_max_ka > 0), i_max_ka / i_base_ka, np.inf)
 
 
 def per_unit_base_mva(p_mw, q_mvar, ratings_mva=()) -> float:
