@@ -31,13 +31,13 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from networks.errors import InputError, PowerFlowError
+from networks.errors import InputError
 from networks.results import (
     PowerFlowResult,
     as_injections,
     check_on_failure,
     finished,
-    listed_steps,
+    raise_unless_converged,
 )
 
 _NUMBA = importlib.util.find_spec("numba") is not None
@@ -224,14 +224,8 @@ def reference_power_flow(
     readings = _run_steps(feeder, (net, loads), (p_load_mw, q_load_mvar), runpp, options.recycle)
     info = {"tolerance_mva": tolerance_mva, "recycle": options.recycle}
     result = finished(feeder, _result(feeder, readings, p_load_mw, q_load_mvar, info), started)
-    if not readings.converged.all() and on_failure == "raise":
-        steps = np.flatnonzero(~readings.converged)
-        raise PowerFlowError(
-            f"pandapower power flow on feeder {feeder.name!r}: {steps.size} of "
-            f"{p_load_mw.shape[0]} steps did not converge in {options.max_iteration} iterations "
-            f"(steps {listed_steps(steps)}). Pass on_failure='flag' to get the converged steps "
-            "with NaN in the failed ones."
-        )
+    raise_unless_converged(feeder, result, on_failure, "pandapower power flow",
+                           f"in {options.max_iteration} iterations")
     return result
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from networks.errors import InputError
+from networks.errors import InputError, PowerFlowError
 from networks.residuals import result_residuals
 
 
@@ -130,9 +130,20 @@ def check_on_failure(on_failure: str) -> None:
         raise InputError(f"on_failure: expected 'raise' or 'flag', got {on_failure!r}")
 
 
-def listed_steps(steps: np.ndarray) -> str:
-    """The first ten of ``steps`` for an error message, ``", ..."`` after them if there are more."""
-    return ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
+def raise_unless_converged(feeder, result: PowerFlowResult, on_failure: str, method: str,
+                           condition: str, cause: str = "") -> None:
+    """With ``on_failure == "raise"``, raise :class:`~networks.errors.PowerFlowError` naming the
+    steps of ``result`` that did not converge: "``method`` on feeder ...: k of T steps did not
+    converge ``condition`` (steps ...)``cause``", and how to get them flagged instead."""
+    if on_failure != "raise" or result.all_converged:
+        return
+    steps = result.failed_steps
+    shown = ", ".join(str(int(s)) for s in steps[:10]) + (", ..." if steps.size > 10 else "")
+    raise PowerFlowError(
+        f"{method} on feeder {feeder.name!r}: {steps.size} of {result.n_steps} steps did not "
+        f"converge {condition} (steps {shown}){cause}. Pass on_failure='flag' to get the "
+        "converged steps with NaN in the failed ones."
+    )
 
 
 def finished(feeder, result: PowerFlowResult, started: float) -> PowerFlowResult:

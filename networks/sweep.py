@@ -27,13 +27,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from networks.errors import InputError, PowerFlowError
+from networks.errors import InputError
 from networks.results import (
     PowerFlowResult,
     as_injections,
     check_on_failure,
     finished,
-    listed_steps,
+    raise_unless_converged,
 )
 from networks.tree import Tree
 
@@ -86,15 +86,9 @@ def power_flow(
     solved = _iterate(_Branches.of(feeder), p, q, tol_v_pu, max_iter)
     result = finished(feeder, _result(feeder, solved, p_load_mw, q_load_mvar,
                                       {"tol_v_pu": tol_v_pu, "max_iter": max_iter}), started)
-    if not solved.converged.all() and on_failure == "raise":
-        steps = np.flatnonzero(~solved.converged)
-        raise PowerFlowError(
-            f"branch-flow sweep on feeder {feeder.name!r}: {steps.size} of {p.shape[1]} steps "
-            f"did not converge to {tol_v_pu:g} pu in {max_iter} sweeps (steps "
-            f"{listed_steps(steps)}); the loads are probably beyond the feeder's "
-            "voltage-collapse point. Pass on_failure='flag' to get the converged steps with NaN "
-            "in the failed ones."
-        )
+    raise_unless_converged(feeder, result, on_failure, "branch-flow sweep",
+                           f"to {tol_v_pu:g} pu in {max_iter} sweeps",
+                           "; the loads are probably beyond the feeder's voltage-collapse point")
     return result
 
 
