@@ -10,7 +10,7 @@ injections, and
 from networks.feeder import Feeder
 from networks.library import list_feeders
 from networks.load import load, load_feeders
-from networks.reference import reference_power_flow
+from networks.reference import ReferenceOptions, reference_power_flow
 from networks.residuals import BranchFlowResiduals, branch_flow_residuals, result_residuals
 from networks.results import PowerFlowResult
 from networks.sweep import power_flow
@@ -20,6 +20,7 @@ __all__ = [
     "BranchFlowResiduals",
     "Feeder",
     "PowerFlowResult",
+    "ReferenceOptions",
     "branch_flow_residuals",
     "list_feeders",
     "load",

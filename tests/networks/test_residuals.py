@@ -128,3 +128,19 @@ def test_nan_steps_are_ignored_in_the_summary():
     assert residuals.max < ROUNDING
     v[0] = np.nan
     assert np.isnan(branch_flow_residuals(feeder, p, q, v, l, big_p, big_q).max)
+
+
+def test_level_order_equations_are_the_feeder_order_ones_permuted():
+    from networks.residuals import BranchEquations, OperatingPoint
+
+    rng = np.random.default_rng(7)
+    feeder = _random_feeder(rng, 25)
+    p, q, v, l, big_p, big_q = _solution_by_construction(feeder, rng, 3)
+    big_p = big_p + rng.normal(scale=1e-3, size=big_p.shape)  # off the solution
+    order = feeder.tree.order
+    in_feeder_order = branch_flow_residuals(feeder, p, q, v, l, big_p, big_q)
+    point = OperatingPoint(big_p.T[order], big_q.T[order], l.T[order], v[:, 1:].T[order])
+    stacked = BranchEquations.of(feeder, order).residuals(point, p[:, 1:].T[order],
+                                                          q[:, 1:].T[order], v[:, 0])
+    for k, family in enumerate(FAMILIES):
+        np.testing.assert_array_equal(stacked[..., k], getattr(in_feeder_order, family).T[order])

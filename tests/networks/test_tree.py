@@ -86,3 +86,36 @@ def test_bad_parent_arrays_are_named(parent, where):
 def test_wrong_value_shape_is_an_input_error():
     with pytest.raises(InputError, match=r"expected values of shape \(3, \.\.\.\)"):
         Tree.from_parent([-1, 0, 0]).subtree_sum(np.zeros(4))
+
+
+@settings(max_examples=60, deadline=None)
+@given(trees())
+def test_level_order_is_contiguous_by_depth_and_by_parent(case):
+    parent, values = case
+    tree = Tree.from_parent(parent)
+    n = parent.shape[0]
+    branches = values[1:]
+    assert np.array_equal(tree.from_levels(tree.to_levels(branches)), branches)
+    assert sorted(tree.order.tolist()) == list(range(n - 1))
+    position = tree.order + 1  # feeder position of each level-order node
+    start = 0
+    for d, level in enumerate(tree.level_slices, start=1):
+        assert level.nodes.start == start
+        start = level.nodes.stop
+        assert (tree.depth[position[level.nodes]] == d).all()
+        assert level.buses.tolist() == position[level.nodes].tolist()
+        if level.parent_slice is None:
+            assert (tree.level_parent[level.nodes] == -1).all()
+            continue
+        parents = tree.level_parent[level.nodes]
+        assert (np.diff(parents) >= 0).all()  # children of one bus are contiguous
+        assert (parents == level.parent_slice.start + level.parent_of).all()
+        assert level.parents.tolist() == parents[level.starts].tolist()
+        assert level.parent_buses.tolist() == position[level.parents].tolist()
+        summed = tree.sum_children(level, tree.to_levels(branches)[level.nodes])
+        expected = [branches[position[level.nodes][parents == k] - 1].sum(axis=0)
+                    for k in level.parents]
+        assert np.allclose(summed, np.array(expected).reshape(summed.shape), atol=ROUNDING)
+    assert start == n - 1
+    assert (parent[position] == np.where(tree.level_parent >= 0,
+                                         position[np.maximum(tree.level_parent, 0)], 0)).all()
