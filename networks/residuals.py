@@ -12,6 +12,11 @@ currents ``l`` and the sending-end branch flows ``P``, ``Q``. For branch ``e`` f
 
 so each residual is zero exactly when the equations hold. Use :func:`result_residuals` to evaluate
 them at a :class:`~networks.results.PowerFlowResult` (which is in MW and pu magnitudes).
+
+:class:`BranchEquations` is the one implementation: the equations' numbers with one row per
+branch in any order (feeder order for :func:`branch_flow_residuals`, the level order of
+:class:`networks.tree.Tree` for the decomposed solver's Newton power flow), evaluated at an
+:class:`OperatingPoint` of ``(m, T)`` arrays, all steps at once.
 """
 
 from __future__ import annotations
