@@ -19,7 +19,7 @@ For values ``x`` of shape ``(n, ...)`` in feeder order:
   (CasADi, cvxpy): ``C @ P`` sums the flows out of each bus.
 
 **Level order.** Passes that interleave their own arithmetic with the walk over the levels (the
-block elimination of the branch-flow Jacobian in :mod:`hybrid.decomposed.branch_flow`) work on
+block elimination of the branch-flow Jacobian in the decomposed solver of ``hybrid``) work on
 the non-root buses renumbered in *level order*: by depth, and within a depth by their parent's
 level-order index (ties in feeder order). Each depth is then one contiguous slice
 (:attr:`Tree.level_slices`, one :class:`Level` per depth from 1), and the children of one bus are
