@@ -91,10 +91,8 @@ def test_wrong_value_shape_is_an_input_error():
 @settings(max_examples=60, deadline=None)
 @given(trees())
 def test_level_order_is_contiguous_by_depth_and_by_parent(case):
-    parent, values = case
-    tree = Tree.from_parent(parent)
-    n = parent.shape[0]
-    branches = values[1:]
+    tree = Tree.from_parent(case[0])
+    parent, n, branches = tree.parent, tree.n_buses, case[1][1:]
     assert np.array_equal(tree.from_levels(tree.to_levels(branches)), branches)
     assert sorted(tree.order.tolist()) == list(range(n - 1))
     position = tree.order + 1  # feeder position of each level-order node
