@@ -12,7 +12,7 @@ from networks.dispatch import power_flow
 from networks.feeder import Feeder
 from networks.library import list_feeders
 from networks.load import load, load_feeders
-from networks.reference import reference_power_flow
+from networks.reference import ReferenceOptions, reference_power_flow
 from networks.residuals import BranchFlowResiduals, branch_flow_residuals, result_residuals
 from networks.results import PowerFlowResult
 from networks.synthetic import synthetic
@@ -22,6 +22,7 @@ __all__ = [
     "BranchFlowResiduals",
     "Feeder",
     "PowerFlowResult",
+    "ReferenceOptions",
     "ThreePhaseFeeder",
     "branch_flow_residuals",
     "from_opendss",
