@@ -1,0 +1,237 @@
+"""OCHRE water heaters: natural telemetry and the replay of a broadcast signal.
+
+Runs in its own environment (``requirements.txt``; OCHRE pins numpy 1.26), with only what the
+``ochre-nrel`` package ships: the hot-water schedule of its example home
+``bldg0112631_schedule.csv`` (15-minute fractions of a year). Nothing here imports ``hybrid``.
+
+``python simulate.py natural``
+    A population of ``--devices`` electric resistance water heaters (OCHRE's two-node tank,
+    1-minute step, its own dead-band thermostat), each with its own tank, element, setpoint,
+    dead-band, losses, mains and room temperature and its own draws (a random day of the shipped
+    schedule, shifted and scaled to its own daily volume, drawn as 1-minute events), for
+    ``--days`` days. Writes ``data/telemetry.csv.gz``: every ``--step`` minutes per device
+    ``device, time, on, temperature_c, power_kw`` (``on``: element on in the minute ending at
+    ``time``; ``temperature_c``: the thermostat's sensed temperature, the lower node, at
+    ``time``; ``power_kw``: mean electric power over the interval ending at ``time``) and
+    ``data/devices.csv`` (each device's parameters).
+
+``python simulate.py replay SIGNAL --map MAP --day D --out OUT``
+    The same devices, run naturally up to the start of day ``D`` (0-based), then steered by a
+    broadcast (``hybrid/broadcast-signal`` JSON): at each step every device finds its state
+    (temperature bin x on/off, with the bins and each device's dead-band edges of ``MAP``), draws its next state from the
+    signal's column for that state and transition, and runs its element on or off for the whole
+    step accordingly; OCHRE computes the tank's physics. The only override is OCHRE's own safety
+    cut-out (off above the maximum tank temperature, 60 degC). Writes the same columns as the
+    telemetry for day ``D`` plus ``state`` (the state each device was found in).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from ochre import ElectricResistanceWaterHeater
+
+HERE = Path(__file__).resolve().parent
+DATA = HERE / "data"
+START = dt.datetime(2018, 1, 1)
+MAX_TANK_C = 60.0
+
+
+def shipped_schedule() -> pd.DataFrame:
+    """The example home's hot-water schedule (fractions per 15 minutes, one year)."""
+    import ochre
+    path = Path(ochre.__file__).parent / "defaults" / "Input Files" / "bldg0112631_schedule.csv"
+    frame = pd.read_csv(path)
+    return frame[["hot_water_fixtures", "hot_water_dishwasher", "hot_water_clothes_washer"]]
+
+
+def device_parameters(n_devices: int, seed: int) -> pd.DataFrame:
+    """Each device's tank, thermostat, surroundings and draws (seeded)."""
+    rng = np.random.default_rng(seed)
+    return pd.DataFrame({
+        "device": [f"wh{i:03d}" for i in range(n_devices)],
+        "tank_litres": rng.uniform(150.0, 270.0, n_devices).round(0),
+        "capacity_w": rng.choice([3800.0, 4500.0, 5500.0], n_devices),
+        "setpoint_c": rng.uniform(49.0, 55.0, n_devices).round(2),
+        "deadband_c": rng.uniform(4.0, 7.0, n_devices).round(2),
+        "ua_w_per_k": rng.uniform(1.5, 3.0, n_devices).round(2),
+        "mains_c": rng.uniform(8.0, 14.0, n_devices).round(2),
+        "room_c": rng.uniform(17.0, 22.0, n_devices).round(2),
+        "litres_per_day": rng.uniform(120.0, 280.0, n_devices).round(0),
+        "first_day": rng.integers(0, 330, n_devices),
+        "shift_minutes": rng.integers(-60, 61, n_devices),
+        "draw_seed": rng.integers(0, 2**31, n_devices),
+    })
+
+
+def draws(row: pd.Series, schedule: pd.DataFrame, days: int) -> np.ndarray:
+    """``(days * 1440,)`` litres per minute of one device: the shipped 15-minute shape of its
+    days, scaled to its daily volume, drawn as 1-minute events of 4 to 9 litres per minute."""
+    shape = schedule.sum(axis=1).to_numpy()
+    first = int(row.first_day) * 96
+    quarter = shape[first:first + days * 96]
+    quarter = quarter / quarter.sum() * float(row.litres_per_day) * days   # litres per 15 min
+    minute = np.repeat(quarter / 15.0, 15)                                 # mean litres per min
+    minute = np.roll(minute, int(row.shift_minutes))
+    rng = np.random.default_rng(int(row.draw_seed))
+    flow = rng.uniform(4.0, 9.0, minute.size)
+    happens = rng.random(minute.size) < np.clip(minute / flow, 0.0, 1.0)
+    return np.where(happens, flow, 0.0)
+
+
+class SteeredWaterHeater(ElectricResistanceWaterHeater):
+    """OCHRE's electric water heater whose thermostat is replaced by a forced mode when
+    ``forced`` is ``"on"`` or ``"off"`` (``None``: its own thermostat)."""
+
+    forced: str | None = None
+
+    def run_thermostat_control(self):
+        if self.forced is None:
+            return super().run_thermostat_control()
+        t_upper = self.model.states[self.t_upper_idx]
+        if self.forced == "off" or t_upper > MAX_TANK_C:
+            return "Off"
+        return "Upper On" if t_upper < self.setpoint_temp else "Lower On"
+
+
+def make_heater(row: pd.Series, litres_per_minute: np.ndarray) -> SteeredWaterHeater:
+    minutes = litres_per_minute.size
+    index = pd.date_range(START, periods=minutes, freq="1min")
+    schedule = pd.DataFrame({"Water Heating (L/min)": litres_per_minute,
+                             "Zone Temperature (C)": float(row.room_c),
+                             "Mains Temperature (C)": float(row.mains_c)}, index=index)
+    return SteeredWaterHeater(
+        name=row.device, start_time=START, time_res=dt.timedelta(minutes=1),
+        duration=dt.timedelta(minutes=minutes), verbosity=0, save_results=False,
+        schedule=schedule, seed=int(row.draw_seed),
+        **{"Setpoint Temperature (C)": float(row.setpoint_c),
+           "Deadband Temperature (C)": float(row.deadband_c),
+           "Tank Volume (L)": float(row.tank_litres), "Tank Height (m)": 1.22,
+           "UA (W/K)": float(row.ua_w_per_k), "Capacity (W)": float(row.capacity_w),
+           "Efficiency (-)": 1.0})
+
+
+def run_minutes(heater: SteeredWaterHeater, minutes: int) -> tuple[np.ndarray, np.ndarray,
+                                                                    np.ndarray]:
+    """Advance ``minutes`` one-minute steps: power (kW), mode on, lower-node temperature."""
+    power = np.empty(minutes)
+    on = np.empty(minutes, bool)
+    lower = np.empty(minutes)
+    for i in range(minutes):
+        result = heater.update()
+        power[i] = result["Water Heating Electric Power (kW)"]
+        on[i] = heater.mode != "Off"
+        lower[i] = heater.model.states[heater.t_lower_idx]
+    return power, on, lower
+
+
+def telemetry_rows(device: str, start_minute: int, power, on, lower, step: int) -> pd.DataFrame:
+    """Samples every ``step`` minutes of one device's 1-minute run."""
+    ends = np.arange(step - 1, power.size, step)
+    times = [START + dt.timedelta(minutes=int(start_minute + e + 1)) for e in ends]
+    return pd.DataFrame({
+        "device": device,
+        "time": pd.to_datetime(times),
+        "on": on[ends].astype(int),
+        "temperature_c": lower[ends].round(3),
+        "power_kw": power[: ends[-1] + 1].reshape(-1, step).mean(axis=1).round(4),
+    })
+
+
+def natural(args: argparse.Namespace) -> None:
+    schedule = shipped_schedule()
+    devices = device_parameters(args.devices, args.seed)
+    frames = []
+    for _, row in devices.iterrows():
+        heater = make_heater(row, draws(row, schedule, args.days))
+        power, on, lower = run_minutes(heater, args.days * 1440)
+        frames.append(telemetry_rows(row.device, 0, power, on, lower, args.step))
+    DATA.mkdir(exist_ok=True)
+    devices.to_csv(DATA / "devices.csv", index=False)
+    telemetry = pd.concat(frames, ignore_index=True)
+    telemetry["time"] = telemetry["time"].dt.strftime("%Y-%m-%dT%H:%M")
+    telemetry.to_csv(DATA / "telemetry.csv.gz", index=False)
+    print(f"{len(devices)} devices, {len(telemetry)} rows -> {DATA / 'telemetry.csv.gz'}")
+
+
+def replay(args: argparse.Namespace) -> None:
+    signal = json.loads(Path(args.signal).read_text())
+    ensemble = signal["ensembles"][0]
+    matrices = np.asarray(ensemble["matrices"], float)            # (T, S, S), [t, a, b]
+    n_states = int(ensemble["n_states"])
+    step = int(round(float(signal["step_minutes"])))
+    mapping = json.loads(Path(args.map).read_text())     # written by compare.py plan
+    edges = np.asarray(mapping["edges"], float)
+    layout = [list(item) for item in mapping["layout"]]
+    schedule = shipped_schedule()
+    devices = device_parameters(args.devices, args.seed)
+    if args.limit:
+        devices = devices.iloc[:args.limit]
+    rng = np.random.default_rng(args.seed + 1000 * args.day + 7)
+    frames = []
+    for _, row in devices.iterrows():
+        heater = make_heater(row, draws(row, schedule, args.day + 1))
+        if args.day:
+            run_minutes(heater, args.day * 1440)
+        low, high = mapping["devices"][row.device]
+        temperature = float(heater.model.states[heater.t_lower_idx])
+        on_now = heater.mode != "Off"
+        power_all, on_all, lower_all, states = [], [], [], []
+        for t in range(matrices.shape[0]):
+            state = state_of(temperature, on_now, low, high, edges, layout)
+            states.append(state)
+            column = matrices[t, :, state]
+            nxt = int(rng.choice(n_states, p=column / column.sum()))
+            heater.forced = "on" if layout[nxt][1] else "off"
+            power, on, lower = run_minutes(heater, step)
+            power_all.append(power)
+            on_all.append(on)
+            lower_all.append(lower)
+            temperature, on_now = float(lower[-1]), bool(on[-1])
+        frame = telemetry_rows(row.device, args.day * 1440, np.concatenate(power_all),
+                               np.concatenate(on_all), np.concatenate(lower_all), step)
+        frame["state"] = states
+        frames.append(frame)
+    out = pd.concat(frames, ignore_index=True)
+    out["time"] = out["time"].dt.strftime("%Y-%m-%dT%H:%M")
+    out.to_csv(args.out, index=False)
+    print(f"{len(devices)} devices replayed {args.signal} on day {args.day} -> {args.out}")
+
+
+def state_of(temperature: float, on: bool, low: float, high: float, edges: np.ndarray,
+             layout: list) -> int:
+    """The chain state of a device: its bin of ``x = (T - low) / (high - low)`` (``edges``
+    are the inner bin edges in ``x``) and its mode; ``layout[s] = [bin, on]``."""
+    x = (temperature - low) / (high - low)
+    b = int(np.searchsorted(edges, x, side="right"))
+    return layout.index([b, int(on)])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--devices", type=int, default=150)
+    parser.add_argument("--seed", type=int, default=19)
+    sub = parser.add_subparsers(dest="command", required=True)
+    nat = sub.add_parser("natural")
+    nat.add_argument("--days", type=int, default=7)
+    nat.add_argument("--step", type=int, default=5)
+    rep = sub.add_parser("replay")
+    rep.add_argument("signal")
+    rep.add_argument("--map", required=True,
+                     help="JSON: inner bin edges, state layout, each device's [low_c, high_c]")
+    rep.add_argument("--day", type=int, required=True)
+    rep.add_argument("--out", required=True)
+    rep.add_argument("--limit", type=int, default=0)
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    {"natural": natural, "replay": replay}[args.command](args)
+
+
+if __name__ == "__main__":
+    main()
