@@ -27,6 +27,8 @@ _LAZY = {
     "tcl_chain": "hybrid.tcl",
     "TCLParameters": "hybrid.tcl",
     "simulate_devices": "hybrid.devices",
+    "fit_chain": "hybrid.fitting",
+    "FittedChain": "hybrid.fitting",
 }
 
 __all__ = [

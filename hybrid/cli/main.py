@@ -7,6 +7,7 @@ import click
 from hybrid.cli.bench import bench
 from hybrid.cli.check import check
 from hybrid.cli.feeders import feeders
+from hybrid.cli.fit import fit
 from hybrid.cli.operate import operate
 from hybrid.cli.paper import paper
 from hybrid.cli.simulate import simulate
@@ -20,5 +21,5 @@ def main() -> None:
     """Grid-aware optimiser for ensembles of cycling loads."""
 
 
-for command in (solve, study, check, feeders, paper, bench, simulate, operate):
+for command in (solve, study, check, feeders, paper, bench, simulate, operate, fit):
     main.add_command(command)

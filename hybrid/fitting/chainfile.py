@@ -1,0 +1,147 @@
+"""The fitted-chain file (JSON, schema ``hybrid/fitted-chain``, docs/fitting.md).
+
+::
+
+    {
+      "schema": "hybrid/fitted-chain", "schema_version": 1,
+      "source": "<telemetry file>", "step_minutes": 5.0,
+      "matrix_convention": "transition[h][a][b] = P(b -> a) ...",
+      "profile": "hour" | "static", "kappa": 50.0 | null,
+      "states": [{"bin": 0, "on": true, "label": "on:below"}, ...],
+      "n_bins": 8, "bin_edges": [0.0, 0.125, ..., 1.0], "heating": true,
+      "device_edges_c": {"wh000": [47.1, 52.9], ...},
+      "power_kw": [S numbers],
+      "initial": [S numbers],
+      "transition": [[[S x S]] x H],        # H = 24 by hour of day, or 1
+      "transition_std": [[[S x S]] x H],
+      "counts": [[[S x S]] x H],
+      "holdout_days": [...], "training_days": [...], "scores": {...}, "selection": [...]
+    }
+
+:func:`read_chain_file` gives back a :class:`~hybrid.fitting.fit.FittedChain`, whose
+``for_horizon(n_steps, start_hour)`` is the chain a case file uses.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hybrid.ensemble import Ensemble
+from hybrid.errors import InputError
+from hybrid.export.atomic import write_text_atomic
+from hybrid.fitting.fit import HOURS, FittedChain, _ensemble
+from hybrid.fitting.counting import Posterior
+from hybrid.fitting.states import StateSpace
+
+SCHEMA = "hybrid/fitted-chain"
+SCHEMA_VERSION = 1
+MATRIX_CONVENTION = ("transition[h][a][b] is the probability that a device in state b at a "
+                     "sample of hour h is in state a at the next sample (columns sum to 1)")
+
+
+def chain_document(fitted: FittedChain) -> dict:
+    """The JSON-ready document of ``fitted`` (schema in the module docstring)."""
+    states = fitted.states
+    labels = states.labels()
+    return {
+        "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "source": fitted.source,
+        "step_minutes": fitted.step_minutes, "matrix_convention": MATRIX_CONVENTION,
+        "profile": fitted.profile, "kappa": fitted.kappa,
+        "states": [{"bin": int(b), "on": bool(on), "label": labels[i]}
+                   for i, (b, on) in enumerate(states.layout)],
+        "n_bins": states.n_bins, "bin_edges": states.edges.tolist(),
+        "heating": states.heating,
+        "device_edges_c": {k: [float(v[0]), float(v[1])]
+                           for k, v in states.device_edges_c.items()},
+        "power_kw": fitted.ensemble.power.tolist(),
+        "initial": fitted.ensemble.initial.tolist(),
+        "transition": fitted.hourly.tolist(),
+        "transition_std": fitted.hourly_std.tolist(),
+        "counts": fitted.counts.astype(int).tolist(),
+        "holdout_days": list(fitted.holdout_days), "training_days": list(fitted.training_days),
+        "scores": fitted.scores, "selection": _clean(fitted.selection),
+    }
+
+
+def write_chain_file(fitted: FittedChain, path: str | Path) -> Path:
+    """Write ``fitted`` to ``path`` (all or nothing) and return the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(path, json.dumps(chain_document(fitted), indent=1) + "\n")
+    return path
+
+
+def read_chain_file(path: str | Path) -> FittedChain:
+    """The :class:`FittedChain` of a chain file; a wrong schema or shape is an
+    :class:`hybrid.InputError` naming the file and key."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such chain file") from None
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a JSON chain file ({exc})") from None
+    if not isinstance(document, dict) or document.get("schema") != SCHEMA:
+        raise InputError(f"{path}: expected schema {SCHEMA!r} (a file written by hybrid fit)")
+    if document.get("schema_version") != SCHEMA_VERSION:
+        raise InputError(f"{path}: schema_version {document.get('schema_version')!r}, "
+                         f"expected {SCHEMA_VERSION}")
+    try:
+        layout = np.asarray([[int(s["bin"]), int(bool(s["on"]))] for s in document["states"]])
+        hourly = np.asarray(document["transition"], float)
+        std = np.asarray(document["transition_std"], float)
+        counts = np.asarray(document["counts"], float)
+        power = np.asarray(document["power_kw"], float)
+        initial = np.asarray(document["initial"], float)
+        kappa = document["kappa"]
+        step = float(document["step_minutes"])
+        states = StateSpace(int(document["n_bins"]), np.asarray(document["bin_edges"], float),
+                            layout, {k: (float(v[0]), float(v[1]))
+                                     for k, v in document["device_edges_c"].items()},
+                            bool(document["heating"]))
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: malformed chain file ({type(exc).__name__}: {exc})") \
+            from None
+    n = layout.shape[0]
+    blocks = 1 if kappa is None else HOURS
+    for name, value in (("transition", hourly), ("transition_std", std), ("counts", counts)):
+        if value.shape != (blocks, n, n):
+            raise InputError(f"{path}: {name} has shape {value.shape}, expected "
+                             f"({blocks}, {n}, {n})")
+    if not (step > 0 and math.isfinite(step)):
+        raise InputError(f"{path}: step_minutes {step!r} must be a positive number")
+    try:
+        ensemble, ensemble_std = _ensemble(Posterior(hourly, std, counts, counts.sum(0) > 0),
+                                           kappa, step, power, initial)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    return FittedChain(ensemble=ensemble, transition_std=ensemble_std, hourly=hourly,
+                       hourly_std=std, counts=counts, states=states, step_minutes=step,
+                       kappa=kappa, selection=list(document.get("selection", [])),
+                       holdout_days=tuple(document.get("holdout_days", [])),
+                       training_days=tuple(document.get("training_days", [])),
+                       scores=dict(document.get("scores", {})),
+                       source=str(document.get("source", path.name)))
+
+
+def chain_for_case(path: str | Path, step_minutes: float, n_steps: int,
+                   start_hour: float) -> Ensemble:
+    """The chain of a case file's ``chain = "fitted.json"``: ``n_steps`` transitions from
+    ``start_hour``, at the horizon's ``step_minutes`` (which must be the chain's)."""
+    fitted = read_chain_file(path)
+    if not math.isclose(fitted.step_minutes, step_minutes):
+        raise InputError(f"{path}: the chain steps {fitted.step_minutes:g} min, the horizon "
+                         f"{step_minutes:g} min; fit telemetry sampled at the horizon's step")
+    return fitted.for_horizon(n_steps, start_hour)
+
+
+def _clean(rows: list[dict]) -> list[dict]:
+    out = []
+    for row in rows:
+        out.append({k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                    for k, v in row.items()})
+    return out
