@@ -507,7 +507,8 @@ def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, float,
     context = ChainContext(key, case.spec.horizon.step_minutes,
                            lambda where, file, column, minimum: profiles.column(
                                where, file, column, minimum=minimum),
-                           case.error)
+                           case.error, case.path.parent, case.spec.horizon.steps,
+                           case.spec.horizon.start_hour)
     chain = item.chain
     where = key if chain.kind == "explicit" else f"{key}.{chain.kind}"
     try:

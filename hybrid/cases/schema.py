@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, dataclass, fields, replace
+from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
@@ -209,13 +210,17 @@ class ChainContext:
     ``profile(key, file, column, minimum)`` reads a ``(horizon.steps,)`` CSV column of the case
     (values below ``minimum``, when given, are errors naming the file and line);
     ``error(key, message)`` makes the case's error about ``key``. The chain is built for the
-    whole horizon and windowed by the loader.
+    whole horizon and windowed by the loader; ``directory`` (of the case file), ``steps``
+    (``horizon.steps``) and ``start_hour`` are what a chain file needs.
     """
 
     key: str
     step_minutes: float
     profile: Callable[[str, str, str, float | None], np.ndarray]
     error: Callable[[str, str], Exception]
+    directory: Path = Path(".")
+    steps: int | None = None
+    start_hour: float = 0.0
 
     def step(self, given: float | None) -> float:
         """``step_minutes`` of a chain table: the horizon's unless given, and then equal."""
@@ -228,7 +233,7 @@ class ChainContext:
 
     def within(self, kind: str) -> ChainContext:
         """The context of the chain's ``kind`` table."""
-        return ChainContext(f"{self.key}.{kind}", self.step_minutes, self.profile, self.error)
+        return replace(self, key=f"{self.key}.{kind}")
 
 
 def _parameters_model(name: str, parameters: type, base: type[_Table], doc: str
@@ -322,8 +327,11 @@ class ChainSpec(_Table):
     """``(S,)`` power of one device in each state, kW."""
     initial: list[FiniteFloat] | None = None
     """``(S,)`` initial distribution; default the stationary distribution."""
+    file: str | None = Field(default=None, min_length=1)
+    """A chain file written by ``hybrid fit`` (relative to the case file); ``chain = "x.json"``
+    is short for ``chain = {file = "x.json"}``."""
 
-    KINDS: ClassVar[tuple[str, ...]] = ("tcl", "water_heater")
+    KINDS: ClassVar[tuple[str, ...]] = ("tcl", "water_heater", "file")
     """The chain kinds given as a table of parameters (the explicit kind is the matrices)."""
 
     @model_validator(mode="after")
@@ -334,13 +342,14 @@ class ChainSpec(_Table):
             raise ValueError(f"give one kind of chain: one of {list(self.KINDS)} = {{...}}, or "
                              f"transition and power_kw; got {given + ['transition'] * explicit}")
         if not given and (self.transition is None or self.power_kw is None):
-            raise ValueError("give tcl = {...}, water_heater = {...}, or both transition "
-                             "(S x S) and power_kw (S)")
+            raise ValueError("give tcl = {...}, water_heater = {...}, a chain file "
+                             "(chain = \"fitted.json\"), or both transition (S x S) and "
+                             "power_kw (S)")
         return self
 
     @property
     def kind(self) -> str:
-        """``"tcl"``, ``"water_heater"`` or ``"explicit"``."""
+        """``"tcl"``, ``"water_heater"``, ``"file"`` or ``"explicit"``."""
         return next((kind for kind in self.KINDS if getattr(self, kind) is not None),
                     "explicit")
 
@@ -349,6 +358,13 @@ class ChainSpec(_Table):
         if self.kind == "explicit":
             return Ensemble(transition=self.transition, power=self.power_kw,
                             initial=self.initial)
+        if self.kind == "file":
+            from hybrid.fitting.chainfile import chain_for_case
+            try:
+                return chain_for_case(context.directory / self.file, context.step_minutes,
+                                      context.steps or 1, context.start_hour)
+            except InputError as exc:
+                raise context.error(f"{context.key}.file", str(exc)) from None
         return getattr(self, self.kind).build(context.within(self.kind))
 
 
@@ -360,6 +376,7 @@ class EnsembleSpec(_Table):
     buses: Any
     """``"all-loaded"`` or a list of pandapower bus indices."""
     chain: ChainSpec
+    """The chain's table, or the path of a chain file (``hybrid fit``)."""
     n_devices: Any = None
     """Devices per bus: a number for every bus, or a list with one number per bus."""
     share_of_peak_load: ShareFloat | None = None
@@ -374,6 +391,11 @@ class EnsembleSpec(_Table):
     """Money per nat of KL welfare penalty, per device."""
     gamma: Any = 1.0
     """Relative KL weight: a positive number, or a list with one per source state."""
+
+    @field_validator("chain", mode="before")
+    @classmethod
+    def _chain_file(cls, value: Any) -> Any:
+        return {"file": value} if isinstance(value, str) else value
 
     @field_validator("buses", mode="before")
     @classmethod

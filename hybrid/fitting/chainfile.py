@@ -33,8 +33,8 @@ import numpy as np
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
 from hybrid.export.atomic import write_text_atomic
-from hybrid.fitting.fit import HOURS, FittedChain, _ensemble
 from hybrid.fitting.counting import Posterior
+from hybrid.fitting.fit import HOURS, FittedChain, _ensemble
 from hybrid.fitting.states import StateSpace
 
 SCHEMA = "hybrid/fitted-chain"

@@ -126,6 +126,7 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
               profile: str = "auto", holdout_share: float = HOLDOUT_SHARE,
               min_transitions: int = MIN_TRANSITIONS,
               max_gap_minutes: float = MAX_GAP_MINUTES, on_power_kw: float = 1.0,
+              device_edges_c: dict[str, tuple[float, float]] | None = None,
               source: str = "telemetry") -> FittedChain:
     """Learn a chain from telemetry (columns of :mod:`hybrid.fitting.telemetry`).
 
@@ -150,6 +151,9 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
         Longest gap of missing samples inside a device's series (longer: an error).
     on_power_kw:
         Power of the on states when the telemetry has no ``power_kw`` column.
+    device_edges_c:
+        Known ``(low, high)`` dead-band edges of some devices, degC (a thermostat's settings);
+        the others' are estimated from their switching.
     source:
         The name used in error messages (the file).
     """
@@ -174,7 +178,8 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
     best = None
     refused = None
     for n in bins:
-        space = build_state_space(data.devices, n, source, min_visits=min_transitions)
+        space = build_state_space(data.devices, n, source, min_visits=min_transitions,
+                                  known_edges_c=device_edges_c)
         moves = _transitions(data, space)
         train = np.isin(moves.days, training)
         test = ~train

@@ -7,8 +7,9 @@ into the mode that moves the temperature back, see :func:`deadband_edges`), so t
 with different setpoints and dead-bands share one chain. ``x`` in ``[0, 1)`` is cut into
 ``n_bins`` equal bins; below 0 and at or above 1 are two more bins, *outside the dead-band*
 (the chain's comfort prediction). A state is a pair ``(bin, on)``; bins are numbered 0 (below)
-to ``n_bins + 1`` (above). States that the training data visit fewer than ``min_visits`` times
-outside the dead-band are folded into the nearest dead-band bin of the same mode.
+to ``n_bins + 1`` (above). A dead-band state the data never visit is left out, and so is an
+outside state visited fewer than ``min_visits`` times; samples in a state left out are folded
+into the nearest kept bin of the same mode.
 """
 
 from __future__ import annotations
@@ -112,15 +113,26 @@ def deadband_edges(series: DeviceSeries, source: str) -> tuple[tuple[float, floa
 
 
 def build_state_space(devices: tuple[DeviceSeries, ...], n_bins: int, source: str,
-                      min_visits: int) -> StateSpace:
+                      min_visits: int,
+                      known_edges_c: dict[str, tuple[float, float]] | None = None,
+                      ) -> StateSpace:
     """The states of ``n_bins`` dead-band bins for these devices: every (bin, mode) of the
-    dead-band, and the outside bins that the data visit at least ``min_visits`` times."""
+    dead-band that the data visit, and the outside ones they visit at least ``min_visits``
+    times.
+    ``known_edges_c`` gives devices' ``(low, high)`` dead-band edges (degC) instead of
+    estimating them from their switching."""
     if int(n_bins) != n_bins or n_bins < 1:
         raise InputError(f"n_bins: expected an integer >= 1, got {n_bins!r}")
     edges_c: dict[str, tuple[float, float]] = {}
     heating = []
     for series in devices:
         edges_c[series.device], heats = deadband_edges(series, source)
+        if known_edges_c is not None and series.device in known_edges_c:
+            low, high = (float(v) for v in known_edges_c[series.device])
+            if not low < high:
+                raise InputError(f"device_edges_c[{series.device!r}]: expected low < high, "
+                                 f"got ({low:g}, {high:g})")
+            edges_c[series.device] = (low, high)
         heating.append(heats)
     if len(set(heating)) > 1:
         first = devices[heating.index(not heating[0])]
@@ -138,6 +150,6 @@ def build_state_space(devices: tuple[DeviceSeries, ...], n_bins: int, source: st
     for on in (1, 0):
         for b in range(int(n_bins) + 2):
             inside = 1 <= b <= n_bins
-            if inside or visits[b, on] >= min_visits:
+            if (inside and visits[b, on] > 0) or visits[b, on] >= min_visits:
                 layout.append((b, on))
     return StateSpace(int(n_bins), edges, np.asarray(layout, int), edges_c, heating[0])

@@ -13,22 +13,25 @@ Runs in its own environment (``requirements.txt``; OCHRE pins numpy 1.26), with 
     ``device, time, on, temperature_c, power_kw`` (``on``: element on in the minute ending at
     ``time``; ``temperature_c``: the thermostat's sensed temperature, the lower node, at
     ``time``; ``power_kw``: mean electric power over the interval ending at ``time``) and
-    ``data/devices.csv`` (each device's parameters).
+    ``data/devices.csv`` (each device's parameters) and ``data/draws.csv.gz`` (the population's
+    mean hot water drawn per device in each interval, litres: what a parameter-built chain is
+    given).
 
 ``python simulate.py replay SIGNAL --map MAP --day D --out OUT``
     The same devices, run naturally up to the start of day ``D`` (0-based), then steered by a
     broadcast (``hybrid/broadcast-signal`` JSON): at each step every device finds its state
-    (temperature bin x on/off, with the bins and each device's dead-band edges of ``MAP``), draws its next state from the
-    signal's column for that state and transition, and runs its element on or off for the whole
-    step accordingly; OCHRE computes the tank's physics. The only override is OCHRE's own safety
-    cut-out (off above the maximum tank temperature, 60 degC). Writes the same columns as the
-    telemetry for day ``D`` plus ``state`` (the state each device was found in).
+    (temperature bin x on/off, with the bins and each device's dead-band edges of ``MAP``),
+    draws its next state from the signal's column for that state and transition, and runs its
+    element on or off for the whole step accordingly; OCHRE computes the tank's physics. The
+    only override is OCHRE's own safety cut-out (off above the maximum tank temperature,
+    60 degC). Writes the same columns as the telemetry for day ``D`` plus ``state`` (the state each device was found in).
 """
 
 from __future__ import annotations
 
 import argparse
 import datetime as dt
+import gzip
 import json
 import os
 from pathlib import Path
@@ -148,11 +151,18 @@ def natural(args: argparse.Namespace) -> None:
     schedule = shipped_schedule()
     devices = device_parameters(args.devices, args.seed)
     frames = []
+    drawn = np.zeros(args.days * 1440)
     for _, row in devices.iterrows():
-        heater = make_heater(row, draws(row, schedule, args.days))
+        litres = draws(row, schedule, args.days)
+        drawn += litres / len(devices)
+        heater = make_heater(row, litres)
         power, on, lower = run_minutes(heater, args.days * 1440)
         frames.append(telemetry_rows(row.device, 0, power, on, lower, args.step))
     DATA.mkdir(exist_ok=True)
+    steps = drawn.reshape(-1, args.step).sum(axis=1)
+    pd.DataFrame({"time": [(START + dt.timedelta(minutes=args.step * (k + 1))).strftime(
+        "%Y-%m-%dT%H:%M") for k in range(steps.size)], "mean_litres": steps.round(4)}).to_csv(
+        DATA / "draws.csv.gz", index=False)
     devices.to_csv(DATA / "devices.csv", index=False)
     telemetry = pd.concat(frames, ignore_index=True)
     telemetry["time"] = telemetry["time"].dt.strftime("%Y-%m-%dT%H:%M")
@@ -161,14 +171,16 @@ def natural(args: argparse.Namespace) -> None:
 
 
 def replay(args: argparse.Namespace) -> None:
-    signal = json.loads(Path(args.signal).read_text())
+    raw = Path(args.signal).read_bytes()
+    signal = json.loads(gzip.decompress(raw) if args.signal.endswith(".gz") else raw)
     ensemble = signal["ensembles"][0]
     matrices = np.asarray(ensemble["matrices"], float)            # (T, S, S), [t, a, b]
     n_states = int(ensemble["n_states"])
     step = int(round(float(signal["step_minutes"])))
     mapping = json.loads(Path(args.map).read_text())     # written by compare.py plan
     edges = np.asarray(mapping["edges"], float)
-    layout = [list(item) for item in mapping["layout"]]
+    lookup = np.asarray(mapping["lookup"], int)                 # [bin, on] -> state
+    state_on = np.asarray(mapping["on"], bool)                  # (S,)
     schedule = shipped_schedule()
     devices = device_parameters(args.devices, args.seed)
     if args.limit:
@@ -184,11 +196,11 @@ def replay(args: argparse.Namespace) -> None:
         on_now = heater.mode != "Off"
         power_all, on_all, lower_all, states = [], [], [], []
         for t in range(matrices.shape[0]):
-            state = state_of(temperature, on_now, low, high, edges, layout)
+            state = state_of(temperature, on_now, low, high, edges, lookup)
             states.append(state)
             column = matrices[t, :, state]
             nxt = int(rng.choice(n_states, p=column / column.sum()))
-            heater.forced = "on" if layout[nxt][1] else "off"
+            heater.forced = "on" if state_on[nxt] else "off"
             power, on, lower = run_minutes(heater, step)
             power_all.append(power)
             on_all.append(on)
@@ -205,12 +217,13 @@ def replay(args: argparse.Namespace) -> None:
 
 
 def state_of(temperature: float, on: bool, low: float, high: float, edges: np.ndarray,
-             layout: list) -> int:
+             lookup: np.ndarray) -> int:
     """The chain state of a device: its bin of ``x = (T - low) / (high - low)`` (``edges``
-    are the inner bin edges in ``x``) and its mode; ``layout[s] = [bin, on]``."""
+    are the bin edges in ``x``: bin 0 below the first, the last above the last) and its mode,
+    through ``lookup[bin, on]``."""
     x = (temperature - low) / (high - low)
     b = int(np.searchsorted(edges, x, side="right"))
-    return layout.index([b, int(on)])
+    return int(lookup[b, int(on)])
 
 
 def main() -> None:

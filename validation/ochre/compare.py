@@ -1,0 +1,422 @@
+"""The OCHRE check of fitted chains: plan the broadcasts, then compare (docs/fitting.md).
+
+Runs in the project's environment and reads only the committed files of ``data/`` (OCHRE is
+needed only to regenerate them, ``simulate.py``).
+
+``python compare.py plan``
+    Fits the chain to ``data/telemetry.csv.gz`` (the last quarter of the days held out), writes
+    ``data/fitted.json``, and for the held-out day plans, from the fleet's observed states at
+    midnight, a demand-response schedule (the natural consumption, 30 % less from 17:00 to
+    20:00, the energy shed taken back from 20:00 to 23:00) and a price response (a tariff
+    dearer from 16:00 to 21:00), each with the fitted chain and with the parameter-built
+    ``water_heater`` chain of the population's mean parameters and mean draws. Each plan is a
+    broadcast signal ``data/signal-<chain>-<kind>.json.gz`` with its state map
+    ``data/map-<chain>.json`` (bin edges, each device's dead-band edges, ``[bin, on] -> state``)
+    that ``simulate.py replay`` reads.
+
+``python compare.py check [--figures DIR]``
+    The comparison: (a) the fitted chain's natural aggregate on the held-out day against OCHRE's,
+    inside the Monte Carlo band of a same-size fleet of the chain, and the held-out
+    log-likelihood of the fitted and the parameter-built chain; (b, c) each replay's realised
+    aggregate against its plan (RMSE, largest miss, as shares of the planned change) and
+    against the finite-fleet error a fleet of the chain itself would show, and the share of
+    device-steps outside the dead-band against the chain's prediction. Prints JSON and writes
+    ``data/comparison.json`` (and the figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gzip
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+HERE = Path(__file__).resolve().parent
+DATA = HERE / "data"
+SEED = 19
+N_REPLAY_DEVICES = 150
+SHED = (17.0, 20.0, 0.30)          # from hour, to hour, share shed
+REBOUND = (20.0, 23.0)
+PEAK_PRICE = (16.0, 21.0)          # dearer hours
+PRICE_PER_KWH = (0.10, 0.40)       # off-peak, peak ($/kWh)
+WELFARE_PER_NAT = 0.3              # $ per nat per device (price response)
+CHAINS = ("fitted", "param")
+KINDS = ("dr", "price")
+MC_RUNS = 400
+
+
+def load():
+    from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
+    data = validate_telemetry(read_telemetry(DATA / "telemetry.csv.gz"), "telemetry.csv.gz")
+    devices = pd.read_csv(DATA / "devices.csv")
+    draws = pd.read_csv(DATA / "draws.csv.gz")
+    return data, devices, draws
+
+
+def fit(data):
+    from hybrid.fitting.fit import fit_chain
+    return fit_chain(data, source="validation/ochre/data/telemetry.csv.gz")
+
+
+def replay_day(fitted) -> int:
+    """The held-out day with a full day of samples (the first held-out day)."""
+    return int(fitted.holdout_days[0])
+
+
+def parameter_chain(devices: pd.DataFrame, draws: pd.DataFrame, day: int, step: float):
+    """The ``water_heater`` chain of the population's mean parameters under its mean draws
+    of ``day`` (what an aggregator without telemetry would build)."""
+    from hybrid.water_heater import WaterHeaterParameters, water_heater_chain
+    params = WaterHeaterParameters(
+        tank_litres=float(devices.tank_litres.mean()),
+        element_kw=float(devices.capacity_w.mean() / 1000.0),
+        loss_kw_per_degc=float(devices.ua_w_per_k.mean() / 1000.0),
+        setpoint_degc=float((devices.setpoint_c - devices.deadband_c / 2).mean()),
+        deadband_degc=float(devices.deadband_c.mean()),
+        room_degc=float(devices.room_c.mean()), inlet_degc=float(devices.mains_c.mean()),
+        step_minutes=step, bins_per_mode=4)
+    per_day = int(round(1440 / step))
+    litres = draws.mean_litres.to_numpy()[day * per_day:(day + 1) * per_day]
+    return water_heater_chain(params, litres), params
+
+
+def parameter_lookup(n_bins_fitted: int, bins_per_mode: int = 4) -> tuple[list, list]:
+    """``[bin, on] -> state`` of the ``water_heater`` chain on the fitted chain's bins
+    (``n_bins_fitted`` dead-band bins plus the two outside ones; heating: the on states run
+    up the dead-band, the off states down), and its on mask."""
+    lookup = []
+    for b in range(n_bins_fitted + 2):
+        x = (min(max(b, 1), n_bins_fitted) - 0.5) / n_bins_fitted   # centre of the bin
+        k = min(int(x * bins_per_mode), bins_per_mode - 1)
+        lookup.append([bins_per_mode + (bins_per_mode - 1 - k), k])
+    on = [True] * bins_per_mode + [False] * bins_per_mode
+    return lookup, on
+
+
+def fitted_lookup(fitted) -> tuple[list, list]:
+    space = fitted.states
+    bins = np.arange(space.n_bins + 2)
+    table = [[int(space.lookup(np.array([b]), np.array([on]))[0]) for on in (0, 1)]
+             for b in bins]
+    return table, space.on.tolist()
+
+
+def map_document(fitted, lookup, on) -> dict:
+    return {"edges": fitted.states.edges.tolist(), "lookup": lookup, "on": on,
+            "devices": {k: list(v) for k, v in fitted.states.device_edges_c.items()}}
+
+
+def states_on_grid(fitted, data, day: int, lookup) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(K, N)`` states of the day's samples under ``lookup``, the measured draw, the bins."""
+    from hybrid.fitting.report import state_matrix
+    fitted_states, power, _ = state_matrix(fitted, data, day)
+    bins = fitted.states.layout[fitted_states, 0]
+    on = fitted.states.on[fitted_states]
+    table = np.asarray(lookup)
+    return table[bins, on.astype(int)], power, bins
+
+
+def dr_target(natural: np.ndarray, step: float) -> np.ndarray:
+    hours = np.arange(1, natural.size + 1) * step / 60.0      # end of step k
+    shed = (hours > SHED[0]) & (hours <= SHED[1])
+    rebound = (hours > REBOUND[0]) & (hours <= REBOUND[1])
+    target = natural.copy()
+    target[shed] *= 1.0 - SHED[2]
+    target[rebound] += natural[shed].sum() * SHED[2] / rebound.sum()
+    return target
+
+
+def price_cost(ensemble, step: float) -> np.ndarray:
+    n = ensemble.horizon
+    hours = np.arange(1, n + 1) * step / 60.0
+    price = np.where((hours > PEAK_PRICE[0]) & (hours <= PEAK_PRICE[1]), PRICE_PER_KWH[1],
+                     PRICE_PER_KWH[0])
+    return np.outer(price * step / 60.0, ensemble.power)
+
+
+def plan_for(ensemble, kind: str, step: float):
+    """``(solution, planned (T,), natural (T,))``, kW per device."""
+    import hybrid
+    natural = ensemble.natural_power(ensemble.horizon)
+    if kind == "dr":
+        target = dr_target(natural, step)
+        solution = hybrid.track(ensemble, target, gamma=1.0)
+    else:
+        solution = hybrid.solve_mdp(ensemble, cost=price_cost(ensemble, step),
+                                    gamma=WELFARE_PER_NAT)
+    planned = solution.rho[1:] @ ensemble.power
+    return solution, planned, natural
+
+
+def signal(name: str, ensemble, solution, step: float, n_devices: int) -> dict:
+    from hybrid.export.signal import MATRIX_CONVENTION, SCHEMA, SCHEMA_VERSION, TIME_CONVENTION
+    support = ensemble.support
+    return {"schema": SCHEMA, "schema_version": SCHEMA_VERSION, "case": name,
+            "step_minutes": step, "start_step": 0,
+            "n_transitions": int(solution.transitions.shape[0]),
+            "matrix_convention": MATRIX_CONVENTION, "time_convention": TIME_CONVENTION,
+            "ensembles": [{"name": name, "feeder": "ochre", "bus": 0,
+                           "n_devices": float(n_devices), "n_states": ensemble.n_states,
+                           "state_power_kw": ensemble.power.tolist(),
+                           "support": support.tolist(), "support_source": "chain",
+                           "initial_distribution": solution.rho[0].tolist(),
+                           "matrices": np.where(support[None], solution.transitions, 0.0
+                                                ).round(9).tolist()}]}
+
+
+def chains(fitted, data, devices, draws):
+    """Both chains over the replay day, each from the fleet's observed midnight states."""
+    day = replay_day(fitted)
+    step = fitted.step_minutes
+    per_day = int(round(1440 / step))
+    out = {}
+    f_lookup, f_on = fitted_lookup(fitted)
+    states, _, _ = states_on_grid(fitted, data, day, f_lookup)
+    rho0 = np.bincount(states[0], minlength=fitted.states.n_states) / states.shape[1]
+    out["fitted"] = (fitted.for_horizon(per_day, 0.0, initial=rho0), f_lookup, f_on)
+    param, _ = parameter_chain(devices, draws, day, step)
+    p_lookup, p_on = parameter_lookup(fitted.states.n_bins)
+    states, _, _ = states_on_grid(fitted, data, day, p_lookup)
+    rho0 = np.bincount(states[0], minlength=param.n_states) / states.shape[1]
+    from hybrid.ensemble import Ensemble
+    out["param"] = (Ensemble(param.transition, param.power, rho0), p_lookup, p_on)
+    return day, step, out
+
+
+def plan(args) -> None:
+    from hybrid.fitting.chainfile import write_chain_file
+    data, devices, draws = load()
+    fitted = fit(data)
+    write_chain_file(fitted, DATA / "fitted.json")
+    day, step, built = chains(fitted, data, devices, draws)
+    for chain, (ensemble, lookup, on) in built.items():
+        (DATA / f"map-{chain}.json").write_text(json.dumps(map_document(fitted, lookup, on)))
+        for kind in KINDS:
+            solution, planned, natural = plan_for(ensemble, kind, step)
+            doc = signal(f"{chain}-{kind}", ensemble, solution, step, N_REPLAY_DEVICES)
+            with gzip.open(DATA / f"signal-{chain}-{kind}.json.gz", "wt") as handle:
+                json.dump(doc, handle, separators=(",", ":"))
+            print(f"{chain}-{kind}: natural {natural.mean():.3f} kW, planned "
+                  f"{planned.mean():.3f} kW per device, day {day}")
+
+
+def finite_fleet(ensemble, solution, initial_states, runs: int, seed: int) -> np.ndarray:
+    """``(runs, T)`` aggregate per device of fleets of the chain following the broadcast (what
+    ``hybrid simulate`` draws for a fleet of this size)."""
+    from hybrid.devices import simulate_devices
+    rng = np.random.default_rng(seed)
+    out = np.empty((runs, solution.transitions.shape[0]))
+    for r in range(runs):
+        run = simulate_devices(solution.transitions, initial_states.astype(np.int64),
+                               power=ensemble.power, seed=rng)
+        out[r] = run.power / initial_states.size
+    return out
+
+
+def tracking_errors(realised: np.ndarray, planned: np.ndarray, natural: np.ndarray) -> dict:
+    """RMSE and largest miss of ``realised - planned`` (kW per device), and as shares of the
+    largest planned change ``max |planned - natural|``."""
+    miss = realised - planned
+    change = float(np.abs(planned - natural).max())
+    rmse = float(np.sqrt(np.mean(miss ** 2)))
+    largest = float(np.abs(miss).max())
+    return {"rmse_kw": rmse, "largest_miss_kw": largest, "planned_change_kw": change,
+            "rmse_share": rmse / change, "largest_miss_share": largest / change,
+            "step_of_largest_miss": int(np.argmax(np.abs(miss))) + 1}
+
+
+def replay_table(chain: str, kind: str) -> pd.DataFrame | None:
+    path = DATA / f"replay-{chain}-{kind}.csv.gz"
+    return pd.read_csv(path) if path.exists() else None
+
+
+def natural_check(fitted, data, day: int, states: np.ndarray, power: np.ndarray) -> dict:
+    from hybrid.fitting.report import monte_carlo_band
+    n_steps = states.shape[0] - 1
+    band = monte_carlo_band(fitted, states[0], n_steps, runs=MC_RUNS, seed=SEED)
+    observed = power[1:].mean(axis=1)             # measured mean draw, kW per device
+    inside = (observed >= band["low"]) & (observed <= band["high"])
+    return {"day": day, "n_devices": int(states.shape[1]), "runs": MC_RUNS, "level": 0.95,
+            "share_of_steps_inside": float(inside.mean()),
+            "observed_mean_kw": float(observed.mean()),
+            "chain_mean_kw": float(band["expected"].mean()),
+            "band_half_width_mean_kw": float(((band["high"] - band["low"]) / 2).mean()),
+            "_series": {"observed": observed, "low": band["low"], "high": band["high"],
+                        "expected": band["expected"]}}
+
+
+def likelihoods(fitted, data, param_lookup, param, day: int) -> dict:
+    """Held-out next on/off log-likelihood per transition of both chains on ``day``."""
+    from hybrid.fitting.selection import switching_log_likelihood
+    f_lookup, _ = fitted_lookup(fitted)
+    f_states, _, _ = states_on_grid(fitted, data, day, f_lookup)
+    p_states, _, _ = states_on_grid(fitted, data, day, param_lookup)
+    n_steps = f_states.shape[0] - 1
+    hours = np.repeat(fitted.hours_of(n_steps)[:, None], f_states.shape[1], 1).ravel()
+    next_on = fitted.states.on[f_states[1:]].ravel()
+    f_ll = switching_log_likelihood(fitted.hourly, fitted.states.on, f_states[:-1].ravel(),
+                                    hours, next_on)
+    steps = np.repeat(np.arange(n_steps)[:, None], f_states.shape[1], 1).ravel()
+    p_on = np.asarray([True] * (param.n_states // 2) + [False] * (param.n_states // 2))
+    p_ll = switching_log_likelihood(param.transition[:n_steps], p_on, p_states[:-1].ravel(),
+                                    steps, next_on)
+    return {"fitted": f_ll, "param": p_ll, "n_transitions": int(next_on.size)}
+
+
+def outside_share(replay: pd.DataFrame, devices: pd.DataFrame) -> float:
+    """Share of device-steps whose sensed temperature is outside the device's own thermostat
+    dead-band ``[setpoint - deadband, setpoint]`` (OCHRE's truth)."""
+    merged = replay.merge(devices[["device", "setpoint_c", "deadband_c"]], on="device")
+    low = merged.setpoint_c - merged.deadband_c
+    return float(((merged.temperature_c < low - 0.5) | (merged.temperature_c > merged.setpoint_c
+                                                        + 0.5)).mean())
+
+
+def check(args) -> dict:
+    data, devices, draws = load()
+    fitted = fit(data)
+    day, step, built = chains(fitted, data, devices, draws)
+    f_ensemble, f_lookup, _ = built["fitted"]
+    f_states, power, _ = states_on_grid(fitted, data, day, f_lookup)
+    result = {"fitted": {"n_bins": fitted.states.n_bins, "n_states": fitted.states.n_states,
+                         "profile": fitted.profile, "kappa": fitted.kappa,
+                         "holdout_days": list(fitted.holdout_days)}}
+    natural = natural_check(fitted, data, day, f_states, power)
+    series = {"natural": natural.pop("_series")}
+    result["natural"] = natural
+    result["log_likelihood"] = likelihoods(fitted, data, built["param"][1], built["param"][0],
+                                           day)
+    natural_truth = pd.DataFrame({"device": np.repeat([None], 0)})
+    del natural_truth
+    observed_outside = outside_share(_day_rows(data, day), devices)
+    result["natural"]["outside_share"] = observed_outside
+    replays = {}
+    for chain, (ensemble, lookup, _) in built.items():
+        states, _, _ = states_on_grid(fitted, data, day, lookup)
+        for kind in KINDS:
+            solution, planned, natural_plan = plan_for(ensemble, kind, step)
+            fleet = finite_fleet(ensemble, solution, states[0], MC_RUNS, SEED)
+            predicted = [tracking_errors(run, planned, natural_plan) for run in fleet]
+            entry = {"planned_mean_kw": float(planned.mean()),
+                     "natural_mean_kw": float(natural_plan.mean()),
+                     "finite_fleet": {
+                         "n_devices": int(states.shape[1]), "runs": MC_RUNS,
+                         "rmse_share_median": float(np.median([p["rmse_share"]
+                                                               for p in predicted])),
+                         "rmse_share_p95": float(np.quantile([p["rmse_share"]
+                                                              for p in predicted], 0.95)),
+                         "largest_miss_share_median": float(np.median(
+                             [p["largest_miss_share"] for p in predicted]))}}
+            outside_states = _outside_states(fitted, chain, ensemble)
+            entry["predicted_outside_share"] = float((solution.rho[1:] @ outside_states).mean())
+            table = replay_table(chain, kind)
+            if table is not None:
+                realised = table.groupby("time", sort=True).power_kw.mean().to_numpy()
+                entry["ochre"] = tracking_errors(realised, planned, natural_plan)
+                entry["ochre"]["n_devices"] = int(table.device.nunique())
+                entry["ochre"]["realised_mean_kw"] = float(realised.mean())
+                entry["ochre"]["outside_share"] = outside_share(table, devices)
+                series[f"{chain}-{kind}"] = {"planned": planned, "natural": natural_plan,
+                                             "realised": realised,
+                                             "fleet_low": np.quantile(fleet, 0.025, 0),
+                                             "fleet_high": np.quantile(fleet, 0.975, 0)}
+            replays[f"{chain}-{kind}"] = entry
+    result["replays"] = replays
+    (DATA / "comparison.json").write_text(json.dumps(result, indent=1) + "\n")
+    if args is not None and getattr(args, "figures", None):
+        figures(series, Path(args.figures), step)
+        duty_figure(fitted, data, Path(args.figures))
+    return result
+
+
+def _outside_states(fitted, chain: str, ensemble) -> np.ndarray:
+    if chain == "fitted":
+        return fitted.states.outside.astype(float)
+    return np.zeros(ensemble.n_states)          # the parameter chain stays in its dead-band
+
+
+def _day_rows(data, day: int) -> pd.DataFrame:
+    rows = []
+    for series in data.devices:
+        keep = series.day == day
+        rows.append(pd.DataFrame({"device": series.device,
+                                  "temperature_c": series.temperature_c[keep]}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def figures(series: dict, folder: Path, step: float) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    folder.mkdir(parents=True, exist_ok=True)
+    natural = series["natural"]
+    hours = np.arange(1, natural["observed"].size + 1) * step / 60.0
+    fig, ax = plt.subplots(figsize=(8, 3.2))
+    ax.fill_between(hours, natural["low"], natural["high"], color="C0", alpha=0.25,
+                    label="fitted chain, 95 % band of 150-device fleets")
+    ax.plot(hours, natural["expected"], color="C0", lw=1, label="fitted chain (expected)")
+    ax.plot(hours, natural["observed"], color="k", lw=0.8, label="OCHRE (held-out day)")
+    ax.set(xlabel="hour", ylabel="kW per device", xlim=(0, 24))
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(folder / "fitting-natural-ochre.png", dpi=120)
+    plt.close(fig)
+    keys = [k for k in ("fitted-dr", "param-dr", "fitted-price", "param-price") if k in series]
+    if not keys:
+        return
+    fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.4 * len(keys)), sharex=True)
+    for ax, key in zip(np.atleast_1d(axes), keys, strict=True):
+        s = series[key]
+        ax.fill_between(hours, s["fleet_low"], s["fleet_high"], color="C1", alpha=0.25,
+                        label="95 % band of chain fleets")
+        ax.plot(hours, s["natural"], color="0.6", lw=0.8, label="natural (chain)")
+        ax.plot(hours, s["planned"], color="C1", lw=1.2, label="planned")
+        ax.plot(hours, s["realised"], color="k", lw=0.8, label="realised in OCHRE")
+        ax.set(ylabel="kW per device", title=key)
+        ax.legend(fontsize=7, loc="upper left")
+    np.atleast_1d(axes)[-1].set(xlabel="hour", xlim=(0, 24))
+    fig.tight_layout()
+    fig.savefig(folder / "fitting-replay-ochre.png", dpi=120)
+    plt.close(fig)
+
+
+def duty_figure(fitted, data, folder: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from hybrid.fitting.report import duty_by_hour
+    fig, ax = plt.subplots(figsize=(8, 3))
+    for days, name, style in ((fitted.training_days, "training days", "-"),
+                              (fitted.holdout_days, "held-out day", "--")):
+        duty = duty_by_hour(fitted, data, days)
+        ax.plot(duty["hour"], duty["observed"], "k" + style, lw=1, label=f"observed, {name}")
+        ax.plot(duty["hour"], duty["fitted"], "C0" + style, lw=1, label=f"fitted, {name}")
+    ax.set(xlabel="hour of day", ylabel="share of devices on", xlim=(0, 23))
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(folder / "fitting-duty-by-hour.png", dpi=120)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    sub.add_parser("plan")
+    chk = sub.add_parser("check")
+    chk.add_argument("--figures", default=None)
+    args = parser.parse_args()
+    if args.command == "plan":
+        plan(args)
+    else:
+        result = check(args)
+        json.dump(result, sys.stdout, indent=1)
+        print()
+
+
+if __name__ == "__main__":
+    main()
