@@ -24,7 +24,8 @@ Runs in its own environment (``requirements.txt``; OCHRE pins numpy 1.26), with 
     draws its next state from the signal's column for that state and transition, and runs its
     element on or off for the whole step accordingly; OCHRE computes the tank's physics. The
     only override is OCHRE's own safety cut-out (off above the maximum tank temperature,
-    60 degC). Writes the same columns as the telemetry for day ``D`` plus ``state`` (the state each device was found in).
+    60 degC). Writes the same columns as the telemetry for day ``D`` plus ``state`` (the
+    state each device was found in).
 """
 
 from __future__ import annotations
