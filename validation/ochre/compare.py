@@ -276,7 +276,7 @@ def outside_share(replay: pd.DataFrame, devices: pd.DataFrame) -> float:
                                                         + 0.5)).mean())
 
 
-def check(args) -> dict:
+def check(args, write: bool = True) -> dict:
     data, devices, draws = load()
     fitted = fit(data)
     day, step, built = chains(fitted, data, devices, draws)
@@ -290,8 +290,6 @@ def check(args) -> dict:
     result["natural"] = natural
     result["log_likelihood"] = likelihoods(fitted, data, built["param"][1], built["param"][0],
                                            day)
-    natural_truth = pd.DataFrame({"device": np.repeat([None], 0)})
-    del natural_truth
     observed_outside = outside_share(_day_rows(data, day), devices)
     result["natural"]["outside_share"] = observed_outside
     replays = {}
@@ -326,7 +324,8 @@ def check(args) -> dict:
                                              "fleet_high": np.quantile(fleet, 0.975, 0)}
             replays[f"{chain}-{kind}"] = entry
     result["replays"] = replays
-    (DATA / "comparison.json").write_text(json.dumps(result, indent=1) + "\n")
+    if write:
+        (DATA / "comparison.json").write_text(json.dumps(result, indent=1) + "\n")
     if args is not None and getattr(args, "figures", None):
         figures(series, Path(args.figures), step)
         duty_figure(fitted, data, Path(args.figures))
