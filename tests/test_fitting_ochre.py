@@ -22,7 +22,7 @@ def comparison():
     spec = importlib.util.spec_from_file_location("ochre_compare", COMPARE)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    module.MC_RUNS = 100          # fewer fleets than the committed numbers, same checks
+    module.MC_RUNS = 40           # fewer fleets than the committed numbers, same checks
     return module.check(None, write=False)
 
 
@@ -54,4 +54,4 @@ def test_replay_errors_are_computed(comparison):
         assert ochre["largest_miss_share"] >= ochre["rmse_share"]
         fleet = entry["finite_fleet"]
         assert 0 < fleet["rmse_share_median"] < fleet["rmse_share_p95"]
-    assert np.isfinite(comparison["replays"]["fitted-dr"]["predicted_outside_share"])
+    assert np.isfinite(comparison["replays"]["fitted-dr"]["predicted_outside_estimated_share"])

@@ -290,8 +290,12 @@ def check(args, write: bool = True) -> dict:
     result["natural"] = natural
     result["log_likelihood"] = likelihoods(fitted, data, built["param"][1], built["param"][0],
                                            day)
-    observed_outside = outside_share(_day_rows(data, day), devices)
-    result["natural"]["outside_share"] = observed_outside
+    day_rows = _day_rows(data, day)
+    result["natural"]["outside_share"] = outside_share(day_rows, devices)
+    result["natural"]["outside_estimated_share"] = outside_estimated(fitted, day_rows)
+    rho = f_ensemble.natural_path(f_ensemble.horizon)
+    result["natural"]["predicted_outside_estimated_share"] = float(
+        (rho[1:] @ fitted.states.outside).mean())
     replays = {}
     for chain, (ensemble, lookup, _) in built.items():
         states, _, _ = states_on_grid(fitted, data, day, lookup)
@@ -310,7 +314,8 @@ def check(args, write: bool = True) -> dict:
                          "largest_miss_share_median": float(np.median(
                              [p["largest_miss_share"] for p in predicted]))}}
             outside_states = _outside_states(fitted, chain, ensemble)
-            entry["predicted_outside_share"] = float((solution.rho[1:] @ outside_states).mean())
+            entry["predicted_outside_estimated_share"] = float(
+                (solution.rho[1:] @ outside_states).mean())
             table = replay_table(chain, kind)
             if table is not None:
                 realised = table.groupby("time", sort=True).power_kw.mean().to_numpy()
@@ -318,6 +323,7 @@ def check(args, write: bool = True) -> dict:
                 entry["ochre"]["n_devices"] = int(table.device.nunique())
                 entry["ochre"]["realised_mean_kw"] = float(realised.mean())
                 entry["ochre"]["outside_share"] = outside_share(table, devices)
+                entry["ochre"]["outside_estimated_share"] = outside_estimated(fitted, table)
                 series[f"{chain}-{kind}"] = {"planned": planned, "natural": natural_plan,
                                              "realised": realised,
                                              "fleet_low": np.quantile(fleet, 0.025, 0),
@@ -332,6 +338,15 @@ def check(args, write: bool = True) -> dict:
     return result
 
 
+def outside_estimated(fitted, table: pd.DataFrame) -> float:
+    """Share of device-steps outside each device's *estimated* dead-band ``[low, high)`` (the
+    fitted chain's outside bins): what the chain's prediction is about."""
+    edges = fitted.states.device_edges_c
+    low = table.device.map(lambda d: edges[d][0])
+    high = table.device.map(lambda d: edges[d][1])
+    return float(((table.temperature_c < low) | (table.temperature_c >= high)).mean())
+
+
 def _outside_states(fitted, chain: str, ensemble) -> np.ndarray:
     if chain == "fitted":
         return fitted.states.outside.astype(float)
@@ -344,6 +359,8 @@ def _day_rows(data, day: int) -> pd.DataFrame:
         keep = series.day == day
         rows.append(pd.DataFrame({"device": series.device,
                                   "temperature_c": series.temperature_c[keep]}))
+    if not rows:
+        return pd.DataFrame({"device": [], "temperature_c": []})
     return pd.concat(rows, ignore_index=True)
 
 
