@@ -229,6 +229,27 @@ def tracking_errors(realised: np.ndarray, planned: np.ndarray, natural: np.ndarr
             "step_of_largest_miss": int(np.argmax(np.abs(miss))) + 1}
 
 
+def response(realised: np.ndarray, observed_natural: np.ndarray, planned: np.ndarray,
+             natural: np.ndarray, kind: str, step: float) -> dict:
+    """The change the broadcast made against the change it planned, in the window it acts on
+    (DR: the shed hours and the rebound hours; price: the dear hours), kWh per device: the
+    realised change is measured against OCHRE's own natural run of the same day, the planned one
+    against the chain's natural run, so that a day busier than the chain's average does not
+    count as a miss of the control."""
+    n = min(realised.size, observed_natural.size)
+    hours = np.arange(1, n + 1) * step / 60.0
+    windows = {"dr": {"shed": SHED[:2], "rebound": REBOUND},
+               "price": {"peak": PEAK_PRICE}}[kind]
+    out = {}
+    for name, (start, stop) in windows.items():
+        m = (hours > start) & (hours <= stop)
+        planned_change = float(((planned[:n] - natural[:n])[m]).sum() * step / 60.0)
+        realised_change = float(((realised[:n] - observed_natural[:n])[m]).sum() * step / 60.0)
+        out[name] = {"planned_kwh": planned_change, "realised_kwh": realised_change,
+                     "realised_share": realised_change / planned_change}
+    return out
+
+
 def replay_table(chain: str, kind: str) -> pd.DataFrame | None:
     path = DATA / f"replay-{chain}-{kind}.csv.gz"
     return pd.read_csv(path) if path.exists() else None
@@ -287,6 +308,7 @@ def check(args, write: bool = True) -> dict:
                          "holdout_days": list(fitted.holdout_days)}}
     natural = natural_check(fitted, data, day, f_states, power)
     series = {"natural": natural.pop("_series")}
+    natural["_observed"] = series["natural"]["observed"]
     result["natural"] = natural
     result["log_likelihood"] = likelihoods(fitted, data, built["param"][1], built["param"][0],
                                            day)
@@ -324,12 +346,16 @@ def check(args, write: bool = True) -> dict:
                 entry["ochre"]["realised_mean_kw"] = float(realised.mean())
                 entry["ochre"]["outside_share"] = outside_share(table, devices)
                 entry["ochre"]["outside_estimated_share"] = outside_estimated(fitted, table)
+                entry["ochre"]["response"] = response(realised, natural["_observed"], planned,
+                                                      natural_plan, kind, step)
                 series[f"{chain}-{kind}"] = {"planned": planned, "natural": natural_plan,
                                              "realised": realised,
+                                             "observed_natural": natural["_observed"],
                                              "fleet_low": np.quantile(fleet, 0.025, 0),
                                              "fleet_high": np.quantile(fleet, 0.975, 0)}
             replays[f"{chain}-{kind}"] = entry
     result["replays"] = replays
+    natural.pop("_observed")
     if write:
         (DATA / "comparison.json").write_text(json.dumps(result, indent=1) + "\n")
     if args is not None and getattr(args, "figures", None):
@@ -390,6 +416,8 @@ def figures(series: dict, folder: Path, step: float) -> None:
         ax.fill_between(hours, s["fleet_low"], s["fleet_high"], color="C1", alpha=0.25,
                         label="95 % band of chain fleets")
         ax.plot(hours, s["natural"], color="0.6", lw=0.8, label="natural (chain)")
+        ax.plot(hours[:s["observed_natural"].size], s["observed_natural"], color="0.4", lw=0.6,
+                ls=":", label="natural in OCHRE (same day)")
         ax.plot(hours, s["planned"], color="C1", lw=1.2, label="planned")
         ax.plot(hours, s["realised"], color="k", lw=0.8, label="realised in OCHRE")
         ax.set(ylabel="kW per device", title=key)
