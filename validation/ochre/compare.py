@@ -217,6 +217,27 @@ def finite_fleet(ensemble, solution, initial_states, runs: int, seed: int) -> np
     return out
 
 
+def actuated_prediction(ensemble, solution, on_states: np.ndarray) -> np.ndarray:
+    """``(T,)`` kW per device that the chain predicts when a device acts on the broadcast's
+    on/off only (what a thermostat can do) and its temperature bin moves as in the natural
+    chain given that mode: ``p_eff[a, b] = pbar[a, b] P_broadcast(mode(a) | b) /
+    pbar(mode(a) | b)``."""
+    pbar = ensemble.transitions(solution.transitions.shape[0])
+    rho = solution.rho[0].copy()
+    out = np.empty(pbar.shape[0])
+    for t in range(pbar.shape[0]):
+        planned_on = solution.transitions[t][on_states].sum(axis=0)
+        natural_on = pbar[t][on_states].sum(axis=0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(on_states[:, None], planned_on / natural_on,
+                             (1.0 - planned_on) / (1.0 - natural_on))
+        p = np.nan_to_num(pbar[t] * scale)
+        p = p / p.sum(axis=0, keepdims=True)
+        rho = p @ rho
+        out[t] = rho @ ensemble.power
+    return out
+
+
 def tracking_errors(realised: np.ndarray, planned: np.ndarray, natural: np.ndarray) -> dict:
     """RMSE and largest miss of ``realised - planned`` (kW per device), and as shares of the
     largest planned change ``max |planned - natural|``."""
@@ -319,7 +340,7 @@ def check(args, write: bool = True) -> dict:
     result["natural"]["predicted_outside_estimated_share"] = float(
         (rho[1:] @ fitted.states.outside).mean())
     replays = {}
-    for chain, (ensemble, lookup, _) in built.items():
+    for chain, (ensemble, lookup, on_mask) in built.items():
         states, _, _ = states_on_grid(fitted, data, day, lookup)
         for kind in KINDS:
             solution, planned, natural_plan = plan_for(ensemble, kind, step)
@@ -348,11 +369,17 @@ def check(args, write: bool = True) -> dict:
                 entry["ochre"]["outside_estimated_share"] = outside_estimated(fitted, table)
                 entry["ochre"]["response"] = response(realised, natural["_observed"], planned,
                                                       natural_plan, kind, step)
+                actuated = actuated_prediction(ensemble, solution, np.asarray(on_mask, bool))
+                entry["ochre"]["rmse_against_on_off_only_kw"] = float(
+                    np.sqrt(np.mean((realised - actuated) ** 2)))
+                entry["on_off_only"] = response(actuated, natural_plan, planned, natural_plan,
+                                                kind, step)
                 series[f"{chain}-{kind}"] = {"planned": planned, "natural": natural_plan,
                                              "realised": realised,
                                              "observed_natural": natural["_observed"],
                                              "fleet_low": np.quantile(fleet, 0.025, 0),
-                                             "fleet_high": np.quantile(fleet, 0.975, 0)}
+                                             "fleet_high": np.quantile(fleet, 0.975, 0),
+                                             "on_off_only": actuated}
             replays[f"{chain}-{kind}"] = entry
     result["replays"] = replays
     natural.pop("_observed")
@@ -419,6 +446,8 @@ def figures(series: dict, folder: Path, step: float) -> None:
         ax.plot(hours[:s["observed_natural"].size], s["observed_natural"], color="0.4", lw=0.6,
                 ls=":", label="natural in OCHRE (same day)")
         ax.plot(hours, s["planned"], color="C1", lw=1.2, label="planned")
+        ax.plot(hours, s["on_off_only"], color="C2", lw=0.8, ls="--",
+                label="chain, acting on on/off only")
         ax.plot(hours, s["realised"], color="k", lw=0.8, label="realised in OCHRE")
         ax.set(ylabel="kW per device", title=key)
         ax.legend(fontsize=7, loc="upper left")
