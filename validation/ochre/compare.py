@@ -440,6 +440,7 @@ def figures(series: dict, folder: Path, step: float) -> None:
     fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.4 * len(keys)), sharex=True)
     for ax, key in zip(np.atleast_1d(axes), keys, strict=True):
         s = series[key]
+        hours = np.arange(1, s["planned"].size + 1) * step / 60.0
         ax.fill_between(hours, s["fleet_low"], s["fleet_high"], color="C1", alpha=0.25,
                         label="95 % band of chain fleets")
         ax.plot(hours, s["natural"], color="0.6", lw=0.8, label="natural (chain)")
