@@ -231,7 +231,7 @@ def actuated_prediction(ensemble, solution, on_states: np.ndarray) -> np.ndarray
         with np.errstate(divide="ignore", invalid="ignore"):
             scale = np.where(on_states[:, None], planned_on / natural_on,
                              (1.0 - planned_on) / (1.0 - natural_on))
-        p = np.nan_to_num(pbar[t] * scale)
+            p = np.nan_to_num(pbar[t] * scale)
         p = p / p.sum(axis=0, keepdims=True)
         rho = p @ rho
         out[t] = rho @ ensemble.power
