@@ -192,6 +192,19 @@ def test_cli_fit_rejects_bad_telemetry_naming_device_and_row(tmp_path, change, m
     assert not (tmp_path / "c.json").exists()
 
 
+def test_cli_fit_reads_parquet_and_runtime_seconds(tmp_path):
+    frame = _good_frame()
+    frame["runtime_s"] = np.where(frame.pop("on") == 1, 700.0, 100.0)    # of 900 s
+    frame.to_parquet(tmp_path / "t.parquet", index=False)
+    result = _run_fit(tmp_path / "t.parquet", tmp_path, "--bins", "2")
+    assert result.exit_code == 0, result.output
+    frame.loc[7, "runtime_s"] = 1000.0
+    frame.to_parquet(tmp_path / "bad.parquet", index=False)
+    result = _run_fit(tmp_path / "bad.parquet", tmp_path)
+    assert result.exit_code == 2
+    assert "bad.parquet, row 8 (device 'd000'): runtime_s 1000 is longer" in result.output
+
+
 def test_cli_fit_rejects_unknown_units_and_thin_states(tmp_path):
     frame = _good_frame().rename(columns={"temperature_c": "temperature_f"})
     result = _run_fit(_telemetry_csv(tmp_path, frame), tmp_path)

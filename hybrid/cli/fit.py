@@ -43,7 +43,8 @@ def fit(telemetry: Path, out: Path, report_path: Path | None, bins: int | None, 
 
     with input_errors():
         frame = read_telemetry(telemetry)
-        data = validate_telemetry(frame, source=str(telemetry), max_gap_minutes=max_gap_minutes)
+        data = validate_telemetry(frame, source=str(telemetry), max_gap_minutes=max_gap_minutes,
+                                  row_offset=1 if telemetry.suffix == ".parquet" else 2)
         fitted = fit_chain(data, n_bins=bins, profile=profile, holdout_share=holdout_share,
                            min_transitions=min_transitions, on_power_kw=on_power_kw)
     with solver_errors():

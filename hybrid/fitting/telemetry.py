@@ -18,7 +18,7 @@ Every device is sampled at one common interval (the most common spacing of the w
 Rows of a device must be in increasing time without duplicates; a gap (missing samples) of at
 most ``max_gap_minutes`` breaks the series there (no transition is counted across it), a longer
 one is an error. Every error is an :class:`hybrid.InputError` naming the file, the device and
-the row (1-based line of a CSV file, the header being line 1).
+the row (1-based line of a CSV file, the header being line 1; 1-based row of a Parquet file).
 """
 
 from __future__ import annotations
