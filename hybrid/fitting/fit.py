@@ -143,7 +143,8 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
         or ``"auto"`` (whichever scores better on the held-out days).
     holdout_share:
         Share of the calendar days held out (the last ones, at least one day when there are
-        two or more; 0 uses every day for the fit and scores nothing).
+        two or more; 0 uses every day for the fit and scores nothing: the candidate chosen is
+        then the one of fewest bins, without an hour profile).
     min_transitions:
         Fewest training transitions out of each state; a candidate with fewer is refused, and
         when every candidate is refused the error names the state, device and row.
