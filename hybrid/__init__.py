@@ -21,14 +21,14 @@ from hybrid.solution import MDPSolution
 __version__ = "0.1.0"
 
 _LAZY = {
+    "fit_chain": "hybrid.fitting",
+    "FittedChain": "hybrid.fitting",
     "solve_mdp": "hybrid.dp",
     "track": "hybrid.tracking",
     "solve_convex": "hybrid.reference",
     "tcl_chain": "hybrid.tcl",
     "TCLParameters": "hybrid.tcl",
     "simulate_devices": "hybrid.devices",
-    "fit_chain": "hybrid.fitting",
-    "FittedChain": "hybrid.fitting",
 }
 
 __all__ = [

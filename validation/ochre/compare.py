@@ -207,11 +207,11 @@ def plan(args) -> None:
 def finite_fleet(ensemble, solution, initial_states, runs: int, seed: int) -> np.ndarray:
     """``(runs, T)`` aggregate per device of fleets of the chain following the broadcast (what
     ``hybrid simulate`` draws for a fleet of this size)."""
-    from hybrid.devices import simulate_devices
+    import hybrid
     rng = np.random.default_rng(seed)
     out = np.empty((runs, solution.transitions.shape[0]))
     for r in range(runs):
-        run = simulate_devices(solution.transitions, initial_states.astype(np.int64),
+        run = hybrid.simulate_devices(solution.transitions, initial_states.astype(np.int64),
                                power=ensemble.power, seed=rng)
         out[r] = run.power / initial_states.size
     return out
