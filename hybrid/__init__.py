@@ -22,6 +22,8 @@ from hybrid.solution import MDPSolution
 __version__ = "0.1.0"
 
 _LAZY = {
+    "fit_chain": "hybrid.fitting",
+    "FittedChain": "hybrid.fitting",
     "solve_mdp": "hybrid.dp",
     "track": "hybrid.tracking",
     "solve_convex": "hybrid.reference",
