@@ -26,6 +26,7 @@ from pydantic import (
 
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
+from hybrid.fitting.chainfile import chain_for_case
 from hybrid.model.formulations import formulation_names
 from hybrid.problem import crossed_limits
 from hybrid.tcl import TCLParameters, tcl_chain
@@ -358,7 +359,6 @@ class ChainSpec(_Table):
             return Ensemble(transition=self.transition, power=self.power_kw,
                             initial=self.initial)
         if self.kind == "file":
-            from hybrid.fitting.chainfile import chain_for_case
             try:
                 return chain_for_case(context.directory / self.file, context.step_minutes,
                                       context.steps or 1, context.start_hour)

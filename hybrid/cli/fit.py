@@ -7,6 +7,10 @@ from pathlib import Path
 import click
 
 from hybrid.cli.errors import input_errors, solver_errors
+from hybrid.fitting.chainfile import write_chain_file
+from hybrid.fitting.fit import fit_chain
+from hybrid.fitting.report import fit_report, report_text, write_report
+from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
 
 
 @click.command()
@@ -36,10 +40,6 @@ def fit(telemetry: Path, out: Path, report_path: Path | None, bins: int | None, 
     report beside it. Exit codes: 0 fitted; 2 bad telemetry (the message names the file,
     device and row) or too few transitions per state; 4 a failure while writing.
     """
-    from hybrid.fitting.chainfile import write_chain_file
-    from hybrid.fitting.fit import fit_chain
-    from hybrid.fitting.report import fit_report, report_text, write_report
-    from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
 
     with input_errors():
         frame = read_telemetry(telemetry)

@@ -34,7 +34,7 @@ from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
 from hybrid.export.atomic import write_text_atomic
 from hybrid.fitting.counting import Posterior
-from hybrid.fitting.fit import HOURS, FittedChain, _ensemble
+from hybrid.fitting.fit import HOURS, FittedChain, chain_ensemble
 from hybrid.fitting.states import StateSpace
 
 SCHEMA = "hybrid/fitted-chain"
@@ -115,7 +115,7 @@ def read_chain_file(path: str | Path) -> FittedChain:
     if not (step > 0 and math.isfinite(step)):
         raise InputError(f"{path}: step_minutes {step!r} must be a positive number")
     try:
-        ensemble, ensemble_std = _ensemble(Posterior(hourly, std, counts, counts.sum(0) > 0),
+        ensemble, ensemble_std = chain_ensemble(Posterior(hourly, std, counts, counts.sum(0) > 0),
                                            kappa, step, power, initial)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None

@@ -223,7 +223,7 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
     train = np.isin(moves.days, training)
     power = _state_power(data, space, on_power_kw, training)
     initial = _midnight_distribution(data, space, training)
-    ensemble, std = _ensemble(posterior, kappa, data.step_minutes, power, initial)
+    ensemble, std = chain_ensemble(posterior, kappa, data.step_minutes, power, initial)
     scores = {"switching_ll": row["switching_ll"], "state_ll": row["state_ll"],
               "n_transitions": int((~train).sum()), "n_training": int(train.sum())}
     return FittedChain(ensemble=ensemble, transition_std=std, hourly=posterior.mean,
@@ -270,8 +270,10 @@ def _midnight_distribution(data: Telemetry, space: StateSpace, days: tuple[int, 
     return counts / counts.sum() if counts.sum() > 0 else None
 
 
-def _ensemble(posterior: Posterior, kappa: float | None, step: float, power: np.ndarray,
-              initial: np.ndarray | None) -> tuple[Ensemble, np.ndarray]:
+def chain_ensemble(posterior: Posterior, kappa: float | None, step: float, power: np.ndarray,
+                   initial: np.ndarray | None) -> tuple[Ensemble, np.ndarray]:
+    """The ensemble of a posterior (static with ``kappa`` ``None``, else its hour profile over
+    a day of ``step``-minute steps) and the standard error of every transition probability."""
     if kappa is None:
         return Ensemble(posterior.mean[0], power, initial), posterior.std[0]
     per_day = 1440.0 / step

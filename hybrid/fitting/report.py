@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-import hybrid
+from hybrid.device_sampling import simulate_devices
 from hybrid.export.atomic import write_text_atomic
 from hybrid.fitting.fit import HOURS, FittedChain
 from hybrid.fitting.telemetry import Telemetry
@@ -50,7 +50,7 @@ def monte_carlo_band(fitted: FittedChain, initial_states: np.ndarray, n_steps: i
     n = initial_states.size
     totals = np.empty((runs, n_steps))
     for r in range(runs):
-        run = hybrid.simulate_devices(pbar, initial_states.astype(np.int64), power=power,
+        run = simulate_devices(pbar, initial_states.astype(np.int64), power=power,
                                       seed=rng)
         totals[r] = run.power / n
     rho = np.bincount(initial_states, minlength=power.size) / n
