@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -30,7 +31,7 @@ from hybrid.model.specification import assemble, specification
 from hybrid.model.start import start_values
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
-from hybrid.results import HybridResult
+from hybrid.results import Diagnosis, HybridResult
 from hybrid.solver.backend import Progress
 from hybrid.solver.ipopt import IPOPT_STATUS, SolveReport, nlpsol_options, solve_nlp
 from hybrid.solver.progress import IterationProgress
@@ -53,102 +54,159 @@ class NLPBackend:
 
     def solve(self, problem: HybridProblem, options: HybridOptions, extra: Sequence = (),
               progress: Progress | None = None) -> HybridResult:
-        settings = options.nlp
-        timings: dict[str, float] = {}
-        components = specification(problem, options.formulation, extra)
+        """The attempts of one NLP solve: the certificate, the model and its start (through the
+        relaxation with ``start = "soc"``), the first solve (strict, or elastic first), then
+        the strict solve after an elastic one whose penalty is not exact, or the elastic
+        diagnosis after a strict one that looks infeasible."""
+        run = _Solve(problem, options, extra, progress)
+        attempt = run.first_solve()
+        if run.elastic_first and attempt.outputs is not None and attempt.status in USABLE:
+            run.after_elastic_first(attempt)
+        elif attempt.status in SUSPECT and options.diagnose_infeasible and (
+                run.certificate is None or options.least_violation):
+            run.diagnose(attempt)
+        return run.result(attempt, self.name)
 
+
+@dataclass
+class _Attempt:
+    """Where the solve stands: the model solved last, Ipopt's outputs and report, the status,
+    the diagnosis and the path taken (``strict``, ``elastic``, ``certificate``, ``+...``)."""
+
+    model: BuiltModel
+    outputs: dict | None
+    report: SolveReport
+    status: SolveStatus
+    diagnosis: Diagnosis | None
+    path: str
+
+
+class _Solve:
+    """The state one NLP solve shares between its attempts: the problem, its components, the
+    certificate, the model and its start point, and the timings by stage (seconds)."""
+
+    def __init__(self, problem: HybridProblem, options: HybridOptions, extra: Sequence,
+                 progress: Progress | None):
+        self.problem, self.options, self.extra, self.progress = problem, options, extra, progress
+        self.timings: dict[str, float] = {}
+        self.components = specification(problem, options.formulation, extra)
         started = time.perf_counter()
-        certificate = (infeasibility_certificate(problem)
-                       if formulation_class(options.formulation).certified else None)
-        elastic_first = _elastic_first(problem, options, certificate)
-        timings["certificate"] = time.perf_counter() - started
-
+        self.certificate = (infeasibility_certificate(problem)
+                            if formulation_class(options.formulation).certified else None)
+        self.elastic_first = _elastic_first(problem, options, self.certificate)
+        self.timings["certificate"] = time.perf_counter() - started
         started = time.perf_counter()
-        model = assemble(problem, components, elastic_first, options.elastic_penalty)
-        timings["build"] = time.perf_counter() - started
-
+        self.model = self.assemble(self.elastic_first)
+        self.timings["build"] = time.perf_counter() - started
         started = time.perf_counter()
-        values = start_values(problem, components, "cold" if settings.start == "cold" else "warm")
-        x0 = model.point(values)
-        timings["warm_start"] = time.perf_counter() - started
+        strategy = "cold" if options.nlp.start == "cold" else "warm"
+        self.values = start_values(problem, self.components, strategy)
+        self.x0 = self.model.point(self.values)
+        self.timings["warm_start"] = time.perf_counter() - started
+        self.multipliers: dict[str, np.ndarray] = {}
+        self.start_from_relaxation()
 
-        multipliers = {}
-        relaxation = relaxation_of(options.formulation) if settings.start == "soc" else None
-        if relaxation is not None and certificate is None:
-            relaxed = assemble(problem, specification(problem, relaxation, extra), elastic_first,
-                               options.elastic_penalty)
-            outputs, report, setup = _run(relaxed, relaxed.point(values), options, {},
-                                          progress, "soc")
-            timings.update(soc_setup=setup, soc_solve=report.solve_seconds,
-                           soc_iterations=report.iterations)
-            if outputs is not None and report.status in USABLE:
-                x0 = outputs["x"]
-                multipliers = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
+    def assemble(self, elastic: bool, components: Sequence | None = None) -> BuiltModel:
+        return assemble(self.problem, self.components if components is None else components,
+                        elastic, self.options.elastic_penalty)
 
-        diagnosis = None
-        path = "elastic" if elastic_first else "strict"
-        if certificate is not None:
+    def ipopt(self, model: BuiltModel, x0: np.ndarray, stage: str, multipliers=None):
+        return _run(model, x0, self.options, multipliers or {}, self.progress, stage)
+
+    def start_from_relaxation(self) -> None:
+        """``start = "soc"``: solve the formulation's registered relaxation from the start
+        point; its solution and multipliers start the NLP."""
+        options = self.options
+        relaxation = relaxation_of(options.formulation) if options.nlp.start == "soc" else None
+        if relaxation is None or self.certificate is not None:
+            return
+        relaxed = self.assemble(self.elastic_first,
+                                specification(self.problem, relaxation, self.extra))
+        outputs, report, setup = self.ipopt(relaxed, relaxed.point(self.values), "soc")
+        self.timings.update(soc_setup=setup, soc_solve=report.solve_seconds,
+                            soc_iterations=report.iterations)
+        if outputs is not None and report.status in USABLE:
+            self.x0 = outputs["x"]
+            self.multipliers = {"lam_g0": outputs["lam_g"], "lam_x0": outputs["lam_x"]}
+
+    def first_solve(self) -> _Attempt:
+        """The certificate's verdict, or Ipopt on the model (strict or elastic first)."""
+        if self.certificate is not None:
             # Infeasible for every schedule: skip the strict solve, which could only fail.
-            outputs, report, status = None, _certified(), SolveStatus.INFEASIBLE
-            diagnosis, path = certificate, "certificate"
-        else:
-            outputs, report, setup = _run(model, x0, options, multipliers, progress,
-                                          "elastic" if elastic_first else "nlp")
-            timings.update(setup=setup, solve=report.solve_seconds)
-            status = report.status
-        if elastic_first and outputs is not None and status in USABLE:
-            diagnosis = read_diagnosis(model, outputs["x"], status, float(outputs["f"][0]))
-            if not diagnosis.feasible:
-                status = SolveStatus.INFEASIBLE
-            elif penalty_is_exact(model, outputs):
-                diagnosis = None
-            else:
-                # Slacks below the report tolerance but a multiplier at its penalty: the
-                # elastic optimum trades a sliver of a limit; solve the strict problem from it.
-                path += "+strict"
-                strict = assemble(problem, components, False, options.elastic_penalty)
-                outputs, report, setup = _run(strict, strict.point(block_values(model,
-                                              outputs["x"])), options, {}, progress, "nlp")
-                timings["strict"] = report.solve_seconds
-                model, status, diagnosis = strict, report.status, None
-        elif status in SUSPECT and options.diagnose_infeasible and (
-                certificate is None or options.least_violation):
-            path += "+elastic"
-            started = time.perf_counter()
-            elastic = assemble(problem, components, True, options.elastic_penalty)
-            start = elastic.point(block_values(model, x0))
-            elastic_outputs, elastic_report, setup = _run(elastic, start, options, {},
-                                                          progress, "elastic")
-            timings["diagnosis"] = time.perf_counter() - started
-            timings.setdefault("setup", setup)
-            timings.setdefault("solve", elastic_report.solve_seconds)
-            if elastic_outputs is not None and elastic_report.status in USABLE:
-                found = read_diagnosis(elastic, elastic_outputs["x"], SolveStatus.INFEASIBLE,
-                                       float(elastic_outputs["f"][0]))
-                if found.feasible and penalty_is_exact(elastic, elastic_outputs):
-                    # The limits can be met after all: the elastic optimum is the strict one.
-                    model, outputs, report = elastic, elastic_outputs, elastic_report
-                    status, diagnosis = elastic_report.status, None
-                elif not found.feasible:
-                    # Report the least-violation point, not the strict solve's last iterate.
-                    model, outputs, report = elastic, elastic_outputs, elastic_report
-                    status, diagnosis = SolveStatus.INFEASIBLE, found
+            return _Attempt(self.model, None, _certified(), SolveStatus.INFEASIBLE,
+                            self.certificate, "certificate")
+        outputs, report, setup = self.ipopt(self.model, self.x0,
+                                            "elastic" if self.elastic_first else "nlp",
+                                            self.multipliers)
+        self.timings.update(setup=setup, solve=report.solve_seconds)
+        return _Attempt(self.model, outputs, report, report.status, None,
+                        "elastic" if self.elastic_first else "strict")
 
+    def after_elastic_first(self, attempt: _Attempt) -> None:
+        """An elastic solve's diagnosis; a strict solve from it when its slacks are zero but a
+        limit's multiplier sits at its penalty."""
+        outputs = attempt.outputs
+        diagnosis = read_diagnosis(attempt.model, outputs["x"], attempt.status,
+                                   float(outputs["f"][0]))
+        if not diagnosis.feasible:
+            attempt.status, attempt.diagnosis = SolveStatus.INFEASIBLE, diagnosis
+            return
+        if penalty_is_exact(attempt.model, outputs):
+            return
+        # Slacks below the report tolerance but a multiplier at its penalty: the elastic
+        # optimum trades a sliver of a limit; solve the strict problem from it.
+        attempt.path += "+strict"
+        strict = self.assemble(False)
+        start = strict.point(block_values(attempt.model, outputs["x"]))
+        attempt.outputs, attempt.report, _ = self.ipopt(strict, start, "nlp")
+        self.timings["strict"] = attempt.report.solve_seconds
+        attempt.model, attempt.status = strict, attempt.report.status
+
+    def diagnose(self, attempt: _Attempt) -> None:
+        """After a strict solve that looks infeasible: the elastic problem from its start; its
+        least-violation point when a limit cannot be met, its optimum when all can."""
+        attempt.path += "+elastic"
+        started = time.perf_counter()
+        elastic = self.assemble(True)
+        start = elastic.point(block_values(attempt.model, self.x0))
+        outputs, report, setup = self.ipopt(elastic, start, "elastic")
+        self.timings["diagnosis"] = time.perf_counter() - started
+        self.timings.setdefault("setup", setup)
+        self.timings.setdefault("solve", report.solve_seconds)
+        if outputs is None or report.status not in USABLE:
+            return
+        found = read_diagnosis(elastic, outputs["x"], SolveStatus.INFEASIBLE,
+                               float(outputs["f"][0]))
+        if found.feasible and penalty_is_exact(elastic, outputs):
+            # The limits can be met after all: the elastic optimum is the strict one.
+            attempt.model, attempt.outputs, attempt.report = elastic, outputs, report
+            attempt.status, attempt.diagnosis = report.status, None
+        elif not found.feasible:
+            # Report the least-violation point, not the strict solve's last iterate.
+            attempt.model, attempt.outputs, attempt.report = elastic, outputs, report
+            attempt.status, attempt.diagnosis = SolveStatus.INFEASIBLE, found
+
+    def result(self, attempt: _Attempt, method: str) -> HybridResult:
+        """The last attempt's point read back (the start point when nothing was solved)."""
+        model, outputs = attempt.model, attempt.outputs
         if outputs is None:
-            x, lam_g, lam_x = x0, np.zeros(model.g_layout.size), np.zeros(model.x_layout.size)
+            x, lam_g, lam_x = (self.x0, np.zeros(model.g_layout.size),
+                               np.zeros(model.x_layout.size))
         else:
             x, lam_g, lam_x = outputs["x"], outputs["lam_g"], outputs["lam_x"]
-        solution = NLPSolution(model, x, lam_g, lam_x)
         terms = model.objective_terms(x)
-        if diagnosis is None:  # a feasible point's slacks are rounding: no penalty to report
+        if attempt.diagnosis is None:  # a feasible point's slacks are rounding: no penalty
             terms.pop("elastic_penalty", None)
         included = [n for n, inside in zip(model.term_names, model.included) if inside]
-        return read_result(problem, components, solution, SolverRun(
-            status=status, return_status=report.return_status, method=self.name,
-            start=settings.start, objective_terms=terms,
+        report = attempt.report
+        return read_result(self.problem, self.components, NLPSolution(model, x, lam_g, lam_x),
+                           SolverRun(
+            status=attempt.status, return_status=report.return_status, method=method,
+            start=self.options.nlp.start, objective_terms=terms,
             included=[n for n in included if n != "elastic_penalty"],
-            iterations=report.iterations, timings=timings,
-            solver_stats={**report.as_info(), "path": path}, diagnosis=diagnosis))
+            iterations=report.iterations, timings=self.timings,
+            solver_stats={**report.as_info(), "path": attempt.path},
+            diagnosis=attempt.diagnosis))
 
 
 def _elastic_first(problem: HybridProblem, options: HybridOptions, certificate) -> bool:
