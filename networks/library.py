@@ -96,6 +96,7 @@ from __future__ import annotations
 import copy
 import functools
 import json
+import random
 from collections.abc import Callable
 from pathlib import Path
 
@@ -155,14 +156,29 @@ def _dickert_lv():
                                         customer="multiple", case="average")
 
 
-def _kerber_landnetz():
+KERBER_SEED = 0
+"""Seed of Python's ``random`` while pandapower builds a Kerber net: its generators draw the
+type of every branch-out line with ``random.random()``, so an unseeded build gives a different
+feeder (and a different optimum) on every call."""
 
-    return pn.create_kerber_landnetz_kabel_1()
+
+def _seeded_kerber(build):
+    """``build()`` under Python's ``random`` seeded with :data:`KERBER_SEED`, the caller's
+    random state restored afterwards."""
+    state = random.getstate()
+    random.seed(KERBER_SEED)
+    try:
+        return build()
+    finally:
+        random.setstate(state)
+
+
+def _kerber_landnetz():
+    return _seeded_kerber(pn.create_kerber_landnetz_kabel_1)
 
 
 def _kerber_extreme(kind: str):
-
-    return getattr(pn, "kb_extrem_" + kind.replace("-", "_"))()
+    return _seeded_kerber(getattr(pn, "kb_extrem_" + kind.replace("-", "_")))
 
 
 def _matpower(case: str):

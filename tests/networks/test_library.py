@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import random
+
 import numpy as np
 import pytest
 
@@ -232,3 +234,16 @@ def test_ieee_european_lv_is_its_balanced_equivalent(feeders):
     assert feeder.p_load_mw.sum() == pytest.approx(phases, rel=1e-12)
     # per-unit base from the feeder's own 57 kW, not pandapower's 100 MVA
     assert net.sn_mva == 100.0 and feeder.base_mva == 0.1
+
+
+def test_kerber_feeders_are_the_same_on_every_load():
+    """pandapower draws the Kerber nets' branch-out line types from Python's ``random``: the
+    library seeds it, so two loads give the same feeder whatever the caller's random state."""
+    random.seed(1)
+    first = networks.load("kerber-landnetz")
+    random.seed(2)
+    second = networks.load("kerber-landnetz")
+    assert np.array_equal(first.r_pu, second.r_pu) and np.array_equal(first.x_pu, second.x_pu)
+    state = random.getstate()
+    networks.load("kerber-landnetz")
+    assert random.getstate() == state  # the caller's random stream is left as it was
