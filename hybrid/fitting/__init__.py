@@ -6,6 +6,6 @@ model choice (:mod:`.selection`), the chain file (:mod:`.chainfile`) and the rep
 (:mod:`.report`).
 """
 
-from hybrid.fitting.fit import FittedChain, fit_chain
+from hybrid.fitting.fit import FitSettings, FittedChain, fit_chain
 
-__all__ = ["FittedChain", "fit_chain"]
+__all__ = ["FitSettings", "FittedChain", "fit_chain"]

@@ -122,12 +122,71 @@ class FittedChain:
         return Ensemble(transition=pbar, power=self.ensemble.power, initial=initial)
 
 
-def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
-              profile: str = "auto", holdout_share: float = HOLDOUT_SHARE,
-              min_transitions: int = MIN_TRANSITIONS,
-              max_gap_minutes: float = MAX_GAP_MINUTES, on_power_kw: float = 1.0,
-              device_edges_c: dict[str, tuple[float, float]] | None = None,
-              source: str = "telemetry") -> FittedChain:
+@dataclass(frozen=True)
+class FitSettings:
+    """How :func:`fit_chain` fits (``profile``, ``holdout_share`` and ``min_transitions``
+    checked on construction).
+
+    ``n_bins``: dead-band bins per mode; ``None``: the candidate of best held-out score among
+    :data:`~hybrid.fitting.selection.BIN_CANDIDATES`. ``profile``: ``"static"`` (one
+    ``pbar``), ``"hour"`` (``pbar`` by hour of day, prior weight chosen) or ``"auto"``
+    (whichever scores better on the held-out days). ``holdout_share``: share of the calendar
+    days held out (the last ones, at least one day when there are two or more; 0 uses every
+    day for the fit and scores nothing: the candidate chosen is then the one of fewest bins,
+    without an hour profile). ``min_transitions``: fewest training transitions out of each
+    state; a candidate with fewer is refused, and when every candidate is refused the error
+    names the state, device and row. ``max_gap_minutes``: longest gap of missing samples
+    inside a device's series (longer: an error). ``on_power_kw``: power of the on states when
+    the telemetry has no ``power_kw`` column, kW. ``device_edges_c``: known ``(low, high)``
+    dead-band edges of some devices, degC (a thermostat's settings); the others' are estimated
+    from their switching. ``source``: the name used in error messages (the file).
+    """
+
+    n_bins: int | None = None
+    profile: str = "auto"
+    holdout_share: float = HOLDOUT_SHARE
+    min_transitions: int = MIN_TRANSITIONS
+    max_gap_minutes: float = MAX_GAP_MINUTES
+    on_power_kw: float = 1.0
+    device_edges_c: dict[str, tuple[float, float]] | None = None
+    source: str = "telemetry"
+
+    def __post_init__(self):
+        profile, share, least = self.profile, self.holdout_share, self.min_transitions
+        if profile not in ("auto", "static", "hour"):
+            raise InputError(f"profile: expected 'auto', 'static' or 'hour', got {profile!r}")
+        if not (0.0 <= share < 1.0):
+            raise InputError(f"holdout_share: expected a number in [0, 1), got {share!r}")
+        if int(least) != least or least < 1:
+            raise InputError(f"min_transitions: expected an integer >= 1, got {least!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class _Candidate:
+    """One scored candidate chain: its held-out ``score`` (higher is better), state ``space``,
+    the ``moves`` counted on it, the Dirichlet ``posterior`` of its training counts, the prior
+    weight ``kappa`` of its hour profile and its ``row`` of the selection table."""
+
+    score: float
+    space: StateSpace
+    moves: Transitions
+    posterior: Posterior
+    kappa: float | None
+    row: dict
+
+
+@dataclass(frozen=True, eq=False)
+class _Refusal:
+    """A candidate refused for a thin state: its ``space``, ``moves``, the thin ``state`` and
+    the training transitions it ``has``."""
+
+    space: StateSpace
+    moves: Transitions
+    state: int
+    has: int
+
+
+def fit_chain(telemetry: pd.DataFrame | Telemetry, **settings) -> FittedChain:
     """Learn a chain from telemetry (columns of :mod:`hybrid.fitting.telemetry`).
 
     Parameters
@@ -135,91 +194,114 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
     telemetry:
         The tidy table (``device, time, on | runtime_s, temperature_c[, power_kw,
         outdoor_c]``), or an already validated :class:`~hybrid.fitting.telemetry.Telemetry`.
-    n_bins:
-        Dead-band bins per mode; ``None``: the candidate of best held-out score among
-        :data:`~hybrid.fitting.selection.BIN_CANDIDATES`.
-    profile:
-        ``"static"`` (one ``pbar``), ``"hour"`` (``pbar`` by hour of day, prior weight chosen)
-        or ``"auto"`` (whichever scores better on the held-out days).
-    holdout_share:
-        Share of the calendar days held out (the last ones, at least one day when there are
-        two or more; 0 uses every day for the fit and scores nothing: the candidate chosen is
-        then the one of fewest bins, without an hour profile).
-    min_transitions:
-        Fewest training transitions out of each state; a candidate with fewer is refused, and
-        when every candidate is refused the error names the state, device and row.
-    max_gap_minutes:
-        Longest gap of missing samples inside a device's series (longer: an error).
-    on_power_kw:
-        Power of the on states when the telemetry has no ``power_kw`` column.
-    device_edges_c:
-        Known ``(low, high)`` dead-band edges of some devices, degC (a thermostat's settings);
-        the others' are estimated from their switching.
-    source:
-        The name used in error messages (the file).
+    **settings:
+        Any field of :class:`FitSettings` (keywords only): ``n_bins`` (default ``None``:
+        chosen), ``profile`` (``"auto"``), ``holdout_share`` (:data:`HOLDOUT_SHARE`),
+        ``min_transitions`` (:data:`MIN_TRANSITIONS`), ``max_gap_minutes``
+        (:data:`~hybrid.fitting.telemetry.MAX_GAP_MINUTES`), ``on_power_kw`` (1.0),
+        ``device_edges_c`` (``None``) and ``source`` (``"telemetry"``).
     """
-    if profile not in ("auto", "static", "hour"):
-        raise InputError(f"profile: expected 'auto', 'static' or 'hour', got {profile!r}")
-    if not (0.0 <= holdout_share < 1.0):
-        raise InputError(f"holdout_share: expected a number in [0, 1), got {holdout_share!r}")
-    if int(min_transitions) != min_transitions or min_transitions < 1:
-        raise InputError(f"min_transitions: expected an integer >= 1, got {min_transitions!r}")
+    settings = FitSettings(**settings)
     data = telemetry if isinstance(telemetry, Telemetry) else validate_telemetry(
-        telemetry, source=source, max_gap_minutes=max_gap_minutes)
-    source = data.source
+        telemetry, source=settings.source, max_gap_minutes=settings.max_gap_minutes)
+    holdout, training = _split_days(data, settings.holdout_share)
+    selection: list[dict] = []
+    best = None
+    refused = None
+    for n in BIN_CANDIDATES if settings.n_bins is None else (int(settings.n_bins),):
+        outcome = _try_bins(data, n, settings, training, selection)
+        if isinstance(outcome, _Refusal):
+            refused = outcome if refused is None else refused
+            continue
+        for candidate in outcome:
+            if best is None or candidate.score > best.score:
+                best = candidate
+    if best is None:
+        raise _refusal_error(data, refused, settings.min_transitions)
+    return _fitted(data, best, settings.on_power_kw, selection, (holdout, training))
+
+
+def _split_days(data: Telemetry, holdout_share: float
+                ) -> tuple[tuple[int, ...], tuple[int, ...]]:
+    """The held-out and the training calendar days (0 = the file's first): the last
+    ``holdout_share`` of the days (at least one of two or more; none for a share of 0)."""
     days = sorted({int(d) for series in data.devices for d in np.unique(series.day)})
     n_hold = 0 if holdout_share == 0 or len(days) < 2 else max(1, round(holdout_share
                                                                         * len(days)))
     holdout = tuple(days[len(days) - n_hold:]) if n_hold else ()
     training = tuple(d for d in days if d not in holdout)
-    bins = BIN_CANDIDATES if n_bins is None else (int(n_bins),)
+    return holdout, training
+
+
+def _try_bins(data: Telemetry, n: int, settings: FitSettings, training: tuple[int, ...],
+              selection: list[dict]) -> _Refusal | list[_Candidate]:
+    """The candidates of ``n`` bins per mode, one per prior weight of the profile, scored on
+    the held-out transitions; or the refusal of a state with fewer than ``min_transitions``
+    training transitions out of it. Appends the candidates' rows to ``selection``."""
+    space = build_state_space(data.devices, n, data.source,
+                              min_visits=settings.min_transitions,
+                              known_edges_c=settings.device_edges_c)
+    moves = _transitions(data, space)
+    train = np.isin(moves.days, training)
+    out_counts = np.bincount(moves.sources[train], minlength=space.n_states)
+    thin = np.flatnonzero(out_counts < settings.min_transitions)
+    if thin.size:
+        state = int(thin[np.argmin(out_counts[thin])])
+        selection.append({"n_bins": n, "kappa": None, "n_states": space.n_states,
+                          "refused": f"state {space.labels()[state]} has "
+                                     f"{int(out_counts[state])} training transitions"})
+        return _Refusal(space, moves, state, int(out_counts[state]))
+    counts = count_transitions(moves.sources[train], moves.targets[train],
+                               moves.hours[train], space.n_states, HOURS)
     kappas = {"auto": KAPPA_CANDIDATES, "static": (None,),
-              "hour": tuple(k for k in KAPPA_CANDIDATES if k is not None)}[profile]
-    selection: list[dict] = []
-    best = None
-    refused = None
-    for n in bins:
-        space = build_state_space(data.devices, n, source, min_visits=min_transitions,
-                                  known_edges_c=device_edges_c)
-        moves = _transitions(data, space)
-        train = np.isin(moves.days, training)
-        test = ~train
-        out_counts = np.bincount(moves.sources[train], minlength=space.n_states)
-        thin = np.flatnonzero(out_counts < min_transitions)
-        if thin.size:
-            state = int(thin[np.argmin(out_counts[thin])])
-            selection.append({"n_bins": n, "kappa": None, "n_states": space.n_states,
-                              "refused": f"state {space.labels()[state]} has "
-                                         f"{int(out_counts[state])} training transitions"})
-            if refused is None:
-                refused = (space, moves, state, int(out_counts[state]))
-            continue
-        counts = count_transitions(moves.sources[train], moves.targets[train],
-                                   moves.hours[train], space.n_states, HOURS)
-        next_on = space.on[moves.targets[test]]
-        for kappa in kappas:
-            posterior = dirichlet_posterior(counts, kappa)
-            row = {"n_bins": n, "kappa": kappa, "n_states": space.n_states,
-                   "switching_ll": switching_log_likelihood(
-                       posterior.mean, space.on, moves.sources[test], moves.hours[test],
-                       next_on),
-                   "state_ll": state_log_likelihood(posterior.mean, moves.sources[test],
-                                                    moves.targets[test], moves.hours[test])}
-            selection.append(row)
-            score = row["switching_ll"] if test.any() else -n - (kappa or 0) * 1e-6
-            if best is None or score > best[0]:
-                best = (score, space, moves, posterior, kappa, row)
-    if best is None:
-        space, moves, state, have = refused
-        where = np.flatnonzero(moves.sources == state)
-        at = (f"first seen at {source}, row {int(moves.rows[where[0]])} (device "
-              f"{data.devices[int(moves.device[where[0]])].device!r})") if where.size else \
-            "never left in the training days"
-        raise InputError(
-            f"{source}: state {space.labels()[state]} of the {space.n_bins}-bin chain has "
-            f"{have} training transitions, fewer than the required {int(min_transitions)}; "
-            f"{at}. Give more data, fewer bins (n_bins) or a lower min_transitions")
-    _, space, moves, posterior, kappa, row = best
+              "hour": tuple(k for k in KAPPA_CANDIDATES if k is not None)}[settings.profile]
+    test = ~train
+    candidates = []
+    for kappa in kappas:
+        posterior = dirichlet_posterior(counts, kappa)
+        row = _score_row(n, kappa, posterior, space, moves, test)
+        selection.append(row)
+        score = row["switching_ll"] if test.any() else -n - (kappa or 0) * 1e-6
+        candidates.append(_Candidate(score, space, moves, posterior, kappa, row))
+    return candidates
+
+
+def _score_row(n: int, kappa: float | None, posterior: Posterior, space: StateSpace,
+               moves: Transitions, test: np.ndarray) -> dict:
+    """The selection row of one candidate of ``n`` bins: ``n_bins``, ``kappa``, ``n_states``
+    and the held-out switching and state log-likelihoods per transition of the ``test``
+    moves (``(m,)`` bool)."""
+    next_on = space.on[moves.targets[test]]
+    return {"n_bins": n, "kappa": kappa, "n_states": space.n_states,
+            "switching_ll": switching_log_likelihood(
+                posterior.mean, space.on, moves.sources[test], moves.hours[test], next_on),
+            "state_ll": state_log_likelihood(posterior.mean, moves.sources[test],
+                                             moves.targets[test], moves.hours[test])}
+
+
+def _refusal_error(data: Telemetry, refused: _Refusal, min_transitions: int) -> InputError:
+    """The error when every candidate was refused: the first refused candidate's thin state
+    and the file row and device where it is first left."""
+    space, moves, state, have = refused.space, refused.moves, refused.state, refused.has
+    source = data.source
+    where = np.flatnonzero(moves.sources == state)
+    at = (f"first seen at {source}, row {int(moves.rows[where[0]])} (device "
+          f"{data.devices[int(moves.device[where[0]])].device!r})") if where.size else \
+        "never left in the training days"
+    return InputError(
+        f"{source}: state {space.labels()[state]} of the {space.n_bins}-bin chain has "
+        f"{have} training transitions, fewer than the required {int(min_transitions)}; "
+        f"{at}. Give more data, fewer bins (n_bins) or a lower min_transitions")
+
+
+def _fitted(data: Telemetry, best: _Candidate, on_power_kw: float, selection: list[dict],
+            days: tuple[tuple[int, ...], tuple[int, ...]]) -> FittedChain:
+    """The :class:`FittedChain` of the chosen candidate: state powers (kW) and the midnight
+    distribution from the training ``days[1]``, the ensemble and its standard errors, and the
+    held-out scores."""
+    holdout, training = days
+    space, moves, posterior, kappa, row = (best.space, best.moves, best.posterior, best.kappa,
+                                           best.row)
     train = np.isin(moves.days, training)
     power = _state_power(data, space, on_power_kw, training)
     initial = _midnight_distribution(data, space, training)
@@ -230,7 +312,7 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, *, n_bins: int | None = None,
                        hourly_std=posterior.std, counts=posterior.counts, states=space,
                        step_minutes=data.step_minutes, kappa=kappa, selection=selection,
                        holdout_days=holdout, training_days=training, scores=scores,
-                       source=source)
+                       source=data.source)
 
 
 def _transitions(data: Telemetry, space: StateSpace) -> Transitions:

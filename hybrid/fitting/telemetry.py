@@ -23,7 +23,7 @@ the row (1-based line of a CSV file, the header being line 1; 1-based row of a P
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +99,36 @@ def read_telemetry(path: str | Path) -> pd.DataFrame:
             from None
 
 
+@dataclass(frozen=True, eq=False)
+class _Where:
+    """Where a row is, for error messages: ``source``, ``device`` ``(n,)`` and the reported
+    ``row`` ``(n,)`` of every 0-based row position."""
+
+    source: str
+    device: np.ndarray
+    row: np.ndarray
+
+    def __call__(self, i: int) -> str:
+        """``"<source>, row <r> (device '<d>')"`` of row position ``i``."""
+        return f"{self.source}, row {int(self.row[i])} (device {self.device[i]!r})"
+
+
+@dataclass(frozen=True, eq=False)
+class _Readings:
+    """The checked columns of every row, in the frame's order, all ``(n,)``: ``times``
+    (tz-naive clock times), ``minutes`` since the earliest, ``on`` (bool, or seconds on per
+    interval until the sampling interval is known), ``temperature_c``, ``power_kw`` and
+    ``outdoor_c`` (NaN when absent), and ``first_day`` (midnight of the earliest time)."""
+
+    times: pd.Series
+    minutes: np.ndarray
+    on: np.ndarray
+    temperature_c: np.ndarray
+    power_kw: np.ndarray
+    outdoor_c: np.ndarray
+    first_day: pd.Timestamp
+
+
 def validate_telemetry(frame: pd.DataFrame, source: str = "telemetry",
                        max_gap_minutes: float = MAX_GAP_MINUTES,
                        row_offset: int = 2) -> Telemetry:
@@ -107,26 +137,46 @@ def validate_telemetry(frame: pd.DataFrame, source: str = "telemetry",
     ``row_offset`` turns a 0-based row position into the reported row (2 for a CSV file with
     a header line). Raises :class:`hybrid.InputError` naming ``source``, device and row.
     """
+    frame, where = _checked_frame(frame, source, row_offset)
+    readings = _readings(frame, where)
+    order = _rows_by_device(where.device)
+    step = _sampling_step(readings.minutes, order, source)
+    readings = replace(readings, on=_on_states(readings.on, step, where))
+    series = tuple(_device_series(name, np.asarray(indices), readings, step, max_gap_minutes,
+                                  where) for name, indices in order.items())
+    power = readings.power_kw
+    has_power = bool(np.isfinite(power).all())
+    if "power_kw" in [str(c) for c in frame.columns] and not has_power:
+        i = int(np.flatnonzero(~np.isfinite(power))[0])
+        raise InputError(f"{where(i)}: power_kw is missing")
+    return Telemetry(source=source, step_minutes=step, devices=series, has_power=has_power)
+
+
+def _checked_frame(frame: pd.DataFrame, source: str, row_offset: int
+                   ) -> tuple[pd.DataFrame, _Where]:
+    """``frame`` with a fresh 0-based index, once its type, columns and length (two rows or
+    more) are checked, and the :class:`_Where` of its rows."""
     if not isinstance(frame, pd.DataFrame):
         raise InputError(f"{source}: expected a pandas DataFrame, got {type(frame).__name__}")
-    columns = [str(c) for c in frame.columns]
-    _check_columns(columns, source)
+    _check_columns([str(c) for c in frame.columns], source)
     if len(frame) < 2:
         raise InputError(f"{source}: expected at least two rows, got {len(frame)}")
     frame = frame.reset_index(drop=True)
     device = frame["device"].astype(str).to_numpy()
-    row = np.arange(len(frame)) + row_offset
+    return frame, _Where(source, device, np.arange(len(frame)) + row_offset)
 
-    def where(i: int) -> str:
-        return f"{source}, row {int(row[i])} (device {device[i]!r})"
 
+def _readings(frame: pd.DataFrame, where: _Where) -> _Readings:
+    """The times (ISO 8601, converted to tz-naive), temperatures (within
+    :data:`TEMPERATURE_RANGE_C`), on/off or runtime, power (within 0..:data:`MAX_POWER_KW`)
+    and outdoor temperatures of every row, checked in that order."""
     times = pd.to_datetime(frame["time"], errors="coerce")
     if times.isna().any():
         i = int(np.flatnonzero(times.isna().to_numpy())[0])
         raise InputError(f"{where(i)}: time {frame['time'].iloc[i]!r} is not an ISO 8601 time")
     if getattr(times.dt, "tz", None) is not None:
         times = times.dt.tz_convert(None)
-    minutes_abs = (times - times.min()).dt.total_seconds().to_numpy() / 60.0
+    minutes = (times - times.min()).dt.total_seconds().to_numpy() / 60.0
     temperature = _numbers(frame, "temperature_c", where)
     low, high = TEMPERATURE_RANGE_C
     bad = (temperature < low) | (temperature > high)
@@ -142,70 +192,91 @@ def validate_telemetry(frame: pd.DataFrame, source: str = "telemetry",
         raise InputError(f"{where(i)}: power_kw {power[i]:g} is outside 0..{MAX_POWER_KW:g} kW:"
                          f" is the unit kW (not W)?")
     outdoor = _numbers(frame, "outdoor_c", where, allow_missing=True)
+    return _Readings(times=times, minutes=minutes, on=on_or_runtime,
+                     temperature_c=temperature, power_kw=power, outdoor_c=outdoor,
+                     first_day=times.min().normalize())
 
-    order = {}
+
+def _rows_by_device(device: np.ndarray) -> dict[str, list[int]]:
+    """The row positions of every device, in order of the devices' first rows."""
+    order: dict[str, list[int]] = {}
     for i, name in enumerate(device):
         order.setdefault(name, []).append(i)
+    return order
+
+
+def _sampling_step(minutes: np.ndarray, order: dict[str, list[int]], source: str) -> float:
+    """The sampling interval, minutes: the most common positive spacing of consecutive rows
+    of a device over the whole file."""
     spacing = []
     for indices in order.values():
-        spacing.append(np.diff(minutes_abs[indices]))
+        spacing.append(np.diff(minutes[indices]))
     diffs = np.concatenate(spacing) if spacing else np.array([])
     positive = diffs[diffs > 0]
     if positive.size == 0:
         raise InputError(f"{source}: no device has two samples at different times")
     values, counts = np.unique(np.round(positive, 6), return_counts=True)
-    step = float(values[np.argmax(counts)])
+    return float(values[np.argmax(counts)])
+
+
+def _on_states(on_or_runtime: np.ndarray, step: float, where: _Where) -> np.ndarray:
+    """``(n,)`` bool on/off: ``on`` as given, or runtime longer than half the ``step``-minute
+    interval (a runtime longer than the interval is an error)."""
     if on_or_runtime.dtype == bool:
-        on = on_or_runtime
-    else:
-        over = on_or_runtime > step * 60.0 + 1e-6
-        if over.any():
-            i = int(np.flatnonzero(over)[0])
-            raise InputError(f"{where(i)}: runtime_s {on_or_runtime[i]:g} is longer than the "
-                             f"sampling interval ({step * 60.0:g} s): is the unit seconds?")
-        on = on_or_runtime > step * 30.0
-    series = []
-    first_day = times.min().normalize()
-    for name, indices in order.items():
-        idx = np.asarray(indices)
-        t = minutes_abs[idx]
-        d = np.diff(t)
-        if (d == 0).any():
-            j = int(np.flatnonzero(d == 0)[0])
-            raise InputError(f"{where(idx[j + 1])}: duplicate time {times.iloc[idx[j + 1]]} "
-                             f"(also at row {int(row[idx[j]])})")
-        if (d < 0).any():
-            j = int(np.flatnonzero(d < 0)[0])
-            raise InputError(f"{where(idx[j + 1])}: time {times.iloc[idx[j + 1]]} is before the "
-                             f"previous sample's {times.iloc[idx[j]]}: sort each device's rows "
-                             f"by time")
-        ratio = d / step
-        off_grid = np.abs(ratio - np.round(ratio)) > 1e-6
-        if off_grid.any():
-            j = int(np.flatnonzero(off_grid)[0])
-            raise InputError(f"{where(idx[j + 1])}: {d[j]:g} min after the previous sample, not"
-                             f" a multiple of the sampling interval {step:g} min")
-        gaps = d > step + 1e-9
-        too_long = d - step > max_gap_minutes + 1e-9
-        if too_long.any():
-            j = int(np.flatnonzero(too_long)[0])
-            raise InputError(f"{where(idx[j + 1])}: gap of {d[j] - step:g} min of missing "
-                             f"samples before this row, longer than the limit "
-                             f"{max_gap_minutes:g} min")
-        segment = np.concatenate([[0], np.cumsum(gaps)])
-        clock = times.iloc[idx]
-        series.append(DeviceSeries(
-            device=name, minutes=t, on=on[idx], temperature_c=temperature[idx],
-            power_kw=power[idx], outdoor_c=outdoor[idx], rows=row[idx], segment=segment,
-            minute_of_day=(clock.dt.hour * 60 + clock.dt.minute
-                           + clock.dt.second / 60.0).to_numpy(float),
-            day=(clock.dt.normalize() - first_day).dt.days.to_numpy(int)))
-    has_power = bool(np.isfinite(power).all())
-    if "power_kw" in columns and not has_power:
-        i = int(np.flatnonzero(~np.isfinite(power))[0])
-        raise InputError(f"{where(i)}: power_kw is missing")
-    return Telemetry(source=source, step_minutes=step, devices=tuple(series),
-                     has_power=has_power)
+        return on_or_runtime
+    over = on_or_runtime > step * 60.0 + 1e-6
+    if over.any():
+        i = int(np.flatnonzero(over)[0])
+        raise InputError(f"{where(i)}: runtime_s {on_or_runtime[i]:g} is longer than the "
+                         f"sampling interval ({step * 60.0:g} s): is the unit seconds?")
+    return on_or_runtime > step * 30.0
+
+
+def _segments(idx: np.ndarray, readings: _Readings, step: float, max_gap_minutes: float,
+              where: _Where) -> np.ndarray:
+    """``(n,)`` segment of each of a device's rows ``idx``, one more after every allowed gap,
+    once its times are checked: increasing, on the ``step``-minute grid, no gap of missing
+    samples longer than ``max_gap_minutes``."""
+    times = readings.times
+    d = np.diff(readings.minutes[idx])
+    if (d == 0).any():
+        j = int(np.flatnonzero(d == 0)[0])
+        raise InputError(f"{where(idx[j + 1])}: duplicate time {times.iloc[idx[j + 1]]} "
+                         f"(also at row {int(where.row[idx[j]])})")
+    if (d < 0).any():
+        j = int(np.flatnonzero(d < 0)[0])
+        raise InputError(f"{where(idx[j + 1])}: time {times.iloc[idx[j + 1]]} is before the "
+                         f"previous sample's {times.iloc[idx[j]]}: sort each device's rows "
+                         f"by time")
+    ratio = d / step
+    off_grid = np.abs(ratio - np.round(ratio)) > 1e-6
+    if off_grid.any():
+        j = int(np.flatnonzero(off_grid)[0])
+        raise InputError(f"{where(idx[j + 1])}: {d[j]:g} min after the previous sample, not"
+                         f" a multiple of the sampling interval {step:g} min")
+    gaps = d > step + 1e-9
+    too_long = d - step > max_gap_minutes + 1e-9
+    if too_long.any():
+        j = int(np.flatnonzero(too_long)[0])
+        raise InputError(f"{where(idx[j + 1])}: gap of {d[j] - step:g} min of missing "
+                         f"samples before this row, longer than the limit "
+                         f"{max_gap_minutes:g} min")
+    return np.concatenate([[0], np.cumsum(gaps)])
+
+
+def _device_series(name: str, idx: np.ndarray, readings: _Readings, step: float,
+                   max_gap_minutes: float, where: _Where) -> DeviceSeries:
+    """The :class:`DeviceSeries` of device ``name`` from its rows ``idx`` (on/off already
+    resolved in ``readings``), its segments checked by :func:`_segments`."""
+    segment = _segments(idx, readings, step, max_gap_minutes, where)
+    clock = readings.times.iloc[idx]
+    return DeviceSeries(
+        device=name, minutes=readings.minutes[idx], on=readings.on[idx],
+        temperature_c=readings.temperature_c[idx], power_kw=readings.power_kw[idx],
+        outdoor_c=readings.outdoor_c[idx], rows=where.row[idx], segment=segment,
+        minute_of_day=(clock.dt.hour * 60 + clock.dt.minute
+                       + clock.dt.second / 60.0).to_numpy(float),
+        day=(clock.dt.normalize() - readings.first_day).dt.days.to_numpy(int))
 
 
 def _check_columns(columns: list[str], source: str) -> None:
