@@ -61,3 +61,34 @@ def test_the_checks_see_function_imports():
     empty result above cannot come from a scan that reads nothing."""
     modules = {(str(p), m) for p, _, m, _ in _function_imports()}
     assert (str(Path("hybrid/reference/conic_hybrid.py")), "cvxpy") in modules
+
+
+MAX_LINES = 80
+MAX_PARAMETERS = 8
+CLICK_COMMANDS = {"hybrid/cli/fit.py:fit", "hybrid/cli/operate.py:operate",
+                  "hybrid/cli/study.py:study"}
+"""Commands click calls with one keyword per option (docs/architecture.md, "Functions kept long
+or wide on purpose")."""
+
+
+def test_functions_are_short_and_narrow():
+    """No function over :data:`MAX_LINES` lines or :data:`MAX_PARAMETERS` parameters (``self``
+    and ``cls`` not counted; ``*args``/``**kwargs`` count one each) in ``hybrid/`` and
+    ``networks/``, but the click commands of :data:`CLICK_COMMANDS`."""
+    wide = []
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            relative = path.relative_to(ROOT).as_posix()
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if not isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    continue
+                args = node.args
+                names = [a.arg for a in (*args.posonlyargs, *args.args, *args.kwonlyargs)
+                         if a.arg not in ("self", "cls")]
+                n_parameters = len(names) + (args.vararg is not None) + (args.kwarg is not None)
+                n_lines = node.end_lineno - node.lineno + 1
+                if (n_lines > MAX_LINES or n_parameters > MAX_PARAMETERS) \
+                        and f"{relative}:{node.name}" not in CLICK_COMMANDS:
+                    wide.append(f"{relative}:{node.lineno} {node.name} "
+                                f"({n_lines} lines, {n_parameters} parameters)")
+    assert wide == [], wide
