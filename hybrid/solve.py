@@ -47,8 +47,7 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     A problem with ``violation_probability`` and no ``v_margin_pu`` yet is solved with risk-
     limited voltages (:func:`hybrid.operation.risk.solve_risk_limited`).
     """
-    if getattr(problem, "violation_probability", None) is not None \
-            and problem.v_margin_pu is None:
+    if problem.violation_probability is not None and problem.v_margin_pu is None:
         return solve_risk_limited(problem, options, extra, progress)
     return solve_verified(problem, options, extra, progress)
 
