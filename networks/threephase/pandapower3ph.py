@@ -39,7 +39,7 @@ import numpy as np
 
 from networks.errors import InputError
 from networks.threephase.feeder import Element, PhaseLoads, ThreePhaseFeeder
-from networks.threephase.primitives import line_yprim, transformer_yprim
+from networks.threephase.primitives import Winding, line_yprim, transformer_yprim
 from networks.threephase.sequence import sequence_to_phase
 from networks.threephase.validate import check_topology
 
@@ -156,8 +156,8 @@ def _trafo(where, index, trafo, nodes_of, net) -> list[Element]:
     x_pct = math.sqrt(vk**2 - vkr**2)
     conns = ("delta", "wye") if group == "dyn" else ("wye", "wye")
     # in volts and amperes on the (tapped) rated voltages: the buses' vn_kv are only bases
-    y = transformer_yprim(3, conns, (vn_hv, vn_lv), sn * 1e3, (1.0, 1.0), (vkr / 2, vkr / 2),
-                          x_pct)
+    windings = (Winding(conns[0], vn_hv, r_pct=vkr / 2), Winding(conns[1], vn_lv, r_pct=vkr / 2))
+    y = transformer_yprim(3, windings, sn * 1e3, x_pct)
     hv, lv = nodes_of(trafo["hv_bus"]), nodes_of(trafo["lv_bus"])
     nodes = np.r_[hv, -1, lv, -1]
     phases = np.array([1, 2, 3, 0, 1, 2, 3, 0])

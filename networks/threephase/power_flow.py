@@ -268,22 +268,71 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
     if on_failure not in ("raise", "flag"):
         raise InputError(f"on_failure: expected 'raise' or 'flag', got {on_failure!r}")
     started = time.perf_counter()
-    if p_mw is None:
-        p_mw = feeder.p_load_mw
-    if q_mvar is None:
-        q_mvar = feeder.q_load_mvar
-    p, q = _as_loads(feeder, p_mw, q_mvar)
-    n_steps = p.shape[0]
+    steps = _steps(feeder, feeder.p_load_mw if p_mw is None else p_mw,
+                   feeder.q_load_mvar if q_mvar is None else q_mvar)
     ops = _operators(feeder)
+    v, iterations, converged = _iterate(feeder, ops, steps,
+                                        _Iteration(tol_v_pu, max_iter, anderson))
+    result = _read_back(feeder, ops, steps, v, (iterations, converged))
+    result.info.update({"tol_v_pu": tol_v_pu, "max_iter": max_iter,
+                        "seconds": time.perf_counter() - started})
+    if (~converged).any() and on_failure == "raise":
+        failed = np.flatnonzero(~converged)
+        raise PowerFlowError(
+            f"three-phase power flow of {feeder.name!r}: {failed.size} of {steps.n_steps} steps "
+            f"did not converge to {tol_v_pu:g} pu in {max_iter} iterations (steps "
+            f"{', '.join(str(int(s)) for s in failed[:10])}); the loads are probably beyond the "
+            "feeder's voltage-collapse point")
+    return result
+
+
+@dataclass(frozen=True)
+class _Iteration:
+    """How :func:`_iterate` iterates: tolerance in pu of |V|, iterations allowed, Anderson
+    mixing or plain fixed point."""
+
+    tol_v_pu: float
+    max_iter: int
+    anderson: bool
+
+
+@dataclass(frozen=True, eq=False)
+class _Steps:
+    """The loads of ``T`` steps as the fixed point uses them: per load entry the scale of its
+    nominal ``P`` and ``Q`` ``(m, T)``, and constant-power load at nodes without nominal load
+    ``(K, T)`` VA (``None``: none)."""
+
+    p: np.ndarray
+    q: np.ndarray
+    scale_p: np.ndarray
+    scale_q: np.ndarray
+    extra: np.ndarray | None
+
+    @property
+    def n_steps(self) -> int:
+        return self.p.shape[0]
+
+    def extra_at(self, cols):
+        return None if self.extra is None else self.extra[:, cols]
+
+
+def _steps(feeder, p_mw, q_mvar) -> _Steps:
+    """Set-up: the ``(T, K)`` nodal loads as per-entry scales and extra nodal loads."""
+    p, q = _as_loads(feeder, p_mw, q_mvar)
     loads = feeder.loads
     p_nom, q_nom = feeder.p_load_mw, feeder.q_load_mvar
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio_p = np.where(p_nom != 0, p / np.where(p_nom != 0, p_nom, 1), 0.0)
         ratio_q = np.where(q_nom != 0, q / np.where(q_nom != 0, q_nom, 1), 0.0)
-    scale_p = ratio_p[:, loads.node_a].T
-    scale_q = ratio_q[:, loads.node_a].T
     extra = (np.where(p_nom == 0, p, 0.0) + 1j * np.where(q_nom == 0, q, 0.0)).T * 1e6
-    extra_at = (lambda cols: extra[:, cols]) if extra.any() else (lambda cols: None)
+    return _Steps(p, q, ratio_p[:, loads.node_a].T, ratio_q[:, loads.node_a].T,
+                  extra if extra.any() else None)
+
+
+def _iterate(feeder, ops: dict, steps: _Steps, how: _Iteration):
+    """Iteration: the fixed point from the no-load voltages, all steps together, each leaving
+    once converged. ``(K, T)`` voltages, iterations and convergence per step."""
+    n_steps = steps.n_steps
     i_s = ops["i_source"][:, None]
     vb = feeder.v_base_kv[:, None] * 1e3
     if "v_no_load" not in ops:  # the start: the no-load voltages (transformer shifts in)
@@ -293,57 +342,57 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
     converged = np.zeros(n_steps, dtype=bool)
     active = np.arange(n_steps)
     history: list[tuple[np.ndarray, np.ndarray]] = []  # (f, g) of the last iterations
-    for it in range(1, max_iter + 1):
+    for it in range(1, how.max_iter + 1):
         x = v[:, active]
-        i_l = load_currents(feeder, x, scale_p[:, active], scale_q[:, active],
-                            extra_at(active), ops)
+        i_l = load_currents(feeder, x, steps.scale_p[:, active], steps.scale_q[:, active],
+                            steps.extra_at(active), ops)
         g = ops["solve"](i_s - i_l + ops["y_load"] @ x)
         f = (g - x) / vb  # the fixed point's residual, pu
         change = np.abs(f).max(axis=0)
-        v[:, active] = _anderson(history, f, g / vb) * vb if anderson else g
+        v[:, active] = _anderson(history, f, g / vb) * vb if how.anderson else g
         bad = ~np.isfinite(change)
-        done = (change < tol_v_pu) & ~bad
-        finish = done | bad | (it == max_iter)
+        done = (change < how.tol_v_pu) & ~bad
+        finish = done | bad | (it == how.max_iter)
         if finish.any():
-            steps = active[finish]
-            v[:, steps] = g[:, finish]
-            iterations[steps] = it
-            converged[steps] = done[finish]
+            leaving = active[finish]
+            v[:, leaving] = g[:, finish]
+            iterations[leaving] = it
+            converged[leaving] = done[finish]
             active = active[~finish]
             history = [(hf[:, ~finish], hg[:, ~finish]) for hf, hg in history]
         if active.size == 0:
             break
+    return v, iterations, converged
+
+
+def _read_back(feeder, ops: dict, steps: _Steps, v: np.ndarray, counts: tuple):
+    """Read-back: one refinement step, then the residual, branch currents, source power and
+    losses of the solution ``v`` ``(K, T)``; ``counts`` the iterations and convergence."""
+    iterations, converged = counts
+    i_s = ops["i_source"][:, None]
+    vb = feeder.v_base_kv[:, None] * 1e3
+    every = steps.extra_at(slice(None))
     # one last iteration, as a step of iterative refinement: the LU's backward error, not the
     # fixed point, limits the last digits where near-zero impedances (switches) couple nodes
-    b = i_s - load_currents(feeder, v, scale_p, scale_q, extra_at(slice(None)), ops) \
+    b = i_s - load_currents(feeder, v, steps.scale_p, steps.scale_q, every, ops) \
         + ops["y_load"] @ v
     v_all = v + ops["solve"](b - (ops["y"] + ops["y_load"]) @ v)
     v_all[:, ~converged] = np.nan
-    i_l = load_currents(feeder, v_all, scale_p, scale_q, extra_at(slice(None)), ops)
+    i_l = load_currents(feeder, v_all, steps.scale_p, steps.scale_q, every, ops)
     mismatch = ops["y"] @ v_all - i_s + i_l
     i_base = feeder.base_mva * 1e6 / 3 / vb
     max_mismatch = float(np.nanmax(np.abs(mismatch) / i_base)) if converged.any() else np.nan
-    i_branch = (ops["branch"] @ v_all).T
     # power delivered by the source at its bus: V_s conj(Y_s (E - V_s))
     vs = v_all[feeder.source_nodes]
     i_src = feeder.y_source_s @ (feeder.e_source_v[:, None] - vs)
     s_source = (vs * np.conj(i_src)).sum(axis=0) / 1e6
     s_load = (v_all * np.conj(i_l)).sum(axis=0) / 1e6
-    result = ThreePhaseResult(
+    return ThreePhaseResult(
         bus_phases=feeder.bus_phases, v=v_all.T, v_pu=(np.abs(v_all) / vb).T,
-        branch_phases=feeder.branch_phases, i_branch=i_branch, s_source_mva=s_source,
-        p_load_mw=p, q_load_mvar=q, converged=converged, iterations=iterations,
-        max_mismatch=max_mismatch,
-        info={"tol_v_pu": tol_v_pu, "max_iter": max_iter, "losses_mw": (s_source - s_load).real,
-              "seconds": time.perf_counter() - started})
-    if (~converged).any() and on_failure == "raise":
-        steps = np.flatnonzero(~converged)
-        raise PowerFlowError(
-            f"three-phase power flow of {feeder.name!r}: {steps.size} of {n_steps} steps did not "
-            f"converge to {tol_v_pu:g} pu in {max_iter} iterations (steps "
-            f"{', '.join(str(int(s)) for s in steps[:10])}); the loads are probably beyond the "
-            "feeder's voltage-collapse point")
-    return result
+        branch_phases=feeder.branch_phases, i_branch=(ops["branch"] @ v_all).T,
+        s_source_mva=s_source, p_load_mw=steps.p, q_load_mvar=steps.q, converged=converged,
+        iterations=iterations, max_mismatch=max_mismatch,
+        info={"losses_mw": (s_source - s_load).real})
 
 
 def _tree(feeder):

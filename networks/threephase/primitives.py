@@ -26,6 +26,7 @@ OpenDSS's own ``YPrim`` of the same element (to rounding).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -47,50 +48,62 @@ def coil_voltage_v(conn: str, kv: float, n_phases: int) -> float:
     return kv * 1e3
 
 
-def transformer_yprim(
-    n_phases: int,
-    conns: tuple[str, str],
-    kv: tuple[float, float],
-    kva: float,
-    taps: tuple[float, float],
-    r_pct: tuple[float, float],
-    x12_pct: float,
-    imag_pct: float = 0.0,
-    noloadloss_pct: float = 0.0,
-    ppm_antifloat: float = 0.0,
-) -> np.ndarray:
+@dataclass(frozen=True)
+class Winding:
+    """One winding of a two-winding transformer: connection (``"wye"`` or ``"delta"``), rated
+    voltage (line-to-line for a multi-phase unit), per-unit tap and ``%r``."""
+
+    conn: str
+    kv: float
+    tap: float = 1.0
+    r_pct: float = 0.0
+
+
+@dataclass(frozen=True)
+class CoreLosses:
+    """A transformer's magnetising branch (``%imag``, ``%noloadloss`` on winding 1) and
+    OpenDSS's anti-float shunt (``ppm_antifloat``)."""
+
+    imag_pct: float = 0.0
+    noloadloss_pct: float = 0.0
+    ppm_antifloat: float = 0.0
+
+
+def transformer_yprim(n_phases: int, windings: tuple[Winding, Winding], kva: float,
+                      x12_pct: float, core: CoreLosses = CoreLosses()) -> np.ndarray:
     """``(2(n+1), 2(n+1))`` primitive of a two-winding transformer (see the module docstring).
 
     Conductors per winding: its ``n`` phase conductors, then its neutral conductor (unused by a
-    delta winding). ``kva`` is the winding-1 rating (the impedance base), ``kv`` the windings'
-    rated voltages (line-to-line for a multi-phase unit), ``taps`` their per-unit taps.
+    delta winding). ``kva`` is the winding-1 rating (the impedance base), ``x12_pct`` the
+    leakage reactance between the windings.
     """
     n = int(n_phases)
     m = n + 1
     incidence = np.zeros((2 * n, 2 * m))
     turns = np.empty(2)
-    for w in range(2):
-        turns[w] = coil_voltage_v(conns[w], kv[w], n) * taps[w]
+    for w, winding in enumerate(windings):
+        turns[w] = coil_voltage_v(winding.conn, winding.kv, n) * winding.tap
         for k in range(n):
             row = 2 * k + w
             incidence[row, w * m + k] = 1.0
-            if conns[w] == "wye":
+            if winding.conn == "wye":
                 incidence[row, w * m + n] = -1.0
             else:
                 incidence[row, w * m + (k - 1) % n] = -1.0
     s_phase_va = kva * 1e3 / n
-    z_pu = (r_pct[0] + r_pct[1]) / 100 + 1j * x12_pct / 100
+    z_pu = (windings[0].r_pct + windings[1].r_pct) / 100 + 1j * x12_pct / 100
     n1, n2 = turns
     coil = (s_phase_va / z_pu) * np.array([[1 / n1**2, -1 / (n1 * n2)],
                                            [-1 / (n1 * n2), 1 / n2**2]])
-    coil[0, 0] += (noloadloss_pct - 1j * imag_pct) / 100 * s_phase_va / n1**2
+    coil[0, 0] += (core.noloadloss_pct - 1j * core.imag_pct) / 100 * s_phase_va / n1**2
     y = incidence.T @ np.kron(np.eye(n), coil) @ incidence
-    if ppm_antifloat:
-        for w in range(2):
-            half = 0.5 * ppm_antifloat * 1e-6 * s_phase_va / coil_voltage_v(conns[w], kv[w], n) ** 2
+    if core.ppm_antifloat:
+        for w, winding in enumerate(windings):
+            v_coil = coil_voltage_v(winding.conn, winding.kv, n)
+            half = 0.5 * core.ppm_antifloat * 1e-6 * s_phase_va / v_coil ** 2
             for k in range(n):
-                y[w * m + k, w * m + k] -= 1j * half * (2 if conns[w] == "delta" else 1)
-            if conns[w] == "wye":
+                y[w * m + k, w * m + k] -= 1j * half * (2 if winding.conn == "delta" else 1)
+            if winding.conn == "wye":
                 y[w * m + n, w * m + n] -= 1j * half * (n + 1)
     return y
 
