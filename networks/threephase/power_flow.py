@@ -100,12 +100,73 @@ def _operators(feeder):
             solve = solver.solve
         else:
             solve = _superlu(feeder, scaled).solve
-        cached = {"y": y, "y_load": y_load,
+        cached = {"y_load": y_load, "network": _SwitchSplit.of(feeder),
                   "solve": lambda b: vb[:, None] * solve(vb[:, None] * b)}
         cached.update(operators)
         cached["i_source"] = feeder.i_source_a
         feeder.__dict__["_pf_ops"] = cached
     return cached
+
+
+@dataclass(frozen=True, eq=False)
+class _SwitchSplit:
+    """``Y v`` with every switch's series admittance applied to its voltage difference.
+
+    An OpenDSS switch is a 1e-7 ohm line: in ``Y v`` its 1e7 S entries multiply voltages of
+    1e3-1e4 V whose difference is 1e-5 V, so the sum loses ``eps |Y| |V|`` (5e-6 A, 4e-8 pu);
+    a refinement step on that residual leaves the voltages around it 1e-9 pu off. Here the
+    rest of the network (``rest``, assembled without the switches' series parts) and each
+    switch's ``Z^-1 (v_i - v_j)`` are summed instead, which is exact to rounding.
+    """
+
+    rest: sp.csr_matrix
+    difference: sp.csr_matrix
+    """``(S, K)``: ``v_i - v_j`` per switch conductor."""
+    series: sp.csr_matrix
+    """``(S, S)`` block-diagonal series admittances of the switches, S."""
+
+    @classmethod
+    def of(cls, feeder) -> _SwitchSplit:
+        k = feeder.n_nodes
+        rows, cols, vals, d_rows, d_cols, d_vals, blocks = [], [], [], [], [], [], []
+        for element in feeder.elements:
+            nodes = element.nodes
+            if element.kind == "switch" and (nodes >= 0).all() and element.z_ohm is not None:
+                n = element.n_terminal
+                first = len(blocks) and sum(b.shape[0] for b in blocks)
+                d_rows += [first + np.arange(n)] * 2
+                d_cols += [nodes[:n], nodes[n:]]
+                d_vals += [np.ones(n), -np.ones(n)]
+                blocks.append(np.linalg.inv(element.z_ohm))
+                block = np.zeros((2 * n, 2 * n), dtype=complex)
+                block[:n, :n] = block[n:, n:] = element.y_shunt_s / 2
+            else:
+                keep = np.flatnonzero(nodes >= 0)
+                nodes = nodes[keep]
+                block = element.y_prim_s[np.ix_(keep, keep)]
+            rows.append(np.repeat(nodes, nodes.size))
+            cols.append(np.tile(nodes, nodes.size))
+            vals.append(block.ravel())
+        s = feeder.source_nodes
+        rows.append(np.repeat(s, s.size))
+        cols.append(np.tile(s, s.size))
+        vals.append(np.asarray(feeder.y_source_s).ravel())
+        rest = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
+                                                    np.concatenate(cols))), shape=(k, k))
+        rest.sum_duplicates()
+        m = sum(b.shape[0] for b in blocks)
+        if not blocks:
+            return cls(rest, sp.csr_matrix((0, k)), sp.csr_matrix((0, 0), dtype=complex))
+        difference = sp.csr_matrix((np.concatenate(d_vals), (np.concatenate(d_rows),
+                                                             np.concatenate(d_cols))),
+                                   shape=(m, k))
+        return cls(rest, difference, sp.block_diag(blocks, format="csr"))
+
+    def current(self, v: np.ndarray) -> np.ndarray:
+        """``Y v`` ``(K, T)``: the current the network draws from each node, A."""
+        if self.series.shape[0] == 0:
+            return self.rest @ v
+        return self.rest @ v + self.difference.T @ (self.series @ (self.difference @ v))
 
 
 def _tree_solver(feeder, scaled):
@@ -372,14 +433,15 @@ def _read_back(feeder, ops: dict, steps: _Steps, v: np.ndarray, counts: tuple):
     i_s = ops["i_source"][:, None]
     vb = feeder.v_base_kv[:, None] * 1e3
     every = steps.extra_at(slice(None))
-    # one last iteration, as a step of iterative refinement: the LU's backward error, not the
-    # fixed point, limits the last digits where near-zero impedances (switches) couple nodes
+    # one last iteration, as a step of iterative refinement, its residual with the switches'
+    # currents from their voltage differences (_SwitchSplit): exact where the nodal Y v
+    # loses the last digits to near-zero impedances
     b = i_s - load_currents(feeder, v, steps.scale_p, steps.scale_q, every, ops) \
         + ops["y_load"] @ v
-    v_all = v + ops["solve"](b - (ops["y"] + ops["y_load"]) @ v)
+    v_all = v + ops["solve"](b - ops["network"].current(v) - ops["y_load"] @ v)
     v_all[:, ~converged] = np.nan
     i_l = load_currents(feeder, v_all, steps.scale_p, steps.scale_q, every, ops)
-    mismatch = ops["y"] @ v_all - i_s + i_l
+    mismatch = ops["network"].current(v_all) - i_s + i_l
     i_base = feeder.base_mva * 1e6 / 3 / vb
     max_mismatch = float(np.nanmax(np.abs(mismatch) / i_base)) if converged.any() else np.nan
     # power delivered by the source at its bus: V_s conj(Y_s (E - V_s))

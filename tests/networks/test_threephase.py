@@ -59,14 +59,13 @@ def test_voltages_and_currents_equal_opendss(feeders, name):
 
 @pytest.mark.parametrize("name", IEEE)
 def test_branch_flow_residuals(feeders, name):
-    """Per-phase voltage drops and current balance at the solution. IEEE 34 and 123 reach
-    1e-10; IEEE 13's 1e-7 ohm switch (671-692) leaves double precision near 1e-9 (the nodal
-    solve resolves its voltages to 1e-16 relative, times 1e7 S; measured 1.2e-9)."""
+    """Per-phase voltage drops and current balance at the solution, 1e-9 on every feeder.
+    IEEE 13's 1e-7 ohm switch (671-692) enters the refinement step as its series admittance
+    times its voltage difference (measured 3.8e-10; 1.2e-9 through the nodal ``Y v``)."""
     feeder = feeders[name]
     result = power_flow_3ph(feeder)
     res = branch_flow_residuals(feeder, result)
-    bound = 1e-8 if name == "ieee13" else 1e-9
-    assert max(res.values()) <= bound, res
+    assert max(res.values()) <= 1e-9, res
 
 
 def test_multi_period_matches_opendss_per_step(feeders):
