@@ -238,40 +238,50 @@ def load_currents(feeder, v: np.ndarray, scale_p: np.ndarray, scale_q: np.ndarra
     complex constant-power load in VA at nodes without nominal load (``None``: none).
     """
     ops = ops or _operators(feeder)
-    loads = feeder.loads
     inc = ops["incidence"]
-    v_entry = inc.T @ v  # (m, T) voltage across each entry
+    i_entry = entry_currents(feeder.loads, inc.T @ v, scale_p, scale_q)
+    if extra is None:
+        return inc @ i_entry
+    return inc @ i_entry + _constant_power_currents(extra, v)
+
+
+def _constant_power_currents(s_va: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``conj(s / v)``, zero where ``v`` is."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(v) > 0, np.conj(s_va / v), 0)
+
+
+def entry_currents(loads, v_entry: np.ndarray, scale_p: np.ndarray,
+                   scale_q: np.ndarray) -> np.ndarray:
+    """``(m, T)`` current each load entry draws at the voltage ``v_entry`` ``(m, T)`` across
+    it (its model; ``scale_p``, ``scale_q`` ``(m, T)`` scale its nominal power)."""
     mag = np.abs(v_entry)
-    vb = loads.v_base_kv[:, None] * 1e3
-    u = mag / vb
-    s = np.zeros_like(v_entry)
-    if loads.n_entries:
-        p_va = loads.p_mw[:, None] * 1e6 * scale_p
-        q_va = loads.q_mvar[:, None] * 1e6 * scale_q
-        s = p_va * _polynomial(loads.coef_p, loads.exp_p, u) \
-            + 1j * q_va * _polynomial(loads.coef_q, loads.exp_q, u)
-        # constant power turns constant impedance outside [v_min, v_max]
-        if loads.z_outside.any():
-            vmin, vmax = loads.v_min_pu[:, None], loads.v_max_pu[:, None]
-            out = loads.z_outside[:, None] & ((u < vmin) | (u > vmax))
-            if out.any():
-                rows = np.flatnonzero(out.any(axis=1))
-                uo = u[rows]
-                edge = np.where(uo < vmin[rows], vmin[rows], vmax[rows])
-                # the power the entry's own model draws at the edge, then constant impedance
-                at = edge[..., None]
-                s_edge = (p_va[rows] * (loads.coef_p[rows, None, :]
-                                        * at ** loads.exp_p[rows, None, :]).sum(-1)
-                          + 1j * q_va[rows] * (loads.coef_q[rows, None, :]
-                                               * at ** loads.exp_q[rows, None, :]).sum(-1))
-                s[rows] = np.where(out[rows], s_edge * (uo / edge) ** 2, s[rows])
+    u = mag / (loads.v_base_kv[:, None] * 1e3)
+    if not loads.n_entries:
+        return np.zeros_like(v_entry)
+    p_va = loads.p_mw[:, None] * 1e6 * scale_p
+    q_va = loads.q_mvar[:, None] * 1e6 * scale_q
+    s = p_va * _polynomial(loads.coef_p, loads.exp_p, u) \
+        + 1j * q_va * _polynomial(loads.coef_q, loads.exp_q, u)
+    # constant power turns constant impedance outside [v_min, v_max]
+    if loads.z_outside.any():
+        vmin, vmax = loads.v_min_pu[:, None], loads.v_max_pu[:, None]
+        out = loads.z_outside[:, None] & ((u < vmin) | (u > vmax))
+        if out.any():
+            rows = np.flatnonzero(out.any(axis=1))
+            uo = u[rows]
+            edge = np.where(uo < vmin[rows], vmin[rows], vmax[rows])
+            # the power the entry's own model draws at the edge, then constant impedance
+            at = edge[..., None]
+            s_edge = (p_va[rows] * (loads.coef_p[rows, None, :]
+                                    * at ** loads.exp_p[rows, None, :]).sum(-1)
+                      + 1j * q_va[rows] * (loads.coef_q[rows, None, :]
+                                           * at ** loads.exp_q[rows, None, :]).sum(-1))
+            s[rows] = np.where(out[rows], s_edge * (uo / edge) ** 2, s[rows])
     with np.errstate(divide="ignore", invalid="ignore"):
         i_entry = np.conj(s) / np.conj(v_entry)
-        i_entry[mag == 0] = 0
-        if extra is None:
-            return inc @ i_entry
-        i_extra = np.where(np.abs(v) > 0, np.conj(extra / v), 0)
-    return inc @ i_entry + i_extra
+    i_entry[mag == 0] = 0
+    return i_entry
 
 
 _STANDARD_EXPONENTS = np.array([2.0, 1.0, 0.0])
@@ -332,8 +342,12 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
     steps = _steps(feeder, feeder.p_load_mw if p_mw is None else p_mw,
                    feeder.q_load_mvar if q_mvar is None else q_mvar)
     ops = _operators(feeder)
-    v, iterations, converged = _iterate(feeder, ops, steps,
-                                        _Iteration(tol_v_pu, max_iter, anderson))
+    how = _Iteration(tol_v_pu, max_iter, anderson)
+    reduced = _reduction(feeder, ops, steps)
+    if reduced is None:
+        v, iterations, converged = _iterate(feeder, ops, steps, how)
+    else:
+        v, iterations, converged = _iterate_reduced(reduced, steps, how)
     result = _read_back(feeder, ops, steps, v, (iterations, converged))
     result.info.update({"tol_v_pu": tol_v_pu, "max_iter": max_iter,
                         "seconds": time.perf_counter() - started})
@@ -424,6 +438,114 @@ def _iterate(feeder, ops: dict, steps: _Steps, how: _Iteration):
         if active.size == 0:
             break
     return v, iterations, converged
+
+
+REDUCED_LIMIT = 1500
+"""Largest number of load entries (plus nodes with loads but no nominal load) for which the
+fixed point iterates on the load voltages alone, with a dense ``(m, m)`` transfer impedance
+(and ``(K, m)`` up to ``1000 * REDUCED_LIMIT`` entries)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _Reduction:
+    """The fixed point on the ``m`` load voltages: ``A`` ``(K, m)`` maps the load currents
+    (load entries, then the nodes that carry only extra constant power) to nodes,
+    ``x = A^T V`` are the voltages across them, and with ``Z = (Y + Y_L)^-1``
+
+        x <- x_0 - A^T Z A (i(x) - y_L x)        V = V_0 - Z A (i(x) - y_L x)
+
+    (``x_0 = A^T V_0``, ``V_0`` the no-load voltages, ``y_L`` the entries' admittances in
+    ``Y_L``, zero for the extra nodes). One small dense product per iteration for all steps."""
+
+    loads: object
+    v_no_load: np.ndarray
+    """``(K,)`` V."""
+    transfer: sp.csr_matrix
+    """``Z A`` ``(K, m)``, ohm."""
+    z_rr: sp.csr_matrix
+    """``A^T Z A`` ``(m, m)``, ohm."""
+    y_entry: np.ndarray
+    """``(m,)`` S."""
+    v_base: np.ndarray
+    """``(m,)`` the entries' voltage bases, V."""
+    extra_nodes: np.ndarray
+    """Nodes of the extra columns."""
+    x_no_load: np.ndarray
+    """``(m,)`` ``A^T V_0``, V."""
+
+
+def _reduction(feeder, ops: dict, steps: _Steps) -> _Reduction | None:
+    """The load-voltage form of the fixed point (:class:`_Reduction`), or ``None`` where the
+    loads are too many for its dense transfer impedance."""
+    loads = feeder.loads
+    extra_nodes = (np.zeros(0, dtype=int) if steps.extra is None
+                   else np.flatnonzero(np.abs(steps.extra).max(axis=1) > 0))
+    m = loads.n_entries + extra_nodes.size
+    if m > REDUCED_LIMIT or m == 0 or m * feeder.n_nodes > REDUCED_LIMIT * 1000:
+        return None
+    if "v_no_load" not in ops:  # the start: the no-load voltages (transformer shifts in)
+        ops["v_no_load"] = ops["solve"](ops["i_source"][:, None])
+    if "z_entry" not in ops:
+        ops["z_entry"] = ops["solve"](ops["incidence"].toarray().astype(complex))
+    transfer = ops["z_entry"]
+    a_t = ops["incidence"].T
+    if extra_nodes.size:
+        unit = np.zeros((feeder.n_nodes, extra_nodes.size), dtype=complex)
+        unit[extra_nodes, np.arange(extra_nodes.size)] = 1.0
+        transfer = np.hstack([transfer, ops["solve"](unit)])
+        a_t = sp.vstack([a_t, sp.csr_matrix(unit.real.T)]).tocsr()
+    y_entry = (loads.p_mw - 1j * loads.q_mvar) * 1e6 / (loads.v_base_kv * 1e3) ** 2
+    # dense matrices held as scipy CSR: their products run on one thread in scipy's own loop,
+    # where OpenBLAS's threads, on a shared machine, cost up to 100 times the product itself
+    return _Reduction(
+        loads=loads, v_no_load=ops["v_no_load"][:, 0], transfer=sp.csr_matrix(transfer),
+        z_rr=sp.csr_matrix(np.asarray(a_t @ transfer)),
+        y_entry=np.r_[y_entry, np.zeros(extra_nodes.size)],
+        v_base=np.r_[loads.v_base_kv * 1e3, feeder.v_base_kv[extra_nodes] * 1e3],
+        extra_nodes=extra_nodes, x_no_load=np.asarray(a_t @ ops["v_no_load"])[:, 0])
+
+
+def _iterate_reduced(red: _Reduction, steps: _Steps, how: _Iteration):
+    """:func:`_iterate` on the load voltages (:class:`_Reduction`): the same fixed point, its
+    convergence tested on the voltages it iterates (pu of their bases); ``(K, T)`` voltages
+    (the map's last value), iterations and convergence per step."""
+    n_steps = steps.n_steps
+    m_load = red.loads.n_entries
+    vb = red.v_base[:, None]
+    y = red.y_entry[:, None]
+    x = np.repeat(red.x_no_load[:, None], n_steps, axis=1)
+    s_extra = (None if not red.extra_nodes.size
+               else steps.extra[red.extra_nodes])  # (n_extra, T) VA
+    c_last = np.zeros_like(x)
+    iterations = np.zeros(n_steps, dtype=int)
+    converged = np.zeros(n_steps, dtype=bool)
+    active = np.arange(n_steps)
+    history: list[tuple[np.ndarray, np.ndarray]] = []
+    for it in range(1, how.max_iter + 1):
+        xa = x[:, active]
+        i_r = entry_currents(red.loads, xa[:m_load], steps.scale_p[:, active],
+                             steps.scale_q[:, active])
+        if s_extra is not None:
+            i_r = np.vstack([i_r, _constant_power_currents(s_extra[:, active], xa[m_load:])])
+        c = i_r - y * xa
+        g = red.x_no_load[:, None] - red.z_rr @ c
+        f = (g - xa) / vb
+        change = np.abs(f).max(axis=0)
+        x[:, active] = _anderson(history, f, g / vb) * vb if how.anderson else g
+        bad = ~np.isfinite(change)
+        done = (change < how.tol_v_pu) & ~bad
+        finish = done | bad | (it == how.max_iter)
+        if finish.any():
+            leaving = active[finish]
+            c_last[:, leaving] = c[:, finish]
+            iterations[leaving] = it
+            converged[leaving] = done[finish]
+            active = active[~finish]
+            history = [(hf[:, ~finish], hg[:, ~finish]) for hf, hg in history]
+        if active.size == 0:
+            break
+    return (red.v_no_load[:, None] - red.transfer @ c_last, iterations,
+            converged)
 
 
 def _read_back(feeder, ops: dict, steps: _Steps, v: np.ndarray, counts: tuple):
