@@ -1,10 +1,13 @@
 """Case files whose ``[feeder] source`` is a three-phase feeder: shown by check, refused by
-solve (exit 2, nothing written)."""
+solve (exit 2, nothing written); a SimBench code, a balanced pandapower net: checked and
+solved."""
 
 from __future__ import annotations
 
+import json
 import shutil
 
+import pytest
 from click.testing import CliRunner
 
 from hybrid.cli.errors import EXIT_BAD_INPUT
@@ -47,3 +50,38 @@ def test_bad_dss_is_exit_2(tmp_path):
     checked = CliRunner().invoke(main, ["check", str(path)])
     assert checked.exit_code == EXIT_BAD_INPUT
     assert "nowhere.dss" in checked.output
+
+
+SIMBENCH_CASE = """name = "simbench-lv"
+[feeder]
+source = "simbench:1-LV-rural1--0-sw"
+[horizon]
+steps = 4
+step_minutes = 60
+[prices]
+price_per_mwh = 40.0
+[[ensembles]]
+name = "ac"
+buses = [4]
+n_devices = 10
+power_factor = 0.9
+[ensembles.chain.tcl]
+"""
+
+
+def test_simbench_source_is_checked_and_solved(tmp_path):
+    """``source = "simbench:<code>"`` (a 15-bus SimBench LV net, balanced): check exits 0 and
+    shows the feeder, solve solves it and writes the results (docs/case-files.md). About 10 s
+    (SimBench's loader, twice), so not marked slow."""
+    pytest.importorskip("simbench")
+    path = tmp_path / "case.toml"
+    path.write_text(SIMBENCH_CASE, encoding="utf-8")
+    checked = CliRunner().invoke(main, ["check", str(path)])
+    assert checked.exit_code == 0, checked.output
+    assert "1-LV-rural1--0-sw" in checked.output and "15 (root bus" in checked.output
+    assert "Case is valid." in checked.output
+    out = tmp_path / "out"
+    solved = CliRunner().invoke(main, ["solve", str(path), "--out", str(out)])
+    assert solved.exit_code == 0, solved.output
+    summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+    assert summary["status"] == "optimal"
