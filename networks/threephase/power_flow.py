@@ -255,12 +255,17 @@ def entry_currents(loads, v_entry: np.ndarray, scale_p: np.ndarray,
                    scale_q: np.ndarray) -> np.ndarray:
     """``(m, T)`` current each load entry draws at the voltage ``v_entry`` ``(m, T)`` across
     it (its model; ``scale_p``, ``scale_q`` ``(m, T)`` scale its nominal power)."""
-    mag = np.abs(v_entry)
-    u = mag / (loads.v_base_kv[:, None] * 1e3)
     if not loads.n_entries:
         return np.zeros_like(v_entry)
-    p_va = loads.p_mw[:, None] * 1e6 * scale_p
-    q_va = loads.q_mvar[:, None] * 1e6 * scale_q
+    return _entry_currents_va(loads, v_entry, loads.p_mw[:, None] * 1e6 * scale_p,
+                              loads.q_mvar[:, None] * 1e6 * scale_q)
+
+
+def _entry_currents_va(loads, v_entry: np.ndarray, p_va: np.ndarray,
+                       q_va: np.ndarray) -> np.ndarray:
+    """:func:`entry_currents` with each entry's nominal ``P`` and ``Q`` ``(m, T)`` in W, var."""
+    mag = np.abs(v_entry)
+    u = mag / (loads.v_base_kv[:, None] * 1e3)
     s = p_va * _polynomial(loads.coef_p, loads.exp_p, u) \
         + 1j * q_va * _polynomial(loads.coef_q, loads.exp_q, u)
     # constant power turns constant impedance outside [v_min, v_max]
@@ -279,7 +284,7 @@ def entry_currents(loads, v_entry: np.ndarray, scale_p: np.ndarray,
                                            * at ** loads.exp_q[rows, None, :]).sum(-1))
             s[rows] = np.where(out[rows], s_edge * (uo / edge) ** 2, s[rows])
     with np.errstate(divide="ignore", invalid="ignore"):
-        i_entry = np.conj(s) / np.conj(v_entry)
+        i_entry = np.conj(s / v_entry)
     i_entry[mag == 0] = 0
     return i_entry
 
@@ -483,6 +488,16 @@ def _reduction(feeder, ops: dict, steps: _Steps) -> _Reduction | None:
     m = loads.n_entries + extra_nodes.size
     if m > REDUCED_LIMIT or m == 0 or m * feeder.n_nodes > REDUCED_LIMIT * 1000:
         return None
+    if not extra_nodes.size and "reduction" in ops:
+        return ops["reduction"]
+    reduction = _build_reduction(feeder, ops, extra_nodes)
+    if not extra_nodes.size:
+        ops["reduction"] = reduction
+    return reduction
+
+
+def _build_reduction(feeder, ops: dict, extra_nodes: np.ndarray) -> _Reduction:
+    loads = feeder.loads
     if "v_no_load" not in ops:  # the start: the no-load voltages (transformer shifts in)
         ops["v_no_load"] = ops["solve"](ops["i_source"][:, None])
     if "z_entry" not in ops:
@@ -508,44 +523,46 @@ def _reduction(feeder, ops: dict, steps: _Steps) -> _Reduction | None:
 def _iterate_reduced(red: _Reduction, steps: _Steps, how: _Iteration):
     """:func:`_iterate` on the load voltages (:class:`_Reduction`): the same fixed point, its
     convergence tested on the voltages it iterates (pu of their bases); ``(K, T)`` voltages
-    (the map's last value), iterations and convergence per step."""
+    (the map's last value), iterations and convergence per step. The steps still iterating
+    are kept packed (their columns copied once each time some leave)."""
     n_steps = steps.n_steps
-    m_load = red.loads.n_entries
+    loads = red.loads
+    m_load = loads.n_entries
     vb = red.v_base[:, None]
     y = red.y_entry[:, None]
     x = np.repeat(red.x_no_load[:, None], n_steps, axis=1)
-    s_extra = (None if not red.extra_nodes.size
-               else steps.extra[red.extra_nodes])  # (n_extra, T) VA
+    p_va = loads.p_mw[:, None] * 1e6 * steps.scale_p
+    q_va = loads.q_mvar[:, None] * 1e6 * steps.scale_q
+    s_extra = None if not red.extra_nodes.size else steps.extra[red.extra_nodes]  # VA
     c_last = np.zeros_like(x)
     iterations = np.zeros(n_steps, dtype=int)
     converged = np.zeros(n_steps, dtype=bool)
     active = np.arange(n_steps)
     history: list[tuple[np.ndarray, np.ndarray]] = []
     for it in range(1, how.max_iter + 1):
-        xa = x[:, active]
-        i_r = entry_currents(red.loads, xa[:m_load], steps.scale_p[:, active],
-                             steps.scale_q[:, active])
+        i_r = _entry_currents_va(loads, x[:m_load], p_va, q_va)
         if s_extra is not None:
-            i_r = np.vstack([i_r, _constant_power_currents(s_extra[:, active], xa[m_load:])])
-        c = i_r - y * xa
+            i_r = np.vstack([i_r, _constant_power_currents(s_extra, x[m_load:])])
+        c = i_r - y * x
         g = red.x_no_load[:, None] - red.z_rr @ c
-        f = (g - xa) / vb
+        f = (g - x) / vb
         change = np.abs(f).max(axis=0)
-        x[:, active] = _anderson(history, f, g / vb) * vb if how.anderson else g
+        x = _anderson(history, f, g / vb) * vb if how.anderson else g
         bad = ~np.isfinite(change)
         done = (change < how.tol_v_pu) & ~bad
         finish = done | bad | (it == how.max_iter)
         if finish.any():
-            leaving = active[finish]
-            c_last[:, leaving] = c[:, finish]
-            iterations[leaving] = it
-            converged[leaving] = done[finish]
-            active = active[~finish]
-            history = [(hf[:, ~finish], hg[:, ~finish]) for hf, hg in history]
-        if active.size == 0:
-            break
-    return (red.v_no_load[:, None] - red.transfer @ c_last, iterations,
-            converged)
+            c_last[:, active[finish]] = c[:, finish]
+            iterations[active[finish]] = it
+            converged[active[finish]] = done[finish]
+            keep = ~finish
+            active = active[keep]
+            if active.size == 0:
+                break
+            x, p_va, q_va = x[:, keep], p_va[:, keep], q_va[:, keep]
+            s_extra = None if s_extra is None else s_extra[:, keep]
+            history = [(hf[:, keep], hg[:, keep]) for hf, hg in history]
+    return red.v_no_load[:, None] - red.transfer @ c_last, iterations, converged
 
 
 def _read_back(feeder, ops: dict, steps: _Steps, v: np.ndarray, counts: tuple):
