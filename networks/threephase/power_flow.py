@@ -16,6 +16,8 @@ per step; on small feeders as two explicit sparse pass operators), or by sparse 
 the fixed point OpenDSS's own "normal" solution iterates (its load currents against a
 factorised ``Y``), so it converges wherever OpenDSS's does, in a number of iterations set by
 how heavily the feeder is loaded (IEEE 123: 9 at its file's loads to 1e-12 pu, OpenDSS 11).
+Where the loads are few it runs on the voltages across the loads alone (:class:`_Reduction`,
+a dense ``(m, m)`` transfer impedance), the node voltages recovered once at the end.
 
 Loads per node. ``p_mw``, ``q_mvar`` ``(T, K)`` over :attr:`~ThreePhaseFeeder.bus_phases`
 replace the feeder's own: at a node with nominal load, every load entry whose first terminal is
