@@ -453,6 +453,45 @@ fixed point iterates on the load voltages alone, with a dense ``(m, m)`` transfe
 (and ``(K, m)`` up to ``1000 * REDUCED_LIMIT`` entries)."""
 
 
+SINGLE_THREAD_GEMM = 100_000
+"""``m n k`` of one block product in :class:`_OneThread`: below OpenBLAS's threshold for
+threading a matrix product (``65536 * 4``)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _OneThread:
+    """A dense matrix whose products with ``(n, T)`` blocks run on one thread.
+
+    OpenBLAS threads a product of this size (IEEE 123: 95 x 95 times 95 x 96), and on a shared
+    machine its threads' hand-over costs up to 100 times the product (measured 0.1 ms alone,
+    5-20 ms with the cores busy). So the product goes in column blocks below OpenBLAS's
+    threading threshold (0.13 ms), one column without BLAS; a matrix too large for blocks of
+    two columns is held as CSR, whose products run in scipy's own single-threaded loop (1 ms
+    on the same product).
+    """
+
+    dense: np.ndarray | None
+    csr: sp.csr_matrix | None
+    cols: int
+
+    @classmethod
+    def of(cls, a: np.ndarray) -> _OneThread:
+        cols = SINGLE_THREAD_GEMM // max(1, a.shape[0] * a.shape[1])
+        if cols >= 2:
+            return cls(np.ascontiguousarray(a), None, cols)
+        return cls(None, sp.csr_matrix(a), 0)
+
+    def __matmul__(self, b: np.ndarray) -> np.ndarray:
+        if self.dense is None:
+            return self.csr @ b
+        if b.shape[1] == 1:  # a matrix-vector product, whose threading threshold is lower
+            return (self.dense * b[:, 0]).sum(axis=1)[:, None]
+        if b.shape[1] <= self.cols:
+            return self.dense @ b
+        return np.concatenate([self.dense @ b[:, start:start + self.cols]
+                               for start in range(0, b.shape[1], self.cols)], axis=1)
+
+
 @dataclass(frozen=True, eq=False)
 class _Reduction:
     """The fixed point on the ``m`` load voltages: ``A`` ``(K, m)`` maps the load currents
@@ -467,9 +506,9 @@ class _Reduction:
     loads: object
     v_no_load: np.ndarray
     """``(K,)`` V."""
-    transfer: sp.csr_matrix
+    transfer: _OneThread
     """``Z A`` ``(K, m)``, ohm."""
-    z_rr: sp.csr_matrix
+    z_rr: _OneThread
     """``A^T Z A`` ``(m, m)``, ohm."""
     y_entry: np.ndarray
     """``(m,)`` S."""
@@ -512,11 +551,9 @@ def _build_reduction(feeder, ops: dict, extra_nodes: np.ndarray) -> _Reduction:
         transfer = np.hstack([transfer, ops["solve"](unit)])
         a_t = sp.vstack([a_t, sp.csr_matrix(unit.real.T)]).tocsr()
     y_entry = (loads.p_mw - 1j * loads.q_mvar) * 1e6 / (loads.v_base_kv * 1e3) ** 2
-    # dense matrices held as scipy CSR: their products run on one thread in scipy's own loop,
-    # where OpenBLAS's threads, on a shared machine, cost up to 100 times the product itself
     return _Reduction(
-        loads=loads, v_no_load=ops["v_no_load"][:, 0], transfer=sp.csr_matrix(transfer),
-        z_rr=sp.csr_matrix(np.asarray(a_t @ transfer)),
+        loads=loads, v_no_load=ops["v_no_load"][:, 0], transfer=_OneThread.of(transfer),
+        z_rr=_OneThread.of(np.asarray(a_t @ transfer)),
         y_entry=np.r_[y_entry, np.zeros(extra_nodes.size)],
         v_base=np.r_[loads.v_base_kv * 1e3, feeder.v_base_kv[extra_nodes] * 1e3],
         extra_nodes=extra_nodes, x_no_load=np.asarray(a_t @ ops["v_no_load"])[:, 0])
