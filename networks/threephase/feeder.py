@@ -201,22 +201,12 @@ class ThreePhaseFeeder:
         """``(K, K)`` nodal admittance of every element and the source admittance, S."""
         cached = self.__dict__.get("_ynet")
         if cached is None:
-            rows, cols, vals = [], [], []
+            blocks = []
             for element in self.elements:
                 keep = np.flatnonzero(element.nodes >= 0)
-                nodes = element.nodes[keep]
-                block = element.y_prim_s[np.ix_(keep, keep)]
-                rows.append(np.repeat(nodes, nodes.size))
-                cols.append(np.tile(nodes, nodes.size))
-                vals.append(block.ravel())
-            s = self.source_nodes
-            rows.append(np.repeat(s, s.size))
-            cols.append(np.tile(s, s.size))
-            vals.append(np.asarray(self.y_source_s).ravel())
-            k = self.n_nodes
-            cached = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows),
-                                                          np.concatenate(cols))), shape=(k, k))
-            cached.sum_duplicates()
+                blocks.append((element.nodes[keep], element.y_prim_s[np.ix_(keep, keep)]))
+            blocks.append((self.source_nodes, np.asarray(self.y_source_s)))
+            cached = assemble(self.n_nodes, blocks)
             self.__dict__["_ynet"] = cached
         return cached
 
@@ -258,3 +248,17 @@ class ThreePhaseFeeder:
         return (f"three-phase feeder {self.name!r}: {self.n_buses} buses, {self.n_nodes} nodes "
                 f"(bus, phase), {kinds}; {self.loads.n_entries} load phases, "
                 f"{self.p_load_mw.sum():.4g} MW + j{self.q_load_mvar.sum():.4g} Mvar nominal")
+
+
+def assemble(n_nodes: int, blocks) -> sp.csc_matrix:
+    """``(K, K)`` sum of dense blocks, each ``(nodes, block)`` adding ``block`` at
+    ``(nodes, nodes)``."""
+    rows, cols, vals = [], [], []
+    for nodes, block in blocks:
+        rows.append(np.repeat(nodes, nodes.size))
+        cols.append(np.tile(nodes, nodes.size))
+        vals.append(np.asarray(block).ravel())
+    out = sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                        shape=(n_nodes, n_nodes))
+    out.sum_duplicates()
+    return out

@@ -36,6 +36,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from networks.errors import InputError, PowerFlowError
+from networks.threephase.feeder import assemble
 from networks.threephase.tree_solve import BlockTreeSolver
 
 
@@ -130,39 +131,28 @@ class _SwitchSplit:
     @classmethod
     def of(cls, feeder) -> _SwitchSplit:
         k = feeder.n_nodes
-        rows, cols, vals, d_rows, d_cols, d_vals, blocks = [], [], [], [], [], [], []
+        parts, d_rows, d_cols, series = [], [], [], []
         for element in feeder.elements:
             nodes = element.nodes
             if element.kind == "switch" and (nodes >= 0).all() and element.z_ohm is not None:
                 n = element.n_terminal
-                first = len(blocks) and sum(b.shape[0] for b in blocks)
+                first = sum(z.shape[0] for z in series)
                 d_rows += [first + np.arange(n)] * 2
                 d_cols += [nodes[:n], nodes[n:]]
-                d_vals += [np.ones(n), -np.ones(n)]
-                blocks.append(np.linalg.inv(element.z_ohm))
-                block = np.zeros((2 * n, 2 * n), dtype=complex)
-                block[:n, :n] = block[n:, n:] = element.y_shunt_s / 2
+                series.append(np.linalg.inv(element.z_ohm))
+                parts += [(nodes[:n], element.y_shunt_s / 2), (nodes[n:], element.y_shunt_s / 2)]
             else:
                 keep = np.flatnonzero(nodes >= 0)
-                nodes = nodes[keep]
-                block = element.y_prim_s[np.ix_(keep, keep)]
-            rows.append(np.repeat(nodes, nodes.size))
-            cols.append(np.tile(nodes, nodes.size))
-            vals.append(block.ravel())
-        s = feeder.source_nodes
-        rows.append(np.repeat(s, s.size))
-        cols.append(np.tile(s, s.size))
-        vals.append(np.asarray(feeder.y_source_s).ravel())
-        rest = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows),
-                                                    np.concatenate(cols))), shape=(k, k))
-        rest.sum_duplicates()
-        m = sum(b.shape[0] for b in blocks)
-        if not blocks:
+                parts.append((nodes[keep], element.y_prim_s[np.ix_(keep, keep)]))
+        parts.append((feeder.source_nodes, np.asarray(feeder.y_source_s)))
+        rest = assemble(k, parts).tocsr()
+        if not series:
             return cls(rest, sp.csr_matrix((0, k)), sp.csr_matrix((0, 0), dtype=complex))
-        difference = sp.csr_matrix((np.concatenate(d_vals), (np.concatenate(d_rows),
-                                                             np.concatenate(d_cols))),
+        m = sum(z.shape[0] for z in series)
+        signs = np.concatenate([np.full(r.size, 1.0 - 2 * (i % 2)) for i, r in enumerate(d_rows)])
+        difference = sp.csr_matrix((signs, (np.concatenate(d_rows), np.concatenate(d_cols))),
                                    shape=(m, k))
-        return cls(rest, difference, sp.block_diag(blocks, format="csr"))
+        return cls(rest, difference, sp.block_diag(series, format="csr"))
 
     def current(self, v: np.ndarray) -> np.ndarray:
         """``Y v`` ``(K, T)``: the current the network draws from each node, A."""
@@ -263,13 +253,18 @@ def entry_currents(loads, v_entry: np.ndarray, scale_p: np.ndarray,
                               loads.q_mvar[:, None] * 1e6 * scale_q)
 
 
-def _entry_currents_va(loads, v_entry: np.ndarray, p_va: np.ndarray,
-                       q_va: np.ndarray) -> np.ndarray:
-    """:func:`entry_currents` with each entry's nominal ``P`` and ``Q`` ``(m, T)`` in W, var."""
+def _entry_currents_va(loads, v_entry: np.ndarray, p_va: np.ndarray, q_va: np.ndarray,
+                       zip_va: tuple | None = None) -> np.ndarray:
+    """:func:`entry_currents` with each entry's nominal ``P`` and ``Q`` ``(m, T)`` in W, var;
+    ``zip_va`` (:func:`_zip_powers`) the same powers as one complex ZIP polynomial."""
     mag = np.abs(v_entry)
     u = mag / (loads.v_base_kv[:, None] * 1e3)
-    s = p_va * _polynomial(loads.coef_p, loads.exp_p, u) \
-        + 1j * q_va * _polynomial(loads.coef_q, loads.exp_q, u)
+    if zip_va is not None:
+        s_z, s_i, s_p = zip_va
+        s = (s_z * u + s_i) * u + s_p
+    else:
+        s = p_va * _polynomial(loads.coef_p, loads.exp_p, u) \
+            + 1j * q_va * _polynomial(loads.coef_q, loads.exp_q, u)
     # constant power turns constant impedance outside [v_min, v_max]
     if loads.z_outside.any():
         vmin, vmax = loads.v_min_pu[:, None], loads.v_max_pu[:, None]
@@ -287,7 +282,8 @@ def _entry_currents_va(loads, v_entry: np.ndarray, p_va: np.ndarray,
             s[rows] = np.where(out[rows], s_edge * (uo / edge) ** 2, s[rows])
     with np.errstate(divide="ignore", invalid="ignore"):
         i_entry = np.conj(s / v_entry)
-    i_entry[mag == 0] = 0
+    if not mag.all():
+        i_entry[mag == 0] = 0
     return i_entry
 
 
@@ -355,7 +351,7 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
         v, iterations, converged = _iterate(feeder, ops, steps, how)
     else:
         v, iterations, converged = _iterate_reduced(reduced, steps, how)
-    result = _read_back(feeder, ops, steps, v, (iterations, converged))
+    result = _read_back(feeder, ops, steps, v, (iterations, converged, reduced is None))
     result.info.update({"tol_v_pu": tol_v_pu, "max_iter": max_iter,
                         "seconds": time.perf_counter() - started})
     if (~converged).any() and on_failure == "raise":
@@ -453,43 +449,28 @@ fixed point iterates on the load voltages alone, with a dense ``(m, m)`` transfe
 (and ``(K, m)`` up to ``1000 * REDUCED_LIMIT`` entries)."""
 
 
-SINGLE_THREAD_GEMM = 100_000
-"""``m n k`` of one block product in :class:`_OneThread`: below OpenBLAS's threshold for
-threading a matrix product (``65536 * 4``)."""
-
-
 @dataclass(frozen=True, eq=False)
 class _OneThread:
-    """A dense matrix whose products with ``(n, T)`` blocks run on one thread.
+    """A dense complex matrix whose products with ``(n, T)`` blocks run on one thread.
 
-    OpenBLAS threads a product of this size (IEEE 123: 95 x 95 times 95 x 96), and on a shared
-    machine its threads' hand-over costs up to 100 times the product (measured 0.1 ms alone,
-    5-20 ms with the cores busy). So the product goes in column blocks below OpenBLAS's
-    threading threshold (0.13 ms), one column without BLAS; a matrix too large for blocks of
-    two columns is held as CSR, whose products run in scipy's own single-threaded loop (1 ms
-    on the same product).
+    OpenBLAS threads even a small product (IEEE 123: 95 x 95 times 95 x 96), and on a shared
+    2-core machine, once its thread pool is awake, its hand-over costs up to 100 times the
+    product (0.1 ms alone, 5-25 ms per product, in column blocks too, after any large product
+    in the process). So the matrix is held as real CSR ``[[Re, -Im], [Im, Re]]``, whose
+    products run in scipy's own single-threaded loop (0.55 ms on that product; complex CSR
+    0.76 ms).
     """
 
-    dense: np.ndarray | None
-    csr: sp.csr_matrix | None
-    cols: int
+    real: sp.csr_matrix
+    rows: int
 
     @classmethod
     def of(cls, a: np.ndarray) -> _OneThread:
-        cols = SINGLE_THREAD_GEMM // max(1, a.shape[0] * a.shape[1])
-        if cols >= 2:
-            return cls(np.ascontiguousarray(a), None, cols)
-        return cls(None, sp.csr_matrix(a), 0)
+        return cls(sp.csr_matrix(np.block([[a.real, -a.imag], [a.imag, a.real]])), a.shape[0])
 
     def __matmul__(self, b: np.ndarray) -> np.ndarray:
-        if self.dense is None:
-            return self.csr @ b
-        if b.shape[1] == 1:  # a matrix-vector product, whose threading threshold is lower
-            return (self.dense * b[:, 0]).sum(axis=1)[:, None]
-        if b.shape[1] <= self.cols:
-            return self.dense @ b
-        return np.concatenate([self.dense @ b[:, start:start + self.cols]
-                               for start in range(0, b.shape[1], self.cols)], axis=1)
+        out = self.real @ np.vstack([b.real, b.imag])
+        return out[:self.rows] + 1j * out[self.rows:]
 
 
 @dataclass(frozen=True, eq=False)
@@ -541,8 +522,10 @@ def _build_reduction(feeder, ops: dict, extra_nodes: np.ndarray) -> _Reduction:
     loads = feeder.loads
     if "v_no_load" not in ops:  # the start: the no-load voltages (transformer shifts in)
         ops["v_no_load"] = ops["solve"](ops["i_source"][:, None])
-    if "z_entry" not in ops:
-        ops["z_entry"] = ops["solve"](ops["incidence"].toarray().astype(complex))
+    if "z_entry" not in ops:  # both refined once: no refinement step per call on this path
+        ops["v_no_load"] = _refined(ops, ops["i_source"][:, None], ops["v_no_load"])
+        unit = ops["incidence"].toarray().astype(complex)
+        ops["z_entry"] = _refined(ops, unit, ops["solve"](unit))
     transfer = ops["z_entry"]
     a_t = ops["incidence"].T
     if extra_nodes.size:
@@ -559,6 +542,22 @@ def _build_reduction(feeder, ops: dict, extra_nodes: np.ndarray) -> _Reduction:
         extra_nodes=extra_nodes, x_no_load=np.asarray(a_t @ ops["v_no_load"])[:, 0])
 
 
+def _refined(ops: dict, b: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``x`` after one step of iterative refinement of ``(Y + Y_L) x = b``, the residual with
+    the switches' currents from their voltage differences (:class:`_SwitchSplit`)."""
+    return x + ops["solve"](b - ops["network"].current(x) - ops["y_load"] @ x)
+
+
+def _zip_powers(loads, p_va: np.ndarray, q_va: np.ndarray) -> tuple | None:
+    """The complex ``S_Z, S_I, S_P`` ``(m, T)`` of ``S(u) = (S_Z u + S_I) u + S_P`` where every
+    entry's exponents are the ZIP ones (2, 1, 0), else ``None``."""
+    if not (loads.exp_p == _STANDARD_EXPONENTS).all() or \
+            not (loads.exp_q == _STANDARD_EXPONENTS).all():
+        return None
+    return tuple(p_va * loads.coef_p[:, k:k + 1] + 1j * q_va * loads.coef_q[:, k:k + 1]
+                 for k in range(3))
+
+
 def _iterate_reduced(red: _Reduction, steps: _Steps, how: _Iteration):
     """:func:`_iterate` on the load voltages (:class:`_Reduction`): the same fixed point, its
     convergence tested on the voltages it iterates (pu of their bases); ``(K, T)`` voltages
@@ -572,6 +571,7 @@ def _iterate_reduced(red: _Reduction, steps: _Steps, how: _Iteration):
     x = np.repeat(red.x_no_load[:, None], n_steps, axis=1)
     p_va = loads.p_mw[:, None] * 1e6 * steps.scale_p
     q_va = loads.q_mvar[:, None] * 1e6 * steps.scale_q
+    zip_va = _zip_powers(loads, p_va, q_va)
     s_extra = None if not red.extra_nodes.size else steps.extra[red.extra_nodes]  # VA
     c_last = np.zeros_like(x)
     iterations = np.zeros(n_steps, dtype=int)
@@ -579,7 +579,7 @@ def _iterate_reduced(red: _Reduction, steps: _Steps, how: _Iteration):
     active = np.arange(n_steps)
     history: list[tuple[np.ndarray, np.ndarray]] = []
     for it in range(1, how.max_iter + 1):
-        i_r = _entry_currents_va(loads, x[:m_load], p_va, q_va)
+        i_r = _entry_currents_va(loads, x[:m_load], p_va, q_va, zip_va)
         if s_extra is not None:
             i_r = np.vstack([i_r, _constant_power_currents(s_extra, x[m_load:])])
         c = i_r - y * x
@@ -591,7 +591,14 @@ def _iterate_reduced(red: _Reduction, steps: _Steps, how: _Iteration):
         done = (change < how.tol_v_pu) & ~bad
         finish = done | bad | (it == how.max_iter)
         if finish.any():
-            c_last[:, active[finish]] = c[:, finish]
+            # the node voltages from the map's last value g: one more evaluation of the load
+            # currents, as the refinement step of the full form
+            g_out = g[:, finish]
+            i_out = _entry_currents_va(loads, g_out[:m_load], p_va[:, finish], q_va[:, finish])
+            if s_extra is not None:
+                i_out = np.vstack([i_out, _constant_power_currents(s_extra[:, finish],
+                                                                   g_out[m_load:])])
+            c_last[:, active[finish]] = i_out - y * g_out
             iterations[active[finish]] = it
             converged[active[finish]] = done[finish]
             keep = ~finish
@@ -599,24 +606,28 @@ def _iterate_reduced(red: _Reduction, steps: _Steps, how: _Iteration):
             if active.size == 0:
                 break
             x, p_va, q_va = x[:, keep], p_va[:, keep], q_va[:, keep]
+            zip_va = None if zip_va is None else tuple(k[:, keep] for k in zip_va)
             s_extra = None if s_extra is None else s_extra[:, keep]
             history = [(hf[:, keep], hg[:, keep]) for hf, hg in history]
     return red.v_no_load[:, None] - red.transfer @ c_last, iterations, converged
 
 
 def _read_back(feeder, ops: dict, steps: _Steps, v: np.ndarray, counts: tuple):
-    """Read-back: one refinement step, then the residual, branch currents, source power and
-    losses of the solution ``v`` ``(K, T)``; ``counts`` the iterations and convergence."""
-    iterations, converged = counts
+    """Read-back: one refinement step (unless ``v`` comes refined), then the residual, branch
+    currents, source power and losses of the solution ``v`` ``(K, T)``; ``counts`` the
+    iterations, convergence and whether to refine."""
+    iterations, converged, refine = counts
     i_s = ops["i_source"][:, None]
     vb = feeder.v_base_kv[:, None] * 1e3
     every = steps.extra_at(slice(None))
-    # one last iteration, as a step of iterative refinement, its residual with the switches'
-    # currents from their voltage differences (_SwitchSplit): exact where the nodal Y v
-    # loses the last digits to near-zero impedances
-    b = i_s - load_currents(feeder, v, steps.scale_p, steps.scale_q, every, ops) \
-        + ops["y_load"] @ v
-    v_all = v + ops["solve"](b - ops["network"].current(v) - ops["y_load"] @ v)
+    v_all = v
+    if refine:
+        # one last iteration, as a step of iterative refinement, its residual with the
+        # switches' currents from their voltage differences (_SwitchSplit): exact where the
+        # nodal Y v loses the last digits to near-zero impedances
+        b = i_s - load_currents(feeder, v, steps.scale_p, steps.scale_q, every, ops) \
+            + ops["y_load"] @ v
+        v_all = _refined(ops, b, v)
     v_all[:, ~converged] = np.nan
     i_l = load_currents(feeder, v_all, steps.scale_p, steps.scale_q, every, ops)
     mismatch = ops["network"].current(v_all) - i_s + i_l
