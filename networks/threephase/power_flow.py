@@ -677,6 +677,15 @@ def _tree(feeder):
 ANDERSON_MEMORY = 3
 
 
+def _real_dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(T,)`` per column ``sum_k Re a Re b + Im a Im b`` of complex ``(K, T)`` arrays, on
+    their real views (one product and one sum)."""
+    k, t = a.shape
+    a_re = np.ascontiguousarray(a).view(float)
+    b_re = np.ascontiguousarray(b).view(float)
+    return (a_re * b_re).sum(axis=0).reshape(t, 2).sum(axis=1)
+
+
 def _anderson(history: list, f: np.ndarray, g: np.ndarray) -> np.ndarray:
     """Anderson mixing, per step (column): the next iterate from the map's values ``g`` and
     residuals ``f`` ``(K, T)``; ``history`` (updated in place) holds the last pair and the
@@ -699,10 +708,9 @@ def _anderson(history: list, f: np.ndarray, g: np.ndarray) -> np.ndarray:
     gram = np.empty((f.shape[1], m, m))
     rhs = np.empty((f.shape[1], m))
     for i in range(m):  # real inner products over the nodes, per step
-        rhs[:, i] = (d_f[i].real * f.real + d_f[i].imag * f.imag).sum(axis=0)
+        rhs[:, i] = _real_dot(d_f[i], f)
         for j in range(i, m):
-            gram[:, i, j] = gram[:, j, i] = (d_f[i].real * d_f[j].real
-                                             + d_f[i].imag * d_f[j].imag).sum(axis=0)
+            gram[:, i, j] = gram[:, j, i] = _real_dot(d_f[i], d_f[j])
     ridge = 1e-12 * np.trace(gram, axis1=1, axis2=2)[:, None, None] * np.eye(m) + 1e-300
     try:
         gamma = np.linalg.solve(gram + ridge, rhs[..., None])[..., 0]

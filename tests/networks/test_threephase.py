@@ -60,8 +60,8 @@ def test_voltages_and_currents_equal_opendss(feeders, name):
 @pytest.mark.parametrize("name", IEEE)
 def test_branch_flow_residuals(feeders, name):
     """Per-phase voltage drops and current balance at the solution, 1e-9 on every feeder.
-    IEEE 13's 1e-7 ohm switch (671-692) enters the refinement step as its series admittance
-    times its voltage difference (measured 3.8e-10; 1.2e-9 through the nodal ``Y v``)."""
+    IEEE 13's 1e-7 ohm switch (671-692) enters the refinement as its series admittance times
+    its voltage difference (measured 8.9e-13; 1.2e-9 through the nodal ``Y v``)."""
     feeder = feeders[name]
     result = power_flow_3ph(feeder)
     res = branch_flow_residuals(feeder, result)
