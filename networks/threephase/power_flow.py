@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
+from threadpoolctl import threadpool_limits
 
 from networks.errors import InputError, PowerFlowError
 from networks.threephase.feeder import assemble
@@ -347,10 +348,11 @@ def power_flow_3ph(feeder, p_mw=None, q_mvar=None, *, tol_v_pu: float = 1e-12,
     ops = _operators(feeder)
     how = _Iteration(tol_v_pu, max_iter, anderson)
     reduced = _reduction(feeder, ops, steps)
-    if reduced is None:
-        v, iterations, converged = _iterate(feeder, ops, steps, how)
-    else:
-        v, iterations, converged = _iterate_reduced(reduced, steps, how)
+    with threadpool_limits(limits=1, user_api="blas"):  # small products: one thread is fastest
+        if reduced is None:
+            v, iterations, converged = _iterate(feeder, ops, steps, how)
+        else:
+            v, iterations, converged = _iterate_reduced(reduced, steps, how)
     result = _read_back(feeder, ops, steps, v, (iterations, converged, reduced is None))
     result.info.update({"tol_v_pu": tol_v_pu, "max_iter": max_iter,
                         "seconds": time.perf_counter() - started})
@@ -451,26 +453,23 @@ fixed point iterates on the load voltages alone, with a dense ``(m, m)`` transfe
 
 @dataclass(frozen=True, eq=False)
 class _OneThread:
-    """A dense complex matrix whose products with ``(n, T)`` blocks run on one thread.
+    """A dense complex matrix whose products with ``(n, T)`` blocks run on one BLAS thread.
 
     OpenBLAS threads even a small product (IEEE 123: 95 x 95 times 95 x 96), and on a shared
     2-core machine, once its thread pool is awake, its hand-over costs up to 100 times the
-    product (0.1 ms alone, 5-25 ms per product, in column blocks too, after any large product
-    in the process). So the matrix is held as real CSR ``[[Re, -Im], [Im, Re]]``, whose
-    products run in scipy's own single-threaded loop (0.55 ms on that product; complex CSR
-    0.76 ms).
+    product. :func:`power_flow_3ph` therefore holds BLAS to one thread while it iterates
+    (``threadpoolctl``), and the product is numpy's dense complex one.
     """
 
-    real: sp.csr_matrix
+    a: np.ndarray
     rows: int
 
     @classmethod
     def of(cls, a: np.ndarray) -> _OneThread:
-        return cls(sp.csr_matrix(np.block([[a.real, -a.imag], [a.imag, a.real]])), a.shape[0])
+        return cls(np.ascontiguousarray(a), a.shape[0])
 
     def __matmul__(self, b: np.ndarray) -> np.ndarray:
-        out = self.real @ np.vstack([b.real, b.imag])
-        return out[:self.rows] + 1j * out[self.rows:]
+        return self.a @ b
 
 
 @dataclass(frozen=True, eq=False)
