@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from hybrid.options import HybridOptions
+from hybrid.problem import HybridProblem
 from hybrid.results import NetworkResult
 from hybrid.solve import solve_hybrid
 from tests.hybrid_cases import chain_feeder, small_problem
@@ -88,3 +89,20 @@ def test_a_network_result_stacks_its_feeders_tables():
     for result in results:
         pd.testing.assert_frame_equal(stacked.xs(result.feeder.name, level="feeder",
                                                  drop_level=False), result.buses)
+
+
+def test_a_feeder_without_devices_solves_by_both_methods():
+    """No ensemble at all: the decomposed solver and the NLP give the base case's cost (1e-9
+    relative), the device table is empty and the bus table still balances."""
+    feeder = chain_feeder([-1, 0, 1], 0.02, 0.01, [0.0, 0.2, 0.1])
+    steps = 3
+    problem = HybridProblem(feeder, [], 15.0, 50.0 + np.arange(steps),
+                            np.tile(feeder.p_load_mw, (steps, 1)),
+                            np.tile(feeder.q_load_mvar, (steps, 1)))
+    results = {method: solve_hybrid(problem, HybridOptions(method=method, verify=False))
+               for method in ("decomposed", "nlp")}
+    objectives = [r.objective for r in results.values()]
+    assert all(r.solved for r in results.values())
+    assert abs(objectives[0] - objectives[1]) <= 1e-9 * abs(objectives[1])
+    for result in results.values():
+        assert result.devices.empty and (result.buses["ensemble_p_mw"] == 0).all()

@@ -106,8 +106,8 @@ class ReducedProblem:
     def load_changes(self, dy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(dp (m, ...), dq (m, ...), dp_root (...))`` for consumption changes ``dy``
         ``(C, ...)``."""
-        flat = dy.reshape(dy.shape[0], -1)
         shape = dy.shape[1:]
+        flat = dy.reshape(dy.shape[0], int(np.prod(shape)))  # also for no ensemble (C = 0)
         m = self._to_nodes.shape[0]
         return ((self._to_nodes @ flat).reshape((m,) + shape),
                 (self._to_nodes_q @ flat).reshape((m,) + shape),
