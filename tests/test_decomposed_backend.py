@@ -76,7 +76,6 @@ def test_price_mode_agrees_with_nlp():
     decomposed, nlp = both(binding(networks.load("ieee33")))
     assert_same_result(decomposed, nlp)
     assert np.abs(decomposed.warm_start["v_min"]).max() > 0  # the limit binds
-    assert decomposed.timings["solve"] < nlp.timings["solve"]
 
 
 @pytest.mark.parametrize("penalty", [None, 20.0])

@@ -119,9 +119,9 @@ LARGE_FLEET_DRAW_RTOL = 0.01
 LARGE_FLEET_V_ATOL_PU = 1e-3
 
 
-def test_near_infinite_fleet_realises_the_plan():
+def test_near_infinite_fleet_realises_the_plan(test_seed):
     problem = small_problem(feeder(), n_steps=10, v_min_pu=V_MIN_PU)
-    operation = operate(problem, runs=1, seed=int(np.random.default_rng().integers(2**31)),
+    operation = operate(problem, runs=1, seed=test_seed % 2**31,
                         fleet_scale=1e4)
     plan = operation.plan
     assert plan.solved
@@ -242,13 +242,12 @@ AR1_SLOPE_ATOL = 0.02
 error is about 0.005 here)."""
 
 
-def test_updated_forecast_is_the_conditional_mean():
+def test_updated_forecast_is_the_conditional_mean(rng):
     from hybrid.operation.forecast import ForecastError, ar1_series
     from hybrid.operation.receding import forecast_at
 
     model = ForecastError(base_load_rel_std=0.05, price_rel_std=0.1, autocorrelation=0.8)
     problem = small_problem(feeder(), n_steps=8)
-    rng = np.random.default_rng()
     step = int(rng.integers(1, 7))
     load = rng.normal(0, 0.05, (8, 4))
     price = rng.normal(0, 0.1, 8)
