@@ -12,8 +12,6 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, note, settings
-from hypothesis import strategies as st
 
 import networks
 from hybrid.decomposed import DECOMPOSED_STATUS, solve_decomposed
@@ -22,10 +20,20 @@ from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem
 from hybrid.solve import solve_hybrid
 from hybrid.solver.ipopt import SolveStatus
+from tests.binding import (
+    assert_at_lower_limit,
+    assert_currents_at_rating,
+    assert_rises,
+    tighter_i_max,
+    tighter_v_min,
+)
 from tests.networks.feeder_factory import random_tree_net
 
 OBJECTIVE_RTOL = 1e-6
 VOLTAGE_ATOL_PU = 1e-6
+CURRENT_RTOL = 1e-6
+"""Branch currents (``sqrt(values["l"])`` against the NLP's ``branch_i_pu``), relative to the
+largest current."""
 DLMP_RTOL = 1e-5
 MARGIN_PU = 0.004
 """A lower voltage limit this far above the unconstrained optimum's lowest voltage binds (at
@@ -66,20 +74,44 @@ def binding(feeder, **kwargs) -> HybridProblem:
     return day(feeder, v_min_pu=binding_v_min(day(feeder, **kwargs)), **kwargs)
 
 
+def assert_binds(problem: HybridProblem, solution, result, binds: tuple[str, ...]) -> None:
+    """Each limit in ``binds`` binds, from the primal (tests/binding.py): both optima have
+    elements at it to 1e-7, and the decomposed optimum of the problem with that limit alone
+    tightened costs more."""
+    v_pu = np.sqrt(solution.values["v"]).T
+    i_pu = np.sqrt(solution.values["l"]).T
+    for name in binds:
+        if name == "v_min":
+            for v, who in ((v_pu, "decomposed"), (result.v_pu[:, 1:], "nlp")):
+                assert_at_lower_limit(v, problem.v_min_pu[1:], what=f"v_min, {who}")
+            tighter = tighter_v_min(problem)
+        elif name == "i_max":
+            for i, who in ((i_pu, "decomposed"), (result.branch_i_pu, "nlp")):
+                assert_currents_at_rating(i, problem.enforced_ratings_pu, what=f"i_max, {who}")
+            tighter = tighter_i_max(problem)
+        else:
+            raise ValueError(name)
+        tightened = solve_decomposed(tighter)
+        assert tightened.status == "optimal", (name, tightened.message)
+        assert_rises(solution.objective, tightened.objective, what=name)
+
+
 def assert_agrees_with_nlp(problem: HybridProblem, binds: tuple[str, ...] = ("v_min",)):
     solution = solve_decomposed(problem)
     result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
     assert result.status is SolveStatus.OPTIMAL
     assert solution.status == "optimal", solution.message
     assert DECOMPOSED_STATUS[solution.status] is result.status
-    for name in binds:
-        assert np.abs(solution.multipliers[name]).max() > 0, f"{name} does not bind"
+    assert_binds(problem, solution, result, binds)
     assert solution.objective == pytest.approx(result.objective, rel=OBJECTIVE_RTOL)
     assert solution.energy_cost == pytest.approx(result.energy_cost, rel=OBJECTIVE_RTOL)
     assert solution.welfare_cost == pytest.approx(result.welfare_cost, rel=10 * OBJECTIVE_RTOL,
                                                   abs=OBJECTIVE_RTOL * abs(result.objective))
     v_pu = np.sqrt(solution.values["v"]).T
     np.testing.assert_allclose(v_pu, result.v_pu[:, 1:], atol=VOLTAGE_ATOL_PU)
+    i_pu = np.sqrt(solution.values["l"]).T
+    np.testing.assert_allclose(i_pu, result.branch_i_pu,
+                               atol=CURRENT_RTOL * result.branch_i_pu.max())
     np.testing.assert_allclose(solution.values["p_head"][0] * problem.feeder.base_mva,
                                result.p_head_mw, atol=1e-6 * np.abs(result.p_head_mw).max())
     scale = np.abs(result.dlmp_per_mwh).max()
@@ -120,9 +152,10 @@ def test_current_limit_binds_with_voltage_limit():
                            binds=("v_min", "i_max"))
 
 
-def demand_response(feeder, penalty: float | None) -> HybridProblem:
-    """Shed 1 % of the natural import from 17:00 to 20:00, with a lower voltage limit that
-    binds in demand-response mode."""
+def demand_response(feeder, penalty: float | None, steps: slice = slice(17, 20)
+                    ) -> HybridProblem:
+    """Shed 1 % of the natural import at ``steps`` (default 17:00 to 20:00), with a lower
+    voltage limit that binds in demand-response mode."""
     problem = day(feeder)
     natural = np.full(problem.n_steps, np.nan)
     natural[0] = 0.0  # a zero-welfare request that the natural chains meet approximately
@@ -130,7 +163,7 @@ def demand_response(feeder, penalty: float | None) -> HybridProblem:
                                                 request_mw=natural, v_min_pu=0.5,
                                                 deviation_penalty_per_mwh=1e-9))
     request = np.full(problem.n_steps, np.nan)
-    request[17:20] = 0.99 * free.values["p_head"][0, 17:20] * feeder.base_mva
+    request[steps] = 0.99 * free.values["p_head"][0, steps] * feeder.base_mva
     asked = dataclasses.replace(problem, mode="demand_response", request_mw=request,
                                 deviation_penalty_per_mwh=penalty)
     return dataclasses.replace(asked, v_min_pu=binding_v_min(asked))
@@ -150,33 +183,52 @@ def test_demand_response_on_ieee33(penalty):
         assert solution.values["over"].shape == (1, 3)
 
 
-@settings(max_examples=4, deadline=None)
-@given(n_buses=st.integers(6, 25), seed=st.integers(0, 2**32 - 1),
-       mode=st.sampled_from(["price", "demand_response"]),
-       penalty=st.sampled_from([None, 20.0]))
-def test_random_feeders_agree_with_nlp(n_buses, seed, mode, penalty):
-    """Where the NLP solves, the answers agree; where it finds the combination of request and
-    binding limit infeasible, so does the decomposed solver. The limit is raised by a quarter of
-    what the devices could lift the lowest voltage at most: with the fixed margin of
-    :func:`binding` (4 mV) about half the price examples of these small feeders were
-    infeasible (60 drawn: the devices cannot lift the voltage that far), so agreement at the
-    optimum was rarely tested; now every price example drawn (12) was feasible. In
-    demand-response mode the lowest voltage falls in the requested evening steps, where the
-    request holds the import: with an exact request the limit cannot be met, and with a
-    penalised one (20 per MWh) a violation of a few 1e-5 pu costs less at the elastic penalty
-    than deviating, so both solvers report those examples infeasible (every one of 20 drawn);
-    the agreement of the optimum in that mode is tested on ieee33 above."""
-    print(f"random feeder: {n_buses} buses, seed {seed}, {mode}, penalty {penalty}")
-    net = random_tree_net(np.random.default_rng(seed), n_buses, load_mw=0.25)
+MET_SHARE, UNMET_SHARE = 0.1, 1.5
+RANDOM_CASES = [(mode, penalty, share) for mode, penalty in
+                (("price", None), ("demand_response", None), ("demand_response", 20.0))
+                for share in (MET_SHARE, UNMET_SHARE)]
+"""Mode, penalty and the share of the devices' largest lift of the lowest voltage that the
+lower limit asks for (:func:`reachable_binding_v_min`): below 1 the limit binds and can be met,
+above 1 it lies beyond what any schedule reaches (the lift is an upper bound: every ensemble at
+its least draw at each step on its own), so the problem is infeasible. The share that can be
+met is small because the lift is an optimistic bound: measured, a limit at 0.1 of it and then
+tightened by 1e-5 pu (tests/binding.py) was met on 8 random feeders of 8 in demand-response
+mode, while at 0.25 one of 3 drawn could not be met once tightened."""
+FEASIBLE_SHARE = 0.5
+"""Of the random-feeder draws, the share that is feasible (asserted below, and each draw's
+status asserted against its prediction)."""
+RANDOM_REQUEST_STEPS = slice(10, 13)
+"""Requested steps of the random feeders' demand response, before the evening peak where the
+limit binds (a request at the peak holds the import where the devices would have to lift the
+voltage, and no binding limit can then be met)."""
+
+
+def test_random_feeder_draws_cover_feasible_and_infeasible_in_the_stated_share():
+    feasible = [share < 1 for _, _, share in RANDOM_CASES]
+    assert sum(feasible) / len(feasible) == FEASIBLE_SHARE
+    modes = {(mode, penalty) for mode, penalty, _ in RANDOM_CASES}
+    assert all({(m, p, s) for s in (MET_SHARE, UNMET_SHARE)} <= set(RANDOM_CASES)
+               for m, p in modes)
+
+
+@pytest.mark.parametrize("mode, penalty, share", RANDOM_CASES)
+def test_random_feeders_agree_with_nlp(mode, penalty, share, rng):
+    """A random feeder (6 to 25 buses, drawn from the test's seed) where the lower limit asks
+    for ``share`` of what the devices could lift the lowest voltage: where that can be met, the
+    solvers agree at a binding optimum (:func:`assert_agrees_with_nlp`); where it cannot, both
+    report the problem infeasible."""
+    n_buses = int(rng.integers(6, 26))
+    net = random_tree_net(rng, n_buses, load_mw=0.25)
     feeder = networks.load(net, name=f"random-{n_buses}")
-    problem = day(feeder) if mode == "price" else demand_response(feeder, penalty)
-    problem = dataclasses.replace(problem, v_min_pu=reachable_binding_v_min(problem))
-    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
-    note(f"NLP: {result.status.value}")
-    if result.status is SolveStatus.INFEASIBLE:
-        assert solve_decomposed(problem).status == "infeasible"
-    else:
+    problem = (day(feeder) if mode == "price"
+               else demand_response(feeder, penalty, RANDOM_REQUEST_STEPS))
+    problem = dataclasses.replace(problem, v_min_pu=reachable_binding_v_min(problem, share))
+    if share < 1:
         assert_agrees_with_nlp(problem)
+    else:
+        result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
+        assert result.status is SolveStatus.INFEASIBLE
+        assert solve_decomposed(problem).status == "infeasible"
 
 
 def test_infeasible_voltage_limit_is_diagnosed():
