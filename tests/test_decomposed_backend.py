@@ -30,6 +30,7 @@ from hybrid.options import DecomposedSettings, HybridOptions
 from hybrid.solve import choose_method, current_limits_could_bind, solve_hybrid
 from hybrid.solver.backend import BACKENDS, backend
 from hybrid.solver.status import SolveStatus
+from tests.binding import assert_at_lower_limit, assert_rises, tighter_v_min
 from tests.test_decomposed import binding, demand_response
 
 OBJECTIVE_RTOL = 1e-6
@@ -73,9 +74,14 @@ def test_backend_is_registered():
 
 
 def test_price_mode_agrees_with_nlp():
-    decomposed, nlp = both(binding(networks.load("ieee33")))
+    problem = binding(networks.load("ieee33"))
+    decomposed, nlp = both(problem)
     assert_same_result(decomposed, nlp)
-    assert np.abs(decomposed.warm_start["v_min"]).max() > 0  # the limit binds
+    for result in (decomposed, nlp):  # the limit binds
+        assert_at_lower_limit(result.v_pu[:, 1:], problem.v_min_pu[1:], what=result.method)
+    tighter = solve_hybrid(tighter_v_min(problem), HybridOptions(method="decomposed",
+                                                                 verify=False))
+    assert_rises(decomposed.objective, tighter.objective, what="v_min")
 
 
 @pytest.mark.parametrize("penalty", [None, 20.0])

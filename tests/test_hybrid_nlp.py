@@ -16,6 +16,7 @@ from hybrid.options import HybridOptions, NLPSettings
 from hybrid.problem import BusEnsemble, HybridProblem
 from hybrid.solve import solve_hybrid
 from hybrid.solver.ipopt import SolveStatus
+from tests.binding import assert_at_lower_limit, assert_rises, tighter_v_min
 from tests.hybrid_cases import chain_feeder, cycle_chain, small_problem
 from tests.strategies import ensembles
 
@@ -113,8 +114,14 @@ def test_soc_relaxation_matches_conic_solver():
     assert conic.status == "optimal"
     assert relaxed.objective == pytest.approx(conic.objective, rel=1e-5)
     exact = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
-    if relaxed.soc_gap_pu < 1e-6:
-        assert exact.objective == pytest.approx(relaxed.objective, rel=1e-6)
+    # v_min 0.905 binds (the optimum without it reaches 0.8978 pu) and the relaxation is exact
+    # there (measured gap 5e-9 pu), so the two optima are one
+    assert relaxed.soc_gap_pu < 1e-6
+    for result in (relaxed, exact):
+        assert_at_lower_limit(result.v_pu[:, 1:], 0.905, what=result.formulation)
+    tighter = solve_hybrid(tighter_v_min(problem), HybridOptions(method="nlp", verify=False))
+    assert_rises(exact.objective, tighter.objective, what="v_min")
+    assert exact.objective == pytest.approx(relaxed.objective, rel=1e-6)
     assert exact.objective >= relaxed.objective * (1 - 1e-7)
 
 
