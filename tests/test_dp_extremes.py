@@ -60,6 +60,7 @@ def _assert_agree(a, b, rtol: float = AGREE_RTOL, objective_rtol: float | None =
 HORIZON = 100_000
 
 
+@pytest.mark.slow
 def test_horizon_of_100000_steps_closed_forms():
     """T = 100,000 on the paper's chain: linear-solvable and closed-form regimes agree."""
     ens = tcl_chain()

@@ -117,6 +117,7 @@ def test_coupled_request_has_the_trees_optimum(cigre, shed, first, length, penal
         assert np.abs(result.v_pu[:, 1:] - single.v_pu[:, positions]).max() < VOLTAGE_TOL_PU
 
 
+@pytest.mark.slow
 def test_independent_feeders_parallel_equal_sequential_and_the_tree(cigre):
     tree, feeders = cigre
     problem = _tree_problem(tree, n_steps=4)

@@ -37,6 +37,7 @@ def test_split_auto_keeps_one_tree_and_feeders_splits(tmp_path):
         load_case(MV).problem()
 
 
+@pytest.mark.slow
 def test_heat_pumps_sit_at_the_hp_loads_and_leave_the_base_load():
     network = load_case(LV).network({"window": [18, 19]})
     assert len(network.feeders) == 14 and network.coupled

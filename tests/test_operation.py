@@ -10,6 +10,7 @@ about once in 10^6 runs of a test) plus the stated deterministic tolerance.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.stats import binom
@@ -91,6 +92,7 @@ def test_small_fleet_violation_probability_is_the_binomial_sum(seed, n_on, n_off
     assert abs(simulated - exact) <= 5 * se + 1e-9
 
 
+@pytest.mark.slow
 def test_large_fleets_tend_to_the_mean_field_answer():
     """Inside the limits by 2 mV at the mean-field loads: 5 devices per bus violate often,
     50 000 (same expected load) never (sigma falls as 1/sqrt(N): 100 times below 2 mV), and

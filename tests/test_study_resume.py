@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 import pandas as pd
+import pytest
 from click.testing import CliRunner
 
 from hybrid.cli.errors import EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_SOLVED
@@ -40,6 +41,7 @@ def leftovers(out: Path) -> list[str]:
             for p in folder.iterdir() if ".tmp-" in p.name]
 
 
+@pytest.mark.slow
 def test_a_killed_study_keeps_its_variants_and_resumes_to_the_same_summary(tmp_path):
     out = tmp_path / "killed"
     process = subprocess.Popen(
@@ -97,6 +99,7 @@ def test_a_killed_study_keeps_its_variants_and_resumes_to_the_same_summary(tmp_p
     assert pd.read_csv(out / "summary.csv").drop(columns="solve_seconds").equals(a)
 
 
+@pytest.mark.slow
 def test_resume_refuses_variants_solved_from_a_changed_case(tmp_path):
     folder = tmp_path / "case"
     folder.mkdir()

@@ -8,6 +8,7 @@ import pytest
 import networks
 from networks.errors import InputError
 from networks.library import create_net, ieee69_data
+from tests.selection import feeder_params
 
 REQUIRED = ("ieee33", "ieee69", "cigre-mv", "dickert-lv")
 EXACT_PU = 1e-10
@@ -20,17 +21,28 @@ MULTI_FEEDER = {"mv-oberrhein": 2, "lv-schutterwald": 14, "lv-schutterwald-hp": 
 """Library nets that hold several feeders, and how many."""
 
 
+class Loaded(dict):
+    """Library entries loaded on first use (a test pays only for the feeders it reads)."""
+
+    def __init__(self, load):
+        super().__init__()
+        self._load = load
+
+    def __missing__(self, name):
+        value = self[name] = self._load(name)
+        return value
+
+
 @pytest.fixture(scope="module")
 def feeder_lists():
-    return {name: networks.load_feeders(name) for name in networks.list_feeders()}
+    return Loaded(networks.load_feeders)
 
 
 @pytest.fixture(scope="module")
 def feeders():
     """The library entries that networks.load takes (one tree: cigre-mv with both
     transformers), each as that feeder."""
-    return {name: networks.load(name) for name in networks.list_feeders()
-            if name not in MULTI_FEEDER}
+    return Loaded(networks.load)
 
 
 def nominal_net_load(net) -> tuple[float, float]:
@@ -59,25 +71,26 @@ def test_list_feeders_names_and_describes_each():
         assert isinstance(text, str) and text and "\n" not in text, name
 
 
-def test_every_library_feeder_is_a_valid_tree(feeder_lists):
-    for name, parts in feeder_lists.items():
-        expected = MULTI_FEEDER.get(name, 2 if name.startswith("cigre") else 1)
-        assert len(parts) == expected, name  # cigre-mv: two transformers under one grid
-        for feeder in parts:
-            n = feeder.n_buses
-            assert feeder.name == name or feeder.name.startswith(name + "/")
-            assert feeder.parent[0] == -1
-            assert (feeder.parent[1:] < np.arange(1, n)).all(), name  # parents first
-            assert len(feeder.branch_elements) == n - 1
-            for arr in (feeder.r_pu, feeder.x_pu, feeder.tap, feeder.i_max_pu):
-                assert arr.shape == (n - 1,)
-            assert (feeder.r_pu >= 0).all() and (feeder.x_pu > 0).all(), feeder.name
-            for arr in (feeder.g_pu, feeder.b_pu, feeder.p_load_mw, feeder.q_load_mvar):
-                assert arr.shape == (n,) and np.isfinite(arr).all()
-            assert sorted(feeder.merged.values()) == sorted(set(feeder.merged.values()))
+@pytest.mark.parametrize("name", feeder_params(networks.list_feeders()))
+def test_every_library_feeder_is_a_valid_tree(name, feeder_lists):
+    parts = feeder_lists[name]
+    expected = MULTI_FEEDER.get(name, 2 if name.startswith("cigre") else 1)
+    assert len(parts) == expected, name  # cigre-mv: two transformers under one grid
+    for feeder in parts:
+        n = feeder.n_buses
+        assert feeder.name == name or feeder.name.startswith(name + "/")
+        assert feeder.parent[0] == -1
+        assert (feeder.parent[1:] < np.arange(1, n)).all(), name  # parents first
+        assert len(feeder.branch_elements) == n - 1
+        for arr in (feeder.r_pu, feeder.x_pu, feeder.tap, feeder.i_max_pu):
+            assert arr.shape == (n - 1,)
+        assert (feeder.r_pu >= 0).all() and (feeder.x_pu > 0).all(), feeder.name
+        for arr in (feeder.g_pu, feeder.b_pu, feeder.p_load_mw, feeder.q_load_mvar):
+            assert arr.shape == (n,) and np.isfinite(arr).all()
+        assert sorted(feeder.merged.values()) == sorted(set(feeder.merged.values()))
 
 
-@pytest.mark.parametrize("name", list(networks.list_feeders()))
+@pytest.mark.parametrize("name", feeder_params(networks.list_feeders()))
 def test_library_feeder_reproduces_pandapower(name, feeder_lists, check_against_pandapower):
     parts = feeder_lists[name]
     p, q = nominal_net_load(create_net(name))  # the feeders share the net's load, once each
@@ -214,6 +227,7 @@ def test_mv_oberrhein_keeps_its_design_voltage_band(feeder_lists):
         assert 0.975 < v_pu.min() and v_pu.max() < 1.03, feeder.name
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, heat_pumps", [("lv-schutterwald", 0),
                                               ("lv-schutterwald-hp", 1251)])
 def test_lv_schutterwald_feeders_carry_all_its_customers(name, heat_pumps, feeder_lists):

@@ -19,6 +19,7 @@ from networks.load import load, load_feeders
 from networks.reference import reference_power_flow
 from networks.residuals import result_residuals
 from networks.sweep import power_flow
+from tests.selection import feeder_params
 
 N_PROFILES = 50
 """Random load profiles per library feeder (one step each, one call of each power flow)."""
@@ -32,7 +33,7 @@ balances are checked in MVA against pandapower's own tolerance: a branch's balan
 mismatches of its subtree, at most ``n_buses * tolerance_mva``."""
 
 
-@pytest.mark.parametrize("name", sorted(networks.library.list_feeders()))
+@pytest.mark.parametrize("name", feeder_params(sorted(networks.library.list_feeders())))
 def test_library_feeder_sweep_matches_pandapower(name):
     for feeder in load_feeders(name):
         rng = np.random.default_rng(zlib.crc32(feeder.name.encode()))
