@@ -67,7 +67,8 @@ def test_generation_profile_scales_the_rated_pv():
         assert np.allclose(a.base_p_mw - b.base_p_mw, shape * rated[None, :], atol=1e-12)
 
 
-@pytest.mark.parametrize("path, window", [(MV, "[53,54]"), (LV, "[18,19]")])
+@pytest.mark.parametrize("path, window", [
+    (MV, "[53,54]"), pytest.param(LV, "[18,19]", marks=pytest.mark.slow)])  # LV: 14 feeders
 def test_shipped_multi_feeder_cases_solve_and_verify(tmp_path, path, window):
     out = tmp_path / "out"
     run = CliRunner().invoke(main, ["solve", str(path), "--set", f"window={window}", "--out",
@@ -99,7 +100,8 @@ def test_shipped_multi_feeder_cases_solve_and_verify(tmp_path, path, window):
     assert len(signal["ensembles"]) == sum(f["n_ensembles"] for f in feeders)
 
 
-@pytest.mark.parametrize("path, feeders", [(MV, 2), (LV, 14)])
+@pytest.mark.parametrize("path, feeders", [
+    (MV, 2), pytest.param(LV, 14, marks=pytest.mark.slow)])
 def test_hybrid_check_lists_every_feeder_and_the_totals(path, feeders):
     run = CliRunner().invoke(main, ["check", str(path)], env={"COLUMNS": "200"})
     assert run.exit_code == 0, run.output

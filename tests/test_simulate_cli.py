@@ -96,28 +96,50 @@ def test_bad_folders_exit_2(tmp_path, solved):
     assert result.exit_code == 2 and "signal.json" in result.output
 
 
-@pytest.mark.slow
-def test_risk_limited_schedule_meets_its_violation_probability(solved):
-    """The deterministic schedule breaks v_min at a binding bus-step about half of the time;
-    with violation_probability = 0.05 (fleets alone) no bus-step exceeds 0.05 + 4 SE in 1500
-    runs, and the objective rises."""
+RISK = 0.05
+RISK_RUNS = 1500
+RISK_SE = float(np.sqrt(RISK * (1 - RISK) / RISK_RUNS))
+"""Monte Carlo standard error of a violation probability of :data:`RISK` over
+:data:`RISK_RUNS` runs (0.0056)."""
+RISK_K = 4.0
+"""A bus-step's measured probability is within ``RISK_K`` standard errors of its design value
+(false alarm 6e-5 per bus-step under the normal approximation; 7 bus-steps bind)."""
+FORECAST = {"forecast.base_load_rel_std": 0.03, "forecast.autocorrelation": 0.8}
+
+
+@pytest.mark.parametrize("forecast", [{}, FORECAST], ids=["fleets", "fleets-and-forecast"])
+def test_risk_limited_schedule_meets_its_violation_probability(forecast, test_seed):
+    """Two-sided: where the tightened limit binds (``v = v_min + margin`` to 1e-6 pu), the
+    simulated violation probability is within 4 standard errors of the design value 0.05
+    (measured over 1,500 runs: 0.047 to 0.057 with the fleets alone, 0.047 to 0.063 with
+    forecast errors of 3 % of the base load), not merely below it; nowhere above it; and the
+    deterministic schedule breaks the limit at a binding bus-step about half of the time. The
+    margin raises the objective."""
     from hybrid.cases import load_case
     from hybrid.solve import solve_hybrid
 
     case = load_case(CASE)
-    overrides = {"window": [72, 79], "v_min_pu": 0.915}
+    overrides = {"window": [72, 79], "v_min_pu": 0.915, **forecast}
     deterministic = solve_hybrid(case.problem(overrides), case.options(overrides))
-    risky = {**overrides, "limits.violation_probability": 0.05}
+    risky = {**overrides, "limits.violation_probability": RISK}
     limited = solve_hybrid(case.problem(risky), case.options(risky))
     assert limited.ok and limited.solver_stats["risk"]["converged"]
+    assert (limited.forecast is None) == (not forecast)
     margin = limited.v_margin_pu
     assert margin.min() >= 0 and margin[:, 1:].max() > 1e-3
-    assert (limited.v_pu[:, 1:] >= 0.915 + margin[:, 1:] - 1e-6).all()
-    runs = 1500
-    before = simulate_schedule(deterministic, runs=runs, seed=7).violation_probability
-    after = simulate_schedule(limited, runs=runs, seed=8).violation_probability
+    limit = limited.v_min_by_step_pu
+    assert (limited.v_pu[:, 1:] >= limit[:, 1:] - 1e-6).all()
+    binding = np.abs(limited.v_pu - limit) <= 1e-6
+    binding[:, 0] = False
+    assert binding.sum() >= 3
+    seed = test_seed % 2**31
+    before = simulate_schedule(deterministic, runs=RISK_RUNS, seed=seed,
+                               forecast=limited.forecast).violation_probability
+    after = simulate_schedule(limited, runs=RISK_RUNS, seed=seed + 1,
+                              forecast=limited.forecast).violation_probability
     assert before.max() > 0.3
-    assert after.max() <= 0.05 + 4 * np.sqrt(0.05 * 0.95 / runs)
+    np.testing.assert_array_less(np.abs(after[binding] - RISK), RISK_K * RISK_SE)
+    assert after.max() <= RISK + RISK_K * RISK_SE
     assert limited.objective > deterministic.objective
 
 
