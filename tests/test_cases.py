@@ -227,7 +227,18 @@ def test_pandapower_json_feeder_and_per_bus_load(tmp_path):
     assert problem.ensembles[0].n_devices == 12.5 and problem.ensembles[0].power_factor == 0.9
 
 
+def test_hybrid_feeders_lists_the_library_names():
+    from networks import list_feeders
+
+    quick = CliRunner().invoke(feeders, ["--no-sizes"], terminal_width=160)
+    assert quick.exit_code == 0 and "Baran & Wu 33-bus" in quick.output
+    for name in list_feeders():
+        assert name in quick.output
+
+
+@pytest.mark.slow
 def test_hybrid_feeders_lists_the_library():
+    """With sizes: every library feeder is loaded (most of a minute)."""
     from networks import list_feeders
 
     result = CliRunner().invoke(feeders, [], terminal_width=160)
@@ -236,8 +247,6 @@ def test_hybrid_feeders_lists_the_library():
         assert name in result.output
     row = next(line for line in result.output.splitlines() if "ieee69" in line)
     assert "69" in row.replace("ieee69", "") and "68" in row
-    quick = CliRunner().invoke(feeders, ["--no-sizes"], terminal_width=160)
-    assert quick.exit_code == 0 and "Baran & Wu 33-bus" in quick.output
 
 
 def _schema_keys(model: type[BaseModel], seen: set | None = None) -> set[str]:

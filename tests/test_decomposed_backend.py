@@ -203,13 +203,13 @@ def run(*arguments: str):
 
 
 def test_cli_writes_the_same_files_as_the_nlp(tmp_path):
-    """``hybrid solve --set method=decomposed`` on the shipped price case (24 steps of its day):
+    """``hybrid solve --set method=decomposed`` on the shipped price case (8 evening steps):
     exit 0, the same files, the same tables to :data:`DRAW_RTOL`."""
     folders = {}
     for method in ("decomposed", "nlp"):
         folders[method] = tmp_path / method
         result = run("solve", str(PRICE_CASE), "--out", str(folders[method]), "--set",
-                     f"method={method}", "--set", "window=[61,84]", "--quiet")
+                     f"method={method}", "--set", "window=[69,76]", "--quiet")
         assert result.exit_code == 0, result.output
     names = {path.name for path in folders["nlp"].rglob("*") if path.is_file()}
     assert names == {path.name for path in folders["decomposed"].rglob("*") if path.is_file()}

@@ -287,3 +287,45 @@ def test_operate_failed_resolve_exits_4_and_writes(tmp_path, monkeypatch):
     closed = table[table["loop"] == "closed"]
     assert closed.loc[closed["step"] == 2, "fallback"].all()
     assert not closed.loc[closed["step"] != 2, "fallback"].any()
+
+
+# -- operating under a risk limit --------------------------------------------------------------
+
+OPERATE_RISK = 0.2
+OPERATE_RUNS = 100
+OPERATE_V_MIN_PU = 0.9603
+"""Six steps of the small day: without it the lowest voltage is 0.9593 pu; with the risk limit
+(forecast errors of 3 % of the base load, AR(1) 0.8, 100 devices per ensemble) the tightened
+limit binds at 2 bus-steps, margins up to 1.3e-3 pu."""
+
+
+@pytest.mark.slow
+def test_operate_with_a_risk_limit_realises_its_violation_probability(test_seed):
+    """``operate`` under ``violation_probability = 0.2`` with forecast errors, 100 days. The
+    open loop broadcasts the risk-limited plan: where its tightened limit binds, the share of
+    days below v_min is within 4 standard errors (0.16) of 0.2 (measured 0.13 and 0.18 over 60
+    days), not merely below it; the closed loop, re-planned from measured states, does no worse
+    than that bound anywhere."""
+    from hybrid.operation.forecast import ForecastError
+    from hybrid.solve import solve_hybrid
+
+    forecast = ForecastError(base_load_rel_std=0.03, price_rel_std=0.0, autocorrelation=0.8)
+    problem = small_problem(feeder(), n_steps=6, v_min_pu=OPERATE_V_MIN_PU,
+                            violation_probability=OPERATE_RISK, forecast=forecast)
+    design = solve_hybrid(problem, HybridOptions(method="decomposed", verify=False))
+    assert design.solved and design.v_margin_pu[:, 1:].max() > 1e-3
+    binding = np.abs(design.v_pu - design.v_min_by_step_pu) <= 1e-6
+    binding[:, 0] = False
+    assert binding.sum() >= 1
+    operation = operate(problem, runs=OPERATE_RUNS, seed=test_seed % 2**31)
+    assert operation.plan.solved and not operation.failed_steps
+    np.testing.assert_allclose(operation.plan.ensemble_p_mw,
+                               np.stack([e.p_mw for e in design.ensembles], axis=1), atol=1e-6)
+    below = {loop: np.mean([outcome_of(operation.realised[r], run[loop]).v_pu
+                            < OPERATE_V_MIN_PU - 1e-9
+                            for r, run in enumerate(operation.runs)], axis=0)
+             for loop in ("open", "closed")}
+    bound = 4 * np.sqrt(OPERATE_RISK * (1 - OPERATE_RISK) / OPERATE_RUNS)
+    np.testing.assert_array_less(np.abs(below["open"][binding] - OPERATE_RISK), bound)
+    assert below["open"].max() <= OPERATE_RISK + bound
+    assert below["closed"].max() <= OPERATE_RISK + bound
