@@ -73,7 +73,7 @@ def assert_fails(result, expected: dict[str, float | None]) -> dict:
     assert set(failures) == set(expected), {k: c.value for k, c in failures.items()}
     for name, value in expected.items():
         check = failures[name]
-        assert check.value > check.tolerance
+        assert check.passed is False and check.value > check.tolerance
         if value is not None:
             assert check.value == pytest.approx(value, rel=RTOL), name
     return failures
@@ -81,6 +81,46 @@ def assert_fails(result, expected: dict[str, float | None]) -> dict:
 
 def test_the_unperturbed_result_passes_every_check(solved):
     assert not failed(solved)
+
+
+def test_each_check_states_its_tolerance_and_what_it_measures(solved):
+    """At the verified optimum: each check passed (``True``, not merely truthy), with the
+    tolerance of :mod:`hybrid.verify` (the import's per MW of the largest import, at least 1)
+    and its detail."""
+    from hybrid import verify as v
+
+    checks = verify(solved)
+    scale = max(1.0, float(np.abs(solved.p_head_mw).max()))
+    expected = {
+        "branch_flow_residual": (v.BRANCH_FLOW_TOLERANCE_PU, "active, reactive, voltage, current"),
+        "voltage_limits": (v.VOLTAGE_LIMIT_TOLERANCE_PU, ""),
+        "current_limits": (v.CURRENT_LIMIT_RTOL, "relative excess over the rating"),
+        "pandapower_max_voltage_mismatch_pu": (v.PANDAPOWER_TOLERANCE_PU, ""),
+        "pandapower_max_import_mismatch_mw": (v.PANDAPOWER_TOLERANCE_PU * scale, ""),
+        "pandapower_max_current_mismatch_pu": (v.PANDAPOWER_TOLERANCE_PU, ""),
+        "pandapower_current_limits": (
+            v.CURRENT_LIMIT_RTOL,
+            "relative excess over the rating of pandapower's branch currents"),
+    }
+    assert (v.BRANCH_FLOW_TOLERANCE_PU, v.VOLTAGE_LIMIT_TOLERANCE_PU, v.CURRENT_LIMIT_RTOL,
+            v.PANDAPOWER_TOLERANCE_PU, v.SOC_GAP_TOLERANCE_PU, v.REQUEST_TOLERANCE_MW) == (
+        1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6)
+    for name, (tolerance, detail) in expected.items():
+        check = checks[name]
+        assert check.passed is True, name
+        assert check.tolerance == pytest.approx(tolerance, rel=1e-12), name
+        assert check.detail == detail, name
+        assert 0.0 <= check.value <= 1e-9, name
+    for name in DEVICE_CHECKS:
+        assert checks[name].passed is True and checks[name].detail == "", name
+
+
+def test_a_large_import_scales_the_import_tolerance(solved):
+    """Above 1 MW the import's tolerance is per MW of the largest import."""
+    big = with_network(solved, p_head_mw=solved.p_head_mw * 0 + 4.0)
+    check = verify(big)["pandapower_max_import_mismatch_mw"]
+    assert check.tolerance == pytest.approx(4e-6, rel=1e-12)
+    assert check.passed is False
 
 
 def test_a_perturbed_voltage_fails_the_residual_and_pandapower(solved):
@@ -219,7 +259,10 @@ def test_the_worst_device_is_named(solved):
 def test_no_pandapower_net_fails(solved):
     alone = dataclasses.replace(solved, feeder=dataclasses.replace(solved.feeder, net=None))
     failures = assert_fails(alone, {"pandapower_max_voltage_mismatch_pu": float("inf")})
-    assert "no pandapower net" in failures["pandapower_max_voltage_mismatch_pu"].detail
+    check = failures["pandapower_max_voltage_mismatch_pu"]
+    assert check.passed is False and check.tolerance == 1e-6
+    assert check.detail == ("the feeder has no pandapower net to check against "
+                            "(feeder.net is None)")
 
 
 def test_pandapower_that_does_not_converge_fails(solved):
@@ -229,8 +272,9 @@ def test_pandapower_that_does_not_converge_fails(solved):
     p[[1, 4], 1:] *= 1e4
     failures = failed(with_network(solved, p_mw=p))
     check = failures["pandapower_max_voltage_mismatch_pu"]
-    assert check.value == float("inf")
-    assert "did not converge at steps [2, 5]" in check.detail
+    assert check.value == float("inf") and check.passed is False and check.tolerance == 1e-6
+    assert check.detail == "pandapower did not converge at steps [2, 5]"
+    assert set(failures) == {"pandapower_max_voltage_mismatch_pu", "branch_flow_residual"}
     assert "branch_flow_residual" in failures
 
 
@@ -261,7 +305,9 @@ def test_an_import_off_the_request_fails_the_request(exact_request):
     request[3] += DELTA
     failures = assert_fails(dataclasses.replace(exact_request, request_mw=request),
                             {"request": DELTA})
-    assert "deviation of the import" in failures["request"].detail
+    assert failures["request"].detail == "largest deviation of the import, MW"
+    scale = max(1.0, float(np.abs(exact_request.p_head_mw).max()))
+    assert failures["request"].tolerance == pytest.approx(1e-6 * scale, rel=1e-12)
 
 
 def test_a_penalised_request_has_no_request_check(exact_request):
@@ -276,7 +322,9 @@ def test_a_soc_gap_fails_the_relaxation_check(solved):
     assert not failed(relaxed)
     checks = verify(with_network(relaxed, soc_gap_pu=2 * DELTA), pandapower=False)
     assert {n for n, c in checks.items() if not c.passed} == {"soc_gap"}
-    assert checks["soc_gap"].value == 2 * DELTA
+    assert checks["soc_gap"].value == 2 * DELTA and checks["soc_gap"].tolerance == 1e-6
+    assert checks["soc_gap"].detail == "relaxation is exact where the gap is zero"
+    assert checks["branch_flow_residual"].detail == "active, reactive, voltage"
     assert "current" not in checks["branch_flow_residual"].detail
 
 
