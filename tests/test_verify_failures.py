@@ -247,13 +247,15 @@ def test_the_worst_device_is_named(solved):
     """Two broken ensembles: the check reports the larger error, at that device."""
     first, second = solved.ensembles[0], solved.ensembles[1]
     broken = solved
-    for index, ensemble, size in ((0, first, DELTA), (1, second, 3 * DELTA)):
-        p = ensemble.transitions.copy()
-        p[0, :, 0] *= 1 + size / p[0, :, 0].sum()
-        broken = with_ensemble(broken, index, transitions=p)
-    failures = failed(broken)
-    assert failures["transition_column_sum"].value == pytest.approx(3 * DELTA, rel=RTOL)
-    assert failures["transition_column_sum"].detail == f"at {second.name}"
+    for worst, other in ((first, second), (second, first)):  # the worst first, then last
+        broken = solved
+        for ensemble, size in ((worst, 3 * DELTA), (other, DELTA)):
+            p = ensemble.transitions.copy()
+            p[0, :, 0] *= 1 + size / p[0, :, 0].sum()
+            broken = with_ensemble(broken, solved.devices.index(ensemble), transitions=p)
+        failures = failed(broken)
+        assert failures["transition_column_sum"].value == pytest.approx(3 * DELTA, rel=RTOL)
+        assert failures["transition_column_sum"].detail == f"at {worst.name}"
 
 
 def test_no_pandapower_net_fails(solved):
@@ -308,6 +310,24 @@ def test_an_import_off_the_request_fails_the_request(exact_request):
     assert failures["request"].detail == "largest deviation of the import, MW"
     scale = max(1.0, float(np.abs(exact_request.p_head_mw).max()))
     assert failures["request"].tolerance == pytest.approx(1e-6 * scale, rel=1e-12)
+
+
+def test_a_large_import_scales_the_request_tolerance(exact_request):
+    """Above 1 MW the request's tolerance is per MW of the largest import."""
+    head = exact_request.p_head_mw * 0 + 4.0
+    request = np.where(np.isnan(exact_request.request_mw), np.nan, 4.0)
+    large = with_network(dataclasses.replace(exact_request, request_mw=request), p_head_mw=head)
+    check = verify(large, pandapower=False)["request"]
+    assert check.passed is True and check.value == 0.0
+    assert check.tolerance == pytest.approx(4e-6, rel=1e-12)
+
+
+def test_a_feeder_without_a_request_of_its_own_meets_it(exact_request):
+    """A feeder of a coupled network whose request is on the sum (its own all NaN): the
+    request check measures nothing and passes."""
+    free = dataclasses.replace(exact_request, request_mw=np.full(exact_request.n_steps, np.nan))
+    check = verify(free, pandapower=False)["request"]
+    assert check.passed is True and check.value == 0.0
 
 
 def test_a_penalised_request_has_no_request_check(exact_request):
