@@ -27,14 +27,16 @@ schedule is at least ``shortfall``).
 from __future__ import annotations
 
 import weakref
+from functools import singledispatch
 
 import numpy as np
 import pandas as pd
 
-from hybrid.network.problem import NetworkProblem
-from hybrid.problem import KW_PER_MW, HybridProblem, sum_by_bus
+from hybrid.problem import KW_PER_MW, HybridProblem, NetworkProblem, sum_by_bus
 from hybrid.results import Diagnosis, empty_violations, violation_rows
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
+from hybrid.tracking.reachability import consumption_range
+from networks.sweep import power_flow
 
 TOLERANCE_PU = 1e-6
 """A limit counts as failed only when missed by more than this (pu of voltage or current)."""
@@ -48,7 +50,6 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     whose ranges are not known."""
     if problem.devices:
         return None
-    from hybrid.tracking.reachability import consumption_range
 
     n, T = problem.feeder.n_buses, problem.n_steps
     low_mw, high_mw = np.zeros((T, 0)), np.zeros((T, 0))
@@ -65,14 +66,11 @@ def consumption_extremes(problem: HybridProblem) -> tuple[np.ndarray, np.ndarray
     return (sum_by_bus(low_mw, positions, n), sum_by_bus(high_mw, positions, n))
 
 
-def infeasibility_certificate(problem: HybridProblem | NetworkProblem) -> Diagnosis | None:
+@singledispatch
+def infeasibility_certificate(problem: HybridProblem) -> Diagnosis | None:
     """The limits that fail at the devices' extremes (see the module docstring), or ``None``
-    when none does (which does not prove feasibility); for a network, every feeder's and the
-    request on the sum (:mod:`hybrid.network.feasibility`)."""
-    if isinstance(problem, NetworkProblem):
-        from hybrid.network.feasibility import network_certificate
-
-        return network_certificate(problem)
+    when none does (which does not prove feasibility); of a network, every feeder's limits
+    under its scope and the request on the sum (:func:`network_certificate`)."""
     flows = extreme_flows(problem)
     return None if flows is None else certificate(failed_limits(problem, flows))
 
@@ -103,7 +101,6 @@ def extreme_flows(problem: HybridProblem) -> dict | None:
     once per problem."""
     if problem in _FLOWS:
         return _FLOWS[problem]
-    from networks.sweep import power_flow
 
     extremes = consumption_extremes(problem)
     if extremes is None:
@@ -116,11 +113,10 @@ def extreme_flows(problem: HybridProblem) -> dict | None:
     return flows
 
 
-def could_bind(problem: HybridProblem | NetworkProblem) -> bool:
+@singledispatch
+def could_bind(problem: HybridProblem) -> bool:
     """Whether some schedule could violate one of the problem's limits (a request always
     could; unknown device ranges count as could)."""
-    if isinstance(problem, NetworkProblem):
-        return problem.coupled or any(could_bind(feeder) for feeder in problem.feeders)
     if problem.requested_steps.size:
         return True
     masks = may_violate(problem)
@@ -218,3 +214,32 @@ def request_rows(problem, low_mw: np.ndarray, high_mw: np.ndarray, element) -> p
     reachable = np.where(below, low, high)[miss]
     return _frame("request", [element] * int(miss.sum()), steps[miss],
                   request[miss], reachable, "MW")
+
+
+# ------------------------------------------------------------------ a network of feeders
+@infeasibility_certificate.register(NetworkProblem)
+def network_certificate(network: NetworkProblem) -> Diagnosis | None:
+    """The limits of ``network`` that fail at the devices' extremes, or ``None``."""
+    frames = []
+    low = np.zeros(network.n_steps)
+    high = np.zeros(network.n_steps)
+    known = True
+    for index, problem in enumerate(network.feeders):
+        flows = extreme_flows(problem)
+        if flows is None:
+            known = False
+            continue
+        for frame in failed_limits(problem, flows):
+            frame["limit"] = network.prefix(index) + frame["limit"].astype(str)
+            frames.append(frame)
+        low = low + flows["low"].p_head_mw
+        high = high + flows["high"].p_head_mw
+    if known and network.coupled:
+        frames.append(request_rows(network, low, high, ("network", 0, 0)))
+    return certificate(frames)
+
+
+@could_bind.register(NetworkProblem)
+def network_could_bind(network: NetworkProblem) -> bool:
+    """A request on the sum always could bind; otherwise whether some feeder's limits could."""
+    return network.coupled or any(could_bind(feeder) for feeder in network.feeders)

@@ -1,97 +1,122 @@
-"""``solve_hybrid``: solve a hybrid problem with the chosen backend, then verify the result.
+"""The entry points of a solve: ``solve_hybrid`` (one feeder), ``solve_network`` (a network of
+one or more feeders, what ``hybrid solve`` runs) and ``solve_all`` (many problems in parallel).
 
-The backend (``options.method``, :mod:`hybrid.solver.backend`) builds, starts and solves the
-problem and reads its solution back; verification (:mod:`hybrid.verify`) is the same for
-every backend and runs on the result alone.
+A problem with risk-limited voltages (``violation_probability`` and no ``v_margin_pu`` yet) is
+solved by :func:`hybrid.operation.risk.solve_risk_limited` (solves iterated with their
+margins); every other problem by the solve chain :func:`hybrid.solver.chain.solve_verified`
+(choose the backend, solve, verify).
+
+``solve_network``:
+
+* **independent feeders** are separate problems: each is solved by :func:`solve_hybrid` (and
+  verified against pandapower on its own), in parallel on a Dask cluster
+  (:func:`hybrid.parallel.run_all`: local processes, or an existing scheduler) when there are
+  several, in this process otherwise;
+* **coupled feeders** (one request on the sum of the imports) are one problem: the backend
+  solves the whole network at once (the NLP backend: one NLP with every feeder in its own scope
+  plus the request on the sum, :mod:`hybrid.model.components.feeders`), exactly; then every
+  feeder's result is verified on its own and the request on the sum is checked
+  (:func:`hybrid.verify.network_checks`).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
-import numpy as np
-
-from hybrid.network.problem import NetworkProblem
+from hybrid.errors import InputError
+from hybrid.operation.risk import solve_risk_limited
 from hybrid.options import HybridOptions
-from hybrid.problem import HybridProblem
-from hybrid.results import HybridResult
+from hybrid.parallel import run_all
+from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.results import HybridResult, NetworkResult, worst_status
 from hybrid.solver.backend import Progress, backend
-from hybrid.solver.status import USABLE, SolveStatus
+from hybrid.solver.chain import choose_method, current_limits_could_bind, solve_verified
+from hybrid.verify import network_checks, verify
 
-
-def choose_method(problem: HybridProblem | NetworkProblem, options: HybridOptions,
-                  extra: Sequence = ()) -> str:
-    """The backend ``options.method`` names; ``"auto"``: the decomposed solver unless the
-    problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: the SOC
-    formulation, ``extra`` hooks, ``least_violation``, devices that are not Markov ensembles,
-    feeders coupled by a request on their sum) or some schedule could overload a branch
-    (:func:`current_limits_could_bind`). Measured in docs/decomposed.md ("Choosing the
-    method"): elsewhere it is faster than the NLP at every size and agrees with it to 1e-6."""
-    if options.method != "auto":
-        return options.method
-    from hybrid.solver.decomposed import nlp_only
-
-    if nlp_only(problem, options, extra) or current_limits_could_bind(problem):
-        return "nlp"
-    return "decomposed"
-
-
-def current_limits_could_bind(problem: HybridProblem | NetworkProblem) -> bool:
-    """Whether some schedule could take a branch over its rating
-    (:func:`hybrid.feasibility.may_violate`). ``auto`` gives such problems to the NLP: on the
-    shipped current-limited LV case the decomposed solver was no faster when feasible (6.7 s
-    against 6.4 s) and, at 2.2 times its load, oscillated between linearisations until it
-    stopped stalled after 29 s, where the NLP proved it infeasible in 2.5 s."""
-    from hybrid.feasibility import may_violate
-
-    if isinstance(problem, NetworkProblem):
-        return any(current_limits_could_bind(feeder) for feeder in problem.feeders)
-    if problem.enforced_ratings_pu is None or not np.isfinite(problem.enforced_ratings_pu).any():
-        return False
-    masks = may_violate(problem)
-    return masks is None or bool(masks["i_max"].any())
+__all__ = ["choose_method", "current_limits_could_bind", "solve_all", "solve_hybrid",
+           "solve_network", "solve_verified"]
 
 
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
                  extra: Sequence = (), progress: Progress | None = None) -> HybridResult:
     """Solve ``problem`` and return its verified result (never raises for a failed solve:
-    read ``result.status`` and ``result.ok``). With ``method = "auto"``, a decomposed solve
-    that neither converges nor ends infeasible is repeated by the NLP
-    (``solver_stats["fallback_from_decomposed"]`` says so).
+    read ``result.status`` and ``result.ok``); see :func:`hybrid.solver.chain.solve_verified`
+    for ``extra``, ``progress`` and the ``auto`` method's fallback to the NLP.
 
-    ``extra``: components or hooks ``hook(builder)`` added to the problem's specification
-    (:mod:`hybrid.model.specification`): extra constraints, limits (relaxed by the elastic
-    problem like the others) or objective terms; the NLP backend only (``"auto"`` picks it).
-    ``progress(stage, iteration, objective)`` is called as the solver iterates; ``stage`` is
-    ``"soc"``, ``"nlp"`` or ``"elastic"`` for the NLP backend, ``"decomposed"`` (with the
-    dual value of each linearisation) for the decomposed one.
     A problem with ``violation_probability`` and no ``v_margin_pu`` yet is solved with risk-
-    limited voltages (:func:`hybrid.operation.risk.solve_risk_limited`: solves iterated with
-    their margins).
+    limited voltages (:func:`hybrid.operation.risk.solve_risk_limited`).
+    """
+    if problem.violation_probability is not None and problem.v_margin_pu is None:
+        return solve_risk_limited(problem, options, extra, progress)
+    return solve_verified(problem, options, extra, progress)
+
+
+def solve_all(jobs: Sequence[tuple[HybridProblem, HybridOptions]], scheduler: str | None = None,
+              n_workers: int | None = None,
+              on_done: Callable[[int, HybridResult], None] | None = None,
+              key: str = "problem") -> list[HybridResult]:
+    """:func:`solve_hybrid` of every ``(problem, options)`` of ``jobs`` on a Dask cluster
+    (:func:`hybrid.parallel.run_all`: ``scheduler``, ``n_workers``, ``on_done(index, result)``
+    as each finishes, ``key`` naming the tasks); results in input order."""
+    return run_all(solve_hybrid, jobs, scheduler, n_workers, on_done, key)
+
+
+def solve_network(network: NetworkProblem, options: HybridOptions | None = None, *,
+                  scheduler: str | None = None, n_workers: int | None = None,
+                  progress: Progress | None = None,
+                  on_feeder: Callable[[int, HybridResult], None] | None = None
+                  ) -> NetworkResult:
+    """Solve and verify every feeder of ``network`` (see the module docstring); never raises
+    for a failed solve: read ``result.status`` and ``result.ok``.
+
+    ``scheduler``, ``n_workers``: the Dask cluster of independent feeders (``n_workers=1``
+    solves them one after the other in this process); ``progress`` is passed to the solver
+    of a single or coupled problem; ``on_feeder(index, result)`` is called as each
+    independent feeder finishes.
     """
     options = HybridOptions() if options is None else options
-    if getattr(problem, "violation_probability", None) is not None \
-            and problem.v_margin_pu is None:
-        from hybrid.operation.risk import solve_risk_limited
+    if network.coupled:
+        if any(f.violation_probability is not None for f in network.feeders):
+            raise InputError("limits.violation_probability: risk-limited voltages are solved "
+                             "feeder by feeder; feeders coupled by a request on the sum of "
+                             "their imports are not supported yet")
+        return _solve_coupled(network, options, progress)
+    jobs = [(problem, options) for problem in network.feeders]
+    started = time.perf_counter()
+    if len(jobs) == 1 or n_workers == 1:
 
-        return solve_risk_limited(problem, options, extra, progress)
-    method = choose_method(problem, options, extra)
-    result = backend(method).solve(problem, options, extra, progress)
-    if (options.method == "auto" and method == "decomposed"
-            and result.status not in (*USABLE, SolveStatus.INFEASIBLE)):
-        # auto: a decomposed solve that neither converged nor proved the limits unattainable
-        # (it stalled or hit its iteration limit) is handed to the NLP.
-        first = {"return_status": result.return_status,
-                 "seconds": result.timings.get("solve", float("nan")),
-                 "message": result.solver_stats.get("message", "")}
-        result = backend("nlp").solve(problem, options, extra, progress)
-        result.solver_stats["fallback_from_decomposed"] = first
-    result.verification_skipped = not options.verify
-    if options.verify and result.solved:
-        from hybrid.verify import verify
+        results = []
+        for index, (problem, feeder_options) in enumerate(jobs):
+            results.append(solve_hybrid(problem, feeder_options,
+                                        progress=progress if len(jobs) == 1 else None))
+            if on_feeder is not None:
+                on_feeder(index, results[-1])
+    else:
 
-        started = time.perf_counter()
-        result.checks = verify(result)
-        result.timings["verify"] = time.perf_counter() - started
+        results = solve_all(jobs, scheduler, n_workers, on_feeder, key="feeder")
+    return NetworkResult(
+        name=network.name, feeders=results, coupled=False,
+        status=worst_status(r.status for r in results),
+        return_status=", ".join(sorted({r.return_status for r in results})),
+        method=results[0].method, objective=float(sum(r.objective for r in results)),
+        timings={"wall": time.perf_counter() - started},
+        iterations=max(r.iterations for r in results),
+    )
+
+
+def _solve_coupled(network: NetworkProblem, options: HybridOptions,
+                   progress: Progress | None) -> NetworkResult:
+    started = time.perf_counter()
+    result = backend(choose_method(network, options)).solve(network, options, (), progress)
+    for feeder in result.feeders:
+        feeder.verification_skipped = not options.verify
+    if result.solved:
+        result.checks = network_checks(result)
+        if options.verify:
+            verified = time.perf_counter()
+            for feeder in result.feeders:
+                feeder.checks = verify(feeder)
+            result.timings["verify"] = time.perf_counter() - verified
+    result.timings["wall"] = time.perf_counter() - started
     return result

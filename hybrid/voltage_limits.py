@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
+VOLTAGE_LIMIT_TOLERANCE_PU = 1e-6
+"""Largest violation of a voltage limit that passes verification, pu."""
+
 
 def voltage_limits_by_step(limit: np.ndarray, margin: np.ndarray | None, n_steps: int,
                            sign: float) -> np.ndarray:
@@ -31,3 +34,12 @@ class StepVoltageLimits:
     def v_max_by_step_pu(self) -> np.ndarray:
         """``(T, n)`` upper voltage limit enforced at each step: ``v_max_pu`` minus the margin."""
         return voltage_limits_by_step(self.v_max_pu, self.v_margin_pu, self.n_steps, -1.0)
+
+
+def voltage_excess_pu(limits: StepVoltageLimits, v_pu: np.ndarray) -> float:
+    """The largest violation of the per-step voltage ``limits`` (a problem's or a result's) by
+    the ``(T, n)`` voltages ``v_pu`` at the non-root buses, pu (0 when they hold)."""
+    v = v_pu[:, 1:]
+    low = float(np.max(limits.v_min_by_step_pu[:, 1:] - v, initial=0.0))
+    high = float(np.max(v - limits.v_max_by_step_pu[:, 1:], initial=0.0))
+    return max(low, high, 0.0)

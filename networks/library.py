@@ -96,18 +96,21 @@ from __future__ import annotations
 import copy
 import functools
 import json
+import random
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import pandapower as pp
+import pandapower.networks as pn
 
 from networks.errors import InputError
+from networks.matpower import case_net
 
 DATA = Path(__file__).with_name("data")
 
 
 def _ieee33():
-    import pandapower.networks as pn
 
     net = pn.case33bw()
     # The published case has no line ratings; pandapower fills in a 99999 kA placeholder, which
@@ -123,8 +126,6 @@ def ieee69_data() -> dict:
 
 
 def _ieee69():
-    import numpy as np
-    import pandapower as pp
 
     data = ieee69_data()
     branches = np.asarray(data["branches"], dtype=float)
@@ -145,38 +146,47 @@ def _ieee69():
 
 
 def _cigre_mv(with_der):
-    import pandapower.networks as pn
 
     return pn.create_cigre_network_mv(with_der=with_der)
 
 
 def _dickert_lv():
-    import pandapower.networks as pn
 
     return pn.create_dickert_lv_network(feeders_range="middle", linetype="cable",
                                         customer="multiple", case="average")
 
 
-def _kerber_landnetz():
-    import pandapower.networks as pn
+KERBER_SEED = 0
+"""Seed of Python's ``random`` while pandapower builds a Kerber net: its generators draw the
+type of every branch-out line with ``random.random()``, so an unseeded build gives a different
+feeder (and a different optimum) on every call."""
 
-    return pn.create_kerber_landnetz_kabel_1()
+
+def _seeded_kerber(build):
+    """``build()`` under Python's ``random`` seeded with :data:`KERBER_SEED`, the caller's
+    random state restored afterwards."""
+    state = random.getstate()
+    random.seed(KERBER_SEED)
+    try:
+        return build()
+    finally:
+        random.setstate(state)
+
+
+def _kerber_landnetz():
+    return _seeded_kerber(pn.create_kerber_landnetz_kabel_1)
 
 
 def _kerber_extreme(kind: str):
-    import pandapower.networks as pn
-
-    return getattr(pn, "kb_extrem_" + kind.replace("-", "_"))()
+    return _seeded_kerber(getattr(pn, "kb_extrem_" + kind.replace("-", "_")))
 
 
 def _matpower(case: str):
-    from networks.matpower import case_net
 
     return case_net(case)
 
 
 def _mv_oberrhein():
-    import pandapower.networks as pn
 
     return pn.mv_oberrhein(scenario="load")
 
@@ -186,7 +196,6 @@ _SCHUTTERWALD_TIE = (13417, 3209)
 
 
 def _lv_schutterwald(include_heat_pumps: bool):
-    import pandapower.networks as pn
 
     net = pn.lv_schutterwald(include_heat_pumps=include_heat_pumps)
     line, bus = _SCHUTTERWALD_TIE
@@ -200,7 +209,6 @@ def _lv_schutterwald(include_heat_pumps: bool):
 
 
 def _ieee_european_lv():
-    import pandapower.networks as pn
 
     return pn.ieee_european_lv_asymmetric(scenario="on_peak_566")
 

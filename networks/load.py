@@ -6,11 +6,17 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import pandapower as pp
+
 from networks.convert import from_pandapower
 from networks.errors import InputError
 from networks.feeder import Feeder
 from networks.library import create_net, list_feeders
+from networks.simbench import simbench_net
 from networks.split import convert_parts, feeder_nets
+from networks.threephase.library import list_three_phase, load_three_phase
+from networks.threephase.opendss import from_opendss
+from networks.threephase.pandapower3ph import from_pandapower_3ph
 
 
 def read_net(source, name: str | None = None) -> tuple[object, str | None]:
@@ -24,6 +30,9 @@ def read_net(source, name: str | None = None) -> tuple[object, str | None]:
     """
     if isinstance(source, str) and source in list_feeders():
         return create_net(source), name or source
+    if isinstance(source, str) and source.startswith("simbench:"):
+
+        return simbench_net(source[len("simbench:"):]), name or source[len("simbench:"):]
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
         if not path.is_file():
@@ -31,7 +40,6 @@ def read_net(source, name: str | None = None) -> tuple[object, str | None]:
                 f"{str(source)!r} is neither a library feeder ({', '.join(list_feeders())}) nor "
                 "an existing pandapower JSON file"
             )
-        import pandapower as pp
 
         try:
             net = pp.from_json(str(path))
@@ -46,18 +54,26 @@ def read_net(source, name: str | None = None) -> tuple[object, str | None]:
     )
 
 
-def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
+def load(source, name: str | None = None, trafo_model: str = "t", *,
+         three_phase: bool = False) -> Feeder:
     """Load a net that is one radial feeder.
 
     Parameters
     ----------
     source:
         A library name (see :func:`networks.list_feeders`), a path to a pandapower JSON file
-        (``str`` or ``os.PathLike``), or a ``pandapowerNet`` (not modified).
+        (``str`` or ``os.PathLike``), or a ``pandapowerNet`` (not modified); a SimBench code
+        ``"simbench:<code>"``; a three-phase library name (``ieee13``, ``ieee34``,
+        ``ieee123``, ``ieee-european-lv-3ph``) or an OpenDSS ``.dss`` file, which give a
+        :class:`~networks.threephase.feeder.ThreePhaseFeeder` (:mod:`networks.threephase`).
     name:
         Feeder name; default the library name, the file stem or ``net.name``.
     trafo_model:
         ``"t"`` (pandapower's default) or ``"pi"``, see :func:`networks.convert.from_pandapower`.
+    three_phase:
+        Read a pandapower net (name, file or net) as a three-phase feeder in pandapower's
+        asymmetric model (:func:`networks.threephase.pandapower3ph.from_pandapower_3ph`)
+        instead of its balanced equivalent.
 
     Raises
     ------
@@ -65,8 +81,26 @@ def load(source, name: str | None = None, trafo_model: str = "t") -> Feeder:
         Unknown name or missing file, or a net the conversion rejects (a net with several
         external grids: use :func:`load_feeders`).
     """
+    unbalanced = _three_phase(source, name)
+    if unbalanced is not None:
+        return unbalanced
     net, default = read_net(source, name)
+    if three_phase:
+
+        return from_pandapower_3ph(net, name=default)
     return from_pandapower(net, name=default, trafo_model=trafo_model)
+
+
+def _three_phase(source, name):
+    """The three-phase feeder of a three-phase library name or an OpenDSS ``.dss`` path, else
+    ``None`` (:mod:`networks.threephase`)."""
+
+    if isinstance(source, str) and source in list_three_phase():
+        return load_three_phase(source)
+    if isinstance(source, (str, os.PathLike)) and str(source).lower().endswith(".dss"):
+
+        return from_opendss(source, name=name)
+    return None
 
 
 def load_feeders(source, name: str | None = None, trafo_model: str = "t") -> list[Feeder]:

@@ -17,14 +17,14 @@ from hypothesis import strategies as st
 from hybrid.cli.main import main
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
-from hybrid.operation import receding
-from hybrid.operation.horizon import remaining_problem, shift_multipliers
-from hybrid.operation.outcome import outcome_of
-from hybrid.operation.plan import Plan
-from hybrid.operation.receding import operate
 from hybrid.options import HybridOptions
 from hybrid.problem import BusEnsemble, HybridProblem
-from hybrid.solver.status import SolveStatus
+from hybrid.receding import loop as receding
+from hybrid.receding.horizon import remaining_problem, shift_multipliers
+from hybrid.receding.loop import operate
+from hybrid.receding.outcome import outcome_of
+from hybrid.receding.plan import Plan
+from hybrid.status import SolveStatus
 from tests.hybrid_cases import chain_feeder, small_problem
 from tests.strategies import simplex_points, supports, varying_chains
 
@@ -243,8 +243,8 @@ error is about 0.005 here)."""
 
 
 def test_updated_forecast_is_the_conditional_mean(rng):
-    from hybrid.operation.forecast import ForecastError, ar1_series
-    from hybrid.operation.receding import forecast_at
+    from hybrid.forecast import ForecastError, ar1_series
+    from hybrid.receding.loop import forecast_at
 
     model = ForecastError(base_load_rel_std=0.05, price_rel_std=0.1, autocorrelation=0.8)
     problem = small_problem(feeder(), n_steps=8)
@@ -306,7 +306,7 @@ def test_operate_with_a_risk_limit_realises_its_violation_probability(test_seed)
     days below v_min is within 4 standard errors (0.16) of 0.2 (measured 0.13 and 0.18 over 60
     days), not merely below it; the closed loop, re-planned from measured states, does no worse
     than that bound anywhere."""
-    from hybrid.operation.forecast import ForecastError
+    from hybrid.forecast import ForecastError
     from hybrid.solve import solve_hybrid
 
     forecast = ForecastError(base_load_rel_std=0.03, price_rel_std=0.0, autocorrelation=0.8)

@@ -20,13 +20,13 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+import hybrid.verify
 import networks
-import networks.reference
 from hybrid.cli.main import main
 from hybrid.instances import standard_problem
 from hybrid.options import HybridOptions
 from hybrid.solve import solve_hybrid
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 from hybrid.verify import verify
 from tests.networks.feeder_factory import random_tree_net
 
@@ -87,24 +87,18 @@ def test_each_check_states_its_tolerance_and_what_it_measures(solved):
     """At the verified optimum: each check passed (``True``, not merely truthy), with the
     tolerance of :mod:`hybrid.verify` (the import's per MW of the largest import, at least 1)
     and its detail."""
-    from hybrid import verify as v
-
     checks = verify(solved)
     scale = max(1.0, float(np.abs(solved.p_head_mw).max()))
     expected = {
-        "branch_flow_residual": (v.BRANCH_FLOW_TOLERANCE_PU, "active, reactive, voltage, current"),
-        "voltage_limits": (v.VOLTAGE_LIMIT_TOLERANCE_PU, ""),
-        "current_limits": (v.CURRENT_LIMIT_RTOL, "relative excess over the rating"),
-        "pandapower_max_voltage_mismatch_pu": (v.PANDAPOWER_TOLERANCE_PU, ""),
-        "pandapower_max_import_mismatch_mw": (v.PANDAPOWER_TOLERANCE_PU * scale, ""),
-        "pandapower_max_current_mismatch_pu": (v.PANDAPOWER_TOLERANCE_PU, ""),
+        "branch_flow_residual": (1e-6, "active, reactive, voltage, current"),
+        "voltage_limits": (1e-6, ""),
+        "current_limits": (1e-6, "relative excess over the rating"),
+        "pandapower_max_voltage_mismatch_pu": (1e-6, ""),
+        "pandapower_max_import_mismatch_mw": (1e-6 * scale, ""),
+        "pandapower_max_current_mismatch_pu": (1e-6, ""),
         "pandapower_current_limits": (
-            v.CURRENT_LIMIT_RTOL,
-            "relative excess over the rating of pandapower's branch currents"),
+            1e-6, "relative excess over the rating of pandapower's branch currents"),
     }
-    assert (v.BRANCH_FLOW_TOLERANCE_PU, v.VOLTAGE_LIMIT_TOLERANCE_PU, v.CURRENT_LIMIT_RTOL,
-            v.PANDAPOWER_TOLERANCE_PU, v.SOC_GAP_TOLERANCE_PU, v.REQUEST_TOLERANCE_MW) == (
-        1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6)
     for name, (tolerance, detail) in expected.items():
         check = checks[name]
         assert check.passed is True, name
@@ -197,9 +191,9 @@ def test_a_rating_exactly_met_passes(solved):
 
 
 def with_ensemble(result, index: int = 0, **fields):
-    devices = list(result.devices)
+    devices = list(result.device_results)
     devices[index] = dataclasses.replace(devices[index], **fields)
-    return dataclasses.replace(result, devices=devices)
+    return dataclasses.replace(result, device_results=devices)
 
 
 def test_a_column_that_does_not_sum_to_one_fails(solved):
@@ -221,7 +215,7 @@ def test_mass_off_the_chains_support_fails(solved):
     on = np.flatnonzero(ensemble.step_support[2][:, b])[0]
     p[2, a, b] += DELTA
     p[2, on, b] -= DELTA  # the column still sums to one
-    index = solved.devices.index(ensemble)
+    index = solved.device_results.index(ensemble)
     failures = assert_fails(with_ensemble(solved, index, transitions=p),
                             {"transition_off_support": DELTA, "master_equation": None})
     assert failures["transition_off_support"].detail == f"at {ensemble.name}"
@@ -252,7 +246,7 @@ def test_the_worst_device_is_named(solved):
         for ensemble, size in ((worst, 3 * DELTA), (other, DELTA)):
             p = ensemble.transitions.copy()
             p[0, :, 0] *= 1 + size / p[0, :, 0].sum()
-            broken = with_ensemble(broken, solved.devices.index(ensemble), transitions=p)
+            broken = with_ensemble(broken, solved.device_results.index(ensemble), transitions=p)
         failures = failed(broken)
         assert failures["transition_column_sum"].value == pytest.approx(3 * DELTA, rel=RTOL)
         assert failures["transition_column_sum"].detail == f"at {worst.name}"
@@ -356,7 +350,7 @@ def run(*arguments: str):
 @pytest.fixture
 def pandapower_off_by(monkeypatch):
     """pandapower's voltages shifted by ``DELTA`` at one bus: an injected mismatch."""
-    original = networks.reference.reference_power_flow
+    original = hybrid.verify.reference_power_flow
 
     def shifted(*args, **kwargs):
         reference = original(*args, **kwargs)
@@ -364,7 +358,7 @@ def pandapower_off_by(monkeypatch):
         v[:, -1] += DELTA
         return dataclasses.replace(reference, v_pu=v)
 
-    monkeypatch.setattr(networks.reference, "reference_power_flow", shifted)
+    monkeypatch.setattr(hybrid.verify, "reference_power_flow", shifted)
 
 
 def test_cli_exits_4_when_verification_fails(tmp_path, pandapower_off_by):

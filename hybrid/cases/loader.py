@@ -18,6 +18,7 @@ from pydantic import ValidationError
 
 from hybrid.cases.elements import generation_mw, load_types, loads_of_type
 from hybrid.cases.errors import CaseError, format_validation_error, not_utf8
+from hybrid.cases.natural import base_case_flow
 from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
 from hybrid.cases.schema import (
@@ -27,11 +28,18 @@ from hybrid.cases.schema import (
     ChainContext,
     EnsembleSpec,
 )
+from hybrid.cases.three_phase import balanced_source
 from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT, InputError, PowerFlowError
-from hybrid.network.problem import NetworkProblem
+from hybrid.forecast import ForecastError
+from hybrid.ipopt_settings import IpoptSettings
+from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem, crossed_limits
+from hybrid.problem.network import NetworkProblem
+from hybrid.solver.ipopt import invalid_options
+from networks import list_feeders, load, load_feeders
 from networks.feeder import Feeder
+from networks.load import read_net
 
 if TYPE_CHECKING:
     from hybrid.options import HybridOptions
@@ -87,7 +95,7 @@ class BuiltCase:
         if len(self.network.feeders) != 1:
             raise InputError(
                 f"case {self.network.name!r} has {len(self.network.feeders)} feeders: use its "
-                f"network (case.network(), hybrid.network.solve_network)")
+                f"network (case.network(), hybrid.solve.solve_network)")
         return self.network.feeders[0]
 
     @property
@@ -141,14 +149,12 @@ class Case:
         return self.with_overrides(overrides).build().problem
 
     def network(self, overrides: dict[str, Any] | None = None) -> NetworkProblem:
-        """The :class:`~hybrid.network.NetworkProblem` of the case (every feeder; one for a
+        """The :class:`~hybrid.problem.NetworkProblem` of the case (every feeder; one for a
         one-feeder case), with ``overrides`` applied."""
         return self.with_overrides(overrides).build().network
 
     def options(self, overrides: dict[str, Any] | None = None) -> HybridOptions:
         """The :class:`~hybrid.options.HybridOptions` of ``[solver]``, with ``overrides``."""
-        from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
-        from hybrid.solver.ipopt_settings import IpoptSettings
 
         spec = apply_overrides(self.spec, overrides, self.path).solver
         settings = {key: value for key, value in {
@@ -157,7 +163,6 @@ class Case:
         }.items() if value is not None}
         extra = {} if spec.elastic_penalty is None else {"elastic_penalty": spec.elastic_penalty}
         if spec.ipopt:
-            from hybrid.solver.ipopt import invalid_options
 
             refused = invalid_options(spec.ipopt)
             if refused:
@@ -219,12 +224,12 @@ def load_case(path: str | Path) -> Case:
 
 # --------------------------------------------------------------------------- building
 def _feeders(case: Case) -> list[Feeder]:
-    from networks import list_feeders, load, load_feeders
-    from networks.load import read_net
 
     spec = case.spec.feeder
-    library = spec.source in list_feeders()
-    source = spec.source if library else (case.path.parent / spec.source).resolve()
+
+    source = balanced_source(case, spec.source)  # a three-phase source: refused, or balanced
+    library = source in list_feeders() or source.startswith("simbench:")
+    source = source if library else (case.path.parent / source).resolve()
     cache_key = (str(source), spec.trafo_model, spec.split)
     if cache_key not in case._feeders:
         if not library and not Path(source).is_file():
@@ -424,7 +429,6 @@ def _forecast(spec):
     """The case's forecast-error model, or ``None`` without a ``[forecast]`` table."""
     if spec.forecast is None:
         return None
-    from hybrid.operation.forecast import ForecastError
 
     return ForecastError(**spec.forecast.model_dump())
 
@@ -507,7 +511,8 @@ def _chain(case: Case, index: int, item: EnsembleSpec) -> tuple[Ensemble, float,
     context = ChainContext(key, case.spec.horizon.step_minutes,
                            lambda where, file, column, minimum: profiles.column(
                                where, file, column, minimum=minimum),
-                           case.error)
+                           case.error, case.path.parent, case.spec.horizon.steps,
+                           case.spec.horizon.start_hour)
     chain = item.chain
     where = key if chain.kind == "explicit" else f"{key}.{chain.kind}"
     try:
@@ -629,7 +634,6 @@ def _limits(case: Case, place: _Place) -> tuple[np.ndarray, np.ndarray]:
 def _natural_import(case: Case, feeders: list[dict]) -> np.ndarray:
     """``(T,)`` the sum of the feeders' natural imports over the solved window, MW (the
     problems' keywords ``feeders``, the mode left out)."""
-    from hybrid.cases.natural import base_case_flow
 
     total = 0.0
     for arguments in feeders:

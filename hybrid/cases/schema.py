@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import MISSING, dataclass, fields, replace
+from pathlib import Path
 from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
@@ -25,9 +26,11 @@ from pydantic import (
 
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
+from hybrid.fitting.chainfile import chain_for_case
+from hybrid.model.formulations import formulation_names
 from hybrid.problem import crossed_limits
-from hybrid.tcl import TCLParameters
-from hybrid.water_heater import WaterHeaterParameters
+from hybrid.tcl import TCLParameters, tcl_chain
+from hybrid.water_heater import WaterHeaterParameters, water_heater_chain
 
 NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.\-]*$"
 """Case and ensemble names: letters, digits, ``_``, ``.``, ``-`` (they become file names)."""
@@ -209,13 +212,17 @@ class ChainContext:
     ``profile(key, file, column, minimum)`` reads a ``(horizon.steps,)`` CSV column of the case
     (values below ``minimum``, when given, are errors naming the file and line);
     ``error(key, message)`` makes the case's error about ``key``. The chain is built for the
-    whole horizon and windowed by the loader.
+    whole horizon and windowed by the loader; ``directory`` (of the case file), ``steps``
+    (``horizon.steps``) and ``start_hour`` are what a chain file needs.
     """
 
     key: str
     step_minutes: float
     profile: Callable[[str, str, str, float | None], np.ndarray]
     error: Callable[[str, str], Exception]
+    directory: Path = Path(".")
+    steps: int | None = None
+    start_hour: float = 0.0
 
     def step(self, given: float | None) -> float:
         """``step_minutes`` of a chain table: the horizon's unless given, and then equal."""
@@ -228,7 +235,7 @@ class ChainContext:
 
     def within(self, kind: str) -> ChainContext:
         """The context of the chain's ``kind`` table."""
-        return ChainContext(f"{self.key}.{kind}", self.step_minutes, self.profile, self.error)
+        return replace(self, key=f"{self.key}.{kind}")
 
 
 def _parameters_model(name: str, parameters: type, base: type[_Table], doc: str
@@ -261,7 +268,6 @@ class _TCLTable(_Table):
 
     def build(self, context: ChainContext) -> Ensemble:
         """The TCL chain (:func:`hybrid.tcl.tcl_chain`)."""
-        from hybrid.tcl import TCLParameters, tcl_chain
 
         values = self.model_dump(exclude={"ambient_profile", "ambient_column"})
         values["step_minutes"] = context.step(values["step_minutes"])
@@ -285,7 +291,6 @@ class _WaterHeaterTable(_Table):
 
     def build(self, context: ChainContext) -> Ensemble:
         """The water-heater chain (:func:`hybrid.water_heater.water_heater_chain`)."""
-        from hybrid.water_heater import WaterHeaterParameters, water_heater_chain
 
         values = self.model_dump(exclude={"draw_profile", "draw_column"})
         values["step_minutes"] = context.step(values["step_minutes"])
@@ -322,8 +327,11 @@ class ChainSpec(_Table):
     """``(S,)`` power of one device in each state, kW."""
     initial: list[FiniteFloat] | None = None
     """``(S,)`` initial distribution; default the stationary distribution."""
+    file: str | None = Field(default=None, min_length=1)
+    """A chain file written by ``hybrid fit`` (relative to the case file); ``chain = "x.json"``
+    is short for ``chain = {file = "x.json"}``."""
 
-    KINDS: ClassVar[tuple[str, ...]] = ("tcl", "water_heater")
+    KINDS: ClassVar[tuple[str, ...]] = ("tcl", "water_heater", "file")
     """The chain kinds given as a table of parameters (the explicit kind is the matrices)."""
 
     @model_validator(mode="after")
@@ -334,13 +342,14 @@ class ChainSpec(_Table):
             raise ValueError(f"give one kind of chain: one of {list(self.KINDS)} = {{...}}, or "
                              f"transition and power_kw; got {given + ['transition'] * explicit}")
         if not given and (self.transition is None or self.power_kw is None):
-            raise ValueError("give tcl = {...}, water_heater = {...}, or both transition "
-                             "(S x S) and power_kw (S)")
+            raise ValueError("give tcl = {...}, water_heater = {...}, a chain file "
+                             "(chain = \"fitted.json\"), or both transition (S x S) and "
+                             "power_kw (S)")
         return self
 
     @property
     def kind(self) -> str:
-        """``"tcl"``, ``"water_heater"`` or ``"explicit"``."""
+        """``"tcl"``, ``"water_heater"``, ``"file"`` or ``"explicit"``."""
         return next((kind for kind in self.KINDS if getattr(self, kind) is not None),
                     "explicit")
 
@@ -349,6 +358,12 @@ class ChainSpec(_Table):
         if self.kind == "explicit":
             return Ensemble(transition=self.transition, power=self.power_kw,
                             initial=self.initial)
+        if self.kind == "file":
+            try:
+                return chain_for_case(context.directory / self.file, context.step_minutes,
+                                      context.steps or 1, context.start_hour)
+            except InputError as exc:
+                raise context.error(f"{context.key}.file", str(exc)) from None
         return getattr(self, self.kind).build(context.within(self.kind))
 
 
@@ -360,6 +375,7 @@ class EnsembleSpec(_Table):
     buses: Any
     """``"all-loaded"`` or a list of pandapower bus indices."""
     chain: ChainSpec
+    """The chain's table, or the path of a chain file (``hybrid fit``)."""
     n_devices: Any = None
     """Devices per bus: a number for every bus, or a list with one number per bus."""
     share_of_peak_load: ShareFloat | None = None
@@ -374,6 +390,11 @@ class EnsembleSpec(_Table):
     """Money per nat of KL welfare penalty, per device."""
     gamma: Any = 1.0
     """Relative KL weight: a positive number, or a list with one per source state."""
+
+    @field_validator("chain", mode="before")
+    @classmethod
+    def _chain_file(cls, value: Any) -> Any:
+        return {"file": value} if isinstance(value, str) else value
 
     @field_validator("buses", mode="before")
     @classmethod
@@ -492,7 +513,7 @@ class LimitsSpec(_Table):
 
 class ForecastSpec(_Table):
     """``[forecast]``: forecast errors of base load and price
-    (:class:`hybrid.operation.forecast.ForecastError`; docs/operation.md)."""
+    (:class:`hybrid.forecast.ForecastError`; docs/operation.md)."""
 
     base_load_rel_std: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.05
     price_rel_std: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 0.10
@@ -583,7 +604,9 @@ class SolverSpec(_Table):
     method: Literal["nlp", "decomposed", "auto"] = "auto"
     """The solver: one NLP by Ipopt, the decomposed solver, or ``"auto"``: the decomposed
     one unless the case needs the NLP (:func:`hybrid.solve.choose_method`)."""
-    formulation: Literal["exact", "soc"] = "exact"
+    formulation: str = "exact"
+    """The network formulation: a registered name
+    (:func:`hybrid.model.formulations.formulation_names`)."""
     start: Literal["warm", "cold", "soc"] = "warm"
     diagnose_infeasible: bool = True
     elastic_first: bool | Literal["auto"] = "auto"
@@ -603,6 +626,15 @@ class SolverSpec(_Table):
     """Further Ipopt options, passed through unchanged."""
     decomposed: DecomposedSpec = Field(default_factory=DecomposedSpec)
     """Settings of the decomposed solver."""
+
+    @field_validator("formulation")
+    @classmethod
+    def _registered(cls, value: str) -> str:
+
+        if value not in formulation_names():
+            raise ValueError(f"expected one of {', '.join(map(repr, formulation_names()))}, "
+                             f"got {value!r}")
+        return value
 
 
 class CaseSpec(_Table):

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import click
 import numpy as np
+from rich.table import Table
 
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
+from hybrid.cli.feeders_threephase import three_phase_table
+from networks import list_feeders, load_feeders
 
 
 def feeder_rows(sizes: bool = True) -> list[dict]:
@@ -14,7 +17,6 @@ def feeder_rows(sizes: bool = True) -> list[dict]:
     (how many :func:`networks.load_feeders` gives), ``buses`` (summed over its feeders, a
     shared root counted once), ``lines``, ``trafos``, ``rated_branches``, ``load_mw``,
     ``load_mvar``, ``kv`` (levels)."""
-    from networks import list_feeders, load_feeders
 
     rows = []
     for name, description in list_feeders().items():
@@ -46,7 +48,6 @@ def feeders(no_sizes: bool) -> None:
 
     A case can also name a pandapower JSON file instead (docs/case-files.md).
     """
-    from rich.table import Table
 
     rows = feeder_rows(sizes=not no_sizes)
     console = make_console()
@@ -76,3 +77,5 @@ def feeders(no_sizes: bool) -> None:
     for row in rows:
         descriptions.add_row(row["name"], row["description"])
     console.print(descriptions)
+
+    console.print(three_phase_table())

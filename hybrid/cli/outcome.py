@@ -9,10 +9,11 @@ from pathlib import Path
 
 from rich.table import Table
 
+from hybrid.cases.overrides import parse_assignment
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import exit_code_for, input_errors
 from hybrid.results import HybridResult
-from hybrid.solver.status import SolveStatus
+from hybrid.status import SolveStatus
 
 __all__ = ["exit_code", "input_errors", "network_exit_code", "parse_overrides",
            "print_network_outcome", "print_outcome", "solver_progress"]
@@ -23,7 +24,6 @@ STAGES = {"soc": "SOC relaxation", "nlp": "exact NLP", "elastic": "elastic NLP",
 
 def parse_overrides(settings: Sequence[str]) -> dict:
     """``["v_min_pu=0.94", ...]`` -> ``{"v_min_pu": 0.94, ...}`` (values in TOML syntax)."""
-    from hybrid.cases.overrides import parse_assignment
 
     return dict(parse_assignment(text) for text in settings)
 
@@ -88,7 +88,7 @@ def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> No
 
 
 def network_exit_code(result) -> int:
-    """The exit code of a :class:`~hybrid.network.results.NetworkResult`: 0 when every feeder
+    """The exit code of a :class:`~hybrid.results.network.NetworkResult`: 0 when every feeder
     is solved and verified and the network's checks pass; 3 when any feeder or the request on
     the sum is infeasible; 4 otherwise."""
     if len(result.feeders) == 1 and not result.coupled:

@@ -10,12 +10,14 @@ other) entry of that list.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
+from functools import singledispatch
 
-from hybrid.components.network import BranchFlowNetwork
-from hybrid.components.substation import ImportRequest, SubstationEnergy
 from hybrid.model.builder import BuiltModel, ModelBuilder
-from hybrid.network.problem import NetworkProblem
-from hybrid.problem import HybridProblem
+from hybrid.model.components.feeders import FeederScope, NetworkRequest
+from hybrid.model.components.markov import MarkovEnsembleBlock
+from hybrid.model.components.substation import ImportRequest, SubstationEnergy
+from hybrid.model.formulations import network
+from hybrid.problem import HybridProblem, NetworkProblem
 
 Extra = Callable[[ModelBuilder], None]
 """An extra-constraint hook: called with the builder after every component has been built
@@ -34,28 +36,42 @@ class Hook:
         self.function(model)
 
 
-def specification(problem: HybridProblem | NetworkProblem, formulation: str = "exact",
+@singledispatch
+def specification(problem: HybridProblem, formulation: str = "exact",
                   extra: Sequence = ()) -> list:
-    """The components of ``problem``, in build order (a
-    :class:`~hybrid.network.NetworkProblem`: every feeder in its scope and the request on the
-    sum, :func:`hybrid.network.components.network_specification`)."""
-    if isinstance(problem, NetworkProblem):
-        from hybrid.network.components import network_specification
-
-        return network_specification(problem, formulation, extra)
+    """The components of ``problem``, in build order (a network of feeders registers its own:
+    every feeder in its scope and the request on the sum,
+    :func:`hybrid.model.components.feeders.network_specification`)."""
     return [
-        *problem.blocks(),                        # every device: flows, dynamics, cost, draw
-        BranchFlowNetwork(problem, formulation),  # the feeder: branch flow, V and I limits
+        *device_blocks(problem),                  # every device: flows, dynamics, cost, draw
+        network(problem, formulation),            # the feeder in its formulation, V, I limits
         SubstationEnergy(problem),                # the energy bought at the substation
         *([ImportRequest(problem)] if problem.mode == "demand_response" else []),
         *(item if hasattr(item, "build") else Hook(item) for item in extra),
     ]
 
 
-def assemble(problem: HybridProblem | NetworkProblem, components: Sequence, elastic: bool = False,
+def device_blocks(problem: HybridProblem) -> list:
+    """One block per device: a :class:`MarkovEnsembleBlock` per ensemble, then each further
+    device's own ``block(problem)``."""
+    return [*(MarkovEnsembleBlock(problem, item) for item in problem.ensembles),
+            *(device.block(problem) for device in problem.devices)]
+
+
+def assemble(problem: HybridProblem, components: Sequence, elastic: bool = False,
              elastic_penalty: float = 1e4) -> BuiltModel:
     """Build every component into one model."""
     builder = ModelBuilder(problem.n_steps, elastic=elastic, elastic_penalty=elastic_penalty)
     for component in components:
         component.build(builder)
     return builder.finish()
+
+
+@specification.register(NetworkProblem)
+def network_specification(network: NetworkProblem, formulation: str = "exact",
+                          extra: Sequence = ()) -> list:
+    """The components of the coupled ``network``, in build order."""
+    scopes = [FeederScope(network.prefix(i), problem, specification(problem, formulation))
+              for i, problem in enumerate(network.feeders)]
+    return [*scopes, NetworkRequest(network),
+            *(item if hasattr(item, "build") else Hook(item) for item in extra)]

@@ -9,26 +9,30 @@ limits start at the violation they must cover (:meth:`BuiltModel.point`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import singledispatch
 
 import numpy as np
 
-from hybrid.components.base import StartPoint
 from hybrid.model.builder import BuiltModel
-from hybrid.network.problem import NetworkProblem
-from hybrid.problem import HybridProblem
+from hybrid.model.components.base import StartPoint
+from hybrid.model.components.feeders import FeederScope
+from hybrid.problem import HybridProblem, NetworkProblem
 
 STRATEGIES = ("warm", "cold")
 
 
-def start_values(problem: HybridProblem | NetworkProblem, components: Sequence, strategy: str
-                 ) -> dict[str, np.ndarray]:
-    """Start values by block name from every component's ``start``."""
+def check_strategy(strategy: str) -> None:
+    """Raise ``ValueError`` unless ``strategy`` is one of :data:`STRATEGIES`."""
     if strategy not in STRATEGIES:
         raise ValueError(f"strategy: expected one of {STRATEGIES}, got {strategy!r}")
-    if isinstance(problem, NetworkProblem):  # each feeder starts on its own
-        from hybrid.network.components import network_start_values
 
-        return network_start_values(components, strategy)
+
+@singledispatch
+def start_values(problem: HybridProblem, components: Sequence, strategy: str
+                 ) -> dict[str, np.ndarray]:
+    """Start values by block name from every component's ``start`` (of a network: each
+    feeder's own, :func:`network_start_values`)."""
+    check_strategy(strategy)
     point = StartPoint(problem, strategy)
     for component in components:
         start = getattr(component, "start", None)
@@ -41,3 +45,16 @@ def initial_point(model: BuiltModel, problem: HybridProblem, components: Sequenc
                   strategy: str) -> np.ndarray:
     """The model's ``x0`` for ``strategy``."""
     return model.point(start_values(problem, components, strategy))
+
+
+@start_values.register(NetworkProblem)
+def network_start_values(network: NetworkProblem, components: Sequence, strategy: str
+                         ) -> dict[str, np.ndarray]:
+    """Start values of every feeder by full block name."""
+    check_strategy(strategy)
+    values: dict[str, np.ndarray] = {}
+    for component in components:
+        if isinstance(component, FeederScope):  # each feeder starts on its own
+            own = start_values(component.problem, component.components, strategy)
+            values.update({component.prefix + name: value for name, value in own.items()})
+    return values

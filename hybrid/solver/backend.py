@@ -2,7 +2,7 @@
 
 A backend solves a :class:`~hybrid.problem.HybridProblem` and returns an unverified
 :class:`~hybrid.results.HybridResult`; it maps its own outcomes onto
-:class:`~hybrid.solver.status.SolveStatus` through a status map of its own and reads its
+:class:`~hybrid.status.SolveStatus` through a status map of its own and reads its
 settings from its own dataclass in :class:`~hybrid.options.HybridOptions`. Verification is
 the caller's (:func:`hybrid.solve.solve_hybrid`), the same for every backend.
 """
@@ -13,11 +13,13 @@ import importlib
 from collections.abc import Callable, Mapping, Sequence
 from typing import TYPE_CHECKING, Protocol
 
+from hybrid.errors import InputError
+
 if TYPE_CHECKING:
     from hybrid.options import HybridOptions
     from hybrid.problem import HybridProblem
     from hybrid.results import HybridResult
-    from hybrid.solver.status import SolveStatus
+    from hybrid.status import SolveStatus
 
 Progress = Callable[[str, int, float], None]
 """``progress(stage, iteration, objective)``, called as a backend iterates."""
@@ -44,7 +46,6 @@ BACKENDS: dict[str, str] = {
 
 def backend(name: str) -> SolverBackend:
     """The backend called ``name`` (one of :data:`BACKENDS`)."""
-    from hybrid.errors import InputError
 
     if name not in BACKENDS:
         raise InputError(f"method: expected one of {sorted(BACKENDS)} or 'auto', got {name!r}")

@@ -12,7 +12,8 @@ The solve chain:
    the components like the NLP's (:func:`hybrid.model.readback.read_result`), so that the
    result, its verification and every export are the same.
 
-What only the NLP does (:func:`nlp_only`): the SOC formulation, extra constraint hooks, the
+What only the NLP does (:func:`nlp_only`): formulations that are not the exact branch flow
+(``NetworkFormulation.exact``; the SOC relaxation is not), extra constraint hooks, the
 least-violation point of a proven-infeasible problem, devices that are not Markov ensembles,
 and feeders coupled by a request on the sum of their imports.
 """
@@ -22,33 +23,51 @@ from __future__ import annotations
 import dataclasses
 import time
 from collections.abc import Sequence
+from functools import singledispatch
 
 import numpy as np
 
+from hybrid.decomposed import solve_decomposed
+from hybrid.decomposed.assemble import terms_of
 from hybrid.decomposed.settings import DECOMPOSED_STATUS
 from hybrid.errors import InputError
-from hybrid.network.problem import NetworkProblem
+from hybrid.feasibility import infeasibility_certificate
+from hybrid.model.formulations import formulation_class
+from hybrid.model.readback import SolverRun, read_devices, read_result
+from hybrid.model.solution import NamedSolution
+from hybrid.model.specification import specification
+from hybrid.model.start import start_values
 from hybrid.options import HybridOptions
-from hybrid.problem import HybridProblem
+from hybrid.problem import HybridProblem, NetworkProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress
-from hybrid.solver.status import CERTIFICATE_STATUS, SolveStatus
+from hybrid.status import CERTIFICATE_STATUS, SolveStatus
 
 
-def nlp_only(problem: HybridProblem | NetworkProblem, options: HybridOptions,
+@singledispatch
+def problem_needs_nlp(problem: HybridProblem) -> list[str]:
+    """What in the problem itself (not its options) only the NLP solves, one phrase each (of a
+    network: the coupling by a request on the sum of the imports)."""
+    reasons = []
+    if problem.devices:
+        reasons.append("devices that are not Markov ensembles "
+                       f"({', '.join(sorted({type(d).__name__ for d in problem.devices}))})")
+    if problem.shared_request:
+        reasons.append("a request shared with other feeders")
+    return reasons
+
+
+@problem_needs_nlp.register(NetworkProblem)
+def _network_needs_nlp(network: NetworkProblem) -> list[str]:
+    return ["feeders coupled by a request on the sum of their imports"]
+
+
+def nlp_only(problem: HybridProblem, options: HybridOptions,
              extra: Sequence = ()) -> list[str]:
     """Why ``problem`` under ``options`` needs the NLP backend: one phrase per reason (empty
     when the decomposed solver covers it)."""
-    reasons = []
-    if isinstance(problem, NetworkProblem):
-        reasons.append("feeders coupled by a request on the sum of their imports")
-    else:
-        if problem.devices:
-            reasons.append("devices that are not Markov ensembles "
-                           f"({', '.join(sorted({type(d).__name__ for d in problem.devices}))})")
-        if problem.shared_request:
-            reasons.append("a request shared with other feeders")
-    if options.formulation != "exact":
+    reasons = problem_needs_nlp(problem)
+    if not formulation_class(options.formulation).exact:
         reasons.append(f"formulation = {options.formulation!r}")
     if extra:
         reasons.append("extra constraint hooks")
@@ -65,15 +84,12 @@ class DecomposedBackend:
 
     def solve(self, problem: HybridProblem, options: HybridOptions, extra: Sequence = (),
               progress: Progress | None = None) -> HybridResult:
-        from hybrid.decomposed import solve_decomposed
-        from hybrid.feasibility import infeasibility_certificate
-        from hybrid.model.specification import specification
 
         reasons = nlp_only(problem, options, extra)
         if reasons:
             raise InputError(f"method = 'decomposed' cannot solve {problem.name!r}: it has "
                              f"{'; '.join(reasons)}; use method = 'nlp' (or 'auto')")
-        components = specification(problem, "exact")
+        components = specification(problem, options.formulation)
         started = time.perf_counter()
         certificate = infeasibility_certificate(problem)
         seconds = time.perf_counter() - started
@@ -89,9 +105,6 @@ class DecomposedBackend:
 def _read(problem: HybridProblem, components: list, solution, certificate_seconds: float,
           method: str, warm: bool) -> HybridResult:
     """The :class:`HybridResult` of a :class:`~hybrid.decomposed.DecomposedSolution`."""
-    from hybrid.decomposed.assemble import terms_of
-    from hybrid.model.readback import read_result
-    from hybrid.model.solution import NamedSolution
 
     money_per_pu = problem.feeder.base_mva * problem.step_hours
     dlmp = solution.dlmp_per_mwh
@@ -103,14 +116,14 @@ def _read(problem: HybridProblem, components: list, solution, certificate_second
         terms["elastic_penalty"] = solution.diagnosis.objective - solution.objective
     timings = dict(solution.timings)
     timings["warm_start"] = timings.pop("start", 0.0)
-    result = read_result(
-        problem, components, named, status=DECOMPOSED_STATUS[solution.status],
-        return_status=solution.status, method=method, start="multipliers" if warm else "warm",
-        objective_terms=terms, included=included, iterations=solution.iterations["outer"],
+    result = read_result(problem, components, named, SolverRun(
+        status=DECOMPOSED_STATUS[solution.status], return_status=solution.status,
+        method=method, start="multipliers" if warm else "warm", objective_terms=terms,
+        included=included, iterations=solution.iterations["outer"],
         timings={"certificate": certificate_seconds, **timings},
         solver_stats={"path": "decomposed", "message": solution.message,
                       "iterations": dict(solution.iterations), "kkt": dict(solution.kkt)},
-        diagnosis=solution.diagnosis)
+        diagnosis=solution.diagnosis))
     result.warm_start = solution.start
     return result
 
@@ -119,10 +132,6 @@ def _certified(problem: HybridProblem, components: list, certificate, seconds: f
                method: str) -> HybridResult:
     """A problem proven infeasible before any solve: the certificate's diagnosis at the
     devices' warm start (each alone against the substation price, the sweep at their loads)."""
-    from hybrid.decomposed.assemble import terms_of
-    from hybrid.model.readback import read_devices, read_result
-    from hybrid.model.solution import NamedSolution
-    from hybrid.model.start import start_values
 
     started = time.perf_counter()
     values = start_values(problem, components, "warm")
@@ -130,11 +139,10 @@ def _certified(problem: HybridProblem, components: list, certificate, seconds: f
     named = NamedSolution(values, {"head": np.zeros((1, T)), "balance_p": np.zeros((m, T))})
     welfare = {d.name: d.cost for d in read_devices(components, named)}
     terms, included = terms_of(problem, values["p_head"][0], welfare)
-    return read_result(
-        problem, components, named, status=SolveStatus.INFEASIBLE,
-        return_status=CERTIFICATE_STATUS, method=method, start="warm", objective_terms=terms,
-        included=included, iterations=0,
+    return read_result(problem, components, named, SolverRun(
+        status=SolveStatus.INFEASIBLE, return_status=CERTIFICATE_STATUS, method=method,
+        start="warm", objective_terms=terms, included=included, iterations=0,
         timings={"certificate": seconds, "warm_start": time.perf_counter() - started},
         solver_stats={"path": "certificate",
                       "message": "limits fail at the devices' extremes (hybrid.feasibility)"},
-        diagnosis=certificate)
+        diagnosis=certificate))

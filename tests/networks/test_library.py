@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import random
+
 import numpy as np
 import pytest
 
@@ -180,10 +182,10 @@ def test_create_net_returns_fresh_copies():
 
 
 def test_unknown_library_name_lists_the_library():
-    with pytest.raises(InputError, match="unknown library feeder 'ieee34'.*ieee33"):
-        create_net("ieee34")
+    with pytest.raises(InputError, match="unknown library feeder 'ieee999'.*ieee33"):
+        create_net("ieee999")
     with pytest.raises(InputError, match="neither a library feeder.*nor an existing"):
-        networks.load("ieee34")
+        networks.load("ieee999")
 
 
 PUBLISHED = {
@@ -246,3 +248,16 @@ def test_ieee_european_lv_is_its_balanced_equivalent(feeders):
     assert feeder.p_load_mw.sum() == pytest.approx(phases, rel=1e-12)
     # per-unit base from the feeder's own 57 kW, not pandapower's 100 MVA
     assert net.sn_mva == 100.0 and feeder.base_mva == 0.1
+
+
+def test_kerber_feeders_are_the_same_on_every_load():
+    """pandapower draws the Kerber nets' branch-out line types from Python's ``random``: the
+    library seeds it, so two loads give the same feeder whatever the caller's random state."""
+    random.seed(1)
+    first = networks.load("kerber-landnetz")
+    random.seed(2)
+    second = networks.load("kerber-landnetz")
+    assert np.array_equal(first.r_pu, second.r_pu) and np.array_equal(first.x_pu, second.x_pu)
+    state = random.getstate()
+    networks.load("kerber-landnetz")
+    assert random.getstate() == state  # the caller's random stream is left as it was
