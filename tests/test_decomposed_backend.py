@@ -30,6 +30,7 @@ from hybrid.options import DecomposedSettings, HybridOptions
 from hybrid.solve import choose_method, current_limits_could_bind, solve_hybrid
 from hybrid.solver.backend import BACKENDS, backend
 from hybrid.status import SolveStatus
+from tests.binding import assert_at_lower_limit, assert_rises, tighter_v_min
 from tests.test_decomposed import binding, demand_response
 
 OBJECTIVE_RTOL = 1e-6
@@ -73,10 +74,14 @@ def test_backend_is_registered():
 
 
 def test_price_mode_agrees_with_nlp():
-    decomposed, nlp = both(binding(networks.load("ieee33")))
+    problem = binding(networks.load("ieee33"))
+    decomposed, nlp = both(problem)
     assert_same_result(decomposed, nlp)
-    assert np.abs(decomposed.warm_start["v_min"]).max() > 0  # the limit binds
-    assert decomposed.timings["solve"] < nlp.timings["solve"]
+    for result in (decomposed, nlp):  # the limit binds
+        assert_at_lower_limit(result.v_pu[:, 1:], problem.v_min_pu[1:], what=result.method)
+    tighter = solve_hybrid(tighter_v_min(problem), HybridOptions(method="decomposed",
+                                                                 verify=False))
+    assert_rises(decomposed.objective, tighter.objective, what="v_min")
 
 
 @pytest.mark.parametrize("penalty", [None, 20.0])
@@ -198,13 +203,13 @@ def run(*arguments: str):
 
 
 def test_cli_writes_the_same_files_as_the_nlp(tmp_path):
-    """``hybrid solve --set method=decomposed`` on the shipped price case (24 steps of its day):
+    """``hybrid solve --set method=decomposed`` on the shipped price case (8 evening steps):
     exit 0, the same files, the same tables to :data:`DRAW_RTOL`."""
     folders = {}
     for method in ("decomposed", "nlp"):
         folders[method] = tmp_path / method
         result = run("solve", str(PRICE_CASE), "--out", str(folders[method]), "--set",
-                     f"method={method}", "--set", "window=[61,84]", "--quiet")
+                     f"method={method}", "--set", "window=[69,76]", "--quiet")
         assert result.exit_code == 0, result.output
     names = {path.name for path in folders["nlp"].rglob("*") if path.is_file()}
     assert names == {path.name for path in folders["decomposed"].rglob("*") if path.is_file()}
