@@ -219,8 +219,8 @@ def test_buses_that_do_not_exist(tmp_path):
 
 
 def test_feeder_that_does_not_exist(tmp_path):
-    path = write_case(tmp_path, replace(VALID, 'source = "ieee33"', 'source = "ieee34"'))
-    assert_bad_input(run_check(path), "feeder.source", "'ieee34' is neither a library feeder")
+    path = write_case(tmp_path, replace(VALID, 'source = "ieee33"', 'source = "ieee999"'))
+    assert_bad_input(run_check(path), "feeder.source", "'ieee999' is neither a library feeder")
 
 
 @pytest.mark.parametrize(("limits", "key", "expected"), [
