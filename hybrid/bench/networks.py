@@ -35,6 +35,7 @@ from rich.table import Table
 
 import networks.reference as reference_module
 from hybrid.bench import write_rows
+from hybrid.bench.threephase import format_value as _format
 from hybrid.bench.threephase import rows as three_phase_rows
 from hybrid.bench.threephase import table as three_phase_table
 from hybrid.cli.console import console as make_console
@@ -176,11 +177,3 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     if json_path is not None:
         write_rows(rows, json_path)
     return rows
-
-
-def _format(value) -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return f"{value:.3g}"
-    return str(value)

@@ -97,12 +97,13 @@ def table(rows_: list[dict]):
     for header in columns.values():
         table_.add_column(header, justify="right")
     for row in rows_:
-        table_.add_row(*(_format(row[c] * 1e3 if c.endswith("_s") else row[c])
+        table_.add_row(*(format_value(row[c] * 1e3 if c.endswith("_s") else row[c])
                          for c in columns))
     return table_
 
 
-def _format(value) -> str:
+def format_value(value) -> str:
+    """A table cell: ``-`` for none, three significant digits for a float."""
     if value is None:
         return "-"
     if isinstance(value, float):
