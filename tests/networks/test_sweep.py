@@ -150,3 +150,54 @@ def test_bad_inputs_name_step_and_bus(ieee33):
         power_flow(ieee33, p_mw, q_mvar[:2])
     with pytest.raises(InputError, match="on_failure"):
         power_flow(ieee33, p_mw, q_mvar, on_failure="ignore")
+
+
+@pytest.mark.parametrize("reversed_trafo", [False, True])
+def test_head_import_with_root_load_and_shunt_matches_pandapower(reversed_trafo):
+    """The import at the root, active and reactive, with a load at the root bus and the
+    magnetising and charging shunts: the sweep's ``p_head_mw``/``q_head_mvar`` equal
+    pandapower's external grid to 1e-8 MW (Mvar) and add up to the loads plus the losses."""
+    rng = np.random.default_rng(11 + reversed_trafo)
+    feeder = feeder_from_ppc(trafo_tree_net(rng, 8, reversed_trafo=reversed_trafo))
+    p_mw, q_mvar = random_load_profiles(feeder, 4, rng)
+    p_mw[:, 0], q_mvar[:, 0] = 0.03, 0.02  # load at the root bus itself
+    sweep = power_flow(feeder, p_mw, q_mvar)
+    reference = reference_power_flow(feeder, p_mw, q_mvar)
+    assert np.abs(sweep.p_head_mw - reference.p_head_mw).max() < 1e-8
+    assert np.abs(sweep.q_head_mvar - reference.q_head_mvar).max() < 1e-8
+    assert np.abs(sweep.p_head_mw - p_mw.sum(axis=1) - sweep.losses_mw).max() < 1e-8
+
+
+def test_argument_bounds_and_the_result_record(ieee33):
+    """``tol_v_pu`` must be positive and ``max_iter`` at least 1 (both named in the error); one
+    sweep is allowed; the result says what it is."""
+    p_mw = ieee33.p_load_mw[None, :]
+    q_mvar = ieee33.q_load_mvar[None, :]
+    for tol, max_iter in ((0.0, 10), (-1e-9, 10), (1e-9, 0)):
+        with pytest.raises(InputError, match=rf"tol_v_pu must be > 0 and max_iter >= 1, got "
+                                             rf"{tol}, {max_iter}"):
+            power_flow(ieee33, p_mw, q_mvar, tol_v_pu=tol, max_iter=max_iter)
+    one = power_flow(ieee33, p_mw, q_mvar, max_iter=1, on_failure="flag")
+    assert one.iterations.tolist() == [1] and not one.converged.any()
+    result = power_flow(ieee33, p_mw, q_mvar)
+    assert result.method == "sweep" and 0 <= result.max_mismatch < 1e-10
+    assert result.iterations.dtype.kind == "i" and result.info["tol_v_pu"] == 1e-12
+    assert {"tol_v_pu", "max_iter"} <= set(result.info)
+
+
+def test_iterations_stop_at_the_limit_or_at_convergence(ieee33):
+    """A step stops at the first sweep whose largest voltage change is below the tolerance:
+    with ``max_iter`` one short of that count it is flagged unconverged after exactly
+    ``max_iter`` sweeps, with NaN values; with exactly that count it converges."""
+    p_mw = np.vstack([ieee33.p_load_mw, 2.0 * ieee33.p_load_mw])
+    q_mvar = np.vstack([ieee33.q_load_mvar, 2.0 * ieee33.q_load_mvar])
+    free = power_flow(ieee33, p_mw, q_mvar)
+    needed = int(free.iterations.max())
+    assert free.converged.all() and needed > 2
+    short = power_flow(ieee33, p_mw, q_mvar, max_iter=needed - 1, on_failure="flag")
+    slow = int(np.argmax(free.iterations))
+    assert not short.converged[slow] and short.iterations[slow] == needed - 1
+    assert np.isnan(short.v_pu[slow]).all()
+    exact = power_flow(ieee33, p_mw, q_mvar, max_iter=needed)
+    assert exact.converged.all() and np.array_equal(exact.iterations, free.iterations)
+    assert np.array_equal(exact.v_pu, free.v_pu)
