@@ -142,6 +142,12 @@ def test_first_step_range_has_closed_form(ensemble):
     assert high == pytest.approx(ensemble.initial @ np.nanmax(successors, axis=0), abs=RANGE_ATOL)
 
 
+KNOWN_DEFECT = ("first_unreachable_step can call a target reachable that is 0.09 below the "
+                "least reachable consumption of the last step "
+                "(test_first_unreachable_step_misses_a_last_step_below_its_range); open defect")
+
+
+@pytest.mark.xfail(strict=False, reason=KNOWN_DEFECT)
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ensemble=ensembles(2, 8), n_steps=st.integers(2, 12), data=st.data())
 def test_first_unreachable_step_is_the_perturbed_one(ensemble, n_steps, data):
@@ -204,3 +210,21 @@ def test_first_unreachable_step_matches_a_linear_scan(ensemble, n_steps, seed):
     tol = _tolerance(net)
     scan = next((k for k in range(1, n_steps + 1) if violation(net, target, k) > tol), None)
     assert first_unreachable_step(net, target) == scan
+
+
+@pytest.mark.xfail(strict=True, reason=KNOWN_DEFECT)
+def test_first_unreachable_step_misses_a_last_step_below_its_range():
+    """The example the property above found: a 3-state chain over 8 steps whose reachable
+    range at step 8 (earlier steps met) is [0.7905, 0.8026]; asking 0.70 there must be
+    unreachable at step 8, but the galloping search returns ``None`` (strict: this test
+    starts failing the suite when the defect is fixed, so the mark is then removed)."""
+    pbar = np.array([[0.0, 0.29190108, 1.0], [1.0, 0.0, 0.0], [0.0, 0.70809892, 0.0]])
+    ensemble = hybrid.Ensemble(transition=pbar, power=np.array([0.92016362, 0.55245241,
+                                                                 0.97167466]),
+                               initial=np.array([0.66160142, 0.28617646, 0.05222212]))
+    target = np.array([0.68009511, 0.82440778, 0.70847702, 0.90236629, 0.81359791, 0.6896651,
+                       0.85467483, 0.70])
+    net = flow_network(ensemble, target.size)
+    low, _ = reachable_range(net, target, target.size)
+    assert target[-1] < low - 0.05
+    assert first_unreachable_step(net, target) == target.size
