@@ -11,7 +11,7 @@ from hybrid.decomposed.dual import Evaluation, Linearisation
 from hybrid.decomposed.reduced import ReducedProblem
 from hybrid.decomposed.solution import DecomposedSolution
 from hybrid.errors import InputError
-from hybrid.model.formulations.branch_flow import branch_elements, bus_elements
+from hybrid.model.formulations.base import branch_elements, bus_elements
 from hybrid.problem import HybridProblem
 from hybrid.results import Diagnosis, violation_rows
 from hybrid.status import SolveStatus

@@ -141,10 +141,6 @@ class NetworkProblem(FeederSet):
         return self.feeders[0].step_hours
 
     @property
-    def start_hour(self) -> float:
-        return self.feeders[0].start_hour
-
-    @property
     def price_per_mwh(self) -> np.ndarray:
         return self.feeders[0].price_per_mwh
 
