@@ -303,9 +303,10 @@ limit binds at 2 bus-steps, margins up to 1.3e-3 pu."""
 def test_operate_with_a_risk_limit_realises_its_violation_probability(test_seed):
     """``operate`` under ``violation_probability = 0.2`` with forecast errors, 100 days. The
     open loop broadcasts the risk-limited plan: where its tightened limit binds, the share of
-    days below v_min is within 4 standard errors (0.16) of 0.2 (measured 0.13 and 0.18 over 60
-    days), not merely below it; the closed loop, re-planned from measured states, does no worse
-    than that bound anywhere."""
+    days below v_min is within 4 standard errors (0.16) of 0.2, not merely below it; the closed
+    loop, re-planned from measured states, does no worse than that bound anywhere. Measured at
+    three seeds: 0.13-0.15 at the first binding step, 0.16-0.19 at the last (each run's initial
+    fleet a multinomial draw from rho0, the law the risk model assumes)."""
     from hybrid.forecast import ForecastError
     from hybrid.solve import solve_hybrid
 

@@ -27,8 +27,12 @@ bus correlation). The open loop keeps the day-ahead forecast (the problem's valu
 Fleet size: ensemble ``i`` of ``n_i`` (possibly fractional) devices is simulated by
 ``N_i = max(1, round(fleet_scale * n_i))`` devices, each standing for ``n_i / N_i`` of them
 (:func:`hybrid.operation.fleet.device_weight`'s convention), so its realised draw is
-``n_i * (counts / N_i) @ power``; the initial counts are ``rho0`` rounded
-(:func:`hybrid.device_sampling.rounded_counts`). ``fleet_scale = 1`` is the fleet itself; a large
+``n_i * (counts / N_i) @ power``. The initial counts are multinomial ``(N_i, rho0)``, drawn
+once per run and shared by both loops (:func:`initial_rng`): every device starts in a state
+drawn from ``rho0``, as in :mod:`hybrid.operation.simulate`, so that its state during step ``k``
+of the open loop is distributed as ``rho[k]`` exactly, the law that the risk limit
+(:mod:`hybrid.operation.risk`) tightens the voltages for; the closed loop measures the drawn
+counts before its first broadcast. ``fleet_scale = 1`` is the fleet itself; a large
 ``fleet_scale`` approaches the mean field (the plan).
 """
 
@@ -40,7 +44,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from hybrid.device_sampling import rounded_counts
 from hybrid.errors import InputError
 from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import step_fleet
@@ -140,6 +143,11 @@ def step_rng(seed: int, run: int, step: int, ensemble: int) -> np.random.Generat
                                                                           ensemble)))
 
 
+def initial_rng(seed: int, run: int) -> np.random.Generator:
+    """The generator of ``run``'s initial fleet: ``SeedSequence(seed, spawn_key=(run, 2))``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 2)))
+
+
 def forecast_rng(seed: int, run: int) -> np.random.Generator:
     """The generator of ``run``'s forecast errors: ``SeedSequence(seed, spawn_key=(run, 0))``."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(run, 0)))
@@ -209,11 +217,12 @@ def operate(problem: HybridProblem, options: HybridOptions | None = None, *,
 
 def _operate_run(operation: Operation, options: HybridOptions, settings: OperationSettings,
                  run: int, progress: StepProgress | None) -> None:
-    """Run ``run`` of both loops from the rounded initial counts; appends to ``operation``'s
-    ``realised`` and ``runs``."""
+    """Run ``run`` of both loops from one multinomial draw of the initial counts; appends to
+    ``operation``'s ``realised`` and ``runs``."""
     problem = operation.problem
     errors = _forecast_errors(problem, settings.forecast, settings.seed, run)
-    initial = [rounded_counts(item.ensemble.initial, int(n))
+    rng = initial_rng(settings.seed, run)
+    initial = [rng.multinomial(int(n), item.ensemble.initial / item.ensemble.initial.sum())
                for item, n in zip(problem.ensembles, operation.fleet_sizes, strict=True)]
     operation.realised.append(_realised(problem, errors))
     operation.runs.append({
