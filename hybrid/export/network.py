@@ -26,6 +26,8 @@ from pathlib import Path
 
 from hybrid.export import signal as _signal
 from hybrid.export.atomic import atomic_folder
+from hybrid.export.bulk import paused_gc
+from hybrid.export.csv_text import write_csv
 from hybrid.export.network_figures import OVERVIEW_FILE, overview_figure
 from hybrid.export.network_report import network_report_html
 from hybrid.export.network_tables import (
@@ -37,7 +39,6 @@ from hybrid.export.network_tables import (
     network_table,
 )
 from hybrid.export.writer import (
-    CSV_FLOAT_FORMAT,
     REPORT_FILE,
     SUMMARY_FILE,
     _write_all,
@@ -62,7 +63,7 @@ def write_network_results(result: NetworkResult, out_dir: str | Path, *,
                              overwrite=overwrite)
     chosen = check_formats(formats)
     out_dir = check_destination(out_dir, overwrite)
-    with atomic_folder(out_dir) as staging:
+    with paused_gc(), atomic_folder(out_dir) as staging:
         _write_network(result, staging, chosen, figures)
     return out_dir
 
@@ -76,9 +77,8 @@ def _write_network(result: NetworkResult, folder: Path, formats: tuple[str, ...]
         _write_all(feeder, sub, (), figures, None)  # its own signal is the network's
         summaries.append(json.loads((sub / SUMMARY_FILE).read_text(encoding="utf-8")))
     for name, table in combined_tables(result).items():
-        table.to_csv(folder / name, index=False, float_format=CSV_FLOAT_FORMAT)
-    network_table(result).to_csv(folder / NETWORK_FILE, index=False,
-                                 float_format=CSV_FLOAT_FORMAT)
+        write_csv(table, folder / name)
+    write_csv(network_table(result), folder / NETWORK_FILE)
     if result.ok:  # a broadcast signal only when the whole network is verified
         write_signal(network_signal(result), folder, formats)
     figure_paths = []

@@ -19,9 +19,10 @@ import pandas as pd
 
 from hybrid.errors import InputError
 from hybrid.export.atomic import write_bytes_atomic, write_text_atomic
+from hybrid.export.csv_text import csv_text
 from hybrid.export.simulation_figures import import_fan_figure, violation_figure
 from hybrid.export.tables import json_ready
-from hybrid.export.writer import CSV_FLOAT_FORMAT, REPORT_FILE
+from hybrid.export.writer import REPORT_FILE
 from hybrid.operation.simulate import Simulation
 
 SIMULATION_CSV = "simulation.csv"
@@ -79,8 +80,7 @@ def write_simulation(simulations: Sequence[Simulation], out_dir: str | Path,
     written = []
     for name, table in ((SIMULATION_CSV, simulation_table(simulations)),
                         (IMPORT_CSV, import_table(simulations))):
-        write_text_atomic(out_dir / name, table.to_csv(index=False,
-                                                       float_format=CSV_FLOAT_FORMAT))
+        write_text_atomic(out_dir / name, csv_text(table))
         written.append(out_dir / name)
     summary = simulation_summary(simulations)
     write_text_atomic(out_dir / SIMULATION_JSON,

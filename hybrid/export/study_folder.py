@@ -17,11 +17,11 @@ import pandas as pd
 
 from hybrid.errors import InputError
 from hybrid.export.atomic import atomic_folder, write_text_atomic
+from hybrid.export.csv_text import csv_text
 
 SUMMARY_CSV = "summary.csv"
 SUMMARY_JSON = "summary.json"
 VARIANTS = "variants"
-CSV_FLOAT_FORMAT = "%.12g"
 IDENTITY = ("case", "sweeps", "settings", "elastic", "variant_names")
 """The ``summary.json`` fields that a resumed study must share with the folder's."""
 
@@ -114,7 +114,7 @@ class StudyFolder:
             return
         table = self.table()
         write_text_atomic(self.out_dir / SUMMARY_CSV,
-                          table.to_csv(index=False, float_format=CSV_FLOAT_FORMAT))
+                          csv_text(table))
         done = [name for name in self.names if name in self.rows]
         document = {
             **self.identity,

@@ -20,6 +20,9 @@ from hybrid.export import report as _report
 from hybrid.export import signal as _signal
 from hybrid.export import tables as _tables
 from hybrid.export.atomic import atomic_folder
+from hybrid.export.background import figures_beside
+from hybrid.export.bulk import paused_gc
+from hybrid.export.csv_text import write_csv
 from hybrid.export.figures import write_figures  # matplotlib only when drawing
 from hybrid.export.problem_json import PROBLEM_FILE, problem_document
 from hybrid.results import HybridResult
@@ -36,8 +39,6 @@ TABLE_FILES = {
     "substation.csv": _tables.substation_table,
 }
 DIAGNOSIS_FILE = "diagnosis.csv"
-CSV_FLOAT_FORMAT = "%.12g"
-"""12 significant digits: far below every tolerance of the checks, a third smaller files."""
 
 
 def write_results(result: HybridResult, out_dir: str | Path, *,
@@ -73,7 +74,7 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
     if figures and states_buses is not None:
         _check_state_buses(result, states_buses)
 
-    with atomic_folder(out_dir) as staging:
+    with paused_gc(), atomic_folder(out_dir) as staging:
         _write_all(result, staging, chosen, figures, states_buses)
     return out_dir
 
@@ -81,22 +82,17 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
 def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], figures: bool,
                states_buses: Sequence[int] | None) -> None:
     """Every output file into ``folder`` (the summary and the report last)."""
-    for name, table in TABLE_FILES.items():
-        table(result).to_csv(folder / name, index=False, float_format=CSV_FLOAT_FORMAT)
-    diagnosis = _tables.diagnosis_table(result)
-    if diagnosis is not None:
-        diagnosis.to_csv(folder / DIAGNOSIS_FILE, index=False, float_format=CSV_FLOAT_FORMAT)
-
-    if result.ok:  # a broadcast signal only from a verified solution
-        write_signal(_signal.signal_document(result), folder, formats)
-    if result.solved:  # what a simulation of the schedule needs beside the signal
-        with open(folder / PROBLEM_FILE, "w", encoding="utf-8") as handle:
-            json.dump(problem_document(result), handle, allow_nan=False)
-
-    figure_paths = []
+    job = None
     if figures:
-
-        figure_paths = write_figures(result, folder, states_buses)
+        job = figures_beside(lambda: write_figures(result, folder, states_buses),
+                             int(result.n_steps) * int(result.feeder.n_buses))
+    try:
+        _write_data(result, folder, formats)
+    except BaseException:
+        if job is not None:
+            job.cancel()
+        raise
+    figure_paths = [] if job is None else job.paths()
 
     summary = _tables.summary_dict(result)
     files = sorted([p.name for p in folder.iterdir()] + [SUMMARY_FILE, REPORT_FILE])
@@ -107,6 +103,21 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     page = _report.report_html(result, summary, figure_paths,
                                [name for name in files if name != REPORT_FILE])
     (folder / REPORT_FILE).write_text(page, encoding="utf-8")
+
+
+def _write_data(result: HybridResult, folder: Path, formats: tuple[str, ...]) -> None:
+    """The tables, the broadcast signal (of a verified solution) and ``problem.json``."""
+    for name, table in TABLE_FILES.items():
+        write_csv(table(result), folder / name)
+    diagnosis = _tables.diagnosis_table(result)
+    if diagnosis is not None:
+        write_csv(diagnosis, folder / DIAGNOSIS_FILE)
+
+    if result.ok:  # a broadcast signal only from a verified solution
+        write_signal(_signal.signal_document(result), folder, formats)
+    if result.solved:  # what a simulation of the schedule needs beside the signal
+        with open(folder / PROBLEM_FILE, "w", encoding="utf-8") as handle:
+            json.dump(problem_document(result), handle, allow_nan=False)
 
 
 def write_signal(document: dict, folder: Path, formats: tuple[str, ...]) -> None:
