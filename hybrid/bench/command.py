@@ -81,13 +81,13 @@ def write_case(folder: Path, n_buses: int, v_min_pu: float) -> Path:
 
 def binding_case(folder: Path, n_buses: int) -> tuple[Path, float]:
     """Write the instance with a limit :data:`V_MIN_MARGIN_PU` above the free day's lowest
-    voltage; returns the case file and that limit, pu."""
+    voltage; returns the case file and that limit, pu (to the 6 decimals written)."""
     pp.to_json(synthetic_net(n_buses, seed=0), str(folder / "net.json"))
     free = load_case(write_case(folder, n_buses, 0.8)).problem()
     solution = solve_decomposed(free)
     if solution.status != "optimal":
         raise RuntimeError(f"the free day is {solution.status}: {solution.message}")
-    v_min = float(np.sqrt(solution.values["v"]).min()) + V_MIN_MARGIN_PU
+    v_min = round(float(np.sqrt(solution.values["v"]).min()) + V_MIN_MARGIN_PU, 6)
     return write_case(folder, n_buses, v_min), v_min
 
 
