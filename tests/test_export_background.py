@@ -1,4 +1,5 @@
-"""Figures drawn in a forked child, and the garbage collector paused while a folder is written."""
+"""Writing large results: figures drawn in a forked child, the garbage collector paused, the
+progress of the write reported."""
 
 from __future__ import annotations
 
@@ -71,7 +72,7 @@ def test_a_failure_while_the_child_draws_leaves_no_folder(tmp_path, monkeypatch)
         cancelled.append(job._process is not None and job._process.is_alive())
         real_cancel(job)
 
-    def broken(result, folder, formats):
+    def broken(result, folder, formats, progress):
         raise OSError("disk full")
 
     monkeypatch.setattr(background.FigureJob, "cancel", spy)
@@ -82,8 +83,10 @@ def test_a_failure_while_the_child_draws_leaves_no_folder(tmp_path, monkeypatch)
     assert cancelled == [True]
     assert list(tmp_path.iterdir()) == []
     monkeypatch.setattr(writer, "_write_data", real_data)
-    out = writer.write_results(result, tmp_path / "out")
+    seen = []
+    out = writer.write_results(result, tmp_path / "out", progress=seen.append)
     assert {p.name for p in out.glob("*.png")} == set(FIGURE_FILES.values())
+    assert seen == ["figures", *writer.TABLE_FILES, "signal", "problem.json"]
 
 
 def test_the_collector_is_paused_inside_and_back_after_an_error():

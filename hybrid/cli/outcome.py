@@ -52,6 +52,22 @@ def solver_progress(quiet: bool, title: str) -> Iterator:
         yield progress
 
 
+@contextlib.contextmanager
+def write_progress(quiet: bool, out_dir: Path) -> Iterator:
+    """A live status line naming the file being written into ``out_dir`` (nothing if quiet).
+
+    Yields the ``progress(name)`` callback of :func:`hybrid.export.write_results` (``None``
+    when quiet)."""
+    if quiet:
+        yield None
+        return
+    with make_console(stderr=True).status(f"writing {out_dir}") as status:
+        def progress(name: str) -> None:
+            status.update(f"writing {out_dir}: {name}")
+
+        yield progress
+
+
 def print_outcome(result: HybridResult, out_dir: Path | None, quiet: bool) -> None:
     """The headline figures, failed checks and any diagnosis (diagnosis and failures always)."""
     console = make_console(stderr=True)

@@ -15,6 +15,7 @@ from hybrid.cli.outcome import (
     parse_overrides,
     print_network_outcome,
     solver_progress,
+    write_progress,
 )
 from hybrid.export.network import write_network_results
 from hybrid.export.writer import check_destination, check_formats
@@ -60,6 +61,8 @@ def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: 
         with solver_progress(quiet, f"solving {loaded.name}") as progress:
             result = solve_network(network, options, scheduler=scheduler, n_workers=workers,
                                    progress=progress)
-        write_network_results(result, out_dir, formats=formats, figures=not no_figures)
+        with write_progress(quiet, out_dir) as progress:
+            write_network_results(result, out_dir, formats=formats, figures=not no_figures,
+                                  progress=progress)
     print_network_outcome(result, out_dir, quiet)
     sys.exit(network_exit_code(result))

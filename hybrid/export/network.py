@@ -41,9 +41,11 @@ from hybrid.export.network_tables import (
 from hybrid.export.writer import (
     REPORT_FILE,
     SUMMARY_FILE,
+    Progress,
     _write_all,
     check_destination,
     check_formats,
+    no_progress,
     write_results,
     write_signal,
 )
@@ -52,34 +54,40 @@ from hybrid.results.network import NetworkResult
 
 def write_network_results(result: NetworkResult, out_dir: str | Path, *,
                           formats: Iterable[str] = ("json",), figures: bool = True,
-                          overwrite: bool = True) -> Path:
+                          overwrite: bool = True, progress: Progress | None = None) -> Path:
     """Write ``result`` into ``out_dir`` atomically (see the module docstring) and return it.
 
-    ``formats``, ``figures``, ``overwrite`` as :func:`hybrid.export.write_results`; the
-    broadcast signal is written only when the whole network is verified (``result.ok``).
+    ``formats``, ``figures``, ``overwrite``, ``progress`` as
+    :func:`hybrid.export.write_results` (a feeder's files reported as
+    ``feeders/<folder>/<file>``); the broadcast signal is written only when the whole network
+    is verified (``result.ok``).
     """
     if len(result.feeders) == 1 and not result.coupled:
         return write_results(result.feeders[0], out_dir, formats=formats, figures=figures,
-                             overwrite=overwrite)
+                             overwrite=overwrite, progress=progress)
     chosen = check_formats(formats)
     out_dir = check_destination(out_dir, overwrite)
     with paused_gc(), atomic_folder(out_dir) as staging:
-        _write_network(result, staging, chosen, figures)
+        _write_network(result, staging, (chosen, figures), progress or no_progress)
     return out_dir
 
 
-def _write_network(result: NetworkResult, folder: Path, formats: tuple[str, ...],
-                   figures: bool) -> None:
+def _write_network(result: NetworkResult, folder: Path, what: tuple[tuple[str, ...], bool],
+                   progress: Progress) -> None:
+    formats, figures = what
     summaries = []
     for feeder in result.feeders:
         sub = folder / FEEDERS_FOLDER / feeder_folder(feeder.feeder.name)
         sub.mkdir(parents=True)
-        _write_all(feeder, sub, (), figures, None)  # its own signal is the network's
+        _write_all(feeder, sub, ((), figures, None),  # its own signal is the network's
+                   lambda name, at=sub.name: progress(f"{FEEDERS_FOLDER}/{at}/{name}"))
         summaries.append(json.loads((sub / SUMMARY_FILE).read_text(encoding="utf-8")))
     for name, table in combined_tables(result).items():
+        progress(name)
         write_csv(table, folder / name)
     write_csv(network_table(result), folder / NETWORK_FILE)
     if result.ok:  # a broadcast signal only when the whole network is verified
+        progress("signal")
         write_signal(network_signal(result), folder, formats)
     figure_paths = []
     if figures:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from hybrid.errors import InputError
@@ -39,11 +39,14 @@ TABLE_FILES = {
     "substation.csv": _tables.substation_table,
 }
 DIAGNOSIS_FILE = "diagnosis.csv"
+Progress = Callable[[str], None]
+"""A progress callback: called with the name of what is about to be written."""
 
 
 def write_results(result: HybridResult, out_dir: str | Path, *,
                   formats: Iterable[str] = ("json",), figures: bool = True,
-                  states_buses: Sequence[int] | None = None, overwrite: bool = True) -> Path:
+                  states_buses: Sequence[int] | None = None, overwrite: bool = True,
+                  progress: Progress | None = None) -> Path:
     """Write ``result`` into ``out_dir`` atomically and return ``out_dir``.
 
     Parameters
@@ -60,6 +63,9 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
         ensemble buses with the lowest voltage.
     overwrite:
         Replace an existing ``out_dir``; with ``False`` an existing folder is an error.
+    progress:
+        Called with the name of each file (or ``"figures"``) before it is written, for a
+        status line on long writes.
 
     Raises
     ------
@@ -75,19 +81,24 @@ def write_results(result: HybridResult, out_dir: str | Path, *,
         _check_state_buses(result, states_buses)
 
     with paused_gc(), atomic_folder(out_dir) as staging:
-        _write_all(result, staging, chosen, figures, states_buses)
+        _write_all(result, staging, (chosen, figures, states_buses), progress)
     return out_dir
 
 
-def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], figures: bool,
-               states_buses: Sequence[int] | None) -> None:
-    """Every output file into ``folder`` (the summary and the report last)."""
+def _write_all(result: HybridResult, folder: Path,
+               what: tuple[tuple[str, ...], bool, Sequence[int] | None],
+               progress: Progress | None = None) -> None:
+    """Every output file into ``folder`` (the summary and the report last); ``what`` is the
+    signal's formats, whether to draw the figures and the buses of the states figure."""
+    formats, figures, states_buses = what
+    progress = progress or no_progress
     job = None
     if figures:
+        progress("figures")
         job = figures_beside(lambda: write_figures(result, folder, states_buses),
                              int(result.n_steps) * int(result.feeder.n_buses))
     try:
-        _write_data(result, folder, formats)
+        _write_data(result, folder, formats, progress)
     except BaseException:
         if job is not None:
             job.cancel()
@@ -105,17 +116,25 @@ def _write_all(result: HybridResult, folder: Path, formats: tuple[str, ...], fig
     (folder / REPORT_FILE).write_text(page, encoding="utf-8")
 
 
-def _write_data(result: HybridResult, folder: Path, formats: tuple[str, ...]) -> None:
+def no_progress(name: str) -> None:
+    """No progress display."""
+
+
+def _write_data(result: HybridResult, folder: Path, formats: tuple[str, ...],
+                progress: Progress) -> None:
     """The tables, the broadcast signal (of a verified solution) and ``problem.json``."""
     for name, table in TABLE_FILES.items():
+        progress(name)
         write_csv(table(result), folder / name)
     diagnosis = _tables.diagnosis_table(result)
     if diagnosis is not None:
         write_csv(diagnosis, folder / DIAGNOSIS_FILE)
 
     if result.ok:  # a broadcast signal only from a verified solution
+        progress("signal")
         write_signal(_signal.signal_document(result), folder, formats)
     if result.solved:  # what a simulation of the schedule needs beside the signal
+        progress(PROBLEM_FILE)
         with open(folder / PROBLEM_FILE, "w", encoding="utf-8") as handle:
             json.dump(problem_document(result), handle, allow_nan=False)
 
