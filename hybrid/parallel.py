@@ -9,7 +9,8 @@ return the verified result.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 
@@ -27,20 +28,14 @@ def run_all(function: Callable[..., Any], jobs: Sequence[tuple], scheduler: str 
     local cluster is shut down before the exception propagates.
     """
     # lazy: dask is loaded only for parallel runs
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import as_completed
 
     if not jobs:
         return []
     cluster = client = None
     futures: dict = {}
     try:
-        if scheduler is None:
-            workers = n_workers or max(1, min(os.cpu_count() or 1, len(jobs)))
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=":0")
-            client = Client(cluster)
-        else:
-            client = Client(scheduler)
+        client, cluster = _client(scheduler, n_workers, len(jobs))
         for index, job in enumerate(jobs):
             future = client.submit(function, *job, key=f"{key}-{index}", pure=False)
             futures[future] = index
@@ -61,3 +56,49 @@ def run_all(function: Callable[..., Any], jobs: Sequence[tuple], scheduler: str 
         if cluster is not None:
             cluster.close()
     return results
+
+
+def _client(scheduler: str | None, n_workers: int | None, n_jobs: int) -> tuple[Any, Any]:
+    """A Dask client of the scheduler at ``scheduler``, or of a new local cluster of
+    ``n_workers`` single-threaded processes (default: the cores, at most ``n_jobs``), and that
+    cluster (``None`` for a scheduler's)."""
+    # lazy: dask is loaded only for parallel runs
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler is not None:
+        return Client(scheduler), None
+    workers = n_workers or max(1, min(os.cpu_count() or 1, n_jobs))
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=":0")
+    try:
+        return Client(cluster), cluster
+    except BaseException:
+        cluster.close()
+        raise
+
+
+@contextmanager
+def cluster_map(scheduler: str | None = None, n_workers: int | None = None,
+                n_jobs: int = 1) -> Iterator[Callable[[Callable, Sequence[tuple]], list]]:
+    """A ``mapper(function, jobs) -> [function(*job) for job in jobs]`` (input order) that runs
+    the jobs on one Dask cluster for as long as the ``with`` block lasts: the scheduler at
+    ``scheduler``, or a local cluster of ``n_workers`` processes (default: the cores, at most
+    ``n_jobs``), shut down on leaving. The coupled feeders' solves of every top iteration go
+    through it (:func:`hybrid.solve.solve_network`). ``function`` must be defined at module
+    level."""
+    client, cluster = _client(scheduler, n_workers, n_jobs)
+
+    def mapper(function: Callable, jobs: Sequence[tuple]) -> list:
+        futures = [client.submit(function, *job, pure=False) for job in jobs]
+        try:
+            return client.gather(futures)
+        except BaseException:
+            client.cancel(futures, force=True)
+            raise
+
+    try:
+        yield mapper
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

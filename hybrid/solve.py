@@ -13,9 +13,14 @@ margins); every other problem by the solve chain :func:`hybrid.solver.chain.solv
   (:func:`hybrid.parallel.run_all`: local processes, or an existing scheduler) when there are
   several, in this process otherwise;
 * **coupled feeders** (one request on the sum of the imports) are one problem: the backend
-  solves the whole network at once (the NLP backend: one NLP with every feeder in its own scope
-  plus the request on the sum, :mod:`hybrid.model.components.feeders`), exactly; then every
-  feeder's result is verified on its own and the request on the sum is checked
+  solves the whole network at once, exactly (the decomposed backend, ``auto``'s choice: every
+  feeder apart at the request's price, coordinated at the top,
+  :mod:`hybrid.decomposed.coupled`, the feeders' solves on a Dask cluster when ``scheduler``
+  or ``n_workers > 1`` is given, else in this process; the NLP backend: one NLP with every
+  feeder in its own scope plus the request on the sum,
+  :mod:`hybrid.model.components.feeders`). Under ``auto`` a decomposed solve that neither
+  converges nor ends infeasible is solved again by the NLP, as a single feeder's is. Then
+  every feeder's result is verified on its own and the request on the sum is checked
   (:func:`hybrid.verify.network_checks`).
 """
 
@@ -27,11 +32,13 @@ from collections.abc import Callable, Sequence
 from hybrid.errors import InputError
 from hybrid.operation.risk import solve_risk_limited
 from hybrid.options import HybridOptions
-from hybrid.parallel import run_all
+from hybrid.parallel import cluster_map, run_all
 from hybrid.problem import HybridProblem, NetworkProblem
 from hybrid.results import HybridResult, NetworkResult, worst_status
 from hybrid.solver.backend import Progress, backend
 from hybrid.solver.chain import choose_method, current_limits_could_bind, solve_verified
+from hybrid.solver.decomposed import DecomposedBackend
+from hybrid.status import USABLE, SolveStatus
 from hybrid.verify import network_checks, verify
 
 __all__ = ["choose_method", "current_limits_could_bind", "solve_all", "solve_hybrid",
@@ -71,9 +78,10 @@ def solve_network(network: NetworkProblem, options: HybridOptions | None = None,
     for a failed solve: read ``result.status`` and ``result.ok``.
 
     ``scheduler``, ``n_workers``: the Dask cluster of independent feeders (``n_workers=1``
-    solves them one after the other in this process); ``progress`` is passed to the solver
-    of a single or coupled problem; ``on_feeder(index, result)`` is called as each
-    independent feeder finishes.
+    solves them one after the other in this process), and of coupled feeders' decomposed
+    solves when either is given (``n_workers > 1``; by default those run in this process);
+    ``progress`` is passed to the solver of a single or coupled problem;
+    ``on_feeder(index, result)`` is called as each independent feeder finishes.
     """
     options = HybridOptions() if options is None else options
     if network.coupled:
@@ -81,7 +89,7 @@ def solve_network(network: NetworkProblem, options: HybridOptions | None = None,
             raise InputError("limits.violation_probability: risk-limited voltages are solved "
                              "feeder by feeder; feeders coupled by a request on the sum of "
                              "their imports are not supported yet")
-        return _solve_coupled(network, options, progress)
+        return _solve_coupled(network, options, progress, scheduler, n_workers)
     jobs = [(problem, options) for problem in network.feeders]
     started = time.perf_counter()
     if len(jobs) == 1 or n_workers == 1:
@@ -105,10 +113,27 @@ def solve_network(network: NetworkProblem, options: HybridOptions | None = None,
     )
 
 
-def _solve_coupled(network: NetworkProblem, options: HybridOptions,
-                   progress: Progress | None) -> NetworkResult:
+def _solve_coupled(network: NetworkProblem, options: HybridOptions, progress: Progress | None,
+                   scheduler: str | None, n_workers: int | None) -> NetworkResult:
     started = time.perf_counter()
-    result = backend(choose_method(network, options)).solve(network, options, (), progress)
+    method = choose_method(network, options)
+    if method != "decomposed":
+        result = backend(method).solve(network, options, (), progress)
+    elif scheduler is not None or (n_workers or 1) > 1:
+        with cluster_map(scheduler, n_workers, len(network.feeders)) as mapper:
+            result = DecomposedBackend().solve(network, options, (), progress, mapper)
+    else:
+        result = DecomposedBackend().solve(network, options, (), progress)
+    if (options.method == "auto" and method == "decomposed"
+            and result.status not in (*USABLE, SolveStatus.INFEASIBLE)):
+        # auto: a decomposed solve that neither converged nor proved the request (or a
+        # feeder's limits) unattainable is handed to the NLP, as solve_verified does.
+        first = {"return_status": result.return_status,
+                 "seconds": result.timings.get("solve", float("nan")),
+                 "message": result.feeders[0].solver_stats.get("message", "")}
+        result = backend("nlp").solve(network, options, (), progress)
+        for feeder in result.feeders:
+            feeder.solver_stats["fallback_from_decomposed"] = first
     for feeder in result.feeders:
         feeder.verification_skipped = not options.verify
     if result.solved:

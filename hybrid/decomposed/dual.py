@@ -158,8 +158,16 @@ def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: n
                         ) -> np.ndarray:
     """``(C, W)`` ``a_ic``: change of limit ``index[i]`` per kW of one device of ensemble ``c``,
     times its device count (one adjoint pass per limit, at the limit's own step)."""
-    node, step, component, sign = reduced.limits.locate(index)
-    width = index.shape[0]
+    return located_sensitivities(reduced, factor, *reduced.limits.locate(index))
+
+
+def located_sensitivities(reduced: ReducedProblem, factor: Factorisation, node: np.ndarray,
+                          step: np.ndarray, component: np.ndarray, sign: np.ndarray
+                          ) -> np.ndarray:
+    """``(C, W)`` the sensitivities of :func:`limit_sensitivities` for quantities given by
+    their level-order ``node`` (``-1``: the import), ``step``, ``component`` of ``(P, Q, l,
+    v)`` and ``sign`` (each ``(W,)``, as :meth:`Limits.locate` gives them)."""
+    width = node.shape[0]
     weights = np.zeros((reduced.network.tree.n_branches, width, 1, 4))
     on_node = node >= 0
     weights[node[on_node], np.flatnonzero(on_node), 0, component[on_node]] = sign[on_node]
@@ -168,14 +176,13 @@ def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: n
     return reduced.sensitivities(gradient[..., 0], gradient[..., 1], head[:, 0])
 
 
-def dual_hessian(reduced: ReducedProblem, index: np.ndarray, sensitivity: np.ndarray,
+def dual_hessian(reduced: ReducedProblem, step: np.ndarray, sensitivity: np.ndarray,
                  steps: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
-    """``(W, W)`` the dual's Hessian on the working set ``index`` (negative semidefinite) from
-    the sensitivities ``(C, W)`` and each batch's covariance blocks ``(E, K, K)`` at the sorted
-    ``steps`` (which must hold every step of the working set)."""
-    _, step, _, _ = reduced.limits.locate(index)
+    """``(W, W)`` the dual's Hessian on a working set of quantities at ``step`` ``(W,)``
+    (negative semidefinite) from their sensitivities ``(C, W)`` and each batch's covariance
+    blocks ``(E, K, K)`` at the sorted ``steps`` (which must hold every one of ``step``)."""
     position = np.searchsorted(steps, step)
-    hessian = np.zeros((index.shape[0], index.shape[0]))
+    hessian = np.zeros((step.shape[0], step.shape[0]))
     for batch, block in zip(reduced.batches, blocks):
         members = batch.members
         a = sensitivity[members]                                            # (E, W)
@@ -251,7 +258,7 @@ class HessianCache:
             self.computed += 1
         self.uses += 1
         sensitivity = limit_sensitivities(reduced, lin.factor, index)
-        return dual_hessian(reduced, index, sensitivity, self.steps, self.blocks)
+        return dual_hessian(reduced, step, sensitivity, self.steps, self.blocks)
 
 
 def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,

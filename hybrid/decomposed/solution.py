@@ -68,6 +68,12 @@ class DecomposedSolution:
     violation beyond the elastic ones, pu^2 or pu), ``"stationarity"`` (largest consumption
     change of an ensemble's answer to the exact prices, relative to its peak state power)."""
 
+    import_response: np.ndarray | None = None
+    """``(R, R)`` when asked for (``solve_reduced(..., response_steps=...)``): the derivative of
+    the import at those steps in the import price there, pu of import per (money per pu of
+    import over one step), the limits whose multipliers are off their bounds held active
+    (negative semidefinite); ``None`` otherwise."""
+
     @property
     def start(self) -> dict[str, np.ndarray]:
         """What a later solve may start from (``solve_decomposed(..., start=...)`` once shifted

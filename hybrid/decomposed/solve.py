@@ -37,6 +37,7 @@ from hybrid.decomposed.dual import (
     maximise,
 )
 from hybrid.decomposed.reduced import Answer, ReducedProblem
+from hybrid.decomposed.response import import_response
 from hybrid.decomposed.settings import DecomposedSettings
 from hybrid.decomposed.solution import DecomposedSolution
 from hybrid.problem import HybridProblem
@@ -71,11 +72,26 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
     value)`` is called once per linearisation with stage ``"decomposed"`` and the dual value
     there (money; it rises towards the optimum)."""
     settings = DecomposedSettings() if settings is None else settings
-    clock = time.perf_counter
-    started = clock()
+    started = time.perf_counter()
+    reduced = ReducedProblem(problem, settings.penalty)
+    return solve_reduced(reduced, settings, start, progress,
+                         build_seconds=time.perf_counter() - started)
+
+
+def solve_reduced(reduced: ReducedProblem, settings: DecomposedSettings,
+                  start: Mapping[str, np.ndarray] | None = None,
+                  progress: Callable[[str, int, float], None] | None = None,
+                  response_steps: np.ndarray | None = None, build_seconds: float = 0.0
+                  ) -> DecomposedSolution:
+    """:func:`solve_decomposed` of an already built reduced problem (whose ``head_price`` a
+    caller may have set: the coupled feeders' request price, :mod:`hybrid.decomposed.coupled`).
+
+    ``response_steps`` ``(R,)``: 0-based steps at which the solution also reports
+    :attr:`DecomposedSolution.import_response`, the import's sensitivity to ``head_price``
+    there (:func:`hybrid.decomposed.response.import_response`)."""
+    started = time.perf_counter()
     timings = {"build": 0.0, "start": 0.0, "dual": 0.0, "power_flow": 0.0}
     iterations = {"outer": 0, "inner": 0, "dp": 0, "power_flow": 0}
-    reduced = ReducedProblem(problem, settings.penalty)
     mu0 = (np.clip(np.zeros(reduced.limits.size), reduced.limits.lower, reduced.limits.upper)
            if start is None else flat_multipliers(reduced, start))
     cluster = None
@@ -83,8 +99,9 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
 
         cluster = distribute(reduced, settings)
     try:
-        timings["build"] = clock() - started
-        return _iterate(reduced, settings, mu0, start, timings, iterations, progress)
+        timings["build"] = build_seconds + time.perf_counter() - started
+        books = _Books(timings, iterations, time.perf_counter(), response_steps)
+        return _iterate(reduced, settings, mu0, start, progress, books)
     finally:
         if cluster is not None:
             cluster.close()
@@ -94,11 +111,13 @@ def solve_decomposed(problem: HybridProblem, settings: DecomposedSettings | None
 class _Books:
     """The running account of one solve: seconds per stage (``timings``), counts per kind
     (``iterations``: outer, inner, dp, power_flow, hessians) and the ``time.perf_counter()``
-    at which the solve (after the build) began (``started``). The dicts fill as it goes."""
+    at which the solve (after the build) began (``started``). The dicts fill as it goes.
+    ``response_steps``: where the import's response to its price is reported (or ``None``)."""
 
     timings: dict
     iterations: dict
     started: float
+    response_steps: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -116,11 +135,10 @@ class _Stop:
 
 
 def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
-             warm: Mapping | None, timings: dict, iterations: dict, progress: Callable | None
+             warm: Mapping | None, progress: Callable | None, books: _Books
              ) -> DecomposedSolution:
     """The solve after the build: the starting point (natural, then warm), the outer loop, the
     final report."""
-    books = _Books(timings, iterations, time.perf_counter())
     try:
         lin = _natural_point(reduced, books)
     except PowerFlowError as exc:
@@ -366,11 +384,14 @@ def _exact_residual(reduced: ReducedProblem, g: np.ndarray, mu: np.ndarray) -> f
 
 def _finish(reduced: ReducedProblem, lin: Linearisation, ev: Evaluation, status: str,
             message: str, kkt: dict, books: _Books) -> DecomposedSolution:
-    """The assembled solution at ``lin`` with its evaluation ``ev``; ``books`` gains the
-    ``assemble`` and ``solve`` seconds (the solution shares its ``timings``)."""
+    """The assembled solution at ``lin`` with its evaluation ``ev`` (and the import's response
+    at ``books.response_steps``); ``books`` gains the ``assemble`` and ``solve`` seconds (the
+    solution shares its ``timings``)."""
     tick = time.perf_counter()
     solution = solution_of(reduced, lin, ev, status, message, dict(books.iterations),
                            books.timings, kkt)
+    if books.response_steps is not None:
+        solution.import_response = import_response(reduced, lin, ev, books.response_steps)
     books.timings["assemble"] = time.perf_counter() - tick
     books.timings["solve"] = time.perf_counter() - books.started
     return solution

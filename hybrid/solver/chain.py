@@ -31,16 +31,34 @@ def choose_method(problem: HybridProblem, options: HybridOptions,
     """The backend ``options.method`` names; ``"auto"``: the decomposed solver unless the
     problem needs what only the NLP has (:func:`hybrid.solver.decomposed.nlp_only`: a
     formulation other than the exact branch flow, ``extra`` hooks, ``least_violation``,
-    devices that are not Markov ensembles, feeders coupled by a request on their sum) or some
-    schedule could overload a branch
-    (:func:`current_limits_could_bind`). Measured in docs/decomposed.md ("Choosing the
-    method"): elsewhere it is faster than the NLP at every size and agrees with it to 1e-6."""
+    devices that are not Markov ensembles, on any feeder of a network) or it prefers the NLP
+    (:func:`nlp_preferred`: a feeder where some schedule could overload a branch,
+    :func:`current_limits_could_bind`). Feeders coupled by a request on the sum of their
+    imports are the decomposed solver's too (:mod:`hybrid.decomposed.coupled`). Measured in
+    docs/decomposed.md ("Choosing the method"): elsewhere it is faster than the NLP at every
+    size and agrees with it to 1e-6."""
     if options.method != "auto":
         return options.method
 
-    if nlp_only(problem, options, extra) or current_limits_could_bind(problem):
+    if nlp_only(problem, options, extra) or nlp_preferred(problem):
         return "nlp"
     return "decomposed"
+
+
+@singledispatch
+def nlp_preferred(problem: HybridProblem) -> bool:
+    """Whether ``auto`` gives a problem the decomposed solver covers to the NLP all the same:
+    a feeder where some schedule could overload a branch (:func:`current_limits_could_bind`).
+    A coupled network never: its NLP is one problem of every feeder (7 min 54 s on
+    ``lv-schutterwald-hp-winter-dr``, two of whose 14 feeders could overload a transformer,
+    against seconds feeder by feeder), and a decomposed solve that stalls there is handed to
+    the NLP anyway (:func:`hybrid.solve.solve_network`)."""
+    return current_limits_could_bind(problem)
+
+
+@nlp_preferred.register(NetworkProblem)
+def _network_nlp_preferred(network: NetworkProblem) -> bool:
+    return False
 
 
 @singledispatch

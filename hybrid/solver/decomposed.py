@@ -12,10 +12,14 @@ The solve chain:
    the components like the NLP's (:func:`hybrid.model.readback.read_result`), so that the
    result, its verification and every export are the same.
 
+Feeders coupled by a request on the sum of their imports (a
+:class:`~hybrid.problem.NetworkProblem` with ``request_mw``) are solved apart at the request's
+price, coordinated at the top: :mod:`hybrid.solver.decomposed_network`.
+
 What only the NLP does (:func:`nlp_only`): formulations that are not the exact branch flow
 (``NetworkFormulation.exact``; the SOC relaxation is not), extra constraint hooks, the
-least-violation point of a proven-infeasible problem, devices that are not Markov ensembles,
-and feeders coupled by a request on the sum of their imports.
+least-violation point of a proven-infeasible problem, and devices that are not Markov
+ensembles (on any feeder of a network).
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import numpy as np
 
 from hybrid.decomposed import solve_decomposed
 from hybrid.decomposed.assemble import terms_of
+from hybrid.decomposed.coupled import Mapper, serial
 from hybrid.decomposed.settings import DECOMPOSED_STATUS
 from hybrid.errors import InputError
 from hybrid.feasibility import infeasibility_certificate
@@ -39,27 +44,37 @@ from hybrid.model.specification import specification
 from hybrid.model.start import start_values
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem, NetworkProblem
-from hybrid.results import HybridResult
+from hybrid.results import HybridResult, NetworkResult
 from hybrid.solver.backend import Progress
+from hybrid.solver.decomposed_network import solve_network_decomposed
 from hybrid.status import CERTIFICATE_STATUS, SolveStatus
 
 
 @singledispatch
 def problem_needs_nlp(problem: HybridProblem) -> list[str]:
     """What in the problem itself (not its options) only the NLP solves, one phrase each (of a
-    network: the coupling by a request on the sum of the imports)."""
+    network: what any of its feeders needs, the request on the sum aside)."""
     reasons = []
     if problem.devices:
         reasons.append("devices that are not Markov ensembles "
                        f"({', '.join(sorted({type(d).__name__ for d in problem.devices}))})")
     if problem.shared_request:
-        reasons.append("a request shared with other feeders")
+        reasons.append(SHARED_REQUEST)
     return reasons
 
 
 @problem_needs_nlp.register(NetworkProblem)
 def _network_needs_nlp(network: NetworkProblem) -> list[str]:
-    return ["feeders coupled by a request on the sum of their imports"]
+    reasons = []
+    for problem in network.feeders:
+        own = [reason for reason in problem_needs_nlp(problem) if reason != SHARED_REQUEST]
+        reasons += [f"feeder {problem.feeder.name!r}: {reason}" for reason in own]
+    return reasons
+
+
+SHARED_REQUEST = "a request shared with other feeders"
+"""Why a feeder with ``shared_request`` solved on its own needs the NLP (in its network it
+does not: the network's request is coordinated by :mod:`hybrid.decomposed.coupled`)."""
 
 
 def nlp_only(problem: HybridProblem, options: HybridOptions,
@@ -83,23 +98,38 @@ class DecomposedBackend:
     status_map = DECOMPOSED_STATUS
 
     def solve(self, problem: HybridProblem, options: HybridOptions, extra: Sequence = (),
-              progress: Progress | None = None) -> HybridResult:
-
+              progress: Progress | None = None, mapper: Mapper = serial
+              ) -> HybridResult | NetworkResult:
+        """The unverified result of ``problem`` (a coupled network's: a
+        :class:`NetworkResult`, its feeders' solves run by ``mapper``)."""
         reasons = nlp_only(problem, options, extra)
         if reasons:
             raise InputError(f"method = 'decomposed' cannot solve {problem.name!r}: it has "
                              f"{'; '.join(reasons)}; use method = 'nlp' (or 'auto')")
-        components = specification(problem, options.formulation)
-        started = time.perf_counter()
-        certificate = infeasibility_certificate(problem)
-        seconds = time.perf_counter() - started
-        if certificate is not None:
-            return _certified(problem, components, certificate, seconds, self.name)
-        settings = dataclasses.replace(options.decomposed, penalty=options.elastic_penalty)
-        solution = solve_decomposed(problem, settings, start=options.decomposed_start,
-                                    progress=progress)
-        return _read(problem, components, solution, seconds, self.name,
-                     warm=options.decomposed_start is not None)
+        return _solve(problem, options, progress, mapper, self.name)
+
+
+@singledispatch
+def _solve(problem: HybridProblem, options: HybridOptions, progress: Progress | None,
+           mapper: Mapper, method: str) -> HybridResult:
+    """One feeder: the certificate, the decomposed solve, the read-back."""
+    components = specification(problem, options.formulation)
+    started = time.perf_counter()
+    certificate = infeasibility_certificate(problem)
+    seconds = time.perf_counter() - started
+    if certificate is not None:
+        return _certified(problem, components, certificate, seconds, method)
+    settings = dataclasses.replace(options.decomposed, penalty=options.elastic_penalty)
+    solution = solve_decomposed(problem, settings, start=options.decomposed_start,
+                                progress=progress)
+    return _read(problem, components, solution, seconds, method,
+                 warm=options.decomposed_start is not None)
+
+
+@_solve.register(NetworkProblem)
+def _solve_network(network: NetworkProblem, options: HybridOptions, progress: Progress | None,
+                   mapper: Mapper, method: str) -> NetworkResult:
+    return solve_network_decomposed(network, options, progress, mapper, method)
 
 
 def _read(problem: HybridProblem, components: list, solution, certificate_seconds: float,
