@@ -56,6 +56,14 @@ REQUEST_TOL_MW = 1e-8
 REPORT_TOL_MW = 1e-7
 """An exact request's step missed by more than this (MW) is a row of the diagnosis."""
 
+LOOSE_ABOVE_MW = 1e-3
+"""While the request's projected residual exceeds this (MW), the feeders are solved to the
+looser :data:`LOOSE_STATIONARITY` (an inexact Newton method: far from the request's price the
+feeders' last digits do not matter); the top iteration ends on full-tolerance solves."""
+
+LOOSE_STATIONARITY = 1e-5
+"""The feeders' ``stationarity_tol`` of the loose solves."""
+
 MAX_TOP = 40
 """Top (request price) iterations before ``"iteration_limit"``."""
 
@@ -111,14 +119,15 @@ class CoupledSolution:
 @dataclass
 class _Top:
     """One top iterate: the price ``nu`` ``(R,)``, the feeders' answers, the sum's residual
-    ``(R,)`` MW, the dual value (money) and the summed import response ``(R, R)`` MW per money
-    per MWh."""
+    ``(R,)`` MW, the dual value (money), the summed import response ``(R, R)`` MW per money
+    per MWh, and whether the feeders were solved to the full tolerances (``exact``)."""
 
     nu: np.ndarray
     answers: list[DecomposedSolution]
     residual: np.ndarray
     value: float
     response: np.ndarray
+    exact: bool = True
 
 
 class _Coordinator:
@@ -142,13 +151,20 @@ class _Coordinator:
         self.counts = dict.fromkeys(("feeder_solves", *FEEDER_COUNTS), 0)
         """Feeder solves, and the sums of the feeders' own iteration counts over all of them."""
 
-    def evaluate(self, nu: np.ndarray, starts: Sequence[Mapping | None]) -> _Top:
+    def evaluate(self, nu: np.ndarray, starts: Sequence[Mapping | None], exact: bool = True
+                 ) -> _Top:
+        """Every feeder at the price ``nu`` from ``starts``, to the full tolerances or (not
+        ``exact``) to :data:`LOOSE_STATIONARITY`."""
         T = self.network.n_steps
+        settings = self.settings
+        if not exact:
+            settings = dataclasses.replace(
+                settings, stationarity_tol=max(settings.stationarity_tol, LOOSE_STATIONARITY))
         jobs = []
         for reduced, base, start in zip(self.reduced, self.bases, starts):
             price = np.zeros(T)
             price[self.steps] = nu * base * self.hours
-            jobs.append((reduced, self.settings, price, start, self.steps))
+            jobs.append((reduced, settings, price, start, self.steps))
         answers = self.mapper(answer_feeder, jobs)
         self.counts["feeder_solves"] += len(jobs)
         for answer in answers:
@@ -161,7 +177,7 @@ class _Coordinator:
                  + self.hours * float(nu @ residual))
         response = sum(a.import_response * base ** 2 * self.hours
                        for a, base in zip(answers, self.bases))
-        return _Top(nu, answers, residual, value, np.asarray(response, dtype=float))
+        return _Top(nu, answers, residual, value, np.asarray(response, dtype=float), exact)
 
     def projected(self, top: _Top) -> np.ndarray:
         """The residual with the components pointing out of the box removed."""
@@ -185,7 +201,7 @@ def solve_coupled(network: NetworkProblem, settings: DecomposedSettings | None =
     build = time.perf_counter() - started
     nu = np.zeros(coordinator.steps.size) if start is None else np.asarray(start, float)
     nu = np.clip(nu, coordinator.lower, coordinator.upper)
-    top = coordinator.evaluate(nu, [None] * len(network.feeders))
+    top = coordinator.evaluate(nu, [None] * len(network.feeders), exact=False)
     status, message, top, count = _iterate(coordinator, top, progress)
     solution = _finish(coordinator, top, status, message, count)
     solution.timings.update(build=build, solve=time.perf_counter() - started - build)
@@ -204,8 +220,11 @@ def _iterate(coordinator: _Coordinator, top: _Top, progress: Callable | None
             return (failed[0].status,
                     f"a feeder's solve ended {failed[0].status!r}: {failed[0].message}",
                     top, iteration)
-        gradient = coordinator.projected(top)
-        if np.abs(gradient).max(initial=0.0) <= REQUEST_TOL_MW:
+        worst = float(np.abs(coordinator.projected(top)).max(initial=0.0))
+        if not top.exact and worst <= LOOSE_ABOVE_MW:
+            top = coordinator.evaluate(top.nu, [a.start for a in top.answers])
+            worst = float(np.abs(coordinator.projected(top)).max(initial=0.0))
+        if worst <= REQUEST_TOL_MW:
             return status_codes.OPTIMAL, "KKT conditions of the network hold", top, iteration
         if iteration == MAX_TOP:
             break
@@ -232,7 +251,7 @@ def _step(coordinator: _Coordinator, top: _Top) -> _Top | None:
     alpha = 1.0
     for _ in range(MAX_HALVINGS):
         nu = np.clip(top.nu + alpha * step, coordinator.lower, coordinator.upper)
-        trial = coordinator.evaluate(nu, starts)
+        trial = coordinator.evaluate(nu, starts, exact=worst <= LOOSE_ABOVE_MW)
         noise = 1e-11 * (abs(top.value) + 1.0)
         if (trial.value - top.value >= ARMIJO * alpha * slope - noise
                 or float(np.abs(coordinator.projected(trial)).max()) <= 0.5 * worst):

@@ -137,19 +137,35 @@ class _Stop:
 def _iterate(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.ndarray,
              warm: Mapping | None, progress: Callable | None, books: _Books
              ) -> DecomposedSolution:
-    """The solve after the build: the starting point (natural, then warm), the outer loop, the
-    final report."""
-    try:
-        lin = _natural_point(reduced, books)
-    except PowerFlowError as exc:
-        return _no_point(reduced, f"the natural consumption has no branch-flow solution: {exc}",
-                         books)
-    if warm is not None:
-        lin = _warm_point(reduced, lin, mu, warm, books)
+    """The solve after the build: the starting point (the given consumptions, else natural
+    then warm), the outer loop, the final report."""
+    lin = _given_point(reduced, warm, books)
+    if lin is None:
+        try:
+            lin = _natural_point(reduced, books)
+        except PowerFlowError as exc:
+            return _no_point(reduced, "the natural consumption has no branch-flow solution: "
+                             f"{exc}", books)
+        if warm is not None and "consumption_kw" not in warm:
+            lin = _warm_point(reduced, lin, mu, warm, books)
     books.timings["start"] = time.perf_counter() - books.started
     cache = HessianCache()
     stop = _outer_loop(reduced, settings, mu, lin, cache, progress, books)
     return _report(reduced, stop, cache, books)
+
+
+def _given_point(reduced: ReducedProblem, warm: Mapping | None, books: _Books
+                 ) -> Linearisation | None:
+    """The AC point of a warm start's ``consumption_kw`` (no DP at the substation price
+    first), or ``None`` without them or if they have no branch flow."""
+    if warm is None or "consumption_kw" not in warm:
+        return None
+    try:
+        lin, steps = linearise(reduced, np.asarray(warm["consumption_kw"], float), None, None)
+    except PowerFlowError:
+        return None
+    books.iterations["power_flow"] += steps
+    return lin
 
 
 def _natural_point(reduced: ReducedProblem, books: _Books) -> Linearisation:
@@ -166,14 +182,12 @@ def _natural_point(reduced: ReducedProblem, books: _Books) -> Linearisation:
 
 def _warm_point(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray, warm: Mapping,
                 books: _Books) -> Linearisation:
-    """The AC point of a ``warm`` start: its consumptions, or the ensembles' answer to its
-    prices ``mu``; ``lin`` (the natural point) if that has no branch flow."""
-    # Start from the given consumptions, or the ensembles' answer to the given prices.
-    answer = None if "consumption_kw" in warm else evaluate(reduced, lin, mu).answer
-    y = answer.y if answer is not None else np.asarray(warm["consumption_kw"], float)
-    books.iterations["dp"] += answer is not None
+    """The AC point of the ensembles' answer to a ``warm`` start's prices ``mu`` at the natural
+    point ``lin``; ``lin`` if that has no branch flow."""
+    answer = evaluate(reduced, lin, mu).answer
+    books.iterations["dp"] += 1
     try:
-        lin, steps = linearise(reduced, y, answer, lin.point)
+        lin, steps = linearise(reduced, answer.y, answer, lin.point)
         books.iterations["power_flow"] += steps
     except PowerFlowError:
         pass  # keep the substation-price point
