@@ -15,6 +15,10 @@ branch-flow equations it sweeps are :mod:`networks.tree` and :mod:`networks.resi
 * :mod:`~hybrid.decomposed.dual`: the dual of one linearisation and its projected Newton method;
 * :mod:`~hybrid.decomposed.solve`: the outer loop of linearisations and its stopping test;
 * :mod:`~hybrid.decomposed.assemble`: the solution's blocks, prices, costs and diagnosis;
+* :mod:`~hybrid.decomposed.response`: a feeder's import response to its price (active limits
+  held);
+* :mod:`~hybrid.decomposed.coupled`: feeders coupled by a request on the sum of their imports,
+  coordinated by the request's price;
 * :mod:`~hybrid.decomposed.distributed`: the ensembles' answers on Dask workers;
 * :mod:`~hybrid.decomposed.settings`: settings and statuses.
 """
