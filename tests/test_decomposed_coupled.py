@@ -15,6 +15,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import networks
 from hybrid.cases.natural import base_case_flow
@@ -28,6 +30,9 @@ from tests.networks.feeder_factory import random_tree_net
 from tests.test_decomposed import binding_v_min
 
 OBJECTIVE_RTOL = 1e-6
+OBJECTIVE_ATOL = 1e-9
+"""Money: the floor under the relative tolerance where the optimum is near 0 (a request close
+to the natural import costs almost no welfare)."""
 VOLTAGE_ATOL_PU = 1e-6
 PRICE_RTOL = 1e-5
 """The request's multiplier, relative to the largest DLMP of the network."""
@@ -86,7 +91,8 @@ def assert_agree(decomposed, nlp) -> None:
         decomposed.return_status, nlp.return_status)
     assert decomposed.ok and nlp.ok
     assert decomposed.method == "decomposed" and nlp.method == "nlp"
-    assert decomposed.objective == pytest.approx(nlp.objective, rel=OBJECTIVE_RTOL)
+    assert decomposed.objective == pytest.approx(nlp.objective, rel=OBJECTIVE_RTOL,
+                                                 abs=OBJECTIVE_ATOL)
     largest = max(max(np.abs(r.network.dlmp_per_mwh).max() for r in nlp.feeders), 1.0)
     prices = request_prices(decomposed)
     assert np.ptp(prices, axis=0).max() <= 1e-9 * largest  # one price for every feeder
@@ -150,6 +156,25 @@ def test_unmet_request_on_the_sum_is_diagnosed_under_auto(rng):
     assert set(table["element"]) == {"network"} and set(table["limit"]) == {"request"}
     assert set(table["step"]) == set(range(13, 25))
     assert (table["reachable_value"] > table["limit_value"]).all()
+
+
+@pytest.mark.slow
+@settings(max_examples=3, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), count=st.integers(2, 4), shed=st.floats(0.005, 0.05),
+       first=st.integers(14, 20), length=st.integers(1, 4),
+       penalty=st.sampled_from([None, 1.0, 50.0]))
+def test_random_coupled_networks_agree_with_nlp(seed, count, shed, first, length, penalty):
+    """Random networks of 2-4 random radial feeders (5-12 buses), a request on the sum of
+    ``1 - shed`` of the natural import at 1-4 evening steps, exact or penalised: the
+    decomposed and NLP optima agree (:func:`assert_agree`)."""
+    rng = np.random.default_rng(seed)
+    problems = []
+    for index in range(count):
+        n_buses = int(rng.integers(5, 13))
+        net = random_tree_net(rng, n_buses, load_mw=0.1)
+        problems.append(feeder_problem(networks.load(net, name=f"random-{index}-{n_buses}")))
+    steps = list(range(first, min(first + length, 24)))
+    assert_agree(*both(coupled(problems, shed=shed, penalty=penalty, steps=steps)))
 
 
 def test_certified_request_on_the_sum_is_reported_at_once(rng):
