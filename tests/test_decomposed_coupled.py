@@ -30,9 +30,10 @@ from tests.networks.feeder_factory import random_tree_net
 from tests.test_decomposed import binding_v_min
 
 OBJECTIVE_RTOL = 1e-6
-OBJECTIVE_ATOL = 1e-9
+OBJECTIVE_ATOL = 1e-8
 """Money: the floor under the relative tolerance where the optimum is near 0 (a request close
-to the natural import costs almost no welfare)."""
+to the natural import costs almost no welfare; Ipopt stops at ``tol = 1e-8``: measured, a
+3.1e-4 optimum 2.0e-9 above the decomposed one, which meets the request to 3e-11 MW)."""
 VOLTAGE_ATOL_PU = 1e-6
 PRICE_RTOL = 1e-5
 """The request's multiplier, relative to the largest DLMP of the network."""
