@@ -31,11 +31,12 @@ from hybrid.solve import solve_network
               help="Override a case key for this run, e.g. --set v_min_pu=0.94 (repeatable).")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures (and the report's).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
-              help="Dask scheduler for the independent feeders of a multi-feeder case "
-                   "(default: local processes).")
+              help="Dask scheduler for the feeders of a multi-feeder case (default: local "
+                   "processes for independent feeders, this process for coupled ones).")
 @click.option("--workers", type=click.IntRange(min=1), default=None,
               help="Local worker processes for independent feeders (default: the cores; "
-                   "1: one after the other in this process).")
+                   "1: one after the other in this process), and for coupled feeders' "
+                   "decomposed solves when above 1 (default: this process).")
 @click.option("--quiet", is_flag=True, help="No progress display; errors still go to stderr.")
 def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: tuple[str, ...],
           no_figures: bool, scheduler: str | None, workers: int | None, quiet: bool) -> None:

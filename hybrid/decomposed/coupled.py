@@ -175,9 +175,11 @@ class _Coordinator:
         residual = imports.sum(axis=0) - self.request_mw
         value = (sum(a.welfare_cost for a in answers)
                  + self.hours * float(nu @ residual))
-        response = sum(a.import_response * base ** 2 * self.hours
-                       for a, base in zip(answers, self.bases))
-        return _Top(nu, answers, residual, value, np.asarray(response, dtype=float), exact)
+        response = np.zeros((self.steps.size, self.steps.size))
+        for answer, base in zip(answers, self.bases):
+            if answer.import_response is not None:  # None: a feeder with no branch flow
+                response += answer.import_response * base ** 2 * self.hours
+        return _Top(nu, answers, residual, value, response, exact)
 
     def projected(self, top: _Top) -> np.ndarray:
         """The residual with the components pointing out of the box removed."""
