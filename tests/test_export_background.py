@@ -76,13 +76,13 @@ def test_a_failure_while_the_child_draws_leaves_no_folder(tmp_path, monkeypatch)
         raise OSError("disk full")
 
     monkeypatch.setattr(background.FigureJob, "cancel", spy)
-    real_data = writer._write_data
-    monkeypatch.setattr(writer, "_write_data", broken)
+    real_data = writer.write_data
+    monkeypatch.setattr(writer, "write_data", broken)
     with pytest.raises(OSError, match="disk full"):
         writer.write_results(result, tmp_path / "out")
     assert cancelled == [True]
     assert list(tmp_path.iterdir()) == []
-    monkeypatch.setattr(writer, "_write_data", real_data)
+    monkeypatch.setattr(writer, "write_data", real_data)
     seen = []
     out = writer.write_results(result, tmp_path / "out", progress=seen.append)
     assert {p.name for p in out.glob("*.png")} == set(FIGURE_FILES.values())

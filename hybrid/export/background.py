@@ -94,3 +94,21 @@ def figures_beside(draw: Callable[[], list[Path]], bus_steps: int,
                   and "fork" in multiprocessing.get_all_start_methods())
     return FigureJob(draw, background)
 
+
+def while_drawing(draw: Callable[[], list[Path]] | None, bus_steps: int,
+                  write: Callable[[], None]) -> list[Path]:
+    """Run ``write()`` while ``draw()`` draws the figures (beside it in a child process where
+    :func:`figures_beside` says so); return the figures' paths (none without ``draw``). A
+    failure of ``write`` stops the child and propagates; a failure of the child raises
+    :class:`FigureError` once ``write`` is done."""
+    if draw is None:
+        write()
+        return []
+    job = figures_beside(draw, bus_steps)
+    try:
+        write()
+    except BaseException:
+        job.cancel()
+        raise
+    return job.paths()
+

@@ -20,14 +20,17 @@ Everything is staged in one temporary folder and renamed into place
 
 from __future__ import annotations
 
+import functools
 import json
 from collections.abc import Iterable
 from pathlib import Path
 
 from hybrid.export import signal as _signal
 from hybrid.export.atomic import atomic_folder
+from hybrid.export.background import while_drawing
 from hybrid.export.bulk import paused_gc
 from hybrid.export.csv_text import write_csv
+from hybrid.export.figures import write_figures
 from hybrid.export.network_figures import OVERVIEW_FILE, overview_figure
 from hybrid.export.network_report import network_report_html
 from hybrid.export.network_tables import (
@@ -42,10 +45,11 @@ from hybrid.export.writer import (
     REPORT_FILE,
     SUMMARY_FILE,
     Progress,
-    _write_all,
     check_destination,
     check_formats,
+    finish_folder,
     no_progress,
+    write_data,
     write_results,
     write_signal,
 )
@@ -74,35 +78,60 @@ def write_network_results(result: NetworkResult, out_dir: str | Path, *,
 
 def _write_network(result: NetworkResult, folder: Path, what: tuple[tuple[str, ...], bool],
                    progress: Progress) -> None:
+    """Every file of the network's folder: the feeders' folders, the combined tables, the
+    signal, the overview; the figures of every feeder drawn beside the tables
+    (:func:`hybrid.export.background.while_drawing`), the summaries and reports last."""
     formats, figures = what
-    summaries = []
-    for feeder in result.feeders:
-        sub = folder / FEEDERS_FOLDER / feeder_folder(feeder.feeder.name)
+    subs = [folder / FEEDERS_FOLDER / feeder_folder(f.feeder.name) for f in result.feeders]
+    for sub in subs:
         sub.mkdir(parents=True)
-        _write_all(feeder, sub, ((), figures, None),  # its own signal is the network's
-                   lambda name, at=sub.name: progress(f"{FEEDERS_FOLDER}/{at}/{name}"))
-        summaries.append(json.loads((sub / SUMMARY_FILE).read_text(encoding="utf-8")))
-    for name, table in combined_tables(result).items():
-        progress(name)
-        write_csv(table, folder / name)
-    write_csv(network_table(result), folder / NETWORK_FILE)
-    if result.ok:  # a broadcast signal only when the whole network is verified
-        progress("signal")
-        write_signal(network_signal(result), folder, formats)
-    figure_paths = []
+    draw = None
     if figures:
-
-        path = folder / OVERVIEW_FILE
-        overview_figure(result).savefig(path, dpi=110)
-        figure_paths.append(path)
+        progress("figures")
+        draw = functools.partial(_draw_network, result, folder, subs)
+    bus_steps = sum(int(f.n_steps) * int(f.feeder.n_buses) for f in result.feeders)
+    paths = while_drawing(draw, bus_steps,
+                          functools.partial(_network_data, result, folder, subs,
+                                            (formats, progress)))
+    summaries = []
+    for feeder, sub in zip(result.feeders, subs, strict=True):
+        finish_folder(feeder, sub, [p for p in paths if p.parent == sub])
+        summaries.append(json.loads((sub / SUMMARY_FILE).read_text(encoding="utf-8")))
     summary = network_summary(result, summaries)
     files = sorted([p.name for p in folder.iterdir()] + [SUMMARY_FILE, REPORT_FILE])
     summary["files"] = files
     (folder / SUMMARY_FILE).write_text(json.dumps(summary, indent=2, allow_nan=False) + "\n",
                                        encoding="utf-8")
-
-    (folder / REPORT_FILE).write_text(network_report_html(result, summary, figure_paths),
+    overview = [p for p in paths if p.parent == folder]
+    (folder / REPORT_FILE).write_text(network_report_html(result, summary, overview),
                                       encoding="utf-8")
+
+
+def _draw_network(result: NetworkResult, folder: Path, subs: list[Path]) -> list[Path]:
+    """Every feeder's figures into its folder, then the overview into ``folder``."""
+    paths = []
+    for feeder, sub in zip(result.feeders, subs, strict=True):
+        paths += write_figures(feeder, sub)
+    overview = folder / OVERVIEW_FILE
+    overview_figure(result).savefig(overview, dpi=110)
+    return [*paths, overview]
+
+
+def _network_data(result: NetworkResult, folder: Path, subs: list[Path],
+                  how: tuple[tuple[str, ...], Progress]) -> None:
+    """The feeders' tables (each feeder's signal is the network's), the combined tables and
+    the network's signal (when the whole network is verified)."""
+    formats, progress = how
+    for feeder, sub in zip(result.feeders, subs, strict=True):
+        write_data(feeder, sub, (),
+                   lambda name, at=sub.name: progress(f"{FEEDERS_FOLDER}/{at}/{name}"))
+    for name, table in combined_tables(result).items():
+        progress(name)
+        write_csv(table, folder / name)
+    write_csv(network_table(result), folder / NETWORK_FILE)
+    if result.ok:
+        progress("signal")
+        write_signal(network_signal(result), folder, formats)
 
 
 def network_signal(result: NetworkResult) -> dict:

@@ -10,6 +10,7 @@ folder untouched. The files and their columns are documented in ``docs/outputs.m
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from collections.abc import Callable, Iterable, Sequence
@@ -20,10 +21,10 @@ from hybrid.export import report as _report
 from hybrid.export import signal as _signal
 from hybrid.export import tables as _tables
 from hybrid.export.atomic import atomic_folder
-from hybrid.export.background import figures_beside
+from hybrid.export.background import while_drawing
 from hybrid.export.bulk import paused_gc
 from hybrid.export.csv_text import write_csv
-from hybrid.export.figures import write_figures  # matplotlib only when drawing
+from hybrid.export.figures import write_figures
 from hybrid.export.problem_json import PROBLEM_FILE, problem_document
 from hybrid.results import HybridResult
 
@@ -92,26 +93,25 @@ def _write_all(result: HybridResult, folder: Path,
     signal's formats, whether to draw the figures and the buses of the states figure."""
     formats, figures, states_buses = what
     progress = progress or no_progress
-    job = None
+    draw = None
     if figures:
         progress("figures")
-        job = figures_beside(lambda: write_figures(result, folder, states_buses),
-                             int(result.n_steps) * int(result.feeder.n_buses))
-    try:
-        _write_data(result, folder, formats, progress)
-    except BaseException:
-        if job is not None:
-            job.cancel()
-        raise
-    figure_paths = [] if job is None else job.paths()
+        draw = functools.partial(write_figures, result, folder, states_buses)
+    figure_paths = while_drawing(draw, int(result.n_steps) * int(result.feeder.n_buses),
+                                 lambda: write_data(result, folder, formats, progress))
+    finish_folder(result, folder, figure_paths)
 
+
+def finish_folder(result: HybridResult, folder: Path, figure_paths: Sequence[Path]) -> None:
+    """``summary.json`` (listing every file of ``folder``) and ``report.html`` (embedding the
+    figures ``figure_paths``), the last two files of a result's folder."""
     summary = _tables.summary_dict(result)
     files = sorted([p.name for p in folder.iterdir()] + [SUMMARY_FILE, REPORT_FILE])
     summary["files"] = files
     with open(folder / SUMMARY_FILE, "w", encoding="utf-8") as handle:
         json.dump(summary, handle, indent=2, allow_nan=False)
         handle.write("\n")
-    page = _report.report_html(result, summary, figure_paths,
+    page = _report.report_html(result, summary, list(figure_paths),
                                [name for name in files if name != REPORT_FILE])
     (folder / REPORT_FILE).write_text(page, encoding="utf-8")
 
@@ -120,7 +120,7 @@ def no_progress(name: str) -> None:
     """No progress display."""
 
 
-def _write_data(result: HybridResult, folder: Path, formats: tuple[str, ...],
+def write_data(result: HybridResult, folder: Path, formats: tuple[str, ...],
                 progress: Progress) -> None:
     """The tables, the broadcast signal (of a verified solution) and ``problem.json``."""
     for name, table in TABLE_FILES.items():
