@@ -115,6 +115,64 @@ def test_hour_profile_follows_a_chain_that_changes_by_hour():
     assert fitted.for_horizon(8, start_hour=12.0).transition.shape == (8, 2 * n, 2 * n)
 
 
+def _two_regime_telemetry(regime_of, n_devices=20, per_day=96, days=8, seed=5):
+    """Telemetry of a 2 + 2 state cycle that is slow when ``regime_of(time, outdoor)`` is
+    false and fast when it is true; the outdoor temperature is one level per day (cold and
+    mild days alternating, +-1 K of noise by sample) so that it does not follow the hour."""
+    n = 2
+    slow = cycle_chain(n, np.full(4, 0.2), np.full(4, 0.2), 0.2, 0.2)
+    fast = cycle_chain(n, np.full(4, 0.8), np.full(4, 0.8), 0.8, 0.8)
+    rng = np.random.default_rng(seed)
+    state = rng.integers(0, 2 * n, n_devices)
+    rows = []
+    times = pd.date_range("2024-01-01", periods=per_day * days, freq="15min")
+    for k, time in enumerate(times):
+        outdoor = (-8.0 if (k // per_day) % 2 == 0 else 6.0) + rng.uniform(-1.0, 1.0)
+        on = state < n
+        rows.append(pd.DataFrame({"device": [f"d{i:03d}" for i in range(n_devices)],
+                                  "time": time, "on": on.astype(int), "outdoor_c": outdoor,
+                                  "temperature_c": 50 + (np.where(on, state, state - n) + 0.5)
+                                  * 2.5}))
+        pbar = fast if regime_of(time, outdoor) else slow
+        cum = np.cumsum(pbar, axis=0)
+        state = np.minimum((rng.random(n_devices)[None] > cum[:, state]).sum(0), 2 * n - 1)
+    return pd.concat(rows).sort_values(["device", "time"], kind="stable"), n, n_devices
+
+
+def test_outdoor_profile_follows_a_chain_that_changes_with_the_weather(tmp_path):
+    """Telemetry whose chain is fast on cold days and slow on mild ones (whatever the hour)
+    is fitted with an outdoor-temperature profile, chosen by held-out likelihood over the hour
+    profile and the static chain; the matrices follow a given outdoor series, and the chain
+    file keeps the bins."""
+    frame, n, n_devices = _two_regime_telemetry(lambda time, outdoor: outdoor < 0.0)
+    fitted = hybrid.fit_chain(frame, n_bins=n, device_edges_c=known_edges(n_devices))
+    assert fitted.profile.startswith("outdoor"), fitted.profile
+    best_hour = max(r["switching_ll"] for r in fitted.selection if r["profile"] == "hour")
+    assert fitted.scores["switching_ll"] > best_hour + 0.01
+    cold = fitted.transitions_for(4, 0.0, outdoor_c=np.full(4, -8.0))
+    mild = fitted.transitions_for(4, 0.0, outdoor_c=np.full(4, 6.0))
+    assert cold[0, 1, 0] > 0.6 and mild[0, 1, 0] < 0.4          # P(on:1 -> on:2), truth 0.8/0.2
+    with pytest.raises(hybrid.InputError, match="4 finite temperatures"):
+        fitted.transitions_for(4, 0.0, outdoor_c=np.array([1.0, np.nan, 2.0, 3.0]))
+    assert fitted.outdoor_by_hour_c.shape == (24,)
+    back = read_chain_file(write_chain_file(fitted, tmp_path / "chain.json.gz"))
+    assert back.profile == fitted.profile
+    np.testing.assert_array_equal(back.transitions_for(4, 0.0, np.full(4, -8.0)), cold)
+    np.testing.assert_allclose(back.ensemble.transition, fitted.ensemble.transition)
+
+
+def test_hour_profile_is_kept_when_the_weather_does_not_matter():
+    """The same telemetry with a chain that changes by hour only: the outdoor profiles do not
+    score better, and the hour profile is chosen."""
+    frame, n, n_devices = _two_regime_telemetry(lambda time, outdoor: 8 <= time.hour < 20)
+    fitted = hybrid.fit_chain(frame, n_bins=n, device_edges_c=known_edges(n_devices))
+    assert fitted.profile == "hour", [(r["profile"], r["switching_ll"])
+                                      for r in fitted.selection]
+    with pytest.raises(hybrid.InputError, match="needs an outdoor_c value in every row"):
+        hybrid.fit_chain(frame.drop(columns="outdoor_c"), n_bins=n, profile="outdoor",
+                         device_edges_c=known_edges(n_devices))
+
+
 def test_chain_file_round_trip(tmp_path):
     _, fitted = _fit_known(3, np.full(4, 0.5), np.full(4, 0.4), 0.5, 0.6, seed=1)
     path = write_chain_file(fitted, tmp_path / "chain.json")

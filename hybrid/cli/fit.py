@@ -21,8 +21,10 @@ from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
               default=None, help="The report JSON (default: CHAIN with .report.json).")
 @click.option("--bins", type=click.IntRange(min=1, max=100), default=None,
               help="Dead-band bins per mode (default: chosen by held-out likelihood).")
-@click.option("--profile", type=click.Choice(["auto", "static", "hour"]), default="auto",
-              show_default=True, help="Whether pbar varies by hour of day.")
+@click.option("--profile", type=click.Choice(["auto", "static", "hour", "outdoor",
+                                              "hour+outdoor"]), default="auto",
+              show_default=True, help="Whether pbar varies by hour of day, by outdoor "
+              "temperature (needs outdoor_c), or both.")
 @click.option("--holdout-share", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.25,
               show_default=True, help="Share of the days (the last) held out for the scores.")
 @click.option("--min-transitions", type=click.IntRange(min=1), default=20, show_default=True,

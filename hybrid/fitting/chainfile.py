@@ -6,24 +6,28 @@
       "schema": "hybrid/fitted-chain", "schema_version": 1,
       "source": "<telemetry file>", "step_minutes": 5.0,
       "matrix_convention": "transition[h][a][b] = P(b -> a) ...",
-      "profile": "hour" | "static", "kappa": 50.0 | null,
+      "profile": "hour" | "static" | "outdoor 5" | "hour+outdoor 3", "kappa": 50.0 | null,
+      "blocks": "hour" | "outdoor" | "hour+outdoor", "outdoor_edges_c": [K - 1 numbers],
+      "outdoor_by_hour_c": [24 numbers] | null,
       "states": [{"bin": 0, "on": true, "label": "on:below"}, ...],
       "n_bins": 8, "bin_edges": [0.0, 0.125, ..., 1.0], "heating": true,
       "device_edges_c": {"wh000": [47.1, 52.9], ...},
       "power_kw": [S numbers],
       "initial": [S numbers],
-      "transition": [[[S x S]] x H],        # H = 24 by hour of day, or 1
+      "transition": [[[S x S]] x H],        # H = 24 by hour, K by outdoor bin, 24 K, or 1
       "transition_std": [[[S x S]] x H],
       "counts": [[[S x S]] x H],
       "holdout_days": [...], "training_days": [...], "scores": {...}, "selection": [...]
     }
 
 :func:`read_chain_file` gives back a :class:`~hybrid.fitting.fit.FittedChain`, whose
-``for_horizon(n_steps, start_hour)`` is the chain a case file uses.
+``for_horizon(n_steps, start_hour)`` is the chain a case file uses. A file whose name ends in
+``.gz`` is read and written gzip-compressed.
 """
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 from pathlib import Path
@@ -32,9 +36,10 @@ import numpy as np
 
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
-from hybrid.export.atomic import write_text_atomic
+from hybrid.export.atomic import write_bytes_atomic, write_text_atomic
 from hybrid.fitting.counting import Posterior
-from hybrid.fitting.fit import HOURS, FittedChain, chain_ensemble
+from hybrid.fitting.fit import FittedChain, chain_ensemble
+from hybrid.fitting.profiles import Profile
 from hybrid.fitting.states import StateSpace
 
 SCHEMA = "hybrid/fitted-chain"
@@ -51,6 +56,9 @@ def chain_document(fitted: FittedChain) -> dict:
         "schema": SCHEMA, "schema_version": SCHEMA_VERSION, "source": fitted.source,
         "step_minutes": fitted.step_minutes, "matrix_convention": MATRIX_CONVENTION,
         "profile": fitted.profile, "kappa": fitted.kappa,
+        "blocks": fitted.blocks.kind, "outdoor_edges_c": list(fitted.blocks.outdoor_edges_c),
+        "outdoor_by_hour_c": None if fitted.outdoor_by_hour_c is None
+        else np.round(fitted.outdoor_by_hour_c, 3).tolist(),
         "states": [{"bin": int(b), "on": bool(on), "label": labels[i]}
                    for i, (b, on) in enumerate(states.layout)],
         "n_bins": states.n_bins, "bin_edges": states.edges.tolist(),
@@ -71,7 +79,11 @@ def write_chain_file(fitted: FittedChain, path: str | Path) -> Path:
     """Write ``fitted`` to ``path`` (all or nothing) and return the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(path, json.dumps(chain_document(fitted), indent=1) + "\n")
+    text = json.dumps(chain_document(fitted), indent=None if path.suffix == ".gz" else 1)
+    if path.suffix == ".gz":
+        write_bytes_atomic(path, gzip.compress(text.encode(), mtime=0))
+    else:
+        write_text_atomic(path, text + "\n")
     return path
 
 
@@ -80,7 +92,8 @@ def read_chain_file(path: str | Path) -> FittedChain:
     :class:`hybrid.InputError` naming the file and key."""
     path = Path(path)
     try:
-        document = json.loads(path.read_text())
+        raw = path.read_bytes()
+        document = json.loads(gzip.decompress(raw) if path.suffix == ".gz" else raw)
     except FileNotFoundError:
         raise InputError(f"{path}: no such chain file") from None
     except (OSError, ValueError) as exc:
@@ -99,24 +112,33 @@ def read_chain_file(path: str | Path) -> FittedChain:
         initial = np.asarray(document["initial"], float)
         kappa = document["kappa"]
         step = float(document["step_minutes"])
+        blocks = Profile(str(document.get("blocks", "hour")),
+                         tuple(float(v) for v in document.get("outdoor_edges_c", [])))
+        by_hour = document.get("outdoor_by_hour_c")
+        by_hour = None if by_hour is None else np.asarray(by_hour, float)
         states = StateSpace(int(document["n_bins"]), np.asarray(document["bin_edges"], float),
                             layout, {k: (float(v[0]), float(v[1]))
                                      for k, v in document["device_edges_c"].items()},
                             bool(document["heating"]))
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: malformed chain file ({type(exc).__name__}: {exc})") \
             from None
     n = layout.shape[0]
-    blocks = 1 if kappa is None else HOURS
+    n_blocks = 1 if kappa is None else blocks.n_blocks
     for name, value in (("transition", hourly), ("transition_std", std), ("counts", counts)):
-        if value.shape != (blocks, n, n):
+        if value.shape != (n_blocks, n, n):
             raise InputError(f"{path}: {name} has shape {value.shape}, expected "
-                             f"({blocks}, {n}, {n})")
+                             f"({n_blocks}, {n}, {n})")
+    if kappa is not None and blocks.uses_outdoor and (by_hour is None or by_hour.shape != (24,)):
+        raise InputError(f"{path}: outdoor_by_hour_c must be 24 temperatures (degC) for the "
+                         f"profile {blocks.label()!r}")
     if not (step > 0 and math.isfinite(step)):
         raise InputError(f"{path}: step_minutes {step!r} must be a positive number")
     try:
         ensemble, ensemble_std = chain_ensemble(Posterior(hourly, std, counts, counts.sum(0) > 0),
-                                           kappa, step, power, initial)
+                                                kappa, step, power, initial, blocks, by_hour)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
     return FittedChain(ensemble=ensemble, transition_std=ensemble_std, hourly=hourly,
@@ -125,7 +147,8 @@ def read_chain_file(path: str | Path) -> FittedChain:
                        holdout_days=tuple(document.get("holdout_days", [])),
                        training_days=tuple(document.get("training_days", [])),
                        scores=dict(document.get("scores", {})),
-                       source=str(document.get("source", path.name)))
+                       source=str(document.get("source", path.name)), blocks=blocks,
+                       outdoor_by_hour_c=by_hour)
 
 
 def chain_for_case(path: str | Path, step_minutes: float, n_steps: int,

@@ -21,6 +21,15 @@ import pandas as pd
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
 from hybrid.fitting.counting import Posterior, count_transitions, dirichlet_posterior
+from hybrid.fitting.profiles import (
+    HOUR_PROFILE,
+    HOURS,
+    KINDS,
+    OUTDOOR_BIN_CANDIDATES,
+    Profile,
+    hour_means,
+    outdoor_edges,
+)
 from hybrid.fitting.selection import (
     BIN_CANDIDATES,
     KAPPA_CANDIDATES,
@@ -30,7 +39,6 @@ from hybrid.fitting.selection import (
 from hybrid.fitting.states import StateSpace, build_state_space
 from hybrid.fitting.telemetry import MAX_GAP_MINUTES, Telemetry, validate_telemetry
 
-HOURS = 24
 MIN_TRANSITIONS = 20
 """Default fewest training transitions out of every state of the fitted chain."""
 HOLDOUT_SHARE = 0.25
@@ -39,8 +47,9 @@ HOLDOUT_SHARE = 0.25
 
 @dataclass(frozen=True)
 class Transitions:
-    """Every counted transition: source and target state, hour block, calendar day, device
-    index and the row of the source sample."""
+    """Every counted transition: source and target state, hour of day, calendar day, device
+    index and the row of the source sample, and its outdoor temperature (degC, NaN when the
+    telemetry has none)."""
 
     sources: np.ndarray
     targets: np.ndarray
@@ -48,6 +57,7 @@ class Transitions:
     days: np.ndarray
     device: np.ndarray
     rows: np.ndarray
+    outdoor: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,14 +76,22 @@ class FittedChain:
         Standard error of every entry of ``ensemble.transition`` (the same shape), from the
         Dirichlet posterior.
     hourly, hourly_std, counts:
-        ``(H, S, S)`` posterior mean, standard error and training counts per hour of day
-        (``H = 24``, or 1 for a chain that does not vary).
+        ``(H, S, S)`` posterior mean, standard error and training counts per block of
+        ``blocks`` (``H = 24`` by hour of day, ``K`` or ``24 K`` with ``K`` outdoor bins, or 1
+        for a chain that does not vary).
     states:
         The :class:`~hybrid.fitting.states.StateSpace` (bins, layout, each device's edges).
     step_minutes:
         The sampling interval of the telemetry, which is the chain's step (minutes).
     kappa:
-        Prior weight of the pooled chain in each hour (``None``: no hour profile).
+        Prior weight of the pooled chain in each block (``None``: no profile, one chain).
+    blocks:
+        The :class:`~hybrid.fitting.profiles.Profile` of the blocks (by hour, by outdoor bin
+        or both; ignored when ``kappa`` is ``None``).
+    outdoor_by_hour_c:
+        ``(24,)`` mean training outdoor temperature by hour of day (degC; ``None`` without
+        ``outdoor_c``): the typical day an outdoor profile uses when no outdoor temperature is
+        given.
     selection:
         One row per candidate tried: ``n_bins``, ``kappa``, ``n_states``, the held-out
         switching and state log-likelihoods per transition, and why a candidate was refused.
@@ -96,18 +114,27 @@ class FittedChain:
     training_days: tuple[int, ...] = ()
     scores: dict = field(default_factory=dict)
     source: str = "telemetry"
+    blocks: Profile = HOUR_PROFILE
+    outdoor_by_hour_c: np.ndarray | None = None
 
     @property
     def profile(self) -> str:
-        """``"hour"`` when ``pbar`` varies by hour of day, else ``"static"``."""
-        return "static" if self.kappa is None else "hour"
+        """``"static"``, ``"hour"``, ``"outdoor K"`` or ``"hour+outdoor K"`` (``K`` outdoor
+        bins): how ``pbar`` varies."""
+        return "static" if self.kappa is None else self.blocks.label()
 
-    def transitions_for(self, n_steps: int, start_hour: float = 0.0) -> np.ndarray:
+    def transitions_for(self, n_steps: int, start_hour: float = 0.0,
+                        outdoor_c: np.ndarray | None = None) -> np.ndarray:
         """``(T, S, S)`` matrices of ``n_steps`` transitions starting at clock ``start_hour``:
-        transition ``t`` uses the hour of its source instant, ``start_hour * 60 + t *
-        step_minutes`` minutes after midnight (modulo a day)."""
+        transition ``t`` uses the block of its source instant, ``start_hour * 60 + t *
+        step_minutes`` minutes after midnight (modulo a day), and of ``outdoor_c[t]`` (degC,
+        ``(T,)``) for an outdoor profile (default: ``outdoor_by_hour_c`` of its hour)."""
         hours = self.hours_of(n_steps, start_hour)
-        return self.hourly[hours if self.kappa is not None else np.zeros_like(hours)]
+        if self.kappa is None:
+            return self.hourly[np.zeros_like(hours)]
+        if self.blocks.uses_outdoor and outdoor_c is None:
+            outdoor_c = np.asarray(self.outdoor_by_hour_c, float)[hours]
+        return self.hourly[self.blocks.blocks(hours, outdoor_c)]
 
     def hours_of(self, n_steps: int, start_hour: float = 0.0) -> np.ndarray:
         """``(T,)`` hour of day of transitions ``t = 0..T-1`` from ``start_hour``."""
@@ -115,9 +142,11 @@ class FittedChain:
         return (np.floor(minutes / 60.0 + 1e-9) % HOURS).astype(int)
 
     def for_horizon(self, n_steps: int, start_hour: float = 0.0,
-                    initial: np.ndarray | None = None) -> Ensemble:
-        """The fitted chain over ``n_steps`` transitions from clock ``start_hour``."""
-        pbar = self.transitions_for(n_steps, start_hour) if self.kappa is not None \
+                    initial: np.ndarray | None = None,
+                    outdoor_c: np.ndarray | None = None) -> Ensemble:
+        """The fitted chain over ``n_steps`` transitions from clock ``start_hour`` (under the
+        outdoor temperatures ``outdoor_c`` ``(T,)`` degC, see :meth:`transitions_for`)."""
+        pbar = self.transitions_for(n_steps, start_hour, outdoor_c) if self.kappa is not None \
             else self.hourly[0]
         return Ensemble(transition=pbar, power=self.ensemble.power, initial=initial)
 
@@ -129,8 +158,10 @@ class FitSettings:
 
     ``n_bins``: dead-band bins per mode; ``None``: the candidate of best held-out score among
     :data:`~hybrid.fitting.selection.BIN_CANDIDATES`. ``profile``: ``"static"`` (one
-    ``pbar``), ``"hour"`` (``pbar`` by hour of day, prior weight chosen) or ``"auto"``
-    (whichever scores better on the held-out days). ``holdout_share``: share of the calendar
+    ``pbar``), ``"hour"`` (``pbar`` by hour of day, prior weight chosen), ``"outdoor"`` (by
+    outdoor-temperature bin, their number and the prior weight chosen; needs ``outdoor_c``),
+    ``"hour+outdoor"`` (by both) or ``"auto"`` (the candidate of best held-out score among all
+    of these that the telemetry allows). ``holdout_share``: share of the calendar
     days held out (the last ones, at least one day when there are two or more; 0 uses every
     day for the fit and scores nothing: the candidate chosen is then the one of fewest bins,
     without an hour profile). ``min_transitions``: fewest training transitions out of each
@@ -153,8 +184,9 @@ class FitSettings:
 
     def __post_init__(self):
         profile, share, least = self.profile, self.holdout_share, self.min_transitions
-        if profile not in ("auto", "static", "hour"):
-            raise InputError(f"profile: expected 'auto', 'static' or 'hour', got {profile!r}")
+        if profile != "auto" and profile not in KINDS:
+            raise InputError(f"profile: expected 'auto' or one of {', '.join(KINDS)}, got "
+                             f"{profile!r}")
         if not (0.0 <= share < 1.0):
             raise InputError(f"holdout_share: expected a number in [0, 1), got {share!r}")
         if int(least) != least or least < 1:
@@ -173,6 +205,7 @@ class _Candidate:
     posterior: Posterior
     kappa: float | None
     row: dict
+    profile: Profile
 
 
 @dataclass(frozen=True, eq=False)
@@ -251,32 +284,63 @@ def _try_bins(data: Telemetry, n: int, settings: FitSettings, training: tuple[in
                           "refused": f"state {space.labels()[state]} has "
                                      f"{int(out_counts[state])} training transitions"})
         return _Refusal(space, moves, state, int(out_counts[state]))
-    counts = count_transitions(moves.sources[train], moves.targets[train],
-                               moves.hours[train], space.n_states, HOURS)
-    kappas = {"auto": KAPPA_CANDIDATES, "static": (None,),
-              "hour": tuple(k for k in KAPPA_CANDIDATES if k is not None)}[settings.profile]
     test = ~train
     candidates = []
-    for kappa in kappas:
+    for profile, kappa in _profiles(settings.profile, moves, train, data.source):
+        blocks = profile.blocks(moves.hours, moves.outdoor)
+        counts = count_transitions(moves.sources[train], moves.targets[train], blocks[train],
+                                   space.n_states, profile.n_blocks)
         posterior = dirichlet_posterior(counts, kappa)
-        row = _score_row(n, kappa, posterior, space, moves, test)
+        row = _score_row(n, kappa, posterior, space, moves, test, blocks)
+        row["profile"] = "static" if kappa is None else profile.label()
         selection.append(row)
         score = row["switching_ll"] if test.any() else -n - (kappa or 0) * 1e-6
-        candidates.append(_Candidate(score, space, moves, posterior, kappa, row))
+        candidates.append(_Candidate(score, space, moves, posterior, kappa, row, profile))
     return candidates
 
 
+def _profiles(choice: str, moves: Transitions, train: np.ndarray, source: str
+              ) -> list[tuple[Profile, float | None]]:
+    """The ``(profile, kappa)`` candidates of ``choice`` (``"auto"`` or a kind): static (kappa
+    ``None``), and each kind's blocks with every prior weight of
+    :data:`~hybrid.fitting.selection.KAPPA_CANDIDATES`; the outdoor kinds with each number of
+    bins of :data:`~hybrid.fitting.profiles.OUTDOOR_BIN_CANDIDATES`, when every transition
+    has its outdoor temperature."""
+    weights = [k for k in KAPPA_CANDIDATES if k is not None]
+    has_outdoor = bool(moves.outdoor.size) and bool(np.isfinite(moves.outdoor).all())
+    kinds = ("hour", "outdoor", "hour+outdoor") if choice == "auto" else (choice,)
+    out: list[tuple[Profile, float | None]] = []
+    if choice in ("auto", "static"):
+        out.append((Profile("static"), None))
+    for kind in kinds:
+        if kind == "static":
+            continue
+        if kind == "hour":
+            out.extend((Profile("hour"), k) for k in weights)
+            continue
+        if not has_outdoor:
+            if choice == "auto":
+                continue
+            raise InputError(f"{source}: profile {kind!r} needs an outdoor_c value in every "
+                             f"row")
+        for n_out in OUTDOOR_BIN_CANDIDATES:
+            edges = outdoor_edges(moves.outdoor[train], n_out)
+            if edges:
+                out.extend((Profile(kind, edges), k) for k in weights)
+    return out
+
+
 def _score_row(n: int, kappa: float | None, posterior: Posterior, space: StateSpace,
-               moves: Transitions, test: np.ndarray) -> dict:
+               moves: Transitions, test: np.ndarray, blocks: np.ndarray) -> dict:
     """The selection row of one candidate of ``n`` bins: ``n_bins``, ``kappa``, ``n_states``
     and the held-out switching and state log-likelihoods per transition of the ``test``
-    moves (``(m,)`` bool)."""
+    moves (``(m,)`` bool), each in its block of ``blocks`` ``(m,)``."""
     next_on = space.on[moves.targets[test]]
     return {"n_bins": n, "kappa": kappa, "n_states": space.n_states,
             "switching_ll": switching_log_likelihood(
-                posterior.mean, space.on, moves.sources[test], moves.hours[test], next_on),
+                posterior.mean, space.on, moves.sources[test], blocks[test], next_on),
             "state_ll": state_log_likelihood(posterior.mean, moves.sources[test],
-                                             moves.targets[test], moves.hours[test])}
+                                             moves.targets[test], blocks[test])}
 
 
 def _refusal_error(data: Telemetry, refused: _Refusal, min_transitions: int) -> InputError:
@@ -305,14 +369,18 @@ def _fitted(data: Telemetry, best: _Candidate, on_power_kw: float, selection: li
     train = np.isin(moves.days, training)
     power = _state_power(data, space, on_power_kw, training)
     initial = _midnight_distribution(data, space, training)
-    ensemble, std = chain_ensemble(posterior, kappa, data.step_minutes, power, initial)
+    outdoor = moves.outdoor[train]
+    by_hour = hour_means(moves.hours[train], outdoor) if outdoor.size and \
+        np.isfinite(outdoor).all() else None
+    ensemble, std = chain_ensemble(posterior, kappa, data.step_minutes, power, initial,
+                                   best.profile, by_hour)
     scores = {"switching_ll": row["switching_ll"], "state_ll": row["state_ll"],
               "n_transitions": int((~train).sum()), "n_training": int(train.sum())}
     return FittedChain(ensemble=ensemble, transition_std=std, hourly=posterior.mean,
                        hourly_std=posterior.std, counts=posterior.counts, states=space,
                        step_minutes=data.step_minutes, kappa=kappa, selection=selection,
                        holdout_days=holdout, training_days=training, scores=scores,
-                       source=data.source)
+                       source=data.source, blocks=best.profile, outdoor_by_hour_c=by_hour)
 
 
 def _transitions(data: Telemetry, space: StateSpace) -> Transitions:
@@ -322,9 +390,10 @@ def _transitions(data: Telemetry, space: StateSpace) -> Transitions:
         j = series.transitions()
         hours = (np.floor(series.minute_of_day[j] / 60.0 + 1e-9) % HOURS).astype(int)
         parts.append((states[j], states[j + 1], hours, series.day[j],
-                      np.full(j.size, index), series.rows[j]))
+                      np.full(j.size, index), series.rows[j], series.outdoor_c[j]))
     return Transitions(*(np.concatenate([p[k] for p in parts]).astype(int)
-                         for k in range(6)))
+                         for k in range(6)),
+                       np.concatenate([p[6] for p in parts]).astype(float))
 
 
 def _state_power(data: Telemetry, space: StateSpace, on_power_kw: float,
@@ -353,9 +422,12 @@ def _midnight_distribution(data: Telemetry, space: StateSpace, days: tuple[int, 
 
 
 def chain_ensemble(posterior: Posterior, kappa: float | None, step: float, power: np.ndarray,
-                   initial: np.ndarray | None) -> tuple[Ensemble, np.ndarray]:
-    """The ensemble of a posterior (static with ``kappa`` ``None``, else its hour profile over
-    a day of ``step``-minute steps) and the standard error of every transition probability."""
+                   initial: np.ndarray | None, profile: Profile = HOUR_PROFILE,
+                   outdoor_by_hour_c: np.ndarray | None = None) -> tuple[Ensemble, np.ndarray]:
+    """The ensemble of a posterior (static with ``kappa`` ``None``, else its ``profile`` over
+    a day of ``step``-minute steps from midnight, an outdoor profile under the typical day
+    ``outdoor_by_hour_c`` ``(24,)`` degC) and the standard error of every transition
+    probability."""
     if kappa is None:
         return Ensemble(posterior.mean[0], power, initial), posterior.std[0]
     per_day = 1440.0 / step
@@ -364,4 +436,7 @@ def chain_ensemble(posterior: Posterior, kappa: float | None, step: float, power
                          f"whole number of steps per day (fit with profile='static')")
     minutes = np.arange(int(round(per_day))) * step
     hours = (np.floor(minutes / 60.0 + 1e-9) % HOURS).astype(int)
-    return Ensemble(posterior.mean[hours], power, initial), posterior.std[hours]
+    outdoor = None if not profile.uses_outdoor or outdoor_by_hour_c is None else \
+        np.asarray(outdoor_by_hour_c, float)[hours]
+    blocks = profile.blocks(hours, outdoor)
+    return Ensemble(posterior.mean[blocks], power, initial), posterior.std[blocks]

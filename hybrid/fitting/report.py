@@ -17,6 +17,9 @@ from hybrid.export.atomic import write_text_atomic
 from hybrid.fitting.fit import HOURS, FittedChain
 from hybrid.fitting.telemetry import Telemetry
 
+BLOCK_HOURS = 6
+"""Hours of day over which :func:`band_dispersion` pools the squared deviations."""
+
 
 def state_matrix(fitted: FittedChain, data: Telemetry, day: int
                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -39,12 +42,17 @@ def state_matrix(fitted: FittedChain, data: Telemetry, day: int
 
 def monte_carlo_band(fitted: FittedChain, initial_states: np.ndarray, n_steps: int,
                      runs: int = 200, seed: int = 0, level: float = 0.95,
-                     start_hour: float = 0.0) -> dict:
+                     start_hour: float = 0.0, outdoor_c: np.ndarray | None = None,
+                     dispersion: float = 1.0) -> dict:
     """The natural aggregate of ``runs`` fleets of the chain, each of the ``N`` devices started
     in ``initial_states`` ``(N,)``: ``mean``, ``low``, ``high`` ``(T,)`` kW per device over
     steps ``k = 1..T`` (``level`` central band of the runs) and ``expected`` (the master
-    equation from the same start)."""
-    pbar = fitted.transitions_for(n_steps, start_hour)
+    equation from the same start). ``outdoor_c`` ``(T,)`` degC: the outdoor temperature of
+    every step (an outdoor profile). ``dispersion``: the variance of the population's aggregate
+    around the chain's, as a multiple of a fleet's, a number or ``(24,)`` by hour of day
+    (:func:`band_dispersion`); every run's deviation from the runs' mean is scaled by its
+    square root before the band is taken."""
+    pbar = fitted.transitions_for(n_steps, start_hour, outdoor_c)
     power = fitted.ensemble.power
     rng = np.random.default_rng(seed)
     n = initial_states.size
@@ -59,9 +67,64 @@ def monte_carlo_band(fitted: FittedChain, initial_states: np.ndarray, n_steps: i
         rho = pbar[t] @ rho
         expected[t] = rho @ power
     tail = (1.0 - level) / 2.0
-    return {"mean": totals.mean(0), "low": np.quantile(totals, tail, axis=0),
+    mean = totals.mean(0)
+    scale = np.asarray(dispersion, float)
+    if scale.ndim:
+        scale = scale[fitted.hours_of(n_steps, start_hour)]
+    totals = mean + np.sqrt(scale) * (totals - mean)
+    return {"mean": mean, "low": np.quantile(totals, tail, axis=0),
             "high": np.quantile(totals, 1.0 - tail, axis=0), "expected": expected,
             "std": totals.std(0), "runs": runs, "n_devices": n, "level": level}
+
+
+def fleet_deviations(fitted: FittedChain, data: Telemetry, days: tuple[int, ...],
+                     runs: int = 100, seed: int = 0) -> dict[int, np.ndarray]:
+    """``{day: (K - 1,)}``: on every calendar day of ``days`` with a full set of samples, the
+    population's measured aggregate minus the mean of ``runs`` same-size fleets of the chain
+    started from the day's observed midnight states, over the fleets' standard deviation, at
+    every step ``k = 1..K-1`` from midnight (dimensionless)."""
+    out = {}
+    for day in days:
+        states, power, _ = state_matrix(fitted, data, day)
+        if states.size == 0:
+            continue
+        n_steps = states.shape[0] - 1
+        outdoor = day_outdoor(data, day, fitted)
+        band = monte_carlo_band(fitted, states[0], n_steps, runs=runs, seed=seed + day,
+                                outdoor_c=None if outdoor is None else outdoor[:n_steps])
+        out[int(day)] = (power[1:].mean(1) - band["mean"]) / np.maximum(band["std"], 1e-9)
+    return out
+
+
+def band_dispersion(fitted: FittedChain, deviations: dict[int, np.ndarray],
+                    block_hours: int = BLOCK_HOURS) -> np.ndarray:
+    """``(24,)`` by hour of day: the population's variance around the chain as a multiple of a
+    same-size fleet's, the mean squared :func:`fleet_deviations` of the steps of each block of
+    ``block_hours`` hours (0-6 h, 6-12 h, ...; the hour of a step is that of its source
+    sample), never below 1. 1: the fleets' own noise explains the population's; a
+    day-to-day variation of the devices' use that the chain averages over (a day of heavier
+    draws, persisting for hours) makes it larger. All ones without deviations."""
+    if not deviations:
+        return np.ones(HOURS)
+    z = np.stack(list(deviations.values()))
+    hours = fitted.hours_of(z.shape[1])
+    block = hours // int(block_hours)
+    out = np.ones(HOURS)
+    for b in np.unique(block):
+        out[np.arange(HOURS) // int(block_hours) == b] = max(float((z[:, block == b] ** 2
+                                                                  ).mean()), 1.0)
+    return out
+
+
+def day_outdoor(data: Telemetry, day: int, fitted: FittedChain) -> np.ndarray | None:
+    """``(K,)`` mean outdoor temperature over the devices at every sample of calendar ``day``
+    from midnight (degC), for a chain with an outdoor profile; else ``None``."""
+    if not fitted.blocks.uses_outdoor or fitted.kappa is None:
+        return None
+    per_day = int(round(1440.0 / fitted.step_minutes))
+    rows = [series.outdoor_c[series.day == day] for series in data.devices
+            if (series.day == day).sum() == per_day]
+    return np.nanmean(np.stack(rows), axis=0) if rows else None
 
 
 def duty_by_hour(fitted: FittedChain, data: Telemetry, days: tuple[int, ...]) -> dict:
@@ -76,7 +139,9 @@ def duty_by_hour(fitted: FittedChain, data: Telemetry, days: tuple[int, ...]) ->
         if states.size == 0:
             continue
         n_steps = states.shape[0] - 1
-        pbar = fitted.transitions_for(n_steps)
+        outdoor = day_outdoor(data, day, fitted)
+        pbar = fitted.transitions_for(n_steps, outdoor_c=None if outdoor is None
+                                      else outdoor[:n_steps])
         rho = np.bincount(states[0], minlength=on.size) / states.shape[1]
         path = [rho]
         for t in range(n_steps):
@@ -121,13 +186,14 @@ def report_text(report: dict) -> str:
         lines.append(f"held-out days {report['holdout_days']}: {scores['n_transitions']} "
                      f"transitions, log-likelihood per transition {scores['switching_ll']:.4f}"
                      f" (next on/off), {scores['state_ll']:.4f} (next state)")
-    lines.append("candidates (n_bins, kappa: held-out next on/off log-likelihood):")
+    lines.append("candidates (n_bins, profile, kappa: held-out next on/off log-likelihood):")
     for row in report["selection"]:
         if "refused" in row:
             lines.append(f"  {row['n_bins']:>3}  refused: {row['refused']}")
         else:
-            kappa = "static" if row["kappa"] is None else f"{row['kappa']:g}"
-            lines.append(f"  {row['n_bins']:>3}  {kappa:>6}  {row['switching_ll']:.5f}")
+            kappa = "-" if row["kappa"] is None else f"{row['kappa']:g}"
+            lines.append(f"  {row['n_bins']:>3}  {row.get('profile', 'hour'):<16} {kappa:>5}  "
+                         f"{row['switching_ll']:.5f}")
     duty = report["duty_by_hour_holdout" if scores.get("n_transitions")
                   else "duty_by_hour_training"]
     lines.append("hour  observed on-share  fitted on-share")
