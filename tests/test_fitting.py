@@ -307,3 +307,33 @@ chain = "fitted.json"
         "step_minutes = 15", "step_minutes = 5"))
     with pytest.raises(hybrid.InputError, match="chain steps 15 min, the horizon 5 min"):
         load_case(tmp_path / "case2.toml").problem()
+
+
+def test_band_dispersion_is_one_for_devices_of_the_chain_and_larger_for_a_common_shock():
+    """Devices that follow the fitted chain vary around it as a fleet of the chain does: the
+    dispersion is near 1 (0.6-1.6 over 3 days of 40 devices; 1 is also its floor). The same
+    telemetry with every device's draw raised by 30 % on alternate days (a shock common to the
+    population, which a fleet of the chain does not have) gives a dispersion above 2."""
+    from hybrid.fitting.report import band_dispersion, fleet_deviations, monte_carlo_band
+    truth = cycle_chain(3, np.full(3, 0.5), np.full(3, 0.4), 0.5, 0.6)
+    frame = telemetry_from_chain(truth, 3, 40, 96 * 4, seed=11)
+    fitted = hybrid.fit_chain(frame, n_bins=3, profile="static", holdout_share=0.0,
+                              device_edges_c=known_edges(40))
+    days = fitted.training_days[1:]                    # full days from midnight
+    plain = band_dispersion(fitted, fleet_deviations(fitted, _validated(frame), days, runs=60))
+    assert plain.shape == (24,) and (plain >= 1.0).all()
+    assert plain.mean() < 1.6, plain
+    shocked = frame.copy()
+    day = pd.to_datetime(shocked.time).dt.day
+    shocked["power_kw"] = shocked.power_kw * np.where(day % 2 == 0, 1.3, 1.0)
+    wide = band_dispersion(fitted, fleet_deviations(fitted, _validated(shocked), days, runs=60))
+    assert wide.mean() > 2.0, wide
+    band = monte_carlo_band(fitted, np.zeros(40, int), 10, runs=50, seed=1, dispersion=4.0)
+    narrow = monte_carlo_band(fitted, np.zeros(40, int), 10, runs=50, seed=1)
+    np.testing.assert_allclose(band["high"] - band["mean"],
+                               2.0 * (narrow["high"] - narrow["mean"]), rtol=1e-9, atol=1e-12)
+
+
+def _validated(frame):
+    from hybrid.fitting.telemetry import validate_telemetry
+    return validate_telemetry(frame, "t.csv")

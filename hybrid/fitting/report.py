@@ -17,6 +17,8 @@ from hybrid.export.atomic import write_text_atomic
 from hybrid.fitting.fit import HOURS, FittedChain
 from hybrid.fitting.telemetry import Telemetry
 
+BAND_LEVEL = 0.95
+"""Share of the fleets' aggregates that :func:`monte_carlo_band` holds at every step."""
 BLOCK_HOURS = 6
 """Hours of day over which :func:`band_dispersion` pools the squared deviations."""
 
@@ -41,12 +43,11 @@ def state_matrix(fitted: FittedChain, data: Telemetry, day: int
 
 
 def monte_carlo_band(fitted: FittedChain, initial_states: np.ndarray, n_steps: int,
-                     runs: int = 200, seed: int = 0, level: float = 0.95,
-                     start_hour: float = 0.0, outdoor_c: np.ndarray | None = None,
-                     dispersion: float = 1.0) -> dict:
+                     runs: int = 200, seed: int = 0, start_hour: float = 0.0,
+                     outdoor_c: np.ndarray | None = None, dispersion: float = 1.0) -> dict:
     """The natural aggregate of ``runs`` fleets of the chain, each of the ``N`` devices started
     in ``initial_states`` ``(N,)``: ``mean``, ``low``, ``high`` ``(T,)`` kW per device over
-    steps ``k = 1..T`` (``level`` central band of the runs) and ``expected`` (the master
+    steps ``k = 1..T`` (the central :data:`BAND_LEVEL` of the runs) and ``expected`` (the master
     equation from the same start). ``outdoor_c`` ``(T,)`` degC: the outdoor temperature of
     every step (an outdoor profile). ``dispersion``: the variance of the population's aggregate
     around the chain's, as a multiple of a fleet's, a number or ``(24,)`` by hour of day
@@ -66,6 +67,7 @@ def monte_carlo_band(fitted: FittedChain, initial_states: np.ndarray, n_steps: i
     for t in range(n_steps):
         rho = pbar[t] @ rho
         expected[t] = rho @ power
+    level = BAND_LEVEL
     tail = (1.0 - level) / 2.0
     mean = totals.mean(0)
     scale = np.asarray(dispersion, float)

@@ -37,6 +37,7 @@ import pandas as pd
 
 HERE = Path(__file__).resolve().parent
 DATA = HERE / "data"
+KIND = "wh"                        # "wh": the water heaters (data/), "hp": the heat pumps
 SEED = 19
 N_REPLAY_DEVICES = 150
 SHED = (17.0, 20.0, 0.30)          # from hour, to hour, share shed
@@ -45,21 +46,63 @@ PEAK_PRICE = (16.0, 21.0)          # dearer hours
 PRICE_PER_KWH = (0.10, 0.40)       # off-peak, peak ($/kWh)
 WELFARE_PER_NAT = 0.3              # $ per nat per device (price response)
 CHAINS = ("fitted", "param")
-KINDS = ("dr", "price")
+KINDS = ("dr", "price", "price-onoff")
 MC_RUNS = 400
+# The heat pumps' parameter chain (tcl_chain, heating): what an aggregator builds from the
+# nameplate and a sizing rule, without telemetry (docs/fitting.md).
+HP_DESIGN_OUTDOOR_C = -18.0        # Denver's heating design temperature: sized for it
+HP_EIR = 0.37088490831395393       # the shipped heat pump's rated EIR (1 / COP)
+HP_FAN_KW = 0.342825               # its rated fan power
+HP_CAPACITANCE_KWH_PER_K = 10.0    # TCLParameters' default room capacitance
+
+
+def use(kind: str) -> None:
+    """Point the module at one population: ``"wh"`` (``data/``, 150 water heaters) or ``"hp"``
+    (``data/hp/``, 100 heat pumps)."""
+    global DATA, KIND, N_REPLAY_DEVICES
+    KIND = kind
+    DATA = HERE / "data" if kind == "wh" else HERE / "data" / "hp"
+    N_REPLAY_DEVICES = 150 if kind == "wh" else 100
 
 
 def load():
     from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
     data = validate_telemetry(read_telemetry(DATA / "telemetry.csv.gz"), "telemetry.csv.gz")
     devices = pd.read_csv(DATA / "devices.csv")
-    draws = pd.read_csv(DATA / "draws.csv.gz")
+    draws = pd.read_csv(DATA / "draws.csv.gz") if KIND == "wh" else None
     return data, devices, draws
 
 
 def fit(data):
     from hybrid.fitting.fit import fit_chain
-    return fit_chain(data, source="validation/ochre/data/telemetry.csv.gz")
+    return fit_chain(data, source=f"validation/ochre/{DATA.relative_to(HERE)}/telemetry.csv.gz")
+
+
+def day_outdoor(data, fitted, day: int) -> np.ndarray | None:
+    """``(T,)`` the population's outdoor temperature at every sample of ``day`` (degC; the
+    weather forecast a plan is made with), or ``None`` without an outdoor profile."""
+    from hybrid.fitting.report import day_outdoor as outdoor
+    return outdoor(data, day, fitted)
+
+
+def hp_parameter_chain(devices: pd.DataFrame, outdoor_c: np.ndarray, step: float):
+    """The ``tcl_chain`` (heating) of the population's mean thermostat and heat pump under
+    the day's outdoor temperatures: rated electric power ``capacity * EIR + fan``, ``COP = 1 /
+    EIR``, ``R`` such that the rated capacity holds the mean setpoint at the design outdoor
+    temperature, the default capacitance, 4 + 4 bins. OCHRE's thermostat switches on at
+    ``setpoint - 0.8 deadband`` and off at ``setpoint + 0.2 deadband``."""
+    from hybrid.tcl import TCLParameters, tcl_chain
+    capacity_kw = float(devices.capacity_w.mean()) / 1000.0
+    setpoint = float((devices.setpoint_c - 0.3 * devices.deadband_c).mean())
+    params = TCLParameters(
+        resistance_degc_per_kw=(setpoint - HP_DESIGN_OUTDOOR_C) / capacity_kw,
+        capacitance_kwh_per_degc=HP_CAPACITANCE_KWH_PER_K,
+        rated_power_kw=capacity_kw * HP_EIR + HP_FAN_KW, cop=1.0 / HP_EIR,
+        setpoint_degc=setpoint, deadband_degc=float(devices.deadband_c.mean()),
+        step_minutes=step, bins_per_mode=4, mode="heating", ambient_degc=0.0)
+    ambient = np.clip(np.asarray(outdoor_c, float), HP_DESIGN_OUTDOOR_C,
+                      params.lower_edge_degc - 1.0)
+    return tcl_chain(params, ambient_degc=ambient), params
 
 
 def replay_day(fitted) -> int:
@@ -138,13 +181,51 @@ def price_cost(ensemble, step: float) -> np.ndarray:
     return np.outer(price * step / 60.0, ensemble.power)
 
 
-def plan_for(ensemble, kind: str, step: float):
-    """``(solution, planned (T,), natural (T,))``, kW per device."""
+def on_off_price_plan(ensemble, cost: np.ndarray, gamma: float, on_states: np.ndarray):
+    """The price response restricted to what a thermostat can do: at every step each state
+    ``b`` gets only a probability ``q_t(m | b)`` of each mode ``m`` (on, off), and the next
+    bin follows the natural chain given that mode, ``P_t(a | b) = pbar_t(a | b, mode(a))
+    q_t(mode(a) | b)``. The welfare penalty is then ``KL(q || pbar(mode | b))`` per device, and
+    the optimum is the DP ``V_t(b) = -gamma log sum_m pbar_t(m | b) exp(-Q_m(b) / gamma)`` with
+    ``Q_m(b) = sum_{a in m} pbar_t(a | b, m) (cost_t(a) + V_{t+1}(a))``. Returns an object with
+    ``rho`` ``(T+1, S)`` and ``transitions`` ``(T, S, S)``, like ``hybrid.solve_mdp``."""
+    from types import SimpleNamespace
+    n_steps = cost.shape[0]
+    pbar = ensemble.transitions(n_steps)
+    modes = [np.asarray(on_states, bool), ~np.asarray(on_states, bool)]
+    value = np.zeros(ensemble.n_states)
+    out = np.empty_like(pbar)
+    for t in range(n_steps - 1, -1, -1):
+        future = cost[t] + value
+        mass = np.stack([pbar[t][m].sum(axis=0) for m in modes])            # (2, S): P(m | b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            q_m = np.stack([np.where(mass[i] > 0, (pbar[t][m] * future[m, None]).sum(0)
+                                     / mass[i], np.inf) for i, m in enumerate(modes)])
+        shift = q_m.min(axis=0)
+        weight = np.where(mass > 0, mass * np.exp(-(q_m - shift) / gamma), 0.0)
+        value = shift - gamma * np.log(weight.sum(axis=0))
+        choice = weight / weight.sum(axis=0)                              # q_t(m | b)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            scale = np.where(modes[0][:, None], choice[0] / mass[0], choice[1] / mass[1])
+        out[t] = np.nan_to_num(pbar[t] * scale)
+    rho = np.empty((n_steps + 1, ensemble.n_states))
+    rho[0] = ensemble.initial
+    for t in range(n_steps):
+        rho[t + 1] = out[t] @ rho[t]
+    return SimpleNamespace(rho=rho, transitions=out)
+
+
+def plan_for(ensemble, kind: str, step: float, on_states: np.ndarray | None = None):
+    """``(solution, planned (T,), natural (T,))``, kW per device (``on_states`` ``(S,)``: the
+    on mask, for the on/off-only plan)."""
     import hybrid
     natural = ensemble.natural_power(ensemble.horizon)
     if kind == "dr":
         target = dr_target(natural, step)
         solution = hybrid.track(ensemble, target, gamma=1.0)
+    elif kind == "price-onoff":
+        solution = on_off_price_plan(ensemble, price_cost(ensemble, step), WELFARE_PER_NAT,
+                                     on_states)
     else:
         solution = hybrid.solve_mdp(ensemble, cost=price_cost(ensemble, step),
                                     gamma=WELFARE_PER_NAT)
@@ -177,8 +258,14 @@ def chains(fitted, data, devices, draws):
     f_lookup, f_on = fitted_lookup(fitted)
     states, _, _ = states_on_grid(fitted, data, day, f_lookup)
     rho0 = np.bincount(states[0], minlength=fitted.states.n_states) / states.shape[1]
-    out["fitted"] = (fitted.for_horizon(per_day, 0.0, initial=rho0), f_lookup, f_on)
-    param, _ = parameter_chain(devices, draws, day, step)
+    outdoor = day_outdoor(data, fitted, day)
+    out["fitted"] = (fitted.for_horizon(per_day, 0.0, initial=rho0, outdoor_c=outdoor),
+                     f_lookup, f_on)
+    if KIND == "wh":
+        param, _ = parameter_chain(devices, draws, day, step)
+    else:
+        weather = _day_weather(data, day)
+        param, _ = hp_parameter_chain(devices, weather, step)
     p_lookup, p_on = parameter_lookup(fitted.states.n_bins)
     states, _, _ = states_on_grid(fitted, data, day, p_lookup)
     rho0 = np.bincount(states[0], minlength=param.n_states) / states.shape[1]
@@ -187,19 +274,34 @@ def chains(fitted, data, devices, draws):
     return day, step, out
 
 
+def _day_weather(data, day: int) -> np.ndarray:
+    """``(T,)`` outdoor temperature at every sample of ``day`` (degC), whatever the profile."""
+    per_day = int(round(1440.0 / data.step_minutes))
+    rows = [series.outdoor_c[series.day == day] for series in data.devices
+            if (series.day == day).sum() == per_day]
+    return np.nanmean(np.stack(rows), axis=0)
+
+
+def chain_path() -> Path:
+    return DATA / ("fitted.json" if KIND == "wh" else "fitted.json.gz")
+
+
 def plan(args) -> None:
     from hybrid.fitting.chainfile import write_chain_file
     data, devices, draws = load()
     fitted = fit(data)
-    write_chain_file(fitted, DATA / "fitted.json")
+    write_chain_file(fitted, chain_path())
     day, step, built = chains(fitted, data, devices, draws)
     for chain, (ensemble, lookup, on) in built.items():
         (DATA / f"map-{chain}.json").write_text(json.dumps(map_document(fitted, lookup, on)))
         for kind in KINDS:
-            solution, planned, natural = plan_for(ensemble, kind, step)
+            solution, planned, natural = plan_for(ensemble, kind, step, np.asarray(on, bool))
             doc = signal(f"{chain}-{kind}", ensemble, solution, step, N_REPLAY_DEVICES)
-            with gzip.open(DATA / f"signal-{chain}-{kind}.json.gz", "wt") as handle:
-                json.dump(doc, handle, separators=(",", ":"))
+            path = DATA / f"signal-{chain}-{kind}.json.gz"
+            if chain == "param" and kind == "price-onoff":
+                continue                 # the remedy is replayed with the fitted chain only
+            path.write_bytes(gzip.compress(json.dumps(doc, separators=(",", ":")).encode(),
+                                           mtime=0))
             print(f"{chain}-{kind}: natural {natural.mean():.3f} kW, planned "
                   f"{planned.mean():.3f} kW per device, day {day}")
 
@@ -260,7 +362,7 @@ def response(realised: np.ndarray, observed_natural: np.ndarray, planned: np.nda
     n = min(realised.size, observed_natural.size)
     hours = np.arange(1, n + 1) * step / 60.0
     windows = {"dr": {"shed": SHED[:2], "rebound": REBOUND},
-               "price": {"peak": PEAK_PRICE}}[kind]
+               "price": {"peak": PEAK_PRICE}, "price-onoff": {"peak": PEAK_PRICE}}[kind]
     out = {}
     for name, (start, stop) in windows.items():
         m = (hours > start) & (hours <= stop)
@@ -277,12 +379,34 @@ def replay_table(chain: str, kind: str) -> pd.DataFrame | None:
 
 
 def natural_check(fitted, data, day: int, states: np.ndarray, power: np.ndarray) -> dict:
-    from hybrid.fitting.report import monte_carlo_band
+    """(a): OCHRE's aggregate on ``day`` against the 95 % band of same-size fleets of the
+    chain: the fleets' own noise (``share_of_steps_inside_fleet_noise``), and with the
+    dispersion measured on the training days (``share_of_steps_inside``, the band of the
+    acceptance)."""
+    from hybrid.fitting.report import band_dispersion, fleet_deviations, monte_carlo_band
     n_steps = states.shape[0] - 1
-    band = monte_carlo_band(fitted, states[0], n_steps, runs=MC_RUNS, seed=SEED)
+    outdoor = day_outdoor(data, fitted, day)
+    outdoor = None if outdoor is None else outdoor[:n_steps]
+    deviations = fleet_deviations(fitted, data, fitted.training_days,
+                                  runs=max(MC_RUNS // 2, 20), seed=SEED)
+    dispersion = band_dispersion(fitted, deviations)
+    lodo = [float(np.mean(np.abs(z) <= 1.96 * np.sqrt(band_dispersion(
+        fitted, {d: v for d, v in deviations.items() if d != day_out})[
+        fitted.hours_of(z.size)]))) for day_out, z in deviations.items()]
+    raw = monte_carlo_band(fitted, states[0], n_steps, runs=MC_RUNS, seed=SEED,
+                           outdoor_c=outdoor)
+    band = monte_carlo_band(fitted, states[0], n_steps, runs=MC_RUNS, seed=SEED,
+                            outdoor_c=outdoor, dispersion=dispersion)
     observed = power[1:].mean(axis=1)             # measured mean draw, kW per device
     inside = (observed >= band["low"]) & (observed <= band["high"])
+    inside_raw = (observed >= raw["low"]) & (observed <= raw["high"])
+    z2 = ((observed - raw["mean"]) / np.maximum(raw["std"], 1e-9)) ** 2
     return {"day": day, "n_devices": int(states.shape[1]), "runs": MC_RUNS, "level": 0.95,
+            "dispersion_training_by_hour": dispersion.round(4).tolist(),
+            "dispersion_training": float(np.mean([(z ** 2).mean() for z in deviations.values()])),
+            "dispersion_holdout": float(z2.mean()),
+            "training_days_inside_leave_one_out": lodo,
+            "share_of_steps_inside_fleet_noise": float(inside_raw.mean()),
             "share_of_steps_inside": float(inside.mean()),
             "observed_mean_kw": float(observed.mean()),
             "chain_mean_kw": float(band["expected"].mean()),
@@ -300,6 +424,10 @@ def likelihoods(fitted, data, param_lookup, param, day: int) -> dict:
     n_steps = f_states.shape[0] - 1
     hours = np.repeat(fitted.hours_of(n_steps)[:, None], f_states.shape[1], 1).ravel()
     next_on = fitted.states.on[f_states[1:]].ravel()
+    if fitted.blocks.uses_outdoor and fitted.kappa is not None:
+        outdoor = day_outdoor(data, fitted, day)[:n_steps]
+        blocks = fitted.blocks.blocks(fitted.hours_of(n_steps), outdoor)
+        hours = np.repeat(blocks[:, None], f_states.shape[1], 1).ravel()
     f_ll = switching_log_likelihood(fitted.hourly, fitted.states.on, f_states[:-1].ravel(),
                                     hours, next_on)
     steps = np.repeat(np.arange(n_steps)[:, None], f_states.shape[1], 1).ravel()
@@ -311,11 +439,17 @@ def likelihoods(fitted, data, param_lookup, param, day: int) -> dict:
 
 def outside_share(replay: pd.DataFrame, devices: pd.DataFrame) -> float:
     """Share of device-steps whose sensed temperature is outside the device's own thermostat
-    dead-band ``[setpoint - deadband, setpoint]`` (OCHRE's truth)."""
+    dead-band (OCHRE's truth): a water heater's ``[setpoint - deadband, setpoint]`` with 0.5 K
+    tolerance, a heat pump's ``[setpoint - 0.8 deadband, setpoint + 0.2 deadband]`` with
+    0.2 K."""
     merged = replay.merge(devices[["device", "setpoint_c", "deadband_c"]], on="device")
-    low = merged.setpoint_c - merged.deadband_c
-    return float(((merged.temperature_c < low - 0.5) | (merged.temperature_c > merged.setpoint_c
-                                                        + 0.5)).mean())
+    if KIND == "wh":
+        low, high, tol = merged.setpoint_c - merged.deadband_c, merged.setpoint_c, 0.5
+    else:
+        low = merged.setpoint_c - 0.8 * merged.deadband_c
+        high, tol = merged.setpoint_c + 0.2 * merged.deadband_c, 0.2
+    return float(((merged.temperature_c < low - tol) | (merged.temperature_c > high + tol)
+                  ).mean())
 
 
 def check(args, write: bool = True) -> dict:
@@ -343,7 +477,8 @@ def check(args, write: bool = True) -> dict:
     for chain, (ensemble, lookup, on_mask) in built.items():
         states, _, _ = states_on_grid(fitted, data, day, lookup)
         for kind in KINDS:
-            solution, planned, natural_plan = plan_for(ensemble, kind, step)
+            solution, planned, natural_plan = plan_for(ensemble, kind, step,
+                                                       np.asarray(on_mask, bool))
             fleet = finite_fleet(ensemble, solution, states[0], MC_RUNS, SEED)
             predicted = [tracking_errors(run, planned, natural_plan) for run in fleet]
             entry = {"planned_mean_kw": float(planned.mean()),
@@ -426,15 +561,17 @@ def figures(series: dict, folder: Path, step: float) -> None:
     hours = np.arange(1, natural["observed"].size + 1) * step / 60.0
     fig, ax = plt.subplots(figsize=(8, 3.2))
     ax.fill_between(hours, natural["low"], natural["high"], color="C0", alpha=0.25,
-                    label="fitted chain, 95 % band of 150-device fleets")
+                    label=f"fitted chain, 95 % band of {N_REPLAY_DEVICES}-device fleets "
+                          "(with the training days' dispersion)")
     ax.plot(hours, natural["expected"], color="C0", lw=1, label="fitted chain (expected)")
     ax.plot(hours, natural["observed"], color="k", lw=0.8, label="OCHRE (held-out day)")
     ax.set(xlabel="hour", ylabel="kW per device", xlim=(0, 24))
     ax.legend(fontsize=7, loc="upper left")
     fig.tight_layout()
-    fig.savefig(folder / "fitting-natural-ochre.png", dpi=120)
+    fig.savefig(folder / f"fitting-natural-ochre{_suffix()}.png", dpi=120)
     plt.close(fig)
-    keys = [k for k in ("fitted-dr", "param-dr", "fitted-price", "param-price") if k in series]
+    keys = [k for k in ("fitted-dr", "param-dr", "fitted-price", "param-price",
+                        "fitted-price-onoff") if k in series]
     if not keys:
         return
     fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.4 * len(keys)), sharex=True)
@@ -454,8 +591,12 @@ def figures(series: dict, folder: Path, step: float) -> None:
         ax.legend(fontsize=7, loc="upper left")
     np.atleast_1d(axes)[-1].set(xlabel="hour", xlim=(0, 24))
     fig.tight_layout()
-    fig.savefig(folder / "fitting-replay-ochre.png", dpi=120)
+    fig.savefig(folder / f"fitting-replay-ochre{_suffix()}.png", dpi=120)
     plt.close(fig)
+
+
+def _suffix() -> str:
+    return "" if KIND == "wh" else "-hp"
 
 
 def duty_figure(fitted, data, folder: Path) -> None:
@@ -473,17 +614,20 @@ def duty_figure(fitted, data, folder: Path) -> None:
     ax.set(xlabel="hour of day", ylabel="share of devices on", xlim=(0, 23))
     ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(folder / "fitting-duty-by-hour.png", dpi=120)
+    fig.savefig(folder / f"fitting-duty-by-hour{_suffix()}.png", dpi=120)
     plt.close(fig)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--kind", choices=("wh", "hp"), default="wh",
+                        help="wh: the water heaters of data/, hp: the heat pumps of data/hp/")
     sub = parser.add_subparsers(dest="command", required=True)
     sub.add_parser("plan")
     chk = sub.add_parser("check")
     chk.add_argument("--figures", default=None)
     args = parser.parse_args()
+    use(args.kind)
     if args.command == "plan":
         plan(args)
     else:

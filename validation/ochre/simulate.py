@@ -35,6 +35,7 @@ import datetime as dt
 import gzip
 import json
 import os
+import pickle
 from pathlib import Path
 
 import numpy as np
@@ -227,9 +228,173 @@ def state_of(temperature: float, on: bool, low: float, high: float, edges: np.nd
     return int(lookup[b, int(on)])
 
 
+# --- heat pumps: OCHRE's whole dwelling (envelope, weather, occupants, ASHP with backup) ------
+
+HP_DATA = DATA / "hp"
+HP_START = dt.datetime(2018, 1, 1)          # a Denver January week of the shipped TMY3 weather
+HP_HOME = "bldg0112631-up11.xml"            # the shipped home with an air-source heat pump
+HP_RATED_W = 9186.0                         # its heat pump's rated capacity (HPXML)
+HP_INFILTRATION = 0.08741860407404896       # its indoor zone's infiltration coefficient inf_c
+
+
+def hp_parameters(n_homes: int, seed: int) -> pd.DataFrame:
+    """Each home's thermostat, heat pump size, air tightness and occupants (seeded; an own
+    stream of ``seed`` so that the water heaters' draws do not change)."""
+    rng = np.random.default_rng([seed, 2])
+    return pd.DataFrame({
+        "device": [f"hp{i:03d}" for i in range(n_homes)],
+        "setpoint_c": rng.uniform(19.5, 22.5, n_homes).round(2),
+        "deadband_c": rng.uniform(0.6, 1.6, n_homes).round(2),
+        "capacity_w": (HP_RATED_W * rng.uniform(0.8, 1.25, n_homes)).round(0),
+        "infiltration_scale": rng.uniform(0.6, 1.6, n_homes).round(3),
+        "occupants": rng.integers(1, 6, n_homes).astype(float),
+    })
+
+
+def make_dwelling(row: pd.Series, days: int):
+    """OCHRE's dwelling of the shipped heat-pump home with this row's parameters, 1-minute
+    step, from ``HP_START`` (the cooling setpoint is raised to 27 degC: heating only)."""
+    from ochre import Dwelling
+    from ochre.utils import default_input_path
+    files = Path(default_input_path)
+    setpoints = [float(row.setpoint_c)] * 24
+    return Dwelling(
+        name=row.device, start_time=HP_START, time_res=dt.timedelta(minutes=1),
+        duration=dt.timedelta(days=days), verbosity=0, save_results=False,
+        hpxml_file=str(files / "Input Files" / HP_HOME),
+        hpxml_schedule_file=str(files / "Input Files" / "bldg0112631_schedule.csv"),
+        weather_file=str(files / "Weather" / "USA_CO_Denver.Intl.AP.725650_TMY3.epw"),
+        Occupancy={"Number of Occupants (-)": float(row.occupants)},
+        Envelope={"zones": {"Indoor": {"inf_c": HP_INFILTRATION * float(row.infiltration_scale)}}},
+        Equipment={"HVAC Heating": {"Capacity (W)": float(row.capacity_w),
+                                    "Deadband Temperature (C)": float(row.deadband_c),
+                                    "Weekday Setpoints (C)": setpoints,
+                                    "Weekend Setpoints (C)": setpoints},
+                   "HVAC Cooling": {"Weekday Setpoints (C)": [27.0] * 24,
+                                    "Weekend Setpoints (C)": [27.0] * 24}})
+
+
+def heater_of(dwelling):
+    return dwelling.get_equipment_by_end_use("HVAC Heating")
+
+
+def steer(heater) -> None:
+    """Let ``heater.forced`` (``"on"``, ``"off"`` or ``None``: its own thermostat) override the
+    heat pump's thermostat. Forced on, the backup element still follows its own thermostat;
+    forced off, heat pump and backup are off."""
+    original = heater.update_internal_control
+
+    def control():
+        mode = original()
+        if heater.forced is None:
+            return mode
+        if heater.forced == "off":
+            return "Off"
+        mode = heater.mode if mode is None else mode
+        return mode if mode != "Off" else "HP On"
+
+    heater.forced = None
+    heater.update_internal_control = control
+
+
+def run_dwelling(dwelling, minutes: int):
+    """Advance ``minutes`` one-minute steps: heating power (kW, heat pump, backup and fan),
+    heating on, indoor and outdoor temperature (degC)."""
+    heater = heater_of(dwelling)
+    out = np.empty((4, minutes))
+    for i in range(minutes):
+        dwelling.update()
+        out[:, i] = (heater.electric_kw, heater.mode != "Off",
+                     dwelling.envelope.indoor_zone.temperature,
+                     heater.current_schedule["Ambient Dry Bulb (C)"])
+    return out[0], out[1].astype(bool), out[2], out[3]
+
+
+def hp_rows(device: str, start_minute: int, power, on, indoor, outdoor, step: int):
+    frame = telemetry_rows(device, start_minute, power, on, indoor, step)
+    frame["outdoor_c"] = outdoor[np.arange(step - 1, power.size, step)].round(2)
+    return frame
+
+
+def hp_natural(args: argparse.Namespace) -> None:
+    """Heat pumps, natural: ``data/hp/telemetry.csv.gz`` (with ``outdoor_c``),
+    ``data/hp/devices.csv``, and a checkpoint of every dwelling at midnight of ``--checkpoint-day``
+    in ``--checkpoints`` (pickles, not committed) that the replays start from."""
+    homes = hp_parameters(args.devices, args.seed)
+    if args.part:
+        index, count = (int(v) for v in args.part.split("/"))
+        homes = homes.iloc[index::count]
+    folder = Path(args.checkpoints)
+    folder.mkdir(parents=True, exist_ok=True)
+    frames = []
+    for k, (_, row) in enumerate(homes.iterrows()):
+        dwelling = make_dwelling(row, args.days)
+        before = run_dwelling(dwelling, args.checkpoint_day * 1440)
+        (folder / f"{row.device}.pkl").write_bytes(pickle.dumps(dwelling))
+        after = run_dwelling(dwelling, (args.days - args.checkpoint_day) * 1440)
+        series = [np.concatenate([a, b]) for a, b in zip(before, after, strict=True)]
+        frames.append(hp_rows(row.device, 0, *series, args.step))
+        print(f"{k + 1}/{len(homes)} {row.device} duty {series[1].mean():.2f}", flush=True)
+    HP_DATA.mkdir(parents=True, exist_ok=True)
+    telemetry = pd.concat(frames, ignore_index=True)
+    telemetry["time"] = telemetry["time"].dt.strftime("%Y-%m-%dT%H:%M")
+    name = "telemetry.csv.gz" if not args.part else f"telemetry-{args.part.replace('/', 'of')}.csv.gz"
+    telemetry.to_csv(HP_DATA / name, index=False)
+    hp_parameters(args.devices, args.seed).to_csv(HP_DATA / "devices.csv", index=False)
+    print(f"{len(homes)} homes, {len(telemetry)} rows -> {HP_DATA / name}")
+
+
+def hp_replay(args: argparse.Namespace) -> None:
+    """Heat pumps under a broadcast, from the checkpoints at midnight of ``--day``."""
+    matrices, n_states, step, edges, lookup, state_on = read_signal(args.signal, args.map)
+    mapping = json.loads(Path(args.map).read_text())
+    homes = hp_parameters(args.devices, args.seed)
+    if args.limit:
+        homes = homes.iloc[:args.limit]
+    rng = np.random.default_rng(args.seed + 1000 * args.day + 7)
+    frames = []
+    for _, row in homes.iterrows():
+        dwelling = pickle.loads((Path(args.checkpoints) / f"{row.device}.pkl").read_bytes())
+        heater = heater_of(dwelling)
+        steer(heater)
+        low, high = mapping["devices"][row.device]
+        temperature = float(dwelling.envelope.indoor_zone.temperature)
+        on_now = heater.mode != "Off"
+        parts, states = [], []
+        for t in range(matrices.shape[0]):
+            state = state_of(temperature, on_now, low, high, edges, lookup)
+            states.append(state)
+            column = matrices[t, :, state]
+            nxt = int(rng.choice(n_states, p=column / column.sum()))
+            heater.forced = "on" if state_on[nxt] else "off"
+            part = run_dwelling(dwelling, step)
+            parts.append(part)
+            temperature, on_now = float(part[2][-1]), bool(part[1][-1])
+        series = [np.concatenate([p[i] for p in parts]) for i in range(4)]
+        frame = hp_rows(row.device, args.day * 1440, *series, step)
+        frame["state"] = states
+        frames.append(frame)
+    out = pd.concat(frames, ignore_index=True)
+    out["time"] = out["time"].dt.strftime("%Y-%m-%dT%H:%M")
+    out.to_csv(args.out, index=False)
+    print(f"{len(homes)} homes replayed {args.signal} on day {args.day} -> {args.out}")
+
+
+def read_signal(path: str, map_path: str):
+    """A broadcast's ``(T, S, S)`` matrices, ``S``, its step (minutes) and the state map."""
+    raw = Path(path).read_bytes()
+    signal = json.loads(gzip.decompress(raw) if path.endswith(".gz") else raw)
+    ensemble = signal["ensembles"][0]
+    mapping = json.loads(Path(map_path).read_text())     # written by compare.py plan
+    return (np.asarray(ensemble["matrices"], float), int(ensemble["n_states"]),
+            int(round(float(signal["step_minutes"]))), np.asarray(mapping["edges"], float),
+            np.asarray(mapping["lookup"], int), np.asarray(mapping["on"], bool))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--devices", type=int, default=150)
+    parser.add_argument("--devices", type=int, default=None,
+                        help="150 water heaters, 100 heat pumps unless given")
     parser.add_argument("--seed", type=int, default=19)
     sub = parser.add_subparsers(dest="command", required=True)
     nat = sub.add_parser("natural")
@@ -242,9 +407,25 @@ def main() -> None:
     rep.add_argument("--day", type=int, required=True)
     rep.add_argument("--out", required=True)
     rep.add_argument("--limit", type=int, default=0)
+    hpn = sub.add_parser("hp-natural")
+    hpn.add_argument("--days", type=int, default=7)
+    hpn.add_argument("--step", type=int, default=5)
+    hpn.add_argument("--checkpoint-day", type=int, default=6)
+    hpn.add_argument("--checkpoints", default="/tmp/ochre-hp-checkpoints")
+    hpn.add_argument("--part", default="", help="K/N: only homes K, K+N, ... (parallel runs)")
+    hpr = sub.add_parser("hp-replay")
+    hpr.add_argument("signal")
+    hpr.add_argument("--map", required=True)
+    hpr.add_argument("--day", type=int, default=6)
+    hpr.add_argument("--out", required=True)
+    hpr.add_argument("--checkpoints", default="/tmp/ochre-hp-checkpoints")
+    hpr.add_argument("--limit", type=int, default=0)
     args = parser.parse_args()
+    if args.devices is None:
+        args.devices = 100 if args.command.startswith("hp-") else 150
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    {"natural": natural, "replay": replay}[args.command](args)
+    {"natural": natural, "replay": replay, "hp-natural": hp_natural,
+     "hp-replay": hp_replay}[args.command](args)
 
 
 if __name__ == "__main__":
