@@ -1,5 +1,6 @@
 """The OCHRE check of a fitted chain, on the committed data of validation/ochre (no OCHRE
-needed): docs/fitting.md, "Checked against OCHRE"."""
+needed): docs/fitting.md, "Checked against OCHRE". Two populations: 150 water heaters
+(``data/``) and 100 heat pumps in their dwellings (``data/hp/``)."""
 
 from __future__ import annotations
 
@@ -13,45 +14,106 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 COMPARE = ROOT / "validation" / "ochre" / "compare.py"
 DATA = COMPARE.parent / "data"
+SIZES = {"wh": 150, "hp": 100}
+REPLAYS = {"wh": ("fitted-dr", "param-dr", "fitted-price", "param-price",
+                  "fitted-price-onoff"),
+           "hp": ("fitted-dr", "param-dr", "fitted-price", "fitted-price-onoff")}
 
 
-@pytest.fixture(scope="module")
-def comparison():
-    if not (DATA / "telemetry.csv.gz").exists():
-        pytest.fail("validation/ochre/data/telemetry.csv.gz is missing (see its README)")
+def _module():
     spec = importlib.util.spec_from_file_location("ochre_compare", COMPARE)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
-    module.MC_RUNS = 40           # fewer fleets than the committed numbers, same checks
-    return module.check(None, write=False)
+    return module
+
+
+@pytest.fixture(scope="module", params=["wh", "hp"])
+def comparison(request):
+    kind = request.param
+    folder = DATA if kind == "wh" else DATA / "hp"
+    if not (folder / "telemetry.csv.gz").exists():
+        pytest.fail(f"{folder}/telemetry.csv.gz is missing (see validation/ochre/README.md)")
+    module = _module()
+    module.use(kind)
+    module.MC_RUNS = 60           # fewer fleets than the committed numbers, same checks
+    return kind, module.check(None, write=False)
+
+
+INSIDE = {"wh": (0.91, 0.10), "hp": (0.80, 0.30)}
+"""Per population: the least share of held-out steps inside the band, and the largest relative
+gap of the chain's mean level to OCHRE's. The water heaters are inside at 94.4 % (400 fleets),
+the chain 3.6 % low; the heat pumps at 89.9 %, the chain 22 % low on the held-out day: a
+common weather the outdoor temperature does not describe moves all 100 homes together
+(docs/fitting.md), so their tolerance is wider, and stated."""
 
 
 def test_natural_aggregate_within_the_monte_carlo_band(comparison):
-    """(a) On the held-out day OCHRE's measured aggregate of its 150 water heaters lies inside
-    the 95 % band of 150-device fleets of the fitted chain at most steps."""
-    natural = comparison["natural"]
-    assert natural["n_devices"] == 150
-    assert natural["share_of_steps_inside"] >= 0.85, natural
+    """(a) On the held-out day OCHRE's measured aggregate lies inside the 95 % band of
+    same-size fleets of the fitted chain (with the dispersion the training days measured) at
+    most steps (:data:`INSIDE`): a band that is too narrow fails (the fleets' own noise alone
+    covers the water heaters at 91.6 % and the heat pumps at 36 %), and so does a chain whose
+    level is further off."""
+    kind, result = comparison
+    natural = result["natural"]
+    least, gap = INSIDE[kind]
+    assert natural["n_devices"] == SIZES[kind]
+    assert natural["dispersion_training"] >= 1.0, natural
+    assert least <= natural["share_of_steps_inside"] <= 1.0, natural
+    assert natural["share_of_steps_inside"] >= natural["share_of_steps_inside_fleet_noise"]
     assert abs(natural["observed_mean_kw"] - natural["chain_mean_kw"]) \
-        < 0.1 * natural["observed_mean_kw"]
+        < gap * natural["observed_mean_kw"]
 
 
 def test_fitted_chain_predicts_switching_better_than_the_parameter_chain(comparison):
-    ll = comparison["log_likelihood"]
+    kind, result = comparison
+    ll = result["log_likelihood"]
     assert ll["n_transitions"] > 10_000
     assert ll["fitted"] > ll["param"], ll
 
 
+def test_heat_pumps_chain_follows_the_outdoor_temperature(comparison):
+    """The heat pumps' telemetry has the outdoor temperature, and the chain chosen by held-out
+    likelihood varies with it; the water heaters' (no outdoor temperature) by hour."""
+    kind, result = comparison
+    profile = result["fitted"]["profile"]
+    if kind == "hp":
+        assert "outdoor" in profile, profile
+    else:
+        assert profile == "hour", profile
+
+
 def test_replay_errors_are_computed(comparison):
     """(b, c) Every replay in OCHRE has its per-step error against the plan, as a share of the
-    planned change, and the finite-fleet error the chain itself predicts for 150 devices."""
-    for name in ("fitted-dr", "param-dr", "fitted-price", "param-price"):
-        entry = comparison["replays"][name]
+    planned change, and the finite-fleet error the chain itself predicts for the fleet size;
+    OCHRE's error is at least the fleets' median (the physics adds to the fleet noise)."""
+    kind, result = comparison
+    for name in REPLAYS[kind]:
+        entry = result["replays"][name]
         ochre = entry["ochre"]
-        assert ochre["n_devices"] == 150
+        assert ochre["n_devices"] == SIZES[kind]
         for key in ("rmse_share", "largest_miss_share", "outside_share"):
             assert math.isfinite(ochre[key]) and ochre[key] >= 0
         assert ochre["largest_miss_share"] >= ochre["rmse_share"]
         fleet = entry["finite_fleet"]
         assert 0 < fleet["rmse_share_median"] < fleet["rmse_share_p95"]
-    assert np.isfinite(comparison["replays"]["fitted-dr"]["predicted_outside_estimated_share"])
+        assert ochre["rmse_share"] >= 0.9 * fleet["rmse_share_median"], (name, ochre, fleet)
+    assert np.isfinite(result["replays"]["fitted-dr"]["predicted_outside_estimated_share"])
+
+
+def test_on_off_plan_is_one_a_thermostat_can_follow():
+    """The on/off-only price plan changes only the mode probabilities: its matrix at every
+    step and state is the natural chain given the mode, reweighted, so the chain's prediction
+    for devices that act on on/off only is the plan itself (to 1e-9 kW per device)."""
+    module = _module()
+    module.use("wh")
+    data, devices, draws = module.load()
+    fitted = module.fit(data)
+    _, step, built = module.chains(fitted, data, devices, draws)
+    ensemble, _, on = built["fitted"]
+    on = np.asarray(on, bool)
+    solution, planned, natural = module.plan_for(ensemble, "price-onoff", step, on)
+    np.testing.assert_allclose(solution.transitions.sum(axis=1), 1.0, atol=1e-12)
+    predicted = module.actuated_prediction(ensemble, solution, on)
+    np.testing.assert_allclose(predicted, planned, atol=1e-9)
+    assert planned[np.arange(planned.size) * step / 60 > 17].mean() < \
+        natural[np.arange(planned.size) * step / 60 > 17].mean()
