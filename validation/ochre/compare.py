@@ -1,7 +1,12 @@
 """The OCHRE check of fitted chains: plan the broadcasts, then compare (docs/fitting.md).
 
 Runs in the project's environment and reads only the committed files of ``data/`` (OCHRE is
-needed only to regenerate them, ``simulate.py``).
+needed only to regenerate them, ``simulate.py``). ``--kind wh`` (the default) is the 150 water
+heaters of ``data/``, ``--kind hp`` the 100 heat pumps of ``data/hp/``: their parameter-built
+chain is ``tcl_chain`` (heating) instead of ``water_heater``, their fitted chain varies with
+the outdoor temperature, and the plans use the held-out day's measured outdoor temperature. A
+third plan, ``price-onoff``, is the price response restricted to on/off decisions
+(:func:`on_off_price_plan`).
 
 ``python compare.py plan``
     Fits the chain to ``data/telemetry.csv.gz`` (the last quarter of the days held out), writes

@@ -338,7 +338,8 @@ def hp_natural(args: argparse.Namespace) -> None:
     HP_DATA.mkdir(parents=True, exist_ok=True)
     telemetry = pd.concat(frames, ignore_index=True)
     telemetry["time"] = telemetry["time"].dt.strftime("%Y-%m-%dT%H:%M")
-    name = "telemetry.csv.gz" if not args.part else f"telemetry-{args.part.replace('/', 'of')}.csv.gz"
+    part = args.part.replace("/", "of")
+    name = f"telemetry-{part}.csv.gz" if part else "telemetry.csv.gz"
     telemetry.to_csv(HP_DATA / name, index=False)
     hp_parameters(args.devices, args.seed).to_csv(HP_DATA / "devices.csv", index=False)
     print(f"{len(homes)} homes, {len(telemetry)} rows -> {HP_DATA / name}")
