@@ -115,6 +115,64 @@ def test_hour_profile_follows_a_chain_that_changes_by_hour():
     assert fitted.for_horizon(8, start_hour=12.0).transition.shape == (8, 2 * n, 2 * n)
 
 
+def _two_regime_telemetry(regime_of, n_devices=20, per_day=96, days=8, seed=5):
+    """Telemetry of a 2 + 2 state cycle that is slow when ``regime_of(time, outdoor)`` is
+    false and fast when it is true; the outdoor temperature is one level per day (cold and
+    mild days alternating, +-1 K of noise by sample) so that it does not follow the hour."""
+    n = 2
+    slow = cycle_chain(n, np.full(4, 0.2), np.full(4, 0.2), 0.2, 0.2)
+    fast = cycle_chain(n, np.full(4, 0.8), np.full(4, 0.8), 0.8, 0.8)
+    rng = np.random.default_rng(seed)
+    state = rng.integers(0, 2 * n, n_devices)
+    rows = []
+    times = pd.date_range("2024-01-01", periods=per_day * days, freq="15min")
+    for k, time in enumerate(times):
+        outdoor = (-8.0 if (k // per_day) % 2 == 0 else 6.0) + rng.uniform(-1.0, 1.0)
+        on = state < n
+        rows.append(pd.DataFrame({"device": [f"d{i:03d}" for i in range(n_devices)],
+                                  "time": time, "on": on.astype(int), "outdoor_c": outdoor,
+                                  "temperature_c": 50 + (np.where(on, state, state - n) + 0.5)
+                                  * 2.5}))
+        pbar = fast if regime_of(time, outdoor) else slow
+        cum = np.cumsum(pbar, axis=0)
+        state = np.minimum((rng.random(n_devices)[None] > cum[:, state]).sum(0), 2 * n - 1)
+    return pd.concat(rows).sort_values(["device", "time"], kind="stable"), n, n_devices
+
+
+def test_outdoor_profile_follows_a_chain_that_changes_with_the_weather(tmp_path):
+    """Telemetry whose chain is fast on cold days and slow on mild ones (whatever the hour)
+    is fitted with an outdoor-temperature profile, chosen by held-out likelihood over the hour
+    profile and the static chain; the matrices follow a given outdoor series, and the chain
+    file keeps the bins."""
+    frame, n, n_devices = _two_regime_telemetry(lambda time, outdoor: outdoor < 0.0)
+    fitted = hybrid.fit_chain(frame, n_bins=n, device_edges_c=known_edges(n_devices))
+    assert fitted.profile.startswith("outdoor"), fitted.profile
+    best_hour = max(r["switching_ll"] for r in fitted.selection if r["profile"] == "hour")
+    assert fitted.scores["switching_ll"] > best_hour + 0.01
+    cold = fitted.transitions_for(4, 0.0, outdoor_c=np.full(4, -8.0))
+    mild = fitted.transitions_for(4, 0.0, outdoor_c=np.full(4, 6.0))
+    assert cold[0, 1, 0] > 0.6 and mild[0, 1, 0] < 0.4          # P(on:1 -> on:2), truth 0.8/0.2
+    with pytest.raises(hybrid.InputError, match="4 finite temperatures"):
+        fitted.transitions_for(4, 0.0, outdoor_c=np.array([1.0, np.nan, 2.0, 3.0]))
+    assert fitted.outdoor_by_hour_c.shape == (24,)
+    back = read_chain_file(write_chain_file(fitted, tmp_path / "chain.json.gz"))
+    assert back.profile == fitted.profile
+    np.testing.assert_array_equal(back.transitions_for(4, 0.0, np.full(4, -8.0)), cold)
+    np.testing.assert_allclose(back.ensemble.transition, fitted.ensemble.transition)
+
+
+def test_hour_profile_is_kept_when_the_weather_does_not_matter():
+    """The same telemetry with a chain that changes by hour only: the outdoor profiles do not
+    score better, and the hour profile is chosen."""
+    frame, n, n_devices = _two_regime_telemetry(lambda time, outdoor: 8 <= time.hour < 20)
+    fitted = hybrid.fit_chain(frame, n_bins=n, device_edges_c=known_edges(n_devices))
+    assert fitted.profile == "hour", [(r["profile"], r["switching_ll"])
+                                      for r in fitted.selection]
+    with pytest.raises(hybrid.InputError, match="needs an outdoor_c value in every row"):
+        hybrid.fit_chain(frame.drop(columns="outdoor_c"), n_bins=n, profile="outdoor",
+                         device_edges_c=known_edges(n_devices))
+
+
 def test_chain_file_round_trip(tmp_path):
     _, fitted = _fit_known(3, np.full(4, 0.5), np.full(4, 0.4), 0.5, 0.6, seed=1)
     path = write_chain_file(fitted, tmp_path / "chain.json")
@@ -249,3 +307,33 @@ chain = "fitted.json"
         "step_minutes = 15", "step_minutes = 5"))
     with pytest.raises(hybrid.InputError, match="chain steps 15 min, the horizon 5 min"):
         load_case(tmp_path / "case2.toml").problem()
+
+
+def test_band_dispersion_is_one_for_devices_of_the_chain_and_larger_for_a_common_shock():
+    """Devices that follow the fitted chain vary around it as a fleet of the chain does: the
+    dispersion is near 1 (0.6-1.6 over 3 days of 40 devices; 1 is also its floor). The same
+    telemetry with every device's draw raised by 30 % on alternate days (a shock common to the
+    population, which a fleet of the chain does not have) gives a dispersion above 2."""
+    from hybrid.fitting.report import band_dispersion, fleet_deviations, monte_carlo_band
+    truth = cycle_chain(3, np.full(3, 0.5), np.full(3, 0.4), 0.5, 0.6)
+    frame = telemetry_from_chain(truth, 3, 40, 96 * 4, seed=11)
+    fitted = hybrid.fit_chain(frame, n_bins=3, profile="static", holdout_share=0.0,
+                              device_edges_c=known_edges(40))
+    days = fitted.training_days[1:]                    # full days from midnight
+    plain = band_dispersion(fitted, fleet_deviations(fitted, _validated(frame), days, runs=60))
+    assert plain.shape == (24,) and (plain >= 1.0).all()
+    assert plain.mean() < 1.6, plain
+    shocked = frame.copy()
+    day = pd.to_datetime(shocked.time).dt.day
+    shocked["power_kw"] = shocked.power_kw * np.where(day % 2 == 0, 1.3, 1.0)
+    wide = band_dispersion(fitted, fleet_deviations(fitted, _validated(shocked), days, runs=60))
+    assert wide.mean() > 2.0, wide
+    band = monte_carlo_band(fitted, np.zeros(40, int), 10, runs=50, seed=1, dispersion=4.0)
+    narrow = monte_carlo_band(fitted, np.zeros(40, int), 10, runs=50, seed=1)
+    np.testing.assert_allclose(band["high"] - band["mean"],
+                               2.0 * (narrow["high"] - narrow["mean"]), rtol=1e-9, atol=1e-12)
+
+
+def _validated(frame):
+    from hybrid.fitting.telemetry import validate_telemetry
+    return validate_telemetry(frame, "t.csv")
