@@ -15,6 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
 COMPARE = ROOT / "validation" / "ochre" / "compare.py"
 DATA = COMPARE.parent / "data"
 SIZES = {"wh": 150, "hp": 100}
+pytestmark = pytest.mark.slow  # about 50 s: the band of each population from 60 fleets
+
 REPLAYS = {"wh": ("fitted-dr", "param-dr", "fitted-price", "param-price",
                   "fitted-price-onoff"),
            "hp": ("fitted-dr", "param-dr", "fitted-price", "fitted-price-onoff")}
