@@ -8,6 +8,7 @@ to 1e-9 (the master-equation tolerance of :mod:`hybrid.verify`).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
 import json
@@ -242,6 +243,21 @@ def test_signal_carries_the_chain_from_the_result(solved, tmp_path):
         np.testing.assert_array_equal(exported["state_power_kw"], spec.ensemble.power)
         np.testing.assert_array_equal(exported["support"], spec.ensemble.support)
         np.testing.assert_array_equal(exported["matrices"], item.transitions)
+
+
+def test_signal_with_a_number_that_is_not_finite_is_refused(solved, tmp_path):
+    """A NaN in one ensemble's matrices (strict JSON has none; orjson would write null): the
+    signal is refused naming the ensemble, and no folder is left."""
+    _, result = solved
+    first = copy.copy(result.ensembles[0])
+    first.transitions = np.array(first.transitions, float)
+    to_state, from_state = np.argwhere(first.support)[0]
+    first.transitions[1, to_state, from_state] = np.nan  # on the support: it is broadcast
+    broken = dataclasses.replace(result, device_results=[
+        first if d is result.ensembles[0] else d for d in result.device_results])
+    with pytest.raises(ValueError, match=f"ensemble {first.name!r}: matrices"):
+        write_results(broken, tmp_path / "case", figures=False)
+    assert list(tmp_path.iterdir()) == []
 
 
 # -------------------------------------------------------------------- report, figures

@@ -44,6 +44,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import orjson
 import pandas as pd
 
 from hybrid.errors import InputError
@@ -66,22 +67,34 @@ PARQUET_COLUMNS = ("ensemble", "step", "from_state", "to_state", "probability")
 
 
 def signal_document(result: HybridResult, start_step: int = 0) -> dict:
-    """The broadcast signal as a JSON-ready ``dict`` (schema in the module docstring)."""
+    """The broadcast signal as a JSON-ready ``dict`` (schema in the module docstring).
+
+    Raises ``ValueError`` naming the ensemble if a number of the signal is not finite (strict
+    JSON has no NaN; a fleet must never receive one)."""
     ensembles = []
     for e in result.ensembles:
         transitions = np.asarray(e.transitions, float)
         support = np.asarray(e.support, bool)
+        matrices = np.where(support[None], transitions, 0.0)
+        power = np.asarray(e.state_power_kw, float)
+        initial = np.asarray(e.rho[0], float)
+        for key, values in (("matrices", matrices), ("state_power_kw", power),
+                            ("initial_distribution", initial),
+                            ("n_devices", np.asarray(e.n_devices, float))):
+            if not np.isfinite(values).all():
+                raise ValueError(f"signal: ensemble {e.name!r}: {key} holds a number that is "
+                                 f"not finite")
         ensembles.append({
             "name": e.name,
             "feeder": result.feeder.name,
             "bus": int(e.bus),
             "n_devices": float(e.n_devices),
             "n_states": int(transitions.shape[1]),
-            "state_power_kw": np.asarray(e.state_power_kw, float).tolist(),
+            "state_power_kw": power.tolist(),
             "support": support.tolist(),
             "support_source": "chain",
-            "initial_distribution": np.asarray(e.rho[0], float).tolist(),
-            "matrices": np.where(support[None], transitions, 0.0).tolist(),
+            "initial_distribution": initial.tolist(),
+            "matrices": matrices.tolist(),
         })
     return {
         "schema": SCHEMA,
@@ -97,11 +110,12 @@ def signal_document(result: HybridResult, start_step: int = 0) -> dict:
 
 
 def write_signal_json(document: dict, path: str | Path) -> Path:
-    """Write ``document`` compactly (no indentation: the matrices dominate), strict JSON."""
+    """Write ``document`` compactly (no indentation: the matrices dominate) with ``orjson``
+    (a 1,000-bus day's 6 million numbers in 0.14 s where the standard library takes 1.8 s;
+    shortest round-trip numbers, the same values). :func:`signal_document` has checked that
+    every number is finite: ``orjson`` would write a NaN as ``null``."""
     path = Path(path)
-    with open(path, "w", encoding="utf-8") as handle:
-        handle.write(json.dumps(document, separators=(",", ":"), allow_nan=False))
-        handle.write("\n")
+    path.write_bytes(orjson.dumps(document) + b"\n")
     return path
 
 
