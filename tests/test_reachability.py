@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
 import hybrid
@@ -142,23 +142,22 @@ def test_first_step_range_has_closed_form(ensemble):
     assert high == pytest.approx(ensemble.initial @ np.nanmax(successors, axis=0), abs=RANGE_ATOL)
 
 
-KNOWN_DEFECT = ("first_unreachable_step can call a target reachable that is 0.09 below the "
-                "least reachable consumption of the last step "
-                "(test_first_unreachable_step_misses_a_last_step_below_its_range); open defect")
-
-
-@pytest.mark.xfail(strict=False, reason=KNOWN_DEFECT)
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(ensemble=ensembles(2, 8), n_steps=st.integers(2, 12), data=st.data())
 def test_first_unreachable_step_is_the_perturbed_one(ensemble, n_steps, data):
     """Meet a reachable target up to step k - 1, then ask for more (or less) than step k can
-    give: the first unreachable step is k, the reported range is the range at k."""
-    seed = data.draw(st.integers(0, 2**32 - 1))
+    give (by 0.05 per device): the first unreachable step is k, the reported range is the range
+    at k (to RANGE_ATOL). Half the draws perturb the last step, where a search over prefixes
+    has no later step to confirm it (the defect of
+    test_first_unreachable_step_misses_a_last_step_below_its_range)."""
+    seed = data.draw(st.integers(0, 2**32 - 1), label="seed")
     target = random_chain_consumption(ensemble, n_steps, seed)
-    step = data.draw(st.integers(1, n_steps))
+    last = data.draw(st.booleans(), label="last step")
+    step = n_steps if last else data.draw(st.integers(1, n_steps - 1), label="step")
+    event("the last step perturbed" if step == n_steps else "an earlier step perturbed")
     net = flow_network(ensemble, n_steps)
-    low, high = reachable_range(net, target, step)
-    above = data.draw(st.booleans())
+    low, high = reachable_range(net, target, step, slack=_tolerance(net))
+    above = data.draw(st.booleans(), label="above")
     target[step - 1] = high + 0.05 if above else low - 0.05
     assert first_unreachable_step(net, target) == step
     with pytest.raises(hybrid.InfeasibleTarget) as raised:
@@ -212,12 +211,15 @@ def test_first_unreachable_step_matches_a_linear_scan(ensemble, n_steps, seed):
     assert first_unreachable_step(net, target) == scan
 
 
-@pytest.mark.xfail(strict=True, reason=KNOWN_DEFECT)
 def test_first_unreachable_step_misses_a_last_step_below_its_range():
     """The example the property above found: a 3-state chain over 8 steps whose reachable
     range at step 8 (earlier steps met) is [0.7905, 0.8026]; asking 0.70 there must be
-    unreachable at step 8, but the galloping search returns ``None`` (strict: this test
-    starts failing the suite when the defect is fixed, so the mark is then removed)."""
+    unreachable at step 8. The chain pins itself (one decision per step, amplifying a miss
+    about eightfold per step): missing step 1 by 4.4e-8, below HiGHS's row tolerance (1e-7)
+    but above the tracking's (1e-9 of max eps), meets step 8 exactly, and both the margin LP
+    and the elastic LP had called the target reachable; the tracking then failed to converge.
+    Now each LP's point counts only to the tracking's tolerance: the target is refused at
+    step 8 with that range, before any DP solve."""
     pbar = np.array([[0.0, 0.29190108, 1.0], [1.0, 0.0, 0.0], [0.0, 0.70809892, 0.0]])
     ensemble = hybrid.Ensemble(transition=pbar, power=np.array([0.92016362, 0.55245241,
                                                                  0.97167466]),
@@ -228,3 +230,9 @@ def test_first_unreachable_step_misses_a_last_step_below_its_range():
     low, _ = reachable_range(net, target, target.size)
     assert target[-1] < low - 0.05
     assert first_unreachable_step(net, target) == target.size
+    calls: list = []
+    with pytest.raises(hybrid.InfeasibleTarget) as raised:
+        hybrid.track(ensemble, target, 1.0, solver=counting_solver(calls))
+    assert raised.value.step == target.size
+    np.testing.assert_allclose(raised.value.achievable, (0.79047219, 0.80261596), atol=1e-8)
+    assert calls == []

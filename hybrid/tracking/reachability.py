@@ -25,14 +25,21 @@ Margin ``<= BOUNDARY_MARGIN``: the target is reachable only on the boundary (som
 forced to zero, e.g. ``s = max eps``, which puts every device in a top state), where the dual
 is unbounded; :func:`check_target` then raises :class:`BoundaryTarget`.
 
-Numerics. HiGHS runs at its default tolerances (feasibility 1e-7): tighter ones made it call
-feasible targets on ill-conditioned chains (one decision per step, constraints that pin the
-chain) infeasible or fail outright. Whenever the margin LP has no optimum, the elastic LP
-(:func:`violation`, always feasible) decides: a total violation above ``FEASIBILITY_RTOL *
-max|eps|`` is unreachable. So "reachable" means reachable to about 1e-7 of the power scale, and
-"strictly" means a margin above ``BOUNDARY_MARGIN``; targets closer to the boundary than that
-are refused as boundary targets, and ones unreachable by less than that end, if at all, in the
-tracking's :class:`hybrid.SolverError`.
+Numerics. HiGHS runs at its default tolerances (feasibility 1e-7) first: tighter ones made it
+call feasible targets on ill-conditioned chains (one decision per step, constraints that pin
+the chain) infeasible or fail outright. Its answers are not taken on trust: a point it returns
+counts only if its rows' residuals (:func:`_residual`) total at most ``FEASIBILITY_RTOL *
+max|eps|``, the tracking's own convergence tolerance (:data:`hybrid.tracking.solve.TOLERANCE`),
+else the LP is solved again at :data:`TIGHT_HIGHS_OPTIONS`. HiGHS's row tolerance is 100 times
+looser, and on a chain that pins itself a miss below it is amplified at every step: a 3-state
+chain that missed its step 1 by 4.4e-8 (of a power scale of 0.97) met a step-8 target 0.09
+below the least consumption reachable there with steps 1..7 met; HiGHS called that target
+reachable with a margin of 0.16, and the tracking then stopped at a residual of 4.3e-8 at
+step 1. Whenever the margin LP has no trusted optimum, the elastic LP (:func:`violation`,
+always feasible, solved at the tight tolerances first) decides: a total violation above
+``FEASIBILITY_RTOL * max|eps|`` is unreachable. So "reachable" means reachable to the
+tracking's tolerance, and "strictly" means a margin above ``BOUNDARY_MARGIN``; targets closer
+to the boundary than that are refused as boundary targets.
 
 The first offending step is found by a search over prefixes (feasibility and strict
 feasibility of the prefix ``1..k`` are monotone in ``k``; for infeasibility the search starts
@@ -57,8 +64,10 @@ target counts as strictly inside the reachable set; below it, it is treated as r
 on the boundary. It sits above HiGHS' default feasibility tolerance (1e-7), to which the LPs
 are solved (tighter tolerances make HiGHS fail on ill-conditioned chains)."""
 
-FEASIBILITY_RTOL = 1e-7
-"""Least total target violation (relative to ``max |eps|``) that counts as unreachable."""
+FEASIBILITY_RTOL = 1e-9
+"""Least total target violation (relative to ``max |eps|``) that counts as unreachable: the
+tracking's convergence tolerance (:data:`hybrid.tracking.solve.TOLERANCE`), so that a target
+called reachable is one the tracking can meet."""
 
 
 def random_chain_consumption(ensemble: Ensemble, n_steps: int, seed: int = 0,
@@ -174,29 +183,67 @@ def _bounds(net: FlowNetwork, n_steps: int, n_slack: int, slack: float,
     return bounds
 
 
-def _solve(objective, a_eq, b_eq, bounds):
-    """HiGHS; the result when optimal, else ``None`` (infeasible or numerical trouble)."""
-    result = linprog(objective, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs")
+TIGHT_HIGHS_OPTIONS = {"primal_feasibility_tolerance": 1e-10,
+                       "dual_feasibility_tolerance": 1e-10}
+"""HiGHS tolerances tried besides its defaults (1e-7). The elastic LP (:func:`violation`) is
+solved with them first: at the defaults its minimum is only that accurate, and on a chain
+pinning itself it stopped at a total violation of 3e-8 for a target the tracking meets to 6e-10
+of the power scale, no better than for a target 4.4e-8 from reachable. The margin LP tries them
+when the defaults' point misses its rows (:func:`_trusted`). Either falls back to the other
+setting when HiGHS fails (tight tolerances alone made it fail on such chains)."""
+
+
+def _solve(objective, a_eq, b_eq, bounds, options: dict | None = None):
+    """HiGHS (with ``options``, or its defaults); the result when optimal, else ``None``
+    (infeasible or numerical trouble)."""
+    result = linprog(objective, A_eq=a_eq, b_eq=b_eq, bounds=bounds, method="highs",
+                     options=options or {})
     return result if result.status == 0 else None
+
+
+def _trusted(net: FlowNetwork, objective, a_eq, b_eq, bounds, n_tracked: int):
+    """The first HiGHS optimum, at its default tolerances and then at
+    :data:`TIGHT_HIGHS_OPTIONS`, whose point meets its rows to :func:`_tolerance` in all
+    (:func:`_residual`); ``None`` if neither does."""
+    for options in (None, TIGHT_HIGHS_OPTIONS):
+        result = _solve(objective, a_eq, b_eq, bounds, options)
+        if result is not None and (_residual(net, a_eq, b_eq, result.x, n_tracked)
+                                   <= _tolerance(net)):
+            return result
+    return None
+
+
+def _residual(net: FlowNetwork, a_eq, b_eq, x: np.ndarray, n_tracked: int) -> float:
+    """Total ``sum |A x - b|`` of a point HiGHS returned (unit of power): the ``n_tracked``
+    target rows (the last ones) as they are, the conservation rows before them (probability
+    mass) times ``max |eps|``, the consumption a leak of that mass can shift. HiGHS accepts each
+    row to its feasibility tolerance (1e-7), looser than :data:`FEASIBILITY_RTOL`."""
+    excess = np.abs(a_eq @ x - b_eq)
+    n_conservation = excess.size - n_tracked
+    scale = float(np.abs(net.eps_dst).max(initial=0.0))
+    return float(scale * excess[:n_conservation].sum() + excess[n_conservation:].sum())
 
 
 def _margin_lp(net: FlowNetwork, target: np.ndarray, n_tracked: int,
                slack: float = 0.0) -> float | None:
     """``max tau`` over the first ``n_tracked`` steps (targets met to ``slack``); ``None`` if
-    HiGHS finds no optimum (infeasible, or numerically stuck)."""
+    HiGHS finds no optimum (infeasible, or numerically stuck) whose point meets its rows to
+    :func:`_tolerance` (:func:`_trusted`)."""
     n_steps = max(n_tracked, 1)
     a_eq, b_eq, n_slack = _equalities(net, target, n_steps, n_tracked, slack)
     uniform = np.concatenate([net.uniform[:n_steps].ravel(), np.zeros(n_slack)])
     a_eq = sp.hstack([a_eq, sp.csr_matrix(a_eq @ uniform[:, None])], format="csr")
     objective = np.zeros(a_eq.shape[1])
     objective[-1] = -1.0
-    result = _solve(objective, a_eq, b_eq, _bounds(net, n_steps, n_slack, slack, extra=1))
+    result = _trusted(net, objective, a_eq, b_eq, _bounds(net, n_steps, n_slack, slack, extra=1),
+                      n_tracked)
     return None if result is None else float(result.x[-1])
 
 
 def violation(net: FlowNetwork, target: np.ndarray, n_tracked: int,
               per_step: bool = False):
-    """Least total ``sum_k |eps @ rho[k] - s[k-1]|`` over chains, steps ``1..n_tracked``.
+    """Least total ``sum_k |eps @ rho[k] - s[k-1]|`` over chains, steps ``1..n_tracked`` (plus
+    the residual HiGHS leaves in its minimiser's rows, :func:`_residual`).
 
     Always feasible (elastic targets), so it is the numerically robust test of reachability.
     With ``per_step`` also return the ``(n_tracked,)`` violations of one minimiser.
@@ -208,13 +255,16 @@ def violation(net: FlowNetwork, target: np.ndarray, n_tracked: int,
     bounds = np.zeros((n_flows + 2 * n_slack, 2))
     bounds[:, 1] = np.inf
     bounds[:n_flows, 1] = _flow_upper(net, n_tracked)
-    result = _solve(objective, a_eq, b_eq, bounds)
+    result = _solve(objective, a_eq, b_eq, bounds, TIGHT_HIGHS_OPTIONS)
+    if result is None:
+        result = _solve(objective, a_eq, b_eq, bounds)
     if result is None:
         raise SolverError(f"reachability: the elastic LP over {n_tracked} steps failed")
+    total = float(result.fun) + _residual(net, a_eq, b_eq, result.x, n_tracked)
     if not per_step:
-        return float(result.fun)
+        return total
     slack = result.x[n_flows:]
-    return float(result.fun), np.abs(slack[:n_slack] - slack[n_slack:])
+    return total, np.abs(slack[:n_slack] - slack[n_slack:])
 
 
 def reachable_range(net: FlowNetwork, target: np.ndarray, step: int,
