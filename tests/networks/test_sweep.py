@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pandapower.networks as pn
 import pytest
@@ -113,7 +115,9 @@ def test_voltage_collapse_is_reported(ieee33):
     p_mw, q_mvar = random_load_profiles(ieee33, 4, rng)
     p_mw[[1, 3]] *= 8.0  # far beyond the nose of the PV curve of ieee33
     q_mvar[[1, 3]] *= 8.0
-    with pytest.raises(PowerFlowError, match=r"2 of 4 steps .*steps 1, 3"):
+    with pytest.raises(PowerFlowError, match=r"^branch-flow sweep on feeder 'ieee33-handmade': "
+                       r"2 of 4 steps did not converge to 1e-12 pu in 500 sweeps \(steps 1, 3\); "
+                       r"the loads are probably beyond the feeder's voltage-collapse point\."):
         power_flow(ieee33, p_mw, q_mvar)
     flagged = power_flow(ieee33, p_mw, q_mvar, on_failure="flag")
     assert flagged.converged.tolist() == [True, False, True, False]
@@ -123,6 +127,35 @@ def test_voltage_collapse_is_reported(ieee33):
     assert flagged.max_mismatch < SELF_RESIDUAL_PU
     alone = power_flow(ieee33, p_mw[2], q_mvar[2])
     assert np.abs(alone.v_pu[0] - flagged.v_pu[2]).max() < 1e-12
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_a_diverging_step_stops_where_it_breaks(ieee33):
+    """Loads 1e6 times nominal overflow the sweep (non-finite, then NaN voltages): the step
+    leaves the iteration at the sweep where it broke, a few sweeps in (at most 20 of the 500
+    allowed), flagged unconverged, instead of sweeping NaN until the limit."""
+    for scale in (1e6, 1e12):
+        flagged = power_flow(ieee33, scale * ieee33.p_load_mw[None], scale *
+                             ieee33.q_load_mvar[None], on_failure="flag")
+        assert not flagged.converged[0] and 1 <= flagged.iterations[0] <= 20
+        assert np.isnan(flagged.max_mismatch)                # no step converged
+
+
+def test_head_import_on_a_charged_line_feeder_in_a_10_mva_base():
+    """The root import's load and shunt terms in per unit of a base other than 1 MVA, with
+    line charging at the root (``b_pu[0] != 0``) and a root voltage other than 1 pu: the
+    sweep's ``p_head_mw``/``q_head_mvar`` equal pandapower's external grid to 1e-8 MW
+    (Mvar)."""
+    rng = np.random.default_rng(43)
+    feeder = feeder_from_line_net(random_tree_net(rng, 8, sn_mva=10.0, load_mw=0.4))
+    assert feeder.base_mva == 10.0 and feeder.b_pu[0] != 0.0
+    assert abs(feeder.v_root_pu - 1.0) > 1e-3
+    p_mw, q_mvar = random_load_profiles(feeder, 3, rng)
+    p_mw[:, 0], q_mvar[:, 0] = 0.05, -0.02                    # a load at the root bus itself
+    sweep = power_flow(feeder, p_mw, q_mvar)
+    reference = reference_power_flow(feeder, p_mw, q_mvar)
+    assert np.abs(sweep.p_head_mw - reference.p_head_mw).max() < 1e-8
+    assert np.abs(sweep.q_head_mvar - reference.q_head_mvar).max() < 1e-8
 
 
 def test_generation_raises_voltage_above_root(ieee33):
@@ -201,3 +234,24 @@ def test_iterations_stop_at_the_limit_or_at_convergence(ieee33):
     exact = power_flow(ieee33, p_mw, q_mvar, max_iter=needed)
     assert exact.converged.all() and np.array_equal(exact.iterations, free.iterations)
     assert np.array_equal(exact.v_pu, free.v_pu)
+
+
+@pytest.mark.parametrize("reversed_trafo", [False, True])
+def test_no_load_solution_behind_taps_is_the_first_sweep(reversed_trafo):
+    """Without loads and shunts no current flows, so each bus sits at its parent's squared
+    voltage over the branch's ``tap**2`` (computed here bus by bus from the root): the sweep's
+    start is that solution, so it converges at its first sweep, to 1e-15 pu, on a feeder whose
+    transformer has an off-nominal tap."""
+    rng = np.random.default_rng(41 + reversed_trafo)
+    feeder = feeder_from_ppc(trafo_tree_net(rng, 5, reversed_trafo=reversed_trafo))
+    feeder = dataclasses.replace(feeder, g_pu=np.zeros(feeder.n_buses),
+                                 b_pu=np.zeros(feeder.n_buses))
+    assert np.abs(feeder.tap - 1.0).max() > 1e-3
+    zero = np.zeros((2, feeder.n_buses))
+    result = power_flow(feeder, zero, zero)
+    v_sq = np.empty(feeder.n_buses)
+    v_sq[0] = feeder.v_root_pu**2
+    for j in range(1, feeder.n_buses):          # feeder order: a parent before its children
+        v_sq[j] = v_sq[feeder.parent[j]] / feeder.tap[j - 1] ** 2
+    assert result.iterations.tolist() == [1, 1]
+    np.testing.assert_allclose(result.v_pu, np.tile(np.sqrt(v_sq), (2, 1)), rtol=0, atol=1e-15)
