@@ -6,10 +6,17 @@
 * batched DP against ``hybrid.dp.solve_mdp`` in every gamma regime, also at prices 1e4 times
   larger (objective 1e-12 relative, distributions and policies 1e-10);
 * the batched consumption covariance against ``hybrid.tracking.dual.DualHessian`` (1e-10
-  relative).
+  relative);
+* the factorisation of selected steps (``Factorisation.steps``) and its solves against dense
+  linear algebra on the Jacobian of the residuals (built column by column by central
+  differences, exact for these quadratic equations to rounding: 1e-9 relative); the root
+  import ``TreeNetwork.import_pu`` with a root load and shunts against pandapower (1e-8 MW);
+  the Newton power flow's restart from the sweep, its iteration count, its failure.
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
@@ -19,7 +26,12 @@ from hypothesis import strategies as st
 import networks
 from hybrid.decomposed import DECOMPOSED_STATUS, DecomposedSettings
 from hybrid.decomposed import settings as status_codes
-from hybrid.decomposed.branch_flow import TreeNetwork, newton_power_flow
+from hybrid.decomposed.branch_flow import (
+    NEWTON_TOLERANCE_PU,
+    Factorisation,
+    TreeNetwork,
+    newton_power_flow,
+)
 from hybrid.decomposed.chains import chain_batches
 from hybrid.decomposed.curvature import hessian_blocks
 from hybrid.dp import solve_mdp
@@ -27,8 +39,16 @@ from hybrid.ensemble import Ensemble
 from hybrid.instances import standard_problem
 from hybrid.problem import BusEnsemble, HybridProblem
 from hybrid.tracking.dual import DualHessian
+from networks.errors import PowerFlowError
+from networks.reference import reference_power_flow
+from networks.residuals import OperatingPoint
 from networks.sweep import power_flow
-from tests.networks.feeder_factory import random_tree_net
+from tests.networks.feeder_factory import (
+    feeder_from_ppc,
+    random_load_profiles,
+    random_tree_net,
+    trafo_tree_net,
+)
 
 
 def _loads(feeder, network, rng, n_steps):
@@ -79,6 +99,116 @@ def test_tree_passes_on_random_feeders(n_buses, seed):
 def test_tree_passes_on_library_feeders(name):
     """Transformers (taps, magnetising shunts) and line charging included."""
     _check_tree_passes(networks.load(name), 7)
+
+
+def _dense_jacobians(network, point, p, q):
+    """``(T, 4m, 4m)`` Jacobians of the residuals in ``u`` (node-major, ``(P, Q, l, v)``) by
+    central differences; the residuals are quadratic in ``u``, so these are exact to rounding."""
+    u = point.stacked()
+    m, n_steps, _ = u.shape
+    jacobians = np.empty((n_steps, 4 * m, 4 * m))
+    h = 1e-4
+    for column in range(4 * m):
+        e = np.zeros_like(u)
+        e[column // 4, :, column % 4] = h
+        plus = network.residuals(OperatingPoint.from_stacked(u + e), p, q)
+        minus = network.residuals(OperatingPoint.from_stacked(u - e), p, q)
+        jacobians[:, :, column] = ((plus - minus) / (2 * h)).transpose(1, 0, 2).reshape(
+            n_steps, 4 * m)
+    return jacobians
+
+
+@pytest.mark.parametrize("kind", ["trafo", "reversed-trafo", "taps-everywhere"])
+def test_selected_steps_solve_like_dense_linear_algebra(kind):
+    """``Factorisation.steps`` (repeats and a new order) solves ``J u = f`` and its adjoint at
+    the selected steps as ``numpy.linalg.solve`` does on the dense Jacobian (1e-9 relative), on
+    a transformer feeder with shunts, a tap and a root voltage other than 1, and on a line
+    feeder given off-nominal ratios on every branch (so that taps below the root's branches,
+    whose parent voltage is an unknown, enter the elimination)."""
+    rng = np.random.default_rng(23 + len(kind))
+    if kind == "taps-everywhere":
+        feeder = networks.load(random_tree_net(rng, 9), name="tapped")
+        feeder = dataclasses.replace(feeder, tap=rng.uniform(0.9, 1.1, feeder.n_buses - 1))
+    else:
+        feeder = feeder_from_ppc(trafo_tree_net(rng, 6, reversed_trafo=kind != "trafo"))
+    network = TreeNetwork.from_feeder(feeder)
+    p_mw, q_mvar, p, q = _loads(feeder, network, rng, 3)
+    point, factor, _ = newton_power_flow(network, p, q)
+    jacobians = _dense_jacobians(network, point, p, q)
+    m = p.shape[0]
+    index = np.array([2, 0, 2, 1])
+    chosen = factor.steps(index)
+    assert isinstance(chosen, Factorisation) and chosen.delta.shape == (m, index.size)
+    f = rng.normal(size=(m, index.size, 2, 4))
+    u = chosen.solve(f)
+    weights = rng.normal(size=(m, index.size, 2, 4))
+    head = rng.normal(size=(index.size, 2))
+    gradient = chosen.adjoint(weights, head)
+    root_p = np.zeros((m, 4))
+    root_p[network.root_children, 0] = 1.0                     # d P_head / d u
+    for b, t in enumerate(index):
+        for r in range(2):
+            exact = np.linalg.solve(jacobians[t], f[:, b, r].ravel()).reshape(m, 4)
+            np.testing.assert_allclose(u[:, b, r], exact, atol=1e-9 * np.abs(exact).max())
+            bar = weights[:, b, r] + head[b, r] * root_p
+            adjoint = np.linalg.solve(jacobians[t].T, bar.ravel()).reshape(m, 4)
+            # f = (dp, dq, 0, 0): the loads enter rows 0 and 1 with coefficient one
+            np.testing.assert_allclose(gradient[:, b, r], adjoint[:, 0:2],
+                                       atol=1e-9 * np.abs(adjoint).max())
+
+
+@pytest.mark.parametrize("reversed_trafo", [False, True])
+def test_root_import_with_root_load_and_shunts_matches_pandapower(reversed_trafo):
+    """``import_pu`` (the root's load, its shunt at the root voltage, the root branches' P)
+    equals pandapower's external-grid import to 1e-8 MW, with a load at the root bus, the
+    transformer's magnetising shunt and a root voltage other than 1 pu."""
+    rng = np.random.default_rng(31 + reversed_trafo)
+    feeder = feeder_from_ppc(trafo_tree_net(rng, 6, reversed_trafo=reversed_trafo))
+    network = TreeNetwork.from_feeder(feeder)
+    assert network.g_root == feeder.g_pu[0] and network.b_root == feeder.b_pu[0]
+    assert abs(network.v_root_sq - 1.0) > 1e-4
+    p_mw, q_mvar = random_load_profiles(feeder, 3, rng)
+    p_mw[:, 0], q_mvar[:, 0] = 0.03, 0.02                      # a load at the root bus itself
+    base = feeder.base_mva
+    tree = network.tree
+    p, q = tree.to_levels(p_mw[:, 1:].T / base), tree.to_levels(q_mvar[:, 1:].T / base)
+    point, _, _ = newton_power_flow(network, p, q)
+    reference = reference_power_flow(feeder, p_mw, q_mvar)
+    import_mw = network.import_pu(point, p_mw[:, 0] / base) * base
+    np.testing.assert_allclose(import_mw, reference.p_head_mw, atol=1e-8)
+    np.testing.assert_allclose(tree.from_levels(point.v), reference.v_pu[:, 1:].T ** 2,
+                               atol=1e-8)
+
+
+def test_newton_restarts_from_the_sweep_and_counts_its_steps():
+    """From a start it cannot converge from (every voltage 1e3 pu), or with no iteration
+    allowed, Newton restarts from the sweep's solution and meets the equations to its tolerance;
+    from the solution itself it takes no step; from a point one load change away it takes at
+    least one and stops as soon as the residual is met; loads with no solution raise
+    :class:`PowerFlowError` naming the feeder."""
+    feeder = networks.load("ieee33")
+    network = TreeNetwork.from_feeder(feeder)
+    rng = np.random.default_rng(5)
+    _, _, p, q = _loads(feeder, network, rng, 2)
+    solution, _, _ = newton_power_flow(network, p, q)
+    far = OperatingPoint(solution.P, solution.Q, solution.l, 1e3 * np.ones_like(solution.v))
+    for start, max_iter in ((far, 3), (solution, 0)):
+        point, factor, steps = newton_power_flow(network, p, q, start, max_iter=max_iter)
+        assert np.abs(network.residuals(point, p, q)).max() <= NEWTON_TOLERANCE_PU
+        np.testing.assert_allclose(point.stacked(), solution.stacked(), atol=1e-10)
+        assert steps <= max_iter
+    same, _, none = newton_power_flow(network, p, q, solution)
+    assert none == 0 and same is solution
+    moved, _, some = newton_power_flow(network, 1.01 * p, 1.01 * q, solution)
+    residual = np.abs(network.residuals(moved, 1.01 * p, 1.01 * q)).max()
+    assert 1 <= some <= 5 and residual <= NEWTON_TOLERANCE_PU
+    tight, _, more = newton_power_flow(network, 1.01 * p, 1.01 * q, solution, tolerance=1e-15)
+    assert more >= some
+    with pytest.raises(PowerFlowError, match="ieee33"):
+        newton_power_flow(network, 200.0 * p, 200.0 * q)
+    with pytest.raises(PowerFlowError, match="Newton on feeder 'ieee33' did not reach 1e-30 pu "
+                                             "from the sweep's solution"):
+        newton_power_flow(network, p, q, far, tolerance=1e-30, max_iter=2)
 
 
 def _problem_with_every_regime(n_steps):
