@@ -11,8 +11,10 @@ import warnings
 
 import numpy as np
 import pytest
+from scipy.special import logsumexp
 
 import hybrid
+from hybrid.dp.lambda_root import newton_lambda
 from hybrid.objective import energy_cost
 from hybrid.tcl import along_cycle, on_states, tcl_chain
 
@@ -180,3 +182,67 @@ def test_single_step_and_single_state_kinds():
     solution = hybrid.solve_mdp(single, [[3.0], [4.0]], 1.0)
     assert solution.objective == 7.0
     assert np.array_equal(solution.rho, np.ones((3, 1)))
+
+
+@pytest.mark.parametrize("scale, logged", [(1e3, True), (3.0, False)])
+def test_value_against_a_log_domain_bellman_recursion(scale, logged):
+    """The cost-to-go ``V`` of the scalar and per-source regimes against the soft-min Bellman
+    recursion written here with :func:`scipy.special.logsumexp` (exact to rounding at any
+    scale), 1e-12 relative to ``max |V|``. State 1 reaches only the dear states 1 and 2, so
+    with costs 1,000 gamma above state 0 its column underflows the linear domain at every step
+    (``log_domain_steps == T``); with costs of 3 gamma at none."""
+    pbar = np.array([[0.5, 0.0, 0.3], [0.2, 0.6, 0.3], [0.3, 0.4, 0.4]])
+    ens = hybrid.Ensemble(pbar, [0.0, 1.0, 1.0], [0.2, 0.5, 0.3])
+    n_steps = 6
+    cost = np.zeros((n_steps, 3))
+    cost[:, 1:] = scale * np.linspace(1.0, 2.0, n_steps)[:, None]
+    for gamma in (1.0, np.array([1.0, 0.7, 1.4])):
+        solution = hybrid.solve_mdp(ens, cost, gamma)
+        per_source = np.broadcast_to(gamma, (3,))
+        value = np.zeros((n_steps + 1, 3))
+        with np.errstate(divide="ignore"):
+            log_pbar = np.log(pbar)
+        for t in range(n_steps - 1, -1, -1):
+            w = cost[t] + value[t + 1]
+            value[t] = -per_source * logsumexp(log_pbar - w[:, None] / per_source, axis=0)
+        np.testing.assert_allclose(solution.value, value, rtol=0,
+                                   atol=1e-12 * np.abs(value).max())
+        assert solution.info["log_domain_steps"] == (n_steps if logged else 0)
+
+
+def test_per_transition_start_far_from_the_root():
+    """A step whose costs span 2,000 gamma: Jensen's start of ``lambda`` lies so far right of
+    the root that ``exp`` overflows and the log of an underflowed sum is taken; the backward
+    pass handles it without a floating-point warning (errors here), and its columns are those
+    of the root-finder run on that step's costs alone (1e-12)."""
+    pbar = np.array([[0.5, 0.5], [0.5, 0.5]])
+    ens = hybrid.Ensemble(pbar, [0.0, 1.0], [0.5, 0.5])
+    gamma = np.array([[[1.0, 0.1], [10.0, 1.0]]])
+    cost = np.array([[0.0, 2000.0]])
+    solution = hybrid.solve_mdp(ens, cost, gamma)
+    _assert_sound(solution, ens)
+    column = newton_lambda(cost[0], gamma[0], pbar)
+    np.testing.assert_allclose(solution.transitions[0], column.p, atol=1e-12)
+
+
+def test_scalar_log_domain_hands_back_to_the_linear_one():
+    """Costs 1,000 gamma above state 0 at the last step only, where state 1 can reach only
+    the dear states: that step underflows the linear domain; one step earlier every state can
+    reach state 0 again, ``z`` spans far less than ``exp(LOG_RANGE)``, and the recursion
+    returns to the linear domain (that step is still computed in the log domain): two log
+    steps of eight, and ``V`` equal to the log-domain Bellman recursion (1e-12 of max |V|)."""
+    n_steps = 8
+    dense = np.array([[0.5, 0.3, 0.3], [0.2, 0.3, 0.3], [0.3, 0.4, 0.4]])
+    pbar = np.repeat(dense[None], n_steps, axis=0)
+    pbar[-1] = [[0.5, 0.0, 0.3], [0.2, 0.6, 0.3], [0.3, 0.4, 0.4]]
+    ens = hybrid.Ensemble(pbar, [0.0, 1.0, 1.0], [0.2, 0.5, 0.3])
+    cost = np.ones((n_steps, 3))
+    cost[-1] = [0.0, 1000.0, 1200.0]
+    solution = hybrid.solve_mdp(ens, cost, 1.0)
+    value = np.zeros((n_steps + 1, 3))
+    with np.errstate(divide="ignore"):
+        log_pbar = np.log(pbar)
+    for t in range(n_steps - 1, -1, -1):
+        value[t] = -logsumexp(log_pbar[t] - (cost[t] + value[t + 1])[:, None], axis=0)
+    np.testing.assert_allclose(solution.value, value, rtol=0, atol=1e-12 * np.abs(value).max())
+    assert solution.info["log_domain_steps"] == 2

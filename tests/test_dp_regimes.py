@@ -16,7 +16,14 @@ from hypothesis import strategies as st
 
 import hybrid
 from hybrid.dp import REGIMES
-from hybrid.dp.lambda_root import DEFAULT_TOL, gradient_lambda, newton_lambda
+from hybrid.dp.lambda_root import (
+    DEFAULT_TOL,
+    MAX_ITER,
+    STALL_RESIDUAL,
+    gradient_lambda,
+    newton_lambda,
+)
+from hybrid.dp.per_transition import GRADIENT_MAX_ITER, RootSettings
 from hybrid.gamma import resolve_gamma
 from hybrid.objective import energy_cost, welfare
 from tests.strategies import GAMMA_KINDS, REGIME_OF_KIND, chains, problems
@@ -262,3 +269,179 @@ def test_per_transition_gradient_root_gives_same_solution():
     gradient = hybrid.solve_mdp(ens, cost, gamma, lambda_method="gradient", lambda_step=1.0)
     _assert_agree(newton, gradient, tol=1e-13)
     assert gradient.info["lambda_iterations"] > newton.info["lambda_iterations"]
+
+
+def test_newton_lambda_iteration_cap_and_its_error():
+    """``max_iter`` is the number of updates of ``lambda`` allowed: the count a column needs
+    converges, one fewer raises :class:`SolverError` naming the column furthest from
+    normalised (column 1 here: column 0 has constant gamma, linear ``log f``, one step)."""
+    pbar = np.array([[0.3, 0.2], [0.7, 0.8]])
+    gamma = np.array([[0.7, 0.05], [0.7, 5.0]])
+    value = np.array([0.4, 3.0])
+    free = newton_lambda(value, gamma, pbar)
+    needed = free.iterations
+    assert needed >= 3 and free.residual <= DEFAULT_TOL
+    capped = newton_lambda(value, gamma, pbar, max_iter=needed)
+    assert capped.iterations == needed
+    np.testing.assert_array_equal(capped.lam, free.lam)
+    with pytest.raises(hybrid.SolverError,
+                       match=r"lambda Newton did not converge in 1 iterations: column 1 has "
+                             r"\|sum p - 1\| = \d"):
+        newton_lambda(value, gamma, pbar, max_iter=1)
+
+
+def test_newton_lambda_at_its_root_takes_no_step():
+    """A deterministic column (``pbar = 1``) has ``lambda = W + gamma`` exactly: Jensen's start
+    is the root, no update is made, ``p`` is that column."""
+    pbar = np.array([[1.0, 0.0], [0.0, 1.0]])
+    value, gamma = np.array([0.3, 2.0]), np.array([[0.5, 1.0], [1.0, 4.0]])
+    found = newton_lambda(value, gamma, pbar)
+    assert found.iterations == 0 and found.residual == 0.0
+    np.testing.assert_allclose(found.lam, value + np.diag(gamma), rtol=1e-15)
+    np.testing.assert_array_equal(found.p, pbar)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1e6])
+def test_newton_lambda_stops_at_rounding(scale):
+    """Asked for an unattainable tolerance (0), Newton stops once a step fails to halve a
+    residual below ``STALL_RESIDUAL``, converged to rounding, instead of running to
+    ``max_iter``: quadratic convergence leaves at most a few steps after the residual first
+    drops below 1e-8 (here 12 updates at most, of the 100 allowed)."""
+    rng = np.random.default_rng(3)
+    pbar = rng.uniform(0.1, 1.0, (5, 5))
+    pbar /= pbar.sum(axis=0)
+    gamma = 10.0 ** rng.uniform(-1, 1, (5, 5))
+    found = newton_lambda(scale * rng.normal(size=5), gamma, pbar, tol=0.0)
+    assert found.iterations <= 12
+    assert found.residual <= STALL_RESIDUAL
+    assert np.abs(found.p.sum(axis=0) - 1.0).max() <= COLUMN_TOL
+
+
+def test_root_settings_are_checked():
+    """The root-finder's settings: the method by name, a positive step for the gradient
+    descent (``ValueError`` naming what is wrong); the iteration cap per method."""
+    with pytest.raises(ValueError, match=r"root: expected 'newton' or 'gradient', got 'bisect'"):
+        RootSettings("bisect")
+    for step in (None, 0.0, -1.0):
+        with pytest.raises(ValueError, match=r"root='gradient' needs a positive step"):
+            RootSettings("gradient", step)
+    assert RootSettings().iteration_cap == MAX_ITER
+    assert RootSettings("newton", None).iteration_cap == MAX_ITER
+    assert RootSettings("gradient", 0.5).iteration_cap == GRADIENT_MAX_ITER
+    assert RootSettings("gradient", 0.5, max_iter=7).iteration_cap == 7
+    assert RootSettings("newton", max_iter=3).iteration_cap == 3
+
+
+@settings(max_examples=20, deadline=None)
+@given(n_steps=st.integers(1, 6), n_states=st.integers(1, 5), seed=st.integers(0, 2**32 - 1))
+def test_forward_is_the_master_equation(n_steps, n_states, seed):
+    """``forward`` against the master equation written out entry by entry, on nonnegative
+    matrices that need not be stochastic (so no normalisation hides an error): 1e-14."""
+    rng = np.random.default_rng(seed)
+    transitions = rng.random((n_steps, n_states, n_states))
+    initial = rng.random(n_states)
+    rho = hybrid.dp.forward.forward(transitions, initial)
+    expected = [initial]
+    for t in range(n_steps):
+        expected.append(np.array([sum(transitions[t, a, b] * expected[t][b]
+                                      for b in range(n_states)) for a in range(n_states)]))
+    assert rho.shape == (n_steps + 1, n_states)
+    np.testing.assert_allclose(rho, np.array(expected), rtol=1e-14)
+
+
+@pytest.mark.parametrize("kind, cost_scale", [("scalar", 0.1), ("scalar", 30.0),
+                                              ("per_source", 30.0), ("per_transition", 0.1),
+                                              ("per_transition", 30.0)])
+def test_solution_record_against_its_definitions(kind, cost_scale):
+    """Every field of the solution against its definition, computed here from the returned
+    path: the energy cost ``sum_k cost[k-1] @ rho[k]``, the KL welfare, their sum, the value
+    ``V[T] = 0`` and ``rho[0] @ V[0]`` (``value_objective``) with the relative gap, the column
+    error, the regime of gamma's values and the one solved in, and the timings, whose parts add
+    up to the total (1e-12 relative; small costs give ``|J| < 1``, large ones ``|J| > 1``)."""
+    rng = np.random.default_rng(13)
+    n_steps, n_states = 7, 4
+    pbar = rng.uniform(0.1, 1.0, (n_states, n_states))
+    pbar /= pbar.sum(axis=0)
+    ensemble = hybrid.Ensemble(pbar, rng.random(n_states), rng.dirichlet(np.ones(n_states)))
+    cost = cost_scale * rng.random((n_steps, n_states))
+    gamma = {"scalar": 0.8, "per_source": rng.uniform(0.5, 2.0, n_states),
+             "per_transition": rng.uniform(0.5, 2.0, (n_steps, n_states, n_states))}[kind]
+    solution = hybrid.solve_mdp(ensemble, cost, gamma)
+    rho, p = solution.rho, solution.transitions
+    gamma_full = np.broadcast_to(np.asarray(gamma, float)[..., None, :] if kind == "per_source"
+                                 else np.asarray(gamma, float), (n_steps, n_states, n_states))
+    energy = sum(cost[k - 1] @ rho[k] for k in range(1, n_steps + 1))
+    kl = sum(rho[t, b] * gamma_full[t, a, b] * p[t, a, b] * np.log(p[t, a, b] / pbar[a, b])
+             for t in range(n_steps) for a in range(n_states) for b in range(n_states))
+    assert solution.regime == kind and solution.info["gamma_regime"] == kind
+    assert solution.cost == pytest.approx(energy, rel=1e-12)
+    assert solution.welfare == pytest.approx(kl, rel=1e-12)
+    assert solution.objective == solution.cost + solution.welfare
+    assert (abs(solution.objective) > 1.0) == (cost_scale > 1.0)
+    assert np.all(solution.value[n_steps] == 0.0)
+    dual = float(ensemble.initial @ solution.value[0])
+    assert solution.info["value_objective"] == pytest.approx(dual, rel=1e-15)
+    gap = abs(solution.objective - dual) / max(1.0, abs(solution.objective))
+    assert solution.info["value_gap"] == pytest.approx(gap, rel=1e-9, abs=1e-300)
+    assert solution.info["value_gap"] <= VALUE_GAP_TOL
+    assert solution.info["column_error"] == np.abs(p.sum(axis=1) - 1.0).max()
+    seconds = solution.info["seconds"]
+    assert set(seconds) == {"validate", "backward", "policy", "forward", "objective", "total"}
+    parts = [seconds[name] for name in ("validate", "backward", "policy", "forward",
+                                        "objective")]
+    assert min(parts) >= 0.0
+    assert sum(parts) == pytest.approx(seconds["total"], rel=1e-12)
+    np.testing.assert_array_equal(rho[0], ensemble.initial)
+    general = hybrid.solve_mdp(ensemble, cost, gamma, method="per_transition")
+    assert general.regime == "per_transition" and general.info["gamma_regime"] == kind
+
+
+@pytest.mark.parametrize("lambda_method", ["newton", "gradient"])
+def test_per_transition_statistics_add_up(lambda_method):
+    """The root-finder's statistics of a per-transition solve: the method (and the step of the
+    gradient descent), at least one update per step, the maximum at least the mean, the mean
+    the total over the steps, the worst residual within the tolerance's rounding floor, and
+    the root-finder's seconds within the backward pass's."""
+    rng = np.random.default_rng(29)
+    n_steps, n_states = 9, 4
+    pbar = rng.uniform(0.1, 1.0, (n_states, n_states))
+    pbar /= pbar.sum(axis=0)
+    ensemble = hybrid.Ensemble(pbar, rng.random(n_states), rng.dirichlet(np.ones(n_states)))
+    gamma = rng.uniform(0.5, 2.0, (n_steps, n_states, n_states))
+    cost = 3.0 * rng.random((n_steps, n_states))
+    step = 0.5 if lambda_method == "gradient" else None
+    info = hybrid.solve_mdp(ensemble, cost, gamma, lambda_method=lambda_method,
+                            lambda_step=step).info
+    assert info["lambda_method"] == lambda_method
+    assert info.get("lambda_step") == step
+    total, largest = info["lambda_iterations"], info["lambda_iterations_max"]
+    assert isinstance(total, int) and isinstance(largest, int)
+    assert total >= n_steps and largest >= info["lambda_iterations_mean"]
+    assert info["lambda_iterations_mean"] == pytest.approx(total / n_steps, rel=1e-15)
+    assert largest < total
+    assert 0.0 <= info["lambda_residual"] <= 10 * DEFAULT_TOL
+    assert 0.0 <= info["lambda_seconds"] <= info["seconds"]["backward"]
+
+
+def test_newton_lambda_renormalises_at_a_loose_tolerance():
+    """Stopped early by a loose tolerance (1e-2 on ``|log sum p|``), Newton returns (it used
+    to raise :class:`SolverError` for any tolerance above ``STALL_RESIDUAL``) with columns
+    still renormalised to sum to 1 (1e-14), and reports the unnormalised residual, above
+    rounding and within the tolerance; ``solve_mdp(lambda_tol=1e-4)`` likewise, in no more
+    updates than at the default tolerance and with an objective within 1e-3 of its."""
+    rng = np.random.default_rng(7)
+    pbar = rng.uniform(0.1, 1.0, (4, 4))
+    pbar /= pbar.sum(axis=0)
+    gamma = 10.0 ** rng.uniform(-1, 1, (4, 4))
+    found = newton_lambda(3.0 * rng.normal(size=4), gamma, pbar, tol=1e-2)
+    assert 1e-12 < found.residual <= 1e-2
+    assert np.abs(found.p.sum(axis=0) - 1.0).max() <= COLUMN_TOL
+    # through solve_mdp: a tolerance above STALL_RESIDUAL once raised SolverError when met
+    ensemble = hybrid.Ensemble(pbar, rng.random(4), rng.dirichlet(np.ones(4)))
+    cost = 2.0 * rng.random((5, 4))
+    full = rng.uniform(0.5, 2.0, (5, 4, 4))
+    loose = hybrid.solve_mdp(ensemble, cost, full, lambda_tol=1e-4)
+    tight = hybrid.solve_mdp(ensemble, cost, full)
+    assert loose.info["lambda_residual"] <= 1e-4
+    assert loose.info["lambda_iterations"] <= tight.info["lambda_iterations"]
+    assert abs(loose.objective - tight.objective) <= 1e-3 * max(1.0, abs(tight.objective))

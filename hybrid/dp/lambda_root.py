@@ -178,7 +178,7 @@ def newton_steps(offset: np.ndarray, slopes: np.ndarray, start: np.ndarray, slac
         if iteration == max_iter:
             break
         mu = fmin(fmax(mu - h / (moments[1] / f), low), high)  # fmax: a NaN step -> low
-    if not hmax <= STALL_RESIDUAL:
+    if not (hmax <= tol or hmax <= STALL_RESIDUAL):   # met the tolerance, or stalled
         b = int(np.argmax(np.where(np.isfinite(h), np.abs(h), np.inf)))
         raise SolverError(
             f"lambda Newton did not converge in {max_iter} iterations: column {b} has "
