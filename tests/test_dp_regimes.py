@@ -320,10 +320,10 @@ def test_newton_lambda_stops_at_rounding(scale):
 def test_root_settings_are_checked():
     """The root-finder's settings: the method by name, a positive step for the gradient
     descent (``ValueError`` naming what is wrong); the iteration cap per method."""
-    with pytest.raises(ValueError, match=r"root: expected 'newton' or 'gradient', got 'bisect'"):
+    with pytest.raises(ValueError, match=r"^root: expected 'newton' or 'gradient', got 'bisect'$"):
         RootSettings("bisect")
     for step in (None, 0.0, -1.0):
-        with pytest.raises(ValueError, match=r"root='gradient' needs a positive step"):
+        with pytest.raises(ValueError, match=r"^root='gradient' needs a positive step$"):
             RootSettings("gradient", step)
     assert RootSettings().iteration_cap == MAX_ITER
     assert RootSettings("newton", None).iteration_cap == MAX_ITER
