@@ -20,6 +20,7 @@ from hybrid.dp.lambda_root import (
     DEFAULT_TOL,
     MAX_ITER,
     STALL_RESIDUAL,
+    bracket_slack,
     gradient_lambda,
     newton_lambda,
 )
@@ -445,3 +446,72 @@ def test_newton_lambda_renormalises_at_a_loose_tolerance():
     assert loose.info["lambda_residual"] <= 1e-4
     assert loose.info["lambda_iterations"] <= tight.info["lambda_iterations"]
     assert abs(loose.objective - tight.objective) <= 1e-3 * max(1.0, abs(tight.objective))
+
+
+def _per_transition_problem(seed: int = 31, n_steps: int = 6, n_states: int = 4):
+    """A random per-transition problem: ``(ensemble, cost, gamma)``."""
+    rng = np.random.default_rng(seed)
+    pbar = rng.uniform(0.1, 1.0, (n_states, n_states))
+    pbar /= pbar.sum(axis=0)
+    ensemble = hybrid.Ensemble(pbar, rng.random(n_states), rng.dirichlet(np.ones(n_states)))
+    return ensemble, 3.0 * rng.random((n_steps, n_states)), rng.uniform(
+        0.3, 3.0, (n_steps, n_states, n_states))
+
+
+def test_each_backward_step_is_the_column_problem_of_newton_lambda():
+    """At every step the per-transition backward pass solves the column problem of
+    :func:`newton_lambda` for ``W = cost[t] + V[t+1]`` (the pass shifts ``W`` by its minimum;
+    the root problem does not change): the same columns (1e-13) in the same number of Newton
+    updates, summed in ``lambda_iterations``."""
+    ensemble, cost, gamma = _per_transition_problem()
+    solution = hybrid.solve_mdp(ensemble, cost, gamma)
+    total = 0
+    for t in range(cost.shape[0]):
+        found = newton_lambda(cost[t] + solution.value[t + 1], gamma[t], ensemble.transition)
+        np.testing.assert_allclose(solution.transitions[t], found.p, atol=1e-13)
+        total += found.iterations
+    assert solution.info["lambda_iterations"] == total
+
+
+def test_root_failures_name_their_step_and_caps_apply():
+    """The per-transition pass with a cap of one update per step: Newton fails at the last
+    step (the first one solved), named in the error; the gradient descent with a cap of two
+    fails likewise; a looser tolerance lets the gradient descent stop sooner."""
+    ensemble, cost, gamma = _per_transition_problem()
+    n_steps = cost.shape[0]
+    pbar = ensemble.transitions(n_steps)
+    args = (pbar, ensemble.log_transitions(n_steps), pbar > 0, cost, gamma)
+    with pytest.raises(hybrid.SolverError, match=rf"^step t={n_steps - 1}: lambda Newton did "
+                                                 r"not converge in 1 iterations"):
+        hybrid.dp.per_transition.backward(*args, settings=RootSettings(max_iter=1))
+    with pytest.raises(hybrid.SolverError, match=rf"^step t={n_steps - 1}: lambda gradient "
+                                                 r"descent with step 0.5 did not reach"):
+        hybrid.dp.per_transition.backward(*args, settings=RootSettings("gradient", 0.5,
+                                                                       max_iter=2))
+    loose, tight = (hybrid.solve_mdp(ensemble, cost, gamma, lambda_method="gradient",
+                                     lambda_step=0.5, lambda_tol=tol).info
+                    for tol in (1e-6, DEFAULT_TOL))
+    assert loose["lambda_iterations"] < tight["lambda_iterations"]
+    assert DEFAULT_TOL < loose["lambda_residual"] <= 1e-6
+    column = pbar[0][:2, :2] / pbar[0][:2, :2].sum(axis=0)
+    fast = gradient_lambda(cost[0][:2], gamma[0][:2, :2], column, step=0.5, tol=1e-6)
+    slow = gradient_lambda(cost[0][:2], gamma[0][:2, :2], column, step=0.5)
+    assert fast.iterations < slow.iterations and fast.residual <= 1e-6
+
+
+def test_bracket_slack_and_gamma_off_the_support():
+    """The bracket's rounding allowance is ``16 eps (2 |W| + gamma_max)`` (its documented
+    size); ``newton_lambda`` ignores gamma off the support of ``pbar`` (NaN or 1e300 there
+    give the root of gamma = 1 there, bit for bit)."""
+    eps = np.finfo(float).eps
+    assert bracket_slack(3.0, 0.5) == pytest.approx(16.0 * eps * 6.5, rel=1e-15, abs=0)
+    assert bracket_slack(0.0, 2.0) == pytest.approx(32.0 * eps, rel=1e-15, abs=0)
+    pbar = np.array([[0.6, 0.0, 0.3], [0.4, 0.5, 0.0], [0.0, 0.5, 0.7]])
+    value = np.array([0.2, 1.5, 0.9])
+    gamma = np.array([[1.0, 1.0, 0.4], [2.0, 0.8, 1.0], [1.0, 3.0, 1.2]])
+    reference = newton_lambda(value, gamma, pbar)
+    for filler in (np.nan, 1e300):
+        odd = np.where(pbar > 0, gamma, filler)
+        found = newton_lambda(value, odd, pbar)
+        np.testing.assert_array_equal(found.lam, reference.lam)
+        np.testing.assert_array_equal(found.p, reference.p)
