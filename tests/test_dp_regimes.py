@@ -515,3 +515,32 @@ def test_bracket_slack_and_gamma_off_the_support():
         found = newton_lambda(value, odd, pbar)
         np.testing.assert_array_equal(found.lam, reference.lam)
         np.testing.assert_array_equal(found.p, reference.p)
+
+
+def test_bad_arguments_are_named():
+    """Each bad argument of ``solve_mdp`` raises :class:`InputError` with its message whole:
+    the ensemble's type, the method and the regime it cannot solve, the root-finder, the
+    gradient descent's step (zero and missing), the tolerance (zero); the tolerance given
+    reaches the root-finder (``1e-4`` allows a larger residual than the default)."""
+    ensemble, cost, gamma = _per_transition_problem()
+    cases = [
+        ({"ensemble": "chain"}, r"^ensemble: expected a hybrid.Ensemble, got str$"),
+        ({"method": "exact"}, r"^method: expected None or one of \('scalar', 'per_source', "
+                              r"'per_transition'\), got 'exact'$"),
+        ({"method": "scalar"}, r"^method: 'scalar' cannot solve gamma of the 'per_transition' "
+                               r"regime$"),
+        ({"lambda_method": "secant"}, r"^lambda_method: expected one of \('newton', "
+                                      r"'gradient'\), got 'secant'$"),
+        ({"lambda_method": "gradient"}, r"^lambda_step: gradient descent needs a positive "
+                                        r"step, got None$"),
+        ({"lambda_method": "gradient", "lambda_step": 0.0},
+         r"^lambda_step: gradient descent needs a positive step, got 0.0$"),
+        ({"lambda_tol": 0.0}, r"^lambda_tol: expected a positive tolerance, got 0.0$"),
+    ]
+    for change, message in cases:
+        arguments = {"ensemble": ensemble, **change}
+        with pytest.raises(hybrid.InputError, match=message):
+            hybrid.solve_mdp(arguments.pop("ensemble"), cost, gamma, **arguments)
+    loose = hybrid.solve_mdp(ensemble, cost, gamma, lambda_method="gradient", lambda_step=0.5,
+                             lambda_tol=1e-4)
+    assert DEFAULT_TOL < loose.info["lambda_residual"] <= 1e-4
