@@ -544,3 +544,18 @@ def test_bad_arguments_are_named():
     loose = hybrid.solve_mdp(ensemble, cost, gamma, lambda_method="gradient", lambda_step=0.5,
                              lambda_tol=1e-4)
     assert DEFAULT_TOL < loose.info["lambda_residual"] <= 1e-4
+
+
+def test_gradient_descent_diverges_by_name_and_renormalises():
+    """The paper's fixed step beyond ``2 / f'(root)`` diverges: :class:`SolverError` with its
+    message whole; stopped by a loose tolerance (1e-3), its columns are still renormalised
+    (1e-14)."""
+    pbar = np.array([[0.5, 0.0, 0.4], [0.5, 0.6, 0.0], [0.0, 0.4, 0.6]])
+    gamma = np.array([[10.0, 1.0, 1.0], [1.0, 10.0, 1.0], [1.0, 1.0, 10.0]])
+    value = np.array([0.3, 1.2, 0.1])
+    with pytest.raises(hybrid.SolverError,
+                       match=r"^lambda gradient descent diverged with step 1e\+06$"):
+        gradient_lambda(value, gamma, pbar, step=1e6)
+    loose = gradient_lambda(value, gamma, pbar, step=1.0, tol=1e-3)
+    assert 1e-12 < loose.residual <= 1e-3
+    assert np.abs(loose.p.sum(axis=0) - 1.0).max() <= COLUMN_TOL
