@@ -15,12 +15,12 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import networks
 from hybrid.cases.natural import base_case_flow
-from hybrid.decomposed.coupled import solve_coupled
+from hybrid.decomposed.coupled import REQUEST_TOL_MW, solve_coupled
 from hybrid.instances import standard_problem
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem, NetworkProblem
@@ -87,13 +87,28 @@ def request_prices(result) -> np.ndarray:
     return np.array([r.network.dlmp_per_mwh[steps, 0] for r in result.feeders])
 
 
-def assert_agree(decomposed, nlp) -> None:
+def request_slack(network: NetworkProblem) -> float:
+    """The objective the decomposed solver may leave on a penalised request, money: its top
+    iteration stops once the sum is within :data:`REQUEST_TOL_MW` of the request at every
+    requested step, and each MW of deviation costs ``penalty * hours`` (at 50 per MWh and
+    hourly steps, 1e-8 MW is 5e-7 money: more than :data:`OBJECTIVE_ATOL` on a day whose
+    objective is a few thousandths)."""
+    penalty = network.deviation_penalty_per_mwh or 0.0
+    hours = network.feeders[0].step_minutes / 60.0
+    return penalty * hours * REQUEST_TOL_MW * int((~np.isnan(network.request_mw)).sum())
+
+
+def assert_agree(decomposed, nlp, network: NetworkProblem | None = None) -> None:
+    """The two optima agree: objective to :data:`OBJECTIVE_RTOL` (absolute
+    :data:`OBJECTIVE_ATOL` plus :func:`request_slack` of ``network``), one request price for
+    every feeder and the NLP's, voltages, imports and the objective's terms."""
     assert decomposed.status is nlp.status is SolveStatus.OPTIMAL, (
         decomposed.return_status, nlp.return_status)
     assert decomposed.ok and nlp.ok
     assert decomposed.method == "decomposed" and nlp.method == "nlp"
+    slack = 0.0 if network is None else request_slack(network)
     assert decomposed.objective == pytest.approx(nlp.objective, rel=OBJECTIVE_RTOL,
-                                                 abs=OBJECTIVE_ATOL)
+                                                 abs=OBJECTIVE_ATOL + slack)
     largest = max(max(np.abs(r.network.dlmp_per_mwh).max() for r in nlp.feeders), 1.0)
     prices = request_prices(decomposed)
     assert np.ptp(prices, axis=0).max() <= 1e-9 * largest  # one price for every feeder
@@ -130,7 +145,7 @@ def test_penalised_request_on_the_sum_agrees_with_nlp(rng):
     step: there the sum deviates and the price sits at the penalty, in both solvers."""
     network = coupled(small_feeders(rng, 3), shed=0.05, penalty=2.0)
     decomposed, nlp = both(network)
-    assert_agree(decomposed, nlp)
+    assert_agree(decomposed, nlp, network)
     assert decomposed.objective_terms["request_cost"] == pytest.approx(
         nlp.objective_terms["request_cost"], rel=1e-5, abs=1e-7)
     prices = request_prices(decomposed)[0]
@@ -164,6 +179,8 @@ def test_unmet_request_on_the_sum_is_diagnosed_under_auto(rng):
 @given(seed=st.integers(0, 2**32 - 1), count=st.integers(2, 4), shed=st.floats(0.005, 0.05),
        first=st.integers(14, 20), length=st.integers(1, 4),
        penalty=st.sampled_from([None, 1.0, 50.0]))
+@example(seed=0, count=2, shed=0.015625, first=14, length=1, penalty=50.0)  # a CI draw: the
+# sum 1.3e-9 MW off the request at 50 per MWh (within REQUEST_TOL_MW), 6.2e-8 money off
 def test_random_coupled_networks_agree_with_nlp(seed, count, shed, first, length, penalty):
     """Random networks of 2-4 random radial feeders (5-12 buses), a request on the sum of
     ``1 - shed`` of the natural import at 1-4 evening steps, exact or penalised: the
@@ -175,7 +192,8 @@ def test_random_coupled_networks_agree_with_nlp(seed, count, shed, first, length
         net = random_tree_net(rng, n_buses, load_mw=0.1)
         problems.append(feeder_problem(networks.load(net, name=f"random-{index}-{n_buses}")))
     steps = list(range(first, min(first + length, 24)))
-    assert_agree(*both(coupled(problems, shed=shed, penalty=penalty, steps=steps)))
+    network = coupled(problems, shed=shed, penalty=penalty, steps=steps)
+    assert_agree(*both(network), network)
 
 
 def test_certified_request_on_the_sum_is_reported_at_once(rng):
