@@ -46,8 +46,7 @@ from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem, NetworkProblem
 from hybrid.results import HybridResult, NetworkResult
 from hybrid.solver.backend import Progress
-from hybrid.solver.decomposed_network import solve_network_decomposed
-from hybrid.status import CERTIFICATE_STATUS, SolveStatus
+from hybrid.solver.decomposed_network import certified_run, solve_network_decomposed
 
 
 @singledispatch
@@ -169,10 +168,5 @@ def _certified(problem: HybridProblem, components: list, certificate, seconds: f
     named = NamedSolution(values, {"head": np.zeros((1, T)), "balance_p": np.zeros((m, T))})
     welfare = {d.name: d.cost for d in read_devices(components, named)}
     terms, included = terms_of(problem, values["p_head"][0], welfare)
-    return read_result(problem, components, named, SolverRun(
-        status=SolveStatus.INFEASIBLE, return_status=CERTIFICATE_STATUS, method=method,
-        start="warm", objective_terms=terms, included=included, iterations=0,
-        timings={"certificate": seconds, "warm_start": time.perf_counter() - started},
-        solver_stats={"path": "certificate",
-                      "message": "limits fail at the devices' extremes (hybrid.feasibility)"},
-        diagnosis=certificate))
+    run = certified_run(terms, included, (seconds, started), method, certificate)
+    return read_result(problem, components, named, run)

@@ -133,10 +133,21 @@ def _certified(network: NetworkProblem, components: Sequence, certificate: Diagn
         own, inside = terms_of(scope.problem, values[scope.prefix + "p_head"][0], welfare)
         terms.update({scope.prefix + name: value for name, value in own.items()})
         included += [scope.prefix + name for name in inside]
-    return read_result(network, components, named, SolverRun(
+    run = certified_run(terms, included, (seconds, started), method, certificate)
+    return read_result(network, components, named, run)
+
+
+def certified_run(terms: dict, included: list, seconds: tuple[float, float], method: str,
+                  certificate: Diagnosis) -> SolverRun:
+    """The :class:`SolverRun` of a problem proven infeasible before any solve: its objective
+    ``terms`` (and the ``included`` ones) at the start point, ``seconds`` the certificate's
+    time and the ``perf_counter`` at which the start point began."""
+    certificate_seconds, started = seconds
+    return SolverRun(
         status=SolveStatus.INFEASIBLE, return_status=CERTIFICATE_STATUS, method=method,
         start="warm", objective_terms=terms, included=included, iterations=0,
-        timings={"certificate": seconds, "warm_start": time.perf_counter() - started},
+        timings={"certificate": certificate_seconds,
+                 "warm_start": time.perf_counter() - started},
         solver_stats={"path": "certificate",
                       "message": "limits fail at the devices' extremes (hybrid.feasibility)"},
-        diagnosis=certificate))
+        diagnosis=certificate)
