@@ -133,6 +133,13 @@ def test_wrong_types(tmp_path, old, new, key, expected):
     assert_bad_input(run_check(path), "tiny.toml", f"{key}: ", expected)
 
 
+def test_a_horizon_too_long_for_memory_is_bad_input(tmp_path):
+    """``horizon.steps = 10**30`` (a fuzz draw once crashed numpy's array creation on it):
+    exit 2 naming the key and the bound, before any profile is built."""
+    path = write_case(tmp_path, replace(VALID, "steps = 4", f"steps = {10**30}"))
+    assert_bad_input(run_check(path), "tiny.toml", "horizon.steps: ", "<= 1e+07")
+
+
 def test_toml_syntax_and_missing_file(tmp_path):
     path = write_case(tmp_path, VALID + "\n[limits\n")
     assert_bad_input(run_check(path), "tiny.toml", "not valid TOML", "line")

@@ -114,11 +114,17 @@ class GenerationSpec(_Table):
     """Factor on the whole generation (an installed-capacity study knob)."""
 
 
+MAX_STEPS = 10_000_000
+"""Largest ``horizon.steps``: a century of quarter hours is 3.5 million; beyond, a profile of
+one number per step would not fit in memory (and numpy refuses such a dimension outright)."""
+
+
 class HorizonSpec(_Table):
     """``[horizon]``: the steps of the profiles, and the window of them that is solved."""
 
-    steps: int = Field(gt=0)
-    """Number of steps of the day the profiles describe (every CSV profile has this many rows)."""
+    steps: int = Field(gt=0, le=MAX_STEPS)
+    """Number of steps of the day the profiles describe (every CSV profile has this many rows;
+    at most :data:`MAX_STEPS`)."""
     step_minutes: Annotated[float, Field(gt=0, le=MINUTES_PER_DAY, allow_inf_nan=False)]
     """Length of one step, minutes (at most a day)."""
     start_hour: float = Field(default=0.0, ge=0, lt=24, allow_inf_nan=False)
