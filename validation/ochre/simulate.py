@@ -173,16 +173,8 @@ def natural(args: argparse.Namespace) -> None:
 
 
 def replay(args: argparse.Namespace) -> None:
-    raw = Path(args.signal).read_bytes()
-    signal = json.loads(gzip.decompress(raw) if args.signal.endswith(".gz") else raw)
-    ensemble = signal["ensembles"][0]
-    matrices = np.asarray(ensemble["matrices"], float)            # (T, S, S), [t, a, b]
-    n_states = int(ensemble["n_states"])
-    step = int(round(float(signal["step_minutes"])))
-    mapping = json.loads(Path(args.map).read_text())     # written by compare.py plan
-    edges = np.asarray(mapping["edges"], float)
-    lookup = np.asarray(mapping["lookup"], int)                 # [bin, on] -> state
-    state_on = np.asarray(mapping["on"], bool)                  # (S,)
+    matrices, n_states, step, edges, lookup, state_on = read_signal(args.signal, args.map)
+    mapping = json.loads(Path(args.map).read_text())     # the per-device bounds below
     schedule = shipped_schedule()
     devices = device_parameters(args.devices, args.seed)
     if args.limit:
