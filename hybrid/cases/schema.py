@@ -336,6 +336,15 @@ class ChainSpec(_Table):
     file: str | None = Field(default=None, min_length=1)
     """A chain file written by ``hybrid fit`` (relative to the case file); ``chain = "x.json"``
     is short for ``chain = {file = "x.json"}``."""
+    ambient_profile: str | None = Field(default=None, min_length=1)
+    """With ``file``: a CSV file (relative to the case file) with the outdoor temperature of
+    every step, degC: a chain file whose ``pbar`` varies with the outdoor temperature follows
+    it instead of its typical day."""
+    ambient_column: str = "ambient_degc"
+    """Column of ``ambient_profile``, degC."""
+    solar_column: str | None = None
+    """With ``ambient_profile``: its column of the irradiance of every step, W/m2, for a chain
+    file whose ``pbar`` varies with it (default: the chain file's typical day)."""
 
     KINDS: ClassVar[tuple[str, ...]] = ("tcl", "water_heater", "file")
     """The chain kinds given as a table of parameters (the explicit kind is the matrices)."""
@@ -347,6 +356,13 @@ class ChainSpec(_Table):
         if len(given) > 1 or (given and (explicit or self.initial is not None)):
             raise ValueError(f"give one kind of chain: one of {list(self.KINDS)} = {{...}}, or "
                              f"transition and power_kw; got {given + ['transition'] * explicit}")
+        if self.file is None and (self.ambient_profile is not None
+                                  or self.solar_column is not None):
+            raise ValueError("ambient_profile and solar_column are for a chain file (file = "
+                             "\"fitted.json\"); a tcl chain takes tcl.ambient_profile")
+        if self.solar_column is not None and self.ambient_profile is None:
+            raise ValueError("solar_column names a column of ambient_profile: give "
+                             "ambient_profile too")
         if not given and (self.transition is None or self.power_kw is None):
             raise ValueError("give tcl = {...}, water_heater = {...}, a chain file "
                              "(chain = \"fitted.json\"), or both transition (S x S) and "
@@ -365,9 +381,17 @@ class ChainSpec(_Table):
             return Ensemble(transition=self.transition, power=self.power_kw,
                             initial=self.initial)
         if self.kind == "file":
+            weather = {}
+            if self.ambient_profile is not None:
+                key = f"{context.key}.ambient_profile"
+                weather["outdoor_c"] = context.profile(key, self.ambient_profile,
+                                                       self.ambient_column, None)
+                if self.solar_column is not None:
+                    weather["solar_w_m2"] = context.profile(key, self.ambient_profile,
+                                                            self.solar_column, 0.0)
             try:
                 return chain_for_case(context.directory / self.file, context.step_minutes,
-                                      context.steps or 1, context.start_hour)
+                                      context.steps or 1, context.start_hour, **weather)
             except InputError as exc:
                 raise context.error(f"{context.key}.file", str(exc)) from None
         return getattr(self, self.kind).build(context.within(self.kind))

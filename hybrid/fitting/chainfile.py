@@ -6,15 +6,17 @@
       "schema": "hybrid/fitted-chain", "schema_version": 1,
       "source": "<telemetry file>", "step_minutes": 5.0,
       "matrix_convention": "transition[h][a][b] = P(b -> a) ...",
-      "profile": "hour" | "static" | "outdoor 5" | "hour+outdoor 3", "kappa": 50.0 | null,
-      "blocks": "hour" | "outdoor" | "hour+outdoor", "outdoor_edges_c": [K - 1 numbers],
-      "outdoor_by_hour_c": [24 numbers] | null,
+      "profile": "hour" | "static" | "outdoor 5" | "hour+outdoor 3" | "outdoor 3+solar 2" | ...,
+      "kappa": 50.0 | null,
+      "blocks": "hour" | "outdoor" | "hour+outdoor" | "solar" | "outdoor+solar" | ...,
+      "outdoor_edges_c": [K - 1 numbers], "outdoor_by_hour_c": [24 numbers] | null,
+      "solar_edges_w_m2": [J - 1 numbers], "solar_by_hour_w_m2": [24 numbers] | null,
       "states": [{"bin": 0, "on": true, "label": "on:below"}, ...],
       "n_bins": 8, "bin_edges": [0.0, 0.125, ..., 1.0], "heating": true,
       "device_edges_c": {"wh000": [47.1, 52.9], ...},
       "power_kw": [S numbers],
       "initial": [S numbers],
-      "transition": [[[S x S]] x H],        # H = 24 by hour, K by outdoor bin, 24 K, or 1
+      "transition": [[[S x S]] x H],        # H = 24 by hour, K by outdoor bin, 24 K, K J, or 1
       "transition_std": [[[S x S]] x H],
       "counts": [[[S x S]] x H],
       "holdout_days": [...], "training_days": [...], "scores": {...}, "selection": [...]
@@ -59,6 +61,9 @@ def chain_document(fitted: FittedChain) -> dict:
         "blocks": fitted.blocks.kind, "outdoor_edges_c": list(fitted.blocks.outdoor_edges_c),
         "outdoor_by_hour_c": None if fitted.outdoor_by_hour_c is None
         else np.round(fitted.outdoor_by_hour_c, 3).tolist(),
+        "solar_edges_w_m2": list(fitted.blocks.solar_edges_w_m2),
+        "solar_by_hour_w_m2": None if fitted.solar_by_hour_w_m2 is None
+        else np.round(fitted.solar_by_hour_w_m2, 2).tolist(),
         "states": [{"bin": int(b), "on": bool(on), "label": labels[i]}
                    for i, (b, on) in enumerate(states.layout)],
         "n_bins": states.n_bins, "bin_edges": states.edges.tolist(),
@@ -113,9 +118,12 @@ def read_chain_file(path: str | Path) -> FittedChain:
         kappa = document["kappa"]
         step = float(document["step_minutes"])
         blocks = Profile(str(document.get("blocks", "hour")),
-                         tuple(float(v) for v in document.get("outdoor_edges_c", [])))
+                         tuple(float(v) for v in document.get("outdoor_edges_c", [])),
+                         tuple(float(v) for v in document.get("solar_edges_w_m2", [])))
         by_hour = document.get("outdoor_by_hour_c")
         by_hour = None if by_hour is None else np.asarray(by_hour, float)
+        solar_by_hour = document.get("solar_by_hour_w_m2")
+        solar_by_hour = None if solar_by_hour is None else np.asarray(solar_by_hour, float)
         states = StateSpace(int(document["n_bins"]), np.asarray(document["bin_edges"], float),
                             layout, {k: (float(v[0]), float(v[1]))
                                      for k, v in document["device_edges_c"].items()},
@@ -134,11 +142,16 @@ def read_chain_file(path: str | Path) -> FittedChain:
     if kappa is not None and blocks.uses_outdoor and (by_hour is None or by_hour.shape != (24,)):
         raise InputError(f"{path}: outdoor_by_hour_c must be 24 temperatures (degC) for the "
                          f"profile {blocks.label()!r}")
+    if kappa is not None and blocks.uses_solar and (solar_by_hour is None
+                                                    or solar_by_hour.shape != (24,)):
+        raise InputError(f"{path}: solar_by_hour_w_m2 must be 24 irradiances (W/m2) for the "
+                         f"profile {blocks.label()!r}")
     if not (step > 0 and math.isfinite(step)):
         raise InputError(f"{path}: step_minutes {step!r} must be a positive number")
     try:
         ensemble, ensemble_std = chain_ensemble(Posterior(hourly, std, counts, counts.sum(0) > 0),
-                                                kappa, step, power, initial, blocks, by_hour)
+                                                kappa, step, power, initial, blocks, by_hour,
+                                                solar_by_hour)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
     return FittedChain(ensemble=ensemble, transition_std=ensemble_std, hourly=hourly,
@@ -148,18 +161,35 @@ def read_chain_file(path: str | Path) -> FittedChain:
                        training_days=tuple(document.get("training_days", [])),
                        scores=dict(document.get("scores", {})),
                        source=str(document.get("source", path.name)), blocks=blocks,
-                       outdoor_by_hour_c=by_hour)
+                       outdoor_by_hour_c=by_hour, solar_by_hour_w_m2=solar_by_hour)
 
 
-def chain_for_case(path: str | Path, step_minutes: float, n_steps: int,
-                   start_hour: float) -> Ensemble:
+def chain_for_case(path: str | Path, step_minutes: float, n_steps: int, start_hour: float,
+                   outdoor_c: np.ndarray | None = None,
+                   solar_w_m2: np.ndarray | None = None) -> Ensemble:
     """The chain of a case file's ``chain = "fitted.json"``: ``n_steps`` transitions from
-    ``start_hour``, at the horizon's ``step_minutes`` (which must be the chain's)."""
+    ``start_hour``, at the horizon's ``step_minutes`` (which must be the chain's), under the
+    case's outdoor temperature ``outdoor_c`` ``(n_steps,)`` degC and irradiance
+    ``solar_w_m2`` ``(n_steps,)`` W/m2 (each optional: without it, the chain file's typical
+    day; one the chain's profile does not use is ignored, but a weather given to a chain that
+    uses none is an error)."""
     fitted = read_chain_file(path)
     if not math.isclose(fitted.step_minutes, step_minutes):
         raise InputError(f"{path}: the chain steps {fitted.step_minutes:g} min, the horizon "
                          f"{step_minutes:g} min; fit telemetry sampled at the horizon's step")
-    return fitted.for_horizon(n_steps, start_hour)
+    uses = {"outdoor_c": fitted.kappa is not None and fitted.blocks.uses_outdoor,
+            "solar_w_m2": fitted.kappa is not None and fitted.blocks.uses_solar}
+    given = [name for name, v in (("outdoor_c", outdoor_c), ("solar_w_m2", solar_w_m2))
+             if v is not None]
+    if given and not any(uses.values()):
+        raise InputError(f"{path}: the chain's profile {fitted.profile!r} does not vary with "
+                         f"the weather ({', '.join(given)}); leave the weather profile out "
+                         f"of the case")
+    for name, given in (("outdoor_c", outdoor_c), ("solar_w_m2", solar_w_m2)):
+        if given is not None and np.shape(given) != (n_steps,):
+            raise InputError(f"{path}: {name} has {np.size(given)} values, expected one per "
+                             f"step ({n_steps})")
+    return fitted.for_horizon(n_steps, start_hour, outdoor_c=outdoor_c, solar_w_m2=solar_w_m2)
 
 
 def _clean(rows: list[dict]) -> list[dict]:

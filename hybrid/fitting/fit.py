@@ -26,9 +26,11 @@ from hybrid.fitting.profiles import (
     HOURS,
     KINDS,
     OUTDOOR_BIN_CANDIDATES,
+    SOLAR_BIN_CANDIDATES,
     Profile,
     hour_means,
     outdoor_edges,
+    solar_edges,
 )
 from hybrid.fitting.selection import (
     BIN_CANDIDATES,
@@ -48,8 +50,8 @@ HOLDOUT_SHARE = 0.25
 @dataclass(frozen=True)
 class Transitions:
     """Every counted transition: source and target state, hour of day, calendar day, device
-    index and the row of the source sample, and its outdoor temperature (degC, NaN when the
-    telemetry has none)."""
+    index and the row of the source sample, and its outdoor temperature (degC) and irradiance
+    (W/m2; each NaN when the telemetry has none)."""
 
     sources: np.ndarray
     targets: np.ndarray
@@ -58,6 +60,7 @@ class Transitions:
     device: np.ndarray
     rows: np.ndarray
     outdoor: np.ndarray
+    solar: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,6 +95,9 @@ class FittedChain:
         ``(24,)`` mean training outdoor temperature by hour of day (degC; ``None`` without
         ``outdoor_c``): the typical day an outdoor profile uses when no outdoor temperature is
         given.
+    solar_by_hour_w_m2:
+        ``(24,)`` mean training irradiance by hour of day (W/m2; ``None`` without
+        ``solar_w_m2``): the typical day of a solar profile.
     selection:
         One row per candidate tried: ``n_bins``, ``kappa``, ``n_states``, the held-out
         switching and state log-likelihoods per transition, and why a candidate was refused.
@@ -116,25 +122,31 @@ class FittedChain:
     source: str = "telemetry"
     blocks: Profile = HOUR_PROFILE
     outdoor_by_hour_c: np.ndarray | None = None
+    solar_by_hour_w_m2: np.ndarray | None = None
 
     @property
     def profile(self) -> str:
-        """``"static"``, ``"hour"``, ``"outdoor K"`` or ``"hour+outdoor K"`` (``K`` outdoor
-        bins): how ``pbar`` varies."""
+        """``"static"``, ``"hour"``, ``"outdoor K"``, ``"hour+outdoor K"``, ``"solar J"``,
+        ``"outdoor K+solar J"``, ... (``K`` outdoor, ``J`` solar bins): how ``pbar`` varies."""
         return "static" if self.kappa is None else self.blocks.label()
 
     def transitions_for(self, n_steps: int, start_hour: float = 0.0,
-                        outdoor_c: np.ndarray | None = None) -> np.ndarray:
+                        outdoor_c: np.ndarray | None = None,
+                        solar_w_m2: np.ndarray | None = None) -> np.ndarray:
         """``(T, S, S)`` matrices of ``n_steps`` transitions starting at clock ``start_hour``:
         transition ``t`` uses the block of its source instant, ``start_hour * 60 + t *
-        step_minutes`` minutes after midnight (modulo a day), and of ``outdoor_c[t]`` (degC,
-        ``(T,)``) for an outdoor profile (default: ``outdoor_by_hour_c`` of its hour)."""
+        step_minutes`` minutes after midnight (modulo a day), of ``outdoor_c[t]`` (degC,
+        ``(T,)``) for an outdoor profile and of ``solar_w_m2[t]`` (W/m2, ``(T,)``) for a solar
+        one (default: the typical day's value of its hour, ``outdoor_by_hour_c``,
+        ``solar_by_hour_w_m2``)."""
         hours = self.hours_of(n_steps, start_hour)
         if self.kappa is None:
             return self.hourly[np.zeros_like(hours)]
         if self.blocks.uses_outdoor and outdoor_c is None:
             outdoor_c = np.asarray(self.outdoor_by_hour_c, float)[hours]
-        return self.hourly[self.blocks.blocks(hours, outdoor_c)]
+        if self.blocks.uses_solar and solar_w_m2 is None:
+            solar_w_m2 = np.asarray(self.solar_by_hour_w_m2, float)[hours]
+        return self.hourly[self.blocks.blocks(hours, outdoor_c, solar_w_m2)]
 
     def hours_of(self, n_steps: int, start_hour: float = 0.0) -> np.ndarray:
         """``(T,)`` hour of day of transitions ``t = 0..T-1`` from ``start_hour``."""
@@ -143,11 +155,13 @@ class FittedChain:
 
     def for_horizon(self, n_steps: int, start_hour: float = 0.0,
                     initial: np.ndarray | None = None,
-                    outdoor_c: np.ndarray | None = None) -> Ensemble:
+                    outdoor_c: np.ndarray | None = None,
+                    solar_w_m2: np.ndarray | None = None) -> Ensemble:
         """The fitted chain over ``n_steps`` transitions from clock ``start_hour`` (under the
-        outdoor temperatures ``outdoor_c`` ``(T,)`` degC, see :meth:`transitions_for`)."""
-        pbar = self.transitions_for(n_steps, start_hour, outdoor_c) if self.kappa is not None \
-            else self.hourly[0]
+        outdoor temperatures ``outdoor_c`` ``(T,)`` degC and irradiances ``solar_w_m2`` ``(T,)``
+        W/m2, see :meth:`transitions_for`)."""
+        pbar = self.transitions_for(n_steps, start_hour, outdoor_c, solar_w_m2) \
+            if self.kappa is not None else self.hourly[0]
         return Ensemble(transition=pbar, power=self.ensemble.power, initial=initial)
 
 
@@ -157,20 +171,24 @@ class FitSettings:
     checked on construction).
 
     ``n_bins``: dead-band bins per mode; ``None``: the candidate of best held-out score among
-    :data:`~hybrid.fitting.selection.BIN_CANDIDATES`. ``profile``: ``"static"`` (one
-    ``pbar``), ``"hour"`` (``pbar`` by hour of day, prior weight chosen), ``"outdoor"`` (by
+    :data:`~hybrid.fitting.selection.BIN_CANDIDATES`. ``profile``: ``"static"`` (one ``pbar``),
+    ``"hour"`` (``pbar`` by hour of day, prior weight chosen), ``"outdoor"`` (by
     outdoor-temperature bin, their number and the prior weight chosen; needs ``outdoor_c``),
-    ``"hour+outdoor"`` (by both) or ``"auto"`` (the candidate of best held-out score among all
-    of these that the telemetry allows). ``holdout_share``: share of the calendar
-    days held out (the last ones, at least one day when there are two or more; 0 uses every
-    day for the fit and scores nothing: the candidate chosen is then the one of fewest bins,
-    without an hour profile). ``min_transitions``: fewest training transitions out of each
+    ``"hour+outdoor"`` (by both), ``"solar"`` (by irradiance bin; needs ``solar_w_m2``),
+    ``"outdoor+solar"``, ``"hour+solar"``, ``"hour+outdoor+solar"``, or ``"auto"`` (the
+    candidate of best held-out score among ``static``, ``hour``, ``outdoor``, ``hour+outdoor``,
+    ``solar`` and ``outdoor+solar``, as the telemetry allows). ``holdout_share``: share of the
+    calendar days held out (the last ones, at least one day when there are two or more; 0 uses
+    every day for the fit and scores nothing: the candidate chosen is then the one of fewest
+    bins, without an hour profile). ``min_transitions``: fewest training transitions out of each
     state; a candidate with fewer is refused, and when every candidate is refused the error
-    names the state, device and row. ``max_gap_minutes``: longest gap of missing samples
-    inside a device's series (longer: an error). ``on_power_kw``: power of the on states when
-    the telemetry has no ``power_kw`` column, kW. ``device_edges_c``: known ``(low, high)``
+    names the state, device and row. ``max_gap_minutes``: longest gap of missing samples inside
+    a device's series (longer: an error). ``on_power_kw``: power of the on states when the
+    telemetry has no ``power_kw`` column, kW. ``device_edges_c``: known ``(low, high)``
     dead-band edges of some devices, degC (a thermostat's settings); the others' are estimated
     from their switching. ``source``: the name used in error messages (the file).
+    ``holdout_days``: the calendar days (0 = the file's first) held out instead of the last
+    ``holdout_share`` (a leave-one-day-out check holds out each day in turn).
     """
 
     n_bins: int | None = None
@@ -181,6 +199,7 @@ class FitSettings:
     on_power_kw: float = 1.0
     device_edges_c: dict[str, tuple[float, float]] | None = None
     source: str = "telemetry"
+    holdout_days: tuple[int, ...] | None = None
 
     def __post_init__(self):
         profile, share, least = self.profile, self.holdout_share, self.min_transitions
@@ -226,7 +245,8 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, **settings) -> FittedChain:
     ----------
     telemetry:
         The tidy table (``device, time, on | runtime_s, temperature_c[, power_kw,
-        outdoor_c]``), or an already validated :class:`~hybrid.fitting.telemetry.Telemetry`.
+        outdoor_c, solar_w_m2]``), or an already validated
+        :class:`~hybrid.fitting.telemetry.Telemetry`.
     **settings:
         Any field of :class:`FitSettings` (keywords only): ``n_bins`` (default ``None``:
         chosen), ``profile`` (``"auto"``), ``holdout_share`` (:data:`HOLDOUT_SHARE`),
@@ -237,7 +257,7 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, **settings) -> FittedChain:
     settings = FitSettings(**settings)
     data = telemetry if isinstance(telemetry, Telemetry) else validate_telemetry(
         telemetry, source=settings.source, max_gap_minutes=settings.max_gap_minutes)
-    holdout, training = _split_days(data, settings.holdout_share)
+    holdout, training = _split_days(data, settings.holdout_share, settings.holdout_days)
     selection: list[dict] = []
     best = None
     refused = None
@@ -254,11 +274,20 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, **settings) -> FittedChain:
     return _fitted(data, best, settings.on_power_kw, selection, (holdout, training))
 
 
-def _split_days(data: Telemetry, holdout_share: float
+def _split_days(data: Telemetry, holdout_share: float,
+                chosen: tuple[int, ...] | None = None
                 ) -> tuple[tuple[int, ...], tuple[int, ...]]:
-    """The held-out and the training calendar days (0 = the file's first): the last
-    ``holdout_share`` of the days (at least one of two or more; none for a share of 0)."""
+    """The held-out and the training calendar days (0 = the file's first): the ``chosen``
+    days, or else the last ``holdout_share`` of the days (at least one of two or more; none
+    for a share of 0)."""
     days = sorted({int(d) for series in data.devices for d in np.unique(series.day)})
+    if chosen is not None:
+        unknown = [d for d in chosen if d not in days]
+        if unknown or len(set(chosen)) >= len(days):
+            raise InputError(f"{data.source}: holdout_days {list(chosen)} must be some, not "
+                             f"all, of the telemetry's days {days}")
+        holdout = tuple(sorted({int(d) for d in chosen}))
+        return holdout, tuple(d for d in days if d not in holdout)
     n_hold = 0 if holdout_share == 0 or len(days) < 2 else max(1, round(holdout_share
                                                                         * len(days)))
     holdout = tuple(days[len(days) - n_hold:]) if n_hold else ()
@@ -287,7 +316,7 @@ def _try_bins(data: Telemetry, n: int, settings: FitSettings, training: tuple[in
     test = ~train
     candidates = []
     for profile, kappa in _profiles(settings.profile, moves, train, data.source):
-        blocks = profile.blocks(moves.hours, moves.outdoor)
+        blocks = profile.blocks(moves.hours, moves.outdoor, moves.solar)
         counts = count_transitions(moves.sources[train], moves.targets[train], blocks[train],
                                    space.n_states, profile.n_blocks)
         posterior = dirichlet_posterior(counts, kappa)
@@ -299,35 +328,51 @@ def _try_bins(data: Telemetry, n: int, settings: FitSettings, training: tuple[in
     return candidates
 
 
+AUTO_KINDS = ("hour", "outdoor", "hour+outdoor", "solar", "outdoor+solar")
+"""The kinds ``profile="auto"`` tries besides ``static`` (each as the telemetry allows)."""
+
+
 def _profiles(choice: str, moves: Transitions, train: np.ndarray, source: str
               ) -> list[tuple[Profile, float | None]]:
     """The ``(profile, kappa)`` candidates of ``choice`` (``"auto"`` or a kind): static (kappa
     ``None``), and each kind's blocks with every prior weight of
-    :data:`~hybrid.fitting.selection.KAPPA_CANDIDATES`; the outdoor kinds with each number of
-    bins of :data:`~hybrid.fitting.profiles.OUTDOOR_BIN_CANDIDATES`, when every transition
-    has its outdoor temperature."""
+    :data:`~hybrid.fitting.selection.KAPPA_CANDIDATES`; the kinds with ``outdoor`` with each
+    number of bins of :data:`~hybrid.fitting.profiles.OUTDOOR_BIN_CANDIDATES`, when every
+    transition has its outdoor temperature, and those with ``solar`` with each of
+    :data:`~hybrid.fitting.profiles.SOLAR_BIN_CANDIDATES`, when every one has its
+    irradiance."""
     weights = [k for k in KAPPA_CANDIDATES if k is not None]
-    has_outdoor = bool(moves.outdoor.size) and bool(np.isfinite(moves.outdoor).all())
-    kinds = ("hour", "outdoor", "hour+outdoor") if choice == "auto" else (choice,)
+    has = {"outdoor": _all_finite(moves.outdoor), "solar": _all_finite(moves.solar)}
+    columns = {"outdoor": "outdoor_c", "solar": "solar_w_m2"}
+    kinds = AUTO_KINDS if choice == "auto" else (choice,)
     out: list[tuple[Profile, float | None]] = []
     if choice in ("auto", "static"):
         out.append((Profile("static"), None))
     for kind in kinds:
         if kind == "static":
             continue
-        if kind == "hour":
-            out.extend((Profile("hour"), k) for k in weights)
-            continue
-        if not has_outdoor:
+        factors = kind.split("+")
+        missing = [f for f in factors if f in has and not has[f]]
+        if missing:
             if choice == "auto":
                 continue
-            raise InputError(f"{source}: profile {kind!r} needs an outdoor_c value in every "
-                             f"row")
-        for n_out in OUTDOOR_BIN_CANDIDATES:
-            edges = outdoor_edges(moves.outdoor[train], n_out)
-            if edges:
-                out.extend((Profile(kind, edges), k) for k in weights)
+            raise InputError(f"{source}: profile {kind!r} needs an {columns[missing[0]]} value "
+                             f"in every row")
+        outdoor = [outdoor_edges(moves.outdoor[train], n) for n in OUTDOOR_BIN_CANDIDATES] \
+            if "outdoor" in factors else [()]
+        solar = [solar_edges(moves.solar[train], n) for n in SOLAR_BIN_CANDIDATES] \
+            if "solar" in factors else [()]
+        for o_edges in dict.fromkeys(outdoor):
+            for s_edges in dict.fromkeys(solar):
+                if ("outdoor" in factors and not o_edges) or ("solar" in factors
+                                                              and not s_edges):
+                    continue
+                out.extend((Profile(kind, o_edges, s_edges), k) for k in weights)
     return out
+
+
+def _all_finite(values: np.ndarray) -> bool:
+    return bool(values.size) and bool(np.isfinite(values).all())
 
 
 def _score_row(n: int, kappa: float | None, posterior: Posterior, space: StateSpace,
@@ -369,18 +414,24 @@ def _fitted(data: Telemetry, best: _Candidate, on_power_kw: float, selection: li
     train = np.isin(moves.days, training)
     power = _state_power(data, space, on_power_kw, training)
     initial = _midnight_distribution(data, space, training)
-    outdoor = moves.outdoor[train]
-    by_hour = hour_means(moves.hours[train], outdoor) if outdoor.size and \
-        np.isfinite(outdoor).all() else None
+    by_hour = _typical_day(moves.hours[train], moves.outdoor[train])
+    solar_by_hour = _typical_day(moves.hours[train], moves.solar[train])
     ensemble, std = chain_ensemble(posterior, kappa, data.step_minutes, power, initial,
-                                   best.profile, by_hour)
+                                   best.profile, by_hour, solar_by_hour)
     scores = {"switching_ll": row["switching_ll"], "state_ll": row["state_ll"],
               "n_transitions": int((~train).sum()), "n_training": int(train.sum())}
     return FittedChain(ensemble=ensemble, transition_std=std, hourly=posterior.mean,
                        hourly_std=posterior.std, counts=posterior.counts, states=space,
                        step_minutes=data.step_minutes, kappa=kappa, selection=selection,
                        holdout_days=holdout, training_days=training, scores=scores,
-                       source=data.source, blocks=best.profile, outdoor_by_hour_c=by_hour)
+                       source=data.source, blocks=best.profile, outdoor_by_hour_c=by_hour,
+                       solar_by_hour_w_m2=solar_by_hour)
+
+
+def _typical_day(hours: np.ndarray, values: np.ndarray) -> np.ndarray | None:
+    """``(24,)`` mean of ``values`` by hour of day, or ``None`` unless every value is
+    finite."""
+    return hour_means(hours, values) if _all_finite(values) else None
 
 
 def _transitions(data: Telemetry, space: StateSpace) -> Transitions:
@@ -390,10 +441,12 @@ def _transitions(data: Telemetry, space: StateSpace) -> Transitions:
         j = series.transitions()
         hours = (np.floor(series.minute_of_day[j] / 60.0 + 1e-9) % HOURS).astype(int)
         parts.append((states[j], states[j + 1], hours, series.day[j],
-                      np.full(j.size, index), series.rows[j], series.outdoor_c[j]))
+                      np.full(j.size, index), series.rows[j], series.outdoor_c[j],
+                      series.solar_w_m2[j]))
     return Transitions(*(np.concatenate([p[k] for p in parts]).astype(int)
                          for k in range(6)),
-                       np.concatenate([p[6] for p in parts]).astype(float))
+                       *(np.concatenate([p[k] for p in parts]).astype(float)
+                         for k in (6, 7)))
 
 
 def _state_power(data: Telemetry, space: StateSpace, on_power_kw: float,
@@ -423,11 +476,13 @@ def _midnight_distribution(data: Telemetry, space: StateSpace, days: tuple[int, 
 
 def chain_ensemble(posterior: Posterior, kappa: float | None, step: float, power: np.ndarray,
                    initial: np.ndarray | None, profile: Profile = HOUR_PROFILE,
-                   outdoor_by_hour_c: np.ndarray | None = None) -> tuple[Ensemble, np.ndarray]:
+                   outdoor_by_hour_c: np.ndarray | None = None,
+                   solar_by_hour_w_m2: np.ndarray | None = None
+                   ) -> tuple[Ensemble, np.ndarray]:
     """The ensemble of a posterior (static with ``kappa`` ``None``, else its ``profile`` over
-    a day of ``step``-minute steps from midnight, an outdoor profile under the typical day
-    ``outdoor_by_hour_c`` ``(24,)`` degC) and the standard error of every transition
-    probability."""
+    a day of ``step``-minute steps from midnight, an outdoor or solar profile under the typical
+    day ``outdoor_by_hour_c`` ``(24,)`` degC, ``solar_by_hour_w_m2`` ``(24,)`` W/m2) and the
+    standard error of every transition probability."""
     if kappa is None:
         return Ensemble(posterior.mean[0], power, initial), posterior.std[0]
     per_day = 1440.0 / step
@@ -438,5 +493,7 @@ def chain_ensemble(posterior: Posterior, kappa: float | None, step: float, power
     hours = (np.floor(minutes / 60.0 + 1e-9) % HOURS).astype(int)
     outdoor = None if not profile.uses_outdoor or outdoor_by_hour_c is None else \
         np.asarray(outdoor_by_hour_c, float)[hours]
-    blocks = profile.blocks(hours, outdoor)
+    solar = None if not profile.uses_solar or solar_by_hour_w_m2 is None else \
+        np.asarray(solar_by_hour_w_m2, float)[hours]
+    blocks = profile.blocks(hours, outdoor, solar)
     return Ensemble(posterior.mean[blocks], power, initial), posterior.std[blocks]

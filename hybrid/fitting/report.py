@@ -44,16 +44,18 @@ def state_matrix(fitted: FittedChain, data: Telemetry, day: int
 
 def monte_carlo_band(fitted: FittedChain, initial_states: np.ndarray, n_steps: int,
                      runs: int = 200, seed: int = 0, start_hour: float = 0.0,
-                     outdoor_c: np.ndarray | None = None, dispersion: float = 1.0) -> dict:
+                     dispersion: float = 1.0, **weather: np.ndarray | None) -> dict:
     """The natural aggregate of ``runs`` fleets of the chain, each of the ``N`` devices started
     in ``initial_states`` ``(N,)``: ``mean``, ``low``, ``high`` ``(T,)`` kW per device over
     steps ``k = 1..T`` (the central :data:`BAND_LEVEL` of the runs) and ``expected`` (the master
-    equation from the same start). ``outdoor_c`` ``(T,)`` degC: the outdoor temperature of
-    every step (an outdoor profile). ``dispersion``: the variance of the population's aggregate
-    around the chain's, as a multiple of a fleet's, a number or ``(24,)`` by hour of day
+    equation from the same start). ``weather``: the keywords ``outdoor_c`` ``(T,)`` degC, the
+    outdoor temperature of every step (an outdoor profile), and ``solar_w_m2`` ``(T,)`` W/m2,
+    its irradiance (a solar profile), of :meth:`FittedChain.transitions_for`. ``dispersion``:
+    the variance of the population's aggregate around the chain's, as a multiple of a
+    fleet's, a number or ``(24,)`` by hour of day
     (:func:`band_dispersion`); every run's deviation from the runs' mean is scaled by its
     square root before the band is taken."""
-    pbar = fitted.transitions_for(n_steps, start_hour, outdoor_c)
+    pbar = fitted.transitions_for(n_steps, start_hour, **weather)
     power = fitted.ensemble.power
     rng = np.random.default_rng(seed)
     n = initial_states.size
@@ -91,9 +93,9 @@ def fleet_deviations(fitted: FittedChain, data: Telemetry, days: tuple[int, ...]
         if states.size == 0:
             continue
         n_steps = states.shape[0] - 1
-        outdoor = day_outdoor(data, day, fitted)
+        weather = day_weather(data, day, fitted, n_steps)
         band = monte_carlo_band(fitted, states[0], n_steps, runs=runs, seed=seed + day,
-                                outdoor_c=None if outdoor is None else outdoor[:n_steps])
+                                **weather)
         out[int(day)] = (power[1:].mean(1) - band["mean"]) / np.maximum(band["std"], 1e-9)
     return out
 
@@ -129,6 +131,27 @@ def day_outdoor(data: Telemetry, day: int, fitted: FittedChain) -> np.ndarray | 
     return np.nanmean(np.stack(rows), axis=0) if rows else None
 
 
+def day_solar(data: Telemetry, day: int, fitted: FittedChain) -> np.ndarray | None:
+    """``(K,)`` mean irradiance over the devices at every sample of calendar ``day`` from
+    midnight (W/m2), for a chain with a solar profile; else ``None``."""
+    if not fitted.blocks.uses_solar or fitted.kappa is None:
+        return None
+    per_day = int(round(1440.0 / fitted.step_minutes))
+    rows = [series.solar_w_m2[series.day == day] for series in data.devices
+            if (series.day == day).sum() == per_day]
+    return np.nanmean(np.stack(rows), axis=0) if rows else None
+
+
+def day_weather(data: Telemetry, day: int, fitted: FittedChain, n_steps: int) -> dict:
+    """``{"outdoor_c": (T,) | None, "solar_w_m2": (T,) | None}``: the weather of the first
+    ``n_steps`` samples of calendar ``day`` that the chain's profile uses (degC, W/m2), the
+    keywords of :meth:`FittedChain.transitions_for`."""
+    outdoor = day_outdoor(data, day, fitted)
+    solar = day_solar(data, day, fitted)
+    return {"outdoor_c": None if outdoor is None else outdoor[:n_steps],
+            "solar_w_m2": None if solar is None else solar[:n_steps]}
+
+
 def duty_by_hour(fitted: FittedChain, data: Telemetry, days: tuple[int, ...]) -> dict:
     """Observed and fitted on-share by hour of day over ``days``: the observed share of samples
     on, and the chain's natural path from each day's observed midnight states."""
@@ -141,9 +164,7 @@ def duty_by_hour(fitted: FittedChain, data: Telemetry, days: tuple[int, ...]) ->
         if states.size == 0:
             continue
         n_steps = states.shape[0] - 1
-        outdoor = day_outdoor(data, day, fitted)
-        pbar = fitted.transitions_for(n_steps, outdoor_c=None if outdoor is None
-                                      else outdoor[:n_steps])
+        pbar = fitted.transitions_for(n_steps, **day_weather(data, day, fitted, n_steps))
         rho = np.bincount(states[0], minlength=on.size) / states.shape[1]
         path = [rho]
         for t in range(n_steps):

@@ -11,7 +11,8 @@ column           required  meaning
 ``runtime_s``    one of    seconds on during the interval (``on`` is then runtime > half)
 ``temperature_c`` yes      the controlled temperature at ``time``, degC
 ``power_kw``     no        mean electric power over the interval, kW
-``outdoor_c``    no        outdoor temperature, degC (kept for the report)
+``outdoor_c``    no        outdoor temperature, degC (the fit may vary ``pbar`` with it)
+``solar_w_m2``   no        global horizontal irradiance, W/m2 (likewise)
 ===============  ========  ===============================================================
 
 Every device is sampled at one common interval (the most common spacing of the whole file).
@@ -32,15 +33,18 @@ import pandas as pd
 from hybrid.errors import InputError
 
 REQUIRED = ("device", "time", "temperature_c")
-OPTIONAL = ("on", "runtime_s", "power_kw", "outdoor_c")
+OPTIONAL = ("on", "runtime_s", "power_kw", "outdoor_c", "solar_w_m2")
 MAX_GAP_MINUTES = 30.0
 """Default longest gap inside a device's series, minutes (longer: an error)."""
 TEMPERATURE_RANGE_C = (-60.0, 110.0)
 """Plausible controlled temperatures, degC (outside: the unit is probably not degC)."""
 MAX_POWER_KW = 100.0
 """Largest plausible mean draw of one device, kW (above: probably W)."""
+SOLAR_RANGE_W_M2 = (-10.0, 1500.0)
+"""Plausible global horizontal irradiance, W/m2 (outside: probably not W/m2; small negative
+values, a pyranometer's night offset, are read as 0)."""
 UNIT_SUFFIXES = {"temperature": ("_c",), "outdoor": ("_c",), "power": ("_kw",),
-                 "runtime": ("_s",)}
+                 "runtime": ("_s",), "solar": ("_w_m2",)}
 
 
 @dataclass(frozen=True)
@@ -48,7 +52,8 @@ class DeviceSeries:
     """One device's samples, in time order.
 
     ``minutes``: ``(n,)`` minutes since the first sample of the file; ``on``: ``(n,)`` bool;
-    ``temperature_c``, ``power_kw`` (NaN when absent), ``outdoor_c`` (NaN when absent): ``(n,)``;
+    ``temperature_c``, ``power_kw``, ``outdoor_c`` and ``solar_w_m2`` (each NaN when absent):
+    ``(n,)``;
     ``rows``: ``(n,)`` the row of each sample in the source (1-based file line);
     ``segment``: ``(n,)`` int, increasing by one after every allowed gap; ``minute_of_day``:
     ``(n,)`` clock minutes since midnight; ``day``: ``(n,)`` calendar day since the file's first.
@@ -64,6 +69,7 @@ class DeviceSeries:
     segment: np.ndarray
     minute_of_day: np.ndarray
     day: np.ndarray
+    solar_w_m2: np.ndarray
 
     def transitions(self) -> np.ndarray:
         """``(m,)`` indices ``j`` with a counted transition ``j -> j+1`` (same segment)."""
@@ -118,7 +124,8 @@ class _Readings:
     """The checked columns of every row, in the frame's order, all ``(n,)``: ``times``
     (tz-naive clock times), ``minutes`` since the earliest, ``on`` (bool, or seconds on per
     interval until the sampling interval is known), ``temperature_c``, ``power_kw`` and
-    ``outdoor_c`` (NaN when absent), and ``first_day`` (midnight of the earliest time)."""
+    ``outdoor_c``, ``solar_w_m2`` (NaN when absent), and ``first_day`` (midnight of the earliest
+    time)."""
 
     times: pd.Series
     minutes: np.ndarray
@@ -127,6 +134,7 @@ class _Readings:
     power_kw: np.ndarray
     outdoor_c: np.ndarray
     first_day: pd.Timestamp
+    solar_w_m2: np.ndarray
 
 
 def validate_telemetry(frame: pd.DataFrame, source: str = "telemetry",
@@ -194,7 +202,20 @@ def _readings(frame: pd.DataFrame, where: _Where) -> _Readings:
     outdoor = _numbers(frame, "outdoor_c", where, allow_missing=True)
     return _Readings(times=times, minutes=minutes, on=on_or_runtime,
                      temperature_c=temperature, power_kw=power, outdoor_c=outdoor,
-                     first_day=times.min().normalize())
+                     first_day=times.min().normalize(), solar_w_m2=_solar(frame, where))
+
+
+def _solar(frame: pd.DataFrame, where: _Where) -> np.ndarray:
+    """``(n,)`` irradiance of every row, W/m2 (NaN when absent), within
+    :data:`SOLAR_RANGE_W_M2` (negative values read as 0)."""
+    solar = _numbers(frame, "solar_w_m2", where, allow_missing=True)
+    low, high = SOLAR_RANGE_W_M2
+    bad = (solar < low) | (solar > high)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{where(i)}: solar_w_m2 {solar[i]:g} is outside {low:g}..{high:g} "
+                         f"W/m2: is the unit W/m2 (not kW/m2, or an energy per interval)?")
+    return np.where(np.isnan(solar), solar, np.maximum(solar, 0.0))
 
 
 def _rows_by_device(device: np.ndarray) -> dict[str, list[int]]:
@@ -276,7 +297,8 @@ def _device_series(name: str, idx: np.ndarray, readings: _Readings, step: float,
         outdoor_c=readings.outdoor_c[idx], rows=where.row[idx], segment=segment,
         minute_of_day=(clock.dt.hour * 60 + clock.dt.minute
                        + clock.dt.second / 60.0).to_numpy(float),
-        day=(clock.dt.normalize() - readings.first_day).dt.days.to_numpy(int))
+        day=(clock.dt.normalize() - readings.first_day).dt.days.to_numpy(int),
+        solar_w_m2=readings.solar_w_m2[idx])
 
 
 def _check_columns(columns: list[str], source: str) -> None:
@@ -292,7 +314,7 @@ def _check_columns(columns: list[str], source: str) -> None:
     missing = [name for name in REQUIRED if name not in columns]
     if missing:
         raise InputError(f"{source}: missing column(s) {missing}; expected device, time, on "
-                         f"(or runtime_s), temperature_c[, power_kw, outdoor_c]")
+                         f"(or runtime_s), temperature_c[, power_kw, outdoor_c, solar_w_m2]")
     if "on" not in columns and "runtime_s" not in columns:
         raise InputError(f"{source}: give the on/off state: a column 'on' (1/0) or "
                          f"'runtime_s' (seconds on per interval)")

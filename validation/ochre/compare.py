@@ -5,8 +5,12 @@ needed only to regenerate them, ``simulate.py``). ``--kind wh`` (the default) is
 heaters of ``data/``, ``--kind hp`` the 100 heat pumps of ``data/hp/``: their parameter-built
 chain is ``tcl_chain`` (heating) instead of ``water_heater``, their fitted chain varies with
 the outdoor temperature, and the plans use the held-out day's measured outdoor temperature. A
-third plan, ``price-onoff``, is the price response restricted to on/off decisions
-(:func:`on_off_price_plan`).
+third and a fourth plan, ``price-onoff`` and ``dr-onoff``, are the price response and the DR
+schedule restricted to on/off decisions (``hybrid.fitting.onoff``: what a thermostat can
+follow). The heat pumps' telemetry gets the irradiance of ``weather.csv.gz`` joined by time
+(:func:`with_weather`); their broadcasts are planned with the chain of an outdoor profile
+(:data:`PLAN_PROFILE`), the one chosen before the irradiance was in the telemetry, while the
+natural check uses the chain chosen among all profiles.
 
 ``python compare.py plan``
     Fits the chain to ``data/telemetry.csv.gz`` (the last quarter of the days held out), writes
@@ -51,7 +55,15 @@ PEAK_PRICE = (16.0, 21.0)          # dearer hours
 PRICE_PER_KWH = (0.10, 0.40)       # off-peak, peak ($/kWh)
 WELFARE_PER_NAT = 0.3              # $ per nat per device (price response)
 CHAINS = ("fitted", "param")
-KINDS = ("dr", "price", "price-onoff")
+KINDS = ("dr", "price", "price-onoff", "dr-onoff")
+ON_OFF_KINDS = ("price-onoff", "dr-onoff")     # planned and replayed with the fitted chain only
+PLAN_PROFILE = {"wh": "auto", "hp": "outdoor"}
+"""The profile of the chain the broadcasts are planned with: the heat pumps' replays were
+planned with the outdoor-temperature chain, chosen before ``solar_w_m2`` was joined."""
+REPLAY_DEVICES = {("hp", "dr-onoff"): 30}
+"""Replays of only the first N devices (OCHRE's dwellings cost minutes of CPU each): planned
+from those devices' own midnight states and compared with their own natural run."""
+LODO_RUNS = 100                    # fleets per day in the leave-one-day-out check
 MC_RUNS = 400
 # The heat pumps' parameter chain (tcl_chain, heating): what an aggregator builds from the
 # nameplate and a sizing rule, without telemetry (docs/fitting.md).
@@ -72,22 +84,49 @@ def use(kind: str) -> None:
 
 def load():
     from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
-    data = validate_telemetry(read_telemetry(DATA / "telemetry.csv.gz"), "telemetry.csv.gz")
+    frame = with_weather(read_telemetry(DATA / "telemetry.csv.gz"))
+    data = validate_telemetry(frame, "telemetry.csv.gz")
     devices = pd.read_csv(DATA / "devices.csv")
     draws = pd.read_csv(DATA / "draws.csv.gz") if KIND == "wh" else None
     return data, devices, draws
 
 
-def fit(data):
+def with_weather(frame: pd.DataFrame) -> pd.DataFrame:
+    """The telemetry with the irradiance ``solar_w_m2`` (W/m2) of the weather the devices ran
+    under, joined by time from ``weather.csv.gz`` (``simulate.py hp-weather``) when the
+    telemetry lacks it (the heat pumps); the water heaters have no weather."""
+    path = DATA / "weather.csv.gz"
+    if "solar_w_m2" in frame.columns or not path.exists():
+        return frame
+    weather = pd.read_csv(path)[["time", "solar_w_m2"]]
+    joined = frame.merge(weather, on="time", how="left", validate="many_to_one")
+    missing = joined.time[joined.solar_w_m2.isna()]
+    if missing.size:
+        raise SystemExit(f"{path}: no irradiance for time {missing.iloc[0]}")
+    return joined
+
+
+def fit(data, **settings):
     from hybrid.fitting.fit import fit_chain
-    return fit_chain(data, source=f"validation/ochre/{DATA.relative_to(HERE)}/telemetry.csv.gz")
+    return fit_chain(data, source=f"validation/ochre/{DATA.relative_to(HERE)}/telemetry.csv.gz",
+                     **settings)
 
 
-def day_outdoor(data, fitted, day: int) -> np.ndarray | None:
-    """``(T,)`` the population's outdoor temperature at every sample of ``day`` (degC; the
-    weather forecast a plan is made with), or ``None`` without an outdoor profile."""
-    from hybrid.fitting.report import day_outdoor as outdoor
-    return outdoor(data, day, fitted)
+def plan_chain(data, fitted=None):
+    """The chain the broadcasts are planned with (:data:`PLAN_PROFILE`): ``fitted`` itself
+    when it is the chain of that profile."""
+    profile = PLAN_PROFILE[KIND]
+    if fitted is not None and (profile == "auto" or fitted.blocks.kind == profile):
+        return fitted
+    return fit(data, profile=profile)
+
+
+def day_weather(data, fitted, day: int, n_steps: int) -> dict:
+    """The population's outdoor temperature (degC) and irradiance (W/m2) at every sample of
+    ``day`` that the chain's profile uses (the weather forecast a plan is made with): the
+    keywords ``outdoor_c``, ``solar_w_m2`` of ``FittedChain.transitions_for``."""
+    from hybrid.fitting.report import day_weather as weather
+    return weather(data, day, fitted, n_steps)
 
 
 def hp_parameter_chain(devices: pd.DataFrame, outdoor_c: np.ndarray, step: float):
@@ -186,51 +225,20 @@ def price_cost(ensemble, step: float) -> np.ndarray:
     return np.outer(price * step / 60.0, ensemble.power)
 
 
-def on_off_price_plan(ensemble, cost: np.ndarray, gamma: float, on_states: np.ndarray):
-    """The price response restricted to what a thermostat can do: at every step each state
-    ``b`` gets only a probability ``q_t(m | b)`` of each mode ``m`` (on, off), and the next
-    bin follows the natural chain given that mode, ``P_t(a | b) = pbar_t(a | b, mode(a))
-    q_t(mode(a) | b)``. The welfare penalty is then ``KL(q || pbar(mode | b))`` per device, and
-    the optimum is the DP ``V_t(b) = -gamma log sum_m pbar_t(m | b) exp(-Q_m(b) / gamma)`` with
-    ``Q_m(b) = sum_{a in m} pbar_t(a | b, m) (cost_t(a) + V_{t+1}(a))``. Returns an object with
-    ``rho`` ``(T+1, S)`` and ``transitions`` ``(T, S, S)``, like ``hybrid.solve_mdp``."""
-    from types import SimpleNamespace
-    n_steps = cost.shape[0]
-    pbar = ensemble.transitions(n_steps)
-    modes = [np.asarray(on_states, bool), ~np.asarray(on_states, bool)]
-    value = np.zeros(ensemble.n_states)
-    out = np.empty_like(pbar)
-    for t in range(n_steps - 1, -1, -1):
-        future = cost[t] + value
-        mass = np.stack([pbar[t][m].sum(axis=0) for m in modes])            # (2, S): P(m | b)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            q_m = np.stack([np.where(mass[i] > 0, (pbar[t][m] * future[m, None]).sum(0)
-                                     / mass[i], np.inf) for i, m in enumerate(modes)])
-        shift = q_m.min(axis=0)
-        weight = np.where(mass > 0, mass * np.exp(-(q_m - shift) / gamma), 0.0)
-        value = shift - gamma * np.log(weight.sum(axis=0))
-        choice = weight / weight.sum(axis=0)                              # q_t(m | b)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            scale = np.where(modes[0][:, None], choice[0] / mass[0], choice[1] / mass[1])
-        out[t] = np.nan_to_num(pbar[t] * scale)
-    rho = np.empty((n_steps + 1, ensemble.n_states))
-    rho[0] = ensemble.initial
-    for t in range(n_steps):
-        rho[t + 1] = out[t] @ rho[t]
-    return SimpleNamespace(rho=rho, transitions=out)
-
-
 def plan_for(ensemble, kind: str, step: float, on_states: np.ndarray | None = None):
     """``(solution, planned (T,), natural (T,))``, kW per device (``on_states`` ``(S,)``: the
     on mask, for the on/off-only plan)."""
     import hybrid
+    from hybrid.fitting.onoff import on_off_plan, on_off_track
     natural = ensemble.natural_power(ensemble.horizon)
     if kind == "dr":
         target = dr_target(natural, step)
         solution = hybrid.track(ensemble, target, gamma=1.0)
     elif kind == "price-onoff":
-        solution = on_off_price_plan(ensemble, price_cost(ensemble, step), WELFARE_PER_NAT,
-                                     on_states)
+        solution = on_off_plan(ensemble, price_cost(ensemble, step), WELFARE_PER_NAT,
+                               on_states)
+    elif kind == "dr-onoff":
+        solution = on_off_track(ensemble, dr_target(natural, step), 1.0, on_states)
     else:
         solution = hybrid.solve_mdp(ensemble, cost=price_cost(ensemble, step),
                                     gamma=WELFARE_PER_NAT)
@@ -263,9 +271,8 @@ def chains(fitted, data, devices, draws):
     f_lookup, f_on = fitted_lookup(fitted)
     states, _, _ = states_on_grid(fitted, data, day, f_lookup)
     rho0 = np.bincount(states[0], minlength=fitted.states.n_states) / states.shape[1]
-    outdoor = day_outdoor(data, fitted, day)
-    out["fitted"] = (fitted.for_horizon(per_day, 0.0, initial=rho0, outdoor_c=outdoor),
-                     f_lookup, f_on)
+    weather = day_weather(data, fitted, day, per_day)
+    out["fitted"] = (fitted.for_horizon(per_day, 0.0, initial=rho0, **weather), f_lookup, f_on)
     if KIND == "wh":
         param, _ = parameter_chain(devices, draws, day, step)
     else:
@@ -291,24 +298,38 @@ def chain_path() -> Path:
     return DATA / ("fitted.json" if KIND == "wh" else "fitted.json.gz")
 
 
+def for_devices(ensemble, states: np.ndarray, kind: str):
+    """``(ensemble, states)`` of a replay of ``kind``: the chain from the midnight states of
+    the replay's devices (the first :data:`REPLAY_DEVICES` ones, or all) and their ``(K, N)``
+    states on its grid."""
+    n = REPLAY_DEVICES.get((KIND, kind), states.shape[1])
+    if n == states.shape[1]:
+        return ensemble, states
+    from hybrid.ensemble import Ensemble
+    rho0 = np.bincount(states[0, :n], minlength=ensemble.n_states) / n
+    return Ensemble(ensemble.transition, ensemble.power, rho0), states[:, :n]
+
+
 def plan(args) -> None:
     from hybrid.fitting.chainfile import write_chain_file
     data, devices, draws = load()
-    fitted = fit(data)
+    fitted = plan_chain(data)
     write_chain_file(fitted, chain_path())
     day, step, built = chains(fitted, data, devices, draws)
     for chain, (ensemble, lookup, on) in built.items():
         (DATA / f"map-{chain}.json").write_text(json.dumps(map_document(fitted, lookup, on)))
+        states, _, _ = states_on_grid(fitted, data, day, lookup)
         for kind in KINDS:
-            solution, planned, natural = plan_for(ensemble, kind, step, np.asarray(on, bool))
-            doc = signal(f"{chain}-{kind}", ensemble, solution, step, N_REPLAY_DEVICES)
+            if chain == "param" and kind in ON_OFF_KINDS:
+                continue                 # the remedies are replayed with the fitted chain only
+            chain_k, states_k = for_devices(ensemble, states, kind)
+            solution, planned, natural = plan_for(chain_k, kind, step, np.asarray(on, bool))
+            doc = signal(f"{chain}-{kind}", chain_k, solution, step, states_k.shape[1])
             path = DATA / f"signal-{chain}-{kind}.json.gz"
-            if chain == "param" and kind == "price-onoff":
-                continue                 # the remedy is replayed with the fitted chain only
             path.write_bytes(gzip.compress(json.dumps(doc, separators=(",", ":")).encode(),
                                            mtime=0))
             print(f"{chain}-{kind}: natural {natural.mean():.3f} kW, planned "
-                  f"{planned.mean():.3f} kW per device, day {day}")
+                  f"{planned.mean():.3f} kW per device, day {day}, {states_k.shape[1]} devices")
 
 
 def finite_fleet(ensemble, solution, initial_states, runs: int, seed: int) -> np.ndarray:
@@ -367,7 +388,8 @@ def response(realised: np.ndarray, observed_natural: np.ndarray, planned: np.nda
     n = min(realised.size, observed_natural.size)
     hours = np.arange(1, n + 1) * step / 60.0
     windows = {"dr": {"shed": SHED[:2], "rebound": REBOUND},
-               "price": {"peak": PEAK_PRICE}, "price-onoff": {"peak": PEAK_PRICE}}[kind]
+               "price": {"peak": PEAK_PRICE}, "price-onoff": {"peak": PEAK_PRICE},
+               "dr-onoff": {"shed": SHED[:2], "rebound": REBOUND}}[kind]
     out = {}
     for name, (start, stop) in windows.items():
         m = (hours > start) & (hours <= stop)
@@ -390,18 +412,16 @@ def natural_check(fitted, data, day: int, states: np.ndarray, power: np.ndarray)
     acceptance)."""
     from hybrid.fitting.report import band_dispersion, fleet_deviations, monte_carlo_band
     n_steps = states.shape[0] - 1
-    outdoor = day_outdoor(data, fitted, day)
-    outdoor = None if outdoor is None else outdoor[:n_steps]
+    weather = day_weather(data, fitted, day, n_steps)
     deviations = fleet_deviations(fitted, data, fitted.training_days,
                                   runs=max(MC_RUNS // 2, 20), seed=SEED)
     dispersion = band_dispersion(fitted, deviations)
     lodo = [float(np.mean(np.abs(z) <= 1.96 * np.sqrt(band_dispersion(
         fitted, {d: v for d, v in deviations.items() if d != day_out})[
         fitted.hours_of(z.size)]))) for day_out, z in deviations.items()]
-    raw = monte_carlo_band(fitted, states[0], n_steps, runs=MC_RUNS, seed=SEED,
-                           outdoor_c=outdoor)
+    raw = monte_carlo_band(fitted, states[0], n_steps, runs=MC_RUNS, seed=SEED, **weather)
     band = monte_carlo_band(fitted, states[0], n_steps, runs=MC_RUNS, seed=SEED,
-                            outdoor_c=outdoor, dispersion=dispersion)
+                            dispersion=dispersion, **weather)
     observed = power[1:].mean(axis=1)             # measured mean draw, kW per device
     inside = (observed >= band["low"]) & (observed <= band["high"])
     inside_raw = (observed >= raw["low"]) & (observed <= raw["high"])
@@ -429,9 +449,9 @@ def likelihoods(fitted, data, param_lookup, param, day: int) -> dict:
     n_steps = f_states.shape[0] - 1
     hours = np.repeat(fitted.hours_of(n_steps)[:, None], f_states.shape[1], 1).ravel()
     next_on = fitted.states.on[f_states[1:]].ravel()
-    if fitted.blocks.uses_outdoor and fitted.kappa is not None:
-        outdoor = day_outdoor(data, fitted, day)[:n_steps]
-        blocks = fitted.blocks.blocks(fitted.hours_of(n_steps), outdoor)
+    if fitted.kappa is not None:
+        blocks = fitted.blocks.blocks(fitted.hours_of(n_steps),
+                                      *day_weather(data, fitted, day, n_steps).values())
         hours = np.repeat(blocks[:, None], f_states.shape[1], 1).ravel()
     f_ll = switching_log_likelihood(fitted.hourly, fitted.states.on, f_states[:-1].ravel(),
                                     hours, next_on)
@@ -460,74 +480,150 @@ def outside_share(replay: pd.DataFrame, devices: pd.DataFrame) -> float:
 def check(args, write: bool = True) -> dict:
     data, devices, draws = load()
     fitted = fit(data)
+    planning = plan_chain(data, fitted)
     day, step, built = chains(fitted, data, devices, draws)
     f_ensemble, f_lookup, _ = built["fitted"]
     f_states, power, _ = states_on_grid(fitted, data, day, f_lookup)
     result = {"fitted": {"n_bins": fitted.states.n_bins, "n_states": fitted.states.n_states,
                          "profile": fitted.profile, "kappa": fitted.kappa,
-                         "holdout_days": list(fitted.holdout_days)}}
+                         "holdout_days": list(fitted.holdout_days),
+                         "plan_profile": planning.profile, "plan_kappa": planning.kappa}}
     natural = natural_check(fitted, data, day, f_states, power)
     series = {"natural": natural.pop("_series")}
-    natural["_observed"] = series["natural"]["observed"]
     result["natural"] = natural
     result["log_likelihood"] = likelihoods(fitted, data, built["param"][1], built["param"][0],
                                            day)
+    result["log_likelihood"]["plan_chain"] = likelihoods(
+        planning, data, built["param"][1], built["param"][0], day)["fitted"]
     day_rows = _day_rows(data, day)
     result["natural"]["outside_share"] = outside_share(day_rows, devices)
     result["natural"]["outside_estimated_share"] = outside_estimated(fitted, day_rows)
     rho = f_ensemble.natural_path(f_ensemble.horizon)
     result["natural"]["predicted_outside_estimated_share"] = float(
         (rho[1:] @ fitted.states.outside).mean())
+    if planning is not fitted:
+        day, step, built = chains(planning, data, devices, draws)
     replays = {}
     for chain, (ensemble, lookup, on_mask) in built.items():
-        states, _, _ = states_on_grid(fitted, data, day, lookup)
+        states, _, _ = states_on_grid(planning, data, day, lookup)
         for kind in KINDS:
-            solution, planned, natural_plan = plan_for(ensemble, kind, step,
-                                                       np.asarray(on_mask, bool))
-            fleet = finite_fleet(ensemble, solution, states[0], MC_RUNS, SEED)
-            predicted = [tracking_errors(run, planned, natural_plan) for run in fleet]
-            entry = {"planned_mean_kw": float(planned.mean()),
-                     "natural_mean_kw": float(natural_plan.mean()),
-                     "finite_fleet": {
-                         "n_devices": int(states.shape[1]), "runs": MC_RUNS,
-                         "rmse_share_median": float(np.median([p["rmse_share"]
-                                                               for p in predicted])),
-                         "rmse_share_p95": float(np.quantile([p["rmse_share"]
-                                                              for p in predicted], 0.95)),
-                         "largest_miss_share_median": float(np.median(
-                             [p["largest_miss_share"] for p in predicted]))}}
-            outside_states = _outside_states(fitted, chain, ensemble)
-            entry["predicted_outside_estimated_share"] = float(
-                (solution.rho[1:] @ outside_states).mean())
-            table = replay_table(chain, kind)
-            if table is not None:
-                realised = table.groupby("time", sort=True).power_kw.mean().to_numpy()
-                entry["ochre"] = tracking_errors(realised, planned, natural_plan)
-                entry["ochre"]["n_devices"] = int(table.device.nunique())
-                entry["ochre"]["realised_mean_kw"] = float(realised.mean())
-                entry["ochre"]["outside_share"] = outside_share(table, devices)
-                entry["ochre"]["outside_estimated_share"] = outside_estimated(fitted, table)
-                entry["ochre"]["response"] = response(realised, natural["_observed"], planned,
-                                                      natural_plan, kind, step)
-                actuated = actuated_prediction(ensemble, solution, np.asarray(on_mask, bool))
-                entry["ochre"]["rmse_against_on_off_only_kw"] = float(
-                    np.sqrt(np.mean((realised - actuated) ** 2)))
-                entry["on_off_only"] = response(actuated, natural_plan, planned, natural_plan,
-                                                kind, step)
-                series[f"{chain}-{kind}"] = {"planned": planned, "natural": natural_plan,
-                                             "realised": realised,
-                                             "observed_natural": natural["_observed"],
-                                             "fleet_low": np.quantile(fleet, 0.025, 0),
-                                             "fleet_high": np.quantile(fleet, 0.975, 0),
-                                             "on_off_only": actuated}
-            replays[f"{chain}-{kind}"] = entry
+            if chain == "param" and kind in ON_OFF_KINDS:
+                continue
+            name = f"{chain}-{kind}"
+            replays[name] = replay_entry(planning, (ensemble, np.asarray(on_mask, bool)),
+                                         states, power, (chain, kind, step), devices, series)
     result["replays"] = replays
-    natural.pop("_observed")
     if write:
         (DATA / "comparison.json").write_text(json.dumps(result, indent=1) + "\n")
     if args is not None and getattr(args, "figures", None):
         figures(series, Path(args.figures), step)
         duty_figure(fitted, data, Path(args.figures))
+    return result
+
+
+def replay_entry(fitted, chain_on, states: np.ndarray, power: np.ndarray, what: tuple,
+                 devices: pd.DataFrame, series: dict) -> dict:
+    """One plan of ``what = (chain, kind, step)`` made with ``chain_on = (ensemble, on
+    mask)`` from the replay's devices' midnight ``states`` ``(K, N)``: its finite-fleet error
+    and, when its replay is in ``data/``, OCHRE's realised aggregate against it (the natural
+    run of the same devices, ``power`` ``(K, N)``, is the reference of the realised change).
+    Adds the figure's curves to ``series``."""
+    chain, kind, step = what
+    ensemble, on_mask = chain_on
+    ensemble, states = for_devices(ensemble, states, kind)
+    observed_natural = power[1:, :states.shape[1]].mean(axis=1)
+    solution, planned, natural_plan = plan_for(ensemble, kind, step, on_mask)
+    fleet = finite_fleet(ensemble, solution, states[0], MC_RUNS, SEED)
+    predicted = [tracking_errors(run, planned, natural_plan) for run in fleet]
+    entry = {"planned_mean_kw": float(planned.mean()),
+             "natural_mean_kw": float(natural_plan.mean()),
+             "finite_fleet": {
+                 "n_devices": int(states.shape[1]), "runs": MC_RUNS,
+                 "rmse_share_median": float(np.median([p["rmse_share"] for p in predicted])),
+                 "rmse_share_p95": float(np.quantile([p["rmse_share"] for p in predicted],
+                                                     0.95)),
+                 "largest_miss_share_median": float(np.median(
+                     [p["largest_miss_share"] for p in predicted]))}}
+    entry["predicted_outside_estimated_share"] = float(
+        (solution.rho[1:] @ _outside_states(fitted, chain, ensemble)).mean())
+    table = replay_table(chain, kind)
+    if table is None:
+        return entry
+    realised = table.groupby("time", sort=True).power_kw.mean().to_numpy()
+    ochre = tracking_errors(realised, planned, natural_plan)
+    ochre.update({"n_devices": int(table.device.nunique()),
+                  "realised_mean_kw": float(realised.mean()),
+                  "outside_share": outside_share(table, devices),
+                  "outside_estimated_share": outside_estimated(fitted, table),
+                  "response": response(realised, observed_natural, planned, natural_plan, kind,
+                                       step)})
+    actuated = actuated_prediction(ensemble, solution, on_mask)
+    ochre["rmse_against_on_off_only_kw"] = float(np.sqrt(np.mean((realised - actuated) ** 2)))
+    entry["ochre"] = ochre
+    entry["on_off_only"] = response(actuated, natural_plan, planned, natural_plan, kind, step)
+    series[f"{chain}-{kind}"] = {"planned": planned, "natural": natural_plan,
+                                 "realised": realised, "observed_natural": observed_natural,
+                                 "fleet_low": np.quantile(fleet, 0.025, 0),
+                                 "fleet_high": np.quantile(fleet, 0.975, 0),
+                                 "on_off_only": actuated}
+    return entry
+
+
+def leave_one_day_out(data, fitted, profile: str | None = None) -> dict:
+    """Every day with a full day of samples held out in turn: the chain of ``fitted``'s bins
+    and profile kind (or ``profile``) fitted on the other days (its prior weight and weather
+    bins chosen on the held-out day's switching, as ``fit_chain`` does), the day's measured
+    aggregate against the 95 % band of :data:`LODO_RUNS` same-size fleets with the dispersion
+    of the other days, the chain's mean level, and the held-out next on/off log-likelihood
+    per transition."""
+    from hybrid.fitting.report import (
+        band_dispersion,
+        day_weather,
+        fleet_deviations,
+        monte_carlo_band,
+        state_matrix,
+    )
+    kind = profile or (fitted.blocks.kind if fitted.kappa is not None else "static")
+    folds = []
+    for day in sorted(set(fitted.training_days) | set(fitted.holdout_days)):
+        states, power, _ = state_matrix(fitted, data, day)
+        if states.size == 0:
+            continue
+        fold = fit(data, holdout_days=(day,), n_bins=fitted.states.n_bins, profile=kind)
+        n_steps = states.shape[0] - 1
+        weather = day_weather(data, day, fold, n_steps)
+        deviations = fleet_deviations(fold, data, fold.training_days, runs=LODO_RUNS, seed=SEED)
+        raw = monte_carlo_band(fold, states[0], n_steps, runs=LODO_RUNS, seed=SEED, **weather)
+        band = monte_carlo_band(fold, states[0], n_steps, runs=LODO_RUNS, seed=SEED,
+                                dispersion=band_dispersion(fold, deviations), **weather)
+        observed = power[1:].mean(axis=1)
+        folds.append({
+            "day": int(day), "profile": fold.profile, "kappa": fold.kappa,
+            "share_of_steps_inside": float(np.mean((observed >= band["low"])
+                                                   & (observed <= band["high"]))),
+            "share_of_steps_inside_fleet_noise": float(np.mean((observed >= raw["low"])
+                                                               & (observed <= raw["high"]))),
+            "observed_mean_kw": float(observed.mean()),
+            "chain_mean_kw": float(band["expected"].mean()),
+            "switching_ll": float(fold.scores["switching_ll"])})
+    inside = [f["share_of_steps_inside"] for f in folds]
+    gaps = [f["chain_mean_kw"] / f["observed_mean_kw"] - 1.0 for f in folds]
+    return {"profile": kind, "n_bins": fitted.states.n_bins, "runs": LODO_RUNS, "folds": folds,
+            "share_of_steps_inside_mean": float(np.mean(inside)),
+            "share_of_steps_inside_min": float(np.min(inside)),
+            "level_gap_abs_mean": float(np.mean(np.abs(gaps))),
+            "switching_ll_mean": float(np.mean([f["switching_ll"] for f in folds]))}
+
+
+def lodo(args) -> dict:
+    """``data/lodo.json``: :func:`leave_one_day_out` of the chain ``fit`` chooses, and, for
+    the heat pumps, of the chain of :data:`PLAN_PROFILE` (without the irradiance)."""
+    data, _, _ = load()
+    fitted = fit(data)
+    result = {"chosen": leave_one_day_out(data, fitted)}
+    if PLAN_PROFILE[KIND] != "auto":
+        result["plan_profile"] = leave_one_day_out(data, fitted, PLAN_PROFILE[KIND])
+    (DATA / "lodo.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
 
 
@@ -576,7 +672,7 @@ def figures(series: dict, folder: Path, step: float) -> None:
     fig.savefig(folder / f"fitting-natural-ochre{_suffix()}.png", dpi=120)
     plt.close(fig)
     keys = [k for k in ("fitted-dr", "param-dr", "fitted-price", "param-price",
-                        "fitted-price-onoff") if k in series]
+                        "fitted-price-onoff", "fitted-dr-onoff") if k in series]
     if not keys:
         return
     fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.4 * len(keys)), sharex=True)
@@ -631,10 +727,14 @@ def main() -> None:
     sub.add_parser("plan")
     chk = sub.add_parser("check")
     chk.add_argument("--figures", default=None)
+    sub.add_parser("lodo")
     args = parser.parse_args()
     use(args.kind)
     if args.command == "plan":
         plan(args)
+    elif args.command == "lodo":
+        json.dump(lodo(args), sys.stdout, indent=1)
+        print()
     else:
         result = check(args)
         json.dump(result, sys.stdout, indent=1)

@@ -323,10 +323,15 @@ def hp_natural(args: argparse.Namespace) -> None:
         dwelling = make_dwelling(row, args.days)
         before = run_dwelling(dwelling, args.checkpoint_day * 1440)
         (folder / f"{row.device}.pkl").write_bytes(pickle.dumps(dwelling))
+        if args.checkpoints_only:
+            print(f"{k + 1}/{len(homes)} {row.device} checkpoint", flush=True)
+            continue
         after = run_dwelling(dwelling, (args.days - args.checkpoint_day) * 1440)
         series = [np.concatenate([a, b]) for a, b in zip(before, after, strict=True)]
         frames.append(hp_rows(row.device, 0, *series, args.step))
         print(f"{k + 1}/{len(homes)} {row.device} duty {series[1].mean():.2f}", flush=True)
+    if args.checkpoints_only:
+        return
     HP_DATA.mkdir(parents=True, exist_ok=True)
     telemetry = pd.concat(frames, ignore_index=True)
     telemetry["time"] = telemetry["time"].dt.strftime("%Y-%m-%dT%H:%M")
@@ -335,6 +340,32 @@ def hp_natural(args: argparse.Namespace) -> None:
     telemetry.to_csv(HP_DATA / name, index=False)
     hp_parameters(args.devices, args.seed).to_csv(HP_DATA / "devices.csv", index=False)
     print(f"{len(homes)} homes, {len(telemetry)} rows -> {HP_DATA / name}")
+
+
+def hp_weather(args: argparse.Namespace) -> None:
+    """``data/hp/weather.csv.gz``: the weather the dwellings ran under, as OCHRE reads and
+    holds it (``import_weather``, ``resample_and_reindex``) at 1 minute, sampled as the
+    telemetry is (the last minute of every ``--step`` interval, stamped with its end):
+    ``time, outdoor_c, solar_w_m2`` (global horizontal irradiance, W/m2). No dwelling is
+    simulated; ``outdoor_c`` equals the telemetry's, which checks the alignment."""
+    from ochre.utils import default_input_path
+    from ochre.utils.schedule import import_weather, resample_and_reindex
+    files = Path(default_input_path)
+    minute = dt.timedelta(minutes=1)
+    house = {"start_time": HP_START, "time_res": minute,
+             "duration": dt.timedelta(days=args.days)}
+    weather, _ = import_weather(
+        weather_file=str(files / "Weather" / "USA_CO_Denver.Intl.AP.725650_TMY3.epw"), **house)
+    weather = resample_and_reindex(weather, **house)      # hourly values held, as OCHRE does
+    ends = np.arange(args.step - 1, len(weather), args.step)
+    frame = pd.DataFrame({
+        "time": [(HP_START + dt.timedelta(minutes=int(e + 1))).strftime("%Y-%m-%dT%H:%M")
+                 for e in ends],
+        "outdoor_c": weather["Ambient Dry Bulb (C)"].to_numpy()[ends].round(2),
+        "solar_w_m2": weather["GHI (W/m^2)"].to_numpy()[ends].clip(min=0.0).round(1)})
+    HP_DATA.mkdir(parents=True, exist_ok=True)
+    frame.to_csv(HP_DATA / "weather.csv.gz", index=False)
+    print(f"{len(frame)} samples -> {HP_DATA / 'weather.csv.gz'}")
 
 
 def hp_replay(args: argparse.Namespace) -> None:
@@ -406,6 +437,11 @@ def main() -> None:
     hpn.add_argument("--checkpoint-day", type=int, default=6)
     hpn.add_argument("--checkpoints", default="/tmp/ochre-hp-checkpoints")
     hpn.add_argument("--part", default="", help="K/N: only homes K, K+N, ... (parallel runs)")
+    hpn.add_argument("--checkpoints-only", action="store_true",
+                     help="only the checkpoints the replays start from (no telemetry)")
+    hpw = sub.add_parser("hp-weather")
+    hpw.add_argument("--days", type=int, default=7)
+    hpw.add_argument("--step", type=int, default=5)
     hpr = sub.add_parser("hp-replay")
     hpr.add_argument("signal")
     hpr.add_argument("--map", required=True)
@@ -418,7 +454,7 @@ def main() -> None:
         args.devices = 100 if args.command.startswith("hp-") else 150
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     {"natural": natural, "replay": replay, "hp-natural": hp_natural,
-     "hp-replay": hp_replay}[args.command](args)
+     "hp-replay": hp_replay, "hp-weather": hp_weather}[args.command](args)
 
 
 if __name__ == "__main__":
