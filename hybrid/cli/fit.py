@@ -9,6 +9,7 @@ import click
 from hybrid.cli.errors import input_errors, solver_errors
 from hybrid.fitting.chainfile import write_chain_file
 from hybrid.fitting.fit import fit_chain
+from hybrid.fitting.profiles import KINDS
 from hybrid.fitting.report import fit_report, report_text, write_report
 from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
 
@@ -21,10 +22,10 @@ from hybrid.fitting.telemetry import read_telemetry, validate_telemetry
               default=None, help="The report JSON (default: CHAIN with .report.json).")
 @click.option("--bins", type=click.IntRange(min=1, max=100), default=None,
               help="Dead-band bins per mode (default: chosen by held-out likelihood).")
-@click.option("--profile", type=click.Choice(["auto", "static", "hour", "outdoor",
-                                              "hour+outdoor"]), default="auto",
+@click.option("--profile", type=click.Choice(["auto", *KINDS]), default="auto",
               show_default=True, help="Whether pbar varies by hour of day, by outdoor "
-              "temperature (needs outdoor_c), or both.")
+              "temperature (needs outdoor_c), by solar irradiance (needs solar_w_m2), or a "
+              "combination.")
 @click.option("--holdout-share", type=click.FloatRange(0.0, 1.0, max_open=True), default=0.25,
               show_default=True, help="Share of the days (the last) held out for the scores.")
 @click.option("--min-transitions", type=click.IntRange(min=1), default=20, show_default=True,
@@ -38,7 +39,7 @@ def fit(telemetry: Path, out: Path, report_path: Path | None, bins: int | None, 
         holdout_share: float, min_transitions: int, max_gap_minutes: float,
         on_power_kw: float, quiet: bool) -> None:
     """Fit a chain to TELEMETRY (CSV, CSV.GZ or Parquet: device, time, on or runtime_s,
-    temperature_c[, power_kw, outdoor_c]; docs/fitting.md) and write it to --out, with a
+    temperature_c[, power_kw, outdoor_c, solar_w_m2]; docs/fitting.md) and write it to --out, with a
     report beside it. Exit codes: 0 fitted; 2 bad telemetry (the message names the file,
     device and row) or too few transitions per state; 4 a failure while writing.
     """

@@ -28,9 +28,9 @@ HOURS = 24
 FACTORS = ("hour", "outdoor", "solar")
 KINDS = ("static", "hour", "outdoor", "hour+outdoor", "solar", "outdoor+solar", "hour+solar",
          "hour+outdoor+solar")
-OUTDOOR_BIN_CANDIDATES = (3, 5)
+OUTDOOR_BIN_CANDIDATES = (3, 5, 8, 12)
 """Outdoor-temperature bins tried when the telemetry has ``outdoor_c``."""
-SOLAR_BIN_CANDIDATES = (2, 3)
+SOLAR_BIN_CANDIDATES = (2, 3, 4)
 """Solar-irradiance bins (the night and ``J - 1`` sunlit bins) tried when the telemetry has
 ``solar_w_m2``."""
 SOLAR_NIGHT_W_M2 = 1.0
