@@ -5,6 +5,7 @@ needed): docs/fitting.md, "Checked against OCHRE". Two populations: 150 water he
 from __future__ import annotations
 
 import importlib.util
+import json
 import math
 from pathlib import Path
 
@@ -18,8 +19,11 @@ SIZES = {"wh": 150, "hp": 100}
 pytestmark = pytest.mark.slow  # about 50 s: the band of each population from 60 fleets
 
 REPLAYS = {"wh": ("fitted-dr", "param-dr", "fitted-price", "param-price",
-                  "fitted-price-onoff"),
-           "hp": ("fitted-dr", "param-dr", "fitted-price", "fitted-price-onoff")}
+                  "fitted-price-onoff", "fitted-dr-onoff"),
+           "hp": ("fitted-dr", "param-dr", "fitted-price", "fitted-price-onoff",
+                  "fitted-dr-onoff")}
+REPLAY_SIZES = {("hp", "fitted-dr-onoff"): 30}
+"""Replays of fewer devices than the population (OCHRE's dwellings cost minutes each)."""
 
 
 def _module():
@@ -41,12 +45,14 @@ def comparison(request):
     return kind, module.check(None, write=False)
 
 
-INSIDE = {"wh": (0.91, 0.10), "hp": (0.80, 0.30)}
+INSIDE = {"wh": (0.91, 0.10), "hp": (0.87, 0.15)}
 """Per population: the least share of held-out steps inside the band, and the largest relative
 gap of the chain's mean level to OCHRE's. The water heaters are inside at 94.4 % (400 fleets),
-the chain 3.6 % low; the heat pumps at 89.9 %, the chain 22 % low on the held-out day: a
-common weather the outdoor temperature does not describe moves all 100 homes together
-(docs/fitting.md), so their tolerance is wider, and stated."""
+the chain 3.6 % low; the heat pumps, with the irradiance in the chain, at 92.3 %, the chain
+10.6 % low on the held-out day (without it: 89.9 % and 21.6 % low): a common weather that 12
+outdoor and 4 solar bins describe only in part moves all 100 homes together
+(docs/fitting.md), so their tolerance is wider, and stated (60 fleets here move the share by
+a few points)."""
 
 
 def test_natural_aggregate_within_the_monte_carlo_band(comparison):
@@ -73,15 +79,48 @@ def test_fitted_chain_predicts_switching_better_than_the_parameter_chain(compari
     assert ll["fitted"] > ll["param"], ll
 
 
-def test_heat_pumps_chain_follows_the_outdoor_temperature(comparison):
-    """The heat pumps' telemetry has the outdoor temperature, and the chain chosen by held-out
-    likelihood varies with it; the water heaters' (no outdoor temperature) by hour."""
+def test_heat_pumps_chain_follows_the_weather(comparison):
+    """The heat pumps' telemetry has the outdoor temperature and the irradiance, and the chain
+    chosen by held-out likelihood varies with both, predicting the held-out switching better
+    than the chain of the outdoor temperature alone that their broadcasts were planned with
+    (by at least 0.01 nats per transition: -0.117 against -0.134); the water heaters' (no
+    weather) by hour."""
     kind, result = comparison
     profile = result["fitted"]["profile"]
     if kind == "hp":
-        assert "outdoor" in profile, profile
+        assert "outdoor" in profile and "solar" in profile, profile
+        assert result["fitted"]["plan_profile"] == "outdoor 3"
+        ll = result["log_likelihood"]
+        assert ll["fitted"] > ll["plan_chain"] + 0.01, ll
     else:
         assert profile == "hour", profile
+        assert result["fitted"]["plan_profile"] == "hour"
+
+
+LODO = {"wh": 0.90, "hp": 0.80}
+"""Least mean share of a day's steps inside its band over the leave-one-day-out folds
+(``data/lodo.json``, 40 fleets per day): water heaters 95.0 %, heat pumps 85.9 % (the
+outdoor temperature alone: 80.5 %)."""
+
+
+@pytest.mark.parametrize("kind", ["wh", "hp"])
+def test_leave_one_day_out_coverage(kind):
+    """Every full day held out in turn (``compare.py lodo``): the committed folds cover days
+    1-6, and the mean share of a held-out day's steps inside its band is at least
+    :data:`LODO`; for the heat pumps the chain with the irradiance covers at least as well as
+    the chain of the outdoor temperature alone, and predicts the switching better on average
+    over the folds."""
+    folder = DATA if kind == "wh" else DATA / "hp"
+    lodo = json.loads((folder / "lodo.json").read_text())
+    chosen = lodo["chosen"]
+    assert [f["day"] for f in chosen["folds"]] == [1, 2, 3, 4, 5, 6]
+    assert chosen["share_of_steps_inside_mean"] >= LODO[kind], chosen
+    for fold in chosen["folds"]:
+        assert fold["share_of_steps_inside"] >= fold["share_of_steps_inside_fleet_noise"]
+    if kind == "hp":
+        alone = lodo["without_solar"]
+        assert chosen["share_of_steps_inside_mean"] >= alone["share_of_steps_inside_mean"]
+        assert chosen["switching_ll_mean"] > alone["switching_ll_mean"], (chosen, alone)
 
 
 def test_replay_errors_are_computed(comparison):
@@ -92,7 +131,8 @@ def test_replay_errors_are_computed(comparison):
     for name in REPLAYS[kind]:
         entry = result["replays"][name]
         ochre = entry["ochre"]
-        assert ochre["n_devices"] == SIZES[kind]
+        assert ochre["n_devices"] == REPLAY_SIZES.get((kind, name), SIZES[kind])
+        assert entry["finite_fleet"]["n_devices"] == ochre["n_devices"]
         for key in ("rmse_share", "largest_miss_share", "outside_share"):
             assert math.isfinite(ochre[key]) and ochre[key] >= 0
         assert ochre["largest_miss_share"] >= ochre["rmse_share"]
@@ -119,3 +159,24 @@ def test_on_off_plan_is_one_a_thermostat_can_follow():
     np.testing.assert_allclose(predicted, planned, atol=1e-9)
     assert planned[np.arange(planned.size) * step / 60 > 17].mean() < \
         natural[np.arange(planned.size) * step / 60 > 17].mean()
+
+
+def test_on_off_dr_plan_is_one_a_thermostat_can_follow():
+    """The on/off-only DR plan (``dr-onoff``) of the water heaters' fitted chain changes only
+    the mode probabilities, so the chain's prediction for devices that act on on/off only is
+    the plan itself (1e-9 kW per device), and it meets the DR target (the natural
+    consumption, 30 % less 17-20 h, taken back 20-23 h) to 1 % of the largest planned change
+    (the squared-residual weight of the dual leaves a small miss)."""
+    module = _module()
+    module.use("wh")
+    data, devices, draws = module.load()
+    fitted = module.fit(data)
+    _, step, built = module.chains(fitted, data, devices, draws)
+    ensemble, _, on = built["fitted"]
+    on = np.asarray(on, bool)
+    solution, planned, natural = module.plan_for(ensemble, "dr-onoff", step, on)
+    np.testing.assert_allclose(solution.transitions.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(module.actuated_prediction(ensemble, solution, on), planned,
+                               atol=1e-9)
+    target = module.dr_target(natural, step)
+    assert np.abs(planned - target).max() < 0.01 * np.abs(target - natural).max()

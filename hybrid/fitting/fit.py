@@ -188,7 +188,10 @@ class FitSettings:
     dead-band edges of some devices, degC (a thermostat's settings); the others' are estimated
     from their switching. ``source``: the name used in error messages (the file).
     ``holdout_days``: the calendar days (0 = the file's first) held out instead of the last
-    ``holdout_share`` (a leave-one-day-out check holds out each day in turn).
+    ``holdout_share`` (a leave-one-day-out check holds out each day in turn). ``outdoor_bins``,
+    ``solar_bins``: the numbers of outdoor and solar bins tried (default
+    :data:`~hybrid.fitting.profiles.OUTDOOR_BIN_CANDIDATES`,
+    :data:`~hybrid.fitting.profiles.SOLAR_BIN_CANDIDATES`).
     """
 
     n_bins: int | None = None
@@ -200,9 +203,16 @@ class FitSettings:
     device_edges_c: dict[str, tuple[float, float]] | None = None
     source: str = "telemetry"
     holdout_days: tuple[int, ...] | None = None
+    outdoor_bins: tuple[int, ...] = OUTDOOR_BIN_CANDIDATES
+    solar_bins: tuple[int, ...] = SOLAR_BIN_CANDIDATES
 
     def __post_init__(self):
         profile, share, least = self.profile, self.holdout_share, self.min_transitions
+        for name, least_bins in (("outdoor_bins", 2), ("solar_bins", 2)):
+            values = tuple(getattr(self, name))
+            if not values or any(int(v) != v or v < least_bins for v in values):
+                raise InputError(f"{name}: expected integers >= {least_bins}, got "
+                                 f"{list(values)}")
         if profile != "auto" and profile not in KINDS:
             raise InputError(f"profile: expected 'auto' or one of {', '.join(KINDS)}, got "
                              f"{profile!r}")
@@ -315,7 +325,7 @@ def _try_bins(data: Telemetry, n: int, settings: FitSettings, training: tuple[in
         return _Refusal(space, moves, state, int(out_counts[state]))
     test = ~train
     candidates = []
-    for profile, kappa in _profiles(settings.profile, moves, train, data.source):
+    for profile, kappa in _profiles(settings, moves, train, data.source):
         blocks = profile.blocks(moves.hours, moves.outdoor, moves.solar)
         counts = count_transitions(moves.sources[train], moves.targets[train], blocks[train],
                                    space.n_states, profile.n_blocks)
@@ -332,15 +342,15 @@ AUTO_KINDS = ("hour", "outdoor", "hour+outdoor", "solar", "outdoor+solar")
 """The kinds ``profile="auto"`` tries besides ``static`` (each as the telemetry allows)."""
 
 
-def _profiles(choice: str, moves: Transitions, train: np.ndarray, source: str
+def _profiles(settings: FitSettings, moves: Transitions, train: np.ndarray, source: str
               ) -> list[tuple[Profile, float | None]]:
-    """The ``(profile, kappa)`` candidates of ``choice`` (``"auto"`` or a kind): static (kappa
-    ``None``), and each kind's blocks with every prior weight of
+    """The ``(profile, kappa)`` candidates of ``settings.profile`` (``"auto"`` or a kind):
+    static (kappa ``None``), and each kind's blocks with every prior weight of
     :data:`~hybrid.fitting.selection.KAPPA_CANDIDATES`; the kinds with ``outdoor`` with each
-    number of bins of :data:`~hybrid.fitting.profiles.OUTDOOR_BIN_CANDIDATES`, when every
-    transition has its outdoor temperature, and those with ``solar`` with each of
-    :data:`~hybrid.fitting.profiles.SOLAR_BIN_CANDIDATES`, when every one has its
-    irradiance."""
+    number of bins of ``settings.outdoor_bins``, when every transition has its outdoor
+    temperature, and those with ``solar`` with each of ``settings.solar_bins``, when every one
+    has its irradiance."""
+    choice = settings.profile
     weights = [k for k in KAPPA_CANDIDATES if k is not None]
     has = {"outdoor": _all_finite(moves.outdoor), "solar": _all_finite(moves.solar)}
     columns = {"outdoor": "outdoor_c", "solar": "solar_w_m2"}
@@ -358,9 +368,9 @@ def _profiles(choice: str, moves: Transitions, train: np.ndarray, source: str
                 continue
             raise InputError(f"{source}: profile {kind!r} needs an {columns[missing[0]]} value "
                              f"in every row")
-        outdoor = [outdoor_edges(moves.outdoor[train], n) for n in OUTDOOR_BIN_CANDIDATES] \
+        outdoor = [outdoor_edges(moves.outdoor[train], int(n)) for n in settings.outdoor_bins] \
             if "outdoor" in factors else [()]
-        solar = [solar_edges(moves.solar[train], n) for n in SOLAR_BIN_CANDIDATES] \
+        solar = [solar_edges(moves.solar[train], int(n)) for n in settings.solar_bins] \
             if "solar" in factors else [()]
         for o_edges in dict.fromkeys(outdoor):
             for s_edges in dict.fromkeys(solar):

@@ -57,13 +57,14 @@ WELFARE_PER_NAT = 0.3              # $ per nat per device (price response)
 CHAINS = ("fitted", "param")
 KINDS = ("dr", "price", "price-onoff", "dr-onoff")
 ON_OFF_KINDS = ("price-onoff", "dr-onoff")     # planned and replayed with the fitted chain only
-PLAN_PROFILE = {"wh": "auto", "hp": "outdoor"}
-"""The profile of the chain the broadcasts are planned with: the heat pumps' replays were
-planned with the outdoor-temperature chain, chosen before ``solar_w_m2`` was joined."""
+PLAN_PROFILE = {"wh": {}, "hp": {"profile": "outdoor", "outdoor_bins": (3,)}}
+"""The fit settings of the chain the broadcasts are planned with: the heat pumps' replays
+were planned with the chain of three outdoor bins, chosen before ``solar_w_m2`` was joined
+and more outdoor bins were tried (re-planning them needs new OCHRE runs)."""
 REPLAY_DEVICES = {("hp", "dr-onoff"): 30}
 """Replays of only the first N devices (OCHRE's dwellings cost minutes of CPU each): planned
 from those devices' own midnight states and compared with their own natural run."""
-LODO_RUNS = 100                    # fleets per day in the leave-one-day-out check
+LODO_RUNS = 40                     # fleets per day in the leave-one-day-out check
 MC_RUNS = 400
 # The heat pumps' parameter chain (tcl_chain, heating): what an aggregator builds from the
 # nameplate and a sizing rule, without telemetry (docs/fitting.md).
@@ -115,10 +116,10 @@ def fit(data, **settings):
 def plan_chain(data, fitted=None):
     """The chain the broadcasts are planned with (:data:`PLAN_PROFILE`): ``fitted`` itself
     when it is the chain of that profile."""
-    profile = PLAN_PROFILE[KIND]
-    if fitted is not None and (profile == "auto" or fitted.blocks.kind == profile):
+    settings = PLAN_PROFILE[KIND]
+    if fitted is not None and not settings:
         return fitted
-    return fit(data, profile=profile)
+    return fit(data, **settings)
 
 
 def day_weather(data, fitted, day: int, n_steps: int) -> dict:
@@ -569,13 +570,13 @@ def replay_entry(fitted, chain_on, states: np.ndarray, power: np.ndarray, what: 
     return entry
 
 
-def leave_one_day_out(data, fitted, profile: str | None = None) -> dict:
+def leave_one_day_out(data, fitted, **settings) -> dict:
     """Every day with a full day of samples held out in turn: the chain of ``fitted``'s bins
-    and profile kind (or ``profile``) fitted on the other days (its prior weight and weather
-    bins chosen on the held-out day's switching, as ``fit_chain`` does), the day's measured
-    aggregate against the 95 % band of :data:`LODO_RUNS` same-size fleets with the dispersion
-    of the other days, the chain's mean level, and the held-out next on/off log-likelihood
-    per transition."""
+    and profile kind (or the fit ``settings``) fitted on the other days (its prior weight and
+    weather bins chosen on the held-out day's switching, as ``fit_chain`` does), the day's
+    measured aggregate against the 95 % band of :data:`LODO_RUNS` same-size fleets with the
+    dispersion of the other days, the chain's mean level, and the held-out next on/off
+    log-likelihood per transition."""
     from hybrid.fitting.report import (
         band_dispersion,
         day_weather,
@@ -583,13 +584,14 @@ def leave_one_day_out(data, fitted, profile: str | None = None) -> dict:
         monte_carlo_band,
         state_matrix,
     )
-    kind = profile or (fitted.blocks.kind if fitted.kappa is not None else "static")
+    kind = fitted.blocks.kind if fitted.kappa is not None else "static"
+    settings = {"profile": kind, **settings}
     folds = []
     for day in sorted(set(fitted.training_days) | set(fitted.holdout_days)):
         states, power, _ = state_matrix(fitted, data, day)
         if states.size == 0:
             continue
-        fold = fit(data, holdout_days=(day,), n_bins=fitted.states.n_bins, profile=kind)
+        fold = fit(data, holdout_days=(day,), n_bins=fitted.states.n_bins, **settings)
         n_steps = states.shape[0] - 1
         weather = day_weather(data, day, fold, n_steps)
         deviations = fleet_deviations(fold, data, fold.training_days, runs=LODO_RUNS, seed=SEED)
@@ -608,7 +610,8 @@ def leave_one_day_out(data, fitted, profile: str | None = None) -> dict:
             "switching_ll": float(fold.scores["switching_ll"])})
     inside = [f["share_of_steps_inside"] for f in folds]
     gaps = [f["chain_mean_kw"] / f["observed_mean_kw"] - 1.0 for f in folds]
-    return {"profile": kind, "n_bins": fitted.states.n_bins, "runs": LODO_RUNS, "folds": folds,
+    return {"profile": settings["profile"], "n_bins": fitted.states.n_bins, "runs": LODO_RUNS,
+            "folds": folds,
             "share_of_steps_inside_mean": float(np.mean(inside)),
             "share_of_steps_inside_min": float(np.min(inside)),
             "level_gap_abs_mean": float(np.mean(np.abs(gaps))),
@@ -616,13 +619,13 @@ def leave_one_day_out(data, fitted, profile: str | None = None) -> dict:
 
 
 def lodo(args) -> dict:
-    """``data/lodo.json``: :func:`leave_one_day_out` of the chain ``fit`` chooses, and, for
-    the heat pumps, of the chain of :data:`PLAN_PROFILE` (without the irradiance)."""
+    """``data/lodo.json``: :func:`leave_one_day_out` of the chain ``fit`` chooses, and, when
+    it uses the irradiance (the heat pumps), of the chain of the outdoor temperature alone."""
     data, _, _ = load()
     fitted = fit(data)
     result = {"chosen": leave_one_day_out(data, fitted)}
-    if PLAN_PROFILE[KIND] != "auto":
-        result["plan_profile"] = leave_one_day_out(data, fitted, PLAN_PROFILE[KIND])
+    if fitted.blocks.uses_solar:
+        result["without_solar"] = leave_one_day_out(data, fitted, profile="outdoor")
     (DATA / "lodo.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
 
