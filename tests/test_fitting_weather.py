@@ -111,6 +111,18 @@ def test_holdout_days_are_the_callers(sunny):
                              device_edges_c=known_edges(20))
 
 
+def test_weather_bins_tried_are_the_callers(sunny):
+    """``outdoor_bins`` and ``solar_bins`` name the numbers of bins tried (integers >= 2):
+    with one number each, every outdoor-and-solar candidate has those bins."""
+    frame, _ = sunny
+    fitted = hybrid.fit_chain(frame, n_bins=2, profile="outdoor+solar", outdoor_bins=(3,),
+                              solar_bins=(2,), device_edges_c=known_edges(20))
+    assert fitted.profile == "outdoor 3+solar 2"
+    assert {r["profile"] for r in fitted.selection} == {"outdoor 3+solar 2"}
+    with pytest.raises(hybrid.InputError, match="outdoor_bins: expected integers >= 2"):
+        hybrid.fit_chain(frame, outdoor_bins=(1,))
+
+
 _CASE = """
 name = "fitted-weather"
 [feeder]
