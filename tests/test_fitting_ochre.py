@@ -97,10 +97,10 @@ def test_heat_pumps_chain_follows_the_weather(comparison):
         assert result["fitted"]["plan_profile"] == "hour"
 
 
-LODO = {"wh": 0.85, "hp": 0.80}
+LODO = {"wh": 0.90, "hp": 0.85}
 """Least mean share of a day's steps inside its band over the leave-one-day-out folds
-(``data/lodo.json``, 40 fleets per day, which narrows the band by a few points): water
-heaters 88.6 %, heat pumps 87.1 % (the outdoor temperature alone: 88.0 %)."""
+(``data/lodo.json``, 100 fleets per day, which narrows the band by about a point): water
+heaters 92.2 %, heat pumps 87.6 % (the outdoor temperature alone: 90.4 %)."""
 
 
 @pytest.mark.parametrize("kind", ["wh", "hp"])
@@ -111,7 +111,7 @@ def test_leave_one_day_out_coverage(kind):
     :data:`LODO`; for the heat pumps the chain with the irradiance predicts the held-out
     switching better than the chain of the outdoor temperature alone, on average over the
     folds (-0.131 against -0.136 nats per transition) and on at least 4 of the 6 days (5 of
-    6 committed); its coverage is not better (87.1 % against 88.0 %, docs/fitting.md)."""
+    6 committed); its coverage is not better (87.6 % against 90.4 %, docs/fitting.md)."""
     folder = DATA if kind == "wh" else DATA / "hp"
     lodo = json.loads((folder / "lodo.json").read_text())
     chosen = lodo["chosen"]

@@ -64,7 +64,7 @@ and more outdoor bins were tried (re-planning them needs new OCHRE runs)."""
 REPLAY_DEVICES = {("hp", "dr-onoff"): 30}
 """Replays of only the first N devices (OCHRE's dwellings cost minutes of CPU each): planned
 from those devices' own midnight states and compared with their own natural run."""
-LODO_RUNS = 40                     # fleets per day in the leave-one-day-out check
+LODO_RUNS = 100                    # fleets per day in the leave-one-day-out check
 MC_RUNS = 400
 # The heat pumps' parameter chain (tcl_chain, heating): what an aggregator builds from the
 # nameplate and a sizing rule, without telemetry (docs/fitting.md).
