@@ -90,13 +90,14 @@ class DecomposedSettings:
         :func:`hybrid.solve.solve_hybrid` the one :attr:`HybridOptions.elastic_penalty` of
         every backend sets it (a case file's ``[solver] elastic_penalty``).
     infeasible_patience, infeasible_rtol:
-        Stop as ``"infeasible"`` once some limits have been missed with their multipliers at
+        Stop as ``"stalled"`` once some limits have been missed with their multipliers at
         the penalty for this many consecutive linearisations and their total violation has
         stopped shrinking: it changed by less than this fraction in the last one, or the
-        smallest of the last ``infeasible_patience`` is no better than before them. The
-        elastic problem's own optimum is not sought further: with multipliers at the penalty
-        the curvature the linearisation leaves out is large, and the outer iteration converges
-        slowly there, so the diagnosis is that of the point reached (docs/decomposed.md).
+        smallest of the last ``infeasible_patience`` is no better than before them. With
+        multipliers at the penalty the curvature the linearisation leaves out is large and
+        the outer iteration does not reach the elastic problem's KKT point there, so that
+        point is not the least violation (``"infeasible"`` is only that KKT point;
+        docs/decomposed.md, "The elastic path"); ``auto`` hands it to the NLP.
     elastic_damping:
         Step length of the outer iteration (towards the dual's answer) when the violation of
         the limits missed at the penalty grew in the last linearisation; 1 keeps the

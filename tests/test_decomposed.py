@@ -228,44 +228,63 @@ def test_random_feeders_agree_with_nlp(mode, penalty, share, rng):
     else:
         result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
         assert result.status is SolveStatus.INFEASIBLE
-        assert solve_decomposed(problem).status == "infeasible"
+        assert_never_optimal_where_infeasible(problem, result)
 
 
-def test_infeasible_voltage_limit_is_diagnosed():
-    """The NLP's elastic re-solve and the decomposed solver agree that, and where, the limit
-    cannot be met; the decomposed shortfalls are those of the point it stops at."""
+def assert_never_optimal_where_infeasible(problem: HybridProblem, nlp) -> None:
+    """On a problem the NLP's elastic solve finds infeasible (``nlp``), the decomposed solver
+    alone says ``"infeasible"`` only at the elastic problem's KKT point, whose rows then hold
+    every bus-step the NLP's shortfalls name above 1e-5 (far above both tolerances), and
+    otherwise ``"stalled"`` (never ``"optimal"``)."""
+    alone = solve_decomposed(problem)
+    assert alone.status in ("infeasible", "stalled"), (alone.status, alone.message)
+    if alone.status == "infeasible":
+        assert alone.kkt["stationarity"] <= 1e-8 and alone.kkt["primal"] <= 1e-9
+        table = nlp.diagnosis.table
+        named = table[table["shortfall"] > 1e-5]
+        mine = set(zip(alone.diagnosis.table["limit"], alone.diagnosis.table["bus"],
+                       alone.diagnosis.table["step"]))
+        assert set(zip(named["limit"], named["bus"], named["step"])) <= mine
+    else:
+        assert "KKT point of the elastic problem" in alone.message
+
+
+def test_infeasible_voltage_limit_is_never_claimed_at_a_point_that_is_not_the_elastic_kkt():
+    """Infeasible over the day, not at the devices' extremes: the decomposed solver's outer
+    iteration does not reach the elastic problem's KKT point here (its multipliers at the
+    penalty, docs/decomposed.md "The elastic path"), so it says ``"stalled"`` (the point
+    it stopped at misses the limit, but not by the least violation); ``auto`` hands the
+    problem to the NLP, whose elastic solve gives the diagnosis."""
     problem = day(networks.load("ieee33"), v_min_pu=0.9314)
-    solution = solve_decomposed(problem)
-    result = solve_hybrid(problem, HybridOptions(method="nlp"))
-    assert result.status is SolveStatus.INFEASIBLE
-    assert solution.status == "infeasible"
-    assert DECOMPOSED_STATUS[solution.status] is SolveStatus.INFEASIBLE
-    diagnosis = solution.diagnosis
-    assert diagnosis is not None and not diagnosis.feasible
-    table = diagnosis.violations
-    assert (table["limit"] == "v_min").all()
+    result = solve_hybrid(problem, HybridOptions(verify=False))
+    assert result.status is SolveStatus.INFEASIBLE and result.method == "nlp"
+    assert result.solver_stats["fallback_from_decomposed"]["return_status"] in (
+        "stalled", "iteration_limit")
+    table = result.diagnosis.violations
     assert (table["reachable_v_pu"] < table["limit_pu"]).all()
     assert (table["shortfall_pu"] > 0).all()
-    worst = result.diagnosis.violations.loc[result.diagnosis.violations["shortfall_pu"].idxmax()]
-    assert ((table["bus"] == worst["bus"]) & (table["step"] == worst["step"])).any()
+    assert_never_optimal_where_infeasible(problem, result)
 
 
 def test_infeasible_current_limit_names_the_branch():
+    """A head branch rated at 0.6 of its free peak current: never ``"optimal"``; under
+    ``auto`` (the NLP: its current limit could bind) the diagnosis names that branch."""
     feeder = networks.load("ieee33")
     problem = day(feeder, v_min_pu=0.85)
     free = solve_decomposed(problem)
     i_max = np.full(feeder.n_branches, np.inf)
     i_max[0] = 0.6 * np.sqrt(free.values["l"][0].max())
     limited = dataclasses.replace(problem, feeder=dataclasses.replace(feeder, i_max_pu=i_max))
-    solution = solve_decomposed(limited)
-    assert solution.status == "infeasible"
-    currents = solution.diagnosis.of("i_max")
+    result = solve_hybrid(limited, HybridOptions(verify=False))
+    assert result.status is SolveStatus.INFEASIBLE
+    currents = result.diagnosis.of("i_max")
     assert not currents.empty
     assert set(currents["bus"]) == {int(feeder.buses[1])}
     kind, index = feeder.branch_elements[0]
     assert set(zip(currents["element"], currents["index"])) == {(str(kind), int(index))}
     assert (currents["reachable_value"] > currents["limit_value"]).all()
-    assert "current ratings" in solution.diagnosis.summary()
+    assert "current ratings" in result.diagnosis.summary()
+    assert_never_optimal_where_infeasible(limited, result)
 
 
 def test_dask_workers_give_the_same_answer():

@@ -92,21 +92,24 @@ def test_demand_response_agrees_with_nlp(penalty):
     assert decomposed.checks["voltage_limits"].passed
 
 
-def test_infeasible_voltage_limit_has_the_generic_diagnosis():
-    """Not caught by the certificate: the decomposed solver's elastic path names the buses and
-    steps, and the NLP's least-violation point's worst bus-step is among them."""
+def test_infeasible_voltage_limit_is_handed_to_the_nlp_under_auto():
+    """Not caught by the certificate, and the decomposed solver does not reach the elastic
+    problem's KKT point: asked for alone it says ``stalled`` (a solver error, with no
+    diagnosis claimed); under ``auto`` the NLP's elastic solve gives the generic diagnosis."""
     problem = standard_problem(networks.load("ieee33"), n_steps=24, step_minutes=60,
                                v_min_pu=0.9314)
-    decomposed, nlp = both(problem)
-    assert decomposed.status is nlp.status is SolveStatus.INFEASIBLE
-    assert decomposed.solver_stats["path"] == "decomposed"
-    table = decomposed.diagnosis.table
+    alone = solve_hybrid(problem, HybridOptions(method="decomposed", verify=False))
+    assert alone.status is SolveStatus.SOLVER_ERROR and alone.return_status == "stalled"
+    assert alone.diagnosis is None and "elastic_penalty" not in alone.objective_terms
+    assert "KKT point of the elastic problem" in alone.solver_stats["message"]
+    auto = solve_hybrid(problem, HybridOptions(verify=False))
+    assert auto.status is SolveStatus.INFEASIBLE and auto.method == "nlp"
+    assert auto.solver_stats["fallback_from_decomposed"]["return_status"] == "stalled"
+    table = auto.diagnosis.table
     assert not table.empty and set(table["limit"]) == {"v_min"}
     assert set(table["element"]) == {"bus"}
     assert (table["reachable_value"] < table["limit_value"]).all()
     assert (table["shortfall"] > 0).all() and set(table["unit"]) == {"pu"}
-    worst = nlp.diagnosis.table.loc[nlp.diagnosis.table["shortfall"].idxmax()]
-    assert ((table["bus"] == worst["bus"]) & (table["step"] == worst["step"])).any()
 
 
 def test_certified_infeasible_is_reported_at_once():

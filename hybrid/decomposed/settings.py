@@ -16,14 +16,15 @@ __all__ = ["DECOMPOSED_STATUS", "INFEASIBLE", "ITERATION_LIMIT", "OPTIMAL", "POW
 OPTIMAL = "optimal"
 """The exact problem's KKT conditions hold to the tolerances."""
 INFEASIBLE = "infeasible"
-"""The elastic optimum misses some limit (its multiplier reached the penalty): see the
-diagnosis."""
+"""The elastic optimum misses some limit (its multiplier reached the penalty): the KKT
+conditions of the elastic problem hold there; see the diagnosis."""
 ITERATION_LIMIT = "iteration_limit"
 """``max_outer`` linearisations without meeting the tolerances."""
 STALLED = "stalled"
-"""No progress: a linearisation's dual step could not be backtracked to an ascent, or the outer
-iteration did not halve its KKT residual in ``STALL_WINDOW`` linearisations
-(:mod:`hybrid.decomposed.solve`); the point is the last one."""
+"""No progress: a linearisation's dual step could not be backtracked to an ascent, the outer
+iteration did not halve its KKT residual in ``STALL_WINDOW`` linearisations, or limits stayed
+missed at the elastic penalty for ``infeasible_patience`` linearisations without a KKT point
+of the elastic problem (:mod:`hybrid.decomposed.solve`); the point is the last one."""
 POWER_FLOW_FAILED = "power_flow_failed"
 """The branch flow has no solution at an iterate (voltage collapse) even after backtracking."""
 

@@ -9,6 +9,9 @@
    multipliers: the ensembles' answer to the exact prices there (with marginal losses) changes
    no consumption by more than ``stationarity_tol``, and every limit holds (or, at an elastic
    multiplier bound, is missed: infeasible) with complementarity, to ``feasibility_tol``.
+   ``"infeasible"`` is only ever that KKT point of the elastic problem with limits missed at
+   the penalty; limits missed at the penalty over ``infeasible_patience`` linearisations
+   without reaching it end ``"stalled"``.
 
 Step 4 is checked by the first evaluation of each linearisation's dual, so it costs nothing
 extra; at a fixed point of steps 2-3 the linearisation is exact there, so its KKT conditions
@@ -222,7 +225,10 @@ def _outer_loop(reduced: ReducedProblem, settings: DecomposedSettings, mu: np.nd
         missed = _missed_at_penalty(reduced, lin, mu)
         history = history + [missed] if missed else []
         if _settled(history, settings):
-            status, message = status_codes.INFEASIBLE, _infeasible_message(history, settings)
+            # Not a KKT point of the elastic problem: its shortfalls are not the least
+            # violation, and a feasible problem can get here too (a working set too small for
+            # its binding limits). Say so; the NLP's elastic solve decides (auto hands it on).
+            status, message = status_codes.STALLED, _settled_message(history, settings)
             break
         if outer == settings.max_outer:
             break
@@ -265,13 +271,13 @@ def _stalled_message(residuals: list[float]) -> str:
             f"is no better than half the one before them")
 
 
-def _infeasible_message(history: list[float], settings: DecomposedSettings) -> str:
-    """Why the solve stopped as ``"infeasible"`` when :func:`_settled` holds."""
-    return (f"some limits or requested steps cannot be met: their multipliers have "
-            f"stayed at the elastic "
-            f"penalty for {len(history)} linearisations with a total violation "
-            f"steady to {settings.infeasible_rtol:g} (the diagnosis is that "
-            f"point's, not a KKT point of the elastic problem)")
+def _settled_message(history: list[float], settings: DecomposedSettings) -> str:
+    """Why the solve stopped as ``"stalled"`` when :func:`_settled` holds."""
+    return (f"some limits or requested steps were missed with their multipliers at the "
+            f"elastic penalty for {len(history)} linearisations, their total violation "
+            f"steady to {settings.infeasible_rtol:g}, without reaching a KKT point of the "
+            f"elastic problem: the problem may be infeasible, but this point is not its "
+            f"least violation (the NLP's elastic solve decides; method = 'auto' hands it on)")
 
 
 def _dual_step(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,

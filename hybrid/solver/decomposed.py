@@ -34,7 +34,7 @@ import numpy as np
 from hybrid.decomposed import solve_decomposed
 from hybrid.decomposed.assemble import terms_of
 from hybrid.decomposed.coupled import Mapper, serial
-from hybrid.decomposed.settings import DECOMPOSED_STATUS
+from hybrid.decomposed.settings import DECOMPOSED_STATUS, INFEASIBLE
 from hybrid.errors import InputError
 from hybrid.feasibility import infeasibility_certificate
 from hybrid.model.formulations import formulation_class
@@ -141,8 +141,11 @@ def _read(problem: HybridProblem, components: list, solution, certificate_second
         "head": -dlmp[:, :1].T * money_per_pu, "balance_p": -dlmp[:, 1:].T * money_per_pu})
     terms, included = terms_of(problem, solution.values["p_head"][0],
                                solution.welfare_by_ensemble)
-    if solution.diagnosis is not None:
-        terms["elastic_penalty"] = solution.diagnosis.objective - solution.objective
+    # Only the elastic problem's KKT point is a diagnosis (a stalled point's misses are not
+    # the least violation), as the NLP reports one only when infeasible.
+    diagnosis = solution.diagnosis if solution.status == INFEASIBLE else None
+    if diagnosis is not None:
+        terms["elastic_penalty"] = diagnosis.objective - solution.objective
     timings = dict(solution.timings)
     timings["warm_start"] = timings.pop("start", 0.0)
     result = read_result(problem, components, named, SolverRun(
@@ -152,7 +155,7 @@ def _read(problem: HybridProblem, components: list, solution, certificate_second
         timings={"certificate": certificate_seconds, **timings},
         solver_stats={"path": "decomposed", "message": solution.message,
                       "iterations": dict(solution.iterations), "kkt": dict(solution.kkt)},
-        diagnosis=solution.diagnosis))
+        diagnosis=diagnosis))
     result.warm_start = solution.start
     return result
 

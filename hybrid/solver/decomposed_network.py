@@ -25,7 +25,7 @@ import pandas as pd
 
 from hybrid.decomposed.assemble import terms_of
 from hybrid.decomposed.coupled import CoupledSolution, Mapper, serial, solve_coupled
-from hybrid.decomposed.settings import DECOMPOSED_STATUS
+from hybrid.decomposed.settings import DECOMPOSED_STATUS, INFEASIBLE
 from hybrid.feasibility import infeasibility_certificate
 from hybrid.model.components.feeders import FeederScope
 from hybrid.model.readback import SolverRun, read_devices, read_result
@@ -77,7 +77,7 @@ def _read(network: NetworkProblem, components: Sequence, solution: CoupledSoluti
         multipliers[prefix + "head"] = -dlmp[:, :1].T * money_per_pu
         multipliers[prefix + "balance_p"] = -dlmp[:, 1:].T * money_per_pu
         own, inside = terms_of(problem, answer.values["p_head"][0], answer.welfare_by_ensemble)
-        if answer.diagnosis is not None:
+        if answer.diagnosis is not None and answer.status == INFEASIBLE:
             own["elastic_penalty"] = answer.diagnosis.objective - answer.objective
             frames.append(_prefixed(answer.diagnosis.table, prefix))
         terms.update({prefix + name: value for name, value in own.items()})
