@@ -27,29 +27,33 @@ CHUNK = 16
 ``CHUNK * E * S^2`` numbers)."""
 
 
-def _stacked(response: BatchResponse, start: int, stop: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(t, E, S, S)`` transition matrices ``p[a, b]`` of steps ``start..stop-1`` and the same
-    divided by the welfare weights, ``q = p / gamma``."""
+def _stacked(response: BatchResponse, start: int, stop: int, rows: np.ndarray
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """``(t, E', S, S)`` transition matrices ``p[a, b]`` of steps ``start..stop-1`` of the
+    batch's members ``rows`` and the same divided by the welfare weights, ``q = p / gamma``."""
     batch = response.batch
     edges = batch.edges
-    n_ens = response.p.shape[2]
-    p = np.zeros((stop - start, n_ens, edges.n_states, edges.n_states))
-    p[:, :, edges.dst, edges.src] = np.swapaxes(response.p[start:stop], 1, 2)
+    flows = response.p[start:stop][:, :, rows]
+    p = np.zeros((stop - start, rows.shape[0], edges.n_states, edges.n_states))
+    p[:, :, edges.dst, edges.src] = np.swapaxes(flows, 1, 2)
     q = np.zeros_like(p)
     q[:, :, edges.dst, edges.src] = np.swapaxes(
-        response.p[start:stop] / batch.gamma_edges[start:stop], 1, 2)
+        flows / batch.gamma_edges[start:stop][:, :, rows], 1, 2)
     return p, q
 
 
-def hessian_blocks(response: BatchResponse, steps: np.ndarray) -> np.ndarray:
-    """``(E, K, K)`` ``d y[s_i] / d xi[s_j]`` for the sorted distinct ``steps`` ``(K,)``.
+def hessian_blocks(response: BatchResponse, steps: np.ndarray, rows: np.ndarray | None = None
+                   ) -> np.ndarray:
+    """``(E, K, K)`` ``d y[s_i] / d xi[s_j]`` for the sorted distinct ``steps`` ``(K,)``, of the
+    batch's members ``rows`` (batch-local, default all: ``E`` is their count).
 
     Units: kW per device per (money per kW per device), i.e. kW^2 per money.
     """
     batch = response.batch
     eps = batch.power_kw
     steps = np.asarray(steps, dtype=np.intp)
-    n_ens = response.xi.shape[0]
+    rows = np.arange(response.xi.shape[0]) if rows is None else np.asarray(rows, np.intp)
+    n_ens = rows.shape[0]
     last = int(steps[-1])
     n_states = batch.n_states
     diagonal = np.arange(n_states)
@@ -66,10 +70,10 @@ def hessian_blocks(response: BatchResponse, steps: np.ndarray) -> np.ndarray:
     active = 0
     for start in range(0, last + 1, CHUNK):
         stop = min(start + CHUNK, last + 1)
-        p, q = _stacked(response, start, stop)
+        p, q = _stacked(response, start, stop, rows)
         p_t = np.ascontiguousarray(np.swapaxes(p, 2, 3))
         q_t = np.ascontiguousarray(np.swapaxes(q, 2, 3))
-        rho = np.ascontiguousarray(np.swapaxes(response.rho[start:stop], 1, 2))  # (t, E, S)
+        rho = np.ascontiguousarray(np.swapaxes(response.rho[start:stop][:, :, rows], 1, 2))
         share = rho / q.sum(axis=2)
         for t in range(start, stop):
             i = t - start

@@ -26,12 +26,13 @@ steps are Newton steps.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import lsq_linear
 
+from hybrid.decomposed.blocks import Subtrees, capped
 from hybrid.decomposed.branch_flow import Factorisation, OperatingPoint
 from hybrid.decomposed.curvature import hessian_blocks
 from hybrid.decomposed.limits import FAMILIES
@@ -123,9 +124,11 @@ def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Eva
     return Evaluation(mu, prices, xi, answer, g, p_head, value)
 
 
-def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSettings
-                ) -> np.ndarray:
-    """Flat indices of the limits in the Newton system (sorted)."""
+def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSettings,
+                subtrees: Subtrees | None = None) -> np.ndarray:
+    """Flat indices of the limits in the Newton system (sorted), at most
+    ``settings.max_working_set`` in each subtree of the root (:mod:`hybrid.decomposed.blocks`)."""
+    subtrees = Subtrees(reduced) if subtrees is None else subtrees
     limits = reduced.limits
     lower, upper = limits.lower, limits.upper
     tol = settings.feasibility_tol
@@ -147,10 +150,11 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
         chosen.append(part.start + rows[keep] * limits.n_steps + steps[keep])
     index = np.unique(np.concatenate(chosen))
     if index.size > settings.max_working_set:
-        # Keep the multipliers off their bounds, then the most violated limits.
+        # Keep the multipliers off their bounds, then the most violated limits, in each
+        # subtree of the root (blocks.py: the Newton system is formed per subtree).
         inside = (ev.mu[index] > lower[index]) & (ev.mu[index] < upper[index])
         priority = np.where(inside, np.inf, ev.g[index])
-        index = np.sort(index[np.argsort(-priority, kind="stable")[:settings.max_working_set]])
+        index = capped(subtrees, index, priority, settings.max_working_set)
     return index
 
 
@@ -177,14 +181,19 @@ def located_sensitivities(reduced: ReducedProblem, factor: Factorisation, node: 
 
 
 def dual_hessian(reduced: ReducedProblem, step: np.ndarray, sensitivity: np.ndarray,
-                 steps: np.ndarray, blocks: list[np.ndarray]) -> np.ndarray:
+                 steps: np.ndarray, blocks: list[np.ndarray],
+                 rows: list[np.ndarray] | None = None) -> np.ndarray:
     """``(W, W)`` the dual's Hessian on a working set of quantities at ``step`` ``(W,)``
     (negative semidefinite) from their sensitivities ``(C, W)`` and each batch's covariance
-    blocks ``(E, K, K)`` at the sorted ``steps`` (which must hold every one of ``step``)."""
+    blocks ``(E, K, K)`` at the sorted ``steps`` (which must hold every one of ``step``), of
+    the batch-local members ``rows`` of each batch (default all; the others' sensitivities
+    must be zero)."""
     position = np.searchsorted(steps, step)
     hessian = np.zeros((step.shape[0], step.shape[0]))
-    for batch, block in zip(reduced.batches, blocks):
-        members = batch.members
+    for index, (batch, block) in enumerate(zip(reduced.batches, blocks)):
+        members = batch.members if rows is None else batch.members[rows[index]]
+        if members.size == 0:
+            continue
         a = sensitivity[members]                                            # (E, W)
         scaled = a / reduced.n_devices[members, None]
         for k in np.unique(position):
@@ -236,29 +245,74 @@ class InnerResult:
 
 
 @dataclass
-class HessianCache:
-    """The ensembles' covariance blocks at the last working set's steps, reused for at most
-    ``settings.hessian_reuse`` Newton steps while the working set's steps stay among them: the
-    covariances change little between close iterates (the sensitivities are recomputed every
-    time), and the line search keeps a step with slightly stale curvature an ascent step."""
+class _Covariances:
+    """One block's cached covariances: the sorted ``steps`` they are at, the batch-local
+    ``rows`` of each batch's ensembles in the block, their ``blocks`` ``(E_b, K, K)``, and how
+    many Newton steps have used them."""
 
-    steps: np.ndarray | None = None
-    blocks: list[np.ndarray] | None = None
+    steps: np.ndarray
+    rows: list[np.ndarray]
+    blocks: list[np.ndarray]
     uses: int = 0
+
+
+@dataclass
+class HessianCache:
+    """The ensembles' covariance blocks at the last working set's steps, per block of the
+    Newton system (a subtree of the root, or everything when the request is in the working
+    set: :mod:`hybrid.decomposed.blocks`), reused for at most ``settings.hessian_reuse`` Newton
+    steps while the block's steps stay among them: the covariances change little between close
+    iterates (the sensitivities are recomputed every time), and the line search keeps a step
+    with slightly stale curvature an ascent step. ``computed`` counts the Newton steps that
+    formed covariances anew."""
+
+    entries: dict[int, _Covariances] = field(default_factory=dict)
     computed: int = 0
+    subtrees: Subtrees | None = None
+
+    def tree_of(self, reduced: ReducedProblem) -> Subtrees:
+        if self.subtrees is None or self.subtrees.reduced is not reduced:
+            self.subtrees, self.entries = Subtrees(reduced), {}
+        return self.subtrees
 
     def get(self, reduced: ReducedProblem, lin: Linearisation, ev: Evaluation,
-            index: np.ndarray, reuse: int) -> np.ndarray:
+            index: np.ndarray, reuse: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The dual's Hessian on the working set ``index`` ``(W,)`` as its diagonal blocks:
+        ``(positions in index, (W_b, W_b) block)``, the entries between blocks being zero."""
+        subtrees = self.tree_of(reduced)
         _, step, _, _ = reduced.limits.locate(index)
-        needed = np.unique(step)
-        if not (self.steps is not None and self.uses < reuse
-                and np.isin(needed, self.steps).all()):
-            self.steps, self.uses = needed, 0
-            self.blocks = [hessian_blocks(response, needed) for response in ev.answer.responses]
-            self.computed += 1
-        self.uses += 1
         sensitivity = limit_sensitivities(reduced, lin.factor, index)
-        return dual_hessian(reduced, step, sensitivity, self.steps, self.blocks)
+        groups = subtrees.of_limits(index)
+        out, fresh = [], False
+        for part in subtrees.partition(index):
+            key = int(groups[part[0]]) if (groups[part] >= 0).all() else -1
+            needed = np.unique(step[part])
+            entry = self.entries.get(key)
+            if not (entry is not None and entry.uses < reuse
+                    and np.isin(needed, entry.steps).all()):
+                rows = [subtrees.members(batch.members, np.array([key]))
+                        for batch in reduced.batches]
+                blocks = [hessian_blocks(response, needed, local)
+                          for response, local in zip(ev.answer.responses, rows)]
+                entry = self.entries[key] = _Covariances(needed, rows, blocks)
+                fresh = True
+            entry.uses += 1
+            out.append((part, dual_hessian(reduced, step[part], sensitivity[:, part],
+                                           entry.steps, entry.blocks, entry.rows)))
+        self.computed += int(fresh)
+        return out
+
+
+def block_newton_step(blocks: list[tuple[np.ndarray, np.ndarray]], gradient: np.ndarray,
+                      lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, float]:
+    """:func:`box_newton_step` of a block-diagonal model (``blocks`` as
+    :meth:`HessianCache.get` gives them; the box is separable), block by block."""
+    step = np.zeros(gradient.shape[0])
+    predicted = 0.0
+    for part, hessian in blocks:
+        step[part], gain = box_newton_step(hessian, gradient[part], lower[part], upper[part])
+        predicted += gain
+    return step, predicted
 
 
 def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
@@ -287,10 +341,10 @@ def maximise(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray,
             limit = min(limit, settings.max_inner_elastic)
         if iteration >= limit:
             break
-        index = working_set(reduced, ev, settings)
-        hessian = cache.get(reduced, lin, ev, index, settings.hessian_reuse)
-        step, predicted = box_newton_step(hessian, ev.g[index], lower[index] - ev.mu[index],
-                                          upper[index] - ev.mu[index])
+        index = working_set(reduced, ev, settings, cache.tree_of(reduced))
+        blocks = cache.get(reduced, lin, ev, index, settings.hessian_reuse)
+        step, predicted = block_newton_step(blocks, ev.g[index], lower[index] - ev.mu[index],
+                                            upper[index] - ev.mu[index])
         slope = float(ev.g[index] @ step)
         alpha = 1.0
         accepted = None
