@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,9 @@ from hybrid.solve import choose_method, current_limits_could_bind, solve_hybrid
 from hybrid.solver.backend import BACKENDS, backend
 from hybrid.status import SolveStatus
 from tests.binding import assert_at_lower_limit, assert_rises, tighter_v_min
+from tests.hybrid_cases import chain_feeder, small_problem
 from tests.test_decomposed import binding, demand_response
+from tests.test_device_seam import CurtailableLoad
 
 OBJECTIVE_RTOL = 1e-6
 VOLTAGE_ATOL_PU = 1e-6
@@ -132,6 +135,47 @@ def test_auto_picks_the_nlp_only_where_needed():
         assert choose_method(problem, options, extra) == "nlp"
         with pytest.raises(InputError, match="method = 'nlp'"):
             solve_hybrid(problem, dataclasses.replace(options, method="decomposed"), extra)
+
+
+DOCS = Path(__file__).resolve().parents[1] / "docs" / "decomposed.md"
+
+
+def documented_auto_rules() -> list[str]:
+    """The first backticked name of each bullet of docs/decomposed.md's "Choosing the method"
+    list (the rules that send a problem to the NLP under ``auto``)."""
+    text = DOCS.read_text()
+    section = text[text.index("## Choosing the method"):]
+    section = section[:section.index("\n## ", 3)]
+    bullets = re.findall(r"^\* (.*(?:\n  .*)*)", section, flags=re.MULTILINE)
+    return [re.search(r"`([^`]+)`", bullet).group(1) for bullet in bullets]
+
+
+def test_auto_rule_in_the_docs_is_the_code():
+    """Every bullet of the documented rule sends a problem that has only that to the NLP
+    (``choose_method``), the same problem without it goes to the decomposed solver, and the
+    list has no bullet the code does not have (each one is named here)."""
+    base = standard_problem(networks.load("ieee33"), n_steps=4)
+    auto = HybridOptions(method="auto")
+    kerber = load_case(Path(__file__).parent.parent / "cases" / "kerber-lv-current-limits.toml")
+    feeder = chain_feeder([-1, 0, 1], 0.01, 0.01, [0.0, 0.4, 0.3])
+    toy = CurtailableLoad("shed2", 2, np.full(4, 0.5), max_shed_mw=0.2, discomfort_per_mw2=40.0)
+    shared = dataclasses.replace(base, mode="demand_response", shared_request=True,
+                                 request_mw=None)
+    rules = {   # documented name -> (problem, options, extra) that has that alone
+        "NetworkFormulation.exact": (base, dataclasses.replace(auto, formulation="soc"), ()),
+        "extra": (base, auto, (lambda builder: None,)),
+        "least_violation = true": (base, dataclasses.replace(auto, least_violation=True), ()),
+        "HybridProblem.devices": (small_problem(feeder, n_steps=4, devices=(toy,)), auto, ()),
+        "shared_request": (shared, auto, ()),
+        "current_limits_could_bind": (kerber.problem({}), auto, ()),
+    }
+    assert documented_auto_rules() == list(rules)
+    assert choose_method(base, auto) == "decomposed"
+    assert choose_method(small_problem(feeder, n_steps=4), auto) == "decomposed"
+    assert choose_method(dataclasses.replace(kerber.problem({}), current_limits=False),
+                         auto) == "decomposed"
+    for name, (problem, options, extra) in rules.items():
+        assert choose_method(problem, options, extra) == "nlp", name
 
 
 def test_auto_gives_overloadable_branches_to_the_nlp():

@@ -64,11 +64,14 @@ def _network_nlp_preferred(network: NetworkProblem) -> bool:
 @singledispatch
 def current_limits_could_bind(problem: HybridProblem) -> bool:
     """Whether some schedule could take a branch over its rating
-    (:func:`hybrid.feasibility.may_violate`). ``auto`` gives such problems to the NLP: on the
-    shipped current-limited LV case the decomposed solver was no faster when feasible (6.7 s
-    against 6.4 s) and, at 2.2 times its load, oscillated between linearisations until it
-    stopped stalled after 29 s, where the NLP proved it infeasible in 2.5 s. A network: any
-    feeder's."""
+    (:func:`hybrid.feasibility.may_violate`). ``auto`` gives such problems to the NLP: the
+    decomposed solver is much faster where the ratings can be met (``solve_hybrid`` without
+    verification, a loaded 2-core machine: ``kerber-lv-current-limits`` at its load 0.53 s
+    against 9.3 s, at 1.3 times it, the rating binding, 1.5 s against 8.8 s;
+    ``cigre-mv-demand-response`` 1.3 s against 26 s), but where a rating cannot be met over the
+    day although every step alone can (kerber at ``load_scale = 2.2``) it does not reach the
+    elastic problem's KKT point and stalls after 26 s, where the NLP's elastic solve says so in
+    8.6 s (docs/decomposed.md, "Choosing the method"). A network: any feeder's."""
 
     if problem.enforced_ratings_pu is None or not np.isfinite(problem.enforced_ratings_pu).any():
         return False
