@@ -215,8 +215,9 @@ def test_random_feeder_draws_cover_feasible_and_infeasible_in_the_stated_share()
 def test_random_feeders_agree_with_nlp(mode, penalty, share, rng):
     """A random feeder (6 to 25 buses, drawn from the test's seed) where the lower limit asks
     for ``share`` of what the devices could lift the lowest voltage: where that can be met, the
-    solvers agree at a binding optimum (:func:`assert_agrees_with_nlp`); where it cannot, both
-    report the problem infeasible."""
+    solvers agree at a binding optimum (:func:`assert_agrees_with_nlp`); where it cannot, the
+    NLP reports it infeasible and the decomposed solver never optimal
+    (:func:`assert_never_optimal_where_infeasible`)."""
     n_buses = int(rng.integers(6, 26))
     net = random_tree_net(rng, n_buses, load_mw=0.25)
     feeder = networks.load(net, name=f"random-{n_buses}")
