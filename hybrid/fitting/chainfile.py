@@ -10,6 +10,7 @@
       "kappa": 50.0 | null,
       "blocks": "hour" | "outdoor" | "hour+outdoor" | "solar" | "outdoor+solar" | ...,
       "outdoor_edges_c": [K - 1 numbers], "outdoor_by_hour_c": [24 numbers] | null,
+      "outdoor_lag_hours": 0 | 6 | ...,     # the outdoor factor's trailing window (0: none)
       "solar_edges_w_m2": [J - 1 numbers], "solar_by_hour_w_m2": [24 numbers] | null,
       "states": [{"bin": 0, "on": true, "label": "on:below"}, ...],
       "n_bins": 8, "bin_edges": [0.0, 0.125, ..., 1.0], "heating": true,
@@ -59,6 +60,7 @@ def chain_document(fitted: FittedChain) -> dict:
         "step_minutes": fitted.step_minutes, "matrix_convention": MATRIX_CONVENTION,
         "profile": fitted.profile, "kappa": fitted.kappa,
         "blocks": fitted.blocks.kind, "outdoor_edges_c": list(fitted.blocks.outdoor_edges_c),
+        "outdoor_lag_hours": fitted.blocks.outdoor_lag_hours,
         "outdoor_by_hour_c": None if fitted.outdoor_by_hour_c is None
         else np.round(fitted.outdoor_by_hour_c, 3).tolist(),
         "solar_edges_w_m2": list(fitted.blocks.solar_edges_w_m2),
@@ -119,7 +121,8 @@ def read_chain_file(path: str | Path) -> FittedChain:
         step = float(document["step_minutes"])
         blocks = Profile(str(document.get("blocks", "hour")),
                          tuple(float(v) for v in document.get("outdoor_edges_c", [])),
-                         tuple(float(v) for v in document.get("solar_edges_w_m2", [])))
+                         tuple(float(v) for v in document.get("solar_edges_w_m2", [])),
+                         float(document.get("outdoor_lag_hours", 0.0)))
         by_hour = document.get("outdoor_by_hour_c")
         by_hour = None if by_hour is None else np.asarray(by_hour, float)
         solar_by_hour = document.get("solar_by_hour_w_m2")
@@ -149,6 +152,10 @@ def read_chain_file(path: str | Path) -> FittedChain:
     if not (step > 0 and math.isfinite(step)):
         raise InputError(f"{path}: step_minutes {step!r} must be a positive number")
     try:
+        blocks.lag_steps(step)
+    except InputError as exc:
+        raise InputError(f"{path}: {exc}") from None
+    try:
         ensemble, ensemble_std = chain_ensemble(Posterior(hourly, std, counts, counts.sum(0) > 0),
                                                 kappa, step, power, initial, blocks, by_hour,
                                                 solar_by_hour)
@@ -172,7 +179,9 @@ def chain_for_case(path: str | Path, step_minutes: float, n_steps: int, start_ho
     case's outdoor temperature ``outdoor_c`` ``(n_steps,)`` degC and irradiance
     ``solar_w_m2`` ``(n_steps,)`` W/m2 (each optional: without it, the chain file's typical
     day; one the chain's profile does not use is ignored, but a weather given to a chain that
-    uses none is an error)."""
+    uses none is an error). A chain of a lagged outdoor profile takes the trailing mean of
+    ``outdoor_c`` over its window, ``outdoor_c[0]`` held before the first step
+    (:meth:`~hybrid.fitting.fit.FittedChain.blocks_for`)."""
     fitted = read_chain_file(path)
     if not math.isclose(fitted.step_minutes, step_minutes):
         raise InputError(f"{path}: the chain steps {fitted.step_minutes:g} min, the horizon "

@@ -31,6 +31,7 @@ from hybrid.fitting.profiles import (
     hour_means,
     outdoor_edges,
     solar_edges,
+    trailing_mean,
 )
 from hybrid.fitting.selection import (
     BIN_CANDIDATES,
@@ -132,21 +133,42 @@ class FittedChain:
 
     def transitions_for(self, n_steps: int, start_hour: float = 0.0,
                         outdoor_c: np.ndarray | None = None,
-                        solar_w_m2: np.ndarray | None = None) -> np.ndarray:
+                        solar_w_m2: np.ndarray | None = None,
+                        outdoor_history_c: np.ndarray | None = None) -> np.ndarray:
         """``(T, S, S)`` matrices of ``n_steps`` transitions starting at clock ``start_hour``:
         transition ``t`` uses the block of its source instant, ``start_hour * 60 + t *
         step_minutes`` minutes after midnight (modulo a day), of ``outdoor_c[t]`` (degC,
         ``(T,)``) for an outdoor profile and of ``solar_w_m2[t]`` (W/m2, ``(T,)``) for a solar
         one (default: the typical day's value of its hour, ``outdoor_by_hour_c``,
-        ``solar_by_hour_w_m2``)."""
+        ``solar_by_hour_w_m2``). A lagged outdoor profile uses the trailing mean of
+        ``outdoor_c``, its first steps' history from ``outdoor_history_c`` ``(m,)`` degC (the
+        steps just before the first, oldest first; default: ``outdoor_c[0]`` held), see
+        :meth:`blocks_for`."""
+        return self.hourly[self.blocks_for(n_steps, start_hour, outdoor_c, solar_w_m2,
+                                           outdoor_history_c)]
+
+    def blocks_for(self, n_steps: int, start_hour: float = 0.0,
+                   outdoor_c: np.ndarray | None = None,
+                   solar_w_m2: np.ndarray | None = None,
+                   outdoor_history_c: np.ndarray | None = None) -> np.ndarray:
+        """``(T,)`` block of every transition of :meth:`transitions_for` (its arguments). A
+        lagged outdoor profile (``blocks.outdoor_lag_hours`` > 0) takes the trailing mean of
+        ``outdoor_c`` over its window (:func:`~hybrid.fitting.profiles.trailing_mean`), the
+        steps before the first from ``outdoor_history_c`` (degC, oldest first) or else
+        ``outdoor_c[0]`` held; the typical day ``outdoor_by_hour_c`` is already of the lagged
+        value."""
         hours = self.hours_of(n_steps, start_hour)
         if self.kappa is None:
-            return self.hourly[np.zeros_like(hours)]
+            return np.zeros_like(hours)
         if self.blocks.uses_outdoor and outdoor_c is None:
             outdoor_c = np.asarray(self.outdoor_by_hour_c, float)[hours]
+        elif self.blocks.uses_outdoor:
+            outdoor_c = trailing_mean(np.asarray(outdoor_c, float),
+                                      self.blocks.lag_steps(self.step_minutes),
+                                      outdoor_history_c)
         if self.blocks.uses_solar and solar_w_m2 is None:
             solar_w_m2 = np.asarray(self.solar_by_hour_w_m2, float)[hours]
-        return self.hourly[self.blocks.blocks(hours, outdoor_c, solar_w_m2)]
+        return self.blocks.blocks(hours, outdoor_c, solar_w_m2)
 
     def hours_of(self, n_steps: int, start_hour: float = 0.0) -> np.ndarray:
         """``(T,)`` hour of day of transitions ``t = 0..T-1`` from ``start_hour``."""
@@ -156,11 +178,14 @@ class FittedChain:
     def for_horizon(self, n_steps: int, start_hour: float = 0.0,
                     initial: np.ndarray | None = None,
                     outdoor_c: np.ndarray | None = None,
-                    solar_w_m2: np.ndarray | None = None) -> Ensemble:
+                    solar_w_m2: np.ndarray | None = None,
+                    outdoor_history_c: np.ndarray | None = None) -> Ensemble:
         """The fitted chain over ``n_steps`` transitions from clock ``start_hour`` (under the
         outdoor temperatures ``outdoor_c`` ``(T,)`` degC and irradiances ``solar_w_m2`` ``(T,)``
-        W/m2, see :meth:`transitions_for`)."""
-        pbar = self.transitions_for(n_steps, start_hour, outdoor_c, solar_w_m2) \
+        W/m2, see :meth:`transitions_for`; a lagged outdoor profile takes the steps before the
+        first from ``outdoor_history_c``, else holds ``outdoor_c[0]`` before it)."""
+        pbar = self.transitions_for(n_steps, start_hour, outdoor_c, solar_w_m2,
+                                    outdoor_history_c) \
             if self.kappa is not None else self.hourly[0]
         return Ensemble(transition=pbar, power=self.ensemble.power, initial=initial)
 
@@ -191,7 +216,11 @@ class FitSettings:
     ``holdout_share`` (a leave-one-day-out check holds out each day in turn). ``outdoor_bins``,
     ``solar_bins``: the numbers of outdoor and solar bins tried (default
     :data:`~hybrid.fitting.profiles.OUTDOOR_BIN_CANDIDATES`,
-    :data:`~hybrid.fitting.profiles.SOLAR_BIN_CANDIDATES`).
+    :data:`~hybrid.fitting.profiles.SOLAR_BIN_CANDIDATES`). ``outdoor_lag_hours``: the
+    trailing windows of the outdoor temperature tried by the outdoor profiles, hours (0: the
+    instantaneous ``outdoor_c``; ``W`` > 0: its trailing mean over the ``W`` hours ending at
+    each sample, per device, from the device's own ``outdoor_c``, the first value of its
+    record held before it; each window a whole number of steps).
     """
 
     n_bins: int | None = None
@@ -205,9 +234,15 @@ class FitSettings:
     holdout_days: tuple[int, ...] | None = None
     outdoor_bins: tuple[int, ...] = OUTDOOR_BIN_CANDIDATES
     solar_bins: tuple[int, ...] = SOLAR_BIN_CANDIDATES
+    outdoor_lag_hours: tuple[float, ...] = (0.0,)
 
     def __post_init__(self):
         profile, share, least = self.profile, self.holdout_share, self.min_transitions
+        lags = tuple(self.outdoor_lag_hours)
+        if not lags or any(not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0
+                           for v in lags):
+            raise InputError(f"outdoor_lag_hours: expected numbers of hours >= 0, got "
+                             f"{list(lags)}")
         for name, least_bins in (("outdoor_bins", 2), ("solar_bins", 2)):
             values = tuple(getattr(self, name))
             if not values or any(int(v) != v or v < least_bins for v in values):
@@ -235,6 +270,7 @@ class _Candidate:
     kappa: float | None
     row: dict
     profile: Profile
+    outdoor: np.ndarray
 
 
 @dataclass(frozen=True, eq=False)
@@ -325,31 +361,57 @@ def _try_bins(data: Telemetry, n: int, settings: FitSettings, training: tuple[in
         return _Refusal(space, moves, state, int(out_counts[state]))
     test = ~train
     candidates = []
-    for profile, kappa in _profiles(settings, moves, train, data.source):
-        blocks = profile.blocks(moves.hours, moves.outdoor, moves.solar)
+    lagged = {lag: lagged_outdoor(data, lag) for lag in dict.fromkeys(
+        float(v) for v in settings.outdoor_lag_hours)} if _all_finite(moves.outdoor) else {}
+    for profile, kappa in _profiles(settings, moves, train, data.source, lagged):
+        outdoor = lagged.get(profile.outdoor_lag_hours, moves.outdoor)
+        blocks = profile.blocks(moves.hours, outdoor, moves.solar)
         counts = count_transitions(moves.sources[train], moves.targets[train], blocks[train],
                                    space.n_states, profile.n_blocks)
         posterior = dirichlet_posterior(counts, kappa)
         row = _score_row(n, kappa, posterior, space, moves, test, blocks)
         row["profile"] = "static" if kappa is None else profile.label()
+        row["outdoor_lag_hours"] = profile.outdoor_lag_hours if profile.uses_outdoor else None
         selection.append(row)
         score = row["switching_ll"] if test.any() else -n - (kappa or 0) * 1e-6
-        candidates.append(_Candidate(score, space, moves, posterior, kappa, row, profile))
+        candidates.append(_Candidate(score, space, moves, posterior, kappa, row, profile,
+                                     outdoor))
     return candidates
+
+
+def lagged_outdoor(data: Telemetry, lag_hours: float) -> np.ndarray:
+    """``(m,)`` outdoor temperature of every counted transition's source sample (degC, in
+    the order of the transitions), as the trailing mean over the ``lag_hours`` ending at it
+    (``0``: the sample's own value): per device, on the device's regular grid of steps from
+    its first sample (a gap's missing samples interpolated linearly), with the first sample's
+    value held before it (:func:`~hybrid.fitting.profiles.trailing_mean`)."""
+    window = Profile("outdoor", (0.0,), (), float(lag_hours)).lag_steps(data.step_minutes)
+    parts = []
+    for series in data.devices:
+        j = series.transitions()
+        if window == 1:
+            parts.append(series.outdoor_c[j])
+            continue
+        grid = np.rint((series.minutes - series.minutes[0]) / data.step_minutes).astype(int)
+        full = np.interp(np.arange(grid[-1] + 1), grid, series.outdoor_c)
+        parts.append(trailing_mean(full, window)[grid[j]])
+    return np.concatenate(parts).astype(float) if parts else np.zeros(0)
 
 
 AUTO_KINDS = ("hour", "outdoor", "hour+outdoor", "solar", "outdoor+solar")
 """The kinds ``profile="auto"`` tries besides ``static`` (each as the telemetry allows)."""
 
 
-def _profiles(settings: FitSettings, moves: Transitions, train: np.ndarray, source: str
-              ) -> list[tuple[Profile, float | None]]:
+def _profiles(settings: FitSettings, moves: Transitions, train: np.ndarray, source: str,
+              lagged: dict[float, np.ndarray]) -> list[tuple[Profile, float | None]]:
     """The ``(profile, kappa)`` candidates of ``settings.profile`` (``"auto"`` or a kind):
     static (kappa ``None``), and each kind's blocks with every prior weight of
     :data:`~hybrid.fitting.selection.KAPPA_CANDIDATES`; the kinds with ``outdoor`` with each
-    number of bins of ``settings.outdoor_bins``, when every transition has its outdoor
-    temperature, and those with ``solar`` with each of ``settings.solar_bins``, when every one
-    has its irradiance."""
+    number of bins of ``settings.outdoor_bins`` and each trailing window of ``lagged``
+    (``{lag_hours: (m,) outdoor temperature of every transition}``, the bins' edges quantiles
+    of its training values), when every transition has its outdoor temperature, and those
+    with ``solar`` with each of ``settings.solar_bins``, when every one has its
+    irradiance."""
     choice = settings.profile
     weights = [k for k in KAPPA_CANDIDATES if k is not None]
     has = {"outdoor": _all_finite(moves.outdoor), "solar": _all_finite(moves.solar)}
@@ -368,16 +430,16 @@ def _profiles(settings: FitSettings, moves: Transitions, train: np.ndarray, sour
                 continue
             raise InputError(f"{source}: profile {kind!r} needs an {columns[missing[0]]} value "
                              f"in every row")
-        outdoor = [outdoor_edges(moves.outdoor[train], int(n)) for n in settings.outdoor_bins] \
-            if "outdoor" in factors else [()]
+        outdoor = [(lag, outdoor_edges(values[train], int(n))) for lag, values in lagged.items()
+                   for n in settings.outdoor_bins] if "outdoor" in factors else [(0.0, ())]
         solar = [solar_edges(moves.solar[train], int(n)) for n in settings.solar_bins] \
             if "solar" in factors else [()]
-        for o_edges in dict.fromkeys(outdoor):
+        for lag, o_edges in dict.fromkeys(outdoor):
             for s_edges in dict.fromkeys(solar):
                 if ("outdoor" in factors and not o_edges) or ("solar" in factors
                                                               and not s_edges):
                     continue
-                out.extend((Profile(kind, o_edges, s_edges), k) for k in weights)
+                out.extend((Profile(kind, o_edges, s_edges, lag), k) for k in weights)
     return out
 
 
@@ -424,7 +486,7 @@ def _fitted(data: Telemetry, best: _Candidate, on_power_kw: float, selection: li
     train = np.isin(moves.days, training)
     power = _state_power(data, space, on_power_kw, training)
     initial = _midnight_distribution(data, space, training)
-    by_hour = _typical_day(moves.hours[train], moves.outdoor[train])
+    by_hour = _typical_day(moves.hours[train], best.outdoor[train])
     solar_by_hour = _typical_day(moves.hours[train], moves.solar[train])
     ensemble, std = chain_ensemble(posterior, kappa, data.step_minutes, power, initial,
                                    best.profile, by_hour, solar_by_hour)

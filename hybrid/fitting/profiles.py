@@ -14,6 +14,12 @@ The outdoor bins have equal counts of training samples (their inner edges are qu
 training days' ``outdoor_c``); a temperature below the first edge is in bin 0, from the last
 edge up in bin ``K - 1``. The solar bins are the night (below :data:`SOLAR_NIGHT_W_M2`, bin 0)
 and ``J - 1`` bins of equal counts of the training days' sunlit samples.
+
+The outdoor factor may be *lagged* (``outdoor_lag_hours`` ``W`` > 0): its value at a step is
+then the trailing mean of the outdoor temperature over the ``W * 60 / step`` steps ending at it
+(the step itself included, no look-ahead; :func:`trailing_mean`), so that a chain can follow
+the night a building's envelope remembers. Before the first known value the first value is
+held (or a given history is used).
 """
 
 from __future__ import annotations
@@ -45,10 +51,16 @@ class Profile:
     kind: str = "hour"
     outdoor_edges_c: tuple[float, ...] = ()
     solar_edges_w_m2: tuple[float, ...] = ()
+    outdoor_lag_hours: float = 0.0
+    """The trailing window of the outdoor factor, hours (0: the instantaneous temperature)."""
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
             raise InputError(f"profile: expected one of {', '.join(KINDS)}, got {self.kind!r}")
+        lag = self.outdoor_lag_hours
+        if not (isinstance(lag, (int, float)) and np.isfinite(lag) and lag >= 0):
+            raise InputError(f"profile {self.kind!r}: outdoor_lag_hours must be a number of "
+                             f"hours >= 0, got {lag!r}")
         for used, name, edges in ((self.uses_outdoor, "outdoor_edges_c", self.outdoor_edges_c),
                                   (self.uses_solar, "solar_edges_w_m2", self.solar_edges_w_m2)):
             values = np.asarray(edges, float)
@@ -85,14 +97,27 @@ class Profile:
         """Number of blocks ``H``."""
         return (HOURS if "hour" in self.factors else 1) * self.n_outdoor * self.n_solar
 
+    def lag_steps(self, step_minutes: float) -> int:
+        """Steps of the outdoor factor's trailing window at a ``step_minutes`` step (1: the
+        instantaneous value); the window must be a whole number of steps."""
+        if not self.uses_outdoor or self.outdoor_lag_hours == 0:
+            return 1
+        steps = self.outdoor_lag_hours * 60.0 / float(step_minutes)
+        if not np.isclose(steps, round(steps)) or round(steps) < 1:
+            raise InputError(f"profile {self.label()!r}: outdoor_lag_hours "
+                             f"{self.outdoor_lag_hours:g} is not a whole number of "
+                             f"{float(step_minutes):g}-minute steps")
+        return int(round(steps))
+
     def label(self) -> str:
         """``"static"``, ``"hour"``, ``"outdoor 5"``, ``"hour+outdoor 3"``, ``"solar 3"``,
-        ``"outdoor 3+solar 2"``, ..."""
+        ``"outdoor 3+solar 2"``, ...; a lagged outdoor factor ``"outdoor 5 (6 h mean)"``."""
         if not self.factors:
             return "static"
-        sizes = {"hour": "", "outdoor": f" {self.n_outdoor}", "solar": f" {self.n_solar}"}
+        lag = f" ({self.outdoor_lag_hours:g} h mean)" if self.outdoor_lag_hours > 0 else ""
+        sizes = {"hour": "", "outdoor": f" {self.n_outdoor}{lag}", "solar": f" {self.n_solar}"}
         if self.kind == "hour+outdoor":
-            return f"hour+outdoor {self.n_outdoor}"
+            return f"hour+outdoor {self.n_outdoor}{lag}"
         return "+".join(f + sizes[f] for f in self.factors)
 
     def blocks(self, hours: np.ndarray, outdoor_c: np.ndarray | None,
@@ -147,6 +172,26 @@ def solar_edges(solar_w_m2: np.ndarray, n_bins: int) -> tuple[float, ...]:
     inner = np.quantile(sunlit, np.arange(1, n_bins - 1) / (n_bins - 1))
     inner = np.unique(np.round(inner, 1))
     return (SOLAR_NIGHT_W_M2,) + tuple(float(v) for v in inner if v > SOLAR_NIGHT_W_M2)
+
+
+def trailing_mean(values: np.ndarray, window_steps: int,
+                  history: np.ndarray | None = None) -> np.ndarray:
+    """``(n,)`` trailing mean of ``values`` ``(n,)`` over ``window_steps`` steps: entry ``t``
+    is the mean of ``values[t - window_steps + 1 .. t]`` (no look-ahead). The steps before the
+    first take ``history`` (the values of the steps just before, oldest first; its last
+    ``window_steps - 1`` are used) and, where that is too short or absent, its first value (or
+    ``values[0]``) held. ``window_steps`` 1 gives ``values`` back."""
+    values = np.asarray(values, float)
+    w = int(window_steps)
+    if w < 1:
+        raise InputError(f"trailing mean: window_steps must be >= 1, got {window_steps!r}")
+    if w == 1 or values.size == 0:
+        return values.copy()
+    before = np.asarray(history if history is not None else [], float)[-(w - 1):]
+    held = before[0] if before.size else values[0]
+    padded = np.concatenate([np.full(w - 1 - before.size, held), before, values])
+    cum = np.concatenate([[0.0], np.cumsum(padded)])
+    return (cum[w:] - cum[:-w]) / w
 
 
 def hour_means(hours: np.ndarray, outdoor_c: np.ndarray) -> np.ndarray:

@@ -143,13 +143,19 @@ def day_solar(data: Telemetry, day: int, fitted: FittedChain) -> np.ndarray | No
 
 
 def day_weather(data: Telemetry, day: int, fitted: FittedChain, n_steps: int) -> dict:
-    """``{"outdoor_c": (T,) | None, "solar_w_m2": (T,) | None}``: the weather of the first
-    ``n_steps`` samples of calendar ``day`` that the chain's profile uses (degC, W/m2), the
-    keywords of :meth:`FittedChain.transitions_for`."""
+    """``{"outdoor_c": (T,) | None, "solar_w_m2": (T,) | None, "outdoor_history_c": (K,) |
+    None}``: the weather of the first ``n_steps`` samples of calendar ``day`` that the chain's
+    profile uses (degC, W/m2), and for a lagged outdoor profile the outdoor temperature of the
+    previous day (when the telemetry has all of it; else the day's first value is held before
+    it, as the fit does at the start of a record): the keywords of
+    :meth:`FittedChain.transitions_for`."""
     outdoor = day_outdoor(data, day, fitted)
     solar = day_solar(data, day, fitted)
+    history = day_outdoor(data, day - 1, fitted) \
+        if outdoor is not None and fitted.blocks.outdoor_lag_hours > 0 else None
     return {"outdoor_c": None if outdoor is None else outdoor[:n_steps],
-            "solar_w_m2": None if solar is None else solar[:n_steps]}
+            "solar_w_m2": None if solar is None else solar[:n_steps],
+            "outdoor_history_c": history}
 
 
 def duty_by_hour(fitted: FittedChain, data: Telemetry, days: tuple[int, ...]) -> dict:

@@ -451,8 +451,7 @@ def likelihoods(fitted, data, param_lookup, param, day: int) -> dict:
     hours = np.repeat(fitted.hours_of(n_steps)[:, None], f_states.shape[1], 1).ravel()
     next_on = fitted.states.on[f_states[1:]].ravel()
     if fitted.kappa is not None:
-        blocks = fitted.blocks.blocks(fitted.hours_of(n_steps),
-                                      *day_weather(data, fitted, day, n_steps).values())
+        blocks = fitted.blocks_for(n_steps, **day_weather(data, fitted, day, n_steps))
         hours = np.repeat(blocks[:, None], f_states.shape[1], 1).ravel()
     f_ll = switching_log_likelihood(fitted.hourly, fitted.states.on, f_states[:-1].ravel(),
                                     hours, next_on)
