@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[1]
 COMPARE = ROOT / "validation" / "ochre" / "compare.py"
 DATA = COMPARE.parent / "data"
 SIZES = {"wh": 150, "hp": 100}
-pytestmark = pytest.mark.slow  # about 50 s: the band of each population from 60 fleets
+pytestmark = pytest.mark.slow  # 1-3 min: the band of each population from 60 fleets, and
+# the heat pumps' fit tries four windows of the outdoor temperature
 
 REPLAYS = {"wh": ("fitted-dr", "param-dr", "fitted-price", "param-price",
                   "fitted-price-onoff", "fitted-dr-onoff"),
@@ -45,14 +46,15 @@ def comparison(request):
     return kind, module.check(None, write=False)
 
 
-INSIDE = {"wh": (0.91, 0.10), "hp": (0.87, 0.15)}
+INSIDE = {"wh": (0.91, 0.10), "hp": (0.87, 0.06)}
 """Per population: the least share of held-out steps inside the band, and the largest relative
 gap of the chain's mean level to OCHRE's. The water heaters are inside at 94.4 % (400 fleets),
-the chain 3.6 % low; the heat pumps, with the irradiance in the chain, at 92.3 %, the chain
-10.6 % low on the held-out day (without it: 89.9 % and 21.6 % low): a common weather that 12
-outdoor and 4 solar bins describe only in part moves all 100 homes together
-(docs/fitting.md), so their tolerance is wider, and stated (60 fleets here move the share by
-a few points)."""
+the chain 3.6 % low; the heat pumps, with the irradiance and the trailing 6-hour mean of the
+outdoor temperature in the chain, at 90.2 %, the chain 2.3 % high on the held-out day (the
+instantaneous temperature: 92.3 % and 10.6 % low; without the irradiance: 89.9 % and 21.6 %
+low): a common weather that the bins describe only in part moves all 100 homes together
+(docs/fitting.md), so the coverage's tolerance is wider, and stated (60 fleets here move the
+share by a few points; the level is the master equation's, not drawn)."""
 
 
 def test_natural_aggregate_within_the_monte_carlo_band(comparison):
@@ -83,15 +85,19 @@ def test_heat_pumps_chain_follows_the_weather(comparison):
     """The heat pumps' telemetry has the outdoor temperature and the irradiance, and the chain
     chosen by held-out likelihood varies with both, predicting the held-out switching better
     than the chain of the outdoor temperature alone that their broadcasts were planned with
-    (by at least 0.01 nats per transition: -0.117 against -0.134); the water heaters' (no
-    weather) by hour."""
+    (by at least 0.01 nats per transition: -0.1127 against -0.1344); among the windows of
+    the outdoor temperature tried (0, 3, 6, 12 h) a trailing mean is chosen, better than the
+    instantaneous temperature by at least 0.002 nats (-0.1127 against -0.1170); the water
+    heaters' (no weather) by hour."""
     kind, result = comparison
     profile = result["fitted"]["profile"]
     if kind == "hp":
         assert "outdoor" in profile and "solar" in profile, profile
         assert result["fitted"]["plan_profile"] == "outdoor 3"
+        assert result["fitted"]["outdoor_lag_hours"] > 0, result["fitted"]
         ll = result["log_likelihood"]
         assert ll["fitted"] > ll["plan_chain"] + 0.01, ll
+        assert ll["fitted"] > ll["instantaneous"] + 0.002, ll
     else:
         assert profile == "hour", profile
         assert result["fitted"]["plan_profile"] == "hour"
@@ -100,7 +106,8 @@ def test_heat_pumps_chain_follows_the_weather(comparison):
 LODO = {"wh": 0.90, "hp": 0.85}
 """Least mean share of a day's steps inside its band over the leave-one-day-out folds
 (``data/lodo.json``, 100 fleets per day, which narrows the band by about a point): water
-heaters 92.2 %, heat pumps 87.6 % (the outdoor temperature alone: 90.4 %)."""
+heaters 92.2 %, heat pumps 87.9 % with the lagged outdoor temperature (instantaneous: 87.6 %;
+the instantaneous outdoor temperature alone: 90.4 %)."""
 
 
 @pytest.mark.parametrize("kind", ["wh", "hp"])
@@ -110,8 +117,12 @@ def test_leave_one_day_out_coverage(kind):
     band, and the mean share of a held-out day's steps inside its band is at least
     :data:`LODO`; for the heat pumps the chain with the irradiance predicts the held-out
     switching better than the chain of the outdoor temperature alone, on average over the
-    folds (-0.131 against -0.136 nats per transition) and on at least 4 of the 6 days (5 of
-    6 committed); its coverage is not better (87.6 % against 90.4 %, docs/fitting.md)."""
+    folds (-0.123 against -0.136 nats per transition) and on at least 4 of the 6 days (5 of
+    6 committed); its coverage is not better (87.9 % against 90.4 %, docs/fitting.md). Each
+    fold's chain chooses a trailing window of the outdoor temperature (3 or 6 h committed),
+    which beats the same kind on the instantaneous temperature on the held-out switching on
+    at least 5 of the 6 days (6 of 6 committed: mean -0.123 against -0.131) and on the mean
+    absolute level gap (26 % against 37 %)."""
     folder = DATA if kind == "wh" else DATA / "hp"
     lodo = json.loads((folder / "lodo.json").read_text())
     chosen = lodo["chosen"]
@@ -125,6 +136,12 @@ def test_leave_one_day_out_coverage(kind):
         better = [f["switching_ll"] > g["switching_ll"]
                   for f, g in zip(chosen["folds"], alone["folds"], strict=True)]
         assert sum(better) >= 4, better
+        instant = lodo["instantaneous"]
+        assert all(f["outdoor_lag_hours"] > 0 for f in chosen["folds"]), chosen["folds"]
+        better = [f["switching_ll"] > g["switching_ll"]
+                  for f, g in zip(chosen["folds"], instant["folds"], strict=True)]
+        assert sum(better) >= 5, better
+        assert chosen["level_gap_abs_mean"] < instant["level_gap_abs_mean"], (chosen, instant)
 
 
 def test_replay_errors_are_computed(comparison):

@@ -61,6 +61,9 @@ PLAN_PROFILE = {"wh": {}, "hp": {"profile": "outdoor", "outdoor_bins": (3,)}}
 """The fit settings of the chain the broadcasts are planned with: the heat pumps' replays
 were planned with the chain of three outdoor bins, chosen before ``solar_w_m2`` was joined
 and more outdoor bins were tried (re-planning them needs new OCHRE runs)."""
+FIT_SETTINGS = {"wh": {}, "hp": {"outdoor_lag_hours": (0.0, 3.0, 6.0, 12.0)}}
+"""The fit settings of the chain of the natural check: the heat pumps' outdoor profiles are
+also tried on the trailing 3-, 6- and 12-hour mean of the outdoor temperature."""
 REPLAY_DEVICES = {("hp", "dr-onoff"): 30}
 """Replays of only the first N devices (OCHRE's dwellings cost minutes of CPU each): planned
 from those devices' own midnight states and compared with their own natural run."""
@@ -434,11 +437,29 @@ def natural_check(fitted, data, day: int, states: np.ndarray, power: np.ndarray)
             "training_days_inside_leave_one_out": lodo,
             "share_of_steps_inside_fleet_noise": float(inside_raw.mean()),
             "share_of_steps_inside": float(inside.mean()),
+            **miss_anatomy(observed, band, fitted.hours_of(n_steps)),
             "observed_mean_kw": float(observed.mean()),
             "chain_mean_kw": float(band["expected"].mean()),
             "band_half_width_mean_kw": float(((band["high"] - band["low"]) / 2).mean()),
             "_series": {"observed": observed, "low": band["low"], "high": band["high"],
                         "expected": band["expected"]}}
+
+
+def miss_anatomy(observed: np.ndarray, band: dict, hours: np.ndarray) -> dict:
+    """What the band's misses are made of, for ``observed`` ``(T,)`` kW per device against
+    ``band`` (:func:`hybrid.fitting.report.monte_carlo_band`) at clock ``hours`` ``(T,)``:
+    the share of steps inside once OCHRE's day is moved by the chain's level gap (its mean
+    minus the chain's: ``share_of_steps_inside_level_corrected``), the steps outside in each
+    6-hour block of the day (``misses_by_6h``), and the share of them where OCHRE is above
+    the band (``misses_above_share``)."""
+    gap = float(observed.mean() - band["expected"].mean())
+    moved = observed - gap
+    inside = (observed >= band["low"]) & (observed <= band["high"])
+    return {"share_of_steps_inside_level_corrected": float(np.mean(
+                (moved >= band["low"]) & (moved <= band["high"]))),
+            "misses_by_6h": np.bincount(hours[~inside] // 6, minlength=4).tolist(),
+            "misses_above_share": float(np.mean(observed[~inside] > band["high"][~inside]))
+            if (~inside).any() else 0.0}
 
 
 def likelihoods(fitted, data, param_lookup, param, day: int) -> dict:
@@ -479,13 +500,14 @@ def outside_share(replay: pd.DataFrame, devices: pd.DataFrame) -> float:
 
 def check(args, write: bool = True) -> dict:
     data, devices, draws = load()
-    fitted = fit(data)
+    fitted = fit(data, **FIT_SETTINGS[KIND])
     planning = plan_chain(data, fitted)
     day, step, built = chains(fitted, data, devices, draws)
     f_ensemble, f_lookup, _ = built["fitted"]
     f_states, power, _ = states_on_grid(fitted, data, day, f_lookup)
     result = {"fitted": {"n_bins": fitted.states.n_bins, "n_states": fitted.states.n_states,
                          "profile": fitted.profile, "kappa": fitted.kappa,
+                         "outdoor_lag_hours": fitted.blocks.outdoor_lag_hours,
                          "holdout_days": list(fitted.holdout_days),
                          "plan_profile": planning.profile, "plan_kappa": planning.kappa}}
     natural = natural_check(fitted, data, day, f_states, power)
@@ -495,6 +517,8 @@ def check(args, write: bool = True) -> dict:
                                            day)
     result["log_likelihood"]["plan_chain"] = likelihoods(
         planning, data, built["param"][1], built["param"][0], day)["fitted"]
+    if FIT_SETTINGS[KIND]:
+        result["log_likelihood"]["instantaneous"] = fit(data).scores["switching_ll"]
     day_rows = _day_rows(data, day)
     result["natural"]["outside_share"] = outside_share(day_rows, devices)
     result["natural"]["outside_estimated_share"] = outside_estimated(fitted, day_rows)
@@ -600,10 +624,12 @@ def leave_one_day_out(data, fitted, **settings) -> dict:
         observed = power[1:].mean(axis=1)
         folds.append({
             "day": int(day), "profile": fold.profile, "kappa": fold.kappa,
+            "outdoor_lag_hours": fold.blocks.outdoor_lag_hours,
             "share_of_steps_inside": float(np.mean((observed >= band["low"])
                                                    & (observed <= band["high"]))),
             "share_of_steps_inside_fleet_noise": float(np.mean((observed >= raw["low"])
                                                                & (observed <= raw["high"]))),
+            **miss_anatomy(observed, band, fold.hours_of(n_steps)),
             "observed_mean_kw": float(observed.mean()),
             "chain_mean_kw": float(band["expected"].mean()),
             "switching_ll": float(fold.scores["switching_ll"])})
@@ -618,13 +644,17 @@ def leave_one_day_out(data, fitted, **settings) -> dict:
 
 
 def lodo(args) -> dict:
-    """``data/lodo.json``: :func:`leave_one_day_out` of the chain ``fit`` chooses, and, when
-    it uses the irradiance (the heat pumps), of the chain of the outdoor temperature alone."""
+    """``data/lodo.json``: :func:`leave_one_day_out` of the chain ``fit`` chooses with
+    :data:`FIT_SETTINGS` (each fold choosing its window among them), and, when it uses the
+    outdoor temperature (the heat pumps), of the same kind on the instantaneous temperature
+    (``instantaneous``) and of the instantaneous temperature alone (``without_solar``)."""
     data, _, _ = load()
-    fitted = fit(data)
-    result = {"chosen": leave_one_day_out(data, fitted)}
-    if fitted.blocks.uses_solar:
-        result["without_solar"] = leave_one_day_out(data, fitted, profile="outdoor")
+    fitted = fit(data, **FIT_SETTINGS[KIND])
+    result = {"chosen": leave_one_day_out(data, fitted, **FIT_SETTINGS[KIND])}
+    if fitted.blocks.uses_outdoor:
+        result["instantaneous"] = leave_one_day_out(data, fitted, outdoor_lag_hours=(0.0,))
+        result["without_solar"] = leave_one_day_out(data, fitted, profile="outdoor",
+                                                    outdoor_lag_hours=(0.0,))
     (DATA / "lodo.json").write_text(json.dumps(result, indent=1) + "\n")
     return result
 
