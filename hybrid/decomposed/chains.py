@@ -33,9 +33,10 @@ is a drop-in.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cache, cached_property
 
 import numpy as np
+from threadpoolctl import ThreadpoolController
 
 from hybrid.dp import solve_mdp
 from hybrid.ensemble import Ensemble
@@ -45,6 +46,28 @@ from hybrid.problem import BusEnsemble, HybridProblem
 
 TINY = 1e-290
 """Smallest sum accepted in the fast kernels before the per-source shift takes over."""
+
+CHUNK_ENSEMBLES = 1024
+"""Ensembles answered together by :meth:`ChainBatch.respond`.
+
+A chunk's per-step arrays (``(S, chunk)`` and ``(m, chunk)``, 64-128 kB for the 8-state,
+16-edge AC chain) stay in the cache, and its ``(S, S) @ (S, chunk)`` products stay below the
+size at which OpenBLAS splits a product over threads. The kernels also hold BLAS to one thread
+(``threadpoolctl``): on a shared 2-core machine a threaded product of this size waits for a
+descheduled thread, and one DP evaluation of 5,000 ensembles took 9 times its one-thread time
+(docs/performance.md, "One batched DP evaluation").
+"""
+
+BLAS_THREADS: int | None = 1
+"""BLAS threads while :meth:`ChainBatch.respond` runs (``None``: the library's own; the
+benchmark ``python -m hybrid.bench.dp_batch`` compares both)."""
+
+
+@cache
+def _blas_controller() -> ThreadpoolController:
+    """The BLAS libraries loaded in this process (inspected once: a fresh
+    ``threadpool_limits`` scans them again, about a millisecond per call)."""
+    return ThreadpoolController()
 
 
 def edge_log_pbar(ensemble: Ensemble, edges: SupportEdges, n_steps: int) -> np.ndarray:
@@ -135,23 +158,44 @@ class ChainBatch:
         """``(S,)`` first edge of each source state (every source has at least one edge)."""
         return np.searchsorted(self.edges.src, np.arange(self.n_states))
 
-    def respond(self, xi: np.ndarray) -> BatchResponse:
+    def respond(self, xi: np.ndarray, chunk: int | None = None) -> BatchResponse:
         """Every member's optimal path against per-device prices ``xi`` ``(E, T)`` (money per
-        kW of one device per step)."""
+        kW of one device per step).
+
+        The members are answered ``chunk`` at a time (default :data:`CHUNK_ENSEMBLES`), each
+        chunk's ``(T, S, chunk)`` and ``(T, m, chunk)`` temporaries small enough to stay in the
+        cache, on one BLAS thread (see :data:`CHUNK_ENSEMBLES`). Every ensemble's answer is its
+        own (no operation mixes ensembles), so the result does not depend on ``chunk``.
+        """
         xi_t = np.ascontiguousarray(xi.T)                                   # (T, E)
-        if self.gamma_scalar is not None:
-            value, p = self._linear(xi_t)
-        elif self.gamma_source is not None:
-            value, p = _log_domain(self, xi_t, self.gamma_source)
-        else:
-            value, p = _one_by_one(self, xi_t)
-        rho = self._forward(p)
+        n_steps, n_ens = xi_t.shape
+        size = CHUNK_ENSEMBLES if chunk is None else int(chunk)
+        if size < 1:
+            raise ValueError(f"chunk: expected a positive number of ensembles, got {chunk}")
+        value = np.empty((self.n_states, n_ens))
+        p = np.empty((n_steps, self.edges.n_edges, n_ens))
+        rho = np.empty((n_steps + 1, self.n_states, n_ens))
+        with _blas_controller().limit(limits=BLAS_THREADS, user_api="blas"):
+            for start in range(0, n_ens, size):
+                part = slice(start, min(start + size, n_ens))
+                value[:, part], p_part = self._backward(xi_t[:, part], part)
+                p[:, :, part] = p_part
+                rho[:, :, part] = self._forward(p_part, self.initial[:, part])
         return BatchResponse(self, xi, value, rho, p)
 
-    def _linear(self, xi_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The linearly solvable kernel; ensembles that underflow go to the log domain."""
+    def _backward(self, xi_t: np.ndarray, part: slice) -> tuple[np.ndarray, np.ndarray]:
+        """``V[0]`` ``(S, E')`` and ``p`` ``(T, m, E')`` of the members ``part`` at prices
+        ``xi_t`` ``(T, E')``, by the fastest kernel their welfare weights allow."""
+        if self.gamma_scalar is not None:
+            return self._linear(xi_t, self.gamma_scalar[part])
+        if self.gamma_source is not None:
+            return _log_domain(self, xi_t, self.gamma_source[:, :, part])
+        return _one_by_one(self, xi_t, part)
+
+    def _linear(self, xi_t: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The linearly solvable kernel for prices ``xi_t`` ``(T, E')`` and weights ``gamma``
+        ``(E',)``; ensembles that underflow go to the log domain."""
         edges = self.edges
-        gamma = self.gamma_scalar
         n_steps, n_ens = xi_t.shape
         if self.log_pbar.shape[0] > 1:
             return _log_domain(self, xi_t, np.broadcast_to(gamma, (n_steps, self.n_states,
@@ -187,11 +231,12 @@ class ChainBatch:
                                                                    rows.size)), rows)
         return value, p
 
-    def _forward(self, p: np.ndarray) -> np.ndarray:
-        """``(T+1, S, E)`` distributions from edge probabilities ``p`` ``(T, m, E)``."""
+    def _forward(self, p: np.ndarray, initial: np.ndarray) -> np.ndarray:
+        """``(T+1, S, E')`` distributions from edge probabilities ``p`` ``(T, m, E')`` and
+        ``rho[0] = initial`` ``(S, E')``."""
         n_steps, _, n_ens = p.shape
         rho = np.empty((n_steps + 1, self.n_states, n_ens))
-        rho[0] = self.initial
+        rho[0] = initial
         src, into = self.edges.src, self.into
         for t in range(n_steps):
             np.matmul(into, p[t] * rho[t, src], out=rho[t + 1])
@@ -289,18 +334,20 @@ def _log_domain(batch: ChainBatch, xi_t: np.ndarray, gamma: np.ndarray,
     return value, p
 
 
-def _one_by_one(batch: ChainBatch, xi_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-transition weights: each member by :func:`hybrid.dp.solve_mdp`."""
+def _one_by_one(batch: ChainBatch, xi_t: np.ndarray, part: slice
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Per-transition weights: each of the members ``part`` by :func:`hybrid.dp.solve_mdp`."""
 
     edges = batch.edges
     n_steps, n_ens = xi_t.shape
     value = np.empty((edges.n_states, n_ens))
     p = np.empty((n_steps, edges.n_edges, n_ens))
     gamma_full = np.ones((n_steps, edges.n_states, edges.n_states))
-    for index, item in enumerate(batch.items):
-        gamma_full[:, edges.dst, edges.src] = batch.gamma_edges[:, :, index]
+    gamma_edges, initial = batch.gamma_edges[:, :, part], batch.initial[:, part]
+    for index, item in enumerate(batch.items[part]):
+        gamma_full[:, edges.dst, edges.src] = gamma_edges[:, :, index]
         ensemble = Ensemble(item.ensemble.transition, item.ensemble.power,
-                            batch.initial[:, index])
+                            initial[:, index])
         cost = np.outer(xi_t[:, index], batch.power_kw)
         solution = solve_mdp(ensemble, cost=cost, gamma=gamma_full)
         value[:, index] = solution.value[0]

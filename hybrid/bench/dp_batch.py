@@ -1,0 +1,122 @@
+"""One batched DP evaluation (:meth:`hybrid.decomposed.chains.ChainBatch.respond`) against the
+number of ensembles.
+
+The chain is the bench's: the air-conditioner ensemble of :func:`hybrid.instances.
+standard_problem` on :func:`hybrid.bench.scale.synthetic_feeder` (1,000 buses, 999 ensembles of
+one 8-state, 16-edge chain, scalar welfare weights: the linearly solvable kernel), its members
+repeated to ``E`` ensembles, 96 steps, seeded prices ``xi`` uniform in ``[0, 0.05)`` money per
+kW of one device. Three ways, one process, medians over the repeats:
+
+* ``whole, BLAS threads``: the batch at once on OpenBLAS's own threads (the code before);
+* ``whole, 1 thread``: the batch at once, BLAS held to one thread;
+* ``chunked``: :data:`~hybrid.decomposed.chains.CHUNK_ENSEMBLES` at a time on one thread (the
+  default).
+
+Printed per size: seconds per evaluation and microseconds per ensemble-step of each, and the
+largest difference of the chunked answer (``rho``, ``p``, ``V[0]``) from the whole one.
+
+Run: ``python -m hybrid.bench.dp_batch`` (``--quick``: 500 and 1,000 ensembles).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hybrid.bench import print_table, write_rows
+from hybrid.bench.scale import synthetic_feeder
+from hybrid.decomposed import chains
+from hybrid.decomposed.chains import ChainBatch, chain_batches
+from hybrid.instances import standard_problem
+
+SIZES = (1000, 2000, 5000, 10000, 20000)
+"""Ensembles per batch."""
+
+N_STEPS = 96
+
+WAYS = {"whole, BLAS threads": (None, None), "whole, 1 thread": (None, 1), "chunked": (0, 1)}
+"""Label: (chunk: ``None`` the whole batch, ``0`` the default; BLAS threads, ``None`` default)."""
+
+
+def tiled(batch: ChainBatch, n_ens: int) -> ChainBatch:
+    """``batch`` with its members repeated (cyclically) to ``n_ens`` ensembles."""
+    take = np.resize(np.arange(batch.size), n_ens)
+    return dataclasses.replace(
+        batch, members=batch.members[take], items=[batch.items[i] for i in take],
+        initial=np.ascontiguousarray(batch.initial[:, take]), n_devices=batch.n_devices[take],
+        gamma_edges=np.ascontiguousarray(batch.gamma_edges[:, :, take]),
+        gamma_source=None if batch.gamma_source is None
+        else np.ascontiguousarray(batch.gamma_source[:, :, take]),
+        gamma_scalar=None if batch.gamma_scalar is None else batch.gamma_scalar[take])
+
+
+def base_batch() -> ChainBatch:
+    """The bench's chain batch (module docstring)."""
+    (batch,) = chain_batches(standard_problem(synthetic_feeder(1000, seed=0), n_steps=N_STEPS,
+                                              v_min_pu=0.8))
+    return batch
+
+
+def time_way(batch: ChainBatch, xi: np.ndarray, chunk: int | None, threads: int | None,
+             repeats: int) -> tuple[float, chains.BatchResponse]:
+    """Median seconds of ``repeats`` evaluations one way (:data:`WAYS`), and the last answer."""
+    saved = chains.BLAS_THREADS
+    chains.BLAS_THREADS = threads
+    try:
+        seconds = []
+        for _ in range(repeats):
+            started = time.perf_counter()
+            response = batch.respond(xi, chunk=batch.size if chunk is None else chunk or None)
+            seconds.append(time.perf_counter() - started)
+    finally:
+        chains.BLAS_THREADS = saved
+    return statistics.median(seconds), response
+
+
+def run(quick: bool = False, json_path: Path | None = None, repeats: int | None = None
+        ) -> list[dict]:
+    """Time the evaluations (module docstring); print and return the rows."""
+    repeats = repeats or 3
+    base = base_batch()
+    rows = []
+    for n_ens in (500, 1000) if quick else SIZES:
+        batch = tiled(base, n_ens)
+        xi = np.random.default_rng(n_ens).uniform(0.0, 0.05, (n_ens, N_STEPS))
+        row: dict = {"ensembles": n_ens, "load_avg": os.getloadavg()[0]}
+        answers = {}
+        for label, (chunk, threads) in WAYS.items():
+            seconds, answers[label] = time_way(batch, xi, chunk, threads, repeats)
+            row[f"{label} s"] = seconds
+            row[f"{label} us/ens-step"] = seconds / (n_ens * N_STEPS) * 1e6
+        whole, chunked = answers["whole, 1 thread"], answers["chunked"]
+        row["chunked - whole"] = max(float(np.abs(chunked.rho - whole.rho).max()),
+                                     float(np.abs(chunked.p - whole.p).max()),
+                                     float(np.abs(chunked.value - whole.value).max()))
+        rows.append(row)
+    columns = ["ensembles", "load_avg"] + [f"{label} {unit}" for label in WAYS
+                                           for unit in ("s", "us/ens-step")] + ["chunked - whole"]
+    print_table(f"One batched DP evaluation, {N_STEPS} steps, median of {repeats}", rows,
+                columns)
+    if json_path is not None:
+        write_rows(rows, json_path)
+    return rows
+
+
+def main() -> None:
+    """``python -m hybrid.bench.dp_batch [--quick] [--repeats N] [--json FILE]``."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    run(quick=args.quick, json_path=args.json, repeats=args.repeats)
+
+
+if __name__ == "__main__":
+    main()
