@@ -16,6 +16,12 @@ Printed per size: seconds per evaluation and microseconds per ensemble-step of e
 largest difference of the chunked answer (``rho``, ``p``, ``V[0]``) from the whole one.
 
 Run: ``python -m hybrid.bench.dp_batch`` (``--quick``: 500 and 1,000 ensembles).
+
+``--sensitivities``: instead, the limits' sensitivities (:func:`hybrid.decomposed.dual.
+limit_sensitivities`) on the synthetic nets of 1,000, 2,000 and 5,000 buses at the Newton point
+of their base loads, for seeded random working sets of :data:`LIMITS_PER_BUS` limits per bus:
+seconds per call, microseconds per bus and limit, and the share of the ``(C, W)`` matrix that
+is nonzero.
 """
 
 from __future__ import annotations
@@ -32,13 +38,19 @@ import numpy as np
 from hybrid.bench import print_table, write_rows
 from hybrid.bench.scale import synthetic_feeder
 from hybrid.decomposed import chains
+from hybrid.decomposed.branch_flow import newton_power_flow
 from hybrid.decomposed.chains import ChainBatch, chain_batches
+from hybrid.decomposed.dual import limit_sensitivities
+from hybrid.decomposed.reduced import ReducedProblem
 from hybrid.instances import standard_problem
 
 SIZES = (1000, 2000, 5000, 10000, 20000)
 """Ensembles per batch."""
 
 N_STEPS = 96
+
+LIMITS_PER_BUS = 336 / 5000
+"""Working-set limits per bus: the 5,000-bus day's optimum has 336 positive multipliers."""
 
 WAYS = {"whole, BLAS threads": (None, None), "whole, 1 thread": (None, 1), "chunked": (0, 1)}
 """Label: (chunk: ``None`` the whole batch, ``0`` the default; BLAS threads, ``None`` default)."""
@@ -108,13 +120,47 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
     return rows
 
 
+def sensitivity_rows(sizes: tuple[int, ...] = (1000, 2000, 5000), repeats: int = 3
+                     ) -> list[dict]:
+    """Time the limits' sensitivities (module docstring); print and return the rows."""
+    rows = []
+    for n_buses in sizes:
+        problem = standard_problem(synthetic_feeder(n_buses, seed=0), n_steps=N_STEPS,
+                                   v_min_pu=0.8)
+        reduced = ReducedProblem(problem, penalty=1e3)
+        loads = reduced.loads(np.zeros((len(problem.ensembles), N_STEPS)))
+        _, factor, _ = newton_power_flow(reduced.network, loads.p, loads.q)
+        width = int(round(LIMITS_PER_BUS * n_buses))
+        index = np.random.default_rng(n_buses).choice(reduced.limits.size, width, replace=False)
+        seconds = []
+        for _ in range(repeats):
+            started = time.perf_counter()
+            found = limit_sensitivities(reduced, factor, index)
+            seconds.append(time.perf_counter() - started)
+        median = statistics.median(seconds)
+        rows.append({"buses": n_buses, "limits": width, "load_avg": os.getloadavg()[0],
+                     "s": median, "us/bus-limit": median / (n_buses * width) * 1e6,
+                     "nonzero": float((found != 0).mean())})
+    print_table(f"Limits' sensitivities, {N_STEPS} steps, median of {repeats}", rows,
+                ["buses", "limits", "load_avg", "s", "us/bus-limit", "nonzero"])
+    return rows
+
+
 def main() -> None:
-    """``python -m hybrid.bench.dp_batch [--quick] [--repeats N] [--json FILE]``."""
+    """``python -m hybrid.bench.dp_batch [--quick] [--repeats N] [--json FILE]
+    [--sensitivities]``."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true")
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--sensitivities", action="store_true")
     args = parser.parse_args()
+    if args.sensitivities:
+        rows = sensitivity_rows((1000, 2000) if args.quick else (1000, 2000, 5000),
+                                args.repeats or 3)
+        if args.json is not None:
+            write_rows(rows, args.json)
+        return
     run(quick=args.quick, json_path=args.json, repeats=args.repeats)
 
 
