@@ -21,6 +21,7 @@ from functools import cached_property
 import numpy as np
 
 from hybrid.decomposed.reduced import ReducedProblem
+from hybrid.decomposed.subtree_adjoint import Subtree, subtrees_of
 
 
 class Subtrees:
@@ -40,6 +41,19 @@ class Subtrees:
         for j in range(parent.shape[0]):  # level order: a parent comes before its children
             group[j] = j if parent[j] < 0 else group[parent[j]]
         return group
+
+    @cached_property
+    def networks(self) -> dict[int, Subtree]:
+        """Each subtree's own equations and nodes, by its id (for adjoints over it alone)."""
+        return subtrees_of(self.reduced.network, self.node)
+
+    @cached_property
+    def local_node(self) -> np.ndarray:
+        """``(m,)`` each level-order node's index in its subtree's own level order."""
+        local = np.empty(self.node.shape[0], dtype=np.intp)
+        for subtree in self.networks.values():
+            local[subtree.nodes] = np.arange(subtree.nodes.shape[0])
+        return local
 
     @cached_property
     def ensemble(self) -> np.ndarray:

@@ -158,26 +158,58 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
     return index
 
 
-def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray
-                        ) -> np.ndarray:
+def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray,
+                        subtrees: Subtrees | None = None) -> np.ndarray:
     """``(C, W)`` ``a_ic``: change of limit ``index[i]`` per kW of one device of ensemble ``c``,
-    times its device count (one adjoint pass per limit, at the limit's own step)."""
-    return located_sensitivities(reduced, factor, *reduced.limits.locate(index))
+    times its device count (one adjoint pass per limit, at the limit's own step; over the
+    limit's own subtree of the root alone when ``subtrees`` is given, exactly the same)."""
+    return located_sensitivities(reduced, factor, *reduced.limits.locate(index),
+                                 subtrees=subtrees)
 
 
 def located_sensitivities(reduced: ReducedProblem, factor: Factorisation, node: np.ndarray,
-                          step: np.ndarray, component: np.ndarray, sign: np.ndarray
-                          ) -> np.ndarray:
+                          step: np.ndarray, component: np.ndarray, sign: np.ndarray,
+                          subtrees: Subtrees | None = None) -> np.ndarray:
     """``(C, W)`` the sensitivities of :func:`limit_sensitivities` for quantities given by
     their level-order ``node`` (``-1``: the import), ``step``, ``component`` of ``(P, Q, l,
-    v)`` and ``sign`` (each ``(W,)``, as :meth:`Limits.locate` gives them)."""
+    v)`` and ``sign`` (each ``(W,)``, as :meth:`Limits.locate` gives them).
+
+    With ``subtrees``, a quantity below a child of the root is solved over that subtree alone
+    (:mod:`hybrid.decomposed.subtree_adjoint`; zero elsewhere), the import over the whole tree.
+    """
+    m = reduced.network.tree.n_branches
+    on_node = node >= 0
+    if subtrees is None:
+        gradient = _adjoint(factor, m, node, step, component, sign)
+    else:
+        gradient = np.zeros((m, node.shape[0], 2))
+        group = np.where(on_node, subtrees.node[np.maximum(node, 0)], -1)
+        whole = np.flatnonzero(~on_node)
+        if whole.size:
+            gradient[:, whole] = _adjoint(factor, m, node[whole], step[whole],
+                                          component[whole], sign[whole])
+        for key in np.unique(group[on_node]):
+            columns = np.flatnonzero(group == key)
+            subtree = subtrees.networks[int(key)]
+            gradient[subtree.nodes[:, None], columns] = _adjoint(
+                subtree.factorisation(factor), subtree.nodes.shape[0],
+                subtrees.local_node[node[columns]], step[columns], component[columns],
+                sign[columns])
+    return reduced.sensitivities(gradient[..., 0], gradient[..., 1],
+                                 np.where(on_node, 0.0, 1.0))
+
+
+def _adjoint(factor: Factorisation, n_nodes: int, node: np.ndarray, step: np.ndarray,
+             component: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """``(m', W, 2)`` the nodal gradients of :func:`located_sensitivities` from ``factor`` over
+    its ``m' = n_nodes`` nodes (``node``: each quantity's node among them, ``-1`` for the
+    import)."""
     width = node.shape[0]
-    weights = np.zeros((reduced.network.tree.n_branches, width, 1, 4))
+    weights = np.zeros((n_nodes, width, 1, 4))
     on_node = node >= 0
     weights[node[on_node], np.flatnonzero(on_node), 0, component[on_node]] = sign[on_node]
     head = np.where(on_node, 0.0, 1.0)[:, None]
-    gradient = factor.steps(step).adjoint(weights, head)[:, :, 0, :]       # (m, W, 2)
-    return reduced.sensitivities(gradient[..., 0], gradient[..., 1], head[:, 0])
+    return factor.steps(step).adjoint(weights, head)[:, :, 0, :]
 
 
 def dual_hessian(reduced: ReducedProblem, step: np.ndarray, sensitivity: np.ndarray,
@@ -281,7 +313,7 @@ class HessianCache:
         ``(positions in index, (W_b, W_b) block)``, the entries between blocks being zero."""
         subtrees = self.tree_of(reduced)
         _, step, _, _ = reduced.limits.locate(index)
-        sensitivity = limit_sensitivities(reduced, lin.factor, index)
+        sensitivity = limit_sensitivities(reduced, lin.factor, index, subtrees)
         groups = subtrees.of_limits(index)
         out, fresh = [], False
         for part in subtrees.partition(index):
