@@ -18,10 +18,11 @@ largest difference of the chunked answer (``rho``, ``p``, ``V[0]``) from the who
 Run: ``python -m hybrid.bench.dp_batch`` (``--quick``: 500 and 1,000 ensembles).
 
 ``--sensitivities``: instead, the limits' sensitivities (:func:`hybrid.decomposed.dual.
-limit_sensitivities`) on the synthetic nets of 1,000, 2,000 and 5,000 buses at the Newton point
-of their base loads, for seeded random working sets of :data:`LIMITS_PER_BUS` limits per bus:
-seconds per call, microseconds per bus and limit, and the share of the ``(C, W)`` matrix that
-is nonzero.
+limit_sensitivities`) on the synthetic nets of 1,000 to 10,000 buses at the Newton point
+of their base loads, for seeded random working sets of :data:`LIMITS_PER_BUS` limits per bus,
+over the whole tree and over each limit's own subtree of the root: seconds per call,
+microseconds per bus and limit, the per-subtree networks' setup (once per problem), the share
+of the ``(C, W)`` matrix that is nonzero and the largest difference of the two.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import numpy as np
 from hybrid.bench import print_table, write_rows
 from hybrid.bench.scale import synthetic_feeder
 from hybrid.decomposed import chains
+from hybrid.decomposed.blocks import Subtrees
 from hybrid.decomposed.branch_flow import newton_power_flow
 from hybrid.decomposed.chains import ChainBatch, chain_batches
 from hybrid.decomposed.dual import limit_sensitivities
@@ -120,7 +122,7 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
     return rows
 
 
-def sensitivity_rows(sizes: tuple[int, ...] = (1000, 2000, 5000), repeats: int = 3
+def sensitivity_rows(sizes: tuple[int, ...] = (1000, 2000, 5000, 10000), repeats: int = 3
                      ) -> list[dict]:
     """Time the limits' sensitivities (module docstring); print and return the rows."""
     rows = []
@@ -132,17 +134,27 @@ def sensitivity_rows(sizes: tuple[int, ...] = (1000, 2000, 5000), repeats: int =
         _, factor, _ = newton_power_flow(reduced.network, loads.p, loads.q)
         width = int(round(LIMITS_PER_BUS * n_buses))
         index = np.random.default_rng(n_buses).choice(reduced.limits.size, width, replace=False)
-        seconds = []
-        for _ in range(repeats):
-            started = time.perf_counter()
-            found = limit_sensitivities(reduced, factor, index)
-            seconds.append(time.perf_counter() - started)
-        median = statistics.median(seconds)
-        rows.append({"buses": n_buses, "limits": width, "load_avg": os.getloadavg()[0],
-                     "s": median, "us/bus-limit": median / (n_buses * width) * 1e6,
-                     "nonzero": float((found != 0).mean())})
+        started = time.perf_counter()
+        subtrees = Subtrees(reduced)
+        subtrees.local_node  # noqa: B018 (built once per problem, cached: timed apart)
+        setup = time.perf_counter() - started
+        row = {"buses": n_buses, "limits": width, "subtrees": subtrees.count,
+               "load_avg": os.getloadavg()[0], "setup s": setup}
+        found = {}
+        for label, by in (("whole tree", None), ("per subtree", subtrees)):
+            seconds = []
+            for _ in range(repeats):
+                started = time.perf_counter()
+                found[label] = limit_sensitivities(reduced, factor, index, by)
+                seconds.append(time.perf_counter() - started)
+            median = statistics.median(seconds)
+            row[f"{label} s"] = median
+            row[f"{label} us/bus-limit"] = median / (n_buses * width) * 1e6
+        row["nonzero"] = float((found["whole tree"] != 0).mean())
+        row["difference"] = float(np.abs(found["per subtree"] - found["whole tree"]).max())
+        rows.append(row)
     print_table(f"Limits' sensitivities, {N_STEPS} steps, median of {repeats}", rows,
-                ["buses", "limits", "load_avg", "s", "us/bus-limit", "nonzero"])
+                list(rows[0]))
     return rows
 
 
@@ -156,7 +168,7 @@ def main() -> None:
     parser.add_argument("--sensitivities", action="store_true")
     args = parser.parse_args()
     if args.sensitivities:
-        rows = sensitivity_rows((1000, 2000) if args.quick else (1000, 2000, 5000),
+        rows = sensitivity_rows((1000, 2000) if args.quick else (1000, 2000, 5000, 10000),
                                 args.repeats or 3)
         if args.json is not None:
             write_rows(rows, args.json)
