@@ -162,10 +162,11 @@ class _SwitchSplit:
         return self.rest @ v + self.difference.T @ (self.series @ (self.difference @ v))
 
 
-def _tree_solver(feeder, scaled):
-    """The block-tree elimination of ``scaled`` (:mod:`networks.threephase.tree_solve`), or
-    ``None`` where the admittance does not have the tree's structure."""
-
+def tree_structure(feeder) -> tuple | None:
+    """The bus tree as block elimination takes it: ``(bus_of_node (K,), slot_of_node (K,),
+    parent (B,), depth (B,), width)``, buses in breadth-first order from the source (``parent``
+    ``-1`` at the root), each node's slot among its bus's nodes and the most nodes of a bus;
+    ``None`` where the branches do not form a tree over the buses."""
     order, parent_of, _groups, nodes_of = _tree(feeder)
     if len(order) != feeder.n_buses:
         return None
@@ -181,8 +182,17 @@ def _tree_solver(feeder, scaled):
         bus_of_node[nodes] = position[bus]
         slot_of_node[nodes] = np.arange(len(nodes))
         width = max(width, len(nodes))
+    return bus_of_node, slot_of_node, parent, depth, width
+
+
+def _tree_solver(feeder, scaled):
+    """The block-tree elimination of ``scaled`` (:mod:`networks.threephase.tree_solve`), or
+    ``None`` where the admittance does not have the tree's structure."""
+    structure = tree_structure(feeder)
+    if structure is None:
+        return None
     try:
-        return BlockTreeSolver(scaled, bus_of_node, slot_of_node, parent, depth, width)
+        return BlockTreeSolver(scaled, *structure)
     except (ValueError, np.linalg.LinAlgError):
         return None
 

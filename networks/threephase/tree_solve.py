@@ -37,6 +37,39 @@ EXPLICIT_LIMIT = 2e6
 :meth:`BlockTreeSolver._explicit_operators`); above it the level passes run."""
 
 
+def tree_blocks(y: sp.spmatrix, bus_of_node: np.ndarray, slot_of_node: np.ndarray,
+                parent: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The blocks of a tree-structured ``y`` ``(K, K)``: ``d`` ``(B, W, W)`` each bus's own
+    (unused slots padded with an identity), ``u`` ``(B, W, W)`` ``y[child, parent]`` and ``lo``
+    ``(B, W, W)`` ``y[parent, child]``, both indexed by the child (zero at the root).
+
+    Raises
+    ------
+    ValueError
+        ``y`` couples two buses that are not parent and child.
+    """
+    coo = y.tocoo()
+    n_bus, w = parent.shape[0], int(width)
+    br, bc = bus_of_node[coo.row], bus_of_node[coo.col]
+    sr, sc = slot_of_node[coo.row], slot_of_node[coo.col]
+    same = br == bc
+    up = (~same) & (parent[br] == bc)  # row child, column parent
+    down = (~same) & (parent[bc] == br)  # row parent, column child
+    if not (same | up | down).all():
+        raise ValueError("the admittance couples buses that are not parent and child")
+    d = np.zeros((n_bus, w, w), dtype=complex)
+    u = np.zeros((n_bus, w, w), dtype=complex)
+    lo = np.zeros((n_bus, w, w), dtype=complex)
+    np.add.at(d, (br[same], sr[same], sc[same]), coo.data[same])
+    np.add.at(u, (br[up], sr[up], sc[up]), coo.data[up])
+    np.add.at(lo, (bc[down], sr[down], sc[down]), coo.data[down])
+    used = np.zeros((n_bus, w), dtype=bool)
+    used[bus_of_node, slot_of_node] = True
+    pad = np.flatnonzero(~used.ravel())
+    d.reshape(n_bus, w * w)[pad // w, (pad % w) * (w + 1)] = 1.0
+    return d, u, lo
+
+
 class BlockTreeSolver:
     """Factorisation of a tree-structured ``Y`` for repeated multi-RHS solves."""
 
@@ -50,29 +83,12 @@ class BlockTreeSolver:
         ValueError
             ``y`` couples two buses that are not parent and child.
         """
-        coo = y.tocoo()
         n_bus = parent.shape[0]
         w = int(width)
         self.k = y.shape[0]
         self.n_bus, self.width = n_bus, w
         self.bus_of_node, self.slot_of_node = bus_of_node, slot_of_node
-        br, bc = bus_of_node[coo.row], bus_of_node[coo.col]
-        sr, sc = slot_of_node[coo.row], slot_of_node[coo.col]
-        same = br == bc
-        up = (~same) & (parent[br] == bc)  # row child, column parent
-        down = (~same) & (parent[bc] == br)  # row parent, column child
-        if not (same | up | down).all():
-            raise ValueError("the admittance couples buses that are not parent and child")
-        d = np.zeros((n_bus, w, w), dtype=complex)
-        u = np.zeros((n_bus, w, w), dtype=complex)  # Y[child, parent], indexed by child
-        lo = np.zeros((n_bus, w, w), dtype=complex)  # Y[parent, child], indexed by child
-        np.add.at(d, (br[same], sr[same], sc[same]), coo.data[same])
-        np.add.at(u, (br[up], sr[up], sc[up]), coo.data[up])
-        np.add.at(lo, (bc[down], sr[down], sc[down]), coo.data[down])
-        used = np.zeros((n_bus, w), dtype=bool)
-        used[bus_of_node, slot_of_node] = True
-        pad = np.flatnonzero(~used.ravel())
-        d.reshape(n_bus, w * w)[pad // w, (pad % w) * (w + 1)] = 1.0
+        d, u, lo = tree_blocks(y, bus_of_node, slot_of_node, parent, w)
         self.parent = parent
         levels = []
         for level in range(int(depth.max()), 0, -1):
