@@ -6,6 +6,7 @@ import numpy as np
 
 from hybrid.ensemble import Ensemble
 from hybrid.problem import BusEnsemble, HybridProblem
+from hybrid.problem.three_phase import PhaseEnsemble, ThreePhaseProblem
 from networks.feeder import Feeder
 
 
@@ -77,3 +78,17 @@ def ieee33_evening(v_min_pu: float = 0.92, first: int = 69, last: int = 80, **ch
 
     day = standard_problem(load("ieee33"), n_steps=96, v_min_pu=v_min_pu)
     return window_of(day, first, last, **changes)
+
+
+def three_phase_problem(feeder, placements, n_steps: int = 4, n_devices: float = 50.0,
+                        base_scale: float = 0.6, **kwargs):
+    """A :class:`hybrid.problem.three_phase.ThreePhaseProblem` on a three-phase ``feeder``: one
+    cycle-chain ensemble per ``(bus, phase)`` of ``placements``, the feeder's own loads at
+    ``base_scale`` of nominal at every step."""
+    chain = cycle_chain()
+    ensembles = [PhaseEnsemble(f"e{i}_{bus}_{phase}", bus, chain, n_devices, phase=phase)
+                 for i, (bus, phase) in enumerate(placements)]
+    base_p = np.tile(base_scale * feeder.loads.p_mw, (n_steps, 1))
+    base_q = np.tile(base_scale * feeder.loads.q_mvar, (n_steps, 1))
+    return ThreePhaseProblem(feeder, ensembles, 15.0, price_curve(n_steps), base_p, base_q,
+                             **kwargs)

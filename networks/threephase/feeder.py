@@ -33,6 +33,7 @@ model's power at ``v_min_pu`` below it (and at ``v_max_pu`` above), as OpenDSS d
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -59,6 +60,10 @@ class Element:
     """Lines: ``(n, n)`` series impedance of the whole length, ohm (Kron-reduced)."""
     y_shunt_s: np.ndarray | None = None
     """Lines: ``(n, n)`` total shunt admittance, S (half at each end)."""
+    i_max_a: float = math.inf
+    """Current rating of each phase conductor, A (``inf``: the source gives none): OpenDSS's
+    ``normamps`` of a line where its definition or its line code's sets it, pandapower's
+    ``max_i_ka`` times ``parallel``."""
 
     @property
     def n_terminal(self) -> int:

@@ -332,8 +332,32 @@ def _line(reader: _Reader, element: str, buses, nodes, phases) -> Element:
     z = (r + 1j * x) * length
     y_sh = 1j * 2 * math.pi * reader.f_hz * c_nf * 1e-9 * length
     kind = "switch" if dss.Lines.IsSwitch() else "line"
+    code = dss.Lines.LineCode()
+    rating = dss.Lines.NormAmps()
+    explicit = _sets(reader.path, element, "normamps") or (
+        bool(code) and _sets(reader.path, f"LineCode.{code}", "normamps"))
     return Element(element, kind, buses, nodes, phases, line_yprim(z, y_sh),
-                   z_ohm=z, y_shunt_s=y_sh)
+                   z_ohm=z, y_shunt_s=y_sh,
+                   i_max_a=float(rating) if explicit and rating > 0 else math.inf)
+
+
+def _sets(path: Path, element: str, prop: str) -> bool:
+    """Whether the definition of ``element`` (its ``New`` line and the ``~`` lines after it)
+    sets ``prop``: OpenDSS gives every line a ``normamps`` (400 A by default), a rating only
+    where the file writes one."""
+    where = defining_line(path, element)
+    file, _, number = where.rpartition(":")
+    if not number.isdigit():
+        return False
+    pattern = re.compile(rf"\b{re.escape(prop)}\s*=", re.IGNORECASE)
+    with open(file, encoding="utf-8", errors="replace") as handle:
+        lines = handle.read().splitlines()[int(number) - 1:]
+    for k, text in enumerate(lines):
+        if k and not text.lstrip().startswith("~"):
+            return False
+        if pattern.search(text.split("!", 1)[0]):
+            return True
+    return False
 
 
 def _transformer(reader: _Reader, element: str, kind: str,

@@ -57,6 +57,13 @@ def _value(row, column: str, default: float) -> float:
     return default if math.isnan(value) else value
 
 
+def _rating_a(line) -> float:
+    """A line's per-conductor rating, A: ``max_i_ka`` times ``parallel`` (``inf`` where the
+    net gives none, zero or NaN)."""
+    value = _value(line, "max_i_ka", math.inf) * float(line["parallel"]) * 1e3
+    return value if value > 0 else math.inf
+
+
 def _live(table):
     return table[table["in_service"].astype(bool)] if len(table) else table
 
@@ -101,7 +108,7 @@ def from_pandapower_3ph(net, name: str | None = None) -> ThreePhaseFeeder:
         elements.append(Element(
             f"line {index}", "line", (str(int(line["from_bus"])), str(int(line["to_bus"]))),
             np.r_[nodes_of(line["from_bus"]), nodes_of(line["to_bus"])], phases,
-            line_yprim(z, y), z_ohm=z, y_shunt_s=y))
+            line_yprim(z, y), z_ohm=z, y_shunt_s=y, i_max_a=_rating_a(line)))
     for index, trafo in _live(net.trafo).iterrows() if "trafo" in net else []:
         elements.extend(_trafo(where, index, trafo, nodes_of, net))
     grid = grids.iloc[0]

@@ -1,0 +1,339 @@
+"""The three-phase problem: Markov ensembles on the phases of an unbalanced feeder.
+
+A :class:`ThreePhaseProblem` is the unbalanced counterpart of
+:class:`hybrid.problem.HybridProblem`: the feeder is a
+:class:`networks.threephase.ThreePhaseFeeder` (nodes ``(bus, phase)``, phases 1-3 as OpenDSS
+numbers them), each ensemble sits on a phase or a phase connection of a bus
+(:class:`PhaseEnsemble`), the feeder's own loads are given per load entry and step, and the
+limits are per node (voltage magnitude), per bus (the voltage unbalance factor) and per phase
+conductor (current ratings).
+
+Connections (:data:`PHASE_CONNECTIONS`): ``"a"``, ``"b"``, ``"c"`` a wye load of that phase to
+neutral (ground); ``"ab"``, ``"bc"``, ``"ca"`` a delta load between two phases; ``"abc"`` three
+wye entries of a third each. :attr:`ThreePhaseProblem.ensemble_entries` is the one mapping of
+ensemble consumptions to constant-power load entries that both solvers use.
+
+Units: MW and Mvar (three-phase totals at the source, per entry at the loads), kW per device
+inside an ensemble, money per MWh, voltages in pu of each node's line-to-neutral base, the
+voltage unbalance factor ``|V2| / |V1|`` as a fraction (0.02 for 2 %), currents in A.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hybrid.ensemble import as_finite_array
+from hybrid.errors import InputError
+from hybrid.problem.feeder import BusEnsemble, Mode, crossed_limits
+from networks.threephase.feeder import PhaseLoads, ThreePhaseFeeder
+
+PHASE_CONNECTIONS = ("a", "b", "c", "ab", "bc", "ca", "abc")
+"""The connections of an ensemble: one phase to neutral, a phase pair, or all three phases."""
+
+PHASE_NUMBER = {"a": 1, "b": 2, "c": 3}
+"""Phase letter -> the feeder's phase number (OpenDSS's 1-3)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseEnsemble(BusEnsemble):
+    """An ensemble of identical devices on one phase connection of a three-phase feeder's bus.
+
+    The fields of :class:`hybrid.problem.BusEnsemble`, with ``bus`` the three-phase feeder's
+    bus name (as ``feeder.bus_phases`` spells it, compared without case), plus ``phase``, one of
+    :data:`PHASE_CONNECTIONS` (keyword only).
+    """
+
+    bus: str
+    phase: str = field(kw_only=True)
+
+    @property
+    def phase_numbers(self) -> tuple[int, ...]:
+        """The feeder phases (1-3) the devices connect to."""
+        return tuple(PHASE_NUMBER[letter] for letter in self.phase)
+
+
+@dataclass(frozen=True, eq=False)
+class EnsembleEntries:
+    """The ensembles as constant-power load entries.
+
+    ``loads`` holds one entry per ensemble and connected phase (wye) or phase pair (delta),
+    ``p_mw`` the share of one MW of the ensemble's consumption that entry draws and ``q_mvar``
+    its reactive power at the ensemble's power factor; ensemble consumptions ``y (C, T)`` MW
+    give entry powers ``y[entry_ensemble] * entry_share`` ``(E, T)``.
+    """
+
+    loads: PhaseLoads
+    entry_ensemble: np.ndarray
+    """``(E,)`` index of each entry's ensemble in ``problem.ensembles``."""
+    entry_share: np.ndarray
+    """``(E,)`` share of its ensemble's power (1 for one phase or a pair, 1/3 for ``abc``)."""
+
+    @property
+    def n_entries(self) -> int:
+        return int(self.entry_ensemble.shape[0])
+
+    def powers(self, y_mw: np.ndarray, q_per_p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(E, T)`` entry ``p_mw``, ``q_mvar`` of ensemble consumptions ``y_mw (C, T)``, each
+        ensemble's reactive power ``q_per_p (C,)`` times its active power."""
+        y_mw = np.atleast_2d(np.asarray(y_mw, dtype=float))
+        p = y_mw[self.entry_ensemble] * self.entry_share[:, None]
+        return p, p * np.asarray(q_per_p, dtype=float)[self.entry_ensemble][:, None]
+
+
+@dataclass(eq=False)
+class ThreePhaseProblem:
+    """Everything the three-phase NLP needs, validated on construction.
+
+    Parameters
+    ----------
+    feeder:
+        The radial three-phase feeder.
+    ensembles:
+        The controllable Markov ensembles, each on a phase connection of a bus.
+    step_minutes:
+        Length of one step.
+    price_per_mwh:
+        ``(T,)`` energy price at the source during steps ``k = 1..T``.
+    base_p_mw, base_q_mvar:
+        ``(T, m)`` the feeder's own loads per step and entry of ``feeder.loads`` (its nominal
+        power at that step; each entry keeps its load model: ``S(v)`` scales with it).
+    v_min_pu, v_max_pu:
+        Voltage magnitude limits on the nodes' line-to-neutral bases: a number for every node
+        or ``(K,)`` per node (``feeder.bus_phases`` order). The source bus's nodes are held by
+        the source and not limited.
+    vuf_max:
+        Largest voltage unbalance factor ``|V2| / |V1|`` (a fraction, e.g. 0.02) at the buses
+        ``vuf_buses`` (three-phase buses only), or ``None``: no limit.
+    current_limits:
+        Enforce the feeder's per-conductor ratings (``Element.i_max_a``) where finite.
+    mode, request_mw, deviation_penalty_per_mwh, start_hour, name:
+        As in :class:`hybrid.problem.HybridProblem`; the request is on the active power the
+        source delivers (three phases), MW.
+    """
+
+    feeder: ThreePhaseFeeder
+    ensembles: list[PhaseEnsemble]
+    step_minutes: float
+    price_per_mwh: np.ndarray
+    base_p_mw: np.ndarray
+    base_q_mvar: np.ndarray
+    v_min_pu: float | np.ndarray = 0.9
+    v_max_pu: float | np.ndarray = 1.1
+    vuf_max: float | None = None
+    vuf_buses: tuple[str, ...] = ()
+    current_limits: bool = True
+    mode: Mode = "price"
+    request_mw: np.ndarray | None = None
+    deviation_penalty_per_mwh: float | None = None
+    start_hour: float = 0.0
+    name: str = "problem"
+    v_margin_pu: None = None
+    """No risk margins on three phases (always ``None``; read by shared code)."""
+    devices: tuple = ()
+    """No devices besides the ensembles on three phases (always empty)."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.feeder, ThreePhaseFeeder):
+            raise InputError(f"feeder: expected a ThreePhaseFeeder, got "
+                             f"{type(self.feeder).__name__}")
+        if not (np.isfinite(self.step_minutes) and self.step_minutes > 0):
+            raise InputError(f"step_minutes: expected a positive number, got {self.step_minutes}")
+        if not (np.isfinite(self.start_hour) and 0 <= self.start_hour < 24):
+            raise InputError(f"start_hour: expected hours in [0, 24), got {self.start_hour}")
+        self.price_per_mwh = as_finite_array("price_per_mwh", self.price_per_mwh, ndim=1)
+        if self.n_steps == 0:
+            raise InputError("price_per_mwh: expected at least one step")
+        m = self.feeder.loads.n_entries
+        for key in ("base_p_mw", "base_q_mvar"):
+            array = as_finite_array(key, getattr(self, key), ndim=2)
+            if array.shape != (self.n_steps, m):
+                raise InputError(f"{key}: expected shape (T={self.n_steps}, load entries={m}) "
+                                 f"in the order of feeder.loads, got {array.shape}")
+            setattr(self, key, array)
+        self.v_min_pu = self._node_limit("v_min_pu", self.v_min_pu)
+        self.v_max_pu = self._node_limit("v_max_pu", self.v_max_pu)
+        k = crossed_limits(self.v_min_pu, self.v_max_pu)
+        if k is not None:
+            bus, phase = self.feeder.bus_phases[k]
+            raise InputError(f"voltage limits at bus {bus} phase {phase}: v_min_pu "
+                             f"{self.v_min_pu[k]} >= v_max_pu {self.v_max_pu[k]}")
+        self._check_vuf()
+        self._check_ensembles()
+        self._check_mode()
+
+    # ---- sizes --------------------------------------------------------------------------------
+    @property
+    def n_steps(self) -> int:
+        """Number of steps ``T``."""
+        return int(self.price_per_mwh.shape[0])
+
+    @property
+    def step_hours(self) -> float:
+        """Step length in hours."""
+        return self.step_minutes / 60.0
+
+    @property
+    def requested_steps(self) -> np.ndarray:
+        """0-based steps with a request (demand-response mode; empty in price mode)."""
+        if self.mode != "demand_response":
+            return np.zeros(0, dtype=int)
+        return np.flatnonzero(~np.isnan(self.request_mw))
+
+    @property
+    def limited_nodes(self) -> np.ndarray:
+        """``(K,)`` bool: the nodes whose voltage is limited (every node but the source's)."""
+        keep = np.ones(self.feeder.n_nodes, dtype=bool)
+        keep[self.feeder.source_nodes] = False
+        return keep
+
+    @property
+    def vuf_bus_nodes(self) -> np.ndarray:
+        """``(B, 3)`` nodes of phases 1-3 of each bus of ``vuf_buses``."""
+        return np.array([[self.feeder.node(bus, p) for p in (1, 2, 3)] for bus in self.vuf_buses],
+                        dtype=int).reshape(-1, 3)
+
+    @property
+    def q_per_p(self) -> np.ndarray:
+        """``(C,)`` reactive per active power of each ensemble."""
+        return np.array([item.q_per_p for item in self.ensembles])
+
+    # ---- the one mapping of ensembles to load entries ----------------------------------------
+    @property
+    def ensemble_entries(self) -> EnsembleEntries:
+        """The ensembles as constant-power load entries (see :class:`EnsembleEntries`)."""
+        cached = self.__dict__.get("_entries")
+        if cached is None:
+            cached = _entries(self.feeder, self.ensembles)
+            self.__dict__["_entries"] = cached
+        return cached
+
+    # ---- validation ---------------------------------------------------------------------------
+    def _node_limit(self, key: str, value) -> np.ndarray:
+        k = self.feeder.n_nodes
+        array = as_finite_array(key, value)
+        if array.ndim == 0:
+            array = np.full(k, float(array))
+        if array.shape != (k,):
+            raise InputError(f"{key}: expected a number or shape ({k},) per node "
+                             f"(feeder.bus_phases), got {array.shape}")
+        if (array <= 0).any():
+            bus, phase = self.feeder.bus_phases[int(np.flatnonzero(array <= 0)[0])]
+            raise InputError(f"{key}: must be positive, at bus {bus} phase {phase}")
+        return array
+
+    def _check_vuf(self) -> None:
+        self.vuf_buses = tuple(str(bus) for bus in self.vuf_buses)
+        if self.vuf_max is None:
+            if self.vuf_buses:
+                raise InputError("vuf_buses: given without vuf_max")
+            return
+        if not (np.isfinite(self.vuf_max) and 0 < self.vuf_max < 1):
+            raise InputError(f"vuf_max: expected a fraction in (0, 1), got {self.vuf_max}")
+        if not self.vuf_buses:
+            raise InputError("vuf_max: name the buses it holds at (vuf_buses)")
+        for bus in self.vuf_buses:
+            phases = self._phases_of(bus, "vuf_buses")
+            if phases != (1, 2, 3):
+                raise InputError(f"vuf_buses: bus {bus} has phases {phases}; the unbalance "
+                                 "factor needs all three phases")
+
+    def _phases_of(self, bus: str, key: str) -> tuple[int, ...]:
+        phases = tuple(sorted(p for b, p in self.feeder.bus_phases
+                              if b.lower() == str(bus).lower()))
+        if not phases:
+            raise InputError(f"{key}: bus {bus} does not exist on feeder {self.feeder.name!r}")
+        return phases
+
+    def _check_ensembles(self) -> None:
+        self.ensembles = list(self.ensembles)
+        names = [item.name for item in self.ensembles]
+        repeated = sorted({name for name in names if names.count(name) > 1})
+        if repeated:
+            raise InputError(f"ensembles: names must be unique, repeated: {repeated}")
+        for item in self.ensembles:
+            if not isinstance(item, PhaseEnsemble):
+                raise InputError(f"ensemble {item.name!r}: expected a PhaseEnsemble (a bus "
+                                 "name and a phase)")
+            if item.phase not in PHASE_CONNECTIONS:
+                raise InputError(f"ensemble {item.name!r} at bus {item.bus}: phase "
+                                 f"{item.phase!r} is not one of {', '.join(PHASE_CONNECTIONS)}")
+            phases = self._phases_of(item.bus, f"ensemble {item.name!r}")
+            missing = [letter for letter in item.phase if PHASE_NUMBER[letter] not in phases]
+            if missing:
+                have = "".join("abc"[p - 1] for p in phases)
+                raise InputError(f"ensemble {item.name!r}: bus {item.bus} has no phase "
+                                 f"{', '.join(missing)} (it has {have or 'none'})")
+            _check_device_fields(item, self.n_steps)
+
+    def _check_mode(self) -> None:
+        if self.mode not in ("price", "demand_response"):
+            raise InputError(f"mode: expected 'price' or 'demand_response', got {self.mode!r}")
+        if self.mode == "price":
+            return
+        if self.request_mw is None:
+            raise InputError("request_mw: required in demand_response mode")
+        request = np.asarray(self.request_mw, dtype=float)
+        if request.shape != (self.n_steps,):
+            raise InputError(f"request_mw: expected shape ({self.n_steps},), got {request.shape}")
+        if np.isinf(request).any():
+            raise InputError(f"request_mw: inf at step {int(np.flatnonzero(np.isinf(request))[0])}")
+        if np.isnan(request).all():
+            raise InputError("request_mw: every step is NaN (free); request at least one step")
+        self.request_mw = request
+        penalty = self.deviation_penalty_per_mwh
+        if penalty is not None and not (np.isfinite(penalty) and penalty > 0):
+            raise InputError(
+                f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")
+
+
+def _check_device_fields(item: PhaseEnsemble, n_steps: int) -> None:
+    """The checks of a balanced problem's ensemble: horizon, count, power factor, weight."""
+    horizon = item.ensemble.horizon
+    if horizon is not None and horizon != n_steps:
+        raise InputError(f"ensemble {item.name!r}: its natural dynamics are given for "
+                         f"{horizon} steps, but the problem has {n_steps}")
+    if not (np.isfinite(item.n_devices) and item.n_devices >= 0):
+        raise InputError(f"ensemble {item.name!r}: n_devices must be a non-negative number, "
+                         f"got {item.n_devices}")
+    if not (0 < item.power_factor <= 1):
+        raise InputError(f"ensemble {item.name!r}: power_factor must be in (0, 1], "
+                         f"got {item.power_factor}")
+    if not (np.isfinite(item.welfare_weight_per_nat) and item.welfare_weight_per_nat > 0):
+        raise InputError(f"ensemble {item.name!r}: welfare_weight_per_nat must be positive, "
+                         f"got {item.welfare_weight_per_nat}")
+
+
+def _entries(feeder: ThreePhaseFeeder, ensembles: list[PhaseEnsemble]) -> EnsembleEntries:
+    """One constant-power entry per ensemble and connected phase or phase pair."""
+    names, node_a, node_b, share, owner, q_per_p, base = [], [], [], [], [], [], []
+    for c, item in enumerate(ensembles):
+        phases = item.phase_numbers
+        if len(phases) == 2:  # delta: between the pair
+            a, b = (feeder.node(item.bus, p) for p in phases)
+            groups = [(a, b, 1.0, feeder.v_base_kv[a] * math.sqrt(3.0))]
+        else:  # wye: each phase to ground
+            groups = [(feeder.node(item.bus, p), -1, 1.0 / len(phases), 0.0) for p in phases]
+        for a, b, s, vb in groups:
+            names.append(f"{item.name}.{item.phase}" if b >= 0
+                         else f"{item.name}.{'abc'[feeder.bus_phases[a][1] - 1]}")
+            node_a.append(a)
+            node_b.append(b)
+            share.append(s)
+            owner.append(c)
+            q_per_p.append(item.q_per_p)
+            base.append(vb if b >= 0 else feeder.v_base_kv[a])
+    e = len(names)
+    share_arr = np.asarray(share, dtype=float)
+    constant_power = np.tile([0.0, 0.0, 1.0], (e, 1))
+    loads = PhaseLoads(
+        names=tuple(names), node_a=np.asarray(node_a, dtype=int),
+        node_b=np.asarray(node_b, dtype=int), p_mw=share_arr,
+        q_mvar=share_arr * np.asarray(q_per_p, dtype=float),
+        v_base_kv=np.asarray(base, dtype=float), coef_p=constant_power,
+        exp_p=np.tile([2.0, 1.0, 0.0], (e, 1)), coef_q=constant_power.copy(),
+        exp_q=np.tile([2.0, 1.0, 0.0], (e, 1)), v_min_pu=np.zeros(e), v_max_pu=np.full(e, np.inf),
+        z_outside=np.zeros(e, dtype=bool), shape=(None,) * e)
+    return EnsembleEntries(loads, np.asarray(owner, dtype=int), share_arr)
