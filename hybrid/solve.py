@@ -26,14 +26,17 @@ margins); every other problem by the solve chain :func:`hybrid.solver.chain.solv
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable, Sequence
+from functools import singledispatch
 
 from hybrid.errors import InputError
 from hybrid.operation.risk import solve_risk_limited
 from hybrid.options import HybridOptions
 from hybrid.parallel import cluster_map, run_all
 from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.problem.three_phase import ThreePhaseProblem, entry_voltages_pu, load_regime
 from hybrid.results import HybridResult, NetworkResult, worst_status
 from hybrid.solver.backend import Progress, backend
 from hybrid.solver.chain import choose_method, current_limits_could_bind, solve_verified
@@ -45,6 +48,7 @@ __all__ = ["choose_method", "current_limits_could_bind", "solve_all", "solve_hyb
            "solve_network", "solve_verified"]
 
 
+@singledispatch
 def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
                  extra: Sequence = (), progress: Progress | None = None) -> HybridResult:
     """Solve ``problem`` and return its verified result (never raises for a failed solve:
@@ -57,6 +61,31 @@ def solve_hybrid(problem: HybridProblem, options: HybridOptions | None = None,
     if problem.violation_probability is not None and problem.v_margin_pu is None:
         return solve_risk_limited(problem, options, extra, progress)
     return solve_verified(problem, options, extra, progress)
+
+
+MAX_REGIME_ROUNDS = 4
+"""Solves of a three-phase problem at most, each with the switching loads' regimes of the
+last one's solution (:attr:`ThreePhaseProblem.load_regime`)."""
+
+
+@solve_hybrid.register(ThreePhaseProblem)
+def solve_three_phase(problem: ThreePhaseProblem, options: HybridOptions | None = None,
+                      extra: Sequence = (), progress: Progress | None = None) -> HybridResult:
+    """A three-phase problem through the solve chain, re-solved while a switching load entry
+    (OpenDSS's models 1 and 5) ends on another side of its band than its regime assumed
+    (the check ``load_band``), at most :data:`MAX_REGIME_ROUNDS` times;
+    ``solver_stats["regime_rounds"]`` says how many solves it took."""
+    result = solve_verified(problem, options, extra, progress)
+    rounds = 1
+    while (rounds < MAX_REGIME_ROUNDS and result.solved and "load_band" in result.checks
+           and not result.checks["load_band"].passed):
+        regime = load_regime(problem.feeder.loads, entry_voltages_pu(
+            problem.feeder, problem.feeder.loads, result.network.v))
+        problem = dataclasses.replace(problem, load_regime=regime)
+        result = solve_verified(problem, options, extra, progress)
+        rounds += 1
+    result.solver_stats["regime_rounds"] = rounds
+    return result
 
 
 def solve_all(jobs: Sequence[tuple[HybridProblem, HybridOptions]], scheduler: str | None = None,

@@ -19,7 +19,9 @@ from hybrid.model.components.feeders import FeederScope
 from hybrid.model.formulations import NetworkFormulation
 from hybrid.model.solution import Solution
 from hybrid.problem import HybridProblem, NetworkProblem, sum_by_bus
+from hybrid.problem.three_phase import ThreePhaseProblem
 from hybrid.results import Diagnosis, HybridResult, NetworkResult, violation_rows
+from hybrid.results.three_phase import ThreePhaseHybridResult
 from hybrid.status import SolveStatus
 
 SLACK_REPORT_TOLERANCE = 1e-7
@@ -165,3 +167,33 @@ def _network_part(diagnosis: Diagnosis, prefixes: tuple[str, ...]) -> Diagnosis:
     table = diagnosis.table
     rows = table[~table["limit"].astype(str).str.startswith(prefixes)]
     return Diagnosis(rows.reset_index(drop=True), diagnosis.status, diagnosis.objective)
+
+
+@read_result.register(ThreePhaseProblem)
+def read_three_phase_result(problem: ThreePhaseProblem, components: Sequence,
+                            solution: Solution, run: SolverRun) -> ThreePhaseHybridResult:
+    """The :class:`ThreePhaseHybridResult` of a three-phase ``solution``: the ensembles' draws
+    shared out to their entries (``problem.entry_powers``), the network at those loads."""
+    devices = read_devices(components, solution)
+    y_mw = (np.stack([d.p_mw for d in devices]) if devices
+            else np.zeros((0, problem.n_steps)))
+    p_entry, q_entry = problem.entry_powers(y_mw)
+    network = next(c for c in components if isinstance(c, NetworkFormulation))
+    feeder = problem.feeder
+    ratings = np.array([element.i_max_a for element in feeder.branches
+                        for c in range(element.n_terminal) if element.nodes[c] >= 0])
+    return ThreePhaseHybridResult(
+        name=problem.name, status=run.status, return_status=run.return_status,
+        method=run.method, formulation=network.formulation, start=run.start, mode=problem.mode,
+        feeder=feeder, network=network.read(solution, p_entry, q_entry), device_results=devices,
+        objective=float(sum(run.objective_terms[name] for name in run.included)),
+        objective_terms=dict(run.objective_terms), step_minutes=problem.step_minutes,
+        start_hour=problem.start_hour, price_per_mwh=problem.price_per_mwh,
+        request_mw=problem.request_mw if problem.mode == "demand_response" else None,
+        deviation_penalty_per_mwh=problem.deviation_penalty_per_mwh,
+        v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
+        i_max_pu=None, iterations=run.iterations, timings=run.timings,
+        solver_stats=run.solver_stats, diagnosis=run.diagnosis,
+        vuf_max=problem.vuf_max, vuf_buses=problem.vuf_buses,
+        i_max_a=ratings if problem.current_limits else np.full(ratings.size, np.inf),
+        limited=problem.limited_nodes, all_loads=problem.all_loads)

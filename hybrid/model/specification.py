@@ -16,8 +16,10 @@ from hybrid.model.builder import BuiltModel, ModelBuilder
 from hybrid.model.components.feeders import FeederScope, NetworkRequest
 from hybrid.model.components.markov import MarkovEnsembleBlock
 from hybrid.model.components.substation import ImportRequest, SubstationEnergy
-from hybrid.model.formulations import network
+from hybrid.model.components.three_phase import PhaseEnsembleBlock, SourceRequest
+from hybrid.model.formulations import network, three_phase_form
 from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.problem.three_phase import ThreePhaseProblem
 
 Extra = Callable[[ModelBuilder], None]
 """An extra-constraint hook: called with the builder after every component has been built
@@ -75,3 +77,19 @@ def network_specification(network: NetworkProblem, formulation: str = "exact",
               for i, problem in enumerate(network.feeders)]
     return [*scopes, NetworkRequest(network),
             *(item if hasattr(item, "build") else Hook(item) for item in extra)]
+
+
+@specification.register(ThreePhaseProblem)
+def three_phase_specification(problem: ThreePhaseProblem, formulation: str = "exact",
+                              extra: Sequence = ()) -> list:
+    """The components of a three-phase ``problem``, in build order: its ensembles on their
+    phases, the feeder in the three-phase form of ``formulation``
+    (:func:`hybrid.model.formulations.three_phase_form`), the energy at the source, the
+    request."""
+    return [
+        *(PhaseEnsembleBlock(problem, item) for item in problem.ensembles),
+        three_phase_form(formulation)(problem),
+        SubstationEnergy(problem),
+        *([SourceRequest(problem)] if problem.mode == "demand_response" else []),
+        *(item if hasattr(item, "build") else Hook(item) for item in extra),
+    ]

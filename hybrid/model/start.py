@@ -17,6 +17,7 @@ from hybrid.model.builder import BuiltModel
 from hybrid.model.components.base import StartPoint
 from hybrid.model.components.feeders import FeederScope
 from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.problem.three_phase import ThreePhaseProblem
 
 STRATEGIES = ("warm", "cold")
 
@@ -58,3 +59,18 @@ def network_start_values(network: NetworkProblem, components: Sequence, strategy
             own = start_values(component.problem, component.components, strategy)
             values.update({component.prefix + name: value for name, value in own.items()})
     return values
+
+
+@start_values.register(ThreePhaseProblem)
+def three_phase_start_values(problem: ThreePhaseProblem, components: Sequence, strategy: str
+                             ) -> dict[str, np.ndarray]:
+    """Start values of a three-phase problem: the start point's loads are the ensembles'
+    draws ``(T, C)`` MW (the network's start adds the feeder's own loads per entry)."""
+    check_strategy(strategy)
+    shape = (problem.n_steps, len(problem.ensembles))
+    point = StartPoint(problem, strategy, p_mw=np.zeros(shape), q_mvar=np.zeros(shape))
+    for component in components:
+        start = getattr(component, "start", None)
+        if start is not None:
+            start(point)
+    return point.values

@@ -20,6 +20,7 @@ voltage unbalance factor ``|V2| / |V1|`` as a fraction (0.02 for 2 %), currents 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -28,7 +29,9 @@ import numpy as np
 from hybrid.ensemble import as_finite_array
 from hybrid.errors import InputError
 from hybrid.problem.feeder import BusEnsemble, Mode, crossed_limits
+from networks.errors import PowerFlowError
 from networks.threephase.feeder import PhaseLoads, ThreePhaseFeeder
+from networks.threephase.power_flow import power_flow_3ph
 
 PHASE_CONNECTIONS = ("a", "b", "c", "ab", "bc", "ca", "abc")
 """The connections of an ensemble: one phase to neutral, a phase pair, or all three phases."""
@@ -130,6 +133,15 @@ class ThreePhaseProblem:
     deviation_penalty_per_mwh: float | None = None
     start_hour: float = 0.0
     name: str = "problem"
+    load_regime: np.ndarray | None = None
+    """``(T, m)`` where each switching load entry of the feeder (OpenDSS's models 1 and 5,
+    ``feeder.loads.z_outside``) sits: -1 below its band (constant impedance drawing its
+    power at ``v_min_pu``), 0 inside (its own model), +1 above; ``None``: as the power flow
+    at the ensembles' natural consumption finds it (:func:`load_regime`). The NLP models each
+    entry in its regime; :func:`hybrid.solve.solve_hybrid` re-solves with the regimes of the
+    solution until they agree."""
+    violation_probability: None = None
+    """No risk-limited voltages on three phases (always ``None``; read by shared code)."""
     v_margin_pu: None = None
     """No risk margins on three phases (always ``None``; read by shared code)."""
     devices: tuple = ()
@@ -153,6 +165,12 @@ class ThreePhaseProblem:
                 raise InputError(f"{key}: expected shape (T={self.n_steps}, load entries={m}) "
                                  f"in the order of feeder.loads, got {array.shape}")
             setattr(self, key, array)
+        if self.load_regime is not None:
+            regime = np.asarray(self.load_regime)
+            if regime.shape != (self.n_steps, m) or not np.isin(regime, (-1, 0, 1)).all():
+                raise InputError(f"load_regime: expected -1, 0 or 1 of shape (T={self.n_steps}, "
+                                 f"load entries={m}), got shape {regime.shape}")
+            self.load_regime = regime.astype(int)
         self.v_min_pu = self._node_limit("v_min_pu", self.v_min_pu)
         self.v_max_pu = self._node_limit("v_max_pu", self.v_max_pu)
         k = crossed_limits(self.v_min_pu, self.v_max_pu)
@@ -209,6 +227,22 @@ class ThreePhaseProblem:
             cached = _entries(self.feeder, self.ensembles)
             self.__dict__["_entries"] = cached
         return cached
+
+    @property
+    def all_loads(self) -> PhaseLoads:
+        """The feeder's load entries followed by the ensembles' (``m + E`` entries)."""
+        cached = self.__dict__.get("_all_loads")
+        if cached is None:
+            cached = concat_loads(self.feeder.loads, self.ensemble_entries.loads)
+            self.__dict__["_all_loads"] = cached
+        return cached
+
+    def entry_powers(self, y_mw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(T, m + E)`` nominal ``p_mw``, ``q_mvar`` of every entry of :attr:`all_loads` at
+        ensemble consumptions ``y_mw (C, T)``: the base loads, then the ensembles' entries."""
+        p, q = self.ensemble_entries.powers(np.reshape(y_mw, (len(self.ensembles),
+                                                               self.n_steps)), self.q_per_p)
+        return np.hstack([self.base_p_mw, p.T]), np.hstack([self.base_q_mvar, q.T])
 
     # ---- validation ---------------------------------------------------------------------------
     def _node_limit(self, key: str, value) -> np.ndarray:
@@ -337,3 +371,67 @@ def _entries(feeder: ThreePhaseFeeder, ensembles: list[PhaseEnsemble]) -> Ensemb
         exp_q=np.tile([2.0, 1.0, 0.0], (e, 1)), v_min_pu=np.zeros(e), v_max_pu=np.full(e, np.inf),
         z_outside=np.zeros(e, dtype=bool), shape=(None,) * e)
     return EnsembleEntries(loads, np.asarray(owner, dtype=int), share_arr)
+
+
+def concat_loads(*parts: PhaseLoads) -> PhaseLoads:
+    """The load entries of ``parts`` one after the other."""
+    def cat(name):
+        return np.concatenate([getattr(part, name) for part in parts])
+    return PhaseLoads(
+        names=sum((tuple(part.names) for part in parts), ()), node_a=cat("node_a"),
+        node_b=cat("node_b"), p_mw=cat("p_mw"), q_mvar=cat("q_mvar"), v_base_kv=cat("v_base_kv"),
+        coef_p=cat("coef_p"), exp_p=cat("exp_p"), coef_q=cat("coef_q"), exp_q=cat("exp_q"),
+        v_min_pu=cat("v_min_pu"), v_max_pu=cat("v_max_pu"), z_outside=cat("z_outside"),
+        shape=sum((tuple(part.shape) if len(part.shape) == part.n_entries
+                   else (None,) * part.n_entries for part in parts), ()))
+
+
+def entry_power_flow(feeder: ThreePhaseFeeder, loads: PhaseLoads, p_mw: np.ndarray,
+                     q_mvar: np.ndarray) -> list:
+    """:func:`networks.threephase.power_flow_3ph` of ``feeder`` with the load entries ``loads``
+    at the nominal powers ``p_mw``, ``q_mvar`` ``(T, n)`` of each step (each entry keeps its load
+    model), one step at a time; a list of ``T`` one-step results (``None`` where it failed)."""
+    results = []
+    for t in range(np.shape(p_mw)[0]):
+        step = dataclasses.replace(feeder, loads=dataclasses.replace(
+            loads, p_mw=np.asarray(p_mw[t], float), q_mvar=np.asarray(q_mvar[t], float)))
+        try:
+            results.append(power_flow_3ph(step))
+        except PowerFlowError:
+            results.append(None)
+    return results
+
+
+def entry_voltages_pu(feeder: ThreePhaseFeeder, loads: PhaseLoads, v: np.ndarray) -> np.ndarray:
+    """``(T, n)`` the voltage across each load entry, pu of the entry's own base, at complex
+    node voltages ``v`` ``(T, K)`` V."""
+    v = np.atleast_2d(v)
+    across = v[:, loads.node_a] - np.where(loads.node_b >= 0, v[:, np.maximum(loads.node_b, 0)],
+                                           0.0)
+    return np.abs(across) / (loads.v_base_kv * 1e3)
+
+
+def load_regime(loads: PhaseLoads, v_entry_pu: np.ndarray) -> np.ndarray:
+    """``(T, n)`` -1 / 0 / +1: each switching entry below, inside or above its band at the
+    entry voltages ``v_entry_pu`` ``(T, n)`` (0 for the entries that do not switch)."""
+    below = loads.z_outside & (v_entry_pu < loads.v_min_pu)
+    above = loads.z_outside & (v_entry_pu > loads.v_max_pu)
+    return above.astype(int) - below.astype(int)
+
+
+def natural_regime(problem: ThreePhaseProblem) -> np.ndarray:
+    """``(T, m)`` the feeder's switching entries' regimes in the power flow at the base loads
+    and the ensembles' natural consumption (zeros where no entry switches)."""
+    m = problem.feeder.loads.n_entries
+    if not problem.feeder.loads.z_outside.any():
+        return np.zeros((problem.n_steps, m), dtype=int)
+    y = np.array([item.ensemble.natural_power(problem.n_steps) * item.n_devices / 1e3
+                  for item in problem.ensembles]).reshape(len(problem.ensembles), problem.n_steps)
+    p, q = problem.entry_powers(y)
+    regime = np.zeros((problem.n_steps, m), dtype=int)
+    for t, flow in enumerate(entry_power_flow(problem.feeder, problem.all_loads, p, q)):
+        if flow is not None:
+            regime[t] = load_regime(problem.feeder.loads,
+                                    entry_voltages_pu(problem.feeder, problem.feeder.loads,
+                                                      flow.v))[0]
+    return regime

@@ -78,6 +78,9 @@ class EnsembleResult:
     """``(T,)`` what all the devices would draw uncontrolled (``pbar`` from ``initial``), MW."""
     group: str = ""
     """The kind of device (a case file's ``[[ensembles]]`` entry); default the name."""
+    phase: str = ""
+    """On a three-phase feeder the phase connection (``"a"``, ``"ab"``, ``"abc"``, ...);
+    empty on a balanced one."""
 
     kind = "markov"
 
@@ -123,7 +126,10 @@ class Diagnosis:
     ``"request"``, ...), ``element`` (``"bus"``, ``"line"``, ``"trafo"``, ``"substation"``) and
     its pandapower ``index``, the ``bus`` it is at (a branch's child bus), ``step`` (1-based),
     ``limit_value``, ``reachable_value`` (the value at the least-violation point),
-    ``shortfall`` (by how much the limit is missed) and ``unit``.
+    ``shortfall`` (by how much the limit is missed) and ``unit``. On a three-phase feeder
+    ``bus`` is the bus's name and a ``phase`` column follows it (1-3; 0 for a bus's own limit,
+    the unbalance factor ``vuf_max``); ``element`` is ``"node"`` for a voltage limit (its
+    ``index`` the node's), the branch's name for a current limit.
     """
 
     table: pd.DataFrame
@@ -154,8 +160,10 @@ class Diagnosis:
     def violations(self) -> pd.DataFrame:
         """Voltage rows: ``step, bus, limit, limit_pu, reachable_v_pu, shortfall_pu``."""
         rows = self.of("v_min", "v_max")
+        phase = {"phase": rows["phase"].astype(int)} if "phase" in rows else {}
         return pd.DataFrame({
-            "step": rows["step"].astype(int), "bus": rows["bus"].astype(int),
+            "step": rows["step"].astype(int),
+            "bus": rows["bus"] if phase else rows["bus"].astype(int), **phase,
             "limit": rows["limit"], "limit_pu": rows["limit_value"].astype(float),
             "reachable_v_pu": rows["reachable_value"].astype(float),
             "shortfall_pu": rows["shortfall"].astype(float),
@@ -179,16 +187,28 @@ class Diagnosis:
         for limit, rows in self.table.groupby("limit", sort=False):
             worst = rows.loc[rows["shortfall"].idxmax()]
             steps = sorted(rows["step"].unique().tolist())
-            elements = sorted({f"{e} {int(i)}" for e, i in zip(rows["element"], rows["index"])})
+            elements = sorted(set(_labels(rows)))
             shown = ", ".join(elements[:12]) + (", ..." if len(elements) > 12 else "")
             what = LIMIT_WORDS.get(str(limit), f"element-steps cannot meet limit {limit}")
             parts.append(
                 f"{len(rows)} {what} ({shown}; steps {steps[0]}..{steps[-1]}); worst: "
-                f"{worst['element']} {int(worst['index'])} at step {int(worst['step'])} "
+                f"{_labels(worst.to_frame().T)[0]} at step {int(worst['step'])} "
                 f"reaches {worst['reachable_value']:.6g} {worst['unit']} against {limit} "
                 f"{worst['limit_value']:.6g} {worst['unit']} (short by "
                 f"{worst['shortfall']:.4g} {worst['unit']})")
         return "; ".join(parts)
+
+
+def _labels(rows: pd.DataFrame) -> list[str]:
+    """How the summary names each row's element: ``"bus 17"``, ``"line 5"``; on three phases
+    ``"bus 675 phase 2"`` (a node), ``"bus 675"`` (its unbalance), ``"Line.650632 phase 1"``."""
+    if "phase" not in rows or rows["phase"].isna().all():
+        return [f"{e} {int(i)}" for e, i in zip(rows["element"], rows["index"], strict=True)]
+    out = []
+    for element, bus, phase in zip(rows["element"], rows["bus"], rows["phase"], strict=True):
+        where = f"bus {bus}" if element in ("node", "bus") else str(element)
+        out.append(where if int(phase) == 0 else f"{where} phase {int(phase)}")
+    return out
 
 
 LIMIT_WORDS = {
@@ -196,6 +216,7 @@ LIMIT_WORDS = {
     "v_max": "bus-steps cannot meet their voltage limits (above v_max)",
     "i_max": "branch-steps cannot meet their current ratings",
     "request": "steps where the request cannot be met",
+    "vuf_max": "bus-steps cannot meet the voltage unbalance limit",
 }
 """How :meth:`Diagnosis.summary` names each limit class."""
 
@@ -206,12 +227,17 @@ def violation_rows(limit: str, elements, steps, limit_value, reachable, unit: st
     per row, ``steps`` 1-based, ``limit_value`` and ``reachable`` in ``unit`` (the shortfall is
     their distance)."""
     elements = list(elements)
+    columns = list(VIOLATION_COLUMNS)
+    extra = {}
+    if elements and len(elements[0]) == 4:  # a three-phase element: (kind, index, bus, phase)
+        columns.insert(columns.index("bus") + 1, "phase")
+        extra["phase"] = np.asarray([e[3] for e in elements], dtype=np.int64)
     return pd.DataFrame({
         "limit": limit, "element": [e[0] for e in elements], "index": [e[1] for e in elements],
-        "bus": [e[2] for e in elements], "step": np.asarray(steps, dtype=np.int64),
+        "bus": [e[2] for e in elements], **extra, "step": np.asarray(steps, dtype=np.int64),
         "limit_value": limit_value, "reachable_value": reachable,
         "shortfall": np.abs(np.asarray(limit_value) - np.asarray(reachable)), "unit": unit,
-    }, columns=list(VIOLATION_COLUMNS))
+    }, columns=columns)
 
 
 def empty_violations() -> pd.DataFrame:

@@ -40,6 +40,14 @@ def _index(feeder: str, element: str, elements: np.ndarray, n_steps: int,
         names=["feeder", element, "step"])
 
 
+def bus_labels(buses) -> np.ndarray:
+    """Bus labels as a column: pandapower indices as ints, a three-phase feeder's bus names as
+    they are."""
+    if all(isinstance(bus, (int, np.integer)) for bus in buses):
+        return np.array([int(bus) for bus in buses], dtype=int)
+    return np.array([str(bus) for bus in buses], dtype=object)
+
+
 def device_p_by_bus(result: HybridResult) -> np.ndarray:
     """``(T, n)`` MW drawn by all devices (ensembles and other kinds) at each bus."""
     devices = result.device_results
@@ -94,7 +102,7 @@ def device_table(result: HybridResult) -> pd.DataFrame:
     return pd.DataFrame({
         "kind": repeated([getattr(d, "kind", type(d).__name__) for d in devices]),
         "group": repeated([getattr(d, "group", "") or d.name for d in devices]),
-        "bus": np.tile(np.array([int(d.bus) for d in devices], dtype=int), T),
+        "bus": np.tile(bus_labels([d.bus for d in devices]), T),
         "n_devices": np.tile(np.array([float(getattr(d, "n_devices", np.nan))
                                        for d in devices]), T),
         "power_kw": column([getattr(d, "power_kw", np.full(T, np.nan)) for d in devices]),
@@ -103,11 +111,16 @@ def device_table(result: HybridResult) -> pd.DataFrame:
     }, index=_index(result.feeder.name, "device", names, T))
 
 
-def substation_table(result: HybridResult) -> pd.DataFrame:
+def substation_table(result: HybridResult, ensemble_p_mw: np.ndarray | None = None,
+                     root=None) -> pd.DataFrame:
     """Per step (the element is the feeder's root bus): clock ``start_hour``, the price, the
     request (NaN where free or in price mode), the import ``p_head_mw``, the total nodal load,
-    the devices' share of it, and the losses (import minus load)."""
+    the devices' share of it (``ensemble_p_mw`` ``(T,)``, default summed by bus), and the
+    losses (import minus load). ``root``: the root's label (default its bus index)."""
     T = result.n_steps
+    if ensemble_p_mw is None:
+        ensemble_p_mw = device_p_by_bus(result).sum(axis=1)
+    root = result.bus_indices[:1] if root is None else np.asarray([root], dtype=object)
     load = result.p_mw.sum(axis=1)
     request = (np.asarray(result.request_mw, float) if result.mode == "demand_response"
                else np.full(T, np.nan))
@@ -116,8 +129,8 @@ def substation_table(result: HybridResult) -> pd.DataFrame:
         "start_hour": (result.start_hour + np.arange(T) * result.step_minutes / 60.0) % 24.0,
         "price_per_mwh": np.asarray(result.price_per_mwh, float), "request_mw": request,
         "p_head_mw": p_head, "load_p_mw": load,
-        "ensemble_p_mw": device_p_by_bus(result).sum(axis=1), "losses_mw": p_head - load,
-    }, index=_index(result.feeder.name, "bus", result.bus_indices[:1], T))
+        "ensemble_p_mw": ensemble_p_mw, "losses_mw": p_head - load,
+    }, index=_index(result.feeder.name, "bus", root, T))
 
 
 def state_table(result: HybridResult) -> pd.DataFrame:
@@ -132,8 +145,8 @@ def state_table(result: HybridResult) -> pd.DataFrame:
              np.full(steps * n_states, e.name, dtype=object),
              np.tile(np.arange(n_states), steps), np.repeat(np.arange(steps), n_states)],
             names=["feeder", "ensemble", "state", "step"])
-        frames.append(pd.DataFrame({"bus": int(e.bus), "probability": e.rho.ravel()},
-                                   index=index))
+        frames.append(pd.DataFrame({"bus": bus_labels([e.bus])[0],
+                                    "probability": e.rho.ravel()}, index=index))
     if frames:
         return pd.concat(frames)
     empty = pd.MultiIndex.from_arrays([[], [], [], []],

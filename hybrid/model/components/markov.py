@@ -33,13 +33,17 @@ class MarkovEnsembleBlock:
         self.problem = problem
         self.item = item
         self.name = item.name
-        self.bus = int(item.bus)
-        self.position = problem.feeder.position(item.bus)
+        self.bus, self.position = self.placement(problem, item)
         self.flows = EnsembleFlows(item.ensemble)
         gamma = resolve_gamma(item.gamma, problem.n_steps, item.ensemble.support)
         self.gamma_full = gamma.full
         self.weights = item.welfare_weight_per_nat * self.flows.gamma_on_support(gamma.full)
         """``(E, T)`` money per nat per device on each edge and step."""
+
+    @staticmethod
+    def placement(problem: HybridProblem, item: BusEnsemble) -> tuple:
+        """The block's ``bus`` and the ``position`` its draw is added at (the bus's)."""
+        return int(item.bus), problem.feeder.position(item.bus)
 
     @property
     def block_name(self) -> str:

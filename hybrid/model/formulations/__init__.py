@@ -16,13 +16,14 @@ from hybrid.model.formulations.base import (
     network,
     register,
     relaxation_of,
+    three_phase_form,
 )
 
-MODULES = ("exact", "soc", "lindistflow")
+MODULES = ("exact", "soc", "lindistflow", "ivr")
 """The modules of this package that register a formulation, in registration order."""
 
 for _module in MODULES:
     import_module(f"{__name__}.{_module}")
 
 __all__ = ["MODULES", "NetworkFormulation", "formulation_class", "formulation_names", "network",
-           "register", "relaxation_of"]
+           "register", "relaxation_of", "three_phase_form"]

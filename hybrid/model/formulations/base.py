@@ -80,6 +80,12 @@ class NetworkFormulation(ABC):
         is issued and the elastic problem relaxes every limit entry.
     summary:
         One line for the documentation and error messages.
+    phases:
+        1 for a formulation of a balanced feeder, 3 for one of a three-phase feeder
+        (:class:`~hybrid.problem.three_phase.ThreePhaseProblem`).
+    counterpart:
+        A three-phase formulation: the balanced formulation whose name selects it on a
+        three-phase problem (``formulation = "exact"`` selects the exact unbalanced one).
     """
 
     name = "network"
@@ -89,6 +95,8 @@ class NetworkFormulation(ABC):
     convex: ClassVar[bool] = False
     certified: ClassVar[bool] = True
     summary: ClassVar[str] = ""
+    phases: ClassVar[int] = 1
+    counterpart: ClassVar[str | None] = None
 
     def __init__(self, problem: HybridProblem):
 
@@ -218,9 +226,26 @@ def _registry() -> dict[str, type[NetworkFormulation]]:
     return _REGISTRY
 
 
-def formulation_names() -> tuple[str, ...]:
-    """Every registered formulation's name, sorted."""
-    return tuple(sorted(_registry()))
+def formulation_names(phases: int = 1) -> tuple[str, ...]:
+    """Every registered formulation's name for feeders of ``phases`` (1: balanced, the names a
+    case file's ``[solver] formulation`` takes; 3: three-phase), sorted."""
+    return tuple(sorted(name for name, cls in _registry().items() if cls.phases == phases))
+
+
+def three_phase_form(name: str) -> type[NetworkFormulation]:
+    """The three-phase formulation that ``name`` (a registered name) stands for on a
+    three-phase problem: itself if it is one, else the one whose ``counterpart`` it is (an
+    :class:`~hybrid.errors.InputError` when there is none)."""
+    cls = formulation_class(name)
+    if cls.phases == 3:
+        return cls
+    found = [other for _, other in sorted(_registry().items())
+             if other.phases == 3 and other.counterpart == name]
+    if not found:
+        have = ", ".join(f"{c.counterpart!r}" for c in _registry().values() if c.phases == 3)
+        raise InputError(f"formulation: {name!r} has no three-phase form; a three-phase feeder "
+                         f"takes {have}")
+    return found[0]
 
 
 def formulation_class(name: str) -> type[NetworkFormulation]:
