@@ -4,6 +4,7 @@ nodal prices, multipliers, costs and the elastic diagnosis."""
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import singledispatch
 
 import numpy as np
 
@@ -59,6 +60,7 @@ def multipliers_of(reduced: ReducedProblem, mu: np.ndarray) -> dict[str, np.ndar
     }
 
 
+@singledispatch
 def flat_multipliers(reduced: ReducedProblem, start: Mapping[str, np.ndarray]) -> np.ndarray:
     """The flat multiplier vector of ``start`` (the inverse of :func:`multipliers_of`: keys and
     shapes of :attr:`DecomposedSolution.start`, a missing multiplier is zero), clipped into the
@@ -188,6 +190,7 @@ def penalty_cost(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) ->
     return float(np.abs(mu[index] * lin.g[index]).sum())
 
 
+@singledispatch
 def solution_of(reduced: ReducedProblem, lin: Linearisation, ev: Evaluation, status: str,
                 message: str, iterations: dict[str, int], timings: dict[str, float],
                 kkt: dict[str, float]) -> DecomposedSolution:

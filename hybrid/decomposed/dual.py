@@ -27,6 +27,7 @@ steps are Newton steps.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import singledispatch
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -34,7 +35,6 @@ from scipy.optimize import lsq_linear
 
 from hybrid.decomposed.branch_flow import Factorisation, OperatingPoint
 from hybrid.decomposed.curvature import hessian_blocks
-from hybrid.decomposed.limits import FAMILIES
 from hybrid.decomposed.reduced import Answer, Loads, ReducedProblem
 from hybrid.decomposed.settings import DecomposedSettings
 
@@ -103,8 +103,11 @@ def nodal_prices(reduced: ReducedProblem, factor: Factorisation, mu: np.ndarray)
     return Prices(gradient[..., 0], gradient[..., 1], head)
 
 
+@singledispatch
 def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Evaluation:
-    """The dual function, the ensembles' answer and the linearised limits at ``mu``."""
+    """The dual function, the ensembles' answer and the linearised limits at ``mu`` (by the
+    reduced problem's type: a three-phase one registers its own,
+    :mod:`hybrid.decomposed.three_phase`)."""
     prices = nodal_prices(reduced, lin.factor, mu)
     xi = reduced.sensitivities(prices.p, prices.q, prices.root) / reduced.n_devices[:, None]
     answer = reduced.answer(xi)
@@ -115,12 +118,17 @@ def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Eva
     root_children = reduced.network.root_children
     p_head = lin.p_head + dp_root + du[root_children, :, 0].sum(axis=0)
     g = reduced.limits.values(point.v + du[..., 3], point.l + du[..., 2], p_head)
-    welfare = sum(
+    value = answer_welfare(answer) + float(reduced.head_price @ p_head) + float(mu @ g)
+    return Evaluation(mu, prices, xi, answer, g, p_head, value)
+
+
+def answer_welfare(answer: Answer) -> float:
+    """The ensembles' welfare cost at their answer (money): each batch's optimal objective less
+    what it paid at its device prices."""
+    return sum(
         float(response.batch.n_devices @ (response.objective - np.einsum(
             "et,et->e", response.xi, response.consumption_kw)))
         for response in answer.responses)
-    value = welfare + float(reduced.head_price @ p_head) + float(mu @ g)
-    return Evaluation(mu, prices, xi, answer, g, p_head, value)
 
 
 def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSettings
@@ -133,7 +141,7 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
                              | ((ev.mu >= upper) & (ev.g < -tol)))]
     chosen.append(np.arange(limits.slices["request"].start, limits.slices["request"].stop))
     per_step = settings.working_set_per_step
-    for name in FAMILIES[:3]:
+    for name in [family for family in limits.slices if family != "request"]:
         part = limits.slices[name]
         g = limits.block(ev.g, name)
         at_lower = limits.block(ev.mu, name) <= limits.block(lower, name)
@@ -154,6 +162,7 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
     return index
 
 
+@singledispatch
 def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray
                         ) -> np.ndarray:
     """``(C, W)`` ``a_ic``: change of limit ``index[i]`` per kW of one device of ensemble ``c``,

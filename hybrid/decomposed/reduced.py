@@ -124,6 +124,12 @@ class ReducedProblem:
         value = np.where(self.at_root.reshape(shape), price_root[None], value)
         return value * self.scale_pu.reshape(shape)
 
+    def head_sensitivities(self) -> np.ndarray:
+        """``(C, T)`` :meth:`sensitivities` of the substation price alone at every bus (the
+        first point's prices: no network)."""
+        flat = np.tile(self.head_price, (self.network.tree.n_branches, 1))
+        return self.sensitivities(flat, np.zeros_like(flat), self.head_price)
+
     def answer_here(self, xi: np.ndarray) -> Answer:
         """Every batch's DP at device prices ``xi`` ``(C, T)``, in this process."""
         responses = [batch.respond(xi[batch.members]) for batch in self.batches]

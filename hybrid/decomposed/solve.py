@@ -23,6 +23,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import singledispatch
 
 import numpy as np
 
@@ -47,6 +48,7 @@ from hybrid.problem import HybridProblem
 from networks.errors import PowerFlowError
 
 
+@singledispatch
 def linearise(reduced: ReducedProblem, y: np.ndarray, answer: Answer | None,
               start: OperatingPoint | None) -> tuple[Linearisation, int]:
     """The AC point of consumptions ``y`` ``(C, T)`` (Newton from ``start``) and its Jacobian;
@@ -174,9 +176,7 @@ def _given_point(reduced: ReducedProblem, warm: Mapping | None, books: _Books
 def _natural_point(reduced: ReducedProblem, books: _Books) -> Linearisation:
     """The AC point of the ensembles' answer to the substation price (no network); raises
     :class:`PowerFlowError` if it has no branch flow."""
-    flat = np.tile(reduced.head_price, (reduced.network.tree.n_branches, 1))
-    xi = reduced.sensitivities(flat, np.zeros_like(flat), reduced.head_price)
-    answer = reduced.answer(xi / reduced.n_devices[:, None])
+    answer = reduced.answer(reduced.head_sensitivities() / reduced.n_devices[:, None])
     books.iterations["dp"] += 1
     lin, steps = linearise(reduced, answer.y, answer, None)
     books.iterations["power_flow"] += steps

@@ -19,6 +19,7 @@ import numpy as np
 from hybrid.feasibility import may_violate
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.problem.three_phase import ThreePhaseProblem
 from hybrid.results import HybridResult
 from hybrid.solver.backend import Progress, backend
 from hybrid.solver.decomposed import nlp_only
@@ -54,6 +55,13 @@ def nlp_preferred(problem: HybridProblem) -> bool:
     against seconds feeder by feeder), and a decomposed solve that stalls there is handed to
     the NLP anyway (:func:`hybrid.solve.solve_network`)."""
     return current_limits_could_bind(problem)
+
+
+@nlp_preferred.register(ThreePhaseProblem)
+def _three_phase_nlp_preferred(problem: ThreePhaseProblem) -> bool:
+    """Never: the three-phase decomposed solver covers its current limits (and a stalled
+    solve falls back to the NLP under ``auto``)."""
+    return False
 
 
 @nlp_preferred.register(NetworkProblem)

@@ -35,6 +35,7 @@ from hybrid.decomposed import solve_decomposed
 from hybrid.decomposed.assemble import terms_of
 from hybrid.decomposed.coupled import Mapper, serial
 from hybrid.decomposed.settings import DECOMPOSED_STATUS, INFEASIBLE
+from hybrid.decomposed.three_phase import solve_three_phase
 from hybrid.errors import InputError
 from hybrid.feasibility import infeasibility_certificate
 from hybrid.model.formulations import formulation_class
@@ -44,9 +45,11 @@ from hybrid.model.specification import specification
 from hybrid.model.start import start_values
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.problem.three_phase import ThreePhaseProblem
 from hybrid.results import HybridResult, NetworkResult
 from hybrid.solver.backend import Progress
 from hybrid.solver.decomposed_network import certified_run, solve_network_decomposed
+from hybrid.solver.decomposed_three_phase import three_phase_named
 
 
 @singledispatch
@@ -69,6 +72,13 @@ def _network_needs_nlp(network: NetworkProblem) -> list[str]:
         own = [reason for reason in problem_needs_nlp(problem) if reason != SHARED_REQUEST]
         reasons += [f"feeder {problem.feeder.name!r}: {reason}" for reason in own]
     return reasons
+
+
+@problem_needs_nlp.register(ThreePhaseProblem)
+def _three_phase_needs_nlp(problem: ThreePhaseProblem) -> list[str]:
+    """Nothing: a three-phase problem's ensembles, limits and request are the decomposed
+    solver's (:mod:`hybrid.decomposed.three_phase`)."""
+    return []
 
 
 SHARED_REQUEST = "a request shared with other feeders"
@@ -131,14 +141,31 @@ def _solve_network(network: NetworkProblem, options: HybridOptions, progress: Pr
     return solve_network_decomposed(network, options, progress, mapper, method)
 
 
+@_solve.register(ThreePhaseProblem)
+def _solve_three_phase(problem: ThreePhaseProblem, options: HybridOptions,
+                       progress: Progress | None, mapper: Mapper, method: str) -> HybridResult:
+    """A three-phase feeder: the decomposed solve, read back through the NLP's names
+    (:mod:`hybrid.solver.decomposed_three_phase`); no certificate on three phases."""
+    components = specification(problem, options.formulation)
+    settings = dataclasses.replace(options.decomposed, penalty=options.elastic_penalty)
+    solution = solve_three_phase(problem, settings, start=options.decomposed_start,
+                                 progress=progress)
+    return _read(problem, components, solution, 0.0, method,
+                 warm=options.decomposed_start is not None,
+                 named=three_phase_named(problem, components, solution))
+
+
 def _read(problem: HybridProblem, components: list, solution, certificate_seconds: float,
-          method: str, warm: bool) -> HybridResult:
-    """The :class:`HybridResult` of a :class:`~hybrid.decomposed.DecomposedSolution`."""
+          method: str, warm: bool, named: NamedSolution | None = None) -> HybridResult:
+    """The :class:`HybridResult` of a :class:`~hybrid.decomposed.DecomposedSolution`
+    (``named``: its blocks and prices under the formulation's names, default the balanced
+    exact branch flow's)."""
 
     money_per_pu = problem.feeder.base_mva * problem.step_hours
     dlmp = solution.dlmp_per_mwh
-    named = NamedSolution(solution.values, {
-        "head": -dlmp[:, :1].T * money_per_pu, "balance_p": -dlmp[:, 1:].T * money_per_pu})
+    if named is None:
+        named = NamedSolution(solution.values, {
+            "head": -dlmp[:, :1].T * money_per_pu, "balance_p": -dlmp[:, 1:].T * money_per_pu})
     terms, included = terms_of(problem, solution.values["p_head"][0],
                                solution.welfare_by_ensemble)
     # Only the elastic problem's KKT point is a diagnosis (a stalled point's misses are not

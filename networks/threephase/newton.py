@@ -114,6 +114,12 @@ class TreeFactor:
             np.add.at(d, (slice(None), shape.parent[idx]), -(self.gain[:, idx] @ shape.u[idx]))
         self.dinv[:, shape.root] = np.linalg.inv(d[:, shape.root])
 
+    def steps(self, index: np.ndarray) -> TreeFactor:
+        """The factorisation of the steps ``index`` (repeats allowed)."""
+        out = object.__new__(TreeFactor)
+        out.shape, out.dinv, out.gain = self.shape, self.dinv[index], self.gain[index]
+        return out
+
     def solve(self, b: np.ndarray) -> np.ndarray:
         """``x`` with ``J x = b``, ``b`` ``(T, B, W, R)``."""
         shape = self.shape
@@ -144,18 +150,44 @@ class TreeFactor:
 
 
 @dataclass(frozen=True, eq=False)
+class Loading:
+    """Every entry's nominal powers ``p_va``, ``q_va`` ``(n, T)`` (W, var) and, optionally,
+    the switching entries' fixed regimes ``(n, T)`` (:func:`entry_powers`)."""
+
+    p_va: np.ndarray
+    q_va: np.ndarray
+    regime: np.ndarray | None = None
+
+    def steps(self, index: np.ndarray) -> Loading:
+        return Loading(self.p_va[:, index], self.q_va[:, index],
+                       None if self.regime is None else self.regime[:, index])
+
+
+@dataclass(frozen=True, eq=False)
 class NewtonPoint:
     """A solved operating point over ``T`` steps with its factorised Jacobian.
 
-    ``x`` ``(T, K)`` complex voltages in pu of each node's base; ``p_va``, ``q_va`` ``(n, T)``
-    every entry's nominal powers (W, var); ``iterations`` Newton steps taken."""
+    ``x`` ``(T, K)`` complex voltages in pu of each node's base; ``loading`` every entry's
+    nominal powers; ``iterations`` Newton steps taken."""
 
     x: np.ndarray
-    p_va: np.ndarray
-    q_va: np.ndarray
+    loading: Loading
     factor: TreeFactor
     iterations: int
     max_residual_pu: float
+
+    @property
+    def p_va(self) -> np.ndarray:
+        return self.loading.p_va
+
+    @property
+    def q_va(self) -> np.ndarray:
+        return self.loading.q_va
+
+    def steps(self, index: np.ndarray) -> NewtonPoint:
+        """The point at the steps ``index`` (``(B,)``, repeats allowed), its factor sliced."""
+        return NewtonPoint(self.x[index], self.loading.steps(index),
+                           self.factor.steps(index), self.iterations, self.max_residual_pu)
 
     @property
     def v_pu(self) -> np.ndarray:
@@ -190,6 +222,10 @@ class Gradient:
     q_mvar: np.ndarray
     entry_p_mw: np.ndarray
     entry_q_mvar: np.ndarray
+    wye_p_mw: np.ndarray
+    """``(T, K, R)`` per MW of a constant-power wye load at each node (to ground), whatever
+    loads the node has: the nodal price of the NLP's DLMP."""
+    wye_q_mvar: np.ndarray
 
 
 def _concatenate(parts: list[PhaseLoads]) -> PhaseLoads:
@@ -212,11 +248,14 @@ def _constant_power_wye(feeder) -> PhaseLoads:
                       zero, zero, np.zeros(k, dtype=bool))
 
 
-def entry_powers(loads: PhaseLoads, u: np.ndarray, p_va: np.ndarray, q_va: np.ndarray):
+def entry_powers(loads: PhaseLoads, u: np.ndarray, p_va: np.ndarray, q_va: np.ndarray,
+                 regime: np.ndarray | None = None):
     """``(S, dS/du, f_p, f_q)`` ``(n, T)`` of every entry at voltages ``u`` (pu of the entry's
     base): the complex power drawn, VA, its derivative in ``u`` and the real factors
     ``S = p_va f_p + j q_va f_q`` (so ``f_p = dS/dp_va``), the model as
-    :func:`power_flow_3ph` has it."""
+    :func:`power_flow_3ph` has it. ``regime`` ``(n, T)`` (-1, 0, +1) fixes where each
+    switching entry sits (below, inside, above its band; the NLP's
+    ``ThreePhaseProblem.load_regime``) instead of its voltage."""
     def poly(coef, exp, at):
         value = sum(coef[:, k, None] * at ** exp[:, k, None] for k in range(3))
         slope = sum(coef[:, k, None] * exp[:, k, None] * at ** (exp[:, k, None] - 1)
@@ -227,9 +266,14 @@ def entry_powers(loads: PhaseLoads, u: np.ndarray, p_va: np.ndarray, q_va: np.nd
         f_p, g_p = poly(loads.coef_p, loads.exp_p, u)
         f_q, g_q = poly(loads.coef_q, loads.exp_q, u)
         vmin, vmax = loads.v_min_pu[:, None], loads.v_max_pu[:, None]
-        out = loads.z_outside[:, None] & ((u < vmin) | (u > vmax))
+        if regime is None:
+            out = loads.z_outside[:, None] & ((u < vmin) | (u > vmax))
+            low = u < vmin
+        else:
+            out = loads.z_outside[:, None] & (regime != 0)
+            low = regime < 0
         if out.any():  # constant impedance at the power the model draws at the edge
-            edge = np.where(u < vmin, vmin, vmax) * np.ones_like(u)
+            edge = np.where(low, vmin, vmax) * np.ones_like(u)
             e_p, _ = poly(loads.coef_p, loads.exp_p, edge)
             e_q, _ = poly(loads.coef_q, loads.exp_q, edge)
             ratio = (u / edge) ** 2
@@ -340,54 +384,67 @@ class ThreePhaseNewton:
         return parts[:, :, 0] + 1j * parts[:, :, 1]
 
     # ---- loads ------------------------------------------------------------------------------
-    def entry_loads(self, p_mw=None, q_mvar=None, entry_p_mw=None, entry_q_mvar=None):
+    def entry_loads(self, p_mw=None, q_mvar=None, entry_p_mw=None, entry_q_mvar=None,
+                    own_p_mw=None, own_q_mvar=None):
         """``(p_va, q_va)`` ``(n, T)`` of every entry from nodal loads ``(T, K)`` (default the
-        feeder's own, one step) and the extra entries' ``(T, E)`` MW, Mvar (default zero)."""
+        feeder's own, one step; zero where ``own_p_mw`` is given), the extra entries' ``(T,
+        E)`` MW, Mvar (default zero) and, replacing what the nodal loads give the feeder's own
+        entries, their nominal powers ``own_p_mw``, ``own_q_mvar`` ``(T, m)``."""
         feeder = self.feeder
+        if own_p_mw is not None:
+            n_steps = np.shape(own_p_mw)[0]
+            zeros = np.zeros((n_steps, feeder.n_nodes))
+            p_mw = zeros if p_mw is None else p_mw
+            q_mvar = zeros if q_mvar is None else q_mvar
         p, q = _as_loads(feeder, feeder.p_load_mw if p_mw is None else p_mw,
                          feeder.q_load_mvar if q_mvar is None else q_mvar)
-        n_steps, n_extra = p.shape[0], self.entries.n_entries
+        n_steps, m = p.shape[0], feeder.loads.n_entries
         p_va = W_PER_MW * (self._map_p @ p.T)
         q_va = W_PER_MW * (self._map_q @ q.T)
-        for values, out in ((entry_p_mw, p_va), (entry_q_mvar, q_va)):
+        n_extra = self.entries.n_entries
+        for values, out, rows, what in ((entry_p_mw, p_va, slice(self._first_entry, None),
+                                         n_extra), (entry_q_mvar, q_va,
+                                                    slice(self._first_entry, None), n_extra),
+                                        (own_p_mw, p_va, slice(0, m), m),
+                                        (own_q_mvar, q_va, slice(0, m), m)):
             if values is None:
                 continue
             values = np.asarray(values, dtype=float)
-            if values.shape != (n_steps, n_extra):
-                raise InputError(f"entry powers: expected ({n_steps}, {n_extra}) (steps, "
+            if values.shape != (n_steps, what):
+                raise InputError(f"entry powers: expected ({n_steps}, {what}) (steps, "
                                  f"entries), got {values.shape}")
-            out[self._first_entry:] = W_PER_MW * values.T
+            out[rows] = W_PER_MW * values.T
         return p_va, q_va
 
     def entry_voltages_pu(self, point: NewtonPoint) -> np.ndarray:
         """``(n, T)`` the voltage across every entry (the feeder's, one per node, the extra
         ones), pu of the entry's own base: where a model changes (``v_min_pu``, ``v_max_pu``)."""
-        return self._currents(point.x, point.p_va, point.q_va)[1]
+        return self._currents(point.x, point.loading)[1]
 
-    def _currents(self, x: np.ndarray, p_va: np.ndarray, q_va: np.ndarray):
+    def _currents(self, x: np.ndarray, loading: Loading):
         """Entry voltages ``v`` ``(n, T)`` (V), their powers and the currents ``i`` (A)."""
         loads = self.loads
         v_entry = self._incidence.T @ (self._vb[:, None] * x.T)
         u = np.abs(v_entry) / (loads.v_base_kv[:, None] * 1e3)
-        s, ds, f_p, f_q = entry_powers(loads, u, p_va, q_va)
+        s, ds, f_p, f_q = entry_powers(loads, u, loading.p_va, loading.q_va, loading.regime)
         with np.errstate(divide="ignore", invalid="ignore"):
             i = np.where(np.abs(v_entry) > 0, np.conj(s / v_entry), 0.0)
         return v_entry, u, (s, ds, f_p, f_q), i
 
     # ---- Newton ------------------------------------------------------------------------------
-    def residual(self, x: np.ndarray, p_va: np.ndarray, q_va: np.ndarray) -> np.ndarray:
+    def residual(self, x: np.ndarray, loading: Loading) -> np.ndarray:
         """``(K, T)`` complex current balance in pu (see the module docstring), the switches'
         currents from their voltage differences (exact to rounding)."""
         v = self._vb[:, None] * x.T
-        _v, _u, _s, i = self._currents(x, p_va, q_va)
+        _v, _u, _s, i = self._currents(x, loading)
         current = (self._ops["network"].current(v) - self._ops["i_source"][:, None]
                    + self._incidence @ i)
         return self._vb[:, None] * current / self._s_phase
 
-    def _jacobian_blocks(self, x: np.ndarray, p_va: np.ndarray, q_va: np.ndarray) -> np.ndarray:
+    def _jacobian_blocks(self, x: np.ndarray, loading: Loading) -> np.ndarray:
         """``(T, B, 2W, 2W)`` the diagonal blocks of the real Jacobian at ``x``."""
         loads = self.loads
-        v_entry, u, (s, ds, _fp, _fq), _i = self._currents(x, p_va, q_va)
+        v_entry, u, (s, ds, _fp, _fq), _i = self._currents(x, loading)
         mag = np.abs(v_entry)
         with np.errstate(divide="ignore", invalid="ignore"):
             c = np.conj(ds) / (np.conj(v_entry) * mag * loads.v_base_kv[:, None] * 1e3)
@@ -411,12 +468,14 @@ class ThreePhaseNewton:
         return d
 
     def solve(self, p_mw=None, q_mvar=None, entry_p_mw=None, entry_q_mvar=None,
-              start: NewtonPoint | None = None) -> NewtonPoint:
+              start: NewtonPoint | None = None, loading: Loading | None = None) -> NewtonPoint:
         """Newton's method from ``start`` (default the no-load voltages) at the loads of
-        :meth:`entry_loads`. Raises :class:`~networks.errors.PowerFlowError` if a step does
-        not converge in :data:`NEWTON_MAX_ITER` iterations."""
-        p_va, q_va = self.entry_loads(p_mw, q_mvar, entry_p_mw, entry_q_mvar)
-        n_steps = p_va.shape[1]
+        :meth:`entry_loads` (or ``loading``, which replaces them). Raises
+        :class:`~networks.errors.PowerFlowError` if a step does not converge in
+        :data:`NEWTON_MAX_ITER` iterations."""
+        if loading is None:
+            loading = Loading(*self.entry_loads(p_mw, q_mvar, entry_p_mw, entry_q_mvar))
+        n_steps = loading.p_va.shape[1]
         if start is not None and start.n_steps == n_steps:
             x = start.x.copy()
         else:
@@ -425,8 +484,8 @@ class ThreePhaseNewton:
             x = np.repeat((self._ops["v_no_load"][:, 0] / self._vb)[None], n_steps, axis=0)
         previous = np.inf
         for iteration in range(NEWTON_MAX_ITER + 1):
-            factor = TreeFactor(self._shape, self._jacobian_blocks(x, p_va, q_va))
-            r = self.residual(x, p_va, q_va)
+            factor = TreeFactor(self._shape, self._jacobian_blocks(x, loading))
+            r = self.residual(x, loading)
             step = self._from_blocks(factor.solve(self._to_blocks(r.T[..., None])))[..., 0]
             worst = float(np.abs(step).max(initial=0.0))
             if not np.isfinite(worst):
@@ -437,17 +496,27 @@ class ThreePhaseNewton:
             at_rounding = worst <= ROUNDING_PU and worst > 0.25 * previous
             previous = worst
             if worst <= NEWTON_TOLERANCE_PU or at_rounding:
-                factor = TreeFactor(self._shape, self._jacobian_blocks(x, p_va, q_va))
-                residual = float(np.abs(self.residual(x, p_va, q_va)).max(initial=0.0))
-                return NewtonPoint(x, p_va, q_va, factor, iteration + 1, residual)
+                factor = TreeFactor(self._shape, self._jacobian_blocks(x, loading))
+                residual = float(np.abs(self.residual(x, loading)).max(initial=0.0))
+                return NewtonPoint(x, loading, factor, iteration + 1, residual)
         raise PowerFlowError(f"three-phase Newton power flow of {self.feeder.name!r} did not "
                              f"converge to {NEWTON_TOLERANCE_PU:g} pu in {NEWTON_MAX_ITER} "
                              "iterations; the loads are probably beyond its voltage collapse")
 
+    def quantities(self, point: NewtonPoint) -> Quantities:
+        """The quantities themselves at ``point`` (a trailing axis of one): ``v_pu``, ``vuf``,
+        ``i_a`` (A), the import ``p_source_mw``, ``q_source_mvar``."""
+        x = point.x[..., None]
+        v1, v2, _d1, _d2 = self._sequence(point, np.zeros_like(x))
+        current = (self._ops["branch"] @ (self._vb[:, None] * point.x.T)).T[..., None]
+        vs, i_s, _vb = self._source_terms(point)
+        s = (vs * np.conj(i_s)).sum(axis=1)[:, None] / 1e6
+        return Quantities(np.abs(x), np.abs(v2) / np.abs(v1), np.abs(current), s.real, s.imag)
+
     # ---- sensitivities -----------------------------------------------------------------------
     def _load_directions(self, point: NewtonPoint, dp_va: np.ndarray, dq_va: np.ndarray):
         """``dR`` ``(T, K, R)`` of entry power changes ``(n, T, R)`` (W, var)."""
-        v_entry, _u, (_s, _ds, f_p, f_q), _i = self._currents(point.x, point.p_va, point.q_va)
+        v_entry, _u, (_s, _ds, f_p, f_q), _i = self._currents(point.x, point.loading)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.where(np.abs(v_entry) > 0, 1.0 / np.conj(v_entry), 0.0)
         di = (f_p * inv)[..., None] * dp_va - 1j * (f_q * inv)[..., None] * dq_va
@@ -457,7 +526,7 @@ class ThreePhaseNewton:
 
     def _load_gradient(self, point: NewtonPoint, lam: np.ndarray):
         """``(d/dp_va, d/dq_va)`` ``(n, T, R)`` of ``Re <lam, dR>`` for ``lam`` ``(T, K, R)``."""
-        v_entry, _u, (_s, _ds, f_p, f_q), _i = self._currents(point.x, point.p_va, point.q_va)
+        v_entry, _u, (_s, _ds, f_p, f_q), _i = self._currents(point.x, point.loading)
         with np.errstate(divide="ignore", invalid="ignore"):
             inv = np.where(np.abs(v_entry) > 0, 1.0 / np.conj(v_entry), 0.0)
         t, k, r = lam.shape
@@ -588,7 +657,9 @@ class ThreePhaseNewton:
         g_p, g_q = self._load_gradient(point, lam)                                 # (n, T, R)
         to_nodes = [np.moveaxis((mapping.T @ g.reshape(g.shape[0], -1)).reshape(k, t, r), 0, 1)
                     for mapping, g in ((self._map_p, g_p), (self._map_q, g_q))]
-        first = self._first_entry
+        first, wye = self._first_entry, slice(self._first_entry - k, self._first_entry)
         return Gradient(W_PER_MW * to_nodes[0], W_PER_MW * to_nodes[1],
                         W_PER_MW * np.moveaxis(g_p[first:], 0, 1),
-                        W_PER_MW * np.moveaxis(g_q[first:], 0, 1))
+                        W_PER_MW * np.moveaxis(g_q[first:], 0, 1),
+                        W_PER_MW * np.moveaxis(g_p[wye], 0, 1),
+                        W_PER_MW * np.moveaxis(g_q[wye], 0, 1))
