@@ -14,6 +14,7 @@ import networks
 from hybrid.decomposed.settings import DecomposedSettings
 from hybrid.decomposed.three_phase import solve_three_phase
 from hybrid.options import HybridOptions
+from hybrid.solve import solve_hybrid
 from hybrid.solver.chain import choose_method, solve_verified
 from tests.hybrid_cases import three_phase_problem
 
@@ -35,7 +36,9 @@ def lowest(ieee13):
 
 
 def _both(problem):
-    return solve_verified(problem, DECOMPOSED), solve_verified(problem, NLP)
+    """Both solvers through ``solve_hybrid``: each re-solves while a switching load (OpenDSS's
+    models 1 and 5) ends outside the regime it was modelled in."""
+    return solve_hybrid(problem, DECOMPOSED), solve_hybrid(problem, NLP)
 
 
 def _agree(ours, nlp):
