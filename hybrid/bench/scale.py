@@ -30,7 +30,7 @@ import pandapower as pp
 from rich.console import Console
 from rich.table import Table
 
-from hybrid.bench import write_rows
+from hybrid.bench import scale_three_phase, write_rows
 from hybrid.decomposed import solve_decomposed
 from hybrid.instances import standard_problem
 from hybrid.options import HybridOptions
@@ -177,6 +177,8 @@ def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndar
 
 def _run_one(config: dict) -> dict:
     """One row (in a child process): build, solve, verify."""
+    if config["feeder"].endswith("-3ph"):
+        return scale_three_phase.run_row(config)
     started = time.perf_counter()
     problem = _instance(config["feeder"], config["steps"])
     row = dict(config)
@@ -217,7 +219,7 @@ def _configurations(quick: bool) -> list[dict]:
         rows.append({"feeder": name, "steps": steps, "method": "decomposed"})
         if buses <= NLP_BUS_CAP:
             rows.append({"feeder": name, "steps": steps, "method": "nlp"})
-    return rows
+    return rows + scale_three_phase.configurations(quick)
 
 
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
@@ -230,14 +232,8 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     for config in _configurations(quick):
         with context.Pool(1) as pool:
             rows.append(pool.apply(_run_one, (config,)))
-        console.log(f"{config} done: solve {rows[-1]['solve_seconds']:.2f} s")
-    decomposed = {r["feeder"]: r for r in rows if r["method"] == "decomposed"}
-    for r in rows:
-        r["total_seconds"] = r["build_seconds"] + r["solve_seconds"]
-    for r in rows:
-        mine = decomposed[r["feeder"]]
-        r["vs_decomposed"] = r["total_seconds"] / mine["total_seconds"]
-        r["objective_gap"] = (r["objective"] - mine["objective"]) / abs(mine["objective"])
+        console.log(f"{config} done: solve {rows[-1].get('solve_seconds', math.nan):.2f} s")
+    scale_three_phase.add_ratios(rows)
     console.print(_table(rows))
     if json_path is not None:
         write_rows(rows, json_path)
@@ -251,7 +247,8 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
            ("total_seconds", "total s"), ("verify_seconds", "verify s"),
            ("peak_memory_mb", "peak MB"), ("objective", "objective"),
            ("objective_gap", "obj gap"), ("vs_decomposed", "x dec"),
-           ("pandapower_mismatch_pu", "pp |dv|"))
+           ("pandapower_mismatch_pu", "pp |dv|"), ("max_dv_opendss_pu", "dss |dv|"),
+           ("lindist3flow_dv_opendss_pu", "ours lin |dv|"))
 """The table's columns: row key and header."""
 
 
@@ -284,7 +281,8 @@ def figure(json_path: Path | str, png_path: Path | str) -> None:
     rows = json.loads(Path(json_path).read_text())
     fig, ax = plt.subplots(figsize=(6.0, 4.2))
     for method, marker in (("decomposed", "o"), ("nlp", "s")):
-        chosen = sorted((r for r in rows if r["method"] == method), key=lambda r: r["buses"])
+        chosen = sorted((r for r in rows if r["method"] == method
+                         and not r["feeder"].endswith("-3ph")), key=lambda r: r["buses"])
         ax.loglog([r["buses"] for r in chosen], [r["total_seconds"] for r in chosen],
                   marker=marker, label=method)
     buses = np.array(sorted({r["buses"] for r in rows}), dtype=float)

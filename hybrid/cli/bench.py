@@ -50,6 +50,7 @@ for _module, _help in {
     "infeasible": "Time to an infeasibility verdict against the feasible twin of each case.",
     "conditioning": "The NLP on LV feeders per unit of their own base against net.sn_mva.",
     "scale": "The decomposed solver against the NLP from 33 to 5,000 buses at 96 steps.",
+    "scale_three_phase": "IEEE 123 in three phases: decomposed, NLP and distopf's LinDist3Flow.",
     "operation": "Receding horizon: seconds per re-solve of the day, decomposed and NLP.",
     "simulate": "Monte Carlo of a schedule on ieee33: vectorised over runs vs one at a time.",
     "warm": "The decomposed solver's warm start: the same window and one an hour later.",

@@ -58,7 +58,7 @@ from hybrid.decomposed.solution import DecomposedSolution
 from hybrid.decomposed.solve import linearise, solve_reduced
 from hybrid.errors import InputError
 from hybrid.problem import KW_PER_MW
-from hybrid.problem.three_phase import ThreePhaseProblem, natural_regime
+from hybrid.problem.three_phase import ThreePhaseProblem, load_regime
 from hybrid.results import Diagnosis, violation_rows
 from networks.threephase.newton import Loading, NewtonPoint, Quantities, ThreePhaseNewton
 
@@ -213,12 +213,27 @@ class ThreePhaseReduced:
                            else np.zeros(problem.n_steps))
         self.peak_kw = np.array([max(float(np.abs(item.ensemble.power).max()), 1e-300)
                                  for item in problem.ensembles])
-        regime = problem.load_regime if problem.load_regime is not None else natural_regime(
-            problem)
         n_all = self.network.loads.n_entries
         self.regime = np.zeros((n_all, problem.n_steps), dtype=int)
-        self.regime[:feeder.loads.n_entries] = np.asarray(regime).T
         self.answer = self.answer_here
+        self.regime[:feeder.loads.n_entries] = (
+            np.asarray(problem.load_regime).T if problem.load_regime is not None
+            else self._natural_regime())
+
+    def _natural_regime(self) -> np.ndarray:
+        """``(m, T)`` where the feeder's switching entries sit at the ensembles' natural
+        consumption (as :func:`hybrid.problem.three_phase.natural_regime` finds them, all
+        steps in one Newton solve)."""
+        problem = self.problem
+        own = problem.feeder.loads
+        if not own.z_outside.any():
+            return np.zeros((own.n_entries, problem.n_steps), dtype=int)
+        y = np.array([item.ensemble.natural_power(problem.n_steps)
+                      for item in problem.ensembles]).reshape(-1, problem.n_steps)
+        loading = self.loads(y)
+        point = self.network.solve(loading=Loading(loading.p_va, loading.q_va))
+        u = self.network.entry_voltages_pu(point)[:own.n_entries]
+        return load_regime(own, u.T).T
 
     @property
     def n_steps(self) -> int:
