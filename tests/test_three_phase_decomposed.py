@@ -138,3 +138,11 @@ def test_ieee123_binding_limits_agree_with_the_nlp():
     ours, nlp = _both(problem)
     _agree(ours, nlp)
     assert (np.abs(ours.v_pu[:, ours.limited] - limit) < 1e-7).sum() >= 1
+
+
+def test_voltage_collapse_at_the_first_point_is_reported(ieee13):
+    """Ensembles far beyond the feeder's capacity: no power flow at their natural consumption;
+    the solve says so (status power_flow_failed, an unusable result), it does not raise."""
+    problem = three_phase_problem(ieee13, PLACES, n_steps=2, n_devices=2e5)
+    result = solve_verified(problem, DECOMPOSED)
+    assert result.return_status == "power_flow_failed" and not result.ok

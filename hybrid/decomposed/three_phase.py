@@ -60,6 +60,7 @@ from hybrid.errors import InputError
 from hybrid.problem import KW_PER_MW
 from hybrid.problem.three_phase import ThreePhaseProblem, load_regime
 from hybrid.results import Diagnosis, violation_rows
+from networks.errors import PowerFlowError
 from networks.threephase.newton import Loading, NewtonPoint, Quantities, ThreePhaseNewton
 
 FAMILIES = ("v_min", "v_max", "vuf_max", "i_max", "request")
@@ -231,7 +232,10 @@ class ThreePhaseReduced:
         y = np.array([item.ensemble.natural_power(problem.n_steps)
                       for item in problem.ensembles]).reshape(-1, problem.n_steps)
         loading = self.loads(y)
-        point = self.network.solve(loading=Loading(loading.p_va, loading.q_va))
+        try:
+            point = self.network.solve(loading=Loading(loading.p_va, loading.q_va))
+        except PowerFlowError:  # the outer loop's first point fails too, and says so
+            return np.zeros((own.n_entries, problem.n_steps), dtype=int)
         u = self.network.entry_voltages_pu(point)[:own.n_entries]
         return load_regime(own, u.T).T
 

@@ -17,6 +17,7 @@ import numpy as np
 from hybrid.decomposed.solution import DecomposedSolution
 from hybrid.model.formulations import NetworkFormulation
 from hybrid.model.solution import NamedSolution
+from hybrid.model.start import start_values
 from hybrid.problem.three_phase import ThreePhaseProblem
 
 
@@ -46,6 +47,8 @@ def three_phase_named(problem: ThreePhaseProblem, components: list,
     network = next(c for c in components if isinstance(c, NetworkFormulation))
     data = network.data
     values = dict(solution.values)
+    if "vr" not in values:  # no power flow at the first point: the NLP's warm start instead
+        values = start_values(problem, components, "warm")
     u = values["vr"] + 1j * values["vi"]
     if solution.consumption_kw is not None:
         y_mw = solution.consumption_kw * np.array(
@@ -56,5 +59,8 @@ def three_phase_named(problem: ThreePhaseProblem, components: list,
         current = np.full((data.n_switch, problem.n_steps), np.nan, dtype=complex)
     values["i_switch_r"], values["i_switch_i"] = current.real, current.imag
     # the NLP's DLMP is (lam_r u_r + lam_i u_i) / |u|^2 * 3 / (base_mva hours)
-    scale = solution.dlmp_per_mwh.T * data.base_mva * problem.step_hours / 3.0
+    dlmp = solution.dlmp_per_mwh
+    if dlmp.shape != (problem.n_steps, problem.feeder.n_nodes):
+        dlmp = np.full((problem.n_steps, problem.feeder.n_nodes), np.nan)
+    scale = dlmp.T * data.base_mva * problem.step_hours / 3.0
     return NamedSolution(values, {"balance_r": scale * u.real, "balance_i": scale * u.imag})
