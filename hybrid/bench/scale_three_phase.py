@@ -26,6 +26,7 @@ the largest difference of their optimal voltages from OpenDSS at their optimal i
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import multiprocessing
 import time
@@ -40,7 +41,13 @@ from hybrid.decomposed.three_phase import solve_three_phase
 from hybrid.instances import day_ahead_price, residential_load_shape
 from hybrid.options import HybridOptions
 from hybrid.problem import KW_PER_MW
-from hybrid.problem.three_phase import PHASE_NUMBER, PhaseEnsemble, ThreePhaseProblem
+from hybrid.problem.three_phase import (
+    PHASE_NUMBER,
+    PhaseEnsemble,
+    ThreePhaseProblem,
+    entry_voltages_pu,
+    load_regime,
+)
 from hybrid.solve import solve_hybrid
 from hybrid.tcl import TCLParameters, tcl_chain
 from networks.load import load
@@ -84,7 +91,9 @@ def standard_three_phase_problem(feeder, n_steps: int = 96, step_minutes: float 
 
 
 def instance(n_steps: int) -> ThreePhaseProblem:
-    """The benchmark problem with its binding lower limit."""
+    """The benchmark problem with its binding lower limit, and the switching loads in the
+    regimes of its optimum (found by the decomposed solver, at most four rounds), so that each
+    timed solve is one solve."""
     feeder = load(FEEDER)
     free = solve_three_phase(standard_three_phase_problem(feeder, n_steps))
     if free.status != "optimal":
@@ -93,7 +102,16 @@ def instance(n_steps: int) -> ThreePhaseProblem:
     keep = np.ones(feeder.n_nodes, dtype=bool)
     keep[feeder.source_nodes] = False
     lowest = float(np.abs(u[keep]).min())
-    return standard_three_phase_problem(feeder, n_steps, v_min_pu=lowest + V_MIN_MARGIN_PU)
+    problem = standard_three_phase_problem(feeder, n_steps, v_min_pu=lowest + V_MIN_MARGIN_PU)
+    for _ in range(4):
+        solution = solve_three_phase(problem)
+        v = ((solution.values["vr"] + 1j * solution.values["vi"]).T
+             * feeder.v_base_kv * 1e3)
+        regime = load_regime(feeder.loads, entry_voltages_pu(feeder, feeder.loads, v))
+        if problem.load_regime is not None and (regime == problem.load_regime).all():
+            break
+        problem = dataclasses.replace(problem, load_regime=regime)
+    return problem
 
 
 def run_row(config: dict) -> dict:
