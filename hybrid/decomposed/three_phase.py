@@ -44,6 +44,7 @@ from hybrid.decomposed.assemble import (
     penalty_cost,
     solution_of,
 )
+from hybrid.decomposed.blocks import OneBlock, subtrees_of
 from hybrid.decomposed.chains import chain_batches
 from hybrid.decomposed.dual import (
     Evaluation,
@@ -276,6 +277,9 @@ class ThreePhaseReduced:
         """``(C, T)`` :meth:`sensitivities` of the substation price alone (no network)."""
         flat = np.tile(self.head_price, (self.entries.n_entries, 1))
         return self.sensitivities(flat, np.zeros_like(flat))
+
+
+subtrees_of.register(ThreePhaseReduced, OneBlock)
 
 
 @linearise.register(ThreePhaseReduced)
