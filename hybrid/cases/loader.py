@@ -28,7 +28,12 @@ from hybrid.cases.schema import (
     ChainContext,
     EnsembleSpec,
 )
-from hybrid.cases.three_phase import balanced_source
+from hybrid.cases.three_phase import (
+    is_three_phase_source,
+    three_phase_arguments,
+    three_phase_natural_import,
+    three_phase_problem,
+)
 from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT, InputError, PowerFlowError
 from hybrid.forecast import ForecastError
@@ -226,8 +231,11 @@ def load_case(path: str | Path) -> Case:
 def _feeders(case: Case) -> list[Feeder]:
 
     spec = case.spec.feeder
-
-    source = balanced_source(case, spec.source)  # a three-phase source: refused, or balanced
+    source = spec.source
+    if is_three_phase_source(source):
+        raise case.error("feeder.source", (
+            f"{source!r} is a three-phase feeder: the case's problem is a ThreePhaseProblem "
+            "(case.network()), it has no balanced feeders"))
     library = source in list_feeders() or source.startswith("simbench:")
     source = source if library else (case.path.parent / source).resolve()
     cache_key = (str(source), spec.trafo_model, spec.split)
@@ -303,11 +311,14 @@ class _Place:
 
 def _build(case: Case) -> BuiltCase:
     spec = case.spec
-    feeders = case.feeders()
     profiles = _profiles(case)
     horizon = spec.horizon
     start_hour = (horizon.start_hour + (horizon.first_step - 1) * horizon.step_minutes / 60.0) % 24
     chains = [_chain(case, index, item) for index, item in enumerate(spec.ensembles)]
+    if is_three_phase_source(spec.feeder.source):
+        return _build_three_phase(case, profiles, start_hour, chains)
+    _check_balanced(case)
+    feeders = case.feeders()
     parts = [_feeder_arguments(case, _Place.of(feeders, index), profiles, start_hour, chains)
              for index in range(len(feeders))]
     _check_placed(case, parts)
@@ -341,6 +352,51 @@ def _build(case: Case) -> BuiltCase:
                      window=window, start_hour=start_hour)
 
 
+def _build_three_phase(case: Case, profiles: Profiles, start_hour: float, chains: list
+                       ) -> BuiltCase:
+    """A case on a three-phase feeder (:mod:`hybrid.cases.three_phase`)."""
+    spec = case.spec
+    arguments, entries = three_phase_arguments(case, profiles, start_hour, chains,
+                                               _price(case, profiles))
+    if spec.mode.kind == "demand_response":
+        arguments.update(
+            mode="demand_response", deviation_penalty_per_mwh=spec.mode.deviation_penalty_per_mwh,
+            request_mw=_request(case, profiles,
+                                lambda: three_phase_natural_import(case, arguments), start_hour))
+    problem = three_phase_problem(case, arguments)
+    groups = tuple(EnsembleGroup(index=index, spec=item, chain=chains[index][0],
+                                 chain_kind=chains[index][2], members=tuple(members))
+                   for index, item, members in entries)
+    horizon = spec.horizon
+    return BuiltCase(network=NetworkProblem.of(problem), feeder_groups=(groups,),
+                     window=(horizon.first_step, horizon.last_step), start_hour=start_hour)
+
+
+def _check_balanced(case: Case) -> None:
+    """The keys of three-phase feeders are bad input on a balanced one."""
+    spec = case.spec
+    for index, item in enumerate(spec.ensembles):
+        for key in ("phase", "phases"):
+            if getattr(item, key) is not None:
+                raise case.error(f"ensembles[{index}].{key}", (
+                    f"{spec.feeder.source!r} is a balanced feeder; phases are for three-phase "
+                    "feeders (an OpenDSS file or a three-phase library name)"))
+    if spec.limits.vuf_max is not None:
+        raise case.error("limits.vuf_max", (
+            f"{spec.feeder.source!r} is a balanced feeder; the voltage unbalance factor needs "
+            "a three-phase feeder"))
+
+
+def _price(case: Case, profiles: Profiles) -> np.ndarray:
+    """``(steps,)`` the price of every step of the horizon (0 without ``[prices]``)."""
+    spec, steps = case.spec, case.spec.horizon.steps
+    if spec.prices is None:
+        return np.zeros(steps)
+    if spec.prices.profile is None:
+        return np.full(steps, float(spec.prices.price_per_mwh))
+    return profiles.column("prices.profile", spec.prices.profile, spec.prices.column)
+
+
 def _problem(case: Case, arguments: dict) -> HybridProblem:
     try:
         return HybridProblem(**arguments)
@@ -369,13 +425,7 @@ def _feeder_arguments(case: Case, place: _Place, profiles: Profiles, start_hour:
     solved = horizon.solved
     n = feeder.n_buses
 
-    # prices
-    if spec.prices is None:
-        price = np.zeros(horizon.steps)
-    elif spec.prices.profile is None:
-        price = np.full(horizon.steps, float(spec.prices.price_per_mwh))
-    else:
-        price = profiles.column("prices.profile", spec.prices.profile, spec.prices.column)
+    price = _price(case, profiles)
 
     nominal = _nominal(case, feeder)
     with np.errstate(over="ignore", invalid="ignore"):

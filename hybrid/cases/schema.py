@@ -396,6 +396,13 @@ class EnsembleSpec(_Table):
     """Money per nat of KL welfare penalty, per device."""
     gamma: Any = 1.0
     """Relative KL weight: a positive number, or a list with one per source state."""
+    phase: str | None = Field(default=None, min_length=1)
+    """Three-phase feeders: the phase connection of every bus's devices, ``"a"``, ``"b"``,
+    ``"c"`` (to neutral), ``"ab"``, ``"bc"``, ``"ca"`` (between two phases) or ``"abc"``
+    (three-phase, split evenly)."""
+    phases: Literal["spread"] | None = None
+    """Three-phase feeders: ``"spread"`` deals each bus's devices round-robin over the phases
+    the bus has (docs/case-files.md, "Three-phase feeders")."""
 
     @field_validator("chain", mode="before")
     @classmethod
@@ -411,13 +418,15 @@ class EnsembleSpec(_Table):
                 LOADS_OF_TYPE):].strip():
             return value
         if isinstance(value, list) and value and all(
-                isinstance(b, int) and not isinstance(b, bool) and b >= 0 for b in value):
-            if len(set(value)) != len(value):
+                (isinstance(b, int) and not isinstance(b, bool) and b >= 0)
+                or (isinstance(b, str) and b.strip()) for b in value):
+            if len({str(b).lower() for b in value}) != len(value):
                 raise ValueError(f"a bus appears twice in {value!r}")
             return value
         raise ValueError(
             f"expected {ALL_LOADED!r}, '{LOADS_OF_TYPE}<load type>' (e.g. 'loads:HP') or a "
-            f"non-empty list of pandapower bus indices (integers >= 0), got {value!r}"
+            f"non-empty list of pandapower bus indices (integers >= 0; bus names on a "
+            f"three-phase feeder), got {value!r}"
         )
 
     @field_validator("n_devices", mode="before")
@@ -445,6 +454,8 @@ class EnsembleSpec(_Table):
 
     @model_validator(mode="after")
     def _sizing(self) -> EnsembleSpec:
+        if self.phase is not None and self.phases is not None:
+            raise ValueError("give phase (one connection) or phases = 'spread', not both")
         sizes = [self.n_devices, self.share_of_peak_load, self.share_of_load]
         if sum(size is not None for size in sizes) != 1:
             raise ValueError("give exactly one of n_devices, share_of_peak_load or "
@@ -484,8 +495,10 @@ def _check_order(v_min_pu: float, v_max_pu: float) -> None:
 class BusLimitSpec(_Table):
     """``[[limits.per_bus]]``: voltage limits of some buses that differ from the default."""
 
-    buses: list[Annotated[int, Field(ge=0)]] = Field(min_length=1)
-    """pandapower bus indices these limits apply to."""
+    buses: list[Annotated[int, Field(ge=0)] | Annotated[str, Field(min_length=1)]] = Field(
+        min_length=1)
+    """pandapower bus indices these limits apply to (bus names on a three-phase feeder: every
+    phase of the bus)."""
     v_min_pu: PositiveFloat | None = None
     v_max_pu: PositiveFloat | None = None
 
@@ -510,10 +523,18 @@ class LimitsSpec(_Table):
         = None
     """Risk-limited voltages: the largest probability of a voltage violation per bus and step
     that finite fleets and the ``[forecast]`` errors may give (docs/operation.md)."""
+    vuf_max: Annotated[float, Field(gt=0, lt=1, allow_inf_nan=False)] | None = None
+    """Three-phase feeders: the largest voltage unbalance factor ``|V2| / |V1|`` (a fraction:
+    0.02 is EN 50160's 2 %) at the buses ``vuf_buses``."""
+    vuf_buses: list[int | Annotated[str, Field(min_length=1)]] | Literal["all"] | None = None
+    """The three-phase buses ``vuf_max`` holds at: a list of bus names, or ``"all"`` (every
+    bus with three phases; the default with ``vuf_max``)."""
 
     @model_validator(mode="after")
     def _ordered(self) -> LimitsSpec:
         _check_order(self.v_min_pu, self.v_max_pu)
+        if self.vuf_buses is not None and self.vuf_max is None:
+            raise ValueError("vuf_buses needs vuf_max")
         return self
 
 

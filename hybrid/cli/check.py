@@ -20,7 +20,11 @@ from hybrid.cases.natural import natural_power_kw
 from hybrid.cases.schema import ALL_LOADED
 from hybrid.cli.base_case import BaseCaseReport, Extreme, base_case_report, clock
 from hybrid.cli.check_network import print_network
-from hybrid.cli.check_threephase import preview_three_phase
+from hybrid.cli.check_threephase import (
+    is_three_phase_source,
+    preview_three_phase,
+    print_three_phase_case,
+)
 from hybrid.cli.console import console as make_console
 from hybrid.cli.errors import handle_input_errors
 from hybrid.problem import KW_PER_MW
@@ -62,6 +66,9 @@ def check(case_path: Path, assignments: tuple[str, ...], per_bus: bool, quiet: b
     case = load_case(case_path).with_overrides(overrides)
     case.options()  # the solver's settings too (Ipopt options Ipopt refuses are bad input)
     built = case.build()
+    if is_three_phase_source(case.spec.feeder.source):
+        print_three_phase_case(case, built, quiet)
+        return
     if len(built.network.feeders) > 1:
 
         reports = [base_case_report(problem) for problem in built.problems]

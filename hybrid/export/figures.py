@@ -9,6 +9,7 @@ from the start of the horizon: step ``k`` spans ``[(k-1) dt, k dt)`` and ``rho[t
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import singledispatch
 from pathlib import Path
 
 import networkx as nx
@@ -37,6 +38,13 @@ DEFAULT_STATE_BUSES = 3
 VOLTAGE_CMAP = "RdYlBu"
 DLMP_CMAP = "viridis"
 MAX_BUS_TICKS = 40
+EXTRA_FIGURE_FILES = {"unbalance": "unbalance.png"}
+"""Figures of other kinds of result (three phases: the unbalance factor over the day)."""
+
+
+def figure_file(key: str) -> str:
+    """The file name of figure ``key``."""
+    return FIGURE_FILES.get(key) or EXTRA_FIGURE_FILES[key]
 
 
 def _figure(width: float, height: float) -> Figure:
@@ -431,9 +439,11 @@ def feeder_figure(result: HybridResult) -> Figure:
 
 
 # --------------------------------------------------------------------------------- write
+@singledispatch
 def make_figures(result: HybridResult, states_buses: Sequence[int] | None = None
                  ) -> dict[str, Figure]:
-    """Every figure of :data:`FIGURE_FILES`."""
+    """Every figure of :data:`FIGURE_FILES` (a three-phase result's:
+    :mod:`hybrid.export.figures_three_phase`, registered there)."""
     return {
         "voltage": voltage_figure(result),
         "substation": substation_figure(result),
@@ -450,7 +460,7 @@ def write_figures(result: HybridResult, folder: str | Path,
     folder = Path(folder)
     paths = []
     for key, figure in make_figures(result, states_buses).items():
-        path = folder / FIGURE_FILES[key]
+        path = folder / figure_file(key)
         figure.savefig(path, dpi=dpi)
         paths.append(path)
     return paths

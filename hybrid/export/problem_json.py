@@ -9,6 +9,7 @@ prices, request, limits, each ensemble's power factor and the forecast model;
 from __future__ import annotations
 
 import json
+from functools import singledispatch
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,7 @@ from hybrid.export.tables import json_ready
 from hybrid.forecast import ForecastError
 from hybrid.operation.schedule import q_per_p_of, schedule_of_result
 from hybrid.results import HybridResult
+from hybrid.results.three_phase import ThreePhaseHybridResult
 from networks.feeder import Feeder
 
 PROBLEM_FILE = "problem.json"
@@ -28,7 +30,9 @@ _FEEDER_ARRAYS = ("buses", "vn_kv", "parent", "r_pu", "x_pu", "tap", "i_max_pu",
 
 
 # --------------------------------------------------------------------- problem.json
-def problem_document(result: HybridResult) -> dict:
+# (a three-phase result has none yet: simulate and operate take balanced feeders)
+@singledispatch
+def problem_document(result: HybridResult) -> dict | None:
     """The ``problem.json`` of a solved result: the feeder's per-unit data, the forecast base
     load, prices, request, limits, each ensemble's power factor and the forecast model
     (JSON-ready; ``inf`` ratings as ``null``)."""
@@ -120,3 +124,9 @@ def _problem_arrays(document: dict, path: Path) -> dict:
     forecast = document.get("forecast")
     out["forecast"] = None if forecast is None else ForecastError(**forecast)
     return out
+
+
+@problem_document.register(ThreePhaseHybridResult)
+def _no_three_phase_document(result: ThreePhaseHybridResult) -> None:
+    """No ``problem.json`` on three phases (``hybrid simulate`` takes balanced feeders)."""
+    return None

@@ -87,7 +87,8 @@ def signal_document(result: HybridResult, start_step: int = 0) -> dict:
         ensembles.append({
             "name": e.name,
             "feeder": result.feeder.name,
-            "bus": int(e.bus),
+            "bus": e.bus if isinstance(e.bus, str) else int(e.bus),
+            **({"phase": e.phase} if getattr(e, "phase", "") else {}),
             "n_devices": float(e.n_devices),
             "n_states": int(transitions.shape[1]),
             "state_power_kw": power.tolist(),

@@ -11,11 +11,13 @@ from __future__ import annotations
 
 import datetime as _dt
 import math
+from functools import singledispatch
 
 import numpy as np
 import pandas as pd
 
 from hybrid.results import HybridResult
+from hybrid.results.three_phase import ThreePhaseHybridResult
 
 NODE_COLUMNS = ("step", "bus", "p_mw", "q_mvar", "v_pu", "dlmp_per_mwh")
 """The required columns of ``nodes.csv``, in order (extra columns follow them)."""
@@ -34,10 +36,24 @@ def step_hours(result: HybridResult) -> float:
     return float(result.step_minutes) / 60.0
 
 
+@singledispatch
 def nodes_table(result: HybridResult) -> pd.DataFrame:
     """``nodes.csv``: one row per step and bus, the required :data:`NODE_COLUMNS` plus
-    ``base_p_mw`` and ``ensemble_p_mw`` (:attr:`HybridResult.buses`)."""
+    ``base_p_mw`` and ``ensemble_p_mw`` (:attr:`HybridResult.buses`); of a three-phase
+    result one row per step, bus and phase (:func:`three_phase_nodes_table`)."""
     return _flat(result.buses)[list(NODE_COLUMNS + NODE_EXTRA_COLUMNS)]
+
+
+@nodes_table.register(ThreePhaseHybridResult)
+def three_phase_nodes_table(result: ThreePhaseHybridResult) -> pd.DataFrame:
+    """``nodes.csv`` of a three-phase result: ``step, bus, phase`` (1-3), ``p_mw``,
+    ``q_mvar`` (the node's wye-equivalent load), ``v_pu``, ``dlmp_per_mwh``, then
+    ``ensemble_p_mw``, ``v_min_pu``, ``v_max_pu``."""
+    columns = ["step", "bus", "phase", *NODE_COLUMNS[2:], *THREE_PHASE_NODE_EXTRA_COLUMNS]
+    return _flat(result.buses)[columns]
+
+
+THREE_PHASE_NODE_EXTRA_COLUMNS = ("ensemble_p_mw", "v_min_pu", "v_max_pu")
 
 
 def states_table(result: HybridResult) -> pd.DataFrame:
@@ -49,6 +65,7 @@ def states_table(result: HybridResult) -> pd.DataFrame:
     return table.sort_values("step", kind="stable", ignore_index=True)[list(STATE_COLUMNS)]
 
 
+@singledispatch
 def branches_table(result: HybridResult) -> pd.DataFrame:
     """``branches.csv``: one row per step and branch, ``step, from_bus, to_bus, p_mw, q_mvar,
     i_pu, losses_mw`` (a branch is named by its child bus ``to_bus``; :attr:`HybridResult.
@@ -57,11 +74,35 @@ def branches_table(result: HybridResult) -> pd.DataFrame:
     return table[["step", "from_bus", "to_bus", "p_mw", "q_mvar", "i_pu", "losses_mw"]]
 
 
+@branches_table.register(ThreePhaseHybridResult)
+def three_phase_branches_table(result: ThreePhaseHybridResult) -> pd.DataFrame:
+    """``branches.csv`` of a three-phase result: one row per step, branch element and
+    conductor phase, ``i_a`` (terminal-1 current), ``i_max_a`` (rating; empty where none) and
+    ``i_of_rating``."""
+    return _flat(result.branches)[["step", "branch", "phase", "i_a", "i_max_a", "i_of_rating"]]
+
+
 def ensembles_table(result: HybridResult) -> pd.DataFrame:
     """``ensembles.csv``: one row per step ``1..T`` and Markov ensemble, the expected
-    ``power_kw`` per device and ``p_mw`` of all its ``n_devices`` devices."""
+    ``power_kw`` per device and ``p_mw`` of all its ``n_devices`` devices (on a three-phase
+    feeder with its ``phase`` connection after ``bus``)."""
     table = _flat(result.devices).rename(columns={"device": "ensemble"})
-    return table[table["kind"] == "markov"].reset_index(drop=True)[list(ENSEMBLE_COLUMNS)]
+    columns = list(ENSEMBLE_COLUMNS)
+    if "phase" in table:
+        columns.insert(columns.index("bus") + 1, "phase")
+    return table[table["kind"] == "markov"].reset_index(drop=True)[columns]
+
+
+@singledispatch
+def extra_tables(result: HybridResult) -> dict[str, pd.DataFrame]:
+    """Tables a kind of result writes beside :data:`hybrid.export.writer.TABLE_FILES`: none
+    for a balanced feeder; ``unbalance.csv`` for a three-phase one."""
+    return {}
+
+
+@extra_tables.register(ThreePhaseHybridResult)
+def _three_phase_tables(result: ThreePhaseHybridResult) -> dict[str, pd.DataFrame]:
+    return {"unbalance.csv": _flat(result.unbalance)[["step", "bus", "vuf", "limited"]]}
 
 
 def substation_table(result: HybridResult) -> pd.DataFrame:
@@ -81,6 +122,7 @@ def diagnosis_table(result: HybridResult) -> pd.DataFrame | None:
     return None if result.diagnosis is None else result.diagnosis.table.copy()
 
 
+@singledispatch
 def summary_dict(result: HybridResult) -> dict:
     """:meth:`HybridResult.summary` plus the figures an export adds (JSON-ready, no NaN).
 
@@ -126,6 +168,36 @@ def summary_dict(result: HybridResult) -> dict:
         "value": None, "tolerance": None, "passed": None,
         "detail": f"not run: the solve ended with status {result.status.value!r}",
     })
+    return json_ready(data)
+
+
+@summary_dict.register(ThreePhaseHybridResult)
+def three_phase_summary_dict(result: ThreePhaseHybridResult) -> dict:
+    """:func:`summary_dict` of a three-phase result: per node instead of per bus
+    (``lowest_v_bus`` and ``lowest_v_phase``, ``node_steps_at_v_min``), with ``largest_vuf``
+    and the nodes ``n_nodes``."""
+    data = result.summary()
+    hours = step_hours(result)
+    v = np.where(result.limited[None, :], result.v_pu, np.inf)
+    step_index = int(np.unravel_index(int(np.argmin(v)), v.shape)[0])
+    at_low = (v <= result.v_min_pu[None, :] + LIMIT_BAND_PU) & result.limited[None, :]
+    data.update({
+        "case": result.name, "mode": result.mode, "n_steps": result.n_steps,
+        "step_minutes": float(result.step_minutes), "n_buses": int(result.feeder.n_buses),
+        "n_nodes": int(result.feeder.n_nodes), "n_ensembles": len(result.ensembles),
+        "import_mwh": float(np.sum(result.p_head_mw) * hours),
+        "peak_import_mw": float(np.max(result.p_head_mw)),
+        "ensemble_mwh": float(sum(np.sum(e.p_mw) for e in result.ensembles) * hours),
+        "lowest_v_step": step_index + 1, "node_steps_at_v_min": int(at_low.sum()),
+        "written_at": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+    })
+    if result.mode == "demand_response":
+        request = np.asarray(result.request_mw, float)
+        given = np.isfinite(request)
+        deviation = np.abs(np.asarray(result.p_head_mw)[given] - request[given])
+        data.update(request_steps=int(given.sum()),
+                    request_deviation_mwh=float(deviation.sum() * hours),
+                    request_max_deviation_mw=float(deviation.max(initial=0.0)))
     return json_ready(data)
 
 

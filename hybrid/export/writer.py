@@ -17,6 +17,7 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 
 from hybrid.errors import InputError
+from hybrid.export import figures_three_phase  # noqa: F401  (registers its figures)
 from hybrid.export import report as _report
 from hybrid.export import signal as _signal
 from hybrid.export import tables as _tables
@@ -126,6 +127,9 @@ def write_data(result: HybridResult, folder: Path, formats: tuple[str, ...],
     for name, table in TABLE_FILES.items():
         progress(name)
         write_csv(table(result), folder / name)
+    for name, table in _tables.extra_tables(result).items():
+        progress(name)
+        write_csv(table, folder / name)
     diagnosis = _tables.diagnosis_table(result)
     if diagnosis is not None:
         write_csv(diagnosis, folder / DIAGNOSIS_FILE)
@@ -133,10 +137,11 @@ def write_data(result: HybridResult, folder: Path, formats: tuple[str, ...],
     if result.ok:  # a broadcast signal only from a verified solution
         progress("signal")
         write_signal(_signal.signal_document(result), folder, formats)
-    if result.solved:  # what a simulation of the schedule needs beside the signal
+    document = problem_document(result) if result.solved else None
+    if document is not None:  # what a simulation of the schedule needs beside the signal
         progress(PROBLEM_FILE)
         with open(folder / PROBLEM_FILE, "w", encoding="utf-8") as handle:
-            json.dump(problem_document(result), handle, allow_nan=False)
+            json.dump(document, handle, allow_nan=False)
 
 
 def write_signal(document: dict, folder: Path, formats: tuple[str, ...]) -> None:

@@ -146,6 +146,10 @@ class ThreePhaseProblem:
     """No risk margins on three phases (always ``None``; read by shared code)."""
     devices: tuple = ()
     """No devices besides the ensembles on three phases (always empty)."""
+    shared_request: bool = False
+    """A request shared with other feeders is for balanced networks (always ``False``)."""
+    forecast: None = None
+    """No forecast-error model on three phases (always ``None``)."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.feeder, ThreePhaseFeeder):

@@ -44,6 +44,7 @@ from hybrid.model.specification import specification
 from hybrid.model.start import start_values
 from hybrid.options import HybridOptions
 from hybrid.problem import HybridProblem, NetworkProblem
+from hybrid.problem.three_phase import ThreePhaseProblem
 from hybrid.results import HybridResult, NetworkResult
 from hybrid.solver.backend import Progress
 from hybrid.solver.decomposed_network import certified_run, solve_network_decomposed
@@ -69,6 +70,12 @@ def _network_needs_nlp(network: NetworkProblem) -> list[str]:
         own = [reason for reason in problem_needs_nlp(problem) if reason != SHARED_REQUEST]
         reasons += [f"feeder {problem.feeder.name!r}: {reason}" for reason in own]
     return reasons
+
+
+@problem_needs_nlp.register(ThreePhaseProblem)
+def _three_phase_needs_nlp(problem: ThreePhaseProblem) -> list[str]:
+    """The decomposed solver takes balanced feeders (its three-phase form replaces this)."""
+    return ["a three-phase feeder (the decomposed solver is balanced)"]
 
 
 SHARED_REQUEST = "a request shared with other feeders"

@@ -22,6 +22,8 @@ steps = 4
 step_minutes = 60
 [prices]
 price_per_mwh = 40.0
+[limits]
+v_max_pu = 1.07
 """
 
 
@@ -32,15 +34,18 @@ def _case(tmp_path):
     return path
 
 
-def test_check_shows_three_phase_feeder_and_solve_refuses(tmp_path):
+def test_check_shows_three_phase_feeder_and_solve_runs_it(tmp_path):
     path = _case(tmp_path)
     checked = CliRunner().invoke(main, ["check", str(path)])
-    assert checked.exit_code == EXIT_BAD_INPUT, checked.output
+    assert checked.exit_code == 0, checked.output
     assert "three-phase feeder" in checked.output and "unbalance" in checked.output
     out = tmp_path / "out"
-    solved = CliRunner().invoke(main, ["solve", str(path), "--out", str(out)])
-    assert solved.exit_code == EXIT_BAD_INPUT
-    assert "three-phase" in solved.output and not out.exists()
+    solved = CliRunner().invoke(main, ["solve", str(path), "--out", str(out), "--quiet",
+                                       "--no-figures"])
+    assert solved.exit_code == 0, solved.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["three_phase"] and summary["verified"]
+    assert summary["verification"]["opendss_max_voltage_mismatch_pu"]["passed"]
 
 
 def test_bad_dss_is_exit_2(tmp_path):
