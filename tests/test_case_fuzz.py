@@ -35,7 +35,9 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-CASES = sorted((Path(__file__).parent.parent / "cases").glob("*.toml"))
+CASES = [path for path in sorted((Path(__file__).parent.parent / "cases").glob("*.toml"))
+         if path.stem not in ("ieee123-ac-dr", "european-lv-heat-pumps-winter")]
+"""The balanced shipped cases (a three-phase case's check takes a minute of power flows)."""
 KEY_FIRST = re.compile(r"^\s*[A-Za-z_][\w]*(\[\d+\])?(\.[A-Za-z_]\w*(\[\d+\])?)*: ")
 """A problem that starts with its key path: ``ensembles[0].chain.tcl: ...``."""
 ELSEWHERE = re.compile(r"line \d+|\[[a-z_.]+\] table")

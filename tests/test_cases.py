@@ -29,7 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 CASES = sorted((ROOT / "cases").glob("*.toml"))
 MULTI_FEEDER = ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv")
 """Cases of several feeders (tests/test_network_cases.py); the others are one feeder."""
-ONE_FEEDER = [path for path in CASES if path.stem not in MULTI_FEEDER]
+THREE_PHASE = ("ieee123-ac-dr", "european-lv-heat-pumps-winter")
+"""Cases on three-phase feeders (tests/test_three_phase_cases.py)."""
+ONE_FEEDER = [path for path in CASES if path.stem not in MULTI_FEEDER + THREE_PHASE]
 REQUIRED = {"ieee33-price-response", "ieee33-voltage-limited-dr", "ieee69-price-response"}
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -136,3 +137,22 @@ n_devices = 10
     path.write_text(text)
     result = CliRunner().invoke(main, ["check", str(path)])
     assert result.exit_code == EXIT_BAD_INPUT and f"ensembles[0].{key}" in result.output
+
+
+SHIPPED = ("ieee123-ac-dr", "european-lv-heat-pumps-winter")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_three_phase_cases_check_and_solve(name, tmp_path):
+    """Each shipped three-phase case checks, and a short window of it solves verified."""
+    path = Path(__file__).resolve().parents[1] / "cases" / f"{name}.toml"
+    checked = CliRunner().invoke(main, ["check", str(path)])
+    assert checked.exit_code == 0, checked.output
+    window = {"ieee123-ac-dr": "[69,72]", "european-lv-heat-pumps-winter": "[18,19]"}[name]
+    out = tmp_path / name
+    solved = CliRunner().invoke(main, ["solve", str(path), "--out", str(out), "--quiet",
+                                       "--no-figures", "--set", f"window={window}"])
+    assert solved.exit_code == 0, solved.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["verified"] and summary["three_phase"]

@@ -395,6 +395,9 @@ def entry_power_flow(feeder: ThreePhaseFeeder, loads: PhaseLoads, p_mw: np.ndarr
     """:func:`networks.threephase.power_flow_3ph` of ``feeder`` with the load entries ``loads``
     at the nominal powers ``p_mw``, ``q_mvar`` ``(T, n)`` of each step (each entry keeps its load
     model), one step at a time; a list of ``T`` one-step results (``None`` where it failed)."""
+    merged = _merged_flow(feeder, loads, np.asarray(p_mw, float), np.asarray(q_mvar, float))
+    if merged is not None:
+        return merged
     results = []
     for t in range(np.shape(p_mw)[0]):
         step = dataclasses.replace(feeder, loads=dataclasses.replace(
@@ -421,6 +424,56 @@ def load_regime(loads: PhaseLoads, v_entry_pu: np.ndarray) -> np.ndarray:
     below = loads.z_outside & (v_entry_pu < loads.v_min_pu)
     above = loads.z_outside & (v_entry_pu > loads.v_max_pu)
     return above.astype(int) - below.astype(int)
+
+
+def _merged_flow(feeder: ThreePhaseFeeder, loads: PhaseLoads, p_mw: np.ndarray,
+                 q_mvar: np.ndarray) -> list | None:
+    """:func:`entry_power_flow` in one call of ``power_flow_3ph`` over every step, where that
+    is exact: entries alike (the same nodes, load model, base and band) are summed into one,
+    and then every node carries at most one entry, so that the nodal ``(T, K)`` loads the power
+    flow takes scale each entry on its own. ``None`` where entries unlike share a node."""
+    key = np.column_stack([loads.node_a, loads.node_b, loads.coef_p, loads.exp_p, loads.coef_q,
+                           loads.exp_q, loads.v_base_kv, loads.v_min_pu,
+                           np.minimum(loads.v_max_pu, 1e300), loads.z_outside])
+    active = (np.abs(p_mw).max(axis=0, initial=0.0) > 0) | (np.abs(q_mvar).max(axis=0,
+                                                                              initial=0.0) > 0)
+    groups, index = np.unique(key[active], axis=0, return_inverse=True)
+    rows = np.flatnonzero(active)
+    first = np.array([rows[np.flatnonzero(index == g)[0]] for g in range(len(groups))],
+                     dtype=int)
+    if len(set(loads.node_a[first].tolist())) < len(first):
+        return None
+    k = feeder.n_nodes
+    p = np.zeros((p_mw.shape[0], k))
+    q = np.zeros((p_mw.shape[0], k))
+    np.add.at(p.T, loads.node_a[rows], p_mw[:, rows].T)
+    np.add.at(q.T, loads.node_a[rows], q_mvar[:, rows].T)
+    nominal_p = np.abs(p[:, loads.node_a[first]]).max(axis=0)
+    nominal_q = np.abs(q[:, loads.node_a[first]]).max(axis=0)
+    one = dataclasses.replace(
+        loads, names=tuple(loads.names[e] for e in first), node_a=loads.node_a[first],
+        node_b=loads.node_b[first], p_mw=nominal_p, q_mvar=nominal_q,
+        v_base_kv=loads.v_base_kv[first], coef_p=loads.coef_p[first], exp_p=loads.exp_p[first],
+        coef_q=loads.coef_q[first], exp_q=loads.exp_q[first], v_min_pu=loads.v_min_pu[first],
+        v_max_pu=loads.v_max_pu[first], z_outside=loads.z_outside[first],
+        shape=(None,) * first.size)
+    try:
+        flow = power_flow_3ph(dataclasses.replace(feeder, loads=one), p, q, on_failure="flag")
+    except PowerFlowError:
+        return None
+    return [_step_of(flow, t) if flow.converged[t] else None for t in range(p.shape[0])]
+
+
+def _step_of(flow, t: int):
+    """Step ``t`` of a power-flow result as a one-step result (its ``v``, ``v_pu``,
+    ``i_branch``, ``s_source_mva`` and ``p_head_mw``)."""
+    return dataclasses.replace(flow, v=flow.v[t:t + 1], v_pu=flow.v_pu[t:t + 1],
+                               i_branch=flow.i_branch[t:t + 1],
+                               s_source_mva=flow.s_source_mva[t:t + 1],
+                               p_load_mw=flow.p_load_mw[t:t + 1],
+                               q_load_mvar=flow.q_load_mvar[t:t + 1],
+                               converged=flow.converged[t:t + 1],
+                               iterations=flow.iterations[t:t + 1], info={})
 
 
 def natural_regime(problem: ThreePhaseProblem) -> np.ndarray:
