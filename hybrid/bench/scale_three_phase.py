@@ -20,8 +20,10 @@ Methods (each in a fresh process, build and solve timed, verification off):
 
 Voltage errors against OpenDSS (``max_dv_opendss_pu``), at the file's loads: distopf's
 linearised voltages, our LinDist3Flow's (:mod:`networks.threephase.lindist3flow`) and the
-exact model's (:func:`networks.threephase.power_flow.power_flow_3ph`); for the two exact solvers
-the largest difference of their optimal voltages from OpenDSS at their optimal injections.
+exact model's (:func:`networks.threephase.power_flow.power_flow_3ph`), with the regulators at
+OpenDSS's settled taps (the library feeder) and, ``*_file_taps``, at the taps the file writes
+(what distopf's reader takes); for the two exact solvers the largest difference of their
+optimal voltages from OpenDSS at their optimal injections (the verification's).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from hybrid.tcl import TCLParameters, tcl_chain
 from networks.load import load
 from networks.threephase.library import OPENDSS_DATA, THREE_PHASE_LIBRARY
 from networks.threephase.lindist3flow import lindist3flow_v_pu
+from networks.threephase.opendss import from_opendss
 from networks.threephase.power_flow import power_flow_3ph
 from networks.threephase.references import opendss_reference
 
@@ -167,20 +170,31 @@ def distopf_row(config: dict) -> dict:
     for _ in range(config["steps"]):
         result = case.run_opf(objective="loss", wrapper="matrix")
     row["solve_seconds"] = time.perf_counter() - started
-    feeder = load(FEEDER)
+    row.update(status="optimal" if result.converged else "failed")
+    # against OpenDSS at its settled regulator taps (the library feeder's), and at the taps as
+    # the file writes them (which distopf's reader takes)
+    for suffix, feeder in (("", load(FEEDER)),
+                           ("_file_taps", from_opendss(path, name=FEEDER, taps="file"))):
+        errors = _errors(feeder, result.voltages)
+        row.update({f"max_dv_opendss{suffix}_pu": errors["distopf"],
+                    f"lindist3flow_dv_opendss{suffix}_pu": errors["lindist3flow"],
+                    f"exact_dv_opendss{suffix}_pu": errors["exact"],
+                    "distopf_nodes_compared": errors["nodes"], "buses": feeder.n_buses})
+    return row
+
+
+def _errors(feeder, theirs) -> dict:
+    """Largest per-phase voltage differences from OpenDSS on ``feeder`` at the file's loads:
+    distopf's voltages ``theirs`` (its result table), our LinDist3Flow's and the exact
+    model's."""
     reference = _opendss_bus_voltages(feeder)
-    theirs = result.voltages
     errors = [abs(float(getattr(r, letter)) - reference[(str(r.name).lower(), number)])
               for r in theirs.itertuples() for letter, number in (("a", 1), ("b", 2), ("c", 3))
               if (str(r.name).lower(), number) in reference]
-    ours = lindist3flow_v_pu(feeder)[0]
-    exact = power_flow_3ph(feeder).v_pu[0]
     dss = np.array([reference[(bus.lower(), int(phase))] for bus, phase in feeder.bus_phases])
-    row.update(status="optimal" if result.converged else "failed", buses=feeder.n_buses,
-               distopf_nodes_compared=len(errors), max_dv_opendss_pu=float(max(errors)),
-               lindist3flow_dv_opendss_pu=float(np.abs(ours - dss).max()),
-               exact_dv_opendss_pu=float(np.abs(exact - dss).max()))
-    return row
+    return {"distopf": float(max(errors)), "nodes": len(errors),
+            "lindist3flow": float(np.abs(lindist3flow_v_pu(feeder)[0] - dss).max()),
+            "exact": float(np.abs(power_flow_3ph(feeder).v_pu[0] - dss).max())}
 
 
 def configurations(quick: bool) -> list[dict]:
@@ -210,7 +224,8 @@ def add_ratios(rows: list[dict]) -> None:
 COLUMNS = ("feeder", "buses", "steps", "ensembles", "method", "status", "outer", "inner",
            "build_seconds", "solve_seconds", "total_seconds", "vs_decomposed", "objective",
            "objective_gap", "regime_rounds", "max_dv_opendss_pu", "lindist3flow_dv_opendss_pu",
-           "exact_dv_opendss_pu")
+           "exact_dv_opendss_pu", "max_dv_opendss_file_taps_pu",
+           "lindist3flow_dv_opendss_file_taps_pu")
 
 
 def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
