@@ -146,3 +146,9 @@ def test_voltage_collapse_at_the_first_point_is_reported(ieee13):
     problem = three_phase_problem(ieee13, PLACES, n_steps=2, n_devices=2e5)
     result = solve_verified(problem, DECOMPOSED)
     assert result.return_status == "power_flow_failed" and not result.ok
+
+
+def test_no_ensembles_is_the_power_flow(ieee13):
+    """No ensemble: the decomposed answer is the power flow of the base loads, the NLP's."""
+    ours, nlp = _both(three_phase_problem(ieee13, [], n_steps=2))
+    _agree(ours, nlp)

@@ -247,7 +247,8 @@ class ThreePhaseReduced:
     def entry_mw(self, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(T, E)`` the ensemble entries' MW and Mvar at consumptions ``y`` ``(C, ...)`` kW
         per device (any trailing shape moves to the front: ``(..., E)``)."""
-        flat = y.reshape(y.shape[0], -1) * (self.n_devices / KW_PER_MW)[:, None]
+        width = int(np.prod(y.shape[1:]))  # explicit: there may be no ensemble
+        flat = y.reshape(y.shape[0], width) * (self.n_devices / KW_PER_MW)[:, None]
         p = self._share.T @ flat
         q = self._share.T @ (flat * self.q_ratio[:, None])
         shape = y.shape[1:] + (self.entries.n_entries,)
@@ -268,10 +269,11 @@ class ThreePhaseReduced:
         times its device count (``price_root`` is not used: the source bus's ensembles have
         entries too)."""
         shape = price_p.shape[1:]
-        flat_p = price_p.reshape(price_p.shape[0], -1)
-        flat_q = price_q.reshape(price_q.shape[0], -1)
+        width = int(np.prod(shape))  # explicit: there may be no entry
+        flat_p = price_p.reshape(price_p.shape[0], width)
+        flat_q = price_q.reshape(price_q.shape[0], width)
         value = self._share @ flat_p + self.q_ratio[:, None] * (self._share @ flat_q)
-        return (value * self.scale_pu[:, None]).reshape((-1,) + shape)
+        return (value * self.scale_pu[:, None]).reshape((self.n_devices.shape[0],) + shape)
 
     def head_sensitivities(self) -> np.ndarray:
         """``(C, T)`` :meth:`sensitivities` of the substation price alone (no network)."""
