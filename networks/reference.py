@@ -31,7 +31,11 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import pandapower
+import scipy.sparse as sp
 from pandapower.pypower import idx_brch
+from pandapower.pypower.idx_bus import PD, QD
+from pandapower.pypower.idx_gen import GEN_BUS
+from pandapower.pypower.newtonpf import newtonpf
 
 from networks.errors import InputError
 from networks.results import (
@@ -160,6 +164,17 @@ class ReferenceOptions:
         Use pandapower's numba kernels; ``None`` (default): when numba is installed
         (:func:`numba_available`). Measured on a 1,000-bus feeder they save about a tenth of
         the time (docs/performance.md): most of it is pandapower's per-call overhead.
+    batch_buses:
+        With ``recycle``, the steps after the first go through pandapower's own Newton-Raphson
+        (``pandapower.pypower.newtonpf.newtonpf``, its options, its tolerance test) in batches:
+        the admittance matrix of the first step's ``runpp`` repeated block-diagonally for as many
+        steps as keep ``steps x buses`` at most this, each block with its own step's power
+        injections (the first step's, changed by the reference loads' changes), started from the
+        previous batch's last solution. Independent blocks make it the same Newton iteration as
+        step by step, except that a batch iterates until all its steps meet the tolerance. A
+        batch that does not converge is rerun step by step (a single step from a fresh
+        ``runpp`` when needed), so failed steps are flagged as before. ``0``: one ``runpp`` per
+        step (:func:`_run_steps`).
     """
 
     tolerance_mva: float | None = None
@@ -167,6 +182,7 @@ class ReferenceOptions:
     recycle: bool = True
     trafo_model: str = "t"
     numba: bool | None = None
+    batch_buses: int = 100_000
 
     def runpp_keywords(self, tolerance_mva: float) -> dict:
         """The keywords of ``pandapower.runpp`` at ``tolerance_mva`` (raises if numba is asked
@@ -221,8 +237,13 @@ def reference_power_flow(
         tolerance_mva = default_tolerance_mva(feeder)
     net, loads = _prepare_net(feeder, p_load_mw[0], q_load_mvar[0])
     runpp = options.runpp_keywords(tolerance_mva)
-    readings = _run_steps(feeder, (net, loads), (p_load_mw, q_load_mvar), runpp, options.recycle)
-    info = {"tolerance_mva": tolerance_mva, "recycle": options.recycle}
+    injections = (p_load_mw, q_load_mvar)
+    batched = options.recycle and options.batch_buses > 0
+    if batched:
+        readings = _run_batched(feeder, (net, loads), injections, runpp, options.batch_buses)
+    else:
+        readings = _run_steps(feeder, (net, loads), injections, runpp, options.recycle)
+    info = {"tolerance_mva": tolerance_mva, "recycle": options.recycle, "batched": batched}
     result = finished(feeder, _result(feeder, readings, p_load_mw, q_load_mvar, info), started)
     raise_unless_converged(feeder, result, on_failure, "pandapower power flow",
                            f"in {options.max_iteration} iterations")
@@ -286,6 +307,125 @@ def _run_steps(feeder, prepared: tuple, injections: tuple[np.ndarray, np.ndarray
         if not fresh:
             readings.read(t, net, feeder)
     return readings
+
+
+def _run_batched(feeder, prepared: tuple, injections: tuple[np.ndarray, np.ndarray],
+                 runpp: dict, batch_buses: int) -> _Readings:
+    """The readings of every step: the first from ``runpp``, the others in batches through
+    pandapower's Newton-Raphson on its recycled admittance matrix (``ReferenceOptions``)."""
+    net, loads = prepared
+    p_load_mw, q_load_mvar = injections
+    n_steps = p_load_mw.shape[0]
+    readings = _Readings.empty(n_steps)
+    if not _run_once(net, runpp, fresh=True, recycle=False):
+        return _run_steps(feeder, prepared, injections, runpp, recycle=True)
+    readings.read(0, net, feeder)
+    model = _BatchModel(net, feeder, readings, (p_load_mw[0], q_load_mvar[0]))
+    batch = max(1, batch_buses // max(1, model.n_buses))
+    last = model.v0
+    for start in range(1, n_steps, batch):
+        steps = np.arange(start, min(n_steps, start + batch))
+        solved = model.solve(steps, injections, last)
+        if solved is None:  # rerun this batch step by step, so that only failed steps fail
+            solved = [model.solve(steps[k:k + 1], injections, last) for k in range(len(steps))]
+        else:
+            solved = [(solved[0][k:k + 1], solved[1]) for k in range(len(steps))]
+        for t, one in zip(steps, solved, strict=True):
+            if one is None:
+                one = _fresh_step(net, (loads, p_load_mw[t], q_load_mvar[t]), runpp, model)
+            if one is not None:
+                model.record(readings, int(t), one, injections)
+                last = one[0][-1]
+    return readings
+
+
+class _BatchModel:
+    """pandapower's internal model of the solved first step, and the batched Newton-Raphson.
+
+    ``ppci`` is pandapower's internal case (buses renumbered, only in-service ones), ``Ybus``
+    its admittance matrix, ``Sbus`` the first step's injections in per unit of ``baseMVA``;
+    ``rows`` are the internal rows of the feeder's buses (where the reference loads sit) and
+    ``wanted`` those of the buses the readings record (feeder buses, then branch ends)."""
+
+    def __init__(self, net, feeder, readings: _Readings, first: tuple[np.ndarray, np.ndarray]):
+        internal = net._ppc["internal"]
+        self.net = net
+        self.options = net._options
+        self.ppci = {key: value for key, value in net._ppc.items() if key != "internal"}
+        self.ppci.update({key: internal[key] for key in ("bus", "gen", "branch", "baseMVA")})
+        for key in ("svc", "tcsc", "ssc", "vsc"):
+            self.ppci[key] = internal[key]
+        self.ybus = internal["Ybus"].tocsr()
+        self.sbus = np.asarray(internal["Sbus"], dtype=complex)
+        self.v0 = np.asarray(internal["V"], dtype=complex)
+        self.ref, self.pv, self.pq = (np.asarray(internal[k], dtype=np.int64)
+                                      for k in ("ref", "pv", "pq"))
+        self.base_mva = float(internal["baseMVA"])
+        lookup = net._pd2ppc_lookups["bus"]
+        self.rows = lookup[np.asarray(feeder.buses, dtype=np.int64)]
+        self.wanted = lookup[net.res_bus.index.to_numpy()[readings.bus_rows]]
+        self.p0, self.q0 = first
+
+    @property
+    def n_buses(self) -> int:
+        return int(self.ybus.shape[0])
+
+    def solve(self, steps: np.ndarray, injections, start: np.ndarray):
+        """``(V, iterations)`` of pandapower's Newton-Raphson on ``steps`` at once from
+        ``start`` (``(k, m)`` complex internal voltages), or ``None`` if it did not converge."""
+        p_load_mw, q_load_mvar = injections
+        k, m = len(steps), self.n_buses
+        change = ((p_load_mw[steps] - self.p0) + 1j * (q_load_mvar[steps] - self.q0)) \
+            / self.base_mva
+        sbus = np.tile(self.sbus, (k, 1))
+        for row in range(k):
+            np.subtract.at(sbus[row], self.rows, change[row])
+        offsets = (np.arange(k) * m)[:, None]
+        ppci = dict(self.ppci, internal={}, bus=np.tile(self.ppci["bus"], (k, 1)))
+        gen = np.tile(self.ppci["gen"], (k, 1))
+        gen[:, GEN_BUS] += np.repeat(offsets.ravel(), self.ppci["gen"].shape[0])
+        ppci["gen"] = gen
+        ybus = sp.block_diag([self.ybus] * k, format="csr") if k > 1 else self.ybus
+        v, converged, iterations, *_ = newtonpf(
+            ybus, sbus.ravel(), np.tile(start, k), (self.ref + offsets).ravel(),
+            (self.pv + offsets).ravel(), (self.pq + offsets).ravel(), ppci, self.options)
+        if not converged:
+            return None
+        return np.asarray(v).reshape(k, m), int(iterations)
+
+    def record(self, readings: _Readings, t: int, solved, injections) -> None:
+        """Step ``t`` of the readings from its solved internal voltages."""
+        p_load_mw, q_load_mvar = injections
+        v, iterations = solved
+        v = v[-1]
+        readings.vm[t] = np.abs(v[self.wanted])
+        readings.va[t] = np.rad2deg(np.angle(v[self.wanted]))
+        # pandapower's ext_grid power: the computed injection at the slack plus its bus's load
+        s_ref = v[self.ref] * np.conj(self.ybus[self.ref] @ v) * self.base_mva
+        bus = self.ppci["bus"]
+        load_ref = (bus[self.ref, PD] + 1j * bus[self.ref, QD]).astype(complex)
+        root = np.flatnonzero(np.isin(self.rows, self.ref))
+        for j in root:
+            where = np.flatnonzero(self.ref == self.rows[j])
+            load_ref[where] += (p_load_mw[t, j] - self.p0[j]) + 1j * (q_load_mvar[t, j]
+                                                                      - self.q0[j])
+        head = (s_ref + load_ref).sum()
+        readings.head[t] = head.real, head.imag
+        readings.iterations[t] = iterations
+        readings.converged[t] = True
+
+
+def _fresh_step(net, step: tuple, runpp: dict, model: _BatchModel):
+    """One step from a fresh ``runpp`` (after the batched Newton-Raphson failed on it): its
+    internal voltages as ``(V[None], iterations)``, or ``None`` if pandapower fails too."""
+    loads, p_mw, q_mvar = step
+    rows = net.load.index.get_indexer(loads)
+    net.load.iloc[rows, net.load.columns.get_loc("p_mw")] = p_mw
+    net.load.iloc[rows, net.load.columns.get_loc("q_mvar")] = q_mvar
+    if not _run_once(net, runpp, fresh=True, recycle=False):
+        return None
+    return np.asarray(net._ppc["internal"]["V"], dtype=complex)[None], int(
+        net._ppc.get("iterations", 0))
 
 
 def _run_once(net, runpp: dict, fresh: bool, recycle: bool) -> bool:

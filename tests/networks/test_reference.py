@@ -12,6 +12,7 @@ import pandapower.networks as pn
 import pytest
 from feeder_factory import feeder_from_line_net, random_load_profiles, random_tree_net
 
+import networks
 import networks.library
 from networks.convert import ConversionWarning
 from networks.errors import InputError, PowerFlowError
@@ -125,6 +126,55 @@ def test_recycled_and_rebuilt_runs_agree_and_net_is_untouched():
     assert np.abs(recycled.p_mw - rebuilt.p_mw).max() < 1e-8
     assert feeder.net.load.equals(loads_before)
     assert recycled.converged.all() and np.all(recycled.iterations >= 1)
+
+
+BATCH_DV_PU = 1e-9
+"""Batched vs step-by-step voltages: both are pandapower's solutions to its tolerance (1e-10 MVA
+here), so they differ by that tolerance times the feeder's sensitivity (measured 2e-10 pu)."""
+BATCH_FLOW_MW = 1e-7
+"""Batched vs step-by-step branch flows and import: a branch's flow sums the mismatches of its
+subtree, at most ``n_buses * tolerance_mva`` (1e-7 MW on 1,000 buses; measured 4e-9)."""
+
+
+def _batched_and_stepwise(feeder, p_mw, q_mvar):
+    batched = reference_power_flow(feeder, p_mw, q_mvar, on_failure="flag", batch_buses=2_000)
+    stepwise = reference_power_flow(feeder, p_mw, q_mvar, on_failure="flag", batch_buses=0)
+    assert batched.info["batched"] and not stepwise.info["batched"]
+    assert batched.converged.tolist() == stepwise.converged.tolist()
+    ok = batched.converged
+    assert np.abs(batched.v_pu[ok] - stepwise.v_pu[ok]).max() < BATCH_DV_PU
+    for name in ("p_mw", "q_mvar", "p_head_mw", "q_head_mvar", "losses_mw"):
+        assert np.abs(getattr(batched, name)[ok] - getattr(stepwise, name)[ok]).max() \
+            < BATCH_FLOW_MW, name
+    assert np.abs(batched.l_pu[ok] - stepwise.l_pu[ok]).max() < BATCH_FLOW_MW
+    return batched
+
+
+@pytest.mark.parametrize("name", ["cigre-mv", "kerber-landnetz", "synthetic"])
+def test_batched_newton_raphson_equals_step_by_step(name):
+    """pandapower's Newton-Raphson on the block-diagonal admittance matrix of many steps gives
+    pandapower's step-by-step solutions: transformers (cigre-mv, kerber), a 300-bus synthetic
+    feeder in batches of 6 steps (2,000 buses per batch), random loads at every step."""
+    feeder = load(networks.synthetic(300, seed=3)) if name == "synthetic" else load(name)
+    p_mw, q_mvar = random_load_profiles(feeder, 13, np.random.default_rng(zlib.crc32(b"b")))
+    batched = _batched_and_stepwise(feeder, p_mw, q_mvar)
+    assert batched.converged.all()
+
+
+def test_batched_newton_raphson_flags_the_steps_that_fail():
+    """A step beyond the voltage collapse in the middle of a batch: the batch is rerun step by
+    step and only that step is flagged, as step by step; fused buses, a dangling line and a
+    shunt (ieee33 modified) on the way."""
+    net = pn.case33bw()
+    fused = pp.create_bus(net, vn_kv=12.66, index=100)
+    pp.create_switch(net, bus=5, element=fused, et="b", closed=True)
+    pp.create_loads(net, [fused], p_mw=0.1, q_mvar=0.05)
+    pp.create_shunt(net, bus=20, q_mvar=-0.2, p_mw=0.001)
+    feeder = load(net, name="ieee33-fused")
+    factor = np.array([1.0, 0.5, 10.0, 1.2, 0.3])[:, None]
+    batched = _batched_and_stepwise(feeder, factor * feeder.p_load_mw,
+                                    factor * feeder.q_load_mvar)
+    assert batched.converged.tolist() == [True, True, False, True, True]
 
 
 def test_storage_and_sgen_are_replaced():
