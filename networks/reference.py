@@ -174,7 +174,10 @@ class ReferenceOptions:
         step by step, except that a batch iterates until all its steps meet the tolerance. A
         batch that does not converge is rerun step by step (a single step from a fresh
         ``runpp`` when needed), so failed steps are flagged as before. ``0``: one ``runpp`` per
-        step (:func:`_run_steps`).
+        step (:func:`_run_steps`). Measured (docs/performance.md): at 1,000 buses x 96 steps
+        the check takes half the loop's time (``runpp``'s per-call work is gone); at 10,000
+        buses pandapower's Jacobian and sparse LU are most of it, and batches larger than
+        about 20,000 buses are slower (SuperLU's time grows faster than the matrix).
     """
 
     tolerance_mva: float | None = None
@@ -182,7 +185,7 @@ class ReferenceOptions:
     recycle: bool = True
     trafo_model: str = "t"
     numba: bool | None = None
-    batch_buses: int = 100_000
+    batch_buses: int = 20_000
 
     def runpp_keywords(self, tolerance_mva: float) -> dict:
         """The keywords of ``pandapower.runpp`` at ``tolerance_mva`` (raises if numba is asked

@@ -2,9 +2,12 @@
 
 Instances: :func:`hybrid.instances.standard_problem` (an 8-state AC ensemble at every load bus,
 40 % of each bus's peak load controllable, 96 quarter hours) on the library feeders ``ieee33``
-and ``ieee69`` and on seeded synthetic MV feeders (:func:`synthetic_feeder`), each with a lower
-voltage limit that binds: :func:`binding_v_min` puts it :data:`V_MIN_MARGIN_PU` above the
-lowest voltage of the unconstrained optimum.
+and ``ieee69``, on networks of many seeded 150-bus MV feeders under one substation
+(``synthetic-N``: :func:`synthetic_feeder`), on realistic synthetic feeders of one trunk
+(``realistic-N``: :func:`networks.synthetic` with seed 0, docs/feeders.md) and on the two
+feeders of SimBench's ``1-MVLV-urban-all-0-sw`` (``simbench-urban/trafo 0`` and ``/trafo 1``:
+4,100 and 6,354 buses), each with a lower voltage limit that binds: :func:`binding_v_min` puts
+it :data:`V_MIN_MARGIN_PU` above the lowest voltage of the unconstrained optimum.
 
 Every row runs in a fresh process (so that its peak memory is its own): build the problem,
 solve (decomposed, or the NLP up to :data:`NLP_BUS_CAP` buses), and verify: the pandapower AC
@@ -12,7 +15,9 @@ power flow at the optimal injections (``networks.reference.reference_power_flow`
 solver's voltages. Build is the decomposed solver's set-up, or the NLP's CasADi build plus
 Ipopt set-up; solve includes the NLP's warm start. ``vs_decomposed`` is a row's build plus
 solve time over the decomposed solver's on the same instance in the same run;
-``objective_gap`` the relative objective difference to the decomposed solver's.
+``objective_gap`` the relative objective difference to the decomposed solver's;
+``us_per_bus_step`` build plus solve over buses times steps (microseconds): constant for
+linear growth.
 """
 
 from __future__ import annotations
@@ -36,9 +41,10 @@ from hybrid.instances import standard_problem
 from hybrid.options import HybridOptions
 from hybrid.solve import solve_hybrid
 from networks.convert import from_pandapower
-from networks.load import load
+from networks.load import load, load_feeders
 from networks.reference import reference_power_flow
 from networks.sweep import power_flow
+from networks.synthetic import synthetic
 
 SYNTHETIC_KV = 20.0
 """Nominal voltage of the synthetic feeders."""
@@ -142,13 +148,29 @@ def synthetic_feeder(n_buses: int, seed: int = 0):
     return load(synthetic_net(n_buses, seed), name=f"synthetic-{n_buses}-s{seed}")
 
 
-def _instance(feeder_name: str, n_steps: int):
-    """The benchmark problem on ``feeder_name`` (``synthetic-N`` or a library feeder)."""
+SIMBENCH_URBAN = "1-MVLV-urban-all-0-sw"
+"""SimBench's urban MV/LV net, whose two transformer feeders are rows of the benchmark."""
 
-    if feeder_name.startswith("synthetic-"):
-        feeder = synthetic_feeder(int(feeder_name.split("-")[1]), seed=0)
-    else:
-        feeder = load(feeder_name)
+
+def bench_feeder(feeder_name: str):
+    """The feeder of a row: ``synthetic-N`` (many 150-bus feeders), ``realistic-N``
+    (:func:`networks.synthetic`), ``simbench-urban/trafo K`` or a library feeder."""
+    kind, _, size = feeder_name.partition("-")
+    if kind == "synthetic":
+        return synthetic_feeder(int(size), seed=0)
+    if kind == "realistic":
+        return load(synthetic(int(size), seed=0), name=feeder_name)
+    if feeder_name.startswith("simbench-urban/"):
+        split = load_feeders(f"simbench:{SIMBENCH_URBAN}")
+        wanted = feeder_name.split("/", 1)[1]
+        return next(f for f in split if f.name.endswith(wanted))
+    return load(feeder_name)
+
+
+def _instance(feeder_name: str, n_steps: int):
+    """The benchmark problem on ``feeder_name`` (:func:`bench_feeder`)."""
+
+    feeder = bench_feeder(feeder_name)
     problem = standard_problem(feeder, n_steps=n_steps, v_min_pu=0.8)
     return standard_problem(feeder, n_steps=n_steps, v_min_pu=binding_v_min(problem))
 
@@ -208,9 +230,11 @@ def _run_one(config: dict) -> dict:
 
 
 def _configurations(quick: bool) -> list[dict]:
-    sizes = ([("ieee33", 33), ("synthetic-300", 300)] if quick else
+    sizes = ([("ieee33", 33), ("synthetic-300", 300), ("realistic-300", 300)] if quick else
              [("ieee33", 33), ("ieee69", 69), ("synthetic-300", 300), ("synthetic-1000", 1000),
-              ("synthetic-2000", 2000), ("synthetic-5000", 5000)])
+              ("synthetic-2000", 2000), ("synthetic-5000", 5000), ("realistic-1000", 1000),
+              ("realistic-5000", 5000), ("realistic-20000", 20000),
+              ("simbench-urban/trafo 0", 4100), ("simbench-urban/trafo 1", 6354)])
     steps = 24 if quick else 96
     rows = []
     for name, buses in sizes:
@@ -234,6 +258,7 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
     decomposed = {r["feeder"]: r for r in rows if r["method"] == "decomposed"}
     for r in rows:
         r["total_seconds"] = r["build_seconds"] + r["solve_seconds"]
+        r["us_per_bus_step"] = 1e6 * r["total_seconds"] / (r["buses"] * r["steps"])
     for r in rows:
         mine = decomposed[r["feeder"]]
         r["vs_decomposed"] = r["total_seconds"] / mine["total_seconds"]
@@ -248,7 +273,8 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
            ("ensembles", "ensembles"), ("variables", "variables"), ("method", "method"),
            ("status", "status"), ("outer", "outer"), ("inner", "inner"), ("dp", "dp"),
            ("build_seconds", "build s"), ("solve_seconds", "solve s"),
-           ("total_seconds", "total s"), ("verify_seconds", "verify s"),
+           ("total_seconds", "total s"), ("us_per_bus_step", "µs/bus-step"),
+           ("verify_seconds", "verify s"),
            ("peak_memory_mb", "peak MB"), ("objective", "objective"),
            ("objective_gap", "obj gap"), ("vs_decomposed", "x dec"),
            ("pandapower_mismatch_pu", "pp |dv|"))
@@ -257,7 +283,9 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
 
 def _table(rows: list[dict]):
 
-    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores")
+    load_average = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores, "
+                        f"load average {load_average}")
     for _, header in COLUMNS:
         table.add_column(header, justify="right")
     for r in rows:
