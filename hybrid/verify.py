@@ -84,7 +84,7 @@ def _pandapower_checks(result: HybridResult) -> dict[str, Check]:
             float("inf"), tolerance, False,
             "the feeder has no pandapower net to check against (feeder.net is None)")}
     reference = reference_power_flow(result.feeder, result.p_mw, result.q_mvar,
-                                     on_failure="flag")
+                                     on_failure="flag", start=reference_start(result))
     if not reference.all_converged:
         return {"pandapower_max_voltage_mismatch_pu": Check(
             float("inf"), tolerance, False,
@@ -100,6 +100,22 @@ def _pandapower_checks(result: HybridResult) -> dict[str, Check]:
                 max(loading, 0.0), CURRENT_LIMIT_RTOL,
                 "relative excess over the rating of pandapower's branch currents")
     return checks
+
+
+def reference_start(result: HybridResult) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Where pandapower's Newton-Raphson starts each step of the check: the result's own
+    voltages and branch flows (``(v_pu, branch_p_mw, branch_q_mvar)``, see
+    :func:`networks.reference.reference_power_flow`), or ``None`` where they are not all finite.
+
+    Only the start: the check is pandapower's solution to its tolerance wherever it starts, and
+    a start at the result saves a Newton iteration per step (about half of the check on a
+    10,000-bus feeder, docs/performance.md). A result on the low-voltage branch of the nose
+    curve would be found there too, but its voltages fail ``voltage_limits`` long before.
+    """
+    arrays = (result.v_pu, result.branch_p_mw, result.branch_q_mvar)
+    if not all(np.isfinite(a).all() for a in arrays):
+        return None
+    return arrays
 
 
 def network_checks(result: NetworkResult) -> dict[str, Check]:

@@ -204,6 +204,7 @@ def reference_power_flow(
     options: ReferenceOptions | None = None,
     *,
     on_failure: str = "raise",
+    start: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     **settings,
 ) -> PowerFlowResult:
     """pandapower Newton-Raphson power flows of ``feeder.net`` at ``T`` steps of nodal loads.
@@ -220,6 +221,14 @@ def reference_power_flow(
     on_failure:
         ``"raise"`` (default) raises :class:`~networks.errors.PowerFlowError` naming the steps where
         pandapower did not converge; ``"flag"`` returns them as NaN with ``converged`` False.
+    start:
+        A candidate solution ``(v_pu (T, n), branch_p_mw (T, n - 1), branch_q_mvar (T, n - 1))``
+        in the feeder's variables (what an optimiser reports), used only as the batched
+        Newton-Raphson's starting point: each step starts from the first step's pandapower
+        solution moved by the candidate's change since the first step (magnitudes, and angles
+        rebuilt along the tree from its flows: :func:`candidate_start`). The answer is still
+        pandapower's solution to its tolerance; a good candidate only saves Newton iterations
+        (one per step instead of two), a wrong one costs more of them.
     settings:
         Fields of :class:`ReferenceOptions` (``tolerance_mva``, ``max_iteration``, ``recycle``,
         ``trafo_model``, ``numba``) that override those of ``options``.
@@ -243,10 +252,12 @@ def reference_power_flow(
     injections = (p_load_mw, q_load_mvar)
     batched = options.recycle and options.batch_buses > 0
     if batched:
-        readings = _run_batched(feeder, (net, loads), injections, runpp, options.batch_buses)
+        readings = _run_batched(feeder, (net, loads), injections, runpp,
+                                (options.batch_buses, start))
     else:
         readings = _run_steps(feeder, (net, loads), injections, runpp, options.recycle)
-    info = {"tolerance_mva": tolerance_mva, "recycle": options.recycle, "batched": batched}
+    info = {"tolerance_mva": tolerance_mva, "recycle": options.recycle, "batched": batched,
+            "started_from_candidate": batched and start is not None}
     result = finished(feeder, _result(feeder, readings, p_load_mw, q_load_mvar, info), started)
     raise_unless_converged(feeder, result, on_failure, "pandapower power flow",
                            f"in {options.max_iteration} iterations")
@@ -313,9 +324,11 @@ def _run_steps(feeder, prepared: tuple, injections: tuple[np.ndarray, np.ndarray
 
 
 def _run_batched(feeder, prepared: tuple, injections: tuple[np.ndarray, np.ndarray],
-                 runpp: dict, batch_buses: int) -> _Readings:
+                 runpp: dict, batching: tuple) -> _Readings:
     """The readings of every step: the first from ``runpp``, the others in batches through
-    pandapower's Newton-Raphson on its recycled admittance matrix (``ReferenceOptions``)."""
+    pandapower's Newton-Raphson on its recycled admittance matrix (``ReferenceOptions``),
+    ``batching = (batch_buses, start)``."""
+    batch_buses, start = batching
     net, loads = prepared
     p_load_mw, q_load_mvar = injections
     n_steps = p_load_mw.shape[0]
@@ -325,12 +338,15 @@ def _run_batched(feeder, prepared: tuple, injections: tuple[np.ndarray, np.ndarr
     readings.read(0, net, feeder)
     model = _BatchModel(net, feeder, readings, (p_load_mw[0], q_load_mvar[0]))
     batch = max(1, batch_buses // max(1, model.n_buses))
+    predicted = None if start is None else candidate_start(feeder, start, model)
     last = model.v0
-    for start in range(1, n_steps, batch):
-        steps = np.arange(start, min(n_steps, start + batch))
-        solved = model.solve(steps, injections, last)
+    for first in range(1, n_steps, batch):
+        steps = np.arange(first, min(n_steps, first + batch))
+        guess = np.tile(last, (len(steps), 1)) if predicted is None else predicted[steps]
+        solved = model.solve(steps, injections, guess)
         if solved is None:  # rerun this batch step by step, so that only failed steps fail
-            solved = [model.solve(steps[k:k + 1], injections, last) for k in range(len(steps))]
+            solved = [model.solve(steps[k:k + 1], injections, last[None])
+                      for k in range(len(steps))]
         else:
             solved = [(solved[0][k:k + 1], solved[1]) for k in range(len(steps))]
         for t, one in zip(steps, solved, strict=True):
@@ -376,6 +392,8 @@ class _BatchModel:
     def solve(self, steps: np.ndarray, injections, start: np.ndarray):
         """``(V, iterations)`` of pandapower's Newton-Raphson on ``steps`` at once from
         ``start`` (``(k, m)`` complex internal voltages), or ``None`` if it did not converge."""
+        start = np.array(start, dtype=complex)
+        start[:, self.ref] = self.v0[self.ref]  # the slack's set-point, whatever the guess
         p_load_mw, q_load_mvar = injections
         k, m = len(steps), self.n_buses
         change = ((p_load_mw[steps] - self.p0) + 1j * (q_load_mvar[steps] - self.q0)) \
@@ -390,7 +408,7 @@ class _BatchModel:
         ppci["gen"] = gen
         ybus = sp.block_diag([self.ybus] * k, format="csr") if k > 1 else self.ybus
         v, converged, iterations, *_ = newtonpf(
-            ybus, sbus.ravel(), np.tile(start, k), (self.ref + offsets).ravel(),
+            ybus, sbus.ravel(), start.ravel(), (self.ref + offsets).ravel(),
             (self.pv + offsets).ravel(), (self.pq + offsets).ravel(), ppci, self.options)
         if not converged:
             return None
@@ -416,6 +434,49 @@ class _BatchModel:
         readings.head[t] = head.real, head.imag
         readings.iterations[t] = iterations
         readings.converged[t] = True
+
+
+def candidate_start(feeder, start: tuple, model: _BatchModel) -> np.ndarray:
+    """``(T, m)`` Newton starting points in pandapower's internal buses from a candidate
+    ``(v_pu, branch_p_mw, branch_q_mvar)`` (``reference_power_flow``'s ``start``).
+
+    The candidate's angles follow from its flows along the tree: across branch ``e`` into bus
+    ``j`` from ``i``, ``V_j = U - z I`` with ``U = V_i / tap`` and ``I = conj(S / U)``, so the
+    angle advances by ``arg(1 - z conj(S) / |U|**2)`` (``z``, ``S`` per unit). Transformer
+    phase shifts are not in these, so each step's guess is the first step's pandapower solution
+    moved by the candidate's change since the first step: magnitudes from the candidate,
+    angles ``pandapower[0] + candidate[t] - candidate[0]`` (the shifts cancel). An internal bus
+    that is not a feeder bus (the far end of a line an open switch leaves dangling) moves as
+    the feeder bus it is connected to (its first step's voltage times that bus's change).
+    """
+    v_pu, p_mw, q_mvar = (np.atleast_2d(np.asarray(a, dtype=float)) for a in start)
+    parent = np.asarray(feeder.parent)
+    s_pu = (p_mw + 1j * q_mvar) / float(feeder.base_mva)
+    z_pu = np.asarray(feeder.r_pu) + 1j * np.asarray(feeder.x_pu)
+    u2 = v_pu[:, parent[1:]] ** 2 / np.asarray(feeder.tap) ** 2
+    delta = np.zeros(v_pu.shape)
+    delta[:, 1:] = np.angle(1.0 - z_pu * np.conj(s_pu) / u2)
+    angle = feeder.tree.path_sum(delta.T).T
+    net = model.net
+    net_vn_kv = net.bus["vn_kv"].to_numpy()[net.bus.index.get_indexer(feeder.buses)]
+    first = model.v0[model.rows]
+    guess = np.tile(model.v0, (v_pu.shape[0], 1))
+    guess[:, model.rows] = (v_pu * np.asarray(feeder.vn_kv) / net_vn_kv) * np.exp(
+        1j * (np.angle(first) + angle - angle[0]))
+    known = np.zeros(model.n_buses, dtype=bool)
+    known[model.rows] = True
+    for _ in range(model.n_buses):  # outward from the feeder buses, one link per round
+        missing = np.flatnonzero(~known)
+        links = model.ybus[missing].tocoo()
+        linked = known[links.col]
+        if not linked.any():
+            break
+        rows, columns = missing[links.row[linked]], links.col[linked]
+        rows, first_link = np.unique(rows, return_index=True)
+        columns = columns[first_link]
+        guess[:, rows] = model.v0[rows] * guess[:, columns] / model.v0[columns]
+        known[rows] = True
+    return guess
 
 
 def _fresh_step(net, step: tuple, runpp: dict, model: _BatchModel):

@@ -6,8 +6,9 @@ feeder), one random load profile (each bus and step at a uniform 0.3-1.3 of its 
 nominal power factor), up to four ways:
 
 - ``sweep``: :func:`networks.sweep.power_flow`, all steps in one call;
-- ``reference``: :func:`networks.reference.reference_power_flow` (pandapower Newton-Raphson, one
-  step after the other, recycling pandapower's internal model, tolerance 1e-10 MVA);
+- ``reference``: :func:`networks.reference.reference_power_flow` (pandapower Newton-Raphson on
+  its recycled model, the steps after the first batched, tolerance 1e-10 MVA);
+- ``reference step by step``: the same with ``batch_buses=0``: one ``runpp`` per step;
 - ``reference numba``: the same with pandapower's numba kernels, when numba is installed;
 - ``runpp loop``: the plain loop a user would write: set the loads, ``pandapower.runpp(net)``
   with its defaults, read ``res_bus`` (library feeders only).
@@ -94,13 +95,14 @@ def _feeder_rows(feeder, n_steps: int, sweep_repeats: int, pandapower_repeats: i
              "best_s": sweep_best, "per_step_ms": sweep_s / n_steps * 1e3, "x_sweep": 1.0,
              "iterations_max": int(sweep.iterations.max()), "max_dv_pu": 0.0,
              "max_mismatch_pu": sweep.max_mismatch}]
-    variants = [("reference", False)]
+    variants = [("reference", {"numba": False}),
+                ("reference step by step", {"numba": False, "batch_buses": 0})]
     if reference_module.numba_available():
-        variants.append(("reference numba", True))
-    for method, numba in variants:
-        reference_power_flow(feeder, p_mw[:1], q_mvar[:1], numba=numba)  # numba compiles once
+        variants.append(("reference numba", {"numba": True}))
+    for method, settings in variants:
+        reference_power_flow(feeder, p_mw[:1], q_mvar[:1], **settings)  # numba compiles once
         seconds, best, reference = _timed(
-            lambda numba=numba: reference_power_flow(feeder, p_mw, q_mvar, numba=numba),
+            lambda settings=settings: reference_power_flow(feeder, p_mw, q_mvar, **settings),
             pandapower_repeats)
         rows.append({**common, "method": method, "repeats": pandapower_repeats,
                      "median_s": seconds, "best_s": best,

@@ -161,6 +161,39 @@ def test_batched_newton_raphson_equals_step_by_step(name):
     assert batched.converged.all()
 
 
+@pytest.mark.parametrize("name", ["cigre-mv", "ieee33-open-switch"])
+def test_a_candidate_start_changes_the_iterations_not_the_answer(name):
+    """Started from a candidate (the sweep's solution) pandapower's Newton-Raphson meets its
+    tolerance at once on most steps; from a wrong candidate (voltages 3 % off, flows doubled)
+    it iterates more. Both give the step-by-step answer (the tolerances above). cigre-mv has two
+    30-degree transformers (their shift cancels) and lines left dangling by open switches
+    (internal buses that are not feeder buses); the ieee33 variant a dangling line."""
+    if name == "cigre-mv":
+        feeder = load(name)
+    else:
+        net = pn.case33bw()
+        stub = pp.create_bus(net, vn_kv=12.66, index=102)
+        line = pp.create_line_from_parameters(net, 7, stub, length_km=2.0, r_ohm_per_km=0.3,
+                                              x_ohm_per_km=0.2, c_nf_per_km=300.0,
+                                              max_i_ka=1.0)
+        pp.create_switch(net, bus=stub, element=line, et="l", closed=False)
+        with pytest.warns(ConversionWarning):
+            feeder = load(net, name=name)
+    p_mw, q_mvar = random_load_profiles(feeder, 9, np.random.default_rng(zlib.crc32(b"c")))
+    sweep = power_flow(feeder, p_mw, q_mvar)
+    stepwise = reference_power_flow(feeder, p_mw, q_mvar, batch_buses=0)
+    good = reference_power_flow(feeder, p_mw, q_mvar, start=(sweep.v_pu, sweep.p_mw,
+                                                              sweep.q_mvar))
+    wrong = reference_power_flow(feeder, p_mw, q_mvar, start=(0.97 * sweep.v_pu,
+                                                               2 * sweep.p_mw, 2 * sweep.q_mvar))
+    assert good.info["started_from_candidate"]
+    for started in (good, wrong):
+        assert np.abs(started.v_pu - stepwise.v_pu).max() < BATCH_DV_PU
+        assert np.abs(started.p_mw - stepwise.p_mw).max() < BATCH_FLOW_MW
+        assert np.abs(started.p_head_mw - stepwise.p_head_mw).max() < BATCH_FLOW_MW
+    assert good.iterations[1:].max() <= 1 < wrong.iterations[1:].min()
+
+
 def test_batched_newton_raphson_flags_the_steps_that_fail():
     """A step beyond the voltage collapse in the middle of a batch: the batch is rerun step by
     step and only that step is flagged, as step by step; fused buses, a dangling line and a
