@@ -7,7 +7,8 @@ and ``ieee69``, on networks of many seeded 150-bus MV feeders under one substati
 (``realistic-N``: :func:`networks.synthetic` with seed 0, docs/feeders.md) and on the two
 feeders of SimBench's ``1-MVLV-urban-all-0-sw`` (``simbench-urban/trafo 0`` and ``/trafo 1``:
 4,100 and 6,354 buses), each with a lower voltage limit that binds: :func:`binding_v_min` puts
-it :data:`V_MIN_MARGIN_PU` above the lowest voltage of the unconstrained optimum.
+it :data:`V_MIN_MARGIN_PU` above the lowest voltage of the unconstrained optimum (a tenth of
+its voltage drop where that is less).
 
 Every row runs in a fresh process (so that its peak memory is its own): build the problem,
 solve (decomposed, or the NLP up to :data:`NLP_BUS_CAP` buses), and verify: the pandapower AC
@@ -56,7 +57,12 @@ TARGET_LOWEST_V_PU = 0.93
 """Each synthetic feeder's loads are scaled so that its lowest voltage at nominal load is this."""
 
 V_MIN_MARGIN_PU = 0.004
-"""The binding lower limit: this much above the lowest voltage of the unconstrained optimum."""
+"""The binding lower limit: this much above the lowest voltage of the unconstrained optimum
+(at most :data:`V_MIN_MARGIN_SHARE` of that optimum's voltage drop)."""
+
+V_MIN_MARGIN_SHARE = 0.1
+"""On feeders of small voltage drop (realistic ones: about 1 %) the margin is this share of the
+drop below the root instead, so that the limit binds without being out of reach."""
 
 NLP_BUS_CAP = 1000
 """Largest feeder (buses) on which the NLP runs as the reference."""
@@ -176,13 +182,16 @@ def _instance(feeder_name: str, n_steps: int):
 
 
 def binding_v_min(problem) -> float:
-    """:data:`V_MIN_MARGIN_PU` above the lowest voltage of the optimum without a lower limit."""
+    """:data:`V_MIN_MARGIN_PU` (at most :data:`V_MIN_MARGIN_SHARE` of the voltage drop) above
+    the lowest voltage of the optimum without a lower limit."""
 
     solution = solve_decomposed(problem)
     if solution.status != "optimal":
         raise RuntimeError(f"{problem.name}: the optimum without a lower voltage limit is "
                            f"{solution.status}: {solution.message}")
-    return float(np.sqrt(solution.values["v"]).min()) + V_MIN_MARGIN_PU
+    lowest = float(np.sqrt(solution.values["v"]).min())
+    drop = float(problem.feeder.v_root_pu) - lowest
+    return lowest + min(V_MIN_MARGIN_PU, V_MIN_MARGIN_SHARE * drop)
 
 
 def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndarray
