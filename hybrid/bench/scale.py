@@ -4,11 +4,12 @@ Instances: :func:`hybrid.instances.standard_problem` (an 8-state AC ensemble at 
 40 % of each bus's peak load controllable, 96 quarter hours) on the library feeders ``ieee33``
 and ``ieee69``, on networks of many seeded 150-bus MV feeders under one substation
 (``synthetic-N``: :func:`synthetic_feeder`), on realistic synthetic feeders of one trunk
-(``realistic-N``: :func:`networks.synthetic` with seed 0, docs/feeders.md) and on the two
+(``realistic-N``: :func:`networks.synthetic` with seed :data:`REALISTIC_SEED` at a 5 % drop,
+docs/feeders.md) and on the two
 feeders of SimBench's ``1-MVLV-urban-all-0-sw`` (``simbench-urban/trafo 0`` and ``/trafo 1``:
 4,100 and 6,354 buses), each with a lower voltage limit that binds: :func:`binding_v_min` puts
-it :data:`V_MIN_MARGIN_PU` above the lowest voltage of the unconstrained optimum (a tenth of
-its voltage drop where that is less).
+it :data:`V_MIN_MARGIN_PU` above the lowest voltage of the unconstrained optimum (4 % of its
+voltage drop where that is less).
 
 Every row runs in a fresh process (so that its peak memory is its own): build the problem,
 solve (decomposed, or the NLP up to :data:`NLP_BUS_CAP` buses), and verify: the pandapower AC
@@ -41,6 +42,7 @@ from hybrid.decomposed import solve_decomposed
 from hybrid.instances import standard_problem
 from hybrid.options import HybridOptions
 from hybrid.solve import solve_hybrid
+from hybrid.verify import reference_start
 from networks.convert import from_pandapower
 from networks.load import load, load_feeders
 from networks.reference import reference_power_flow
@@ -60,9 +62,10 @@ V_MIN_MARGIN_PU = 0.004
 """The binding lower limit: this much above the lowest voltage of the unconstrained optimum
 (at most :data:`V_MIN_MARGIN_SHARE` of that optimum's voltage drop)."""
 
-V_MIN_MARGIN_SHARE = 0.1
-"""On feeders of small voltage drop (realistic ones: about 1 %) the margin is this share of the
-drop below the root instead, so that the limit binds without being out of reach."""
+V_MIN_MARGIN_SHARE = 0.04
+"""On feeders of smaller voltage drop the margin is this share of the drop below the root
+instead (0.004 pu is 4.4 % of the many-feeder rows' 9 % drop; on a realistic feeder's 5 % it
+made the day infeasible), so that the limit binds without being out of reach."""
 
 NLP_BUS_CAP = 1000
 """Largest feeder (buses) on which the NLP runs as the reference."""
@@ -154,6 +157,14 @@ def synthetic_feeder(n_buses: int, seed: int = 0):
     return load(synthetic_net(n_buses, seed), name=f"synthetic-{n_buses}-s{seed}")
 
 
+REALISTIC_SEED = 2
+"""The realistic rows' feeder: a 70 mm^2 cable feeder at 75 % of its rating (4.8 MW at 20 kV),
+the same feeder at every size (:func:`networks.synthetic`)."""
+
+REALISTIC_V_MIN_PU = 0.95
+"""Its lines lengthened to a 5 % drop at nominal load (SimBench's largest is 5.3 %; the trunk
+becomes about 20 km, within SimBench's longest paths), so that a voltage limit has room."""
+
 SIMBENCH_URBAN = "1-MVLV-urban-all-0-sw"
 """SimBench's urban MV/LV net, whose two transformer feeders are rows of the benchmark."""
 
@@ -165,7 +176,8 @@ def bench_feeder(feeder_name: str):
     if kind == "synthetic":
         return synthetic_feeder(int(size), seed=0)
     if kind == "realistic":
-        return load(synthetic(int(size), seed=0), name=feeder_name)
+        return load(synthetic(int(size), seed=REALISTIC_SEED, v_min_pu=REALISTIC_V_MIN_PU),
+                    name=feeder_name)
     if feeder_name.startswith("simbench-urban/"):
         split = load_feeders(f"simbench:{SIMBENCH_URBAN}")
         wanted = feeder_name.split("/", 1)[1]
@@ -194,14 +206,15 @@ def binding_v_min(problem) -> float:
     return lowest + min(V_MIN_MARGIN_PU, V_MIN_MARGIN_SHARE * drop)
 
 
-def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndarray
-                    ) -> tuple[float, float]:
-    """Seconds of the pandapower check at the optimal injections, and its voltage mismatch."""
+def _verify_seconds(problem, result) -> tuple[float, float]:
+    """Seconds of the pandapower check at the optimal injections (started at the result, as
+    :func:`hybrid.verify.verify` starts it), and its voltage mismatch."""
 
     started = time.perf_counter()
-    reference = reference_power_flow(problem.feeder, p_mw, q_mvar, on_failure="flag")
+    reference = reference_power_flow(problem.feeder, result.p_mw, result.q_mvar,
+                                     on_failure="flag", start=reference_start(result))
     seconds = time.perf_counter() - started
-    mismatch = (float(np.abs(reference.v_pu - v_pu).max()) if reference.all_converged
+    mismatch = (float(np.abs(reference.v_pu - result.v_pu).max()) if reference.all_converged
                 else float("inf"))
     return seconds, mismatch
 
@@ -232,8 +245,7 @@ def _run_one(config: dict) -> dict:
                    build_seconds=timings["build"] + timings["setup"],
                    solve_seconds=timings["warm_start"] + timings["solve"],
                    objective=result.objective)
-    row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
-        problem, result.p_mw, result.q_mvar, result.v_pu)
+    row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(problem, result)
     row["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return row
 
