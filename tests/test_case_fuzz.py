@@ -35,7 +35,10 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
-CASES = sorted((Path(__file__).parent.parent / "cases").glob("*.toml"))
+CASES = sorted(path for path in (Path(__file__).parent.parent / "cases").glob("*.toml")
+               if path.stem != "simbench-urban-hp-dr")
+"""The shipped cases but the utility-scale one (a minute to read its 10,458-bus net and 9 MB
+profile: tests/test_network_cases.py checks it under ``-m slow``)."""
 KEY_FIRST = re.compile(r"^\s*[A-Za-z_][\w]*(\[\d+\])?(\.[A-Za-z_]\w*(\[\d+\])?)*: ")
 """A problem that starts with its key path: ``ensembles[0].chain.tcl: ...``."""
 ELSEWHERE = re.compile(r"line \d+|\[[a-z_.]+\] table")

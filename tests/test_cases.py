@@ -27,7 +27,7 @@ from hybrid.problem import KW_PER_MW, HybridProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = sorted((ROOT / "cases").glob("*.toml"))
-MULTI_FEEDER = ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv")
+MULTI_FEEDER = ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv", "simbench-urban-hp-dr")
 """Cases of several feeders (tests/test_network_cases.py); the others are one feeder."""
 ONE_FEEDER = [path for path in CASES if path.stem not in MULTI_FEEDER]
 REQUIRED = {"ieee33-price-response", "ieee33-voltage-limited-dr", "ieee69-price-response"}

@@ -16,7 +16,8 @@ from click.testing import CliRunner
 from hybrid.cli.main import main
 
 CASES = [path for path in sorted((Path(__file__).parent.parent / "cases").glob("*.toml"))
-         if path.stem not in ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv")]
+         if path.stem not in ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv",
+                              "simbench-urban-hp-dr")]
 """The one-feeder cases (the multi-feeder ones: tests/test_network_cases.py)."""
 PRICE_CASE = Path(__file__).parent.parent / "cases" / "ieee33-price-response.toml"
 WINDOW = {"ieee33-voltage-limited-dr": "[65,72]", "cigre-mv-demand-response": "[63,70]"}
