@@ -2,9 +2,14 @@
 
 Instances: :func:`hybrid.instances.standard_problem` (an 8-state AC ensemble at every load bus,
 40 % of each bus's peak load controllable, 96 quarter hours) on the library feeders ``ieee33``
-and ``ieee69`` and on seeded synthetic MV feeders (:func:`synthetic_feeder`), each with a lower
-voltage limit that binds: :func:`binding_v_min` puts it :data:`V_MIN_MARGIN_PU` above the
-lowest voltage of the unconstrained optimum.
+and ``ieee69``, on networks of many seeded 150-bus MV feeders under one substation
+(``synthetic-N``: :func:`synthetic_feeder`), on realistic synthetic feeders of one trunk
+(``realistic-N``: :func:`networks.synthetic` with seed :data:`REALISTIC_SEED` at a 5 % drop,
+docs/feeders.md) and on the two
+feeders of SimBench's ``1-MVLV-urban-all-0-sw`` (``simbench-urban/trafo 0`` and ``/trafo 1``:
+4,100 and 6,354 buses), each with a lower voltage limit that binds: :func:`binding_v_min` puts
+it :data:`V_MIN_MARGIN_PU` above the lowest voltage of the unconstrained optimum (4 % of its
+voltage drop where that is less).
 
 Every row runs in a fresh process (so that its peak memory is its own): build the problem,
 solve (decomposed, or the NLP up to :data:`NLP_BUS_CAP` buses), and verify: the pandapower AC
@@ -12,7 +17,9 @@ power flow at the optimal injections (``networks.reference.reference_power_flow`
 solver's voltages. Build is the decomposed solver's set-up, or the NLP's CasADi build plus
 Ipopt set-up; solve includes the NLP's warm start. ``vs_decomposed`` is a row's build plus
 solve time over the decomposed solver's on the same instance in the same run;
-``objective_gap`` the relative objective difference to the decomposed solver's.
+``objective_gap`` the relative objective difference to the decomposed solver's;
+``us_per_bus_step`` build plus solve over buses times steps (microseconds): constant for
+linear growth.
 """
 
 from __future__ import annotations
@@ -35,10 +42,12 @@ from hybrid.decomposed import solve_decomposed
 from hybrid.instances import standard_problem
 from hybrid.options import HybridOptions
 from hybrid.solve import solve_hybrid
+from hybrid.verify import reference_start
 from networks.convert import from_pandapower
-from networks.load import load
+from networks.load import load, load_feeders
 from networks.reference import reference_power_flow
 from networks.sweep import power_flow
+from networks.synthetic import synthetic
 
 SYNTHETIC_KV = 20.0
 """Nominal voltage of the synthetic feeders."""
@@ -50,7 +59,13 @@ TARGET_LOWEST_V_PU = 0.93
 """Each synthetic feeder's loads are scaled so that its lowest voltage at nominal load is this."""
 
 V_MIN_MARGIN_PU = 0.004
-"""The binding lower limit: this much above the lowest voltage of the unconstrained optimum."""
+"""The binding lower limit: this much above the lowest voltage of the unconstrained optimum
+(at most :data:`V_MIN_MARGIN_SHARE` of that optimum's voltage drop)."""
+
+V_MIN_MARGIN_SHARE = 0.04
+"""On feeders of smaller voltage drop the margin is this share of the drop below the root
+instead (0.004 pu is 4.4 % of the many-feeder rows' 9 % drop; on a realistic feeder's 5 % it
+made the day infeasible), so that the limit binds without being out of reach."""
 
 NLP_BUS_CAP = 1000
 """Largest feeder (buses) on which the NLP runs as the reference."""
@@ -142,35 +157,64 @@ def synthetic_feeder(n_buses: int, seed: int = 0):
     return load(synthetic_net(n_buses, seed), name=f"synthetic-{n_buses}-s{seed}")
 
 
-def _instance(feeder_name: str, n_steps: int):
-    """The benchmark problem on ``feeder_name`` (``synthetic-N`` or a library feeder)."""
+REALISTIC_SEED = 2
+"""The realistic rows' feeder: a 70 mm^2 cable feeder at 75 % of its rating (4.8 MW at 20 kV),
+the same feeder at every size (:func:`networks.synthetic`)."""
 
-    if feeder_name.startswith("synthetic-"):
-        feeder = synthetic_feeder(int(feeder_name.split("-")[1]), seed=0)
-    else:
-        feeder = load(feeder_name)
+REALISTIC_V_MIN_PU = 0.95
+"""Its lines lengthened to a 5 % drop at nominal load (SimBench's largest is 5.3 %; the trunk
+becomes about 20 km, within SimBench's longest paths), so that a voltage limit has room."""
+
+SIMBENCH_URBAN = "1-MVLV-urban-all-0-sw"
+"""SimBench's urban MV/LV net, whose two transformer feeders are rows of the benchmark."""
+
+
+def bench_feeder(feeder_name: str):
+    """The feeder of a row: ``synthetic-N`` (many 150-bus feeders), ``realistic-N``
+    (:func:`networks.synthetic`), ``simbench-urban/trafo K`` or a library feeder."""
+    kind, _, size = feeder_name.partition("-")
+    if kind == "synthetic":
+        return synthetic_feeder(int(size), seed=0)
+    if kind == "realistic":
+        return load(synthetic(int(size), seed=REALISTIC_SEED, v_min_pu=REALISTIC_V_MIN_PU),
+                    name=feeder_name)
+    if feeder_name.startswith("simbench-urban/"):
+        split = load_feeders(f"simbench:{SIMBENCH_URBAN}")
+        wanted = feeder_name.split("/", 1)[1]
+        return next(f for f in split if f.name.endswith(wanted))
+    return load(feeder_name)
+
+
+def _instance(feeder_name: str, n_steps: int):
+    """The benchmark problem on ``feeder_name`` (:func:`bench_feeder`)."""
+
+    feeder = bench_feeder(feeder_name)
     problem = standard_problem(feeder, n_steps=n_steps, v_min_pu=0.8)
     return standard_problem(feeder, n_steps=n_steps, v_min_pu=binding_v_min(problem))
 
 
 def binding_v_min(problem) -> float:
-    """:data:`V_MIN_MARGIN_PU` above the lowest voltage of the optimum without a lower limit."""
+    """:data:`V_MIN_MARGIN_PU` (at most :data:`V_MIN_MARGIN_SHARE` of the voltage drop) above
+    the lowest voltage of the optimum without a lower limit."""
 
     solution = solve_decomposed(problem)
     if solution.status != "optimal":
         raise RuntimeError(f"{problem.name}: the optimum without a lower voltage limit is "
                            f"{solution.status}: {solution.message}")
-    return float(np.sqrt(solution.values["v"]).min()) + V_MIN_MARGIN_PU
+    lowest = float(np.sqrt(solution.values["v"]).min())
+    drop = float(problem.feeder.v_root_pu) - lowest
+    return lowest + min(V_MIN_MARGIN_PU, V_MIN_MARGIN_SHARE * drop)
 
 
-def _verify_seconds(problem, p_mw: np.ndarray, q_mvar: np.ndarray, v_pu: np.ndarray
-                    ) -> tuple[float, float]:
-    """Seconds of the pandapower check at the optimal injections, and its voltage mismatch."""
+def _verify_seconds(problem, result) -> tuple[float, float]:
+    """Seconds of the pandapower check at the optimal injections (started at the result, as
+    :func:`hybrid.verify.verify` starts it), and its voltage mismatch."""
 
     started = time.perf_counter()
-    reference = reference_power_flow(problem.feeder, p_mw, q_mvar, on_failure="flag")
+    reference = reference_power_flow(problem.feeder, result.p_mw, result.q_mvar,
+                                     on_failure="flag", start=reference_start(result))
     seconds = time.perf_counter() - started
-    mismatch = (float(np.abs(reference.v_pu - v_pu).max()) if reference.all_converged
+    mismatch = (float(np.abs(reference.v_pu - result.v_pu).max()) if reference.all_converged
                 else float("inf"))
     return seconds, mismatch
 
@@ -203,16 +247,17 @@ def _run_one(config: dict) -> dict:
                    build_seconds=timings["build"] + timings["setup"],
                    solve_seconds=timings["warm_start"] + timings["solve"],
                    objective=result.objective)
-    row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(
-        problem, result.p_mw, result.q_mvar, result.v_pu)
+    row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(problem, result)
     row["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     return row
 
 
 def _configurations(quick: bool) -> list[dict]:
-    sizes = ([("ieee33", 33), ("synthetic-300", 300)] if quick else
+    sizes = ([("ieee33", 33), ("synthetic-300", 300), ("realistic-300", 300)] if quick else
              [("ieee33", 33), ("ieee69", 69), ("synthetic-300", 300), ("synthetic-1000", 1000),
-              ("synthetic-2000", 2000), ("synthetic-5000", 5000)])
+              ("synthetic-2000", 2000), ("synthetic-5000", 5000), ("realistic-1000", 1000),
+              ("realistic-5000", 5000), ("realistic-20000", 20000),
+              ("simbench-urban/trafo 0", 4100), ("simbench-urban/trafo 1", 6354)])
     steps = 24 if quick else 96
     rows = []
     for name, buses in sizes:
@@ -234,6 +279,9 @@ def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
             rows.append(pool.apply(_run_one, (config,)))
         console.log(f"{config} done: solve {rows[-1].get('solve_seconds', math.nan):.2f} s")
     scale_three_phase.add_ratios(rows)
+    for r in rows:
+        if "total_seconds" in r:
+            r["us_per_bus_step"] = 1e6 * r["total_seconds"] / (r["buses"] * r["steps"])
     console.print(_table(rows))
     if json_path is not None:
         write_rows(rows, json_path)
@@ -244,7 +292,8 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
            ("ensembles", "ensembles"), ("variables", "variables"), ("method", "method"),
            ("status", "status"), ("outer", "outer"), ("inner", "inner"), ("dp", "dp"),
            ("build_seconds", "build s"), ("solve_seconds", "solve s"),
-           ("total_seconds", "total s"), ("verify_seconds", "verify s"),
+           ("total_seconds", "total s"), ("us_per_bus_step", "µs/bus-step"),
+           ("verify_seconds", "verify s"),
            ("peak_memory_mb", "peak MB"), ("objective", "objective"),
            ("objective_gap", "obj gap"), ("vs_decomposed", "x dec"),
            ("pandapower_mismatch_pu", "pp |dv|"), ("max_dv_opendss_pu", "dss |dv|"),
@@ -254,7 +303,9 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
 
 def _table(rows: list[dict]):
 
-    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores")
+    load_average = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    table = Table(title=f"decomposed solver vs NLP, one run each, {os.cpu_count()} cores, "
+                        f"load average {load_average}")
     for _, header in COLUMNS:
         table.add_column(header, justify="right")
     for r in rows:
