@@ -21,6 +21,12 @@ TIGHTEN_V_PU = 1e-5
 """How far :func:`tighter_v_min` raises a lower voltage limit."""
 TIGHTEN_I_REL = 1e-3
 """How far :func:`tighter_i_max` lowers the current ratings, relative."""
+NLP_TOL = 1e-10
+"""Ipopt's tolerance where the NLP is the reference for a solver's currents: at its default
+1e-8 the NLP's transformer current on kerber at its load was 1.4e-6 (relative) from the
+decomposed one with objectives equal to 2.5e-13 (the welfare is flat there), and on a random
+feeder (seed 2525732809) one branch's current 1.3e-6 pu from it; at 1e-11 the two agreed to
+7.9e-10."""
 
 
 def assert_at_lower_limit(values, limit, atol: float = AT_LIMIT_ATOL, what: str = "") -> int:

@@ -16,11 +16,13 @@ import pytest
 import networks
 from hybrid.decomposed import DECOMPOSED_STATUS, solve_decomposed
 from hybrid.instances import standard_problem
-from hybrid.options import HybridOptions
+from hybrid.ipopt_settings import IpoptSettings
+from hybrid.options import HybridOptions, NLPSettings
 from hybrid.problem import HybridProblem
 from hybrid.solve import solve_hybrid
 from hybrid.solver.ipopt import SolveStatus
 from tests.binding import (
+    NLP_TOL,
     assert_at_lower_limit,
     assert_currents_at_rating,
     assert_rises,
@@ -98,7 +100,8 @@ def assert_binds(problem: HybridProblem, solution, result, binds: tuple[str, ...
 
 def assert_agrees_with_nlp(problem: HybridProblem, binds: tuple[str, ...] = ("v_min",)):
     solution = solve_decomposed(problem)
-    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False))
+    nlp = NLPSettings(ipopt=IpoptSettings(tol=NLP_TOL))
+    result = solve_hybrid(problem, HybridOptions(method="nlp", verify=False, nlp=nlp))
     assert result.status is SolveStatus.OPTIMAL
     assert solution.status == "optimal", solution.message
     assert DECOMPOSED_STATUS[solution.status] is result.status

@@ -26,18 +26,13 @@ from hybrid.ipopt_settings import IpoptSettings
 from hybrid.options import HybridOptions, NLPSettings
 from hybrid.solve import solve_hybrid
 from hybrid.status import SolveStatus
-from tests.binding import assert_currents_at_rating, assert_rises, tighter_i_max
+from tests.binding import NLP_TOL, assert_currents_at_rating, assert_rises, tighter_i_max
 
 CASES = Path(__file__).resolve().parents[1] / "cases"
 OBJECTIVE_RTOL = 1e-6
 VOLTAGE_ATOL_PU = 1e-6
 CURRENT_RTOL = 1e-6
 """Squared currents ``values["l"]`` (pu^2) of both solvers, relative to the largest."""
-NLP_TOL = 1e-10
-"""Ipopt's tolerance here: at its default 1e-8 the NLP's transformer current on kerber at its
-load was 1.4e-6 (relative) from the decomposed one with objectives equal to 2.5e-13 (the
-welfare is flat there); at 1e-11 the two agreed to 7.9e-10."""
-
 
 def both(problem):
     """The decomposed solution and the NLP's result (at :data:`NLP_TOL`) of ``problem``
