@@ -69,6 +69,12 @@ if TYPE_CHECKING:
     from hybrid.model.solution import Solution
     from hybrid.results import HybridResult
 
+V_BOX_PU = 2.0
+"""Bounds of every real and imaginary node voltage, pu (far outside any operating point)."""
+V_GUARD_PU = 0.5
+"""Lowest node voltage magnitude the NLP admits, pu: it keeps Ipopt on the high-voltage
+branch of the power flow, away from the constant-power loads' singularity at zero voltage
+(with every limit relaxed, the elastic problem of IEEE 123 wandered there)."""
 LOAD_BAND_TOLERANCE_PU = 1e-9
 """How far outside its ``[Vminpu, Vmaxpu]`` band a switching load entry may sit, pu."""
 
@@ -96,8 +102,11 @@ class ThreePhaseIVR(NetworkFormulation):
     def build(self, model: ModelBuilder) -> None:
         problem, data = self.problem, self.data
         T, K = problem.n_steps, data.n_nodes
-        vr = model.variable("vr", K, T)
-        vi = model.variable("vi", K, T)
+        vr = model.variable("vr", K, T, lower=-V_BOX_PU, upper=V_BOX_PU)
+        vi = model.variable("vi", K, T, lower=-V_BOX_PU, upper=V_BOX_PU)
+        # the high-voltage branch of the power flow: no node below V_GUARD_PU (a physical
+        # constraint, never relaxed; every limit lies well inside it)
+        model.constraint("v_guard", vr ** 2 + vi ** 2, V_GUARD_PU ** 2, np.inf)
         p_head = model.variable("p_head", 1, T)
         y_pu, _ = model.nodal_loads(np.zeros((len(problem.ensembles), T)),
                                     np.zeros((len(problem.ensembles), T)))
@@ -206,9 +215,11 @@ def _no_certificate(problem: ThreePhaseProblem) -> None:
 
 @could_bind.register(ThreePhaseProblem)
 def _could_bind(problem: ThreePhaseProblem) -> bool:
-    """Every three-phase limit could bind (no sweeps say otherwise): the elastic problem is
-    solved first under ``elastic_first = "auto"``."""
-    return True
+    """``False``: under ``elastic_first = "auto"`` a three-phase problem is solved strictly
+    first (with every limit entry relaxed, as it must be without sweeps to say which could
+    bind, the elastic problem of IEEE 123 over 8 steps had not converged after 700 Ipopt
+    iterations); the elastic problem runs after a strict solve that looks infeasible."""
+    return False
 
 
 class _Data:
