@@ -60,9 +60,9 @@ class ThreePhaseState:
     def checks(self) -> dict[str, Check]:
         """The equations' residual and the switching loads' band."""
         return {
-            "current_balance_residual": Check.at_most(self.balance_residual_pu,
-                                                      BALANCE_TOLERANCE_PU,
-                                                      "pu of each node's current base"),
+            "current_balance_residual": Check.at_most(
+                self.balance_residual_pu, BALANCE_TOLERANCE_PU,
+                "pu of each node's current base, the source's nodes aside"),
             "load_band": Check.at_most(self.load_band_excess_pu, 1e-9,
                                        "pu outside [Vminpu, Vmaxpu] of a switching load"),
         }

@@ -385,7 +385,11 @@ class _Data:
         out = ca.Function("loads", [vr, vi, p, q, sr, si], [i_r, i_i, b_r, b_i, d_r, d_i])(
             u.real, u.imag, p_entry, q_entry, i_switch.real, i_switch.imag)
         values = [np.asarray(x) for x in out]
-        residual = max(float(np.abs(values[2] + 1j * values[3]).max(initial=0.0)),
+        # the source's own nodes left out: their rows carry its Thevenin admittance, for a
+        # pandapower grid a positive sequence 1e6 times as stiff, which bounds their residual
+        # at ~1e-5 by rounding alone (the import is checked against the power flow instead)
+        balance = np.delete(values[2] + 1j * values[3], self.source_nodes, axis=0)
+        residual = max(float(np.abs(balance).max(initial=0.0)),
                        float(np.abs(values[4] + 1j * values[5]).max(initial=0.0)))
         return {"i_load": values[0] + 1j * values[1], "residual": residual}
 
