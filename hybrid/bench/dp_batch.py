@@ -18,11 +18,12 @@ largest difference of the chunked answer (``rho``, ``p``, ``V[0]``) from the who
 Run: ``python -m hybrid.bench.dp_batch`` (``--quick``: 500 and 1,000 ensembles).
 
 ``--sensitivities``: instead, the limits' sensitivities (:func:`hybrid.decomposed.dual.
-limit_sensitivities`) on the synthetic nets of 1,000 to 10,000 buses at the Newton point
-of their base loads, for seeded random working sets of :data:`LIMITS_PER_BUS` limits per bus,
-over the whole tree and over each limit's own subtree of the root: seconds per call,
-microseconds per bus and limit, the per-subtree networks' setup (once per problem), the share
-of the ``(C, W)`` matrix that is nonzero and the largest difference of the two.
+located_sensitivities` of the limits) on the synthetic nets of 1,000 to 10,000 buses at the
+Newton point of their base loads, for seeded random working sets of :data:`LIMITS_PER_BUS`
+limits per bus, over the whole tree and over each limit's own subtree of the root: seconds
+per call, microseconds per bus and limit, the per-subtree networks' setup (once per
+problem), the share of the ``(C, W)`` matrix that is nonzero and the largest difference of
+the two.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from hybrid.decomposed import chains
 from hybrid.decomposed.blocks import Subtrees
 from hybrid.decomposed.branch_flow import newton_power_flow
 from hybrid.decomposed.chains import ChainBatch, chain_batches
-from hybrid.decomposed.dual import limit_sensitivities
+from hybrid.decomposed.dual import located_sensitivities
 from hybrid.decomposed.reduced import ReducedProblem
 from hybrid.instances import standard_problem
 
@@ -134,6 +135,7 @@ def sensitivity_rows(sizes: tuple[int, ...] = (1000, 2000, 5000, 10000), repeats
         _, factor, _ = newton_power_flow(reduced.network, loads.p, loads.q)
         width = int(round(LIMITS_PER_BUS * n_buses))
         index = np.random.default_rng(n_buses).choice(reduced.limits.size, width, replace=False)
+        located = reduced.limits.locate(index)
         started = time.perf_counter()
         subtrees = Subtrees(reduced)
         subtrees.local_node  # noqa: B018 (built once per problem, cached: timed apart)
@@ -145,7 +147,7 @@ def sensitivity_rows(sizes: tuple[int, ...] = (1000, 2000, 5000, 10000), repeats
             seconds = []
             for _ in range(repeats):
                 started = time.perf_counter()
-                found[label] = limit_sensitivities(reduced, factor, index, by)
+                found[label] = located_sensitivities(reduced, factor, *located, by)
                 seconds.append(time.perf_counter() - started)
             median = statistics.median(seconds)
             row[f"{label} s"] = median

@@ -16,12 +16,12 @@ feeders binding at once all find room.
 
 from __future__ import annotations
 
-from functools import cached_property
+from functools import cached_property, singledispatch
 
 import numpy as np
 
 from hybrid.decomposed.reduced import ReducedProblem
-from hybrid.decomposed.subtree_adjoint import Subtree, subtrees_of
+from hybrid.decomposed.subtree_adjoint import Subtree, subtree_networks
 
 
 class Subtrees:
@@ -45,7 +45,7 @@ class Subtrees:
     @cached_property
     def networks(self) -> dict[int, Subtree]:
         """Each subtree's own equations and nodes, by its id (for adjoints over it alone)."""
-        return subtrees_of(self.reduced.network, self.node)
+        return subtree_networks(self.reduced.network, self.node)
 
     @cached_property
     def local_node(self) -> np.ndarray:
@@ -86,6 +86,30 @@ class Subtrees:
         if (group < 0).any():
             return np.arange(batch_members.shape[0])
         return np.flatnonzero(np.isin(self.ensemble[batch_members], group))
+
+
+@singledispatch
+def subtrees_of(reduced: ReducedProblem) -> Subtrees:
+    """The blocks of ``reduced``'s Newton system: the root's subtrees (a reduced problem of
+    another network registers its own: one block on three phases, whose Thevenin source
+    couples every node)."""
+    return Subtrees(reduced)
+
+
+class OneBlock:
+    """Every limit and ensemble in one block (the interface of :class:`Subtrees`)."""
+
+    def __init__(self, reduced):
+        self.reduced = reduced
+
+    def of_limits(self, index: np.ndarray) -> np.ndarray:
+        return np.full(np.shape(index), -1, dtype=np.intp)
+
+    def partition(self, index: np.ndarray) -> list[np.ndarray]:
+        return [np.arange(np.shape(index)[0])]
+
+    def members(self, batch_members: np.ndarray, group: np.ndarray) -> np.ndarray:
+        return np.arange(batch_members.shape[0])
 
 
 def capped(subtrees: Subtrees, index: np.ndarray, priority: np.ndarray, cap: int

@@ -27,15 +27,16 @@ steps are Newton steps.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import singledispatch
+from weakref import WeakKeyDictionary
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import lsq_linear
 
-from hybrid.decomposed.blocks import Subtrees, capped
+from hybrid.decomposed.blocks import Subtrees, capped, subtrees_of
 from hybrid.decomposed.branch_flow import Factorisation, OperatingPoint
 from hybrid.decomposed.curvature import hessian_blocks
-from hybrid.decomposed.limits import FAMILIES
 from hybrid.decomposed.reduced import Answer, Loads, ReducedProblem
 from hybrid.decomposed.settings import DecomposedSettings
 
@@ -104,8 +105,11 @@ def nodal_prices(reduced: ReducedProblem, factor: Factorisation, mu: np.ndarray)
     return Prices(gradient[..., 0], gradient[..., 1], head)
 
 
+@singledispatch
 def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Evaluation:
-    """The dual function, the ensembles' answer and the linearised limits at ``mu``."""
+    """The dual function, the ensembles' answer and the linearised limits at ``mu`` (by the
+    reduced problem's type: a three-phase one registers its own,
+    :mod:`hybrid.decomposed.three_phase`)."""
     prices = nodal_prices(reduced, lin.factor, mu)
     xi = reduced.sensitivities(prices.p, prices.q, prices.root) / reduced.n_devices[:, None]
     answer = reduced.answer(xi)
@@ -116,19 +120,24 @@ def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Eva
     root_children = reduced.network.root_children
     p_head = lin.p_head + dp_root + du[root_children, :, 0].sum(axis=0)
     g = reduced.limits.values(point.v + du[..., 3], point.l + du[..., 2], p_head)
-    welfare = sum(
+    value = answer_welfare(answer) + float(reduced.head_price @ p_head) + float(mu @ g)
+    return Evaluation(mu, prices, xi, answer, g, p_head, value)
+
+
+def answer_welfare(answer: Answer) -> float:
+    """The ensembles' welfare cost at their answer (money): each batch's optimal objective less
+    what it paid at its device prices."""
+    return sum(
         float(response.batch.n_devices @ (response.objective - np.einsum(
             "et,et->e", response.xi, response.consumption_kw)))
         for response in answer.responses)
-    value = welfare + float(reduced.head_price @ p_head) + float(mu @ g)
-    return Evaluation(mu, prices, xi, answer, g, p_head, value)
 
 
 def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSettings,
                 subtrees: Subtrees | None = None) -> np.ndarray:
     """Flat indices of the limits in the Newton system (sorted), at most
     ``settings.max_working_set`` in each subtree of the root (:mod:`hybrid.decomposed.blocks`)."""
-    subtrees = Subtrees(reduced) if subtrees is None else subtrees
+    subtrees = subtrees_of(reduced) if subtrees is None else subtrees
     limits = reduced.limits
     lower, upper = limits.lower, limits.upper
     tol = settings.feasibility_tol
@@ -136,7 +145,7 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
                              | ((ev.mu >= upper) & (ev.g < -tol)))]
     chosen.append(np.arange(limits.slices["request"].start, limits.slices["request"].stop))
     per_step = settings.working_set_per_step
-    for name in FAMILIES[:3]:
+    for name in [family for family in limits.slices if family != "request"]:
         part = limits.slices[name]
         g = limits.block(ev.g, name)
         at_lower = limits.block(ev.mu, name) <= limits.block(lower, name)
@@ -158,13 +167,26 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
     return index
 
 
-def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray,
-                        subtrees: Subtrees | None = None) -> np.ndarray:
+@singledispatch
+def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray
+                        ) -> np.ndarray:
     """``(C, W)`` ``a_ic``: change of limit ``index[i]`` per kW of one device of ensemble ``c``,
-    times its device count (one adjoint pass per limit, at the limit's own step; over the
-    limit's own subtree of the root alone when ``subtrees`` is given, exactly the same)."""
+    times its device count (one adjoint pass per limit, at the limit's own step, over the
+    limit's own subtree of the root: :mod:`hybrid.decomposed.subtree_adjoint`)."""
     return located_sensitivities(reduced, factor, *reduced.limits.locate(index),
-                                 subtrees=subtrees)
+                                 subtrees=_subtrees(reduced))
+
+
+_SUBTREES: WeakKeyDictionary = WeakKeyDictionary()
+
+
+def _subtrees(reduced: ReducedProblem) -> Subtrees:
+    """The root's subtrees of ``reduced`` with their own networks, built once per reduced
+    problem (kept while it lives)."""
+    found = _SUBTREES.get(reduced)
+    if found is None:
+        found = _SUBTREES[reduced] = Subtrees(reduced)
+    return found
 
 
 def located_sensitivities(reduced: ReducedProblem, factor: Factorisation, node: np.ndarray,
@@ -304,7 +326,7 @@ class HessianCache:
 
     def tree_of(self, reduced: ReducedProblem) -> Subtrees:
         if self.subtrees is None or self.subtrees.reduced is not reduced:
-            self.subtrees, self.entries = Subtrees(reduced), {}
+            self.subtrees, self.entries = subtrees_of(reduced), {}
         return self.subtrees
 
     def get(self, reduced: ReducedProblem, lin: Linearisation, ev: Evaluation,
@@ -313,7 +335,7 @@ class HessianCache:
         ``(positions in index, (W_b, W_b) block)``, the entries between blocks being zero."""
         subtrees = self.tree_of(reduced)
         _, step, _, _ = reduced.limits.locate(index)
-        sensitivity = limit_sensitivities(reduced, lin.factor, index, subtrees)
+        sensitivity = limit_sensitivities(reduced, lin.factor, index)
         groups = subtrees.of_limits(index)
         out, fresh = [], False
         for part in subtrees.partition(index):

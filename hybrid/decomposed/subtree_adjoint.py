@@ -62,7 +62,7 @@ class Subtree:
         return Factorisation(self.network, **arrays)
 
 
-def subtrees_of(network: TreeNetwork, group: np.ndarray) -> dict[int, Subtree]:
+def subtree_networks(network: TreeNetwork, group: np.ndarray) -> dict[int, Subtree]:
     """Every subtree of the root by its id in ``group`` ``(m,)`` (per level-order node, the
     level-order index of its ancestor among the root's children)."""
     return {int(key): Subtree.of(network, np.flatnonzero(group == key))
