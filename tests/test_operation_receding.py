@@ -237,9 +237,11 @@ def test_operate_missing_case_exits_2(tmp_path):
 
 # -- updated forecasts -------------------------------------------------------------------------
 
+AR1_DRAWS = 200_000
 AR1_SLOPE_ATOL = 0.02
-"""Regression slope of 20,000 AR(1) draws against the model's conditional mean (its standard
-error is about 0.005 here)."""
+"""Regression slope of this many AR(1) draws against the model's conditional mean: its standard
+error is ``sqrt(1 - r**2) / sqrt(N)``, at most 0.0022 here, so the tolerance is 9 of them (at
+20,000 draws it was 2.8 of them, and one draw of seven slopes missed by 0.021)."""
 
 
 def test_updated_forecast_is_the_conditional_mean(rng):
@@ -255,7 +257,7 @@ def test_updated_forecast_is_the_conditional_mean(rng):
     ratio = day.price_per_mwh / problem.price_per_mwh - 1
     np.testing.assert_array_equal(day.base_p_mw[:step], problem.base_p_mw[:step])
     # independent: regress simulated AR(1) errors h+1 steps ahead on the last observed one
-    series = ar1_series(rng, (20000, 8), model.autocorrelation)
+    series = ar1_series(rng, (AR1_DRAWS, 8), model.autocorrelation)
     for h in range(8 - step):
         slope = np.polyfit(series[:, step - 1], series[:, step + h], 1)[0]
         assert ratio[step + h] / price[step - 1] == pytest.approx(slope, abs=AR1_SLOPE_ATOL)
