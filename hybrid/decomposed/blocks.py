@@ -16,11 +16,12 @@ feeders binding at once all find room.
 
 from __future__ import annotations
 
-from functools import cached_property
+from functools import cached_property, singledispatch
 
 import numpy as np
 
 from hybrid.decomposed.reduced import ReducedProblem
+from hybrid.decomposed.subtree_adjoint import Subtree, subtree_networks
 
 
 class Subtrees:
@@ -40,6 +41,19 @@ class Subtrees:
         for j in range(parent.shape[0]):  # level order: a parent comes before its children
             group[j] = j if parent[j] < 0 else group[parent[j]]
         return group
+
+    @cached_property
+    def networks(self) -> dict[int, Subtree]:
+        """Each subtree's own equations and nodes, by its id (for adjoints over it alone)."""
+        return subtree_networks(self.reduced.network, self.node)
+
+    @cached_property
+    def local_node(self) -> np.ndarray:
+        """``(m,)`` each level-order node's index in its subtree's own level order."""
+        local = np.empty(self.node.shape[0], dtype=np.intp)
+        for subtree in self.networks.values():
+            local[subtree.nodes] = np.arange(subtree.nodes.shape[0])
+        return local
 
     @cached_property
     def ensemble(self) -> np.ndarray:
@@ -72,6 +86,30 @@ class Subtrees:
         if (group < 0).any():
             return np.arange(batch_members.shape[0])
         return np.flatnonzero(np.isin(self.ensemble[batch_members], group))
+
+
+@singledispatch
+def subtrees_of(reduced: ReducedProblem) -> Subtrees:
+    """The blocks of ``reduced``'s Newton system: the root's subtrees (a reduced problem of
+    another network registers its own: one block on three phases, whose Thevenin source
+    couples every node)."""
+    return Subtrees(reduced)
+
+
+class OneBlock:
+    """Every limit and ensemble in one block (the interface of :class:`Subtrees`)."""
+
+    def __init__(self, reduced):
+        self.reduced = reduced
+
+    def of_limits(self, index: np.ndarray) -> np.ndarray:
+        return np.full(np.shape(index), -1, dtype=np.intp)
+
+    def partition(self, index: np.ndarray) -> list[np.ndarray]:
+        return [np.arange(np.shape(index)[0])]
+
+    def members(self, batch_members: np.ndarray, group: np.ndarray) -> np.ndarray:
+        return np.arange(batch_members.shape[0])
 
 
 def capped(subtrees: Subtrees, index: np.ndarray, priority: np.ndarray, cap: int

@@ -27,15 +27,16 @@ steps are Newton steps.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import singledispatch
+from weakref import WeakKeyDictionary
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import lsq_linear
 
-from hybrid.decomposed.blocks import Subtrees, capped
+from hybrid.decomposed.blocks import Subtrees, capped, subtrees_of
 from hybrid.decomposed.branch_flow import Factorisation, OperatingPoint
 from hybrid.decomposed.curvature import hessian_blocks
-from hybrid.decomposed.limits import FAMILIES
 from hybrid.decomposed.reduced import Answer, Loads, ReducedProblem
 from hybrid.decomposed.settings import DecomposedSettings
 
@@ -104,8 +105,11 @@ def nodal_prices(reduced: ReducedProblem, factor: Factorisation, mu: np.ndarray)
     return Prices(gradient[..., 0], gradient[..., 1], head)
 
 
+@singledispatch
 def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Evaluation:
-    """The dual function, the ensembles' answer and the linearised limits at ``mu``."""
+    """The dual function, the ensembles' answer and the linearised limits at ``mu`` (by the
+    reduced problem's type: a three-phase one registers its own,
+    :mod:`hybrid.decomposed.three_phase`)."""
     prices = nodal_prices(reduced, lin.factor, mu)
     xi = reduced.sensitivities(prices.p, prices.q, prices.root) / reduced.n_devices[:, None]
     answer = reduced.answer(xi)
@@ -116,19 +120,24 @@ def evaluate(reduced: ReducedProblem, lin: Linearisation, mu: np.ndarray) -> Eva
     root_children = reduced.network.root_children
     p_head = lin.p_head + dp_root + du[root_children, :, 0].sum(axis=0)
     g = reduced.limits.values(point.v + du[..., 3], point.l + du[..., 2], p_head)
-    welfare = sum(
+    value = answer_welfare(answer) + float(reduced.head_price @ p_head) + float(mu @ g)
+    return Evaluation(mu, prices, xi, answer, g, p_head, value)
+
+
+def answer_welfare(answer: Answer) -> float:
+    """The ensembles' welfare cost at their answer (money): each batch's optimal objective less
+    what it paid at its device prices."""
+    return sum(
         float(response.batch.n_devices @ (response.objective - np.einsum(
             "et,et->e", response.xi, response.consumption_kw)))
         for response in answer.responses)
-    value = welfare + float(reduced.head_price @ p_head) + float(mu @ g)
-    return Evaluation(mu, prices, xi, answer, g, p_head, value)
 
 
 def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSettings,
                 subtrees: Subtrees | None = None) -> np.ndarray:
     """Flat indices of the limits in the Newton system (sorted), at most
     ``settings.max_working_set`` in each subtree of the root (:mod:`hybrid.decomposed.blocks`)."""
-    subtrees = Subtrees(reduced) if subtrees is None else subtrees
+    subtrees = subtrees_of(reduced) if subtrees is None else subtrees
     limits = reduced.limits
     lower, upper = limits.lower, limits.upper
     tol = settings.feasibility_tol
@@ -136,7 +145,7 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
                              | ((ev.mu >= upper) & (ev.g < -tol)))]
     chosen.append(np.arange(limits.slices["request"].start, limits.slices["request"].stop))
     per_step = settings.working_set_per_step
-    for name in FAMILIES[:3]:
+    for name in [family for family in limits.slices if family != "request"]:
         part = limits.slices[name]
         g = limits.block(ev.g, name)
         at_lower = limits.block(ev.mu, name) <= limits.block(lower, name)
@@ -158,26 +167,71 @@ def working_set(reduced: ReducedProblem, ev: Evaluation, settings: DecomposedSet
     return index
 
 
+@singledispatch
 def limit_sensitivities(reduced: ReducedProblem, factor: Factorisation, index: np.ndarray
                         ) -> np.ndarray:
     """``(C, W)`` ``a_ic``: change of limit ``index[i]`` per kW of one device of ensemble ``c``,
-    times its device count (one adjoint pass per limit, at the limit's own step)."""
-    return located_sensitivities(reduced, factor, *reduced.limits.locate(index))
+    times its device count (one adjoint pass per limit, at the limit's own step, over the
+    limit's own subtree of the root: :mod:`hybrid.decomposed.subtree_adjoint`)."""
+    return located_sensitivities(reduced, factor, *reduced.limits.locate(index),
+                                 subtrees=_subtrees(reduced))
+
+
+_SUBTREES: WeakKeyDictionary = WeakKeyDictionary()
+
+
+def _subtrees(reduced: ReducedProblem) -> Subtrees:
+    """The root's subtrees of ``reduced`` with their own networks, built once per reduced
+    problem (kept while it lives)."""
+    found = _SUBTREES.get(reduced)
+    if found is None:
+        found = _SUBTREES[reduced] = Subtrees(reduced)
+    return found
 
 
 def located_sensitivities(reduced: ReducedProblem, factor: Factorisation, node: np.ndarray,
-                          step: np.ndarray, component: np.ndarray, sign: np.ndarray
-                          ) -> np.ndarray:
+                          step: np.ndarray, component: np.ndarray, sign: np.ndarray,
+                          subtrees: Subtrees | None = None) -> np.ndarray:
     """``(C, W)`` the sensitivities of :func:`limit_sensitivities` for quantities given by
     their level-order ``node`` (``-1``: the import), ``step``, ``component`` of ``(P, Q, l,
-    v)`` and ``sign`` (each ``(W,)``, as :meth:`Limits.locate` gives them)."""
+    v)`` and ``sign`` (each ``(W,)``, as :meth:`Limits.locate` gives them).
+
+    With ``subtrees``, a quantity below a child of the root is solved over that subtree alone
+    (:mod:`hybrid.decomposed.subtree_adjoint`; zero elsewhere), the import over the whole tree.
+    """
+    m = reduced.network.tree.n_branches
+    on_node = node >= 0
+    if subtrees is None:
+        gradient = _adjoint(factor, m, node, step, component, sign)
+    else:
+        gradient = np.zeros((m, node.shape[0], 2))
+        group = np.where(on_node, subtrees.node[np.maximum(node, 0)], -1)
+        whole = np.flatnonzero(~on_node)
+        if whole.size:
+            gradient[:, whole] = _adjoint(factor, m, node[whole], step[whole],
+                                          component[whole], sign[whole])
+        for key in np.unique(group[on_node]):
+            columns = np.flatnonzero(group == key)
+            subtree = subtrees.networks[int(key)]
+            gradient[subtree.nodes[:, None], columns] = _adjoint(
+                subtree.factorisation(factor), subtree.nodes.shape[0],
+                subtrees.local_node[node[columns]], step[columns], component[columns],
+                sign[columns])
+    return reduced.sensitivities(gradient[..., 0], gradient[..., 1],
+                                 np.where(on_node, 0.0, 1.0))
+
+
+def _adjoint(factor: Factorisation, n_nodes: int, node: np.ndarray, step: np.ndarray,
+             component: np.ndarray, sign: np.ndarray) -> np.ndarray:
+    """``(m', W, 2)`` the nodal gradients of :func:`located_sensitivities` from ``factor`` over
+    its ``m' = n_nodes`` nodes (``node``: each quantity's node among them, ``-1`` for the
+    import)."""
     width = node.shape[0]
-    weights = np.zeros((reduced.network.tree.n_branches, width, 1, 4))
+    weights = np.zeros((n_nodes, width, 1, 4))
     on_node = node >= 0
     weights[node[on_node], np.flatnonzero(on_node), 0, component[on_node]] = sign[on_node]
     head = np.where(on_node, 0.0, 1.0)[:, None]
-    gradient = factor.steps(step).adjoint(weights, head)[:, :, 0, :]       # (m, W, 2)
-    return reduced.sensitivities(gradient[..., 0], gradient[..., 1], head[:, 0])
+    return factor.steps(step).adjoint(weights, head)[:, :, 0, :]
 
 
 def dual_hessian(reduced: ReducedProblem, step: np.ndarray, sensitivity: np.ndarray,
@@ -272,7 +326,7 @@ class HessianCache:
 
     def tree_of(self, reduced: ReducedProblem) -> Subtrees:
         if self.subtrees is None or self.subtrees.reduced is not reduced:
-            self.subtrees, self.entries = Subtrees(reduced), {}
+            self.subtrees, self.entries = subtrees_of(reduced), {}
         return self.subtrees
 
     def get(self, reduced: ReducedProblem, lin: Linearisation, ev: Evaluation,

@@ -12,6 +12,7 @@ import pandapower.networks as pn
 import pytest
 from feeder_factory import feeder_from_line_net, random_load_profiles, random_tree_net
 
+import networks
 import networks.library
 from networks.convert import ConversionWarning
 from networks.errors import InputError, PowerFlowError
@@ -125,6 +126,88 @@ def test_recycled_and_rebuilt_runs_agree_and_net_is_untouched():
     assert np.abs(recycled.p_mw - rebuilt.p_mw).max() < 1e-8
     assert feeder.net.load.equals(loads_before)
     assert recycled.converged.all() and np.all(recycled.iterations >= 1)
+
+
+BATCH_DV_PU = 1e-9
+"""Batched vs step-by-step voltages: both are pandapower's solutions to its tolerance (1e-10 MVA
+here), so they differ by that tolerance times the feeder's sensitivity (measured 2e-10 pu)."""
+BATCH_FLOW_MW = 1e-7
+"""Batched vs step-by-step branch flows and import: a branch's flow sums the mismatches of its
+subtree, at most ``n_buses * tolerance_mva`` (1e-7 MW on 1,000 buses; measured 4e-9)."""
+
+
+def _batched_and_stepwise(feeder, p_mw, q_mvar):
+    batched = reference_power_flow(feeder, p_mw, q_mvar, on_failure="flag", batch_buses=2_000)
+    stepwise = reference_power_flow(feeder, p_mw, q_mvar, on_failure="flag", batch_buses=0)
+    assert batched.info["batched"] and not stepwise.info["batched"]
+    assert batched.converged.tolist() == stepwise.converged.tolist()
+    ok = batched.converged
+    assert np.abs(batched.v_pu[ok] - stepwise.v_pu[ok]).max() < BATCH_DV_PU
+    for name in ("p_mw", "q_mvar", "p_head_mw", "q_head_mvar", "losses_mw"):
+        assert np.abs(getattr(batched, name)[ok] - getattr(stepwise, name)[ok]).max() \
+            < BATCH_FLOW_MW, name
+    assert np.abs(batched.l_pu[ok] - stepwise.l_pu[ok]).max() < BATCH_FLOW_MW
+    return batched
+
+
+@pytest.mark.parametrize("name", ["cigre-mv", "kerber-landnetz", "synthetic"])
+def test_batched_newton_raphson_equals_step_by_step(name):
+    """pandapower's Newton-Raphson on the block-diagonal admittance matrix of many steps gives
+    pandapower's step-by-step solutions: transformers (cigre-mv, kerber), a 300-bus synthetic
+    feeder in batches of 6 steps (2,000 buses per batch), random loads at every step."""
+    feeder = load(networks.synthetic(300, seed=3)) if name == "synthetic" else load(name)
+    p_mw, q_mvar = random_load_profiles(feeder, 13, np.random.default_rng(zlib.crc32(b"b")))
+    batched = _batched_and_stepwise(feeder, p_mw, q_mvar)
+    assert batched.converged.all()
+
+
+@pytest.mark.parametrize("name", ["cigre-mv", "ieee33-open-switch"])
+def test_a_candidate_start_changes_the_iterations_not_the_answer(name):
+    """Started from a candidate (the sweep's solution) pandapower's Newton-Raphson meets its
+    tolerance at once on most steps; from a wrong candidate (voltages 3 % off, flows doubled)
+    it iterates more. Both give the step-by-step answer (the tolerances above). cigre-mv has two
+    30-degree transformers (their shift cancels) and lines left dangling by open switches
+    (internal buses that are not feeder buses); the ieee33 variant a dangling line."""
+    if name == "cigre-mv":
+        feeder = load(name)
+    else:
+        net = pn.case33bw()
+        stub = pp.create_bus(net, vn_kv=12.66, index=102)
+        line = pp.create_line_from_parameters(net, 7, stub, length_km=2.0, r_ohm_per_km=0.3,
+                                              x_ohm_per_km=0.2, c_nf_per_km=300.0,
+                                              max_i_ka=1.0)
+        pp.create_switch(net, bus=stub, element=line, et="l", closed=False)
+        with pytest.warns(ConversionWarning):
+            feeder = load(net, name=name)
+    p_mw, q_mvar = random_load_profiles(feeder, 9, np.random.default_rng(zlib.crc32(b"c")))
+    sweep = power_flow(feeder, p_mw, q_mvar)
+    stepwise = reference_power_flow(feeder, p_mw, q_mvar, batch_buses=0)
+    good = reference_power_flow(feeder, p_mw, q_mvar, start=(sweep.v_pu, sweep.p_mw,
+                                                              sweep.q_mvar))
+    wrong = reference_power_flow(feeder, p_mw, q_mvar, start=(0.97 * sweep.v_pu,
+                                                               2 * sweep.p_mw, 2 * sweep.q_mvar))
+    assert good.info["started_from_candidate"]
+    for started in (good, wrong):
+        assert np.abs(started.v_pu - stepwise.v_pu).max() < BATCH_DV_PU
+        assert np.abs(started.p_mw - stepwise.p_mw).max() < BATCH_FLOW_MW
+        assert np.abs(started.p_head_mw - stepwise.p_head_mw).max() < BATCH_FLOW_MW
+    assert good.iterations[1:].max() <= 1 < wrong.iterations[1:].min()
+
+
+def test_batched_newton_raphson_flags_the_steps_that_fail():
+    """A step beyond the voltage collapse in the middle of a batch: the batch is rerun step by
+    step and only that step is flagged, as step by step; fused buses, a dangling line and a
+    shunt (ieee33 modified) on the way."""
+    net = pn.case33bw()
+    fused = pp.create_bus(net, vn_kv=12.66, index=100)
+    pp.create_switch(net, bus=5, element=fused, et="b", closed=True)
+    pp.create_loads(net, [fused], p_mw=0.1, q_mvar=0.05)
+    pp.create_shunt(net, bus=20, q_mvar=-0.2, p_mw=0.001)
+    feeder = load(net, name="ieee33-fused")
+    factor = np.array([1.0, 0.5, 10.0, 1.2, 0.3])[:, None]
+    batched = _batched_and_stepwise(feeder, factor * feeder.p_load_mw,
+                                    factor * feeder.q_load_mvar)
+    assert batched.converged.tolist() == [True, True, False, True, True]
 
 
 def test_storage_and_sgen_are_replaced():
