@@ -35,7 +35,7 @@ def simbench_net(code: str):
 
 def day_profiles(net, day: int) -> dict:
     """SimBench's own profiles of ``net`` (a SimBench net) on day ``day`` of its year (0-based;
-    96 quarter hours), as ``cases/simbench-urban-hp-dr.toml`` reads them.
+    96 quarter hours), in the shape a case file's profile CSVs take.
 
     Returns ``{"time": (96,) str, "load_mw": {bus: (96,) MW}, "generation_shape": (96,)}``:
     each pandapower bus's active load summed over its loads, MW, and the static generators'

@@ -36,11 +36,8 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib
 
 CASES = [path for path in sorted((Path(__file__).parent.parent / "cases").glob("*.toml"))
-         if path.stem not in ("ieee123-ac-dr", "european-lv-heat-pumps-winter",
-                              "simbench-urban-hp-dr")]
-"""The balanced shipped cases but the utility-scale one (a three-phase case's check takes a
-minute of power flows; the utility-scale one a minute to read its 10,458-bus net and 9 MB
-profile: tests/test_network_cases.py checks it under ``-m slow``)."""
+         if path.stem not in ("ieee123-ac-dr", "european-lv-heat-pumps-winter")]
+"""The balanced shipped cases (a three-phase case's check takes a minute of power flows)."""
 KEY_FIRST = re.compile(r"^\s*[A-Za-z_][\w]*(\[\d+\])?(\.[A-Za-z_]\w*(\[\d+\])?)*: ")
 """A problem that starts with its key path: ``ensembles[0].chain.tcl: ...``."""
 ELSEWHERE = re.compile(r"line \d+|\[[a-z_.]+\] table")

@@ -27,7 +27,7 @@ from hybrid.problem import KW_PER_MW, HybridProblem
 
 ROOT = Path(__file__).resolve().parents[1]
 CASES = sorted((ROOT / "cases").glob("*.toml"))
-MULTI_FEEDER = ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv", "simbench-urban-hp-dr")
+MULTI_FEEDER = ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv")
 """Cases of several feeders (tests/test_network_cases.py); the others are one feeder."""
 THREE_PHASE = ("ieee123-ac-dr", "european-lv-heat-pumps-winter")
 """Cases on three-phase feeders (tests/test_three_phase_cases.py)."""

@@ -17,8 +17,7 @@ from hybrid.cli.main import main
 
 CASES = [path for path in sorted((Path(__file__).parent.parent / "cases").glob("*.toml"))
          if path.stem not in ("lv-schutterwald-hp-winter-dr", "mv-oberrhein-summer-pv",
-                              "ieee123-ac-dr", "european-lv-heat-pumps-winter",
-                              "simbench-urban-hp-dr")]
+                              "ieee123-ac-dr", "european-lv-heat-pumps-winter")]
 """The one-feeder balanced cases (the multi-feeder ones: tests/test_network_cases.py; the
 three-phase ones: tests/test_three_phase_cases.py)."""
 PRICE_CASE = Path(__file__).parent.parent / "cases" / "ieee33-price-response.toml"

@@ -24,7 +24,6 @@ CASES = Path(__file__).resolve().parent.parent / "cases"
 LV = CASES / "lv-schutterwald-hp-winter-dr.toml"
 MV = CASES / "mv-oberrhein-summer-pv.toml"
 CIGRE = CASES / "cigre-mv-demand-response.toml"
-SIMBENCH = CASES / "simbench-urban-hp-dr.toml"
 
 
 def test_split_auto_keeps_one_tree_and_feeders_splits(tmp_path):
@@ -70,8 +69,7 @@ def test_generation_profile_scales_the_rated_pv():
 
 
 @pytest.mark.parametrize("path, window", [
-    (MV, "[53,54]"), pytest.param(LV, "[18,19]", marks=pytest.mark.slow),  # LV: 14 feeders
-    pytest.param(SIMBENCH, "[69,70]", marks=pytest.mark.slow)])  # 10,458 buses: minutes
+    (MV, "[53,54]"), pytest.param(LV, "[18,19]", marks=pytest.mark.slow)])  # LV: 14 feeders
 def test_shipped_multi_feeder_cases_solve_and_verify(tmp_path, path, window):
     out = tmp_path / "out"
     run = CliRunner().invoke(main, ["solve", str(path), "--set", f"window={window}", "--out",
@@ -104,8 +102,7 @@ def test_shipped_multi_feeder_cases_solve_and_verify(tmp_path, path, window):
 
 
 @pytest.mark.parametrize("path, feeders", [
-    (MV, 2), pytest.param(LV, 14, marks=pytest.mark.slow),
-    pytest.param(SIMBENCH, 2, marks=pytest.mark.slow)])
+    (MV, 2), pytest.param(LV, 14, marks=pytest.mark.slow)])
 def test_hybrid_check_lists_every_feeder_and_the_totals(path, feeders):
     run = CliRunner().invoke(main, ["check", str(path)], env={"COLUMNS": "200"})
     assert run.exit_code == 0, run.output

@@ -206,11 +206,7 @@ class ThreePhaseFeeder:
         """``(K, K)`` nodal admittance of every element and the source admittance, S."""
         cached = self.__dict__.get("_ynet")
         if cached is None:
-            blocks = []
-            for element in self.elements:
-                keep = np.flatnonzero(element.nodes >= 0)
-                blocks.append((element.nodes[keep], element.y_prim_s[np.ix_(keep, keep)]))
-            blocks.append((self.source_nodes, np.asarray(self.y_source_s)))
+            blocks = self._element_blocks() + [(self.source_nodes, np.asarray(self.y_source_s))]
             cached = assemble(self.n_nodes, blocks)
             self.__dict__["_ynet"] = cached
         return cached
@@ -224,6 +220,41 @@ class ThreePhaseFeeder:
         n = element.n_terminal
         v = self.v_base_kv[element.nodes[:n]]
         return element.z_ohm / (v**2 / (self.base_mva / 3))
+
+    def source_power_va(self, v: np.ndarray, i_load_a: np.ndarray) -> np.ndarray:
+        """``(T,)`` complex power the source delivers, VA, at node voltages ``v`` ``(K, T)``
+        (V) with load currents ``i_load_a`` ``(K, T)`` (A, drawn from the nodes).
+
+        By Kirchhoff's current law the source's current ``Y_s (E - V_s)`` equals what the
+        elements and the loads draw at its nodes, ``(Y_elements V)_s + I_load,s``; of the two
+        the side with the smaller admittance is used: a stiff source (pandapower's external
+        grid at its short-circuit power, ``|Y_s|`` about 7.5e7 S on the European LV feeder)
+        turns a 1e-10 pu voltage error into watts on its own side, not on the elements'.
+        """
+        s = self.source_nodes
+        v_s = v[s]
+        y_elements = self._y_elements_at_source()
+        if np.abs(self.y_source_s).sum(axis=1).max() <= float(abs(y_elements).sum(axis=1).max()):
+            i_s = self.y_source_s @ (self.e_source_v[:, None] - v_s)
+        else:
+            i_s = y_elements @ v + i_load_a[s]
+        return (v_s * np.conj(i_s)).sum(axis=0)
+
+    def _element_blocks(self) -> list:
+        """Each element's ``(nodes, y_prim_s)`` over its conductors that are not ground."""
+        blocks = []
+        for element in self.elements:
+            keep = np.flatnonzero(element.nodes >= 0)
+            blocks.append((element.nodes[keep], element.y_prim_s[np.ix_(keep, keep)]))
+        return blocks
+
+    def _y_elements_at_source(self) -> sp.csr_matrix:
+        """``(3, K)`` the source nodes' rows of the elements' nodal admittance (no source), S."""
+        cached = self.__dict__.get("_y_elements_source")
+        if cached is None:
+            cached = assemble(self.n_nodes, self._element_blocks()).tocsr()[self.source_nodes]
+            self.__dict__["_y_elements_source"] = cached
+        return cached
 
     @property
     def i_source_a(self) -> np.ndarray:

@@ -509,8 +509,9 @@ class ThreePhaseNewton:
         x = point.x[..., None]
         v1, v2, _d1, _d2 = self._sequence(point, np.zeros_like(x))
         current = (self._ops["branch"] @ (self._vb[:, None] * point.x.T)).T[..., None]
-        vs, i_s, _vb = self._source_terms(point)
-        s = (vs * np.conj(i_s)).sum(axis=1)[:, None] / 1e6
+        _v, _u, _s, i = self._currents(point.x, point.loading)
+        v = self._vb[:, None] * point.x.T
+        s = self.feeder.source_power_va(v, self._incidence @ i)[:, None] / 1e6
         return Quantities(np.abs(x), np.abs(v2) / np.abs(v1), np.abs(current), s.real, s.imag)
 
     # ---- sensitivities -----------------------------------------------------------------------

@@ -642,10 +642,7 @@ def _read_back(feeder, ops: dict, steps: _Steps, v: np.ndarray, counts: tuple):
     mismatch = ops["network"].current(v_all) - i_s + i_l
     i_base = feeder.base_mva * 1e6 / 3 / vb
     max_mismatch = float(np.nanmax(np.abs(mismatch) / i_base)) if converged.any() else np.nan
-    # power delivered by the source at its bus: V_s conj(Y_s (E - V_s))
-    vs = v_all[feeder.source_nodes]
-    i_src = feeder.y_source_s @ (feeder.e_source_v[:, None] - vs)
-    s_source = (vs * np.conj(i_src)).sum(axis=0) / 1e6
+    s_source = feeder.source_power_va(v_all, i_l) / 1e6
     s_load = (v_all * np.conj(i_l)).sum(axis=0) / 1e6
     return ThreePhaseResult(
         bus_phases=feeder.bus_phases, v=v_all.T, v_pu=(np.abs(v_all) / vb).T,
