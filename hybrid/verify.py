@@ -71,13 +71,21 @@ def _network_checks(result: HybridResult) -> dict[str, Check]:
     checks["voltage_limits"] = Check.at_most(voltage_excess_pu(result, result.v_pu),
                                              VOLTAGE_LIMIT_TOLERANCE_PU)
 
-    rated = np.isfinite(result.i_max_pu)
+    checks.update(_current_and_request_checks(result, result.branch_i_pu, result.i_max_pu))
+    return checks
+
+
+def _current_and_request_checks(result, current: np.ndarray, rating: np.ndarray
+                                ) -> dict[str, Check]:
+    """The current limits (``current`` ``(T, M)`` against ``rating`` ``(M,)``, any one unit,
+    ``inf`` where unrated) and a hard request's deviation, of a feeder's or a three-phase
+    result."""
+    checks = {}
+    rated = np.isfinite(rating)
     if rated.any():
-        excess = float(np.max(result.branch_i_pu[:, rated] / result.i_max_pu[None, rated] - 1.0,
-                              initial=0.0))
+        excess = float(np.max(current[:, rated] / rating[None, rated] - 1.0, initial=0.0))
         checks["current_limits"] = Check.at_most(max(excess, 0.0), CURRENT_LIMIT_RTOL,
                                                  "relative excess over the rating")
-
     if result.mode == "demand_response" and result.deviation_penalty_per_mwh is None:
         requested = ~np.isnan(result.request_mw)
         deviation = float(np.abs(result.p_head_mw[requested]
@@ -169,19 +177,7 @@ def verify_three_phase(result: ThreePhaseHybridResult, pandapower: bool = True
     if result.vuf_max is not None:
         excess = float(np.max(result._limited_vuf() - result.vuf_max, initial=0.0))
         checks["vuf_limit"] = Check.at_most(max(excess, 0.0), VUF_TOLERANCE)
-    rated = np.isfinite(result.i_max_a)
-    if rated.any():
-        excess = float(np.max(result.branch_i_a[:, rated] / result.i_max_a[rated] - 1.0,
-                              initial=0.0))
-        checks["current_limits"] = Check.at_most(max(excess, 0.0), CURRENT_LIMIT_RTOL,
-                                                 "relative excess over the rating")
-    if result.mode == "demand_response" and result.deviation_penalty_per_mwh is None:
-        requested = ~np.isnan(result.request_mw)
-        deviation = float(np.abs(result.p_head_mw[requested]
-                                  - result.request_mw[requested]).max(initial=0.0))
-        scale = max(1.0, float(np.abs(result.p_head_mw).max()))
-        checks["request"] = Check.at_most(deviation, REQUEST_TOLERANCE_MW * scale,
-                                          "largest deviation of the import, MW")
+    checks.update(_current_and_request_checks(result, result.branch_i_a, result.i_max_a))
     checks.update(_power_flow_3ph_checks(result))
     if pandapower:
         checks.update(_engine_checks(result))

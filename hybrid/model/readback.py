@@ -72,19 +72,26 @@ def read_result(problem: HybridProblem, components: Sequence, solution: Solution
                                               positions, feeder.n_buses)
     network = next(c for c in components if isinstance(c, NetworkFormulation))
     return HybridResult(
-        name=problem.name, status=run.status, return_status=run.return_status,
-        method=run.method, formulation=network.formulation, start=run.start, mode=problem.mode,
+        **_run_fields(problem, run, network.formulation),
         feeder=feeder, network=network.read(solution, p_mw, q_mvar), device_results=devices,
+        i_max_pu=problem.enforced_ratings_pu, v_margin_pu=problem.v_margin_pu,
+        violation_probability=problem.violation_probability, forecast=problem.forecast,
+    )
+
+
+def _run_fields(problem, run: SolverRun, formulation: str) -> dict:
+    """The result's fields that a feeder's and a three-phase problem read alike from the
+    problem and the backend's run."""
+    return dict(
+        name=problem.name, status=run.status, return_status=run.return_status,
+        method=run.method, formulation=formulation, start=run.start, mode=problem.mode,
         objective=float(sum(run.objective_terms[name] for name in run.included)),
         objective_terms=dict(run.objective_terms), step_minutes=problem.step_minutes,
         start_hour=problem.start_hour, price_per_mwh=problem.price_per_mwh,
         request_mw=problem.request_mw if problem.mode == "demand_response" else None,
         deviation_penalty_per_mwh=problem.deviation_penalty_per_mwh,
-        v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
-        i_max_pu=problem.enforced_ratings_pu, iterations=run.iterations, timings=run.timings,
-        solver_stats=run.solver_stats, diagnosis=run.diagnosis, v_margin_pu=problem.v_margin_pu,
-        violation_probability=problem.violation_probability, forecast=problem.forecast,
-    )
+        v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu, iterations=run.iterations,
+        timings=run.timings, solver_stats=run.solver_stats, diagnosis=run.diagnosis)
 
 
 def read_diagnosis(model: BuiltModel, x: np.ndarray, status: SolveStatus,
@@ -183,17 +190,8 @@ def read_three_phase_result(problem: ThreePhaseProblem, components: Sequence,
     ratings = np.array([element.i_max_a for element in feeder.branches
                         for c in range(element.n_terminal) if element.nodes[c] >= 0])
     return ThreePhaseHybridResult(
-        name=problem.name, status=run.status, return_status=run.return_status,
-        method=run.method, formulation=network.formulation, start=run.start, mode=problem.mode,
+        **_run_fields(problem, run, network.formulation),
         feeder=feeder, network=network.read(solution, p_entry, q_entry), device_results=devices,
-        objective=float(sum(run.objective_terms[name] for name in run.included)),
-        objective_terms=dict(run.objective_terms), step_minutes=problem.step_minutes,
-        start_hour=problem.start_hour, price_per_mwh=problem.price_per_mwh,
-        request_mw=problem.request_mw if problem.mode == "demand_response" else None,
-        deviation_penalty_per_mwh=problem.deviation_penalty_per_mwh,
-        v_min_pu=problem.v_min_pu, v_max_pu=problem.v_max_pu,
-        i_max_pu=None, iterations=run.iterations, timings=run.timings,
-        solver_stats=run.solver_stats, diagnosis=run.diagnosis,
-        vuf_max=problem.vuf_max, vuf_buses=problem.vuf_buses,
+        i_max_pu=None, vuf_max=problem.vuf_max, vuf_buses=problem.vuf_buses,
         i_max_a=ratings if problem.current_limits else np.full(ratings.size, np.inf),
         limited=problem.limited_nodes, all_loads=problem.all_loads)
