@@ -44,6 +44,7 @@ def _runner(module: str, help_text: str) -> click.Command:
 
 for _module, _help in {
     "command": "hybrid solve end to end on a 1,000-bus day against its solve and verification.",
+    "dp_batch": "One batched DP evaluation from 500 to 20,000 ensembles: whole, chunked, threads.",
     "engine": "DP regimes, lambda root-finding (Newton vs gradient descent) and tracking.",
     "networks": "Branch-flow sweep against a loop of pandapower power flows.",
     "nlp": "The hybrid NLP on ieee33/ieee69: warm vs cold, against a conic baseline.",
