@@ -17,6 +17,7 @@ import numpy as np
 
 from hybrid.ensemble import Ensemble, as_finite_array
 from hybrid.errors import InputError
+from hybrid.problem.horizon import Horizon
 from hybrid.voltage_limits import StepVoltageLimits
 from networks.feeder import Feeder
 
@@ -83,7 +84,7 @@ def crossed_limits(v_min_pu, v_max_pu) -> int | None:
 
 
 @dataclass(eq=False)
-class HybridProblem(StepVoltageLimits):
+class HybridProblem(StepVoltageLimits, Horizon):
     """Everything the hybrid NLP needs, validated on construction.
 
     Parameters
@@ -180,16 +181,6 @@ class HybridProblem(StepVoltageLimits):
         self._check_risk(n_steps, n)
 
     @property
-    def n_steps(self) -> int:
-        """Number of steps ``T``."""
-        return int(self.price_per_mwh.shape[0])
-
-    @property
-    def step_hours(self) -> float:
-        """Step length in hours."""
-        return self.step_minutes / 60.0
-
-    @property
     def enforced_ratings_pu(self) -> np.ndarray:
         """``(n - 1,)`` current ratings the problem enforces (``feeder.i_max_pu`` when
         ``current_limits``), ``inf`` where none."""
@@ -208,13 +199,6 @@ class HybridProblem(StepVoltageLimits):
         base_q = self.base_q_mvar if base_q_mvar is None else base_q_mvar
         return (base_p + sum_by_bus(ensemble_p_mw, self.bus_of_ensemble, n),
                 base_q + sum_by_bus(ensemble_p_mw * q_per_p, self.bus_of_ensemble, n))
-
-    @property
-    def requested_steps(self) -> np.ndarray:
-        """0-based steps with a request (demand-response mode; empty in price mode)."""
-        if self.mode != "demand_response":
-            return np.zeros(0, dtype=int)
-        return np.flatnonzero(~np.isnan(self.request_mw))
 
     def _profile(self, key: str, value, n_steps: int, n_buses: int) -> np.ndarray:
         array = as_finite_array(key, value, ndim=2)

@@ -29,6 +29,7 @@ import numpy as np
 from hybrid.ensemble import as_finite_array
 from hybrid.errors import InputError
 from hybrid.problem.feeder import BusEnsemble, Mode, crossed_limits
+from hybrid.problem.horizon import Horizon
 from networks.errors import PowerFlowError
 from networks.threephase.feeder import PhaseLoads, ThreePhaseFeeder
 from networks.threephase.power_flow import power_flow_3ph
@@ -87,7 +88,7 @@ class EnsembleEntries:
 
 
 @dataclass(eq=False)
-class ThreePhaseProblem:
+class ThreePhaseProblem(Horizon):
     """Everything the three-phase NLP needs, validated on construction.
 
     Parameters
@@ -187,23 +188,6 @@ class ThreePhaseProblem:
         self._check_mode()
 
     # ---- sizes --------------------------------------------------------------------------------
-    @property
-    def n_steps(self) -> int:
-        """Number of steps ``T``."""
-        return int(self.price_per_mwh.shape[0])
-
-    @property
-    def step_hours(self) -> float:
-        """Step length in hours."""
-        return self.step_minutes / 60.0
-
-    @property
-    def requested_steps(self) -> np.ndarray:
-        """0-based steps with a request (demand-response mode; empty in price mode)."""
-        if self.mode != "demand_response":
-            return np.zeros(0, dtype=int)
-        return np.flatnonzero(~np.isnan(self.request_mw))
-
     @property
     def limited_nodes(self) -> np.ndarray:
         """``(K,)`` bool: the nodes whose voltage is limited (every node but the source's)."""

@@ -8,7 +8,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 import networks
@@ -57,13 +57,15 @@ def _quantities(feeder, newton, result):
 
 @settings(max_examples=8, deadline=None)
 @given(seed=st.integers(0, 2**31), node=st.integers(0, 40), reactive=st.booleans())
+@example(seed=3327, node=40, reactive=True)  # the import 1.6e-9 per MW off at its noise
 def test_tangent_equals_finite_differences(ieee13, seed, node, reactive):
     """d(v_pu, VUF, |I|, P and Q import) / d(p or q of one node) against the fourth-order
     central difference of power_flow_3ph (steps +-h, +-2h, h = 1e-3 MW) at random loads
     (0.2-1.4 of nominal, some load at every node), away from the loads' model changes.
     Tolerances, of each quantity's largest sensitivity: voltages and import 1e-6, VUF and
     currents 1e-5, currents plus 2e-5 A / h (power_flow_3ph resolves the 1e-7 ohm switch's
-    current to 5e-6 A, which the difference divides by h). ``|I|`` and ``|V_2| / |V_1|`` are
+    current to 5e-6 A, which the difference divides by h), the import plus 5e-12 MW / h
+    (its own resolution in power_flow_3ph). ``|I|`` and ``|V_2| / |V_1|`` are
     not differentiable at zero (a lateral's current, a nearly balanced bus near the source), so
     they are compared where the stencil stays 10 times its width from zero."""
     feeder = ieee13
@@ -91,7 +93,8 @@ def test_tangent_equals_finite_differences(ieee13, seed, node, reactive):
     up, down, up2, down2 = at(h), at(-h), at(2 * h), at(-2 * h)
     ours = (tangent.v_pu, tangent.vuf, tangent.i_a, tangent.p_source_mw, tangent.q_source_mvar)
     here = _quantities(feeder, newton, power_flow_3ph(feeder, p, q))
-    floors = (0.0, 0.0, 2e-5 / h, 0.0, 0.0)
+    # the import's own noise in power_flow_3ph: 1.6e-12 MW measured (seed 3327, node 40, q)
+    floors = (0.0, 0.0, 2e-5 / h, 5e-12 / h, 5e-12 / h)
     for quantity, (mine, tol, floor) in enumerate(zip(ours, (1e-6, 1e-5, 1e-5, 1e-6, 1e-6),
                                                       floors, strict=True)):
         fd = (8 * (up[quantity] - down[quantity]) - (up2[quantity] - down2[quantity])) / (12 * h)
