@@ -34,11 +34,19 @@ def values_of(reduced: ReducedProblem, lin: Linearisation) -> dict[str, np.ndarr
         "P": tree.from_levels(point.P),
         "Q": tree.from_levels(point.Q),
     }
+    values.update(ensemble_and_request_values(problem, reduced.limits, lin))
+    return values
+
+
+def ensemble_and_request_values(problem, limits, lin) -> dict[str, np.ndarray]:
+    """The blocks a feeder's and a three-phase linearisation fill alike: every ensemble's
+    flows ``(T, E)`` and, for a penalised request, its deviations ``over``, ``under``
+    ``(1, R)`` pu."""
+    values = {}
     for response in lin.answer.responses:
-        flows = response.flows
         for local, member in enumerate(response.batch.members):
-            values[f"flows:{problem.ensembles[member].name}"] = flows[:, :, local].T.copy()
-    limits = reduced.limits
+            values[f"flows:{problem.ensembles[member].name}"] = \
+                response.flows[:, :, local].T.copy()
     if problem.mode == "demand_response" and problem.deviation_penalty_per_mwh is not None:
         deviation = lin.p_head[limits.requested] - limits.target_pu
         values["over"] = np.maximum(deviation, 0.0)[None, :]

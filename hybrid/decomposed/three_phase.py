@@ -40,6 +40,7 @@ import scipy.sparse as sp
 from hybrid.decomposed.assemble import (
     costs_of,
     elastic_violations,
+    ensemble_and_request_values,
     flat_multipliers,
     penalty_cost,
     solution_of,
@@ -399,15 +400,7 @@ def values_of(reduced: ThreePhaseReduced, lin: Linearisation) -> dict[str, np.nd
     problem = reduced.problem
     x = lin.point.newton.x
     values = {"vr": x.real.T.copy(), "vi": x.imag.T.copy(), "p_head": lin.p_head[None, :].copy()}
-    for response in lin.answer.responses:
-        for local, member in enumerate(response.batch.members):
-            values[f"flows:{problem.ensembles[member].name}"] = \
-                response.flows[:, :, local].T.copy()
-    limits = reduced.limits
-    if problem.mode == "demand_response" and problem.deviation_penalty_per_mwh is not None:
-        deviation = lin.p_head[limits.requested] - limits.target_pu
-        values["over"] = np.maximum(deviation, 0.0)[None, :]
-        values["under"] = np.maximum(-deviation, 0.0)[None, :]
+    values.update(ensemble_and_request_values(problem, reduced.limits, lin))
     return values
 
 

@@ -275,20 +275,7 @@ class HybridProblem(StepVoltageLimits, Horizon):
             return
         if self.mode == "price":
             return
-        if self.request_mw is None:
-            raise InputError("request_mw: required in demand_response mode")
-        request = np.asarray(self.request_mw, dtype=float)
-        if request.shape != (n_steps,):
-            raise InputError(f"request_mw: expected shape ({n_steps},), got {request.shape}")
-        if np.isinf(request).any():
-            raise InputError(f"request_mw: inf at step {int(np.flatnonzero(np.isinf(request))[0])}")
-        if np.isnan(request).all():
-            raise InputError("request_mw: every step is NaN (free); request at least one step")
-        self.request_mw = request
-        penalty = self.deviation_penalty_per_mwh
-        if penalty is not None and not (np.isfinite(penalty) and penalty > 0):
-            raise InputError(
-                f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")
+        self._check_request(n_steps)
 
     def _check_risk(self, n_steps: int, n_buses: int) -> None:
         eps = self.violation_probability

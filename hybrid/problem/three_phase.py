@@ -295,20 +295,7 @@ class ThreePhaseProblem(Horizon):
             raise InputError(f"mode: expected 'price' or 'demand_response', got {self.mode!r}")
         if self.mode == "price":
             return
-        if self.request_mw is None:
-            raise InputError("request_mw: required in demand_response mode")
-        request = np.asarray(self.request_mw, dtype=float)
-        if request.shape != (self.n_steps,):
-            raise InputError(f"request_mw: expected shape ({self.n_steps},), got {request.shape}")
-        if np.isinf(request).any():
-            raise InputError(f"request_mw: inf at step {int(np.flatnonzero(np.isinf(request))[0])}")
-        if np.isnan(request).all():
-            raise InputError("request_mw: every step is NaN (free); request at least one step")
-        self.request_mw = request
-        penalty = self.deviation_penalty_per_mwh
-        if penalty is not None and not (np.isfinite(penalty) and penalty > 0):
-            raise InputError(
-                f"deviation_penalty_per_mwh: expected a positive number, got {penalty}")
+        self._check_request(self.n_steps)
 
 
 def _check_device_fields(item: PhaseEnsemble, n_steps: int) -> None:
