@@ -18,11 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import scipy.sparse as sp
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import linprog
 
 import hybrid.feasibility
+import hybrid.solver.decomposed
 import hybrid.solver.nlp
 from hybrid.cases import load_case
 from hybrid.feasibility import infeasibility_certificate, may_violate
@@ -97,16 +98,23 @@ def test_the_certificate_never_condemns_a_feasible_problem(seed, v_min):
 
 @settings(max_examples=10, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), v_min=st.floats(0.90, 0.985))
+@example(seed=739, v_min=0.9375)  # collapses at step 1 for every schedule (a CI draw)
 def test_pruned_elastic_slacks_change_nothing(seed, v_min, monkeypatch_module):
+    """Both runs solve the elastic problem (the certificate, which would answer before it, is
+    off in both); where no schedule has a power-flow solution at some step, both elastic
+    problems are infeasible and neither has a diagnosis."""
     problem = _random_problem(np.random.default_rng(seed), v_min_pu=v_min)
     options = HybridOptions(elastic_first=True, least_violation=True, verify=False)
-    pruned = solve_hybrid(problem, options)
     with monkeypatch_module.context() as patch:
+        for solver in (hybrid.solver.nlp, hybrid.solver.decomposed):
+            patch.setattr(solver, "infeasibility_certificate", lambda problem: None)
+        pruned = solve_hybrid(problem, options)
         patch.setattr(hybrid.feasibility, "may_violate", lambda problem: None)
-        patch.setattr(hybrid.solver.nlp, "infeasibility_certificate", lambda problem: None)
         everywhere = solve_hybrid(problem, options)
     assert pruned.status == everywhere.status
-    assert pruned.objective == pytest.approx(everywhere.objective, rel=OBJECTIVE_RTOL)
+    assert (pruned.diagnosis is None) == (everywhere.diagnosis is None)
+    if everywhere.solved or everywhere.diagnosis is not None:
+        assert pruned.objective == pytest.approx(everywhere.objective, rel=OBJECTIVE_RTOL)
     if everywhere.diagnosis is not None:
         keys = ["limit", "bus", "step"]
         assert (sorted(map(tuple, pruned.diagnosis.table[keys].to_numpy().tolist()))
