@@ -44,9 +44,9 @@ def ensemble_and_request_values(problem, limits, lin) -> dict[str, np.ndarray]:
     ``(1, R)`` pu."""
     values = {}
     for response in lin.answer.responses:
+        flows = response.flows  # (T, m, E), formed once per batch (a property: it computes)
         for local, member in enumerate(response.batch.members):
-            values[f"flows:{problem.ensembles[member].name}"] = \
-                response.flows[:, :, local].T.copy()
+            values[f"flows:{problem.ensembles[member].name}"] = flows[:, :, local].T.copy()
     if problem.mode == "demand_response" and problem.deviation_penalty_per_mwh is not None:
         deviation = lin.p_head[limits.requested] - limits.target_pu
         values["over"] = np.maximum(deviation, 0.0)[None, :]

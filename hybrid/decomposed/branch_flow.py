@@ -26,6 +26,7 @@ says otherwise, shaped ``(m, T, ...)``: node first, then step.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -94,10 +95,15 @@ class Factorisation:
     Rows 0 and 1 give ``P`` and ``Q`` from ``l`` and ``v``, which leaves the 2x2 system
     ``[[z2, kappa], [sigma, -tau]]`` with ``kappa = 1 + 2 (r a + x c)``, ``sigma = s - 2 (r P +
     x Q)``, ``tau = 2 (P a + Q c)`` and determinant ``delta = -z2 tau - kappa sigma``; block
-    solves and their transposes are a few elementwise operations. ``w`` ``(m, B, 4)`` is each
-    block's response to its parent's voltage column ``(0, 0, -1/tap^2, l/tap^2)``. Arrays are
-    ``(m, B)`` for ``B`` steps; :meth:`steps` selects steps (for limits that live at one step
-    each).
+    solves and their transposes are a few elementwise operations. ``w`` ``(4, m, B)`` is each
+    block's response to its parent's voltage column ``(0, 0, -1/tap^2, l/tap^2)``, component
+    first. The other arrays are ``(m, B)`` for ``B`` steps; :meth:`steps` selects steps (for
+    limits that live at one step each), :meth:`restricted` nodes.
+
+    The passes work component first, ``(4, m, B, R)``: every elementwise operation of a level
+    then runs over contiguous memory (component-last slices are strided, and cost 2-3 times as
+    much per number on the levels' small arrays). Their arguments and results keep the
+    ``(m, B, R, 4)`` layout (results are views of the component-first arrays).
     """
 
     network: TreeNetwork
@@ -118,94 +124,117 @@ class Factorisation:
         r, x, z2 = equations.r[:, None], equations.x[:, None], equations.z2[:, None]
         sending = network.sending_voltage(point.v)
         P2, Q2 = 2.0 * point.P, 2.0 * point.Q
-        column_v = equations.inv_tap2[:, None] * np.ones((1, n_steps))
+        column_v = np.broadcast_to(equations.inv_tap2[:, None], (m, n_steps))
         column_l = point.l * equations.inv_tap2[:, None]
         a = np.broadcast_to(equations.g[:, None], (m, n_steps)).copy()
         c = np.broadcast_to(-equations.b[:, None], (m, n_steps)).copy()
         kappa, sigma, tau, delta = (np.empty((m, n_steps)) for _ in range(4))
-        w = np.empty((m, n_steps, 4))
+        w = np.empty((4, m, n_steps))
         for level in reversed(tree.level_slices):  # leaves first: children fold into their parent
             k = level.nodes
-            kappa[k] = 1.0 + 2.0 * (r[k] * a[k] + x[k] * c[k])
-            sigma[k] = sending[k] - r[k] * P2[k] - x[k] * Q2[k]
-            tau[k] = P2[k] * a[k] + Q2[k] * c[k]
+            rk, xk, ak, ck, P2k, Q2k = r[k], x[k], a[k], c[k], P2[k], Q2[k]
+            kappa[k] = 1.0 + 2.0 * (rk * ak + xk * ck)
+            sigma[k] = sending[k] - rk * P2k - xk * Q2k
+            tau[k] = P2k * ak + Q2k * ck
             delta[k] = -z2[k] * tau[k] - kappa[k] * sigma[k]
             h2, h3 = -column_v[k], column_l[k]
             l_part = (-tau[k] * h2 - kappa[k] * h3) / delta[k]
             v_part = (-sigma[k] * h2 + z2[k] * h3) / delta[k]
-            w[k, :, 0] = r[k] * l_part + a[k] * v_part
-            w[k, :, 1] = x[k] * l_part + c[k] * v_part
-            w[k, :, 2] = l_part
-            w[k, :, 3] = v_part
+            w[0, k] = rk * l_part + ak * v_part
+            w[1, k] = xk * l_part + ck * v_part
+            w[2, k] = l_part
+            w[3, k] = v_part
             if level.parent_slice is not None:
-                pulled = tree.sum_children(level, w[k][..., 0:2])
-                a[level.parents] -= pulled[..., 0]
-                c[level.parents] -= pulled[..., 1]
+                pulled = np.add.reduceat(w[0:2, k], level.starts, axis=1)
+                a[level.parents] -= pulled[0]
+                c[level.parents] -= pulled[1]
         return cls(network, a, c, P2, Q2, kappa, sigma, tau, delta, w)
 
     def steps(self, index: np.ndarray) -> Factorisation:
         """The factorisation of the steps ``index`` (``(B',)``, repeats allowed)."""
         return Factorisation(self.network, *(getattr(self, name)[:, index] for name in (
-            "a", "c", "P2", "Q2", "kappa", "sigma", "tau", "delta", "w")))
+            "a", "c", "P2", "Q2", "kappa", "sigma", "tau", "delta")), self.w[:, :, index])
 
-    def _coefficients(self, k: slice) -> tuple[np.ndarray, ...]:
-        """The block coefficients of nodes ``k``, shaped to broadcast over ``(k, B, R)``."""
+    def restricted(self, network: TreeNetwork, nodes: np.ndarray) -> Factorisation:
+        """The factorisation of the level-order ``nodes`` alone, as nodes of ``network`` (a
+        subtree's own: :mod:`hybrid.decomposed.subtree_adjoint`)."""
+        return Factorisation(network, *(getattr(self, name)[nodes] for name in (
+            "a", "c", "P2", "Q2", "kappa", "sigma", "tau", "delta")), self.w[:, nodes])
+
+    @cached_property
+    def _coefficients(self) -> tuple[np.ndarray, ...]:
+        """``(r, x, z2, 2r, 2x)`` ``(m, 1, 1)`` and ``(a, c, P2, Q2, -kappa, -sigma, -tau,
+        delta)`` ``(m, B, 1)``: the block coefficients, shaped to broadcast over ``(m, B, R)``
+        (negation is exact, so the block solves round as the formulas read)."""
         equations = self.network.equations
-        constants = tuple(values[k, None, None] for values in (equations.r, equations.x,
-                                                               equations.z2))
-        return constants + tuple(values[k][..., None] for values in (
-            self.a, self.c, self.P2, self.Q2, self.kappa, self.sigma, self.tau, self.delta))
+        constants = tuple(values[:, None, None] for values in (
+            equations.r, equations.x, equations.z2, 2.0 * equations.r, 2.0 * equations.x))
+        return constants + tuple(values[..., None] for values in (
+            self.a, self.c, self.P2, self.Q2, -self.kappa, -self.sigma, -self.tau, self.delta))
 
-    def _block(self, k: slice, f: np.ndarray) -> np.ndarray:
-        """Solve the eliminated blocks of nodes ``k`` for ``f`` ``(k, B, R, 4)``."""
-        r, x, z2, a, c, P2, Q2, kappa, sigma, tau, delta = self._coefficients(k)
-        f0, f1 = f[..., 0], f[..., 1]
-        h2 = f[..., 2] - 2.0 * (r * f0 + x * f1)
-        h3 = f[..., 3] + P2 * f0 + Q2 * f1
+    def _block(self, k: slice, f: np.ndarray, full: bool) -> np.ndarray:
+        """Solve the eliminated blocks of nodes ``k`` for ``f`` ``(4, k, B, R)`` (component
+        first); ``full`` false: ``f[2]``, ``f[3]`` are zero and not read."""
+        r, x, z2, _, _, a, c, P2, Q2, kappa, sigma, tau, delta = (
+            value[k] for value in self._coefficients)
+        f0, f1 = f[0], f[1]
+        if full:
+            h2 = f[2] - 2.0 * (r * f0 + x * f1)
+            h3 = f[3] + P2 * f0 + Q2 * f1
+        else:  # 0 - y and 0 + y round as y: the same numbers as the full formulas
+            h2 = -2.0 * (r * f0 + x * f1)
+            h3 = P2 * f0 + Q2 * f1
         out = np.empty_like(f)
-        out[..., 2] = (-tau * h2 - kappa * h3) / delta
-        out[..., 3] = (-sigma * h2 + z2 * h3) / delta
-        out[..., 0] = f0 + r * out[..., 2] + a * out[..., 3]
-        out[..., 1] = f1 + x * out[..., 2] + c * out[..., 3]
+        out[2] = (tau * h2 + kappa * h3) / delta
+        out[3] = (sigma * h2 + z2 * h3) / delta
+        out[0] = f0 + r * out[2] + a * out[3]
+        out[1] = f1 + x * out[2] + c * out[3]
         return out
 
     def _block_transposed(self, k: slice, y: np.ndarray) -> np.ndarray:
-        """Solve the transposed eliminated blocks of nodes ``k`` for ``y`` ``(k, B, R, 4)``."""
-        r, x, z2, a, c, P2, Q2, kappa, sigma, tau, delta = self._coefficients(k)
-        y0, y1 = y[..., 0], y[..., 1]
-        k2 = y[..., 2] + r * y0 + x * y1
-        k3 = y[..., 3] + a * y0 + c * y1
-        out = np.empty_like(y)
-        out[..., 2] = (-tau * k2 - sigma * k3) / delta
-        out[..., 3] = (-kappa * k2 + z2 * k3) / delta
-        out[..., 0] = y0 - 2.0 * r * out[..., 2] + P2 * out[..., 3]
-        out[..., 1] = y1 - 2.0 * x * out[..., 2] + Q2 * out[..., 3]
+        """``(2, k, B, R)`` the ``P``, ``Q`` components of the transposed eliminated blocks of
+        nodes ``k`` solved for ``y`` ``(4, k, B, R)`` (component first; the ``l``, ``v``
+        components are not needed by the adjoint pass)."""
+        r, x, z2, r2, x2, a, c, P2, Q2, kappa, sigma, tau, delta = (
+            value[k] for value in self._coefficients)
+        y0, y1 = y[0], y[1]
+        k2 = y[2] + r * y0 + x * y1
+        k3 = y[3] + a * y0 + c * y1
+        out2 = (tau * k2 + sigma * k3) / delta
+        out3 = (kappa * k2 + z2 * k3) / delta
+        out = np.empty((2,) + y0.shape)
+        out[0] = y0 - r2 * out2 + P2 * out3
+        out[1] = y1 - x2 * out2 + Q2 * out3
         return out
+
+    def _solve_first(self, f: np.ndarray, full: bool) -> np.ndarray:
+        """``u`` ``(4, m, B, R)`` with ``J u = f`` for ``f`` ``(4, m, B, R)`` (component first,
+        overwritten); ``full`` false: ``f[2]``, ``f[3]`` are zero."""
+        tree = self.network.tree
+        w = self.w
+        u = np.empty_like(f)
+        for level in reversed(tree.level_slices):
+            nodes = level.nodes
+            u[:, nodes] = self._block(nodes, f[:, nodes], full)
+            if level.parent_slice is not None:
+                f[0:2, level.parents] += np.add.reduceat(u[0:2, nodes], level.starts, axis=1)
+        for level in tree.level_slices[1:]:
+            v_parent = u[3, level.parent_slice][level.parent_of]                # (k, B, R)
+            u[:, level.nodes] -= w[:, level.nodes, :, None] * v_parent
+        return u
 
     def solve(self, f: np.ndarray) -> np.ndarray:
         """``u`` ``(m, B, R, 4)`` with ``J u = f`` for ``f`` ``(m, B, R, 4)`` (``R`` right-hand
         sides per step)."""
-        tree = self.network.tree
-        w = self.w
-        f = f.copy()
-        u = np.empty_like(f)
-        for level in reversed(tree.level_slices):
-            nodes = level.nodes
-            u[nodes] = self._block(nodes, f[nodes])
-            if level.parent_slice is not None:
-                f[level.parents, ..., 0:2] += tree.sum_children(level, u[nodes][..., 0:2])
-        for level in tree.level_slices[1:]:
-            v_parent = u[level.parent_slice][level.parent_of][..., 3]           # (k, B, R)
-            u[level.nodes] -= w[level.nodes][:, :, None, :] * v_parent[..., None]
-        return u
+        return np.moveaxis(self._solve_first(np.moveaxis(f, -1, 0).copy(), True), 0, -1)
 
     def tangent(self, dp: np.ndarray, dq: np.ndarray) -> np.ndarray:
         """``du`` ``(m, B, R, 4)`` = ``(dP, dQ, dl, dv)`` for non-root load changes ``dp``, ``dq``
         ``(m, B, R)`` per unit."""
-        f = np.zeros(dp.shape + (4,))
-        f[..., 0] = dp
-        f[..., 1] = dq
-        return self.solve(f)
+        f = np.zeros((4,) + dp.shape)
+        f[0] = dp
+        f[1] = dq
+        return np.moveaxis(self._solve_first(f, False), 0, -1)
 
     def adjoint(self, weights: np.ndarray, head_weight: np.ndarray) -> np.ndarray:
         """Gradient of ``phi = sum weights * u + head_weight * P_head`` in the nodal loads.
@@ -216,19 +245,21 @@ class Factorisation:
         """
         tree = self.network.tree
         w = self.w
-        bar = weights.copy()
-        bar[self.network.root_children, ..., 0] += head_weight
+        bar = np.moveaxis(weights, -1, 0).copy()                              # (4, m, B, R)
+        bar[0, self.network.root_children] += head_weight
         for level in reversed(tree.level_slices):  # reverse of the pass down: leaves first
             if level.parent_slice is not None:
-                pull = np.einsum("kti,ktri->ktr", w[level.nodes], bar[level.nodes])
-                bar[level.parents, ..., 3] -= tree.sum_children(level, pull)
-        out = np.empty_like(bar)
+                k = level.nodes
+                pull = (w[0, k, :, None] * bar[0, k] + w[1, k, :, None] * bar[1, k]
+                        + w[2, k, :, None] * bar[2, k] + w[3, k, :, None] * bar[3, k])
+                bar[3, level.parents] -= np.add.reduceat(pull, level.starts, axis=0)
+        out = np.empty((2,) + bar.shape[1:])
         for level in tree.level_slices:  # reverse of the pass up: root first
-            rhs = bar[level.nodes]
+            rhs = bar[:, level.nodes]
             if level.parent_slice is not None:
-                rhs[..., 0:2] += out[level.parent_slice][level.parent_of][..., 0:2]
-            out[level.nodes] = self._block_transposed(level.nodes, rhs)
-        return out[..., 0:2]
+                rhs[0:2] += out[:, level.parent_slice][:, level.parent_of]
+            out[:, level.nodes] = self._block_transposed(level.nodes, rhs)
+        return np.moveaxis(out, 0, -1)
 
 
 def newton_power_flow(network: TreeNetwork, p: np.ndarray, q: np.ndarray,

@@ -10,7 +10,7 @@ the subtree alone costs ``m_A W_A`` instead of ``m W_A`` for ``W_A`` quantities 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
@@ -57,9 +57,7 @@ class Subtree:
 
     def factorisation(self, factor: Factorisation) -> Factorisation:
         """``factor`` (of the whole tree) restricted to this subtree's nodes."""
-        arrays = {item.name: getattr(factor, item.name)[self.nodes]
-                  for item in fields(Factorisation) if item.name != "network"}
-        return Factorisation(self.network, **arrays)
+        return factor.restricted(self.network, self.nodes)
 
 
 def subtree_networks(network: TreeNetwork, group: np.ndarray) -> dict[int, Subtree]:
