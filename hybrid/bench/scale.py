@@ -19,16 +19,25 @@ Ipopt set-up; solve includes the NLP's warm start. ``vs_decomposed`` is a row's 
 solve time over the decomposed solver's on the same instance in the same run;
 ``objective_gap`` the relative objective difference to the decomposed solver's;
 ``us_per_bus_step`` build plus solve over buses times steps (microseconds): constant for
-linear growth.
+linear growth. Two ratios for the decomposed rows, read within one run: ``vs_smallest``, a row's
+build plus solve over that of the smallest feeder of its family in the run (``realistic-N``
+against ``realistic-1000``), and ``vs_dp``, its build plus solve over one batched DP evaluation
+of its own ensembles (``dp_seconds``: the median of :data:`DP_REPEATS` evaluations of every
+ensemble at the substation price, in the row's process right after its solve).
+
+Run: ``hybrid bench scale``, or ``python -m hybrid.bench.scale --feeders realistic-1000,
+realistic-5000`` for chosen rows (``--json FILE`` writes them).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import multiprocessing
 import os
 import resource
+import statistics
 import time
 from pathlib import Path
 
@@ -39,6 +48,7 @@ from rich.table import Table
 
 from hybrid.bench import scale_three_phase, write_rows
 from hybrid.decomposed import solve_decomposed
+from hybrid.decomposed.reduced import ReducedProblem
 from hybrid.instances import standard_problem
 from hybrid.options import HybridOptions
 from hybrid.solve import solve_hybrid
@@ -69,6 +79,9 @@ made the day infeasible), so that the limit binds without being out of reach."""
 
 NLP_BUS_CAP = 1000
 """Largest feeder (buses) on which the NLP runs as the reference."""
+
+DP_REPEATS = 5
+"""Batched DP evaluations timed per decomposed row (``dp_seconds`` is their median)."""
 
 
 def synthetic_net(n_buses: int, seed: int):
@@ -249,10 +262,51 @@ def _run_one(config: dict) -> dict:
                    objective=result.objective)
     row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(problem, result)
     row["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    if config["method"] == "decomposed":
+        row["dp_seconds"] = dp_seconds(problem)
     return row
 
 
-def _configurations(quick: bool) -> list[dict]:
+def dp_seconds(problem, repeats: int = DP_REPEATS) -> float:
+    """Median seconds of one batched DP evaluation of ``problem``'s ensembles (every chain
+    batch's :meth:`~hybrid.decomposed.chains.ChainBatch.respond`, as the decomposed solver
+    calls it once per dual evaluation) at the substation price."""
+    reduced = ReducedProblem(problem, penalty=math.inf)
+    xi = reduced.head_sensitivities() / reduced.n_devices[:, None]
+    seconds = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        reduced.answer(xi)
+        seconds.append(time.perf_counter() - started)
+    return statistics.median(seconds)
+
+
+def growth_ratios(rows: list[dict]) -> None:
+    """Each row's ``us_per_bus_step``, and each decomposed row's ``vs_dp`` (build plus solve
+    over one batched DP evaluation) and ``vs_smallest`` (over the smallest row of its family,
+    the feeder name before the size: ``realistic``, ``synthetic``), in place."""
+    smallest: dict[str, dict] = {}
+    for r in rows:
+        if "total_seconds" not in r:
+            continue
+        r["us_per_bus_step"] = 1e6 * r["total_seconds"] / (r["buses"] * r["steps"])
+        if r["method"] != "decomposed":
+            continue
+        if r.get("dp_seconds"):
+            r["vs_dp"] = r["total_seconds"] / r["dp_seconds"]
+        family = r["feeder"].rpartition("-")[0] or r["feeder"]
+        if family not in smallest or r["buses"] < smallest[family]["buses"]:
+            smallest[family] = r
+    for r in rows:
+        if r.get("method") == "decomposed" and "total_seconds" in r:
+            first = smallest[r["feeder"].rpartition("-")[0] or r["feeder"]]
+            r["vs_smallest"] = r["total_seconds"] / first["total_seconds"]
+
+
+def _configurations(quick: bool, feeders: list[str] | None = None) -> list[dict]:
+    if feeders is not None:
+        steps = 24 if quick else 96
+        return [{"feeder": name, "steps": steps, "method": "decomposed"} for name in feeders]
     sizes = ([("ieee33", 33), ("synthetic-300", 300), ("realistic-300", 300)] if quick else
              [("ieee33", 33), ("ieee69", 69), ("synthetic-300", 300), ("synthetic-1000", 1000),
               ("synthetic-2000", 2000), ("synthetic-5000", 5000), ("realistic-1000", 1000),
@@ -267,21 +321,19 @@ def _configurations(quick: bool) -> list[dict]:
     return rows + scale_three_phase.configurations(quick)
 
 
-def run(quick: bool = False, json_path: Path | None = None) -> list[dict]:
-    """Run every configuration once in a fresh process; print and return the rows."""
-
-
-    console = Console(width=220)
+def run(quick: bool = False, json_path: Path | None = None,
+        feeders: list[str] | None = None) -> list[dict]:
+    """Run every configuration (or those on ``feeders``, at 96 steps or 24 with ``quick``)
+    once in a fresh process; print and return the rows."""
+    console = Console(width=240)
     context = multiprocessing.get_context("spawn")
     rows = []
-    for config in _configurations(quick):
+    for config in _configurations(quick, feeders):
         with context.Pool(1) as pool:
             rows.append(pool.apply(_run_one, (config,)))
         console.log(f"{config} done: solve {rows[-1].get('solve_seconds', math.nan):.2f} s")
     scale_three_phase.add_ratios(rows)
-    for r in rows:
-        if "total_seconds" in r:
-            r["us_per_bus_step"] = 1e6 * r["total_seconds"] / (r["buses"] * r["steps"])
+    growth_ratios(rows)
     console.print(_table(rows))
     if json_path is not None:
         write_rows(rows, json_path)
@@ -293,6 +345,7 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
            ("status", "status"), ("outer", "outer"), ("inner", "inner"), ("dp", "dp"),
            ("build_seconds", "build s"), ("solve_seconds", "solve s"),
            ("total_seconds", "total s"), ("us_per_bus_step", "µs/bus-step"),
+           ("vs_smallest", "x smallest"), ("dp_seconds", "DP eval s"), ("vs_dp", "x DP eval"),
            ("verify_seconds", "verify s"),
            ("peak_memory_mb", "peak MB"), ("objective", "objective"),
            ("objective_gap", "obj gap"), ("vs_decomposed", "x dec"),
@@ -351,3 +404,19 @@ def figure(json_path: Path | str, png_path: Path | str) -> None:
     fig.savefig(temporary, dpi=120)
     plt.close(fig)
     temporary.replace(png_path)
+
+
+def main() -> None:
+    """``python -m hybrid.bench.scale [--quick] [--feeders A,B] [--json FILE]``."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--feeders", default=None,
+                        help="comma-separated rows, e.g. realistic-1000,realistic-5000")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+    run(quick=args.quick, json_path=args.json,
+        feeders=None if args.feeders is None else args.feeders.split(","))
+
+
+if __name__ == "__main__":
+    main()

@@ -40,7 +40,7 @@ from threadpoolctl import ThreadpoolController
 
 from hybrid.dp import solve_mdp
 from hybrid.ensemble import Ensemble
-from hybrid.gamma import resolve_gamma
+from hybrid.gamma import Gamma, resolve_gamma
 from hybrid.model.maths.ensemble_flows import SupportEdges, support_edges
 from hybrid.problem import BusEnsemble, HybridProblem
 
@@ -360,16 +360,30 @@ def chain_batches(problem: HybridProblem) -> list[ChainBatch]:
     their welfare weights allow (linearly solvable, per source, per transition)."""
     n_steps = problem.n_steps
     groups: dict[tuple, list[int]] = {}
+    resolved: dict[tuple, Gamma] = {}
     for index, item in enumerate(problem.ensembles):
         ensemble = item.ensemble
-        regime = resolve_gamma(item.gamma, n_steps, ensemble.support).regime
+        regime = _resolved(resolved, item.gamma, n_steps, ensemble.support).regime
         key = (np.asarray(ensemble.transition).tobytes(), np.shape(ensemble.transition),
                np.asarray(ensemble.power).tobytes(), regime)
         groups.setdefault(key, []).append(index)
-    return [_batch(problem, indices, n_steps) for indices in groups.values()]
+    return [_batch(problem, indices, n_steps, resolved) for indices in groups.values()]
 
 
-def _batch(problem: HybridProblem, indices: list[int], n_steps: int) -> ChainBatch:
+def _resolved(memo: dict, gamma, n_steps: int, support: np.ndarray) -> Gamma:
+    """:func:`~hybrid.gamma.resolve_gamma` once per distinct ``gamma`` and support in ``memo``
+    (the ensembles of a feeder mostly share one: resolving it again for each was most of the
+    build of a 1,000-bus day)."""
+    array = np.asarray(gamma, dtype=float)
+    key = (array.shape, array.tobytes(), support.shape, np.asarray(support).tobytes(), n_steps)
+    found = memo.get(key)
+    if found is None:
+        found = memo[key] = resolve_gamma(gamma, n_steps, support)
+    return found
+
+
+def _batch(problem: HybridProblem, indices: list[int], n_steps: int,
+           resolved: dict | None = None) -> ChainBatch:
     items = [problem.ensembles[i] for i in indices]
     ensemble = items[0].ensemble
     pbar = np.asarray(ensemble.transition)
@@ -380,17 +394,18 @@ def _batch(problem: HybridProblem, indices: list[int], n_steps: int) -> ChainBat
     scalar = np.empty(n_ens)
     closed_form, linear = True, True
     for k, item in enumerate(items):
-        resolved = resolve_gamma(item.gamma, n_steps, ensemble.support)
+        weights = _resolved({} if resolved is None else resolved, item.gamma, n_steps,
+                            ensemble.support)
         weight = item.welfare_weight_per_nat
-        gamma_edges[:, :, k] = weight * resolved.full[:, edges.dst, edges.src]
-        if resolved.per_source is None:
+        gamma_edges[:, :, k] = weight * weights.full[:, edges.dst, edges.src]
+        if weights.per_source is None:
             closed_form = linear = False
             continue
-        per_source[:, :, k] = weight * resolved.per_source
-        if resolved.scalar is None:
+        per_source[:, :, k] = weight * weights.per_source
+        if weights.scalar is None:
             linear = False
         else:
-            scalar[k] = weight * resolved.scalar
+            scalar[k] = weight * weights.scalar
     return ChainBatch(
         members=np.asarray(indices, dtype=np.intp), items=items, edges=edges,
         power_kw=np.asarray(ensemble.power, float),
