@@ -172,10 +172,13 @@ class ChainBatch:
         size = CHUNK_ENSEMBLES if chunk is None else int(chunk)
         if size < 1:
             raise ValueError(f"chunk: expected a positive number of ensembles, got {chunk}")
-        value = np.empty((self.n_states, n_ens))
-        p = np.empty((n_steps, self.edges.n_edges, n_ens))
-        rho = np.empty((n_steps + 1, self.n_states, n_ens))
         with _blas_controller().limit(limits=BLAS_THREADS, user_api="blas"):
+            if n_ens <= size:  # one chunk: its arrays are the answer's (no copies)
+                value, p = self._backward(xi_t, slice(0, n_ens))
+                return BatchResponse(self, xi, value, self._forward(p, self.initial), p)
+            value = np.empty((self.n_states, n_ens))
+            p = np.empty((n_steps, self.edges.n_edges, n_ens))
+            rho = np.empty((n_steps + 1, self.n_states, n_ens))
             for start in range(0, n_ens, size):
                 part = slice(start, min(start + size, n_ens))
                 value[:, part], p_part = self._backward(xi_t[:, part], part)
@@ -194,35 +197,44 @@ class ChainBatch:
 
     def _linear(self, xi_t: np.ndarray, gamma: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The linearly solvable kernel for prices ``xi_t`` ``(T, E')`` and weights ``gamma``
-        ``(E',)``; ensembles that underflow go to the log domain."""
+        ``(E',)``; ensembles that underflow go to the log domain.
+
+        Step by step: each step's ``E[t]``, ``E[t] z[t+1]``, ``pbar^T (E z)`` and policy are
+        formed in ``(S, E')`` and ``(m, E')`` arrays, so the only ``(T, ., E')`` array is the
+        policy itself (whole-horizon temporaries were fresh memory at every evaluation, whose
+        page faults made a 1,000-bus solve's evaluations 1.6 times their cost in isolation)."""
         edges = self.edges
         n_steps, n_ens = xi_t.shape
         if self.log_pbar.shape[0] > 1:
             return _log_domain(self, xi_t, np.broadcast_to(gamma, (n_steps, self.n_states,
                                                                    n_ens)))
-        cost = self.power_kw[None, :, None] * xi_t[:, None, :]               # (T, S, E)
-        low = cost.min(axis=1)                                              # (T, E)
-        with np.errstate(under="ignore"):
-            weights = np.exp(-(cost - low[:, None, :]) / gamma)             # E[t] <= 1
+        power = self.power_kw[:, None]
         pbar_t = np.zeros((self.n_states, self.n_states))
         pbar_t[edges.src, edges.dst] = np.exp(self.log_pbar[0])             # pbar^T
-        tilted = np.empty_like(weights)                                     # E[t] z[t+1]
-        sums = np.empty_like(weights)                                       # pbar^T (E z)
+        pbar_edges = np.exp(self.log_pbar[0])[:, None]
+        dst, src = edges.dst, edges.src
+        p = np.empty((n_steps, edges.n_edges, n_ens))
+        low = np.empty((n_steps, n_ens))
         log_scale = np.empty((n_steps, n_ens))
+        smallest = np.full(n_ens, np.inf)
         z = np.ones((self.n_states, n_ens))
         with np.errstate(divide="ignore", invalid="ignore", under="ignore"):
             for t in range(n_steps - 1, -1, -1):
-                np.multiply(weights[t], z, out=tilted[t])
-                np.matmul(pbar_t, tilted[t], out=sums[t])
-                scale = sums[t].max(axis=0)
+                cost = power * xi_t[t]                                      # (S, E)
+                low[t] = cost.min(axis=0)
+                tilted = np.exp(-(cost - low[t]) / gamma)                   # E[t] <= 1
+                tilted *= z                                                 # E[t] z[t+1]
+                sums = pbar_t @ tilted                                      # pbar^T (E z)
+                np.minimum(smallest, sums.min(axis=0), out=smallest)
+                scale = sums.max(axis=0)
                 log_scale[t] = np.log(scale)
-                z = sums[t] / scale
-        bad = (sums.min(axis=(0, 1)) < TINY) | ~np.isfinite(log_scale).all(axis=0)
+                np.multiply(pbar_edges, tilted[dst], out=p[t])
+                p[t] /= sums[src]
+                z = sums / scale
+        bad = (smallest < TINY) | ~np.isfinite(log_scale).all(axis=0)
         with np.errstate(divide="ignore"):
             log_z0 = np.log(z)
         value = -gamma * (log_z0 + (log_scale - low / gamma).sum(axis=0))   # V[0], (S, E)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            p = np.exp(self.log_pbar[0])[None, :, None] * tilted[:, edges.dst] / sums[:, edges.src]
         if bad.any():
             rows = np.flatnonzero(bad)
             self.fallbacks += rows.size
