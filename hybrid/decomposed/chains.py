@@ -70,6 +70,12 @@ def _blas_controller() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+def blas_limit():
+    """A context in which BLAS runs on :data:`BLAS_THREADS` threads (see
+    :data:`CHUNK_ENSEMBLES`)."""
+    return _blas_controller().limit(limits=BLAS_THREADS, user_api="blas")
+
+
 def edge_log_pbar(ensemble: Ensemble, edges: SupportEdges, n_steps: int) -> np.ndarray:
     """``(1, m)`` or ``(T, m)`` ``log pbar[t, dst[e], src[e]]`` on the support edges.
 
@@ -172,7 +178,7 @@ class ChainBatch:
         size = CHUNK_ENSEMBLES if chunk is None else int(chunk)
         if size < 1:
             raise ValueError(f"chunk: expected a positive number of ensembles, got {chunk}")
-        with _blas_controller().limit(limits=BLAS_THREADS, user_api="blas"):
+        with blas_limit():
             if n_ens <= size:  # one chunk: its arrays are the answer's (no copies)
                 value, p = self._backward(xi_t, slice(0, n_ens))
                 return BatchResponse(self, xi, value, self._forward(p, self.initial), p)

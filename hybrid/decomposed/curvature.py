@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.decomposed.chains import BatchResponse
+from hybrid.decomposed.chains import BatchResponse, blas_limit
 
 CHUNK = 16
 """Steps whose transition matrices are stacked at once (bounds the temporaries to
@@ -28,18 +28,26 @@ CHUNK = 16
 
 
 def _stacked(response: BatchResponse, start: int, stop: int, rows: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
+             ) -> tuple[np.ndarray, ...]:
     """``(t, E', S, S)`` transition matrices ``p[a, b]`` of steps ``start..stop-1`` of the
-    batch's members ``rows`` and the same divided by the welfare weights, ``q = p / gamma``."""
+    batch's members ``rows``, the same divided by the welfare weights, ``q = p / gamma``, and
+    both transposed (``p_t``, ``q_t``): ``(p, q, p_t, q_t)``.
+
+    One copy per support edge into each matrix (the fancy-index assignment of all edges at
+    once and the transposing copies it needed took 70 % of :func:`hessian_blocks`)."""
     batch = response.batch
     edges = batch.edges
-    flows = response.p[start:stop][:, :, rows]
-    p = np.zeros((stop - start, rows.shape[0], edges.n_states, edges.n_states))
-    p[:, :, edges.dst, edges.src] = np.swapaxes(flows, 1, 2)
-    q = np.zeros_like(p)
-    q[:, :, edges.dst, edges.src] = np.swapaxes(
-        flows / batch.gamma_edges[start:stop][:, :, rows], 1, 2)
-    return p, q
+    n_states = edges.n_states
+    every = rows.shape[0] == response.p.shape[2] and np.array_equal(rows, np.arange(rows.size))
+    take = slice(None) if every else rows
+    flows = response.p[start:stop][:, :, take]                              # (t, m, E')
+    ratios = flows / batch.gamma_edges[start:stop][:, :, take]
+    shape = (stop - start, flows.shape[2], n_states, n_states)
+    p, q, p_t, q_t = (np.zeros(shape) for _ in range(4))
+    for e, (a, b) in enumerate(zip(edges.dst.tolist(), edges.src.tolist())):
+        p[:, :, a, b] = p_t[:, :, b, a] = flows[:, e]
+        q[:, :, a, b] = q_t[:, :, b, a] = ratios[:, e]
+    return p, q, p_t, q_t
 
 
 def hessian_blocks(response: BatchResponse, steps: np.ndarray, rows: np.ndarray | None = None
@@ -47,8 +55,18 @@ def hessian_blocks(response: BatchResponse, steps: np.ndarray, rows: np.ndarray 
     """``(E, K, K)`` ``d y[s_i] / d xi[s_j]`` for the sorted distinct ``steps`` ``(K,)``, of the
     batch's members ``rows`` (batch-local, default all: ``E`` is their count).
 
-    Units: kW per device per (money per kW per device), i.e. kW^2 per money.
+    Units: kW per device per (money per kW per device), i.e. kW^2 per money. BLAS is held to
+    one thread, as in :meth:`~hybrid.decomposed.chains.ChainBatch.respond`: the stacked
+    ``S x S`` products of a 1,000-bus day took 8 times their one-thread time on a loaded
+    2-core machine.
     """
+    with blas_limit():
+        return _hessian_blocks(response, steps, rows)
+
+
+def _hessian_blocks(response: BatchResponse, steps: np.ndarray, rows: np.ndarray | None
+                    ) -> np.ndarray:
+    """:func:`hessian_blocks` (on the calling thread's BLAS settings)."""
     batch = response.batch
     eps = batch.power_kw
     steps = np.asarray(steps, dtype=np.intp)
@@ -70,9 +88,7 @@ def hessian_blocks(response: BatchResponse, steps: np.ndarray, rows: np.ndarray 
     active = 0
     for start in range(0, last + 1, CHUNK):
         stop = min(start + CHUNK, last + 1)
-        p, q = _stacked(response, start, stop, rows)
-        p_t = np.ascontiguousarray(np.swapaxes(p, 2, 3))
-        q_t = np.ascontiguousarray(np.swapaxes(q, 2, 3))
+        p, q, p_t, q_t = _stacked(response, start, stop, rows)
         rho = np.ascontiguousarray(np.swapaxes(response.rho[start:stop][:, :, rows], 1, 2))
         share = rho / q.sum(axis=2)
         for t in range(start, stop):
