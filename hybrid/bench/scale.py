@@ -23,7 +23,9 @@ linear growth. Two ratios for the decomposed rows, read within one run: ``vs_sma
 build plus solve over that of the smallest feeder of its family in the run (``realistic-N``
 against ``realistic-1000``), and ``vs_dp``, its build plus solve over one batched DP evaluation
 of its own ensembles (``dp_seconds``: the median of :data:`DP_REPEATS` evaluations of every
-ensemble at the substation price, in the row's process right after its solve).
+ensemble at the substation price, in the row's process right after its solve), and
+``vs_dp_cpu`` the same in CPU seconds (``time.process_time``: ``cpu_seconds`` of the build and
+solve, ``dp_cpu_seconds``), which a shared machine's load distorts less than wall time.
 
 Run: ``hybrid bench scale``, or ``python -m hybrid.bench.scale --feeders realistic-1000,
 realistic-5000`` for chosen rows (``--json FILE`` writes them).
@@ -245,9 +247,10 @@ def _run_one(config: dict) -> dict:
     row["variables"] = problem.n_steps * (1 + 4 * problem.feeder.n_branches + sum(
         int(item.ensemble.support.sum()) for item in problem.ensembles))
 
-    started = time.perf_counter()
+    started, cpu_started = time.perf_counter(), time.process_time()
     result = solve_hybrid(problem, HybridOptions(method=config["method"], verify=False))
     wall = time.perf_counter() - started
+    row["cpu_seconds"] = time.process_time() - cpu_started
     timings = result.timings
     if config["method"] == "decomposed":
         counts = result.solver_stats.get("iterations", {})
@@ -263,22 +266,24 @@ def _run_one(config: dict) -> dict:
     row["verify_seconds"], row["pandapower_mismatch_pu"] = _verify_seconds(problem, result)
     row["peak_memory_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     if config["method"] == "decomposed":
-        row["dp_seconds"] = dp_seconds(problem)
+        row["dp_seconds"], row["dp_cpu_seconds"] = dp_seconds(problem)
     return row
 
 
-def dp_seconds(problem, repeats: int = DP_REPEATS) -> float:
-    """Median seconds of one batched DP evaluation of ``problem``'s ensembles (every chain
-    batch's :meth:`~hybrid.decomposed.chains.ChainBatch.respond`, as the decomposed solver
-    calls it once per dual evaluation) at the substation price."""
+def dp_seconds(problem, repeats: int = DP_REPEATS) -> tuple[float, float]:
+    """Median wall and CPU seconds (``time.process_time``) of one batched DP evaluation of
+    ``problem``'s ensembles (every chain batch's
+    :meth:`~hybrid.decomposed.chains.ChainBatch.respond`, as the decomposed solver calls it once
+    per dual evaluation) at the substation price."""
     reduced = ReducedProblem(problem, penalty=math.inf)
     xi = reduced.head_sensitivities() / reduced.n_devices[:, None]
-    seconds = []
+    wall, cpu = [], []
     for _ in range(repeats):
-        started = time.perf_counter()
+        started, cpu_started = time.perf_counter(), time.process_time()
         reduced.answer(xi)
-        seconds.append(time.perf_counter() - started)
-    return statistics.median(seconds)
+        wall.append(time.perf_counter() - started)
+        cpu.append(time.process_time() - cpu_started)
+    return statistics.median(wall), statistics.median(cpu)
 
 
 def growth_ratios(rows: list[dict]) -> None:
@@ -294,6 +299,8 @@ def growth_ratios(rows: list[dict]) -> None:
             continue
         if r.get("dp_seconds"):
             r["vs_dp"] = r["total_seconds"] / r["dp_seconds"]
+        if r.get("dp_cpu_seconds"):
+            r["vs_dp_cpu"] = r["cpu_seconds"] / r["dp_cpu_seconds"]
         family = r["feeder"].rpartition("-")[0] or r["feeder"]
         if family not in smallest or r["buses"] < smallest[family]["buses"]:
             smallest[family] = r
@@ -346,6 +353,7 @@ COLUMNS = (("feeder", "feeder"), ("buses", "buses"), ("steps", "steps"),
            ("build_seconds", "build s"), ("solve_seconds", "solve s"),
            ("total_seconds", "total s"), ("us_per_bus_step", "µs/bus-step"),
            ("vs_smallest", "x smallest"), ("dp_seconds", "DP eval s"), ("vs_dp", "x DP eval"),
+           ("cpu_seconds", "CPU s"), ("vs_dp_cpu", "x DP eval CPU"),
            ("verify_seconds", "verify s"),
            ("peak_memory_mb", "peak MB"), ("objective", "objective"),
            ("objective_gap", "obj gap"), ("vs_decomposed", "x dec"),
