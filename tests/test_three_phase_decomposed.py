@@ -29,10 +29,15 @@ def ieee13():
 
 
 @pytest.fixture(scope="module")
-def lowest(ieee13):
+def free_optimum(ieee13):
+    """The NLP's optimum of the unlimited problem."""
+    return solve_verified(three_phase_problem(ieee13, PLACES, n_steps=4, n_devices=200), NLP)
+
+
+@pytest.fixture(scope="module")
+def lowest(free_optimum):
     """The lowest limited node voltage of the free optimum (pu)."""
-    free = solve_verified(three_phase_problem(ieee13, PLACES, n_steps=4, n_devices=200), NLP)
-    return float(free.v_pu[:, free.limited].min())
+    return float(free_optimum.v_pu[:, free_optimum.limited].min())
 
 
 def _both(problem):
@@ -53,9 +58,10 @@ def _agree(ours, nlp):
     assert np.abs(ours.dlmp_per_mwh - nlp.dlmp_per_mwh).max() <= 1e-5 * largest
 
 
-def test_binding_v_min_per_phase_agrees_with_the_nlp(ieee13, lowest):
+def test_binding_v_min_per_phase_agrees_with_the_nlp(ieee13, lowest, free_optimum):
     """A lower limit 2 mV above the free optimum's lowest node: it binds (node-steps at the
-    limit to 1e-7 pu, a positive multiplier), and both solvers agree."""
+    limit to 1e-7 pu, a positive multiplier, the objective above the free optimum's by more
+    than 1e-6 relative), and both solvers agree."""
     limit = lowest + 0.002
     problem = three_phase_problem(ieee13, PLACES, n_steps=4, n_devices=200, v_min_pu=limit)
     ours, nlp = _both(problem)
@@ -63,6 +69,7 @@ def test_binding_v_min_per_phase_agrees_with_the_nlp(ieee13, lowest):
     at_limit = np.abs(ours.v_pu[:, ours.limited] - limit) < 1e-7
     assert at_limit.sum() >= 1
     assert ours.warm_start["v_min"].max() > 0
+    assert ours.objective > free_optimum.objective + 1e-6 * abs(free_optimum.objective)
 
 
 def test_binding_unbalance_limit_agrees_with_the_nlp(ieee13):
@@ -138,6 +145,7 @@ def test_ieee123_binding_limits_agree_with_the_nlp():
     ours, nlp = _both(problem)
     _agree(ours, nlp)
     assert (np.abs(ours.v_pu[:, ours.limited] - limit) < 1e-7).sum() >= 1
+    assert ours.objective > free.objective + 1e-6 * abs(free.objective)
 
 
 def test_voltage_collapse_at_the_first_point_is_reported(ieee13):
