@@ -7,7 +7,10 @@ times larger, where the fast kernels underflow and take the per-source shift) an
 chunk size: ``rho``, ``p`` and ``V[0]`` of ``respond(xi, chunk=k)`` equal those of
 ``respond(xi, chunk=E)`` to 1e-12 (absolute: probabilities; relative to the largest ``|V[0]|``
 for the values). The fallback count (per chunk and step) is at most the whole batch's. And
-:data:`BLAS_THREADS` = ``None`` (OpenBLAS's own threads) answers the same to 1e-12.
+:data:`BLAS_THREADS` = ``None`` (OpenBLAS's own threads) answers the same to 1e-12. The
+covariance blocks of the dual Hessian (``curvature.hessian_blocks``), formed a chunk of
+ensembles at a time, equal the whole batch's to 1e-12 of their largest entry, for random
+members and working-set steps.
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import networks
-from hybrid.decomposed import chains
+from hybrid.decomposed import chains, curvature
 from hybrid.decomposed.chains import chain_batches
 from hybrid.ensemble import Ensemble
 from hybrid.instances import standard_problem
@@ -90,6 +93,28 @@ def test_chunked_equals_whole(seed, n_states, varying, regime, n_ens, chunk,
     _assert_same(chunked, whole)
     np.testing.assert_allclose(chunked.consumption_kw, whole.consumption_kw, rtol=0,
                                atol=TOLERANCE * float(np.abs(batch.power_kw).max()))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_states=st.integers(2, 6),
+       regime=st.sampled_from(["scalar", "per_source", "per_transition"]),
+       n_ens=st.integers(1, 12), chunk=st.integers(1, 14))
+def test_covariance_blocks_chunked_equal_whole(seed, n_states, regime, n_ens, chunk):
+    rng = np.random.default_rng(seed)
+    (batch,) = chain_batches(_problem(rng, _chain(rng, n_states, False), regime, n_ens))
+    response = batch.respond(rng.uniform(0.0, 0.05, (n_ens, N_STEPS)))
+    steps = np.flatnonzero(rng.random(N_STEPS) < 0.5)
+    steps = steps if steps.size else np.array([N_STEPS - 1])
+    rows = np.flatnonzero(rng.random(n_ens) < 0.7)
+    rows = rows if rows.size else np.array([0])
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(curvature, "CHUNK_ENSEMBLES", 10**6)
+        whole = curvature.hessian_blocks(response, steps, rows)
+        patch.setattr(curvature, "CHUNK_ENSEMBLES", chunk)
+        chunked = curvature.hessian_blocks(response, steps, rows)
+    assert chunked.shape == (rows.size, steps.size, steps.size)
+    scale = max(float(np.abs(whole).max()), 1e-300)
+    np.testing.assert_allclose(chunked, whole, rtol=0, atol=TOLERANCE * scale)
 
 
 def test_default_chunk_and_blas_threads(monkeypatch):

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hybrid.decomposed.chains import BatchResponse, blas_limit
+from hybrid.decomposed.chains import CHUNK_ENSEMBLES, BatchResponse, blas_limit
 
 CHUNK = 16
 """Steps whose transition matrices are stacked at once (bounds the temporaries to
@@ -38,8 +38,8 @@ def _stacked(response: BatchResponse, start: int, stop: int, rows: np.ndarray
     batch = response.batch
     edges = batch.edges
     n_states = edges.n_states
-    every = rows.shape[0] == response.p.shape[2] and np.array_equal(rows, np.arange(rows.size))
-    take = slice(None) if every else rows
+    contiguous = rows.size > 0 and np.array_equal(rows, np.arange(rows[0], rows[0] + rows.size))
+    take = slice(int(rows[0]), int(rows[0]) + rows.size) if contiguous else rows
     flows = response.p[start:stop][:, :, take]                              # (t, m, E')
     ratios = flows / batch.gamma_edges[start:stop][:, :, take]
     shape = (stop - start, flows.shape[2], n_states, n_states)
@@ -56,12 +56,21 @@ def hessian_blocks(response: BatchResponse, steps: np.ndarray, rows: np.ndarray 
     batch's members ``rows`` (batch-local, default all: ``E`` is their count).
 
     Units: kW per device per (money per kW per device), i.e. kW^2 per money. BLAS is held to
-    one thread, as in :meth:`~hybrid.decomposed.chains.ChainBatch.respond`: the stacked
-    ``S x S`` products of a 1,000-bus day took 8 times their one-thread time on a loaded
-    2-core machine.
+    one thread, as in :meth:`~hybrid.decomposed.chains.ChainBatch.respond` (the stacked
+    ``S x S`` products of a 1,000-bus day took several times their one-thread time on a loaded
+    2-core machine), and the members are taken
+    :data:`~hybrid.decomposed.chains.CHUNK_ENSEMBLES` at a time.
     """
+    rows = (np.arange(response.xi.shape[0]) if rows is None
+            else np.asarray(rows, dtype=np.intp))
     with blas_limit():
-        return _hessian_blocks(response, steps, rows)
+        if rows.shape[0] <= CHUNK_ENSEMBLES:
+            return _hessian_blocks(response, steps, rows)
+        # Every ensemble's block is its own: a chunk at a time, the per-step (E', S, S)
+        # arrays stay in the cache (the whole batch's do not beyond a few thousand ensembles)
+        return np.concatenate([
+            _hessian_blocks(response, steps, rows[start:start + CHUNK_ENSEMBLES])
+            for start in range(0, rows.shape[0], CHUNK_ENSEMBLES)])
 
 
 def _hessian_blocks(response: BatchResponse, steps: np.ndarray, rows: np.ndarray | None
