@@ -12,7 +12,9 @@
       "outdoor_edges_c": [K - 1 numbers], "outdoor_by_hour_c": [24 numbers] | null,
       "outdoor_lag_hours": 0 | 6 | ...,     # the outdoor factor's trailing window (0: none)
       "solar_edges_w_m2": [J - 1 numbers], "solar_by_hour_w_m2": [24 numbers] | null,
-      "states": [{"bin": 0, "on": true, "label": "on:below"}, ...],
+      "states": [{"bin": 0, "on": true, "label": "on:below"}, ...,
+                 {"bin": 0, "on": true, "high": true, "label": "on-high:below"}, ...],
+      "on_level_kw": 6.13 | null,           # the draw of the high on level (absent: none)
       "n_bins": 8, "bin_edges": [0.0, 0.125, ..., 1.0], "heating": true,
       "device_edges_c": {"wh000": [47.1, 52.9], ...},
       "power_kw": [S numbers],
@@ -66,8 +68,10 @@ def chain_document(fitted: FittedChain) -> dict:
         "solar_edges_w_m2": list(fitted.blocks.solar_edges_w_m2),
         "solar_by_hour_w_m2": None if fitted.solar_by_hour_w_m2 is None
         else np.round(fitted.solar_by_hour_w_m2, 2).tolist(),
-        "states": [{"bin": int(b), "on": bool(on), "label": labels[i]}
-                   for i, (b, on) in enumerate(states.layout)],
+        "states": [{"bin": int(b), "on": bool(mode >= 1), "label": labels[i],
+                    **({"high": True} if mode == 2 else {})}
+                   for i, (b, mode) in enumerate(states.layout)],
+        "on_level_kw": states.level_kw,
         "n_bins": states.n_bins, "bin_edges": states.edges.tolist(),
         "heating": states.heating,
         "device_edges_c": {k: [float(v[0]), float(v[1])]
@@ -111,7 +115,10 @@ def read_chain_file(path: str | Path) -> FittedChain:
         raise InputError(f"{path}: schema_version {document.get('schema_version')!r}, "
                          f"expected {SCHEMA_VERSION}")
     try:
-        layout = np.asarray([[int(s["bin"]), int(bool(s["on"]))] for s in document["states"]])
+        layout = np.asarray([[int(s["bin"]), 2 if s.get("high") else int(bool(s["on"]))]
+                             for s in document["states"]], int).reshape(-1, 2)
+        level = document.get("on_level_kw")
+        level = None if level is None else float(level)
         hourly = np.asarray(document["transition"], float)
         std = np.asarray(document["transition_std"], float)
         counts = np.asarray(document["counts"], float)
@@ -130,13 +137,17 @@ def read_chain_file(path: str | Path) -> FittedChain:
         states = StateSpace(int(document["n_bins"]), np.asarray(document["bin_edges"], float),
                             layout, {k: (float(v[0]), float(v[1]))
                                      for k, v in document["device_edges_c"].items()},
-                            bool(document["heating"]))
+                            bool(document["heating"]), level)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: malformed chain file ({type(exc).__name__}: {exc})") \
             from None
     n = layout.shape[0]
+    if (layout[:, 1] == 2).any() and not (level is not None and level > 0
+                                          and math.isfinite(level)):
+        raise InputError(f"{path}: states at the high level need on_level_kw, a draw in kW "
+                         f"> 0 (got {document.get('on_level_kw')!r})")
     n_blocks = 1 if kappa is None else blocks.n_blocks
     for name, value in (("transition", hourly), ("transition_std", std), ("counts", counts)):
         if value.shape != (n_blocks, n, n):

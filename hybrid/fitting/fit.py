@@ -36,6 +36,7 @@ from hybrid.fitting.profiles import (
 from hybrid.fitting.selection import (
     BIN_CANDIDATES,
     KAPPA_CANDIDATES,
+    level_log_likelihood,
     state_log_likelihood,
     switching_log_likelihood,
 )
@@ -46,6 +47,10 @@ MIN_TRANSITIONS = 20
 """Default fewest training transitions out of every state of the fitted chain."""
 HOLDOUT_SHARE = 0.25
 """Default share of the calendar days (the last ones) held out for the scores."""
+ON_LEVEL_RATIO = 2.0
+"""``on_level_kw="auto"``: the high draw level starts at this multiple of the median draw of
+the training days' on samples (a heat pump's backup element draws 3-4 times its
+compressor)."""
 
 
 @dataclass(frozen=True)
@@ -220,7 +225,14 @@ class FitSettings:
     trailing windows of the outdoor temperature tried by the outdoor profiles, hours (0: the
     instantaneous ``outdoor_c``; ``W`` > 0: its trailing mean over the ``W`` hours ending at
     each sample, per device, from the device's own ``outdoor_c``, the first value of its
-    record held before it; each window a whole number of steps).
+    record held before it; each window a whole number of steps). ``on_level_kw``: the draw
+    (kW) from which an on sample is at the *high level* (a heat pump's backup element), for
+    a chain whose on states are split by the draw level (:mod:`~hybrid.fitting.states`,
+    mode 2): ``"auto"`` (:data:`ON_LEVEL_RATIO` times the median draw of the training days'
+    on samples), a number, or ``None`` (one on level). The split chain, of the chosen bins
+    and profile, is kept when it scores better on the held-out next off / on / high-level
+    (:func:`~hybrid.fitting.selection.level_log_likelihood`); it needs ``power_kw`` and
+    held-out days.
     """
 
     n_bins: int | None = None
@@ -235,9 +247,16 @@ class FitSettings:
     outdoor_bins: tuple[int, ...] = OUTDOOR_BIN_CANDIDATES
     solar_bins: tuple[int, ...] = SOLAR_BIN_CANDIDATES
     outdoor_lag_hours: tuple[float, ...] = (0.0,)
+    on_level_kw: float | str | None = "auto"
 
     def __post_init__(self):
         profile, share, least = self.profile, self.holdout_share, self.min_transitions
+        level = self.on_level_kw
+        if level is not None and level != "auto" and (
+                isinstance(level, (bool, str)) or not isinstance(level, (int, float))
+                or not math.isfinite(level) or level <= 0):
+            raise InputError(f"on_level_kw: expected 'auto', None or a draw in kW > 0, got "
+                             f"{level!r}")
         lags = tuple(self.outdoor_lag_hours)
         if not lags or any(not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0
                            for v in lags):
@@ -317,7 +336,92 @@ def fit_chain(telemetry: pd.DataFrame | Telemetry, **settings) -> FittedChain:
                 best = candidate
     if best is None:
         raise _refusal_error(data, refused, settings.min_transitions)
+    best = _with_level(data, best, settings, training, selection)
     return _fitted(data, best, settings.on_power_kw, selection, (holdout, training))
+
+
+def _with_level(data: Telemetry, best: _Candidate, settings: FitSettings,
+                training: tuple[int, ...], selection: list[dict]) -> _Candidate:
+    """``best`` or, when it scores better on the held-out next off / on / high level, the
+    chain of its bins and profile whose on states are split by the draw level
+    (``settings.on_level_kw``), with each prior weight of the profile tried. Both are scored
+    by :func:`~hybrid.fitting.selection.level_log_likelihood` (``best`` with the training share
+    of high-level samples in each of its states) and their rows appended to ``selection``;
+    ``best`` is kept without ``power_kw``, held-out days, high-level samples, or when a
+    high-level state has fewer than ``min_transitions`` training transitions."""
+    level = _level_kw(data, settings.on_level_kw, training)
+    train = np.isin(best.moves.days, training)
+    if level is None or train.all():
+        return best
+    space = build_state_space(data.devices, best.space.n_bins, data.source,
+                              min_visits=settings.min_transitions,
+                              known_edges_c=settings.device_edges_c, level_kw=level)
+    if not space.high.any():
+        return best
+    moves = _transitions(data, space)
+    test = ~train
+    blocks = best.profile.blocks(moves.hours, best.outdoor, moves.solar)
+    next_on, next_high = space.on[moves.targets[test]], space.high[moves.targets[test]]
+    share = _high_share(data, best.space, level, training)
+    best.row.update({"on_level_kw": level, "on_levels": 1})
+    best.row["level_ll"] = level_log_likelihood(best.posterior.mean, best.space.on, share,
+                                                best.moves.sources[test], blocks[test],
+                                                next_on, next_high)
+    out_counts = np.bincount(moves.sources[train], minlength=space.n_states)
+    if (out_counts < settings.min_transitions).any():
+        state = int(np.argmin(out_counts))
+        selection.append({"n_bins": space.n_bins, "kappa": best.kappa,
+                          "n_states": space.n_states, "on_level_kw": level,
+                          "refused": f"state {space.labels()[state]} has "
+                                     f"{int(out_counts[state])} training transitions"})
+        return best
+    chosen = best
+    weights = [None] if best.kappa is None else [k for k in KAPPA_CANDIDATES if k is not None]
+    counts = count_transitions(moves.sources[train], moves.targets[train], blocks[train],
+                               space.n_states, best.profile.n_blocks)
+    for kappa in weights:
+        posterior = dirichlet_posterior(counts, kappa)
+        row = _score_row(space.n_bins, kappa, posterior, space, moves, test, blocks)
+        row.update({"profile": best.row["profile"], "on_level_kw": level, "on_levels": 2,
+                    "outdoor_lag_hours": best.row.get("outdoor_lag_hours"),
+                    "level_ll": level_log_likelihood(
+                        posterior.mean, space.on, space.high.astype(float),
+                        moves.sources[test], blocks[test], next_on, next_high)})
+        selection.append(row)
+        if row["level_ll"] > chosen.row["level_ll"]:
+            chosen = _Candidate(row["level_ll"], space, moves, posterior, kappa, row,
+                                best.profile, best.outdoor)
+    return chosen
+
+
+def _level_kw(data: Telemetry, setting: float | str | None,
+              training: tuple[int, ...]) -> float | None:
+    """The draw (kW) of the high level for ``setting`` (``"auto"``: :data:`ON_LEVEL_RATIO`
+    times the median draw of the ``training`` days' on samples), or ``None`` (no split, or
+    telemetry without ``power_kw``)."""
+    if setting is None or not data.has_power:
+        return None
+    if setting != "auto":
+        return float(setting)
+    draws = [series.power_kw[series.on & np.isin(series.day, training)]
+             for series in data.devices]
+    draws = np.concatenate(draws) if draws else np.zeros(0)
+    draws = draws[np.isfinite(draws)]
+    return float(ON_LEVEL_RATIO * np.median(draws)) if draws.size else None
+
+
+def _high_share(data: Telemetry, space: StateSpace, level_kw: float,
+                training: tuple[int, ...]) -> np.ndarray:
+    """``(S,)`` share of the ``training`` days' samples in each state of ``space`` that are on
+    at a draw of at least ``level_kw`` kW."""
+    high = np.zeros(space.n_states)
+    count = np.zeros(space.n_states)
+    for series in data.devices:
+        keep = np.isin(series.day, training)
+        states = space.states_of(series)[keep]
+        np.add.at(high, states, (series.on & (series.power_kw >= level_kw))[keep])
+        np.add.at(count, states, 1.0)
+    return high / np.maximum(count, 1.0)
 
 
 def _split_days(data: Telemetry, holdout_share: float,
@@ -492,6 +596,8 @@ def _fitted(data: Telemetry, best: _Candidate, on_power_kw: float, selection: li
                                    best.profile, by_hour, solar_by_hour)
     scores = {"switching_ll": row["switching_ll"], "state_ll": row["state_ll"],
               "n_transitions": int((~train).sum()), "n_training": int(train.sum())}
+    if "level_ll" in row:
+        scores["level_ll"] = row["level_ll"]
     return FittedChain(ensemble=ensemble, transition_std=std, hourly=posterior.mean,
                        hourly_std=posterior.std, counts=posterior.counts, states=space,
                        step_minutes=data.step_minutes, kappa=kappa, selection=selection,

@@ -46,3 +46,23 @@ def state_log_likelihood(matrices: np.ndarray, sources: np.ndarray, targets: np.
     blocks = blocks if matrices.shape[0] > 1 else np.zeros_like(blocks)
     p = np.clip(matrices[blocks, targets, sources], FLOOR, 1.0)
     return float(np.log(p).mean())
+
+
+def level_log_likelihood(matrices: np.ndarray, on_states: np.ndarray, high_share: np.ndarray,
+                         sources: np.ndarray, blocks: np.ndarray, next_on: np.ndarray,
+                         next_high: np.ndarray) -> float:
+    """Mean ``log P(next off / on / on at the high level | source, block)`` per transition:
+    the switching of :func:`switching_log_likelihood` and, when the next sample is on, its draw
+    level. ``high_share`` ``(S,)``: the probability that a device in each state draws at the
+    high level (1 and 0 for the states of a chain that knows the level; the training share of
+    high-level samples in each state for one that does not); ``next_high`` ``(m,)`` bool:
+    the next sample is on at the high level. Clipped to ``[FLOOR, 1 - FLOOR]``."""
+    if sources.size == 0:
+        return float("nan")
+    blocks = blocks if matrices.shape[0] > 1 else np.zeros_like(blocks)
+    on = np.asarray(on_states, bool)
+    share = np.asarray(high_share, float)[on]
+    p_on = matrices[:, on, :].sum(axis=1)[blocks, sources]
+    p_high = np.einsum("hab,a->hb", matrices[:, on, :], share)[blocks, sources]
+    p = np.where(~next_on, 1.0 - p_on, np.where(next_high, p_high, p_on - p_high))
+    return float(np.log(np.clip(p, FLOOR, 1.0 - FLOOR)).mean())

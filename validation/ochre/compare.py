@@ -57,10 +57,12 @@ WELFARE_PER_NAT = 0.3              # $ per nat per device (price response)
 CHAINS = ("fitted", "param")
 KINDS = ("dr", "price", "price-onoff", "dr-onoff")
 ON_OFF_KINDS = ("price-onoff", "dr-onoff")     # planned and replayed with the fitted chain only
-PLAN_PROFILE = {"wh": {}, "hp": {"profile": "outdoor", "outdoor_bins": (3,)}}
+PLAN_PROFILE = {"wh": {}, "hp": {"profile": "outdoor", "outdoor_bins": (3,),
+                                 "on_level_kw": None}}
 """The fit settings of the chain the broadcasts are planned with: the heat pumps' replays
-were planned with the chain of three outdoor bins, chosen before ``solar_w_m2`` was joined
-and more outdoor bins were tried (re-planning them needs new OCHRE runs)."""
+were planned with the chain of three outdoor bins and one on level, chosen before
+``solar_w_m2`` was joined, more outdoor bins were tried and the on states were split by the
+draw level (re-planning them needs new OCHRE runs)."""
 FIT_SETTINGS = {"wh": {}, "hp": {"outdoor_lag_hours": (0.0, 3.0, 6.0, 12.0)}}
 """The fit settings of the chain of the natural check: the heat pumps' outdoor profiles are
 also tried on the trailing 3-, 6- and 12-hour mean of the outdoor temperature."""
@@ -189,26 +191,30 @@ def parameter_lookup(n_bins_fitted: int, bins_per_mode: int = 4) -> tuple[list, 
 
 
 def fitted_lookup(fitted) -> tuple[list, list]:
+    """``[bin][mode] -> state`` of the fitted chain (modes off, on, and for a chain that knows
+    the draw level on at the high level) and its on mask (either level)."""
     space = fitted.states
-    bins = np.arange(space.n_bins + 2)
-    table = [[int(space.lookup(np.array([b]), np.array([on]))[0]) for on in (0, 1)]
-             for b in bins]
-    return table, space.on.tolist()
+    modes = 2 if space.level_kw is None else 3
+    return space.table()[:, :modes].tolist(), space.on.tolist()
 
 
 def map_document(fitted, lookup, on) -> dict:
+    """The state map ``simulate.py`` reads: bin edges, ``lookup[bin][mode]``, the on mask,
+    each device's dead-band edges, and ``level_kw`` (the draw, kW, from which an on device is
+    at the high level, when ``lookup`` has three modes)."""
+    level = fitted.states.level_kw if len(lookup[0]) == 3 else None
     return {"edges": fitted.states.edges.tolist(), "lookup": lookup, "on": on,
-            "devices": {k: list(v) for k, v in fitted.states.device_edges_c.items()}}
+            "devices": {k: list(v) for k, v in fitted.states.device_edges_c.items()},
+            **({"level_kw": level} if level is not None else {})}
 
 
 def states_on_grid(fitted, data, day: int, lookup) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(K, N)`` states of the day's samples under ``lookup``, the measured draw, the bins."""
     from hybrid.fitting.report import state_matrix
     fitted_states, power, _ = state_matrix(fitted, data, day)
-    bins = fitted.states.layout[fitted_states, 0]
-    on = fitted.states.on[fitted_states]
+    bins, modes = fitted.states.layout[fitted_states].transpose(2, 0, 1)
     table = np.asarray(lookup)
-    return table[bins, on.astype(int)], power, bins
+    return table[bins, np.minimum(modes, table.shape[1] - 1)], power, bins
 
 
 def dr_target(natural: np.ndarray, step: float) -> np.ndarray:
@@ -441,8 +447,28 @@ def natural_check(fitted, data, day: int, states: np.ndarray, power: np.ndarray)
             "observed_mean_kw": float(observed.mean()),
             "chain_mean_kw": float(band["expected"].mean()),
             "band_half_width_mean_kw": float(((band["high"] - band["low"]) / 2).mean()),
+            "backup_window": backup_window(observed, band["expected"], power[1:],
+                                           fitted.step_minutes),
             "_series": {"observed": observed, "low": band["low"], "high": band["high"],
                         "expected": band["expected"]}}
+
+
+BACKUP_WINDOW = (4.5, 7.75)
+"""Hours of the held-out day's cold morning when OCHRE's heat pumps run their backup."""
+BACKUP_KW = 8.0
+"""A sample drawing more than this (kW) runs the heat pump's 11.7 kW backup element."""
+
+
+def backup_window(observed: np.ndarray, expected: np.ndarray, power: np.ndarray,
+                  step: float) -> dict:
+    """The steps ending in :data:`BACKUP_WINDOW`: OCHRE's mean draw and the chain's
+    (``observed``, ``expected`` ``(T,)`` kW per device), and the share of OCHRE's samples
+    (``power`` ``(T, N)`` kW) above :data:`BACKUP_KW`."""
+    hours = np.arange(1, observed.size + 1) * step / 60.0
+    m = (hours > BACKUP_WINDOW[0]) & (hours <= BACKUP_WINDOW[1])
+    return {"hours": list(BACKUP_WINDOW), "observed_kw": float(observed[m].mean()),
+            "chain_kw": float(expected[m].mean()),
+            "samples_above_backup_kw": float((power[m] > BACKUP_KW).mean())}
 
 
 def miss_anatomy(observed: np.ndarray, band: dict, hours: np.ndarray) -> dict:
@@ -508,6 +534,9 @@ def check(args, write: bool = True) -> dict:
     result = {"fitted": {"n_bins": fitted.states.n_bins, "n_states": fitted.states.n_states,
                          "profile": fitted.profile, "kappa": fitted.kappa,
                          "outdoor_lag_hours": fitted.blocks.outdoor_lag_hours,
+                         **_level_scores(fitted),
+                         "high_power_kw": fitted.ensemble.power[fitted.states.high
+                                                                ].round(3).tolist(),
                          "holdout_days": list(fitted.holdout_days),
                          "plan_profile": planning.profile, "plan_kappa": planning.kappa}}
     natural = natural_check(fitted, data, day, f_states, power)
@@ -632,7 +661,8 @@ def leave_one_day_out(data, fitted, **settings) -> dict:
             **miss_anatomy(observed, band, fold.hours_of(n_steps)),
             "observed_mean_kw": float(observed.mean()),
             "chain_mean_kw": float(band["expected"].mean()),
-            "switching_ll": float(fold.scores["switching_ll"])})
+            "switching_ll": float(fold.scores["switching_ll"]),
+            **_level_scores(fold)})
     inside = [f["share_of_steps_inside"] for f in folds]
     gaps = [f["chain_mean_kw"] / f["observed_mean_kw"] - 1.0 for f in folds]
     return {"profile": settings["profile"], "n_bins": fitted.states.n_bins, "runs": LODO_RUNS,
@@ -643,19 +673,52 @@ def leave_one_day_out(data, fitted, **settings) -> dict:
             "switching_ll_mean": float(np.mean([f["switching_ll"] for f in folds]))}
 
 
+LODO_VARIANTS = ("chosen", "one_level", "instantaneous", "without_solar")
+"""The chains of ``compare.py lodo`` (:func:`lodo`)."""
+
+
+def _level_scores(fitted) -> dict:
+    """The on levels of ``fitted`` (2: its on states split by the draw level), the draw
+    from which a sample is at the high level (kW) and the held-out next off / on / high-level
+    log-likelihood per transition of the chain and of the same chain with one on level
+    (``hybrid.fitting.selection.level_log_likelihood``; empty without a high level tried)."""
+    rows = {r.get("on_levels"): r for r in sorted(
+        (r for r in fitted.selection if "level_ll" in r), key=lambda r: r["level_ll"])}
+    if 1 not in rows:
+        return {}
+    return {"on_levels": 2 if fitted.states.level_kw is not None else 1,
+            "on_level_kw": rows[1]["on_level_kw"],
+            "level_ll": float(fitted.scores.get("level_ll", rows[1]["level_ll"])),
+            "level_ll_one_level": float(rows[1]["level_ll"]),
+            "level_ll_two_levels": float(rows[2]["level_ll"]) if 2 in rows else None}
+
+
 def lodo(args) -> dict:
     """``data/lodo.json``: :func:`leave_one_day_out` of the chain ``fit`` chooses with
-    :data:`FIT_SETTINGS` (each fold choosing its window among them), and, when it uses the
-    outdoor temperature (the heat pumps), of the same kind on the instantaneous temperature
-    (``instantaneous``) and of the instantaneous temperature alone (``without_solar``)."""
+    :data:`FIT_SETTINGS` (each fold choosing its window among them, and whether its on states
+    are split by the draw level: ``chosen``), and, when it uses the outdoor temperature (the
+    heat pumps), of the same with one on level (``one_level``), of the same kind on the
+    instantaneous temperature (``instantaneous``) and of the instantaneous temperature alone
+    (``without_solar``), the last two with one on level. ``args.only`` (names of
+    :data:`LODO_VARIANTS`): recompute those only, keeping the others of the committed
+    file."""
     data, _, _ = load()
     fitted = fit(data, **FIT_SETTINGS[KIND])
-    result = {"chosen": leave_one_day_out(data, fitted, **FIT_SETTINGS[KIND])}
+    path = DATA / "lodo.json"
+    only = set(getattr(args, "only", None) or LODO_VARIANTS)
+    result = json.loads(path.read_text()) if only != set(LODO_VARIANTS) and path.exists() \
+        else {}
+    one = {"on_level_kw": None}
+    variants = {"chosen": FIT_SETTINGS[KIND]}
     if fitted.blocks.uses_outdoor:
-        result["instantaneous"] = leave_one_day_out(data, fitted, outdoor_lag_hours=(0.0,))
-        result["without_solar"] = leave_one_day_out(data, fitted, profile="outdoor",
-                                                    outdoor_lag_hours=(0.0,))
-    (DATA / "lodo.json").write_text(json.dumps(result, indent=1) + "\n")
+        variants.update({"one_level": {**FIT_SETTINGS[KIND], **one},
+                         "instantaneous": {"outdoor_lag_hours": (0.0,), **one},
+                         "without_solar": {"profile": "outdoor", "outdoor_lag_hours": (0.0,),
+                                           **one}})
+    for name, settings in variants.items():
+        if name in only:
+            result[name] = leave_one_day_out(data, fitted, **settings)
+    path.write_text(json.dumps(result, indent=1) + "\n")
     return result
 
 
@@ -759,7 +822,10 @@ def main() -> None:
     sub.add_parser("plan")
     chk = sub.add_parser("check")
     chk.add_argument("--figures", default=None)
-    sub.add_parser("lodo")
+    lodo_parser = sub.add_parser("lodo")
+    lodo_parser.add_argument("--only", nargs="+", choices=LODO_VARIANTS, default=None,
+                             help="recompute these chains only (the others kept from the "
+                                  "committed lodo.json)")
     args = parser.parse_args()
     use(args.kind)
     if args.command == "plan":

@@ -211,13 +211,18 @@ def replay(args: argparse.Namespace) -> None:
 
 
 def state_of(temperature: float, on: bool, low: float, high: float, edges: np.ndarray,
-             lookup: np.ndarray) -> int:
+             lookup: np.ndarray, power_kw: float = 0.0, level_kw: float | None = None) -> int:
     """The chain state of a device: its bin of ``x = (T - low) / (high - low)`` (``edges``
     are the bin edges in ``x``: bin 0 below the first, the last above the last) and its mode,
-    through ``lookup[bin, on]``."""
+    through ``lookup[bin, mode]``: 0 off, 1 on, and, for a map of a chain that knows the draw
+    level (``lookup`` of three modes, ``level_kw`` given), 2 when on with a mean draw
+    ``power_kw`` over the last step of at least ``level_kw`` kW (the backup element)."""
     x = (temperature - low) / (high - low)
     b = int(np.searchsorted(edges, x, side="right"))
-    return int(lookup[b, int(on)])
+    mode = int(on)
+    if on and level_kw is not None and lookup.shape[1] > 2 and power_kw >= level_kw:
+        mode = 2
+    return int(lookup[b, mode])
 
 
 # --- heat pumps: OCHRE's whole dwelling (envelope, weather, occupants, ASHP with backup) ------
@@ -384,9 +389,11 @@ def hp_replay(args: argparse.Namespace) -> None:
         low, high = mapping["devices"][row.device]
         temperature = float(dwelling.envelope.indoor_zone.temperature)
         on_now = heater.mode != "Off"
+        power_now = float(heater.electric_kw)        # the first step: the minute's draw
+        level = mapping.get("level_kw")
         parts, states = [], []
         for t in range(matrices.shape[0]):
-            state = state_of(temperature, on_now, low, high, edges, lookup)
+            state = state_of(temperature, on_now, low, high, edges, lookup, power_now, level)
             states.append(state)
             column = matrices[t, :, state]
             nxt = int(rng.choice(n_states, p=column / column.sum()))
@@ -394,6 +401,7 @@ def hp_replay(args: argparse.Namespace) -> None:
             part = run_dwelling(dwelling, step)
             parts.append(part)
             temperature, on_now = float(part[2][-1]), bool(part[1][-1])
+            power_now = float(part[0].mean())      # the step's mean draw, as the telemetry
         series = [np.concatenate([p[i] for p in parts]) for i in range(4)]
         frame = hp_rows(row.device, args.day * 1440, *series, step)
         frame["state"] = states
