@@ -193,6 +193,7 @@ def fit_report(fitted: FittedChain, data: Telemetry) -> dict:
         "profile": fitted.profile, "kappa": fitted.kappa,
         "n_devices": len(data.devices), "n_states": fitted.states.n_states,
         "n_bins": fitted.states.n_bins, "states": fitted.states.labels(),
+        "on_level_kw": fitted.states.level_kw,
         "power_kw": fitted.ensemble.power.round(4).tolist(),
         "holdout_days": list(fitted.holdout_days),
         "training_days": list(fitted.training_days),
@@ -209,7 +210,9 @@ def report_text(report: dict) -> str:
     lines = [f"fitted chain from {report['source']}: {report['n_devices']} devices, "
              f"{report['step_minutes']:g}-minute step, {report['n_bins']} dead-band bins, "
              f"{report['n_states']} states, profile {report['profile']}"
-             + (f" (kappa {report['kappa']:g})" if report["kappa"] is not None else "")]
+             + (f" (kappa {report['kappa']:g})" if report["kappa"] is not None else "")
+             + (f", on states split at {report['on_level_kw']:g} kW (two draw levels)"
+                if report.get("on_level_kw") is not None else "")]
     scores = report["scores"]
     if scores.get("n_transitions"):
         lines.append(f"held-out days {report['holdout_days']}: {scores['n_transitions']} "
@@ -221,8 +224,11 @@ def report_text(report: dict) -> str:
             lines.append(f"  {row['n_bins']:>3}  refused: {row['refused']}")
         else:
             kappa = "-" if row["kappa"] is None else f"{row['kappa']:g}"
+            level = "" if "level_ll" not in row else \
+                f"  next off/on/high level {row['level_ll']:.5f} ({row['on_levels']} on " \
+                f"level{'s' if row['on_levels'] > 1 else ''})"
             lines.append(f"  {row['n_bins']:>3}  {row.get('profile', 'hour'):<16} {kappa:>5}  "
-                         f"{row['switching_ll']:.5f}")
+                         f"{row['switching_ll']:.5f}{level}")
     duty = report["duty_by_hour_holdout" if scores.get("n_transitions")
                   else "duty_by_hour_training"]
     lines.append("hour  observed on-share  fitted on-share")

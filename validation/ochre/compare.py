@@ -66,7 +66,8 @@ draw level (re-planning them needs new OCHRE runs)."""
 FIT_SETTINGS = {"wh": {}, "hp": {"outdoor_lag_hours": (0.0, 3.0, 6.0, 12.0)}}
 """The fit settings of the chain of the natural check: the heat pumps' outdoor profiles are
 also tried on the trailing 3-, 6- and 12-hour mean of the outdoor temperature."""
-REPLAY_DEVICES = {("hp", "dr-onoff"): 30}
+REPLAY_DEVICES = {("hp", "fitted-dr-onoff"): 30, ("hp", "level-dr-onoff"): 30,
+                  ("hp", "level-price-onoff"): 30}
 """Replays of only the first N devices (OCHRE's dwellings cost minutes of CPU each): planned
 from those devices' own midnight states and compared with their own natural run."""
 LODO_RUNS = 100                    # fleets per day in the leave-one-day-out check
@@ -308,11 +309,17 @@ def chain_path() -> Path:
     return DATA / ("fitted.json" if KIND == "wh" else "fitted.json.gz")
 
 
-def for_devices(ensemble, states: np.ndarray, kind: str):
-    """``(ensemble, states)`` of a replay of ``kind``: the chain from the midnight states of
-    the replay's devices (the first :data:`REPLAY_DEVICES` ones, or all) and their ``(K, N)``
-    states on its grid."""
-    n = REPLAY_DEVICES.get((KIND, kind), states.shape[1])
+LEVEL_KINDS = {"wh": (), "hp": ON_OFF_KINDS}
+"""The plans made with the chosen chain of :data:`FIT_SETTINGS` (the chain ``level``: for the
+heat pumps, on states split by the draw level): only on/off-only plans, since the level is the
+device's own (its backup element), not the broadcast's."""
+
+
+def for_devices(ensemble, states: np.ndarray, name: str):
+    """``(ensemble, states)`` of the replay ``name`` (``chain-kind``): the chain from the
+    midnight states of the replay's devices (the first :data:`REPLAY_DEVICES` ones, or all)
+    and their ``(K, N)`` states on its grid."""
+    n = REPLAY_DEVICES.get((KIND, name), states.shape[1])
     if n == states.shape[1]:
         return ensemble, states
     from hybrid.ensemble import Ensemble
@@ -321,18 +328,34 @@ def for_devices(ensemble, states: np.ndarray, kind: str):
 
 
 def plan(args) -> None:
+    """``data/fitted.json``, the state maps and the broadcasts of :data:`KINDS` for the
+    chains ``fitted`` and ``param``, and of :data:`LEVEL_KINDS` for ``level`` (the chosen
+    chain: ``data/hp/fitted-level.json.gz``); ``args.chains``: only those chains."""
     from hybrid.fitting.chainfile import write_chain_file
     data, devices, draws = load()
-    fitted = plan_chain(data)
-    write_chain_file(fitted, chain_path())
-    day, step, built = chains(fitted, data, devices, draws)
+    wanted = set(getattr(args, "chains", None) or ("fitted", "param", "level"))
+    if wanted & {"fitted", "param"}:
+        fitted = plan_chain(data)
+        write_chain_file(fitted, chain_path())
+        day, step, built = chains(fitted, data, devices, draws)
+        write_plans(fitted, data, day, step,
+                    {k: v for k, v in built.items() if k in wanted})
+    if "level" in wanted and LEVEL_KINDS[KIND]:
+        chosen = fit(data, **FIT_SETTINGS[KIND])
+        write_chain_file(chosen, DATA / "fitted-level.json.gz")
+        day, step, built = chains(chosen, data, devices, draws)
+        write_plans(chosen, data, day, step, {"level": built["fitted"]})
+
+
+def write_plans(fitted, data, day: int, step: float, built: dict) -> None:
+    """For every chain of ``built`` (``{name: (ensemble, lookup, on)}``, planned with
+    ``fitted``'s states): its map ``data/map-<name>.json`` and a broadcast
+    ``data/signal-<name>-<kind>.json.gz`` of each of its kinds."""
     for chain, (ensemble, lookup, on) in built.items():
         (DATA / f"map-{chain}.json").write_text(json.dumps(map_document(fitted, lookup, on)))
         states, _, _ = states_on_grid(fitted, data, day, lookup)
-        for kind in KINDS:
-            if chain == "param" and kind in ON_OFF_KINDS:
-                continue                 # the remedies are replayed with the fitted chain only
-            chain_k, states_k = for_devices(ensemble, states, kind)
+        for kind in chain_kinds(chain):
+            chain_k, states_k = for_devices(ensemble, states, f"{chain}-{kind}")
             solution, planned, natural = plan_for(chain_k, kind, step, np.asarray(on, bool))
             doc = signal(f"{chain}-{kind}", chain_k, solution, step, states_k.shape[1])
             path = DATA / f"signal-{chain}-{kind}.json.gz"
@@ -340,6 +363,15 @@ def plan(args) -> None:
                                            mtime=0))
             print(f"{chain}-{kind}: natural {natural.mean():.3f} kW, planned "
                   f"{planned.mean():.3f} kW per device, day {day}, {states_k.shape[1]} devices")
+
+
+def chain_kinds(chain: str) -> tuple[str, ...]:
+    """The plans made with ``chain``: all :data:`KINDS` with ``fitted``, the unrestricted ones
+    with ``param`` (the remedies are the fitted chain's), :data:`LEVEL_KINDS` with
+    ``level``."""
+    if chain == "level":
+        return LEVEL_KINDS[KIND]
+    return KINDS if chain == "fitted" else tuple(k for k in KINDS if k not in ON_OFF_KINDS)
 
 
 def finite_fleet(ensemble, solution, initial_states, runs: int, seed: int) -> np.ndarray:
@@ -447,8 +479,8 @@ def natural_check(fitted, data, day: int, states: np.ndarray, power: np.ndarray)
             "observed_mean_kw": float(observed.mean()),
             "chain_mean_kw": float(band["expected"].mean()),
             "band_half_width_mean_kw": float(((band["high"] - band["low"]) / 2).mean()),
-            "backup_window": backup_window(observed, band["expected"], power[1:],
-                                           fitted.step_minutes),
+            **({"backup_window": backup_window(observed, band["expected"], power[1:],
+                                               fitted.step_minutes)} if KIND == "hp" else {}),
             "_series": {"observed": observed, "low": band["low"], "high": band["high"],
                         "expected": band["expected"]}}
 
@@ -557,14 +589,16 @@ def check(args, write: bool = True) -> dict:
     if planning is not fitted:
         day, step, built = chains(planning, data, devices, draws)
     replays = {}
-    for chain, (ensemble, lookup, on_mask) in built.items():
-        states, _, _ = states_on_grid(planning, data, day, lookup)
-        for kind in KINDS:
-            if chain == "param" and kind in ON_OFF_KINDS:
-                continue
-            name = f"{chain}-{kind}"
-            replays[name] = replay_entry(planning, (ensemble, np.asarray(on_mask, bool)),
-                                         states, power, (chain, kind, step), devices, series)
+    plans = [(planning, built)]
+    if LEVEL_KINDS[KIND]:
+        plans.append((fitted, {"level": (f_ensemble, f_lookup, fitted.states.on.tolist())}))
+    for chain_of, chains_built in plans:
+        for chain, (ensemble, lookup, on_mask) in chains_built.items():
+            states, _, _ = states_on_grid(chain_of, data, day, lookup)
+            for kind in chain_kinds(chain):
+                replays[f"{chain}-{kind}"] = replay_entry(
+                    chain_of, (ensemble, np.asarray(on_mask, bool)), states, power,
+                    (chain, kind, step), devices, series)
     result["replays"] = replays
     if write:
         (DATA / "comparison.json").write_text(json.dumps(result, indent=1) + "\n")
@@ -583,7 +617,7 @@ def replay_entry(fitted, chain_on, states: np.ndarray, power: np.ndarray, what: 
     Adds the figure's curves to ``series``."""
     chain, kind, step = what
     ensemble, on_mask = chain_on
-    ensemble, states = for_devices(ensemble, states, kind)
+    ensemble, states = for_devices(ensemble, states, f"{chain}-{kind}")
     observed_natural = power[1:, :states.shape[1]].mean(axis=1)
     solution, planned, natural_plan = plan_for(ensemble, kind, step, on_mask)
     fleet = finite_fleet(ensemble, solution, states[0], MC_RUNS, SEED)
@@ -732,7 +766,7 @@ def outside_estimated(fitted, table: pd.DataFrame) -> float:
 
 
 def _outside_states(fitted, chain: str, ensemble) -> np.ndarray:
-    if chain == "fitted":
+    if chain in ("fitted", "level"):
         return fitted.states.outside.astype(float)
     return np.zeros(ensemble.n_states)          # the parameter chain stays in its dead-band
 
@@ -767,7 +801,8 @@ def figures(series: dict, folder: Path, step: float) -> None:
     fig.savefig(folder / f"fitting-natural-ochre{_suffix()}.png", dpi=120)
     plt.close(fig)
     keys = [k for k in ("fitted-dr", "param-dr", "fitted-price", "param-price",
-                        "fitted-price-onoff", "fitted-dr-onoff") if k in series]
+                        "fitted-price-onoff", "fitted-dr-onoff", "level-dr-onoff",
+                        "level-price-onoff") if k in series]
     if not keys:
         return
     fig, axes = plt.subplots(len(keys), 1, figsize=(8, 2.4 * len(keys)), sharex=True)
@@ -819,7 +854,9 @@ def main() -> None:
     parser.add_argument("--kind", choices=("wh", "hp"), default="wh",
                         help="wh: the water heaters of data/, hp: the heat pumps of data/hp/")
     sub = parser.add_subparsers(dest="command", required=True)
-    sub.add_parser("plan")
+    plan_parser = sub.add_parser("plan")
+    plan_parser.add_argument("--chains", nargs="+", choices=("fitted", "param", "level"),
+                             default=None, help="plan with these chains only")
     chk = sub.add_parser("check")
     chk.add_argument("--figures", default=None)
     lodo_parser = sub.add_parser("lodo")

@@ -325,6 +325,8 @@ def hp_natural(args: argparse.Namespace) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     frames = []
     for k, (_, row) in enumerate(homes.iterrows()):
+        if args.checkpoints_only and (folder / f"{row.device}.pkl").exists():
+            continue                        # deterministic: an existing checkpoint is the same
         dwelling = make_dwelling(row, args.days)
         before = run_dwelling(dwelling, args.checkpoint_day * 1440)
         (folder / f"{row.device}.pkl").write_bytes(pickle.dumps(dwelling))
@@ -446,7 +448,8 @@ def main() -> None:
     hpn.add_argument("--checkpoints", default="/tmp/ochre-hp-checkpoints")
     hpn.add_argument("--part", default="", help="K/N: only homes K, K+N, ... (parallel runs)")
     hpn.add_argument("--checkpoints-only", action="store_true",
-                     help="only the checkpoints the replays start from (no telemetry)")
+                     help="only the checkpoints the replays start from (no telemetry), "
+                          "skipping the homes whose checkpoint exists")
     hpw = sub.add_parser("hp-weather")
     hpw.add_argument("--days", type=int, default=7)
     hpw.add_argument("--step", type=int, default=5)
