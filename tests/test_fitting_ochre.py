@@ -22,8 +22,9 @@ pytestmark = pytest.mark.slow  # 1-3 min: the band of each population from 60 fl
 REPLAYS = {"wh": ("fitted-dr", "param-dr", "fitted-price", "param-price",
                   "fitted-price-onoff", "fitted-dr-onoff"),
            "hp": ("fitted-dr", "param-dr", "fitted-price", "fitted-price-onoff",
-                  "fitted-dr-onoff")}
-REPLAY_SIZES = {("hp", "fitted-dr-onoff"): 30}
+                  "fitted-dr-onoff", "level-dr-onoff", "level-price-onoff")}
+REPLAY_SIZES = {("hp", "fitted-dr-onoff"): 30, ("hp", "level-dr-onoff"): 30,
+                ("hp", "level-price-onoff"): 30}
 """Replays of fewer devices than the population (OCHRE's dwellings cost minutes each)."""
 
 
@@ -103,11 +104,35 @@ def test_heat_pumps_chain_follows_the_weather(comparison):
         assert result["fitted"]["plan_profile"] == "hour"
 
 
+def test_heat_pumps_chain_knows_the_backup_element(comparison):
+    """The heat pumps' chain splits its on states by the measured draw (from 6.13 kW, twice
+    the median on sample's): the held-out next off / on / high-level log-likelihood is better
+    than the same chain's with one on level by at least 0.02 nats per transition (-0.162
+    against -0.212), its high-level states draw at least 8 kW (11.6-14.2), and on the
+    held-out cold morning (04:30-07:45) it draws at least 3.8 kW per device (3.91 with 400
+    fleets; one level: 3.57; OCHRE 4.48); the night's dispersion falls below 20 (4.1; one
+    level: 153). The water heaters, whose on samples never reach twice the median, keep one
+    on level (20 states)."""
+    kind, result = comparison
+    fitted = result["fitted"]
+    if kind == "wh":
+        assert "on_levels" not in fitted and fitted["n_states"] == 20, fitted
+        assert fitted["high_power_kw"] == []
+        return
+    assert fitted["on_levels"] == 2, fitted
+    assert fitted["level_ll"] > fitted["level_ll_one_level"] + 0.02, fitted
+    assert min(fitted["high_power_kw"]) >= 8.0, fitted
+    window = result["natural"]["backup_window"]
+    assert window["chain_kw"] >= 3.8, window
+    assert result["natural"]["dispersion_training_by_hour"][0] < 20.0, result["natural"]
+
+
 LODO = {"wh": 0.90, "hp": 0.85}
 """Least mean share of a day's steps inside its band over the leave-one-day-out folds
 (``data/lodo.json``, 100 fleets per day, which narrows the band by about a point): water
-heaters 92.2 %, heat pumps 87.9 % with the lagged outdoor temperature (instantaneous: 87.6 %;
-the instantaneous outdoor temperature alone: 90.4 %)."""
+heaters 92.2 %, heat pumps 86.2 % with two on levels and the lagged outdoor temperature (one
+on level: 87.9 %; instantaneous: 87.6 %; the instantaneous outdoor temperature alone:
+90.4 %)."""
 
 
 @pytest.mark.parametrize("kind", ["wh", "hp"])
@@ -118,7 +143,7 @@ def test_leave_one_day_out_coverage(kind):
     :data:`LODO`; for the heat pumps the chain with the irradiance predicts the held-out
     switching better than the chain of the outdoor temperature alone, on average over the
     folds (-0.123 against -0.136 nats per transition) and on at least 4 of the 6 days (5 of
-    6 committed); its coverage is not better (87.9 % against 90.4 %, docs/fitting.md). Each
+    6 committed); its coverage is not better (86.2 % against 90.4 %, docs/fitting.md). Each
     fold's chain chooses a trailing window of the outdoor temperature (3 or 6 h committed),
     which beats the same kind on the instantaneous temperature on the held-out switching on
     at least 5 of the 6 days (6 of 6 committed: mean -0.123 against -0.131) and on the mean
@@ -142,6 +167,26 @@ def test_leave_one_day_out_coverage(kind):
                   for f, g in zip(chosen["folds"], instant["folds"], strict=True)]
         assert sum(better) >= 5, better
         assert chosen["level_gap_abs_mean"] < instant["level_gap_abs_mean"], (chosen, instant)
+
+
+def test_leave_one_day_out_of_the_two_level_chain():
+    """Held out in turn, every heat-pump fold keeps its on states split by the draw level,
+    which predicts the held-out next off / on / high level better than the fold's one-level
+    chain on at least 5 of the 6 days (6 of 6 committed: mean -0.149 against -0.177 nats per
+    transition) and lowers the mean absolute level gap of the one-level chain (21.5 % against
+    26.3 %); the held-out day 7 January is inside its band at least at 95 % of its steps
+    (99.7 %; one level 90.2 %). The week's coverage is not better (86.2 % against 87.9 %: the
+    mild 5 January, the chain +78 %, falls out of the narrower band, docs/fitting.md), so
+    it is held to :data:`LODO` only."""
+    lodo = json.loads((DATA / "hp" / "lodo.json").read_text())
+    chosen, one = lodo["chosen"], lodo["one_level"]
+    assert [f["day"] for f in one["folds"]] == [1, 2, 3, 4, 5, 6]
+    assert all(f["on_levels"] == 2 for f in chosen["folds"]), chosen["folds"]
+    better = [f["level_ll"] > f["level_ll_one_level"] for f in chosen["folds"]]
+    assert sum(better) >= 5, better
+    assert chosen["level_gap_abs_mean"] < one["level_gap_abs_mean"], (chosen, one)
+    last = {f["day"]: f for f in chosen["folds"]}[6]
+    assert last["share_of_steps_inside"] >= 0.95, last
 
 
 def test_replay_errors_are_computed(comparison):
