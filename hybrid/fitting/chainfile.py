@@ -115,10 +115,6 @@ def read_chain_file(path: str | Path) -> FittedChain:
         raise InputError(f"{path}: schema_version {document.get('schema_version')!r}, "
                          f"expected {SCHEMA_VERSION}")
     try:
-        layout = np.asarray([[int(s["bin"]), 2 if s.get("high") else int(bool(s["on"]))]
-                             for s in document["states"]], int).reshape(-1, 2)
-        level = document.get("on_level_kw")
-        level = None if level is None else float(level)
         hourly = np.asarray(document["transition"], float)
         std = np.asarray(document["transition_std"], float)
         counts = np.asarray(document["counts"], float)
@@ -134,20 +130,13 @@ def read_chain_file(path: str | Path) -> FittedChain:
         by_hour = None if by_hour is None else np.asarray(by_hour, float)
         solar_by_hour = document.get("solar_by_hour_w_m2")
         solar_by_hour = None if solar_by_hour is None else np.asarray(solar_by_hour, float)
-        states = StateSpace(int(document["n_bins"]), np.asarray(document["bin_edges"], float),
-                            layout, {k: (float(v[0]), float(v[1]))
-                                     for k, v in document["device_edges_c"].items()},
-                            bool(document["heating"]), level)
+        states = _state_space(document)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from None
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: malformed chain file ({type(exc).__name__}: {exc})") \
             from None
-    n = layout.shape[0]
-    if (layout[:, 1] == 2).any() and not (level is not None and level > 0
-                                          and math.isfinite(level)):
-        raise InputError(f"{path}: states at the high level need on_level_kw, a draw in kW "
-                         f"> 0 (got {document.get('on_level_kw')!r})")
+    n = states.n_states
     n_blocks = 1 if kappa is None else blocks.n_blocks
     for name, value in (("transition", hourly), ("transition_std", std), ("counts", counts)):
         if value.shape != (n_blocks, n, n):
@@ -180,6 +169,24 @@ def read_chain_file(path: str | Path) -> FittedChain:
                        scores=dict(document.get("scores", {})),
                        source=str(document.get("source", path.name)), blocks=blocks,
                        outdoor_by_hour_c=by_hour, solar_by_hour_w_m2=solar_by_hour)
+
+
+def _state_space(document: dict) -> StateSpace:
+    """The :class:`StateSpace` of a chain file's ``states``, ``n_bins``, ``bin_edges``,
+    ``device_edges_c``, ``heating`` and ``on_level_kw`` (absent: one on level); states at the
+    high level (``"high": true``) without a draw ``on_level_kw`` > 0 are an error."""
+    layout = np.asarray([[int(s["bin"]), 2 if s.get("high") else int(bool(s["on"]))]
+                         for s in document["states"]], int).reshape(-1, 2)
+    level = document.get("on_level_kw")
+    level = None if level is None else float(level)
+    if (layout[:, 1] == 2).any() and not (level is not None and level > 0
+                                          and math.isfinite(level)):
+        raise InputError(f"states at the high level need on_level_kw, a draw in kW > 0 (got "
+                         f"{document.get('on_level_kw')!r})")
+    return StateSpace(int(document["n_bins"]), np.asarray(document["bin_edges"], float),
+                      layout, {k: (float(v[0]), float(v[1]))
+                               for k, v in document["device_edges_c"].items()},
+                      bool(document["heating"]), level)
 
 
 def chain_for_case(path: str | Path, step_minutes: float, n_steps: int, start_hour: float,
