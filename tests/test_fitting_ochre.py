@@ -47,15 +47,15 @@ def comparison(request):
     return kind, module.check(None, write=False)
 
 
-INSIDE = {"wh": (0.91, 0.10), "hp": (0.87, 0.06)}
+INSIDE = {"wh": (0.91, 0.10), "hp": (0.95, 0.03)}
 """Per population: the least share of held-out steps inside the band, and the largest relative
 gap of the chain's mean level to OCHRE's. The water heaters are inside at 94.4 % (400 fleets),
-the chain 3.6 % low; the heat pumps, with the irradiance and the trailing 6-hour mean of the
-outdoor temperature in the chain, at 90.2 %, the chain 2.3 % high on the held-out day (the
-instantaneous temperature: 92.3 % and 10.6 % low; without the irradiance: 89.9 % and 21.6 %
-low): a common weather that the bins describe only in part moves all 100 homes together
-(docs/fitting.md), so the coverage's tolerance is wider, and stated (60 fleets here move the
-share by a few points; the level is the master equation's, not drawn)."""
+the chain 3.6 % low; the heat pumps, whose chain has the irradiance, the trailing 6-hour mean
+of the outdoor temperature and two on levels (the backup element), at 99.7 % (60 fleets: 99.0
+%), the chain 0.9 % low on the held-out day (one on level: 90.2 % and 2.3 % high, which fails
+both; the instantaneous temperature: 92.3 % and 10.6 % low; without the irradiance: 89.9 % and
+21.6 % low). 60 fleets here move the share by a point or two; the level is the master
+equation's, not drawn."""
 
 
 def test_natural_aggregate_within_the_monte_carlo_band(comparison):
@@ -86,9 +86,10 @@ def test_heat_pumps_chain_follows_the_weather(comparison):
     """The heat pumps' telemetry has the outdoor temperature and the irradiance, and the chain
     chosen by held-out likelihood varies with both, predicting the held-out switching better
     than the chain of the outdoor temperature alone that their broadcasts were planned with
-    (by at least 0.01 nats per transition: -0.1127 against -0.1344); among the windows of
+    (by at least 0.01 nats per transition: -0.1128 against -0.1344); among the windows of
     the outdoor temperature tried (0, 3, 6, 12 h) a trailing mean is chosen, better than the
-    instantaneous temperature by at least 0.002 nats (-0.1127 against -0.1170); the water
+    instantaneous temperature by at least 0.002 nats (-0.1128 against -0.1161, both with two
+    on levels; with one: -0.1127 against -0.1167); the water
     heaters' (no weather) by hour."""
     kind, result = comparison
     profile = result["fitted"]["profile"]
