@@ -10,7 +10,9 @@ schedule restricted to on/off decisions (``hybrid.fitting.onoff``: what a thermo
 follow). The heat pumps' telemetry gets the irradiance of ``weather.csv.gz`` joined by time
 (:func:`with_weather`); their broadcasts are planned with the chain of an outdoor profile
 (:data:`PLAN_PROFILE`), the one chosen before the irradiance was in the telemetry, while the
-natural check uses the chain chosen among all profiles.
+natural check uses the chain chosen among all profiles, whose on states are split by the draw
+level (the backup element); that chain, ``level``, plans the on/off-only broadcasts
+(:data:`LEVEL_KINDS`) for the first 30 homes (``plan --chains level``).
 
 ``python compare.py plan``
     Fits the chain to ``data/telemetry.csv.gz`` (the last quarter of the days held out), writes
