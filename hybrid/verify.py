@@ -171,37 +171,67 @@ def verify_three_phase(result: ThreePhaseHybridResult, pandapower: bool = True
     injections: OpenDSS for an OpenDSS file, pandapower's ``runpp_3ph`` for a pandapower net
     (``pandapower=False`` skips those two)."""
     checks = _device_checks(result)
-    checks.update(result.network.checks())
+    formulation = formulation_class(result.formulation)
+    checks.update(formulation.checks(result))
     checks["voltage_limits"] = Check.at_most(result.voltage_excess_pu(),
                                              VOLTAGE_LIMIT_TOLERANCE_PU)
     if result.vuf_max is not None:
         excess = float(np.max(result._limited_vuf() - result.vuf_max, initial=0.0))
         checks["vuf_limit"] = Check.at_most(max(excess, 0.0), VUF_TOLERANCE)
     checks.update(_current_and_request_checks(result, result.branch_i_a, result.i_max_a))
-    checks.update(_power_flow_3ph_checks(result))
+    references, v_exact = _power_flow_3ph_checks(result)
     if pandapower:
-        checks.update(_engine_checks(result))
-    return checks
+        references.update(_engine_checks(result))
+    if formulation.exact:
+        return checks | references
+    return checks | _screening(result, references, v_exact)
 
 
-def _power_flow_3ph_checks(result: ThreePhaseHybridResult) -> dict[str, Check]:
-    """The three-phase power flow at the optimal injections: voltages and the import."""
+def _screening(result: ThreePhaseHybridResult, references: dict[str, Check],
+               v: np.ndarray | None) -> dict[str, Check]:
+    """A screening model's (``exact`` false: LinDist3Flow) reference checks: its differences
+    to the exact power flow and the source's engine are its error, reported without a
+    tolerance; the voltage limits are checked at the exact power flow's voltages
+    (``power_flow_3ph_voltage_limits``: whether the schedule holds on the real feeder)."""
+    out = {name: Check(check.value, float("inf"), True, "informational: the screening "
+                       "model's error" + (f", {check.detail}" if check.detail else ""))
+           if "mismatch" in name and np.isfinite(check.value) else check
+           for name, check in references.items()}
+    if v is not None:
+        limited = result.limited
+        low = float(np.max(result.v_min_pu[limited] - v[:, limited], initial=0.0))
+        high = float(np.max(v[:, limited] - result.v_max_pu[limited], initial=0.0))
+        out["power_flow_3ph_voltage_limits"] = Check.at_most(
+            max(low, high, 0.0), VOLTAGE_LIMIT_TOLERANCE_PU,
+            "largest violation of the voltage limits at the exact power flow's voltages, pu")
+    return out
+
+
+def _power_flow_3ph_checks(result: ThreePhaseHybridResult
+                           ) -> tuple[dict[str, Check], np.ndarray | None]:
+    """The three-phase power flow at the optimal injections: voltages and the import, and its
+    ``(T, K)`` voltages, pu (``None`` where it failed)."""
     network = result.network
     flows = entry_power_flow(result.feeder, _all_loads(result), network.entry_p_mw,
                              network.entry_q_mvar)
     failed = [t + 1 for t, flow in enumerate(flows) if flow is None]
     if failed:
         return {"power_flow_3ph_max_voltage_mismatch_pu": Check(
-            float("inf"), REFERENCE_TOLERANCE_PU, False, f"no convergence at steps {failed}")}
+            float("inf"), REFERENCE_TOLERANCE_PU, False, f"no convergence at steps {failed}")
+        }, None
     v = np.vstack([flow.v_pu[0] for flow in flows])
     head = np.array([flow.p_head_mw[0] for flow in flows])
     scale = max(1.0, float(np.abs(result.p_head_mw).max()))
+    error = np.abs(v - result.v_pu)
+    step, node = np.unravel_index(int(np.argmax(error)), error.shape)
+    bus, phase = result.feeder.bus_phases[node]
     return {
         "power_flow_3ph_max_voltage_mismatch_pu": Check.at_most(
-            float(np.abs(v - result.v_pu).max()), REFERENCE_TOLERANCE_PU),
+            float(error.max()), REFERENCE_TOLERANCE_PU,
+            f"largest at bus {bus} phase {phase}, step {step + 1}"),
         "power_flow_3ph_max_import_mismatch_mw": Check.at_most(
             float(np.abs(head - result.p_head_mw).max()), REFERENCE_TOLERANCE_PU * scale),
-    }
+    }, v
 
 
 def _all_loads(result: ThreePhaseHybridResult):

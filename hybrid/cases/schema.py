@@ -682,9 +682,9 @@ class SolverSpec(_Table):
     @classmethod
     def _registered(cls, value: str) -> str:
 
-        if value not in formulation_names():
-            raise ValueError(f"expected one of {', '.join(map(repr, formulation_names()))}, "
-                             f"got {value!r}")
+        names = formulation_names() + formulation_names(3)
+        if value not in names:
+            raise ValueError(f"expected one of {', '.join(map(repr, names))}, got {value!r}")
         return value
 
 

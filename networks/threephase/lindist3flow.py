@@ -38,6 +38,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse as sp
 
 from networks.threephase.feeder import PhaseLoads
 from networks.threephase.newton import ThreePhaseNewton, entry_powers
@@ -56,6 +57,33 @@ class _Branch:
     s_map: np.ndarray
     m_p: np.ndarray
     m_q: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSystem:
+    """The model of :meth:`LinDist3Flow.solve` as sparse ``(K, K)`` matrices over the nodes.
+
+    With ``F`` ``(K, T)`` the complex per-phase power flowing into each node from its bus's
+    parent branch (at the source bus: from the source) and ``s`` the nodes' injections (pu of
+    the per-phase base, consumption positive)::
+
+        F = s + s_map F                    (each child's flows in its parent's frame)
+        dv = v_map dv - m_p Re F - m_q Im F,   v = v0_sq + dv
+
+    ``s_map[parent nodes, child nodes]`` takes a child bus's flows to its parent's frame,
+    ``v_map[child nodes, parent nodes]`` passes squared magnitudes down a branch, ``m_p``,
+    ``m_q`` are block diagonal (each bus's drop matrices over its parent branch, the source
+    bus's over the source impedance). ``parent`` maps each bus to its parent bus (the source
+    bus to ``None``), ``nodes_of`` each bus to its nodes.
+    """
+
+    v0_sq: np.ndarray
+    s_map: sp.csr_matrix
+    v_map: sp.csr_matrix
+    m_p: sp.csr_matrix
+    m_q: sp.csr_matrix
+    parent: dict
+    nodes_of: dict
 
 
 class LinDist3Flow:
@@ -170,6 +198,23 @@ class LinDist3Flow:
             dv[:, branch.child] = (dv[:, branch.parent] @ branch.v_map.T
                                    - s.real @ branch.m_p.T - s.imag @ branch.m_q.T)
         return self.v0_sq[None, :] + dv
+
+    def system(self) -> LinearSystem:
+        """The model as sparse matrices (:class:`LinearSystem`): the same branch matrices
+        :meth:`solve` walks the tree with, placed at their nodes."""
+        k = self.feeder.n_nodes
+        s_map = sp.lil_matrix((k, k), dtype=complex)
+        v_map, m_p, m_q = (sp.lil_matrix((k, k)) for _ in range(3))
+        root = self._nodes[self._order[0]]
+        m_p[np.ix_(root, root)], m_q[np.ix_(root, root)] = self._source
+        for branch in self._branches.values():
+            c, p = branch.child, branch.parent
+            s_map[np.ix_(p, c)] = branch.s_map
+            v_map[np.ix_(c, p)] = branch.v_map
+            m_p[np.ix_(c, c)] = branch.m_p
+            m_q[np.ix_(c, c)] = branch.m_q
+        return LinearSystem(self.v0_sq.copy(), s_map.tocsr(), v_map.tocsr(), m_p.tocsr(),
+                            m_q.tocsr(), dict(self._parent), dict(self._nodes))
 
     def v_pu(self, loads: PhaseLoads, p_mw: np.ndarray, q_mvar: np.ndarray) -> np.ndarray:
         """``(T, K)`` voltage magnitudes (pu) of load entries at nominal powers ``(T, n)``."""

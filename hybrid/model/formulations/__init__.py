@@ -19,7 +19,7 @@ from hybrid.model.formulations.base import (
     three_phase_form,
 )
 
-MODULES = ("exact", "soc", "lindistflow", "ivr")
+MODULES = ("exact", "soc", "lindistflow", "ivr", "lindist3flow")
 """The modules of this package that register a formulation, in registration order."""
 
 for _module in MODULES:

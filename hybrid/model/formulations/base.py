@@ -253,8 +253,9 @@ def formulation_class(name: str) -> type[NetworkFormulation]:
     the known names otherwise)."""
     registry = _registry()
     if name not in registry:
-        raise InputError(f"formulation: expected one of {', '.join(map(repr, formulation_names()))}"
-                         f", got {name!r}")
+        names = formulation_names() + formulation_names(3)
+        raise InputError(f"formulation: expected one of {', '.join(map(repr, names))}, got "
+                         f"{name!r}")
     return registry[name]
 
 

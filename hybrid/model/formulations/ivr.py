@@ -484,22 +484,14 @@ class _Data:
         found = self.numeric(u, p_mw.T * scale, q_mvar.T * scale, i_switch)
         v = (u * self.vb[:, None]).T
         s_node = u * np.conj(found["i_load"]) / scale  # MVA per node
-        loads = self.loads
-        ens = np.flatnonzero(np.arange(loads.n_entries) >= self.n_base)
-        ensemble = np.zeros_like(s_node.real)
-        for e in ens:
-            a, b = loads.node_a[e], loads.node_b[e]
-            share = 0.5 if b >= 0 else 1.0
-            ensemble[a] += share * p_mw[:, e]
-            if b >= 0:
-                ensemble[b] += share * p_mw[:, e]
+        ensemble = ensemble_node_p_mw(self.loads, self.n_base, p_mw, self.n_nodes)
         i_branch = self.branch_pu @ u
         i_branch[self.switch_rows] = i_switch
         i_branch = i_branch * (self.s3_va / self.vb[self.branch_nodes])[:, None]
         unbalance = voltage_unbalance(self.feeder, v)
         return ThreePhaseState(
             v=v, v_pu=np.abs(u).T, p_mw=s_node.real.T, q_mvar=s_node.imag.T,
-            ensemble_p_mw=ensemble.T, dlmp_per_mwh=dlmp, p_head_mw=np.asarray(p_head_mw),
+            ensemble_p_mw=ensemble, dlmp_per_mwh=dlmp, p_head_mw=np.asarray(p_head_mw),
             i_branch_a=i_branch.T, vuf=unbalance["vuf"], vuf_bus_names=unbalance["buses"],
             entry_p_mw=p_mw, entry_q_mvar=q_mvar, balance_residual_pu=found["residual"],
             load_band_excess_pu=self._band_excess(u))
@@ -518,6 +510,20 @@ class _Data:
         wrong = np.where(regime == 0, np.maximum(low - v, v - high),
                          np.where(regime < 0, v - low, high - v))
         return float(max(np.max(wrong, initial=0.0), 0.0))
+
+def ensemble_node_p_mw(loads, n_base: int, p_mw: np.ndarray, n_nodes: int) -> np.ndarray:
+    """``(T, K)`` the ensembles' nominal entry powers per node, MW: the entries of ``loads``
+    from ``n_base`` on (the ensembles'), at their powers ``p_mw`` ``(T, n)``, a delta entry
+    half at each of its two nodes."""
+    out = np.zeros((p_mw.shape[0], n_nodes))
+    for e in range(n_base, loads.n_entries):
+        a, b = loads.node_a[e], loads.node_b[e]
+        share = 0.5 if b >= 0 else 1.0
+        out[:, a] += share * p_mw[:, e]
+        if b >= 0:
+            out[:, b] += share * p_mw[:, e]
+    return out
+
 
 def _columns(values: np.ndarray, n_steps: int) -> ca.DM:
     """``(n, T)`` the ``(n,)`` ``values`` repeated over the steps (CasADi does not broadcast)."""
