@@ -113,14 +113,15 @@ class ThreePhaseIVR(NetworkFormulation):
         p_entry, q_entry = self._entry_powers(y_pu)
         sr = model.variable("i_switch_r", data.n_switch, T)
         si = model.variable("i_switch_i", data.n_switch, T)
-        balance_r, balance_i = data.balance(vr, vi, p_entry, q_entry, sr, si)
+        loads = data.load_currents(vr, vi, p_entry, q_entry)
+        balance_r, balance_i = data.balance(vr, vi, p_entry, q_entry, sr, si, loads)
         model.constraint("balance_r", balance_r, 0.0, 0.0)
         model.constraint("balance_i", balance_i, 0.0, 0.0)
         if data.n_switch:
             switch_r, switch_i = data.switch_equations(vr, vi, sr, si)
             model.constraint("switch_r", switch_r, 0.0, 0.0)
             model.constraint("switch_i", switch_i, 0.0, 0.0)
-        model.constraint("head", p_head - data.source_power(vr, vi), 0.0, 0.0)
+        model.constraint("head", p_head - data.source_power(vr, vi, loads, sr, si), 0.0, 0.0)
         model.expression("p_entries", p_entry)
         model.shared.update(p_head=p_head, vr=vr, vi=vi)
         self.three_phase_limits(model, vr, vi)
@@ -247,6 +248,19 @@ class _Data:
         self._loads(problem)
         self._branches(problem)
 
+    def _elements_at_source(self, y) -> None:
+        """The source nodes' rows of the elements' admittance ``y`` (S, assembled without the
+        source: subtracting a stiff source's block would leave its rounding), pu, and which
+        side of the source gives its power (:meth:`source_power`)."""
+        src = self.feeder.source_nodes
+        rows = y.tocsr()[src].tocoo()
+        self.source_stiff = bool(np.abs(self.feeder.y_source_s).sum(axis=1).max()
+                                 > float(abs(rows).sum(axis=1).max()))
+        d = self.vb
+        values = rows.data * d[src][rows.row] * d[rows.col] / self.s3_va
+        self.g_el_source = sparse_dm(rows.row, rows.col, values.real, rows.shape)
+        self.b_el_source = sparse_dm(rows.row, rows.col, values.imag, rows.shape)
+
     def _admittance_without_switches(self):
         """``(K, K)`` nodal admittance, S, with every switch's series part left out (its
         current is a block of its own, :meth:`switch_equations`: a switch's 1e7 S would
@@ -263,9 +277,10 @@ class _Data:
                 zero = np.zeros_like(half)
                 y = np.block([[half, zero], [zero, half]])
             blocks.append((element.nodes[keep], y[np.ix_(keep, keep)]))
-        blocks.append((feeder.source_nodes, np.asarray(feeder.y_source_s)))
         self._switch_data(switches)
-        return assemble(feeder.n_nodes, blocks)
+        self._elements_at_source(assemble(feeder.n_nodes, blocks))
+        return assemble(feeder.n_nodes, blocks + [(feeder.source_nodes,
+                                                   np.asarray(feeder.y_source_s))])
 
     def _switch_data(self, switches: list) -> None:
         """The switches' conductors: from and to nodes, series impedance in pu, and the
@@ -357,11 +372,13 @@ class _Data:
         i_i = (big_p * wi - big_q * wr) / w_sq
         return ca.mtimes(self.to_nodes, i_r), ca.mtimes(self.to_nodes, i_i)
 
-    def balance(self, vr, vi, p_entry, q_entry, sr, si) -> tuple:
+    def balance(self, vr, vi, p_entry, q_entry, sr, si, loads: tuple | None = None) -> tuple:
         """``(K, T)`` real and imaginary parts of ``Y_pu u + i_load(u) + A_sw i_sw - i_s``
-        (``sr``, ``si`` the switches' currents)."""
+        (``sr``, ``si`` the switches' currents; ``loads`` the :meth:`load_currents` where
+        they are built already)."""
         T = vr.shape[1]
-        i_r, i_i = self.load_currents(vr, vi, p_entry, q_entry)
+        i_r, i_i = loads if loads is not None else self.load_currents(vr, vi, p_entry,
+                                                                      q_entry)
         g, b = self.g, self.b
         if self.n_switch:
             i_r = i_r + ca.mtimes(self.switch_incidence, sr)
@@ -393,10 +410,27 @@ class _Data:
                        float(np.abs(values[4] + 1j * values[5]).max(initial=0.0)))
         return {"i_load": values[0] + 1j * values[1], "residual": residual}
 
-    def source_power(self, vr, vi):
-        """``(1, T)`` active power the source delivers at its bus, pu of base_mva."""
+    def source_power(self, vr, vi, loads: tuple, sr, si):
+        """``(1, T)`` active power the source delivers at its bus, pu of base_mva, at the load
+        currents ``loads`` (:meth:`load_currents`) and switch currents ``sr``, ``si``.
+
+        By Kirchhoff's current law the source's current ``i_s - Y_s u`` equals what the
+        elements, loads and switches draw at its nodes; as in
+        :meth:`~networks.threephase.feeder.ThreePhaseFeeder.source_power_va`, the side with
+        the smaller admittance is used: a stiff source (pandapower's external grid, about
+        7.5e7 S on the European LV feeder) turns the NLP's 1e-10 pu voltage tolerance into
+        about 1e-6 MW on its own side (measured 9.6e-7 MW against ``power_flow_3ph`` there)."""
         src = [int(k) for k in self.source_nodes]
         ur, ui = vr[src, :], vi[src, :]
+        if self.source_stiff:
+            cr = (ca.mtimes(self.g_el_source, vr) - ca.mtimes(self.b_el_source, vi)
+                  + loads[0][src, :])
+            ci = (ca.mtimes(self.b_el_source, vr) + ca.mtimes(self.g_el_source, vi)
+                  + loads[1][src, :])
+            if self.n_switch:
+                cr = cr + ca.mtimes(self.switch_incidence[src, :], sr)
+                ci = ci + ca.mtimes(self.switch_incidence[src, :], si)
+            return ca.sum1(ur * cr + ui * ci) / 3.0
         y = self.y_source_pu
         gs, bs = ca.DM(y.real), ca.DM(y.imag)
         cr = self.i_s_source.real[:, None] - (ca.mtimes(gs, ur) - ca.mtimes(bs, ui))
