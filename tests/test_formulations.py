@@ -66,9 +66,10 @@ def test_case_files_take_the_registered_names(tmp_path):
 def test_every_formulation_is_documented():
     row = next(line for line in (ROOT / "docs" / "case-files.md").read_text().splitlines()
                if line.startswith("| `formulation`"))
-    assert set(re.findall(r'`"([a-z]+)"`', row)) == set(formulation_names()), row
+    every = set(formulation_names()) | set(formulation_names(3))
+    assert set(re.findall(r'`"([a-z0-9]+)"`', row)) == every, row
     text = (ROOT / "docs" / "formulation.md").read_text()
-    for name in formulation_names():
+    for name in sorted(every):
         assert f"`{name}`" in text, name
 
 

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import networks
+from hybrid.cases import load_case
 from hybrid.errors import InputError
 from hybrid.model.formulations import formulation_class, formulation_names, three_phase_form
 from hybrid.options import HybridOptions
@@ -20,6 +21,8 @@ from hybrid.solver.chain import choose_method, solve_verified
 from hybrid.solver.decomposed import DecomposedBackend
 from networks.threephase.lindist3flow import LinDist3Flow
 from tests.hybrid_cases import three_phase_problem
+from tests.test_case_errors import assert_bad_input, run_check, write_case
+from tests.test_three_phase_cases import CASE, _bad, _write
 
 PLACES = [("675", "b"), ("671", "ca"), ("634", "abc"), ("611", "c")]
 LINEAR = HybridOptions(method="nlp", formulation="lindist3flow")
@@ -151,3 +154,22 @@ def test_dlmp_is_the_marginal_cost(binding, ieee13):
                 LINEAR, verify=False)).objective)
         fd = (values[0] - values[1]) / (2 * h) / problem.step_hours
         assert fd == pytest.approx(linear.dlmp_per_mwh[t, k] * factor, rel=1e-5), t
+
+
+def test_case_files_select_it_and_refuse_what_it_cannot_hold(tmp_path):
+    """A three-phase case takes ``formulation = "lindist3flow"`` (and ``"lindistflow"``); with
+    an unbalance limit it is refused naming ``limits.vuf_max``, a formulation without a
+    three-phase form naming ``solver.formulation``; a balanced case refuses the three-phase
+    name (exit 2 naming the file and the key)."""
+    free = CASE.replace("vuf_max = 0.03\n", "")
+    for name in ("lindist3flow", "lindistflow"):
+        path = _write(tmp_path, free + f'[solver]\nformulation = "{name}"\n')
+        assert load_case(path).network().feeders[0].name
+    _bad(tmp_path, CASE + '[solver]\nformulation = "lindist3flow"\n', "limits.vuf_max",
+         "'lindist3flow'")
+    _bad(tmp_path, free + '[solver]\nformulation = "soc"\n', "solver.formulation",
+         "'soc' has no three-phase form")
+    (tmp_path / "balanced").mkdir()
+    assert_bad_input(run_check(write_case(tmp_path / "balanced"), "--set",
+                               "formulation=lindist3flow"),
+                     "solver.formulation", "'lindist3flow' is a three-phase formulation")

@@ -38,6 +38,7 @@ from hybrid.ensemble import Ensemble
 from hybrid.errors import BAD_INPUT, InputError, PowerFlowError
 from hybrid.forecast import ForecastError
 from hybrid.ipopt_settings import IpoptSettings
+from hybrid.model.formulations import formulation_class, three_phase_form
 from hybrid.options import DecomposedSettings, HybridOptions, NLPSettings
 from hybrid.problem import KW_PER_MW, BusEnsemble, HybridProblem, crossed_limits
 from hybrid.problem.network import NetworkProblem
@@ -126,6 +127,9 @@ class Case:
     _feeders: dict = field(default_factory=dict, repr=False)
     _profiles: dict = field(default_factory=dict, repr=False)
     _built: BuiltCase | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        _check_formulation(self)
 
     @property
     def name(self) -> str:
@@ -385,6 +389,27 @@ def _check_balanced(case: Case) -> None:
         raise case.error("limits.vuf_max", (
             f"{spec.feeder.source!r} is a balanced feeder; the voltage unbalance factor needs "
             "a three-phase feeder"))
+
+
+def _check_formulation(case: Case) -> None:
+    """The formulation fits the feeder: a balanced one on a balanced feeder; on a three-phase
+    feeder one with a three-phase form that can hold the case's unbalance limit."""
+    spec = case.spec
+    name = spec.solver.formulation
+    if not is_three_phase_source(spec.feeder.source):
+        if formulation_class(name).phases == 3:
+            raise case.error("solver.formulation", (
+                f"{spec.feeder.source!r} is a balanced feeder; {name!r} is a three-phase "
+                f"formulation (use {formulation_class(name).counterpart!r})"))
+        return
+    try:
+        form = three_phase_form(spec.solver.formulation)
+    except InputError as exc:
+        raise case.error("solver.formulation", str(exc)) from None
+    if spec.limits.vuf_max is not None and not form.holds_vuf:
+        raise case.error("limits.vuf_max", (
+            f"formulation {form.formulation!r} cannot hold the voltage unbalance factor (its "
+            "voltage angles are fixed at the no-load point); use formulation 'exact'"))
 
 
 def _price(case: Case, profiles: Profiles) -> np.ndarray:

@@ -86,6 +86,8 @@ class NetworkFormulation(ABC):
     counterpart:
         A three-phase formulation: the balanced formulation whose name selects it on a
         three-phase problem (``formulation = "exact"`` selects the exact unbalanced one).
+    holds_vuf:
+        A three-phase formulation that can bound the voltage unbalance factor (``vuf_max``).
     """
 
     name = "network"
@@ -97,6 +99,7 @@ class NetworkFormulation(ABC):
     summary: ClassVar[str] = ""
     phases: ClassVar[int] = 1
     counterpart: ClassVar[str | None] = None
+    holds_vuf: ClassVar[bool] = True
 
     def __init__(self, problem: HybridProblem):
 

@@ -95,6 +95,7 @@ class LinDist3Flow(NetworkFormulation):
     counterpart = "lindistflow"
     convex = True
     certified = False
+    holds_vuf = False
     summary = ("LinDist3Flow: the linear unbalanced branch flow at nominal angles, lossless "
                "(a screening model; NLP only)")
 
@@ -102,7 +103,7 @@ class LinDist3Flow(NetworkFormulation):
         if not isinstance(problem, ThreePhaseProblem):
             raise InputError(f"formulation {self.formulation!r} takes three-phase feeders; "
                              f"{problem.name!r} is balanced (use 'lindistflow')")
-        if problem.vuf_max is not None:
+        if problem.vuf_max is not None and not self.holds_vuf:
             raise InputError(f"vuf_max: formulation {self.formulation!r} holds the voltage "
                              "angles at their nominal values and cannot bound the unbalance "
                              "factor (it depends on the angles); use formulation 'exact' for "
