@@ -272,7 +272,7 @@ class _Data:
         row of ``w`` ``(M, K)`` that gives its branch's flow there from ``F``, its rating."""
         feeder, system = problem.feeder, self.system
         parent = system.parent
-        rows, elements, nodes, ratings = [], [], [], []
+        rows, cols, values, elements, nodes, ratings = [], [], [], [], [], []
         for element in feeder.branches:
             a, b = element.buses
             child = a if parent.get(a) == b else b
@@ -281,19 +281,26 @@ class _Data:
                 node = int(element.nodes[c])
                 if node < 0:
                     continue
-                row = np.zeros(self.n_nodes, dtype=complex)
-                if a == b:
-                    pass  # a branch within one bus carries no flow of the model
+                r = len(nodes)
+                if a == b:  # a branch within one bus carries no flow of the model
+                    entries = []
                 elif feeder.bus_phases[node][0] == child:
-                    row[node] = 1.0
+                    entries = [(node, 1.0)]
                 else:  # the parent's side: the child's flows in the parent's frame
-                    row[child_nodes] = system.s_map[node, child_nodes].toarray()[0]
-                rows.append(row)
+                    entries = list(zip(child_nodes.tolist(),
+                                       system.s_map[node, child_nodes].toarray()[0],
+                                       strict=True))
+                for col, value in entries:
+                    rows.append(r)
+                    cols.append(col)
+                    values.append(value)
                 bus, phase = feeder.bus_phases[node]
-                elements.append((element.name, len(nodes), bus, int(phase)))
+                elements.append((element.name, r, bus, int(phase)))
                 nodes.append(node)
                 ratings.append(element.i_max_a / (self.s3_va / self.vb[node]))
-        self.w = sp.csr_matrix(np.array(rows).reshape(len(rows), self.n_nodes))
+        self.w = sp.csr_matrix((np.asarray(values, dtype=complex),
+                                (np.asarray(rows, dtype=int), np.asarray(cols, dtype=int))),
+                               shape=(len(nodes), self.n_nodes))
         self.conductor_nodes = np.asarray(nodes, dtype=int)
         self.conductor_elements = elements
         self.rating_pu = np.asarray(ratings, dtype=float)
