@@ -13,6 +13,7 @@ import pytest
 from hybrid.cases import load_case
 from hybrid.experiments.unbalanced import (
     TUTORIAL_CASE,
+    consumption_by_phase_kw,
     limit_breaks,
     main,
     run_study,
@@ -87,6 +88,12 @@ def test_balanced_problem_keeps_devices_loads_and_request(case_path):
     assert back.sum(axis=0) == pytest.approx(y.sum(axis=0), rel=1e-12)
     at_675 = [c for c, e in enumerate(three.ensembles) if e.bus == "675"]
     assert back[at_675, 0] / back[at_675, 0].sum() == pytest.approx([0.34, 0.33, 0.33])
+    by_phase = consumption_by_phase_kw(three, back)
+    assert by_phase.sum(axis=0) == pytest.approx(1e3 * y.sum(axis=0), rel=1e-12)
+    wh = next(c for c, e in enumerate(three.ensembles) if e.phase == "ab")
+    only_wh = consumption_by_phase_kw(three, np.where(np.arange(len(back))[:, None] == wh,
+                                                      back, 0.0))
+    assert only_wh[0] == pytest.approx(only_wh[1]) and not only_wh[2].any()
     merged = next(e for e in balanced.ensembles if e.name == "ac-675")
     q_phases = sum(three.ensembles[c].q_per_p * three.ensembles[c].n_devices for c in at_675)
     assert merged.q_per_p * merged.n_devices == pytest.approx(q_phases, rel=1e-12)

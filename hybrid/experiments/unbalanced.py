@@ -84,6 +84,9 @@ class Breaks:
     """``(T, 3)`` the lowest limited node voltage of each phase per step, pu."""
     largest_vuf_by_step: np.ndarray = field(repr=False)
     """``(T,)`` the largest unbalance factor over the limited buses per step."""
+    counts: dict = field(default_factory=dict)
+    """``v_min_by_step`` ``(T,)``, ``v_min_by_phase`` ``(3,)`` and ``vuf_by_step`` ``(T,)``:
+    the counts above split by step and phase."""
 
     def as_dict(self) -> dict:
         out = dataclasses.asdict(self)
@@ -121,7 +124,11 @@ def limit_breaks(problem: ThreePhaseProblem, v: np.ndarray,
         vuf_worst=float(max(excess.max(), 0.0)) if problem.vuf_max is not None else 0.0,
         vuf_where=(names[chosen[bv]], int(tv) + 1),
         lowest_v_pu=float(v_pu[:, limited].min()), largest_vuf=float(vuf.max()),
-        lowest_v_by_phase=by_phase, largest_vuf_by_step=vuf.max(axis=1))
+        lowest_v_by_phase=by_phase, largest_vuf_by_step=vuf.max(axis=1),
+        counts={"v_min_by_step": (short > tolerance).sum(axis=1).tolist(),
+                "v_min_by_phase": [int((short[:, phases == p] > tolerance).sum())
+                                   for p in (1, 2, 3)],
+                "vuf_by_step": (excess > tolerance).sum(axis=1).tolist()})
 
 
 def three_phase_flow(problem: ThreePhaseProblem, y_mw: np.ndarray
@@ -170,6 +177,19 @@ def lindist3flow_error(problem: ThreePhaseProblem, entry_p_mw: np.ndarray,
             "below_v_min_exact": int((v_exact_pu[:, limited] < below).sum())}
 
 
+def consumption_by_phase_kw(problem: ThreePhaseProblem, y_mw: np.ndarray) -> np.ndarray:
+    """``(3, T)`` the ensembles' consumption ``y_mw`` ``(C, T)`` on each phase, kW (a delta
+    entry half on each of its two phases)."""
+    entries = problem.ensemble_entries
+    p = np.atleast_2d(y_mw)[entries.entry_ensemble] * entries.entry_share[:, None] * 1e3
+    phase = np.array([phase for _bus, phase in problem.feeder.bus_phases])
+    out = np.zeros((3, p.shape[1]))
+    delta = entries.loads.node_b >= 0
+    np.add.at(out, phase[entries.loads.node_a] - 1, np.where(delta[:, None], p / 2, p))
+    np.add.at(out, phase[entries.loads.node_b[delta]] - 1, p[delta] / 2)
+    return out
+
+
 def welfare(result) -> float:
     """The welfare part of a result's objective (its ``welfare:*`` terms), money."""
     return float(sum(value for key, value in result.objective_terms.items()
@@ -191,6 +211,10 @@ class UnbalancedStudy:
     lindist: dict
     lindist_balanced: dict
     balanced_sweep_error_pu: float
+    natural_balanced_lowest_v_pu: float
+    consumption_kw: dict
+    """``"balanced_on_phases"``, ``"three_phase"``: :func:`consumption_by_phase_kw` of each
+    schedule."""
     seconds: dict
 
     def summary(self) -> dict:
@@ -217,7 +241,11 @@ class UnbalancedStudy:
                                    "p_head_mw": self.simulated_p_head_mw.tolist(),
                                    "request_cost": on_phases,
                                    "objective": welfare(bal) + on_phases},
-            "natural_on_phases": {"breaks": self.natural.as_dict()},
+            "natural_on_phases": {"breaks": self.natural.as_dict(),
+                                  "balanced_model_lowest_v_pu":
+                                      self.natural_balanced_lowest_v_pu},
+            "consumption_by_phase_kw": {key: np.round(value, 4).tolist()
+                                        for key, value in self.consumption_kw.items()},
             "three_phase": {"status": str(res.status.value), "method": res.method,
                             "objective": float(res.objective), "welfare": welfare(res),
                             "request_cost": float(res.objective_terms.get("request_cost", 0.0)),
@@ -250,10 +278,9 @@ def run_study(case_path: str | Path = TUTORIAL_CASE, overrides: dict | None = No
     sweep = balanced_power_flow(equivalent.problem.feeder,
                                 *equivalent.problem.nodal_loads(bal_y.T))
     started = time.perf_counter()
-    v_sim, p_head, _p, _q = three_phase_flow(three, equivalent.phase_consumption(bal_y))
-    natural_y = np.array([item.ensemble.natural_power(three.n_steps) * item.n_devices / 1e3
-                          for item in three.ensembles])
-    v_nat = three_phase_flow(three, natural_y)[0]
+    sim_y = equivalent.phase_consumption(bal_y)
+    v_sim, p_head, _p, _q = three_phase_flow(three, sim_y)
+    v_nat, natural_low = _natural(equivalent)
     seconds["simulate"] = time.perf_counter() - started
     started = time.perf_counter()
     solved = solve_hybrid(three, options)
@@ -265,13 +292,28 @@ def run_study(case_path: str | Path = TUTORIAL_CASE, overrides: dict | None = No
     lindist_balanced = lindist3flow_error(three, _p, _q,
                                           np.abs(v_sim) / (three.feeder.v_base_kv * 1e3), model)
     seconds["lindist3flow"] = time.perf_counter() - started
+    solved_y = np.array([item.p_mw for item in solved.device_results])
     return UnbalancedStudy(
         equivalent=equivalent, balanced=balanced, simulated_v=v_sim, simulated_p_head_mw=p_head,
         simulated=limit_breaks(three, v_sim), natural=limit_breaks(three, v_nat),
         three_phase=solved, solved=limit_breaks(three, solved.network.v),
         lindist=lindist, lindist_balanced=lindist_balanced,
         balanced_sweep_error_pu=float(np.abs(sweep.v_pu - balanced.network.v_pu).max()),
+        natural_balanced_lowest_v_pu=natural_low,
+        consumption_kw={"balanced_on_phases": consumption_by_phase_kw(three, sim_y),
+                        "three_phase": consumption_by_phase_kw(three, solved_y)},
         seconds=seconds)
+
+
+def _natural(equivalent: BalancedEquivalent) -> tuple[np.ndarray, float]:
+    """At every device's natural cycle: the three-phase complex voltages ``(T, K)`` and the
+    balanced model's lowest voltage (pu, the root excluded)."""
+    three, balanced = equivalent.three_phase, equivalent.problem
+    natural_y = np.array([item.ensemble.natural_power(three.n_steps) * item.n_devices / 1e3
+                          for item in balanced.ensembles])
+    flow = balanced_power_flow(balanced.feeder, *balanced.nodal_loads(natural_y.T))
+    return (three_phase_flow(three, equivalent.phase_consumption(natural_y))[0],
+            float(flow.v_pu[:, 1:].min()))
 
 
 # ------------------------------------------------------------------------------ figures
@@ -286,6 +328,11 @@ def _step_hours(problem) -> np.ndarray:
     return problem.start_hour + np.arange(problem.n_steps + 1) * problem.step_hours
 
 
+def _stairs(ax, values: np.ndarray, edges: np.ndarray, **style) -> None:
+    """One value per step, drawn over the steps' edges (no baseline)."""
+    ax.stairs(values, edges, baseline=None, **style)
+
+
 def voltage_by_phase_figure(study: UnbalancedStudy) -> Figure:
     """The lowest voltage of each phase over the day: the balanced schedule on the phases,
     the three-phase schedule, the balanced model's own lowest voltage and ``v_min``."""
@@ -296,12 +343,12 @@ def voltage_by_phase_figure(study: UnbalancedStudy) -> Figure:
     balanced_low = np.asarray(study.balanced.network.v_pu)[:, 1:].min(axis=1)
     v_min = float(three.v_min_pu[three.limited_nodes].max())
     for p, ax in enumerate(axes):
-        ax.stairs(study.simulated.lowest_v_by_phase[:, p], hours, color="tab:red",
-                  label="balanced schedule, on the phases")
-        ax.stairs(study.solved.lowest_v_by_phase[:, p], hours, color="tab:blue",
-                  linestyle="--", label="three-phase schedule")
-        ax.stairs(balanced_low, hours, color="0.5", linestyle=":",
-                  label="balanced model's own voltage")
+        _stairs(ax, study.simulated.lowest_v_by_phase[:, p], hours, color="tab:red",
+                label="balanced schedule, on the phases")
+        _stairs(ax, study.solved.lowest_v_by_phase[:, p], hours, color="tab:blue",
+                linestyle="--", label="three-phase schedule")
+        _stairs(ax, balanced_low, hours, color="0.5", linestyle=":",
+                label="balanced model's own voltage")
         ax.axhline(v_min, color="black", linewidth=0.8)
         ax.set_title(f"phase {'abc'[p]}: lowest voltage")
         ax.set_xlabel("hour")
@@ -316,24 +363,24 @@ def unbalance_figure(study: UnbalancedStudy) -> Figure:
     hours = _step_hours(three)
     figure = _figure(9.5, 3.4)
     left, right = figure.subplots(1, 2)
-    left.stairs(100 * study.simulated.largest_vuf_by_step, hours, color="tab:red",
-                label="balanced schedule, on the phases")
-    left.stairs(100 * study.solved.largest_vuf_by_step, hours, color="tab:blue",
-                linestyle="--", label="three-phase schedule")
-    left.stairs(100 * study.natural.largest_vuf_by_step, hours, color="0.5",
-                linestyle=":", label="natural cycles")
+    _stairs(left, 100 * study.simulated.largest_vuf_by_step, hours, color="tab:red",
+            label="balanced schedule, on the phases")
+    _stairs(left, 100 * study.solved.largest_vuf_by_step, hours, color="tab:blue",
+            linestyle="--", label="three-phase schedule")
+    _stairs(left, 100 * study.natural.largest_vuf_by_step, hours, color="0.5",
+            linestyle=":", label="natural cycles")
     if three.vuf_max is not None:
         left.axhline(100 * three.vuf_max, color="black", linewidth=0.8)
     left.set_title("largest voltage unbalance factor")
     left.set_ylabel("%")
     left.legend(fontsize=7)
-    right.stairs(1e3 * study.simulated_p_head_mw, hours, color="tab:red",
-                 label="balanced schedule, three-phase import")
-    right.stairs(1e3 * np.asarray(study.balanced.network.p_head_mw), hours,
-                 color="0.5", linestyle=":", label="balanced schedule, balanced model")
-    right.stairs(1e3 * np.asarray(study.three_phase.network.p_head_mw), hours,
-                 color="tab:blue", linestyle="--", label="three-phase schedule")
-    right.stairs(1e3 * three.request_mw, hours, color="black", linewidth=2.5, label="request")
+    _stairs(right, 1e3 * study.simulated_p_head_mw, hours, color="tab:red",
+            label="balanced schedule, three-phase import")
+    _stairs(right, 1e3 * np.asarray(study.balanced.network.p_head_mw), hours,
+            color="0.5", linestyle=":", label="balanced schedule, balanced model")
+    _stairs(right, 1e3 * np.asarray(study.three_phase.network.p_head_mw), hours,
+            color="tab:blue", linestyle="--", label="three-phase schedule")
+    _stairs(right, 1e3 * three.request_mw, hours, color="black", linewidth=2.5, label="request")
     right.set_title("import at the substation")
     right.set_ylabel("kW")
     right.legend(fontsize=7)
