@@ -137,3 +137,17 @@ def test_tutorial_case_is_three_phase():
     """The tutorial's case exists and is a three-phase case (the study refuses others)."""
     assert TUTORIAL_CASE.exists()
     assert type(load_case(TUTORIAL_CASE).problem()).__name__ == "ThreePhaseProblem"
+
+
+@pytest.mark.slow
+def test_tutorial_numbers():
+    """The headline numbers of docs/tutorial-unbalanced.md (the whole study, 1.5-2 min): the
+    balanced schedule breaks 127 bus-phase-steps of v_min and 348 bus-steps of vuf_max on
+    the phases; the three-phase schedule breaks none and costs 0.9516 against 0.8081 (1e-4)."""
+    summary = run_study().summary()
+    on_phases = summary["balanced_on_phases"]["breaks"]
+    assert (on_phases["v_min_count"], on_phases["vuf_count"]) == (127, 348)
+    assert summary["three_phase"]["breaks"]["v_min_count"] == 0
+    assert summary["three_phase"]["breaks"]["vuf_count"] == 0
+    assert summary["three_phase"]["objective"] == pytest.approx(0.9516, abs=1e-4)
+    assert summary["balanced"]["objective"] == pytest.approx(0.8081, abs=1e-4)
