@@ -76,8 +76,9 @@ def test_symmetrical_feeder_with_balanced_loads_is_exact(tmp_path_factory, lengt
 
 def test_european_lv_is_pandapowers_balanced_model():
     """The IEEE European LV feeder read in three phases, made balanced, is pandapower's own
-    balanced model of the net (`networks.load("ieee-european-lv")`): impedances, taps and
-    loads to 1e-12 of the per-unit values, shunts to 1e-9, the sweep's voltages to 1e-12 pu."""
+    balanced model of the net (`networks.load("ieee-european-lv")`): impedances, taps,
+    line ratings and loads to 1e-12 of the per-unit values, shunts to 1e-9, the sweep's
+    voltages to 1e-12 pu."""
     balanced = positive_sequence_feeder(networks.load("ieee-european-lv-3ph"))
     library = networks.load("ieee-european-lv")
     assert balanced.n_buses == library.n_buses
@@ -91,6 +92,10 @@ def test_european_lv_is_pandapowers_balanced_model():
     for key in ("g_pu", "b_pu"):
         assert np.abs(getattr(balanced, key) - getattr(library, key)[at] / scale).max() <= 1e-9
     assert balanced.p_load_mw == pytest.approx(library.p_load_mw[at], abs=1e-15)
+    rated = np.isfinite(balanced.i_max_pu)  # the lines (the transformer is unrated here)
+    assert rated.sum() == balanced.n_branches - 1
+    assert balanced.i_max_pu[rated] == pytest.approx(
+        library.i_max_pu[at[1:] - 1][rated] * balanced.base_mva / library.base_mva, rel=1e-12)
     ours = networks.power_flow(balanced, balanced.p_load_mw, balanced.q_load_mvar)
     theirs = networks.power_flow(library, library.p_load_mw, library.q_load_mvar)
     assert np.abs(ours.v_pu[0] - theirs.v_pu[0][at]).max() <= 1e-12
