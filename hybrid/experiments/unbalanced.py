@@ -41,6 +41,7 @@ from hybrid.cases import load_case, parse_assignment
 from hybrid.errors import InputError
 from hybrid.problem.balanced import BalancedEquivalent, balanced_problem
 from hybrid.problem.three_phase import ThreePhaseProblem, entry_power_flow
+from hybrid.results import HybridResult
 from hybrid.solve import solve_hybrid
 from networks.sweep import power_flow as balanced_power_flow
 from networks.threephase.lindist3flow import LinDist3Flow
@@ -99,7 +100,8 @@ def limit_breaks(problem: ThreePhaseProblem, v: np.ndarray,
                  tolerance: float = LIMIT_TOLERANCE) -> Breaks:
     """The :class:`Breaks` of complex node voltages ``v`` ``(T, K)`` (V) against
     ``problem``'s per-node limits (the source's nodes are not limited) and its unbalance
-    limit at ``vuf_buses`` (none: counts 0, factors over every three-phase bus)."""
+    limit at ``vuf_buses`` (none: counts 0, factors over every three-phase bus; a feeder
+    without three-phase buses: factors 0)."""
     feeder = problem.feeder
     v_pu = np.abs(v) / (feeder.v_base_kv * 1e3)
     limited = problem.limited_nodes
@@ -113,16 +115,17 @@ def limit_breaks(problem: ThreePhaseProblem, v: np.ndarray,
     names = list(unbalance["buses"])
     chosen = [names.index(bus) for bus in problem.vuf_buses] if problem.vuf_buses else (
         [i for i, bus in enumerate(names) if bus != feeder.source_bus])
-    vuf = unbalance["vuf"][:, chosen]
+    vuf = unbalance["vuf"][:, chosen] if chosen else np.zeros((v.shape[0], 1))
     excess = vuf - (problem.vuf_max if problem.vuf_max is not None else np.inf)
     tv, bv = np.unravel_index(int(np.argmax(vuf)), vuf.shape)
+    vuf_bus = names[chosen[bv]] if chosen else None
     return Breaks(
         v_min_count=int((short > tolerance).sum()), v_min_worst_pu=float(max(short.max(), 0.0)),
         v_min_where=(feeder.bus_phases[k][0], int(feeder.bus_phases[k][1]), int(t) + 1),
         v_max_count=int((over > tolerance).sum()),
         vuf_count=int((excess > tolerance).sum()),
         vuf_worst=float(max(excess.max(), 0.0)) if problem.vuf_max is not None else 0.0,
-        vuf_where=(names[chosen[bv]], int(tv) + 1),
+        vuf_where=(vuf_bus, int(tv) + 1),
         lowest_v_pu=float(v_pu[:, limited].min()), largest_vuf=float(vuf.max()),
         lowest_v_by_phase=by_phase, largest_vuf_by_step=vuf.max(axis=1),
         counts={"v_min_by_step": (short > tolerance).sum(axis=1).tolist(),
@@ -145,7 +148,7 @@ def three_phase_flow(problem: ThreePhaseProblem, y_mw: np.ndarray
             np.array([float(flow.p_head_mw[0]) for flow in flows]), p, q)
 
 
-def request_cost(problem, p_head_mw: np.ndarray) -> float:
+def request_cost(problem: ThreePhaseProblem, p_head_mw: np.ndarray) -> float:
     """The deviation penalty of an import ``p_head_mw`` ``(T,)`` against ``problem``'s request
     (0 in price mode or for an exact request)."""
     steps = problem.requested_steps
@@ -190,7 +193,7 @@ def consumption_by_phase_kw(problem: ThreePhaseProblem, y_mw: np.ndarray) -> np.
     return out
 
 
-def welfare(result) -> float:
+def welfare(result: HybridResult) -> float:
     """The welfare part of a result's objective (its ``welfare:*`` terms), money."""
     return float(sum(value for key, value in result.objective_terms.items()
                      if key.startswith("welfare:")))
@@ -198,15 +201,23 @@ def welfare(result) -> float:
 
 @dataclass
 class UnbalancedStudy:
-    """Every number of the tutorial (see the module docstring); :meth:`summary` as JSON."""
+    """Every number of the tutorial (see the module docstring); :meth:`summary` as JSON.
+
+    ``balanced`` the balanced solve (a); ``simulated_v`` ``(T, K)`` complex V and
+    ``simulated_p_head_mw`` ``(T,)`` its schedule on the phases (b); ``simulated``,
+    ``natural``, ``solved`` the :class:`Breaks` of (b), of the natural cycles and of (c);
+    ``three_phase`` the three-phase solve (c); ``lindist``, ``lindist_balanced``
+    :func:`lindist3flow_error` at (c) and at (b); ``balanced_sweep_error_pu`` the balanced
+    solve's voltages against the sweep at its injections; ``seconds`` each part's wall time.
+    """
 
     equivalent: BalancedEquivalent
-    balanced: object
+    balanced: HybridResult
     simulated_v: np.ndarray
     simulated_p_head_mw: np.ndarray
     simulated: Breaks
     natural: Breaks
-    three_phase: object
+    three_phase: HybridResult
     solved: Breaks
     lindist: dict
     lindist_balanced: dict
