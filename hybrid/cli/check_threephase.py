@@ -49,8 +49,9 @@ def preview_three_phase(case_path: Path, quiet: bool = False) -> None:
         f"{feeder.bus_phases[high][0]}.{feeder.bus_phases[high][1]}, largest voltage "
         f"unbalance {float(vuf['max_vuf'][0]) * 100:.3g} % at {vuf['worst_bus']}, import "
         f"{flow.p_head_mw[0]:.4g} MW, {flow.iterations[0]} iterations")
-    console.print("`hybrid solve` optimises the case on the three-phase feeder (the exact "
-                  "unbalanced NLP).")
+    console.print("`hybrid solve` optimises the case on the three-phase feeder (under `auto`, "
+                  "the decomposed solver on the exact unbalanced power flow; `lindist3flow` "
+                  "and `method = \"nlp\"` solve it as one NLP).")
 
 
 def print_three_phase_case(case, built, quiet: bool = False) -> None:
