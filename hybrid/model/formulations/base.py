@@ -86,6 +86,8 @@ class NetworkFormulation(ABC):
     counterpart:
         A three-phase formulation: the balanced formulation whose name selects it on a
         three-phase problem (``formulation = "exact"`` selects the exact unbalanced one).
+    holds_vuf:
+        A three-phase formulation that can bound the voltage unbalance factor (``vuf_max``).
     """
 
     name = "network"
@@ -97,6 +99,7 @@ class NetworkFormulation(ABC):
     summary: ClassVar[str] = ""
     phases: ClassVar[int] = 1
     counterpart: ClassVar[str | None] = None
+    holds_vuf: ClassVar[bool] = True
 
     def __init__(self, problem: HybridProblem):
 
@@ -253,8 +256,9 @@ def formulation_class(name: str) -> type[NetworkFormulation]:
     the known names otherwise)."""
     registry = _registry()
     if name not in registry:
-        raise InputError(f"formulation: expected one of {', '.join(map(repr, formulation_names()))}"
-                         f", got {name!r}")
+        names = formulation_names() + formulation_names(3)
+        raise InputError(f"formulation: expected one of {', '.join(map(repr, names))}, got "
+                         f"{name!r}")
     return registry[name]
 
 
