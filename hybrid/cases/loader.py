@@ -174,6 +174,11 @@ class Case:
                 name, reason = next(iter(refused.items()))
                 raise self.error(f"solver.ipopt.{name}", (
                     f"Ipopt refuses {name} = {spec.ipopt[name]!r}: {reason}"))
+        if spec.decomposed.scheduler is not None and is_three_phase_source(
+                apply_overrides(self.spec, overrides, self.path).feeder.source):
+            raise self.error("solver.decomposed.scheduler", (
+                "the three-phase decomposed solver answers its ensembles in this process "
+                "only: leave out scheduler (and n_workers) on a three-phase feeder"))
         return HybridOptions(
             method=spec.method, formulation=spec.formulation,
             nlp=NLPSettings(start=spec.start,

@@ -26,7 +26,8 @@ def simulate(result_dir: Path, runs: int, seed: int | None, forecast: bool, no_f
              quiet: bool) -> None:
     """Simulate RESULT_DIR's schedule with integer fleets following its broadcast signal.
 
-    Writes simulation.csv (per step and bus: violation probability and its standard error),
+    Writes simulation.csv (per step and bus, on a three-phase feeder per step, bus and phase:
+    violation probability and its standard error),
     simulation_import.csv, simulation.json, simulation_heatmap.png and import_fan.png into the
     folder and a section into its report.html; nothing else there changes.
     Exit codes: 0 simulated; 2 bad input (not a results folder, no signal.json or
@@ -46,7 +47,14 @@ def simulate(result_dir: Path, runs: int, seed: int | None, forecast: bool, no_f
             click.echo(f"{summary['feeder']}: {runs} runs; largest violation probability "
                        f"{summary['max_violation_probability']:.4f} ± "
                        f"{summary['max_violation_probability_se']:.4f} (bus "
-                       f"{summary['max_violation_bus']}, step {summary['max_violation_step']}); "
+                       f"{summary['max_violation_bus']}{_phase(summary)}, step "
+                       f"{summary['max_violation_step']}); "
                        f"runs with any violation {summary['any_violation_share']:.3f}; energy "
                        f"cost {summary['energy_cost_mean']:.6g} ± {summary['energy_cost_se']:.3g}")
         click.echo(f"simulation written to {result_dir}")
+
+
+def _phase(summary: dict) -> str:
+    """`` phase N`` for a three-phase feeder's worst node, else nothing."""
+    phase = summary.get("max_violation_phase")
+    return "" if phase is None else f" phase {phase}"

@@ -73,7 +73,7 @@ def _bus_axis(ax, buses: np.ndarray) -> None:
     """Label rows ``0..len(buses)-1`` (drawn top to bottom) with bus indices, thinned."""
     every = max(1, int(np.ceil(len(buses) / MAX_BUS_TICKS)))
     rows = np.arange(0, len(buses), every)
-    ax.set_yticks(rows + 0.5, [str(int(b)) for b in buses[rows]],
+    ax.set_yticks(rows + 0.5, [b if isinstance(b, str) else str(int(b)) for b in buses[rows]],
                   fontsize=7 if len(rows) > 20 else 9)
     ax.set_ylim(len(buses), 0)
     ax.set_ylabel("bus (feeder order)")

@@ -3,7 +3,9 @@ columns in docs/outputs.md).
 
 :func:`problem_document` writes a solved result's feeder (per-unit data), forecast base load,
 prices, request, limits, each ensemble's power factor and the forecast model;
-:func:`read_problem` reads it back as arrays and a :class:`~networks.feeder.Feeder`.
+:func:`read_problem` reads it back as arrays and a :class:`~networks.feeder.Feeder`; a
+three-phase result's (``"three_phase": true``) keeps its
+:class:`~networks.threephase.ThreePhaseFeeder` whole and the limits per node, bus and conductor.
 """
 
 from __future__ import annotations
@@ -15,9 +17,16 @@ from pathlib import Path
 import numpy as np
 
 from hybrid.errors import InputError
+from hybrid.export.feeder_json import (
+    phase_loads_document,
+    read_phase_loads,
+    read_three_phase_feeder,
+    three_phase_feeder_document,
+)
 from hybrid.export.tables import json_ready
 from hybrid.forecast import ForecastError
 from hybrid.operation.schedule import q_per_p_of, schedule_of_result
+from hybrid.operation.three_phase import three_phase_schedule
 from hybrid.results import HybridResult
 from hybrid.results.three_phase import ThreePhaseHybridResult
 from networks.feeder import Feeder
@@ -30,7 +39,6 @@ _FEEDER_ARRAYS = ("buses", "vn_kv", "parent", "r_pu", "x_pu", "tap", "i_max_pu",
 
 
 # --------------------------------------------------------------------- problem.json
-# (a three-phase result has none yet: simulate and operate take balanced feeders)
 @singledispatch
 def problem_document(result: HybridResult) -> dict | None:
     """The ``problem.json`` of a solved result: the feeder's per-unit data, the forecast base
@@ -96,6 +104,8 @@ def read_problem(path: str | Path) -> dict:
                          f"{PROBLEM_SCHEMA_VERSION}, got {document.get('schema')!r} version "
                          f"{document.get('schema_version')!r}")
     try:
+        if document.get("three_phase"):
+            return _three_phase_arrays(document, path)
         return _problem_arrays(document, path)
     except InputError:
         raise
@@ -127,6 +137,42 @@ def _problem_arrays(document: dict, path: Path) -> dict:
 
 
 @problem_document.register(ThreePhaseHybridResult)
-def _no_three_phase_document(result: ThreePhaseHybridResult) -> None:
-    """No ``problem.json`` on three phases (``hybrid simulate`` takes balanced feeders)."""
-    return None
+def three_phase_problem_document(result: ThreePhaseHybridResult) -> dict:
+    """The ``problem.json`` of a solved three-phase result (``"three_phase": true``): the
+    feeder (:mod:`hybrid.export.feeder_json`), the base loads per load entry, the ensembles'
+    load entries, prices, request, the limits per node, bus and conductor, each ensemble's
+    bus, phase and power factor."""
+    schedule = three_phase_schedule(result)
+    return json_ready({
+        "schema": PROBLEM_SCHEMA, "schema_version": PROBLEM_SCHEMA_VERSION,
+        "three_phase": True, "case": result.name, "mode": result.mode,
+        "step_minutes": schedule.step_minutes, "start_hour": schedule.start_hour,
+        "feeder": three_phase_feeder_document(result.feeder),
+        "ensemble_entries": phase_loads_document(schedule.entries.loads),
+        "base_p_mw": schedule.base_p_mw, "base_q_mvar": schedule.base_q_mvar,
+        "price_per_mwh": schedule.price_per_mwh, "request_mw": schedule.request_mw,
+        "v_min_pu": schedule.v_min_pu, "v_max_pu": schedule.v_max_pu,
+        "limited": schedule.limited, "i_max_a": schedule.i_max_a,
+        "vuf_max": schedule.vuf_max, "vuf_buses": list(schedule.vuf_buses),
+        "forecast": None,
+        "ensembles": [{"name": e.name, "bus": str(e.bus), "phase": phase,
+                       "q_per_p": e.q_per_p}
+                      for e, phase in zip(schedule.ensembles, schedule.phases, strict=True)],
+    })
+
+
+def _three_phase_arrays(document: dict, path: Path) -> dict:
+    """``read_problem`` of a three-phase document: ``feeder`` a
+    :class:`~networks.threephase.ThreePhaseFeeder`, ``ensemble_entries`` its
+    :class:`~networks.threephase.PhaseLoads`, the arrays as numpy arrays."""
+    out = dict(document)
+    out["feeder"] = read_three_phase_feeder(document["feeder"])
+    out["ensemble_entries"] = read_phase_loads(document["ensemble_entries"])
+    for key in ("base_p_mw", "base_q_mvar", "price_per_mwh", "request_mw", "v_min_pu",
+                "v_max_pu"):
+        out[key] = _array(document, key, path)
+    out["i_max_a"] = _array(document, "i_max_a", path, np.inf)
+    out["limited"] = np.asarray(document["limited"], dtype=bool)
+    out["vuf_buses"] = tuple(document["vuf_buses"])
+    out["forecast"] = None
+    return out

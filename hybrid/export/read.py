@@ -16,6 +16,7 @@ from hybrid.export.signal import read_signal_json
 from hybrid.export.writer import SUMMARY_FILE
 from hybrid.operation.fleet import FleetEnsemble
 from hybrid.operation.schedule import Schedule
+from hybrid.operation.three_phase import ThreePhaseSchedule, ensemble_entries
 
 
 def read_schedules(out_dir: str | Path) -> list[Schedule]:
@@ -44,6 +45,9 @@ def read_schedules(out_dir: str | Path) -> list[Schedule]:
         feeder = problem["feeder"]
         entries = [e for e in signal["ensembles"]
                    if len(folders) == 1 or e.get("feeder") == feeder.name]
+        if problem.get("three_phase"):
+            schedules.append(_three_phase_schedule(problem, entries, Path(folder), signal_path))
+            continue
         q_per_p = {e["name"]: float(e["q_per_p"]) for e in problem["ensembles"]}
         substation = pd.read_csv(Path(folder) / "substation.csv")
         ensembles = []
@@ -67,6 +71,41 @@ def read_schedules(out_dir: str | Path) -> list[Schedule]:
             forecast=problem["forecast"],
             violation_probability=problem.get("violation_probability")))
     return schedules
+
+
+def _three_phase_schedule(problem: dict, entries: list[dict], folder: Path,
+                          signal_path: Path) -> ThreePhaseSchedule:
+    """The :class:`ThreePhaseSchedule` of a three-phase ``problem.json`` and the broadcast of
+    its ensembles ``entries`` (``signal.json``, bus names and phases)."""
+    placed = {e["name"]: e for e in problem["ensembles"]}
+    ensembles, phases = [], []
+    for c, e in enumerate(entries):
+        if e["state_power_kw"] is None:
+            raise InputError(f"{signal_path}: ensemble {e['name']!r} has no state_power_kw")
+        if e["name"] not in placed:
+            raise InputError(f"{signal_path}: ensemble {e['name']!r} is not in "
+                             f"{folder / PROBLEM_FILE}")
+        ensembles.append(FleetEnsemble(
+            name=e["name"], bus=str(e["bus"]), position=c, n_devices=float(e["n_devices"]),
+            transitions=np.asarray(e["matrices"], float),
+            initial=np.asarray(e["initial_distribution"], float),
+            state_power_kw=np.asarray(e["state_power_kw"], float),
+            q_per_p=float(placed[e["name"]]["q_per_p"])))
+        phases.append(str(placed[e["name"]]["phase"]))
+    if [e.name for e in ensembles] != list(placed):
+        raise InputError(f"{signal_path}: its ensembles {[e.name for e in ensembles][:5]} are "
+                         f"not those of {folder / PROBLEM_FILE} {list(placed)[:5]}")
+    substation = pd.read_csv(folder / "substation.csv")
+    return ThreePhaseSchedule(
+        name=problem["case"], feeder=problem["feeder"],
+        step_minutes=float(problem["step_minutes"]), start_hour=float(problem["start_hour"]),
+        base_p_mw=problem["base_p_mw"], base_q_mvar=problem["base_q_mvar"],
+        price_per_mwh=problem["price_per_mwh"], request_mw=problem["request_mw"],
+        p_head_mw=substation["p_head_mw"].to_numpy(float), v_min_pu=problem["v_min_pu"],
+        v_max_pu=problem["v_max_pu"], i_max_pu=problem["i_max_a"], ensembles=tuple(ensembles),
+        entries=ensemble_entries(problem["ensemble_entries"], tuple(phases)),
+        phases=tuple(phases), limited=problem["limited"], vuf_max=problem.get("vuf_max"),
+        vuf_buses=problem["vuf_buses"])
 
 
 def read_network_summary(out_dir: str | Path) -> dict:

@@ -25,11 +25,13 @@ def _edges(simulation: Simulation) -> np.ndarray:
 
 
 def violation_figure(simulations: Sequence[Simulation]) -> Figure:
-    """Violation probability per bus (rows, roots left out; feeders stacked) and step, with the
-    runs and the largest probability in the title."""
+    """Violation probability per bus (rows, roots left out; feeders stacked; on three phases
+    per node ``bus.phase``, the source's left out) and step, with the runs and the largest
+    probability in the title."""
     first = simulations[0]
-    rows = np.concatenate([s.violation_probability[:, 1:].T for s in simulations])
-    buses = np.concatenate([np.asarray(s.schedule.feeder.buses)[1:] for s in simulations])
+    parts = [s.heatmap_rows() for s in simulations]
+    rows = np.concatenate([values.T for values, _ in parts])
+    buses = np.concatenate([labels for _, labels in parts])
     figure = _figure(10, max(3.5, 0.12 * rows.shape[0] + 1.5))
     ax = figure.add_subplot()
     mesh = ax.pcolormesh(_edges(first), np.arange(rows.shape[0] + 1), rows, cmap="magma_r",

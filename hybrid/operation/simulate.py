@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import singledispatch
 
 import numpy as np
 import pandas as pd
@@ -113,7 +114,7 @@ class Simulation:
     def table(self) -> pd.DataFrame:
         """One row per step ``k = 1..T`` and bus (feeder order): :data:`SIMULATION_COLUMNS`."""
         s = self.schedule
-        T, n = s.n_steps, s.feeder.n_buses
+        T, n = s.n_steps, self.v_pu.shape[2]
         R = self.runs
         voltage_excess = self.v_low_excess_pu + self.v_high_excess_pu
         with np.errstate(invalid="ignore"):
@@ -121,9 +122,10 @@ class Simulation:
             v_std = np.nanstd(self.v_pu, axis=0)
             v_p05, v_p95 = np.nanquantile(self.v_pu, [0.05, 0.95], axis=0)
         p = self.violation_probability
+        v_min, v_max = self.limit_columns()
         columns = {
             "step": np.repeat(np.arange(1, T + 1), n),
-            "bus": np.tile(np.asarray(s.feeder.buses), T),
+            **{key: np.tile(values, T) for key, values in self.element_columns().items()},
             "violation_probability": p,
             "violation_probability_se": proportion_se(p, R),
             "v_low_probability": (self.v_low_excess_pu > 0).mean(axis=0),
@@ -133,11 +135,28 @@ class Simulation:
             "mean_voltage_excess_pu_se": voltage_excess.std(axis=0) / np.sqrt(R),
             "mean_current_excess": self.current_excess.mean(axis=0),
             "v_mean_pu": v_mean, "v_std_pu": v_std, "v_p05_pu": v_p05, "v_p95_pu": v_p95,
-            "v_min_pu": np.broadcast_to(s.v_min_pu, (T, n)),
-            "v_max_pu": np.broadcast_to(s.v_max_pu, (T, n)),
+            "v_min_pu": np.broadcast_to(v_min, (T, n)),
+            "v_max_pu": np.broadcast_to(v_max, (T, n)),
         }
-        return pd.DataFrame({k: np.asarray(v).ravel() if k not in ("step", "bus") else v
-                             for k, v in columns.items()})[list(SIMULATION_COLUMNS)]
+        order = ["step", *self.element_columns(), *SIMULATION_COLUMNS[2:]]
+        return pd.DataFrame({k: np.asarray(v).ravel() for k, v in columns.items()})[order]
+
+    def element_columns(self) -> dict[str, np.ndarray]:
+        """The columns naming a column of :attr:`v_pu`: ``bus`` (pandapower index)."""
+        return {"bus": np.asarray(self.schedule.feeder.buses)}
+
+    def limit_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(n,)`` the lower and upper voltage limits of the table's rows."""
+        return self.schedule.v_min_pu, self.schedule.v_max_pu
+
+    def heatmap_rows(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(T, rows)`` violation probabilities and the rows' labels of the heat map: every
+        bus but the root."""
+        return self.violation_probability[:, 1:], np.asarray(self.schedule.feeder.buses)[1:]
+
+    def where(self, column: int) -> dict:
+        """The element of column ``column`` of :attr:`v_pu`, as ``simulation.json`` names it."""
+        return {"max_violation_bus": int(self.schedule.feeder.buses[column])}
 
     def import_table(self) -> pd.DataFrame:
         """One row per step: planned and requested import, the realised import's mean, its
@@ -173,7 +192,7 @@ class Simulation:
             "forecast": None if self.forecast is None else vars(self.forecast).copy(),
             "max_violation_probability": float(p[t, j]),
             "max_violation_probability_se": float(proportion_se(p[t, j], self.runs)),
-            "max_violation_step": int(t + 1), "max_violation_bus": int(s.feeder.buses[j]),
+            "max_violation_step": int(t + 1), **self.where(int(j)),
             "bus_steps_above_5_percent": int((p > 0.05).sum()),
             "any_violation_share": any_share,
             "any_violation_share_se": float(proportion_se(any_share, self.runs)),
@@ -204,6 +223,14 @@ def proportion_se(p, runs: int) -> np.ndarray:
     return np.sqrt(p * (1.0 - p) / runs)
 
 
+def check_runs(runs) -> int:
+    """``runs`` as a positive integer (bad input otherwise)."""
+    if isinstance(runs, bool) or int(runs) != runs or runs < 1:
+        raise InputError(f"runs: expected a positive integer, got {runs!r}")
+    return int(runs)
+
+
+@singledispatch
 def simulate_schedule(result: HybridResult | Schedule, runs: int = 1000,
                       seed: int | None = None, forecast: ForecastError | None = None,
                       n_devices: Mapping[str, int] | None = None) -> Simulation:
@@ -228,9 +255,7 @@ def simulate_schedule(result: HybridResult | Schedule, runs: int = 1000,
     """
 
     schedule = result if isinstance(result, Schedule) else schedule_of_result(result)
-    if isinstance(runs, bool) or int(runs) != runs or runs < 1:
-        raise InputError(f"runs: expected a positive integer, got {runs!r}")
-    runs = int(runs)
+    runs = check_runs(runs)
     rng = np.random.default_rng(seed)
     feeder = schedule.feeder
     T, n = schedule.n_steps, feeder.n_buses

@@ -17,6 +17,7 @@ import numpy as np
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
 from hybrid.problem import BusEnsemble, HybridProblem
+from hybrid.problem.three_phase import ThreePhaseProblem
 
 
 def remaining_problem(problem: HybridProblem, first: int,
@@ -33,6 +34,11 @@ def remaining_problem(problem: HybridProblem, first: int,
     T = problem.n_steps
     if not (0 <= first < T):
         raise InputError(f"first: expected a step in 0..{T - 1}, got {first}")
+    if isinstance(problem, ThreePhaseProblem):
+        raise InputError(f"operate: {problem.name!r} is on a three-phase feeder "
+                         f"({problem.feeder.name!r}); the receding horizon re-solves balanced "
+                         "feeders only. Solve the day (hybrid solve) and simulate its schedule "
+                         "on the phases (hybrid simulate RESULT_DIR)")
     if problem.devices:
         raise InputError("operate: only Markov ensembles can be operated step by step; the "
                          f"problem also has devices {[d.name for d in problem.devices]}")

@@ -1,0 +1,225 @@
+"""Everything downstream of a three-phase solve: ``problem.json`` and the folder read back,
+``hybrid simulate`` per bus and phase, what ``operate`` and the Dask options do on three
+phases, and the diagnosis of an infeasible three-phase problem (bus, phase, step, shortfall)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from hybrid.cases import load_case
+from hybrid.cli.errors import EXIT_BAD_INPUT, EXIT_INFEASIBLE
+from hybrid.cli.main import main
+from hybrid.export.feeder_json import (
+    decode_array,
+    encode_array,
+    read_three_phase_feeder,
+    three_phase_feeder_document,
+)
+from hybrid.export.read import read_schedules
+from hybrid.operation.simulate import simulate_schedule
+from hybrid.operation.three_phase import (
+    THREE_PHASE_SIMULATION_COLUMNS,
+    ThreePhaseSchedule,
+    realised_flow,
+)
+from hybrid.solve import solve_hybrid
+from hybrid.status import SolveStatus
+from networks.threephase import power_flow_3ph
+from networks.threephase.library import load_three_phase
+from tests.test_three_phase_cases import CASE, _write
+
+FLOW_TOLERANCE_PU = 1e-9
+"""The realised flow at the planned draws against the solve's own voltages: both solve the
+same three-phase equations to 1e-10 pu or better (the verification's check is 1e-6)."""
+
+
+def run(*arguments: str):
+    return CliRunner().invoke(main, list(arguments))
+
+
+@pytest.fixture(scope="module")
+def solved(tmp_path_factory):
+    """The IEEE 13 case of tests/test_three_phase_cases.py solved into a folder."""
+    root = tmp_path_factory.mktemp("three-phase-simulate")
+    path = _write(root)
+    out = root / "out"
+    result = run("solve", str(path), "--out", str(out), "--quiet", "--no-figures")
+    assert result.exit_code == 0, result.output
+    return path, out
+
+
+def _digests(folder):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in folder.iterdir()}
+
+
+@given(hnp.arrays(st.sampled_from([np.float64, np.int64, np.complex128, np.bool_]),
+                  hnp.array_shapes(min_dims=0, max_dims=3, max_side=4)))
+@settings(max_examples=60, deadline=None)
+def test_arrays_round_trip_through_json(array):
+    """Every number of any array, NaN and infinities included, comes back bit for bit."""
+    back = decode_array(json.loads(json.dumps(encode_array(array), allow_nan=False)))
+    assert back.dtype == array.dtype and back.shape == array.shape
+    assert np.array_equal(back, array, equal_nan=array.dtype.kind in "fc")
+
+
+@pytest.mark.parametrize("name", ["ieee13", "ieee123"])
+def test_feeder_round_trip_gives_the_same_power_flow(name):
+    """The feeder read back from its JSON gives the same power flow, to the bit."""
+    feeder = load_three_phase(name)
+    text = json.dumps(three_phase_feeder_document(feeder), allow_nan=False)
+    again = read_three_phase_feeder(json.loads(text))
+    a, b = power_flow_3ph(feeder), power_flow_3ph(again)
+    assert again.bus_phases == feeder.bus_phases and again.taps == feeder.taps
+    assert np.array_equal(a.v, b.v) and np.array_equal(a.i_branch, b.i_branch)
+
+
+def test_folder_rebuilds_the_planned_network(solved):
+    """problem.json and signal.json rebuild the schedule: the three-phase flow at the planned
+    draws (ensembles.csv) and the base loads gives nodes.csv's voltages and the import."""
+    _, out = solved
+    (schedule,) = read_schedules(out)
+    assert isinstance(schedule, ThreePhaseSchedule)
+    ensembles = pd.read_csv(out / "ensembles.csv")
+    assert [e.name for e in schedule.ensembles] == list(dict.fromkeys(ensembles["ensemble"]))
+    assert list(schedule.phases) == list(ensembles.drop_duplicates("ensemble")["phase"])
+    y = ensembles.pivot(index="step", columns="ensemble", values="p_mw")[
+        [e.name for e in schedule.ensembles]].to_numpy()
+    entries = schedule.entries
+    p = y[:, entries.entry_ensemble] * entries.entry_share
+    q = p * np.array([e.q_per_p for e in schedule.ensembles])[entries.entry_ensemble]
+    flow = realised_flow(schedule, p, q)
+    nodes = pd.read_csv(out / "nodes.csv")
+    v = nodes["v_pu"].to_numpy().reshape(schedule.n_steps, -1)
+    assert np.abs(flow["v_pu"] - v).max() < FLOW_TOLERANCE_PU
+    head = pd.read_csv(out / "substation.csv")["p_head_mw"].to_numpy()
+    assert np.abs(flow["p_head_mw"] - head).max() < FLOW_TOLERANCE_PU * 10
+    assert not flow["failed"].any()
+
+
+def test_simulate_writes_rows_per_bus_and_phase(solved):
+    """``hybrid simulate`` of a three-phase folder: simulation.csv per step, bus and phase in
+    nodes.csv's order, only its own files added, the same draws for the same seed."""
+    _, out = solved
+    before = _digests(out)
+    result = run("simulate", str(out), "--runs", "40", "--seed", "3")
+    assert result.exit_code == 0, result.output
+    assert "phase" in result.output
+    after = _digests(out)
+    assert set(after) - set(before) == {"simulation.csv", "simulation_import.csv",
+                                        "simulation.json", "simulation_heatmap.png",
+                                        "import_fan.png"}
+    assert {name for name in before if before[name] != after[name]} <= {"report.html"}
+    table = pd.read_csv(out / "simulation.csv")
+    nodes = pd.read_csv(out / "nodes.csv")
+    assert list(table.columns) == list(THREE_PHASE_SIMULATION_COLUMNS)
+    assert table[["step", "bus", "phase"]].astype(str).equals(
+        nodes[["step", "bus", "phase"]].astype(str))
+    p = table["violation_probability"].to_numpy()
+    assert np.allclose(table["violation_probability_se"], np.sqrt(p * (1 - p) / 40))
+    assert (p >= table["v_low_probability"] - 1e-15).all()
+    assert (p >= table["vuf_probability"] - 1e-15).all()
+    source = nodes["v_min_pu"].isna()
+    assert (table.loc[source, "violation_probability"] == 0).all()
+    summary = json.loads((out / "simulation.json").read_text())
+    assert summary["three_phase"] and summary["max_violation_phase"] in (1, 2, 3)
+    again = run("simulate", str(out), "--runs", "40", "--seed", "3", "--quiet")
+    assert again.exit_code == 0
+    assert pd.read_csv(out / "simulation.csv").equals(table)
+
+
+def test_a_large_fleet_approaches_the_plan(solved):
+    """With many devices per planned device the realised voltages tend to the plan's: the
+    mean over 4 runs of fleets of 1e5 devices each within 2e-3 pu of nodes.csv (the
+    fleets' relative spread is about 1e-3 of the ensembles' draw)."""
+    _, out = solved
+    (schedule,) = read_schedules(out)
+    simulation = simulate_schedule(schedule, runs=4, seed=11,
+                                   n_devices={e.name: 100_000 for e in schedule.ensembles})
+    v = pd.read_csv(out / "nodes.csv")["v_pu"].to_numpy().reshape(schedule.n_steps, -1)
+    assert np.abs(np.nanmean(simulation.v_pu, axis=0) - v).max() < 2e-3
+
+
+def test_operate_on_three_phases_exits_2(solved):
+    path, _ = solved
+    result = run("operate", str(path), "--out", str(path.parent / "operation"), "--quiet")
+    assert result.exit_code == EXIT_BAD_INPUT, result.output
+    assert "three-phase feeder" in result.output and "hybrid simulate" in result.output
+    assert "Traceback" not in result.output
+    assert not (path.parent / "operation").exists()
+
+
+def test_decomposed_scheduler_on_three_phases_exits_2_naming_the_key(solved):
+    """``[solver.decomposed] scheduler`` is refused before solving on a three-phase case."""
+    path, _ = solved
+    out = path.parent / "dask"
+    for command in (["check", str(path)], ["solve", str(path), "--out", str(out), "--quiet"]):
+        result = run(*command, "--set", "solver.decomposed.scheduler=local")
+        assert result.exit_code == EXIT_BAD_INPUT, result.output
+        assert "case.toml" in result.output and "solver.decomposed.scheduler" in result.output
+    assert not out.exists()
+
+
+def test_network_scheduler_options_leave_a_three_phase_case_alone(solved):
+    """A three-phase case is one feeder: ``--scheduler`` and ``--workers`` (which spread
+    independent feeders) change nothing and reach no scheduler (the address is unreachable)."""
+    path, out = solved
+    again = path.parent / "workers"
+    result = run("solve", str(path), "--out", str(again), "--quiet", "--no-figures",
+                 "--workers", "2", "--scheduler", "tcp://127.0.0.1:9")
+    assert result.exit_code == 0, result.output
+    a = json.loads((out / "summary.json").read_text())
+    b = json.loads((again / "summary.json").read_text())
+    assert abs(a["objective"] - b["objective"]) <= 1e-9 * abs(a["objective"])
+
+
+INFEASIBLE = {
+    "v_min": ({"v_min_pu": 0.99}, "node", "pu"),
+    "vuf_max": ({"limits.vuf_max": 0.002}, "bus", ""),
+}
+"""IEEE 13's limits that no schedule meets: its far end sits at 0.95-0.96 pu on phase c with
+every device off, and its unbalance factor reaches 1.8 % at 675 (measured: 0.950 pu at 611.c,
+VUF 0.0187 at 675 in the least-violation point)."""
+
+
+@pytest.mark.parametrize("limit", sorted(INFEASIBLE))
+def test_infeasible_three_phase_problem_is_diagnosed(limit, tmp_path):
+    """Under ``auto`` an unreachable voltage or unbalance limit ends ``infeasible`` with a
+    diagnosis naming the bus, the phase (1-3 for a node, 0 for a bus's unbalance), the step
+    and the shortfall, through :func:`solve_hybrid` and through ``hybrid solve`` (exit 3)."""
+    overrides, element, unit = INFEASIBLE[limit]
+    path = _write(tmp_path, CASE)
+    case = load_case(path)
+    result = solve_hybrid(case.problem(overrides), case.options(overrides))
+    assert result.status is SolveStatus.INFEASIBLE
+    table = result.diagnosis.table
+    rows = table[table["limit"] == limit]
+    assert len(rows) > 0 and (rows["element"] == element).all()
+    assert (rows["shortfall"] > 1e-4).any() and (rows["shortfall"] >= 0).all()
+    assert (rows["unit"] == unit).all()
+    phases = set(rows["phase"])
+    assert phases <= ({1, 2, 3} if limit == "v_min" else {0})
+    worst = rows.loc[rows["shortfall"].idxmax()]
+    if limit == "v_min":
+        assert (worst["bus"], worst["phase"]) == ("611", 3)
+        assert np.isclose(worst["shortfall"], 0.99 - worst["reachable_value"], atol=1e-9)
+    else:
+        assert np.isclose(worst["shortfall"], worst["reachable_value"] - 0.002, atol=1e-9)
+    out = tmp_path / "out"
+    sets = [item for key, value in overrides.items() for item in ("--set", f"{key}={value}")]
+    cli = run("solve", str(path), "--out", str(out), "--quiet", "--no-figures", *sets)
+    assert cli.exit_code == EXIT_INFEASIBLE, cli.output
+    assert f"bus {worst['bus']}" in cli.output
+    if limit == "v_min":
+        assert "phase 3" in cli.output
+    written = pd.read_csv(out / "diagnosis.csv", dtype={"bus": str})
+    assert list(written.columns[:6]) == ["limit", "element", "index", "bus", "phase", "step"]
+    assert not (out / "signal.json").exists() and not (out / "problem.json").exists()
