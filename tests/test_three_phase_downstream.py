@@ -52,9 +52,19 @@ def solved(tmp_path_factory):
     root = tmp_path_factory.mktemp("three-phase-simulate")
     path = _write(root)
     out = root / "out"
-    result = run("solve", str(path), "--out", str(out), "--quiet", "--no-figures")
+    result = run("solve", str(path), "--out", str(out), "--quiet")
     assert result.exit_code == 0, result.output
     return path, out
+
+
+def test_figures_per_phase_in_the_report(solved):
+    """The voltage and the DLMP heat maps per phase and the unbalance factor over the day are
+    drawn and embedded in report.html."""
+    _, out = solved
+    page = (out / "report.html").read_text()
+    for name in ("voltage_heatmap.png", "dlmp_heatmap.png", "unbalance.png"):
+        assert (out / name).stat().st_size > 10_000, name
+        assert name in page, name
 
 
 def _digests(folder):

@@ -1,5 +1,5 @@
 """The PNG figures of a three-phase result: a voltage heat map per phase, the unbalance factor
-over the day, the import and the ensembles' draw (the balanced figures of
+over the day, the DLMP per phase, the import and the ensembles' draw (the balanced figures of
 :mod:`hybrid.export.figures` that read the result alone).
 
 Rows of the heat maps are the buses that have the phase, in the feeder's node order; the
@@ -13,6 +13,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Patch
 
 from hybrid.export.figures import (
+    DLMP_CMAP,
     VOLTAGE_CMAP,
     _figure,
     _hatch_cells,
@@ -29,6 +30,7 @@ from hybrid.results.three_phase import ThreePhaseHybridResult
 THREE_PHASE_FIGURES = {
     "voltage": "voltage_heatmap.png",
     "unbalance": "unbalance.png",
+    "dlmp": "dlmp_heatmap.png",
     "substation": "substation.png",
     "devices": "devices.png",
 }
@@ -101,14 +103,57 @@ def unbalance_figure(result: ThreePhaseHybridResult) -> Figure:
     return figure
 
 
+def dlmp_by_phase_figure(result: ThreePhaseHybridResult) -> Figure:
+    """The DLMP per node (rows: the buses with that phase, the source's nodes left out) and
+    step, one panel per phase on one colour scale, money per MWh; the title gives the largest
+    premium over the source bus's DLMP and where."""
+    dlmp = np.asarray(result.dlmp_per_mwh, float)
+    limited = result.limited
+    phases = result.phase_numbers
+    shown = dlmp[:, limited]
+    finite = shown[np.isfinite(shown)]
+    low, high = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    source = np.nanmean(dlmp[:, ~limited], axis=1) if (~limited).any() else np.zeros(len(dlmp))
+    premium = np.where(limited[None, :], dlmp - source[:, None], np.nan)
+    x_edges = _hours(result)
+    figure = _figure(14.0, 5.8)
+    axes = figure.subplots(1, 3, sharex=True)
+    mesh = None
+    for ax, phase in zip(axes, (1, 2, 3), strict=True):
+        nodes = np.flatnonzero(limited & (phases == phase))
+        values = dlmp[:, nodes].T
+        mesh = ax.pcolormesh(x_edges, np.arange(nodes.size + 1), values, cmap=DLMP_CMAP,
+                             vmin=low, vmax=max(high, low + 1e-6), shading="flat")
+        every = max(1, int(np.ceil(nodes.size / MAX_ROW_TICKS)))
+        rows = np.arange(0, nodes.size, every)
+        ax.set_yticks(rows + 0.5, [str(result.bus_indices[nodes[r]]) for r in rows],
+                      fontsize=6 if rows.size > 20 else 8)
+        ax.set_ylim(nodes.size, 0)
+        top = f", highest {np.nanmax(values):.2f}" if values.size else ""
+        ax.set_title(f"phase {'abc'[phase - 1]} ({nodes.size} buses{top})", fontsize=9)
+        _time_axis(ax, result)
+    axes[0].set_ylabel("bus (feeder order)")
+    figure.colorbar(mesh, ax=axes, label="DLMP (money/MWh)")
+    where = ""
+    if np.isfinite(premium).any():
+        t, k = np.unravel_index(int(np.nanargmax(premium)), premium.shape)
+        bus, phase = result.feeder.bus_phases[k]
+        where = (f"; largest premium over the source {premium[t, k]:.2f} money/MWh at bus "
+                 f"{bus} phase {'abc'[phase - 1]}, step {t + 1}")
+    figure.suptitle(_title(result, f"distribution locational marginal price per phase{where}"),
+                    fontsize=10)
+    return figure
+
+
 def three_phase_figures(result: ThreePhaseHybridResult) -> dict[str, Figure]:
     """Every figure of :data:`THREE_PHASE_FIGURES`."""
     return {"voltage": voltage_by_phase_figure(result), "unbalance": unbalance_figure(result),
+            "dlmp": dlmp_by_phase_figure(result),
             "substation": substation_figure(result), "devices": devices_figure(result)}
 
 
-__all__ = ["THREE_PHASE_FIGURES", "Patch", "three_phase_figures", "unbalance_figure",
-           "voltage_by_phase_figure"]
+__all__ = ["THREE_PHASE_FIGURES", "Patch", "dlmp_by_phase_figure", "three_phase_figures",
+           "unbalance_figure", "voltage_by_phase_figure"]
 
 
 @make_figures.register(ThreePhaseHybridResult)
