@@ -77,8 +77,8 @@ def solve_three_phase(problem: ThreePhaseProblem, options: HybridOptions | None 
     ``solver_stats["regime_rounds"]`` says how many solves it took."""
     result = solve_verified(problem, options, extra, progress)
     rounds = 1
-    while (rounds < MAX_REGIME_ROUNDS and result.solved and "load_band" in result.checks
-           and not result.checks["load_band"].passed):
+    while (rounds < MAX_REGIME_ROUNDS and result.solved
+           and not result.network.checks()["load_band"].passed):  # verified or not
         regime = load_regime(problem.feeder.loads, entry_voltages_pu(
             problem.feeder, problem.feeder.loads, result.network.v))
         problem = dataclasses.replace(problem, load_regime=regime)

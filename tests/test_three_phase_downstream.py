@@ -158,13 +158,37 @@ def test_a_large_fleet_approaches_the_plan(solved):
     assert np.abs(np.nanmean(simulation.v_pu, axis=0) - v).max() < 2e-3
 
 
-def test_operate_on_three_phases_exits_2(solved):
-    path, _ = solved
-    result = run("operate", str(path), "--out", str(path.parent / "operation"), "--quiet")
-    assert result.exit_code == EXIT_BAD_INPUT, result.output
-    assert "three-phase feeder" in result.output and "hybrid simulate" in result.output
+def test_operate_on_three_phases(solved):
+    """``hybrid operate`` of a three-phase case: operation.csv per run, loop, step, bus and
+    phase; the open loop's planned network is the day's plan (nodes.csv, 1e-8 pu: the same
+    decomposed solve, read back alike); a re-solve that fails falls back (exit 4) and the
+    folder is written either way."""
+    path, out = solved
+    folder = path.parent / "operation"
+    result = run("operate", str(path), "--out", str(folder), "--seed", "1", "--quiet")
+    assert result.exit_code in (0, 3, 4), result.output
     assert "Traceback" not in result.output
-    assert not (path.parent / "operation").exists()
+    table = pd.read_csv(folder / "operation.csv", dtype={"bus": str})
+    nodes = pd.read_csv(out / "nodes.csv", dtype={"bus": str})
+    assert list(table.columns[:5]) == ["run", "loop", "step", "bus", "phase"]
+    assert len(table) == 2 * len(nodes)
+    planned = table[table["loop"] == "open"].reset_index(drop=True)
+    assert planned[["step", "bus", "phase"]].equals(nodes[["step", "bus", "phase"]])
+    assert np.abs(planned["planned_v_pu"] - nodes["v_pu"]).max() < 1e-8
+    source = nodes["v_min_pu"].isna()
+    assert not table.loc[np.tile(source.to_numpy(), 2), "v_violation"].any()
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["plan_status"] == "optimal" and summary["runs"] == 1
+    assert (folder / "operation.png").stat().st_size > 10_000
+
+
+def test_operate_forecast_errors_on_three_phases_exit_2(solved):
+    path, _ = solved
+    folder = path.parent / "operation-errors"
+    result = run("operate", str(path), "--out", str(folder), "--load-error", "0.05", "--quiet")
+    assert result.exit_code == EXIT_BAD_INPUT, result.output
+    assert "three-phase" in result.output and "Traceback" not in result.output
+    assert not folder.exists()
 
 
 def test_decomposed_scheduler_on_three_phases_exits_2_naming_the_key(solved):
@@ -233,3 +257,21 @@ def test_infeasible_three_phase_problem_is_diagnosed(limit, tmp_path):
     written = pd.read_csv(out / "diagnosis.csv", dtype={"bus": str})
     assert list(written.columns[:6]) == ["limit", "element", "index", "bus", "phase", "step"]
     assert not (out / "signal.json").exists() and not (out / "problem.json").exists()
+
+
+def test_switching_loads_are_resolved_without_verification(solved):
+    """``solve_hybrid`` re-solves while a switching load ends outside its modelled regime also
+    with ``verify = False`` (as operate's plans and re-solves are): the same regime rounds and
+    objective (1e-9 relative) as the verified solve. On this case the first solve leaves a
+    load outside its band (two rounds)."""
+    import dataclasses
+
+    path, _ = solved
+    case = load_case(path)
+    problem, options = case.problem(), case.options()
+    checked = solve_hybrid(problem, options)
+    unchecked = solve_hybrid(problem, dataclasses.replace(options, verify=False))
+    assert checked.solver_stats["regime_rounds"] == 2
+    assert unchecked.solver_stats["regime_rounds"] == checked.solver_stats["regime_rounds"]
+    assert abs(unchecked.objective - checked.objective) <= 1e-9 * abs(checked.objective)
+    assert unchecked.network.checks()["load_band"].passed

@@ -255,15 +255,24 @@ class ThreePhaseSimulation(Simulation):
 def realised_flow(schedule: ThreePhaseSchedule, entry_p_mw: np.ndarray,
                   entry_q_mvar: np.ndarray) -> dict[str, np.ndarray]:
     """The three-phase power flow of every step of ``(S, E)`` ensemble entry powers at the
-    schedule's base loads of the same steps (``S = runs * T``, run-major): ``v_pu`` ``(S, K)``,
-    ``i_a`` ``(S, M)``, ``vuf`` ``(S, U)``, ``p_head_mw`` ``(S,)`` (NaN where a step does not
-    converge), ``failed`` ``(S,)`` and ``vuf_buses``."""
-    feeder = schedule.feeder
-    newton = ThreePhaseNewton(feeder, schedule.entries.loads)
+    schedule's base loads of the same steps (``S = runs * T``, run-major): :func:`entry_flow`."""
+    repeats = entry_p_mw.shape[0] // schedule.n_steps
+    return entry_flow(schedule.feeder, schedule.entries.loads,
+                      np.tile(schedule.base_p_mw, (repeats, 1)),
+                      np.tile(schedule.base_q_mvar, (repeats, 1)), entry_p_mw, entry_q_mvar)
+
+
+def entry_flow(feeder: ThreePhaseFeeder, entries: PhaseLoads, base_p_mw: np.ndarray,
+               base_q_mvar: np.ndarray, entry_p_mw: np.ndarray, entry_q_mvar: np.ndarray
+               ) -> dict[str, np.ndarray]:
+    """The three-phase power flow of ``S`` steps: the feeder's own load entries at their
+    nominal powers ``base_p_mw``, ``base_q_mvar`` ``(S, m)`` (each in its own model), the extra
+    constant-power ``entries`` at ``entry_p_mw``, ``entry_q_mvar`` ``(S, E)``. Returns
+    ``v_pu`` ``(S, K)``, ``i_a`` ``(S, M)`` (conductor current magnitudes), ``vuf`` ``(S, U)``
+    (every bus with three phases, ``vuf_buses``), ``p_head_mw`` ``(S,)`` (NaN where a step
+    does not converge) and ``failed`` ``(S,)``."""
+    newton = ThreePhaseNewton(feeder, entries)
     n_steps = entry_p_mw.shape[0]
-    T = schedule.n_steps
-    base_p = np.tile(schedule.base_p_mw, (n_steps // T, 1))
-    base_q = np.tile(schedule.base_q_mvar, (n_steps // T, 1))
     chunk = max(1, int(NEWTON_CHUNK_VALUES // (36 * max(1, feeder.n_buses))))
     out = {"v_pu": np.full((n_steps, feeder.n_nodes), np.nan),
            "i_a": np.full((n_steps, len(feeder.branch_phases)), np.nan),
@@ -271,7 +280,7 @@ def realised_flow(schedule: ThreePhaseSchedule, entry_p_mw: np.ndarray,
            "p_head_mw": np.full(n_steps, np.nan), "failed": np.zeros(n_steps, dtype=bool)}
     for first in range(0, n_steps, chunk):
         _solve_steps(newton, np.arange(first, min(n_steps, first + chunk)),
-                     (base_p, base_q, entry_p_mw, entry_q_mvar), out)
+                     (base_p_mw, base_q_mvar, entry_p_mw, entry_q_mvar), out)
     out["vuf_buses"] = newton.vuf_buses
     return out
 

@@ -39,6 +39,9 @@ def operation_figure(operation: Operation, results: list | None = None) -> Figur
     problem = operation.problem
     results = outcomes(operation) if results is None else results
     pair = results[0]
+    limited = getattr(pair["open"][1], "limited", None)  # a three-phase feeder's limited nodes
+    if limited is None:
+        limited = np.arange(1, problem.feeder.n_buses)
     hours = problem.start_hour + (np.arange(problem.n_steps) + 0.5) * problem.step_hours
     figure = Figure(figsize=(9, 8), layout="constrained")
     FigureCanvasAgg(figure)
@@ -46,12 +49,12 @@ def operation_figure(operation: Operation, results: list | None = None) -> Figur
     top.plot(hours, pair["open"][0].p_head_mw, color="0.4", lw=2, label="plan (mean field)")
     for name, color in (("open", "tab:orange"), ("closed", "tab:blue")):
         top.plot(hours, pair[name][1].p_head_mw, color=color, lw=1, label=f"{name} loop")
-        middle.plot(hours, np.nanmin(pair[name][1].v_pu[:, 1:], axis=1), color=color, lw=1,
-                    label=f"{name} loop")
+        middle.plot(hours, np.nanmin(pair[name][1].v_pu[:, limited], axis=1), color=color,
+                    lw=1, label=f"{name} loop")
     if problem.mode == "demand_response":
         top.plot(hours, problem.request_mw, "k.", ms=5, label="request")
-    middle.axhline(float(np.min(problem.v_min_pu[1:])), color="tab:red", ls="--", lw=1,
-                   label="v_min")
+    middle.axhline(float(np.min(np.asarray(problem.v_min_pu)[limited])), color="tab:red",
+                   ls="--", lw=1, label="v_min")
     bottom.plot(hours, operation.runs[0]["closed"].seconds, "o", ms=3, color="tab:blue")
     fallback = operation.runs[0]["closed"].fallback
     if fallback.any():

@@ -5,19 +5,21 @@ and transition ``k`` is the next to broadcast) the problem left to solve is step
 every time-varying input: prices, base loads, the request, a time-varying natural chain
 ``pbar[k:]``, per-step welfare weights ``gamma[k:]`` and voltage margins ``v_margin_pu[k:]``,
 with the ensembles starting from the
-measured distribution instead of their planned one.
+measured distribution instead of their planned one. A three-phase problem keeps its feeder,
+limits and ensembles' phases, and the switching loads' regimes of the remaining steps.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 
 import numpy as np
 
 from hybrid.ensemble import Ensemble
 from hybrid.errors import InputError
 from hybrid.problem import BusEnsemble, HybridProblem
-from hybrid.problem.three_phase import ThreePhaseProblem
+from hybrid.problem.three_phase import PhaseEnsemble, ThreePhaseProblem
 
 
 def remaining_problem(problem: HybridProblem, first: int,
@@ -34,11 +36,6 @@ def remaining_problem(problem: HybridProblem, first: int,
     T = problem.n_steps
     if not (0 <= first < T):
         raise InputError(f"first: expected a step in 0..{T - 1}, got {first}")
-    if isinstance(problem, ThreePhaseProblem):
-        raise InputError(f"operate: {problem.name!r} is on a three-phase feeder "
-                         f"({problem.feeder.name!r}); the receding horizon re-solves balanced "
-                         "feeders only. Solve the day (hybrid solve) and simulate its schedule "
-                         "on the phases (hybrid simulate RESULT_DIR)")
     if problem.devices:
         raise InputError("operate: only Markov ensembles can be operated step by step; the "
                          f"problem also has devices {[d.name for d in problem.devices]}")
@@ -59,6 +56,14 @@ def remaining_problem(problem: HybridProblem, first: int,
         request = request[steps]
         if np.isnan(request).all():
             mode, price, request, penalty = "price", np.zeros_like(price), None, None
+    if isinstance(problem, ThreePhaseProblem):
+        regime = problem.load_regime
+        return replace(
+            problem, ensembles=ensembles, price_per_mwh=price,
+            base_p_mw=problem.base_p_mw[steps], base_q_mvar=problem.base_q_mvar[steps],
+            mode=mode, request_mw=request, deviation_penalty_per_mwh=penalty,
+            start_hour=(problem.start_hour + first * problem.step_hours) % 24.0,
+            load_regime=None if regime is None else regime[steps])
     return HybridProblem(
         feeder=problem.feeder, ensembles=ensembles, step_minutes=problem.step_minutes,
         price_per_mwh=price, base_p_mw=problem.base_p_mw[steps],
@@ -80,6 +85,8 @@ def _remaining_ensemble(item: BusEnsemble, first: int, initial: np.ndarray) -> B
     gamma = np.asarray(item.gamma, dtype=float)
     if gamma.ndim >= 2:  # (T, S) or (T, S, S): per step
         gamma = gamma[first:]
+    if isinstance(item, PhaseEnsemble):  # keeps its phase
+        return replace(item, ensemble=remaining, gamma=gamma if gamma.ndim else item.gamma)
     return BusEnsemble(name=item.name, bus=item.bus, ensemble=remaining,
                        n_devices=item.n_devices, power_factor=item.power_factor,
                        welfare_weight_per_nat=item.welfare_weight_per_nat,

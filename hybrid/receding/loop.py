@@ -49,6 +49,7 @@ from hybrid.forecast import ForecastError
 from hybrid.operation.fleet import step_fleet
 from hybrid.options import HybridOptions
 from hybrid.problem import KW_PER_MW, HybridProblem
+from hybrid.problem.three_phase import ThreePhaseProblem
 from hybrid.receding.horizon import remaining_problem, shift_multipliers
 from hybrid.receding.plan import Plan, solve_plan
 from hybrid.status import SolveStatus
@@ -72,7 +73,8 @@ class LoopRun:
     planned_ensemble_p_mw:
         ``(T, C)`` the draw the broadcast plan expected for that step, MW.
     planned_base_p_mw, planned_base_q_mvar:
-        ``(T, n)`` the base load that plan expected for that step (its forecast).
+        ``(T, n)`` the base load that plan expected for that step (its forecast); on a
+        three-phase feeder ``(T, m)`` per load entry.
     planned_price_per_mwh:
         ``(T,)`` the price that plan expected for that step.
     statuses:
@@ -202,6 +204,9 @@ def operate(problem: HybridProblem, options: HybridOptions | None = None, *,
     options = HybridOptions() if options is None else options
     settings = OperationSettings(**settings)
     forecast = problem.forecast if settings.forecast is None else settings.forecast
+    if forecast is not None and isinstance(problem, ThreePhaseProblem):
+        raise InputError("forecast: a three-phase problem is operated with perfect forecasts "
+                         "(--load-error and --price-error 0); it has no forecast-error model")
     remaining_problem(problem, 0)  # rejects what cannot be operated before solving anything
     sizes = fleet_sizes(problem, settings.fleet_scale)
     plan = solve_plan(problem, options, settings.method)
@@ -289,7 +294,7 @@ class _Recorder:
     """The arrays of one loop, filled step by step."""
 
     def __init__(self, name: str, problem: HybridProblem, initial: list[np.ndarray]):
-        T, n = problem.n_steps, problem.feeder.n_buses
+        T, n = problem.base_p_mw.shape  # buses, or a three-phase feeder's load entries
         self.problem = problem
         self.name = name
         self.transitions = [np.empty((T, e.ensemble.n_states, e.ensemble.n_states))

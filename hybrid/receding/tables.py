@@ -1,12 +1,14 @@
-"""An operation as tables: per run, loop, step and bus what was planned and what happened
-(``operation.csv``), per step the import and its cost (``import.csv``), and the summary of
-closed against open loop (``summary.json``); columns in ``docs/outputs.md``."""
+"""An operation as tables: per run, loop, step and bus (on a three-phase feeder per node: bus
+and phase) what was planned and what happened (``operation.csv``), per step the import and its
+cost (``import.csv``), and the summary of closed against open loop (``summary.json``); columns
+in ``docs/outputs.md``."""
 
 from __future__ import annotations
 
 import numpy as np
 import pandas as pd
 
+from hybrid.problem.three_phase import ThreePhaseProblem
 from hybrid.receding.loop import Operation
 from hybrid.receding.outcome import LoopOutcome, outcome_of
 
@@ -24,16 +26,26 @@ def operation_table(operation: Operation, results: list | None = None) -> pd.Dat
     """One row per run, loop, step (1-based) and bus (pandapower index)."""
     problem = operation.problem
     results = outcomes(operation) if results is None else results
-    T, n = problem.n_steps, problem.feeder.n_buses
-    buses = np.asarray(problem.feeder.buses)
+    T = problem.n_steps
+    three_phase = isinstance(problem, ThreePhaseProblem)
+    if three_phase:  # one row per node: bus (name) and phase
+        elements = {"bus": np.array([b for b, _ in problem.feeder.bus_phases], dtype=object),
+                    "phase": np.array([p for _, p in problem.feeder.bus_phases], dtype=int)}
+    else:
+        elements = {"bus": np.asarray(problem.feeder.buses)}
+    n = elements["bus"].size
     frames = []
     for r, (run, pair) in enumerate(zip(operation.runs, results, strict=True)):
         for name in LOOPS:
             loop, (planned, realised) = run[name], pair[name]
-            i_miss = np.hstack([np.zeros((T, 1)), realised.i_violation_pu])
+            if three_phase:
+                i_miss = np.maximum(realised.i_violation_at_nodes,
+                                    _vuf_at_nodes(problem, realised))
+            else:
+                i_miss = np.hstack([np.zeros((T, 1)), realised.i_violation_pu])
             frames.append(pd.DataFrame({
                 "run": r, "loop": name, "step": np.repeat(np.arange(1, T + 1), n),
-                "bus": np.tile(buses, T),
+                **{key: np.tile(values, T) for key, values in elements.items()},
                 "planned_p_mw": planned.p_mw.ravel(), "realised_p_mw": realised.p_mw.ravel(),
                 "planned_v_pu": planned.v_pu.ravel(), "realised_v_pu": realised.v_pu.ravel(),
                 "v_violation": (realised.v_violation_pu > 0).ravel(),
@@ -44,6 +56,15 @@ def operation_table(operation: Operation, results: list | None = None) -> pd.Dat
                 "fallback": np.repeat(loop.fallback, n),
             }))
     return pd.concat(frames, ignore_index=True)
+
+
+def _vuf_at_nodes(problem: ThreePhaseProblem, outcome) -> np.ndarray:
+    """``(T, K)`` by how much each node's bus exceeds ``vuf_max``."""
+    out = np.zeros_like(outcome.v_pu)
+    for u, bus in enumerate(outcome.vuf_bus_names):
+        for phase in (1, 2, 3):
+            out[:, problem.feeder.node(bus, phase)] = outcome.vuf_violation[:, u]
+    return out
 
 
 def import_table(operation: Operation, results: list | None = None) -> pd.DataFrame:
