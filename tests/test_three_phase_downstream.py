@@ -275,3 +275,21 @@ def test_switching_loads_are_resolved_without_verification(solved):
     assert unchecked.solver_stats["regime_rounds"] == checked.solver_stats["regime_rounds"]
     assert abs(unchecked.objective - checked.objective) <= 1e-9 * abs(checked.objective)
     assert unchecked.network.checks()["load_band"].passed
+
+
+@pytest.mark.slow
+def test_three_phase_problems_solve_on_a_local_dask_cluster(solved):
+    """``solve_all`` (``hybrid study``'s way) ships three-phase problems to Dask workers: two
+    variants on a local cluster of two processes give the objectives of the solves in this
+    process (1e-9 relative)."""
+    from hybrid.solve import solve_all
+
+    path, _ = solved
+    case = load_case(path)
+    jobs = [(case.problem(over), case.options(over))
+            for over in ({"v_min_pu": 0.94}, {"v_max_pu": 1.06})]
+    remote = solve_all(jobs, n_workers=2)
+    for (problem, options), result in zip(jobs, remote, strict=True):
+        here = solve_hybrid(problem, options)
+        assert result.status is here.status and result.ok
+        assert abs(result.objective - here.objective) <= 1e-9 * abs(here.objective)
