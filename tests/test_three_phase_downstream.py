@@ -141,6 +141,10 @@ def test_simulate_writes_rows_per_bus_and_phase(solved):
     assert (table.loc[source, "violation_probability"] == 0).all()
     summary = json.loads((out / "simulation.json").read_text())
     assert summary["three_phase"] and summary["max_violation_phase"] in (1, 2, 3)
+    ensembles = pd.read_csv(out / "ensembles.csv").drop_duplicates("ensemble")
+    assert summary["ensemble_phases"] == dict(zip(ensembles["ensemble"], ensembles["phase"],
+                                                  strict=True))
+    assert set(summary["n_devices"]) == set(summary["ensemble_phases"])
     again = run("simulate", str(out), "--runs", "40", "--seed", "3", "--quiet")
     assert again.exit_code == 0
     assert pd.read_csv(out / "simulation.csv").equals(table)

@@ -243,10 +243,12 @@ class ThreePhaseSimulation(Simulation):
 
     def summary(self) -> dict:
         """:meth:`Simulation.summary` with the node (bus and phase) of the largest violation
-        probability and the unbalance: ``largest_vuf`` (over runs, steps and three-phase
-        buses) and ``vuf_max``."""
+        probability, each fleet's phase connection (``ensemble_phases``) and the unbalance:
+        ``largest_vuf`` (over runs, steps and three-phase buses) and ``vuf_max``."""
         out = super().summary()
         out.update(three_phase=True, vuf_max=self.schedule.vuf_max,
+                   ensemble_phases={e.name: phase for e, phase in zip(
+                       self.schedule.ensembles, self.schedule.phases, strict=True)},
                    largest_vuf=float(np.nanmax(self.vuf, initial=0.0)),
                    node_steps_above_5_percent=out["bus_steps_above_5_percent"])
         return out
