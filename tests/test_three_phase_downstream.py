@@ -29,6 +29,7 @@ from hybrid.operation.simulate import simulate_schedule
 from hybrid.operation.three_phase import (
     THREE_PHASE_SIMULATION_COLUMNS,
     ThreePhaseSchedule,
+    conductor_nodes,
     realised_flow,
 )
 from hybrid.solve import solve_hybrid
@@ -90,6 +91,19 @@ def test_feeder_round_trip_gives_the_same_power_flow(name):
     a, b = power_flow_3ph(feeder), power_flow_3ph(again)
     assert again.bus_phases == feeder.bus_phases and again.taps == feeder.taps
     assert np.array_equal(a.v, b.v) and np.array_equal(a.i_branch, b.i_branch)
+
+
+@pytest.mark.parametrize("name", ["ieee13", "ieee123"])
+def test_every_node_but_the_source_is_fed_by_one_conductor(name):
+    """The conductor feeding a node (where a simulation counts a current violation) is the
+    one of its phase on the branch that ends at its bus away from the source: on a radial
+    feeder exactly one per node, none at the source."""
+    feeder = load_three_phase(name)
+    fed = conductor_nodes(feeder)
+    assert (fed >= 0).all() and len(set(fed.tolist())) == fed.size
+    assert set(fed.tolist()) == set(range(feeder.n_nodes)) - set(feeder.source_nodes.tolist())
+    for (element, phase), node in zip(feeder.branch_phases, fed, strict=True):
+        assert feeder.bus_phases[node][1] == phase, element
 
 
 def test_folder_rebuilds_the_planned_network(solved):

@@ -11,8 +11,9 @@ schedule's base loads in their own models, OpenDSS's switch to constant impedanc
 load's band included; it agrees with :func:`networks.threephase.power_flow_3ph` to rounding).
 
 A node-step (bus and phase) violates when its voltage magnitude is below ``v_min_pu`` or above
-``v_max_pu`` (the source's nodes are not limited), when a phase conductor feeding it (a
-branch's terminal-2 conductor of that phase) carries more than its enforced rating, or when its
+``v_max_pu`` (the source's nodes are not limited), when a phase conductor feeding it (of that
+phase, on the branch whose end farther from the source is its bus) carries more than its
+enforced rating, or when its
 bus's voltage unbalance factor exceeds ``vuf_max`` at a limited bus; a step whose flow does not
 converge violates at every limited node. No forecast errors on three phases (the problem has no
 forecast model).
@@ -40,6 +41,7 @@ from hybrid.results.three_phase import ThreePhaseHybridResult
 from networks.errors import PowerFlowError
 from networks.threephase.feeder import PhaseLoads, ThreePhaseFeeder
 from networks.threephase.newton import Loading, ThreePhaseNewton
+from networks.threephase.power_flow import tree_structure
 
 THREE_PHASE_SIMULATION_COLUMNS = (
     "step", "bus", "phase", *SIMULATION_COLUMNS[2:], "vuf_probability", "vuf_mean")
@@ -131,12 +133,21 @@ def ensemble_entries(loads: PhaseLoads, phases: tuple[str, ...]) -> EnsembleEntr
 
 
 def conductor_nodes(feeder: ThreePhaseFeeder) -> np.ndarray:
-    """``(M,)`` the node each phase conductor of ``feeder.branch_phases`` feeds: its branch's
-    terminal-2 node of the same phase (``-1`` where that bus lacks the phase)."""
+    """``(M,)`` the node each phase conductor of ``feeder.branch_phases`` feeds: the node of
+    the same phase at its branch's bus farther from the source (``-1`` where that bus lacks
+    the phase, or the branches form no tree)."""
+    structure = tree_structure(feeder)
+    depth = {}
+    if structure is not None:
+        bus_of_node, _slot, _parent, depths, _width = structure
+        depth = {bus: int(depths[bus_of_node[k]]) for k, (bus, _p) in
+                 enumerate(feeder.bus_phases)}
     out = []
     for element in feeder.branches:
         n = element.n_terminal
-        child = {int(p): int(k) for k, p in zip(element.nodes[n:], element.phases[n:],
+        first_is_far = depth.get(element.buses[0], 0) > depth.get(element.buses[1], 0)
+        side = slice(0, n) if first_is_far else slice(n, 2 * n)
+        child = {int(p): int(k) for k, p in zip(element.nodes[side], element.phases[side],
                                                 strict=True) if k >= 0}
         for c in range(n):
             if element.nodes[c] >= 0:
