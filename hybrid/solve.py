@@ -31,12 +31,19 @@ import time
 from collections.abc import Callable, Sequence
 from functools import singledispatch
 
+import numpy as np
+
 from hybrid.errors import InputError
 from hybrid.operation.risk import solve_risk_limited
 from hybrid.options import HybridOptions
 from hybrid.parallel import cluster_map, run_all
 from hybrid.problem import HybridProblem, NetworkProblem
-from hybrid.problem.three_phase import ThreePhaseProblem, entry_voltages_pu, load_regime
+from hybrid.problem.three_phase import (
+    ThreePhaseProblem,
+    entry_voltages_pu,
+    load_regime,
+    natural_regime,
+)
 from hybrid.results import HybridResult, NetworkResult, worst_status
 from hybrid.solver.backend import Progress, backend
 from hybrid.solver.chain import choose_method, current_limits_could_bind, solve_verified
@@ -74,7 +81,9 @@ def solve_three_phase(problem: ThreePhaseProblem, options: HybridOptions | None 
     """A three-phase problem through the solve chain, re-solved while a switching load entry
     (OpenDSS's models 1 and 5) ends on another side of its band than its regime assumed
     (the check ``load_band``), at most :data:`MAX_REGIME_ROUNDS` times;
-    ``solver_stats["regime_rounds"]`` says how many solves it took."""
+    ``solver_stats["regime_rounds"]`` says how many solves it took, and where the regimes
+    did not settle ``solver_stats["regime_unsettled"]`` the loads and steps
+    (:func:`unsettled_loads`)."""
     result = solve_verified(problem, options, extra, progress)
     rounds = 1
     while (rounds < MAX_REGIME_ROUNDS and result.solved
@@ -85,7 +94,22 @@ def solve_three_phase(problem: ThreePhaseProblem, options: HybridOptions | None 
         result = solve_verified(problem, options, extra, progress)
         rounds += 1
     result.solver_stats["regime_rounds"] = rounds
+    if result.solved and not result.network.checks()["load_band"].passed:
+        result.solver_stats["regime_unsettled"] = unsettled_loads(problem, result)
     return result
+
+
+def unsettled_loads(problem: ThreePhaseProblem, result: HybridResult, at_most: int = 20
+                    ) -> list[str]:
+    """``"<load> at step k"`` for the switching load entries (at most ``at_most``) whose voltage
+    at ``result`` sits on another side of their band than the regime they were modelled in
+    (``problem.load_regime``, else the natural consumption's): loads at a band's edge that
+    flip from round to round (docs/performance.md, IEEE 123)."""
+    loads = problem.feeder.loads
+    modelled = problem.load_regime if problem.load_regime is not None else natural_regime(problem)
+    actual = load_regime(loads, entry_voltages_pu(problem.feeder, loads, result.network.v))
+    return [f"{loads.names[e]} at step {t + 1}"
+            for t, e in np.argwhere(actual != modelled)[:at_most]]
 
 
 def solve_all(jobs: Sequence[tuple[HybridProblem, HybridOptions]], scheduler: str | None = None,

@@ -32,7 +32,8 @@ from hybrid.operation.three_phase import (
     conductor_nodes,
     realised_flow,
 )
-from hybrid.solve import solve_hybrid
+from hybrid.problem.three_phase import entry_voltages_pu, load_regime
+from hybrid.solve import solve_hybrid, unsettled_loads
 from hybrid.status import SolveStatus
 from networks.threephase import power_flow_3ph
 from networks.threephase.library import load_three_phase
@@ -293,6 +294,14 @@ def test_switching_loads_are_resolved_without_verification(solved):
     assert unchecked.solver_stats["regime_rounds"] == checked.solver_stats["regime_rounds"]
     assert abs(unchecked.objective - checked.objective) <= 1e-9 * abs(checked.objective)
     assert unchecked.network.checks()["load_band"].passed
+    assert "regime_unsettled" not in checked.solver_stats
+    # a regime that does not hold at the solution: those loads and steps are named
+    loads = problem.feeder.loads
+    switching = np.flatnonzero(loads.z_outside)
+    wrong = load_regime(loads, entry_voltages_pu(problem.feeder, loads, checked.network.v))
+    wrong[1, switching[0]] = 1 if wrong[1, switching[0]] == 0 else 0
+    named = unsettled_loads(dataclasses.replace(problem, load_regime=wrong), checked)
+    assert named == [f"{problem.feeder.loads.names[switching[0]]} at step 2"]
 
 
 @pytest.mark.slow
