@@ -15,6 +15,9 @@ from matplotlib.figure import Figure
 from hybrid.export.figures import _bus_axis, _figure, _time_axis
 from hybrid.operation.simulate import IMPORT_QUANTILES, Simulation
 
+MAX_HEIGHT_IN = 16.0
+"""The heat map's height is capped (inches): a row per node of the 907-bus European LV feeder
+in three phases would otherwise be 36,000 pixels tall."""
 FAN_BANDS = ((0, 4, 0.18), (1, 3, 0.35))
 """(lower, upper quantile index of IMPORT_QUANTILES, opacity): 5-95 % and 25-75 % bands."""
 
@@ -32,7 +35,7 @@ def violation_figure(simulations: Sequence[Simulation]) -> Figure:
     parts = [s.heatmap_rows() for s in simulations]
     rows = np.concatenate([values.T for values, _ in parts])
     buses = np.concatenate([labels for _, labels in parts])
-    figure = _figure(10, max(3.5, 0.12 * rows.shape[0] + 1.5))
+    figure = _figure(10, min(MAX_HEIGHT_IN, max(3.5, 0.12 * rows.shape[0] + 1.5)))
     ax = figure.add_subplot()
     mesh = ax.pcolormesh(_edges(first), np.arange(rows.shape[0] + 1), rows, cmap="magma_r",
                          vmin=0.0, vmax=max(0.05, float(rows.max())), shading="flat")
