@@ -4,6 +4,7 @@ phases, and the diagnosis of an infeasible three-phase problem (bus, phase, step
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 
@@ -33,7 +34,7 @@ from hybrid.operation.three_phase import (
     realised_flow,
 )
 from hybrid.problem.three_phase import entry_voltages_pu, load_regime
-from hybrid.solve import solve_hybrid, unsettled_loads
+from hybrid.solve import solve_all, solve_hybrid, unsettled_loads
 from hybrid.status import SolveStatus
 from networks.threephase import power_flow_3ph
 from networks.threephase.library import load_three_phase
@@ -283,8 +284,6 @@ def test_switching_loads_are_resolved_without_verification(solved):
     with ``verify = False`` (as operate's plans and re-solves are): the same regime rounds and
     objective (1e-9 relative) as the verified solve. On this case the first solve leaves a
     load outside its band (two rounds)."""
-    import dataclasses
-
     path, _ = solved
     case = load_case(path)
     problem, options = case.problem(), case.options()
@@ -309,8 +308,6 @@ def test_three_phase_problems_solve_on_a_local_dask_cluster(solved):
     """``solve_all`` (``hybrid study``'s way) ships three-phase problems to Dask workers: two
     variants on a local cluster of two processes give the objectives of the solves in this
     process (1e-9 relative)."""
-    from hybrid.solve import solve_all
-
     path, _ = solved
     case = load_case(path)
     jobs = [(case.problem(over), case.options(over))
