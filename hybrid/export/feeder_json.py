@@ -42,8 +42,11 @@ def decode_array(document: dict | None) -> np.ndarray | None:
     """The array of :func:`encode_array`."""
     if document is None:
         return None
-    if "real" in document:
-        return decode_array(document["real"]) + 1j * decode_array(document["imag"])
+    if "real" in document:  # parts set one by one: real + 1j * imag turns 1j * inf into nan
+        real, imag = decode_array(document["real"]), decode_array(document["imag"])
+        out = np.empty(real.shape, dtype=np.result_type(real.dtype, np.complex64))
+        out.real, out.imag = real, imag
+        return out
     data = [_NON_FINITE[x] if isinstance(x, str) else x for x in document["data"]]
     return np.array(data, dtype=np.dtype(document["dtype"])).reshape(document["shape"])
 
