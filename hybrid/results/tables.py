@@ -136,20 +136,30 @@ def substation_table(result: HybridResult, ensemble_p_mw: np.ndarray | None = No
 def state_table(result: HybridResult) -> pd.DataFrame:
     """Per ensemble, state and step ``0..T``: the share of its devices in the state
     (``probability``, ``rho[k, a]``) and the ensemble's ``bus``. Indexed by ``feeder``,
-    ``ensemble``, ``state``, ``step``."""
-    frames = []
-    for e in result.ensembles:
-        steps, n_states = e.rho.shape
-        index = pd.MultiIndex.from_arrays(
-            [np.full(steps * n_states, result.feeder.name, dtype=object),
-             np.full(steps * n_states, e.name, dtype=object),
-             np.tile(np.arange(n_states), steps), np.repeat(np.arange(steps), n_states)],
-            names=["feeder", "ensemble", "state", "step"])
-        frames.append(pd.DataFrame({"bus": bus_labels([e.bus])[0],
-                                    "probability": e.rho.ravel()}, index=index))
-    if frames:
-        return pd.concat(frames)
-    empty = pd.MultiIndex.from_arrays([[], [], [], []],
-                                      names=["feeder", "ensemble", "state", "step"])
-    return pd.DataFrame({"bus": pd.Series(dtype=int), "probability": pd.Series(dtype=float)},
-                        index=empty)
+    ``ensemble``, ``state``, ``step`` (ensemble by ensemble in the result's order, step-major
+    within one).
+
+    One index for all ensembles, built from its levels and codes: a 1,000-bus day has about
+    800,000 rows, and one ``MultiIndex.from_arrays`` per ensemble took 10 s of it."""
+    ensembles = list(result.ensembles)
+    names = ["feeder", "ensemble", "state", "step"]
+    if not ensembles:
+        empty = pd.MultiIndex.from_arrays([[], [], [], []], names=names)
+        return pd.DataFrame({"bus": pd.Series(dtype=int),
+                             "probability": pd.Series(dtype=float)}, index=empty)
+    shapes = [e.rho.shape for e in ensembles]
+    sizes = np.array([steps * n_states for steps, n_states in shapes])
+    n_states_max = max(n_states for _, n_states in shapes)
+    steps_max = max(steps for steps, _ in shapes)
+    labels = pd.unique(np.array([e.name for e in ensembles], dtype=object))
+    ensemble_code = pd.Index(labels).get_indexer([e.name for e in ensembles])
+    index = pd.MultiIndex(
+        levels=[[result.feeder.name], labels, np.arange(n_states_max), np.arange(steps_max)],
+        codes=[np.zeros(sizes.sum(), dtype=np.intp), np.repeat(ensemble_code, sizes),
+               np.concatenate([np.tile(np.arange(n_states), steps) for steps, n_states in shapes]),
+               np.concatenate([np.repeat(np.arange(steps), n_states)
+                               for steps, n_states in shapes])],
+        names=names, verify_integrity=False)
+    return pd.DataFrame({"bus": np.repeat(bus_labels([e.bus for e in ensembles]), sizes),
+                         "probability": np.concatenate([e.rho.ravel() for e in ensembles])},
+                        index=index)
