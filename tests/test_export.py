@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 from hybrid.errors import InputError
 from hybrid.export import figures as export_figures
 from hybrid.export import read_signal_json, write_results, writer
+from hybrid.export import signal as export_signal
 from hybrid.export.figures import FIGURE_FILES, default_state_buses, tree_layout
 from hybrid.export.signal import PARQUET_COLUMNS, signal_long_table
 from hybrid.export.tables import NODE_COLUMNS, json_ready
@@ -422,6 +423,34 @@ def test_tree_layout_is_layered_and_collision_free(choices):
 def test_json_ready_is_strict_json(value):
     ready = json_ready(value)
     json.dumps(ready, allow_nan=False)  # raises on NaN/inf
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=0,
+                max_size=12),
+       st.sampled_from([(-1,), (2, -1), (-1, 1)]), st.sampled_from(["float64", "float32"]))
+def test_json_ready_of_an_array_equals_it_element_by_element(values, shape, dtype):
+    """Whole numeric arrays (the fast path) give the same JSON text as their ``tolist()``
+    taken element by element: numbers as Python's, NaN and infinities as ``None``."""
+    if len(values) % 2 and shape != (-1,):
+        values = values[:-1]
+    with np.errstate(over="ignore"):  # a float64 beyond float32's range becomes inf
+        array = np.asarray(values, dtype=dtype).reshape(shape)
+    expected = json_ready(array.tolist())
+    assert json.dumps(json_ready(array), allow_nan=False) == json.dumps(expected)
+    for integers in (array.astype(bool), np.arange(array.size, dtype=np.int16)):
+        assert json_ready(integers) == integers.tolist()
+
+
+def test_signal_of_arrays_writes_the_same_bytes(solved, tmp_path):
+    """``signal_document(..., arrays=True)`` (the matrices as numpy arrays, what the writer
+    uses) and the JSON-ready document write byte for byte the same ``signal.json``."""
+    _, result = solved
+    lists = export_signal.write_signal_json(export_signal.signal_document(result),
+                                            tmp_path / "lists.json")
+    arrays = export_signal.write_signal_json(
+        export_signal.signal_document(result, arrays=True), tmp_path / "arrays.json")
+    assert arrays.read_bytes() == lists.read_bytes()
 
 
 def test_signal_long_table_orders_and_labels_entries():

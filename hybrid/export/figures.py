@@ -179,8 +179,9 @@ def substation_figure(result: HybridResult) -> Figure:
         title = "substation import against the price"
     ax.set_xlim(edges[0], edges[-1])
     top = float(head.max())
-    if result.mode == "demand_response":
-        top = max(top, float(np.nanmax(np.asarray(result.request_mw, float))))
+    request = np.asarray(result.request_mw, float) if result.mode == "demand_response" else None
+    if request is not None and np.isfinite(request).any():  # a feeder of a request on a sum
+        top = max(top, float(np.nanmax(request)))  # has none of its own
     ax.set_ylim(0.0, 1.08 * top)
     _time_axis(ax, result)
     ax.set_ylabel("power (MW)")

@@ -131,13 +131,14 @@ def _network_data(result: NetworkResult, folder: Path, subs: list[Path],
     write_csv(network_table(result), folder / NETWORK_FILE)
     if result.ok:
         progress("signal")
-        write_signal(network_signal(result), folder, formats)
+        write_signal(network_signal(result, arrays=True), folder, formats)
 
 
-def network_signal(result: NetworkResult) -> dict:
+def network_signal(result: NetworkResult, *, arrays: bool = False) -> dict:
     """The broadcast signal of every feeder's ensembles in one document (each ensemble names
-    its ``feeder``; schema of :mod:`hybrid.export.signal`)."""
-    documents = [_signal.signal_document(f) for f in result.feeders]
+    its ``feeder``; schema of :mod:`hybrid.export.signal`; ``arrays`` as
+    :func:`hybrid.export.signal.signal_document`)."""
+    documents = [_signal.signal_document(f, arrays=arrays) for f in result.feeders]
     document = dict(documents[0])
     document["case"] = result.name
     document["ensembles"] = [item for d in documents for item in d["ensembles"]]

@@ -66,9 +66,13 @@ TIME_CONVENTION = (
 PARQUET_COLUMNS = ("ensemble", "step", "from_state", "to_state", "probability")
 
 
-def signal_document(result: HybridResult, start_step: int = 0) -> dict:
+def signal_document(result: HybridResult, start_step: int = 0, *,
+                    arrays: bool = False) -> dict:
     """The broadcast signal as a JSON-ready ``dict`` (schema in the module docstring).
 
+    ``arrays=True`` keeps each ensemble's ``matrices`` as its ``(T, S, S)`` numpy array (what
+    :func:`write_signal_json` and :func:`write_signal_parquet` write without turning 6 million
+    numbers into Python floats first; the same file).
     Raises ``ValueError`` naming the ensemble if a number of the signal is not finite (strict
     JSON has no NaN; a fleet must never receive one)."""
     ensembles = []
@@ -95,7 +99,7 @@ def signal_document(result: HybridResult, start_step: int = 0) -> dict:
             "support": support.tolist(),
             "support_source": "chain",
             "initial_distribution": initial.tolist(),
-            "matrices": matrices.tolist(),
+            "matrices": matrices if arrays else matrices.tolist(),
         })
     return {
         "schema": SCHEMA,
@@ -113,10 +117,12 @@ def signal_document(result: HybridResult, start_step: int = 0) -> dict:
 def write_signal_json(document: dict, path: str | Path) -> Path:
     """Write ``document`` compactly (no indentation: the matrices dominate) with ``orjson``
     (a 1,000-bus day's 6 million numbers in 0.14 s where the standard library takes 1.8 s;
-    shortest round-trip numbers, the same values). :func:`signal_document` has checked that
-    every number is finite: ``orjson`` would write a NaN as ``null``."""
+    shortest round-trip numbers, the same values). Numpy arrays in it (``signal_document(...,
+    arrays=True)``) are written by orjson directly, the same bytes as their ``tolist()``.
+    :func:`signal_document` has checked that every number is finite: ``orjson`` would write a
+    NaN as ``null``."""
     path = Path(path)
-    path.write_bytes(orjson.dumps(document) + b"\n")
+    path.write_bytes(orjson.dumps(document, option=orjson.OPT_SERIALIZE_NUMPY) + b"\n")
     return path
 
 

@@ -209,7 +209,7 @@ def json_ready(value):
     if isinstance(value, list | tuple):
         return [json_ready(v) for v in value]
     if isinstance(value, np.ndarray):
-        return json_ready(value.tolist())
+        return _array_ready(value)
     if isinstance(value, bool | np.bool_):
         return bool(value)
     if isinstance(value, int | np.integer):
@@ -218,3 +218,17 @@ def json_ready(value):
         value = float(value)
         return value if math.isfinite(value) else None
     return value
+
+
+def _array_ready(values: np.ndarray):
+    """:func:`json_ready` of an array, whole numeric arrays at once (``problem.json`` of a
+    1,000-bus day holds 200,000 numbers: element by element took a second): nested lists of
+    Python numbers, non-finite floats as ``None``."""
+    if values.dtype.kind in "biu":
+        return values.tolist()
+    if values.dtype.kind == "f":
+        finite = np.isfinite(values)
+        if finite.all():
+            return values.tolist()
+        return np.where(finite, values.astype(object), None).tolist()
+    return json_ready(values.tolist())

@@ -136,12 +136,13 @@ def write_data(result: HybridResult, folder: Path, formats: tuple[str, ...],
 
     if result.ok:  # a broadcast signal only from a verified solution
         progress("signal")
-        write_signal(_signal.signal_document(result), folder, formats)
+        write_signal(_signal.signal_document(result, arrays=True), folder, formats)
     document = problem_document(result) if result.solved else None
     if document is not None:  # what a simulation of the schedule needs beside the signal
         progress(PROBLEM_FILE)
-        with open(folder / PROBLEM_FILE, "w", encoding="utf-8") as handle:
-            json.dump(document, handle, allow_nan=False)
+        # json.dumps, not json.dump: only the one-shot encoder is the C one (5 times faster)
+        (folder / PROBLEM_FILE).write_text(json.dumps(document, allow_nan=False),
+                                           encoding="utf-8")
 
 
 def write_signal(document: dict, folder: Path, formats: tuple[str, ...]) -> None:
