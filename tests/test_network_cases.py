@@ -16,6 +16,7 @@ from hybrid.cases.elements import generation_mw, loads_of_type
 from hybrid.cases.natural import natural_power_kw
 from hybrid.cli.main import main
 from hybrid.errors import InputError
+from hybrid.export.figures import FIGURE_FILES
 from hybrid.export.network import write_network_results
 from hybrid.export.read import read_network_summary
 from hybrid.solve import solve_network
@@ -133,3 +134,22 @@ def test_one_feeder_results_folder_is_unchanged(tmp_path):
     assert not (out / "feeders").exists() and not (out / "network.csv").exists()
     assert "feeder" not in pd.read_csv(out / "nodes.csv").columns
     assert read_network_summary(out)["feeder_folders"] == {"cigre-mv-demand-response": out}
+
+
+def test_feeder_figures_only_on_request(tmp_path):
+    """A network's folder draws its overview; each feeder's own six figures (and their place
+    in the feeder's report) only with ``feeder_figures=True``."""
+    network = load_case(CIGRE).network({"feeder.split": "feeders", "window": [65, 66]})
+    result = solve_network(network, n_workers=1)
+    plain = write_network_results(result, tmp_path / "plain")
+    full = write_network_results(result, tmp_path / "full", feeder_figures=True)
+    for out, drawn in ((plain, False), (full, True)):
+        assert (out / "overview.png").is_file()
+        folders = sorted((out / "feeders").iterdir())
+        assert len(folders) == 2
+        for folder in folders:
+            pngs = {p.name for p in folder.glob("*.png")}
+            assert pngs == (set(FIGURE_FILES.values()) if drawn else set()), folder
+            assert ("<h2>Figures</h2>" in (folder / "report.html").read_text()) == drawn
+            listed = json.loads((folder / "summary.json").read_text())["files"]
+            assert sorted(p.name for p in folder.iterdir()) == listed

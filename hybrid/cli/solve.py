@@ -30,7 +30,11 @@ from hybrid.solve import solve_network
               help="Broadcast-signal format(s); repeat for both (default json).")
 @click.option("--set", "settings", multiple=True, metavar="KEY=VALUE",
               help="Override a case key for this run, e.g. --set v_min_pu=0.94 (repeatable).")
-@click.option("--no-figures", is_flag=True, help="Skip the PNG figures (and the report's).")
+@click.option("--no-figures", "figures", flag_value="none", default="standard",
+              help="Skip the PNG figures (and the report's).")
+@click.option("--feeder-figures", "figures", flag_value="feeders",
+              help="A case of several feeders: also each feeder's figures in its folder "
+                   "(about 3 s per feeder; default only the network's overview).")
 @click.option("--scheduler", default=None, metavar="ADDRESS",
               help="Dask scheduler for the feeders of a multi-feeder case (default: local "
                    "processes for independent feeders, this process for coupled ones).")
@@ -40,7 +44,7 @@ from hybrid.solve import solve_network
                    "decomposed solves when above 1 (default: this process).")
 @click.option("--quiet", is_flag=True, help="No progress display; errors still go to stderr.")
 def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: tuple[str, ...],
-          no_figures: bool, scheduler: str | None, workers: int | None, quiet: bool) -> None:
+          figures: str, scheduler: str | None, workers: int | None, quiet: bool) -> None:
     """Solve CASE (a TOML case file) and write its results.
 
     A case whose feeder source holds several feeders solves them all: independent feeders in
@@ -63,7 +67,7 @@ def solve(case: Path, out_dir: Path | None, formats: tuple[str, ...], settings: 
             result = solve_network(network, options, scheduler=scheduler, n_workers=workers,
                                    progress=progress)
         with write_progress(quiet, out_dir) as progress:
-            write_network_results(result, out_dir, formats=formats, figures=not no_figures,
-                                  progress=progress)
+            write_network_results(result, out_dir, formats=formats, figures=figures != "none",
+                                  feeder_figures=figures == "feeders", progress=progress)
     print_network_outcome(result, out_dir, quiet)
     sys.exit(network_exit_code(result))

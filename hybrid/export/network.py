@@ -13,6 +13,7 @@ A network of one feeder is written exactly as a single feeder's result
     <out>/signal.json[.parquet]  every ensemble of every feeder (each names its feeder),
                               only when the whole network is verified
     <out>/feeders/<folder>/   each feeder as a single-feeder results folder without a signal
+                              (its figures only with ``feeder_figures=True``)
 
 Everything is staged in one temporary folder and renamed into place
 (:func:`hybrid.export.atomic.atomic_folder`).
@@ -58,13 +59,18 @@ from hybrid.results.network import NetworkResult
 
 def write_network_results(result: NetworkResult, out_dir: str | Path, *,
                           formats: Iterable[str] = ("json",), figures: bool = True,
-                          overwrite: bool = True, progress: Progress | None = None) -> Path:
+                          feeder_figures: bool = False, overwrite: bool = True,
+                          progress: Progress | None = None) -> Path:
     """Write ``result`` into ``out_dir`` atomically (see the module docstring) and return it.
 
     ``formats``, ``figures``, ``overwrite``, ``progress`` as
     :func:`hybrid.export.write_results` (a feeder's files reported as
     ``feeders/<folder>/<file>``); the broadcast signal is written only when the whole network
-    is verified (``result.ok``).
+    is verified (``result.ok``). ``figures`` draws the network's ``overview.png``;
+    ``feeder_figures`` (with ``figures``) also every feeder's own figures into its folder:
+    six per feeder, about 3 s each feeder (a network of 14 feeders: 45 s, more than its
+    decomposed solve), so only on request. A network of one feeder is written as that feeder
+    (its figures with ``figures``).
     """
     if len(result.feeders) == 1 and not result.coupled:
         return write_results(result.feeders[0], out_dir, formats=formats, figures=figures,
@@ -72,23 +78,25 @@ def write_network_results(result: NetworkResult, out_dir: str | Path, *,
     chosen = check_formats(formats)
     out_dir = check_destination(out_dir, overwrite)
     with paused_gc(), atomic_folder(out_dir) as staging:
-        _write_network(result, staging, (chosen, figures), progress or no_progress)
+        _write_network(result, staging, (chosen, figures, figures and feeder_figures),
+                       progress or no_progress)
     return out_dir
 
 
-def _write_network(result: NetworkResult, folder: Path, what: tuple[tuple[str, ...], bool],
-                   progress: Progress) -> None:
+def _write_network(result: NetworkResult, folder: Path,
+                   what: tuple[tuple[str, ...], bool, bool], progress: Progress) -> None:
     """Every file of the network's folder: the feeders' folders, the combined tables, the
-    signal, the overview; the figures of every feeder drawn beside the tables
+    signal, the overview; the figures (the overview, and every feeder's with
+    ``feeder_figures``) drawn beside the tables
     (:func:`hybrid.export.background.while_drawing`), the summaries and reports last."""
-    formats, figures = what
+    formats, figures, feeder_figures = what
     subs = [folder / FEEDERS_FOLDER / feeder_folder(f.feeder.name) for f in result.feeders]
     for sub in subs:
         sub.mkdir(parents=True)
     draw = None
     if figures:
         progress("figures")
-        draw = functools.partial(_draw_network, result, folder, subs)
+        draw = functools.partial(_draw_network, result, folder, subs if feeder_figures else [])
     bus_steps = sum(int(f.n_steps) * int(f.feeder.n_buses) for f in result.feeders)
     paths = while_drawing(draw, bus_steps,
                           functools.partial(_network_data, result, folder, subs,
@@ -108,9 +116,10 @@ def _write_network(result: NetworkResult, folder: Path, what: tuple[tuple[str, .
 
 
 def _draw_network(result: NetworkResult, folder: Path, subs: list[Path]) -> list[Path]:
-    """Every feeder's figures into its folder, then the overview into ``folder``."""
+    """The figures of the feeders of ``subs`` (their folders: every feeder's, in order, or
+    none) into their folders, then the overview into ``folder``."""
     paths = []
-    for feeder, sub in zip(result.feeders, subs, strict=True):
+    for feeder, sub in zip(result.feeders[:len(subs)], subs, strict=True):
         paths += write_figures(feeder, sub)
     overview = folder / OVERVIEW_FILE
     overview_figure(result).savefig(overview, dpi=110)
