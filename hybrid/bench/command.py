@@ -12,12 +12,17 @@ outside (``wall``: the interpreter's start, the imports, reading the case and th
 solve, the pandapower verification, writing the whole results folder with its figures).
 ``solve`` (build plus solve) and ``verify`` are what that run's ``summary.json`` records;
 ``rest = wall - solve - verify``; ``x solve`` is ``wall / (solve + verify)``, the cost of the
-command over the work it exists for. Medians over the repeats.
+command over the work it exists for. ``cpu`` is the processor time of the command and its
+children (the figures' process), user plus system, and ``load`` the one-minute load average
+when the run started: on a shared machine, read ``wall`` against them. Medians over the
+repeats.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -94,10 +99,14 @@ def binding_case(folder: Path, n_buses: int) -> tuple[Path, float]:
 def time_command(case: Path, out: Path, v_min_pu: float) -> dict:
     """One ``hybrid solve`` in a fresh process: wall time and the run's own solve and
     verification times (s), its status and the bus-steps at the lower limit (within 1e-7 pu)."""
+    load = os.getloadavg()[0]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
     run = subprocess.run([sys.executable, "-m", "hybrid", "solve", str(case), "--out", str(out),
                           "--quiet"], capture_output=True, text=True, check=False)
     wall = time.perf_counter() - started
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if run.returncode != 0:
         raise RuntimeError(f"hybrid solve exited {run.returncode}: {run.stderr[-2000:]}")
     summary = json.loads((out / "summary.json").read_text(encoding="utf-8"))
@@ -106,6 +115,7 @@ def time_command(case: Path, out: Path, v_min_pu: float) -> dict:
     v_pu = pd.read_csv(out / "nodes.csv", usecols=["v_pu"])["v_pu"].to_numpy()
     return {"wall_s": wall, "solve_s": solve, "verify_s": verify,
             "rest_s": wall - solve - verify, "x_solve": wall / (solve + verify),
+            "cpu_s": cpu, "load": load,
             "status": summary["status"], "method": summary["method"],
             "at_v_min": int((v_pu <= v_min_pu + 1e-7).sum()),
             "folder_mb": sum(p.stat().st_size for p in out.iterdir()) / 1e6}
@@ -122,14 +132,15 @@ def run(quick: bool = False, json_path: Path | None = None, repeats: int | None 
         rows = [dict(time_command(case, folder / f"out{r}", v_min), repeat=r + 1,
                      buses=n_buses, v_min_pu=v_min) for r in range(repeats or 1)]
     median = {key: statistics.median(row[key] for row in rows)
-              for key in ("wall_s", "solve_s", "verify_s", "rest_s", "x_solve", "folder_mb")}
+              for key in ("wall_s", "solve_s", "verify_s", "rest_s", "x_solve", "cpu_s", "load",
+                          "folder_mb")}
     rows.append(dict(median, repeat="median", buses=n_buses, v_min_pu=v_min,
                      status=rows[0]["status"], method=rows[0]["method"],
                      at_v_min=rows[0]["at_v_min"]))
     print_table(f"hybrid solve end to end: {n_buses} buses x 96 steps, binding v_min "
                 f"{v_min:.4f} pu", rows,
                 ["repeat", "status", "method", "wall_s", "solve_s", "verify_s", "rest_s",
-                 "x_solve", "at_v_min", "folder_mb"])
+                 "x_solve", "cpu_s", "load", "at_v_min", "folder_mb"])
     if json_path is not None:
         write_rows(rows, json_path)
     return rows
