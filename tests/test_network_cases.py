@@ -16,9 +16,12 @@ from hybrid.cases.elements import generation_mw, loads_of_type
 from hybrid.cases.natural import natural_power_kw
 from hybrid.cli.main import main
 from hybrid.errors import InputError
+from hybrid.export.csv_text import csv_text
 from hybrid.export.figures import FIGURE_FILES
 from hybrid.export.network import write_network_results
+from hybrid.export.network_tables import combined_table, combined_text
 from hybrid.export.read import read_network_summary
+from hybrid.export.writer import TABLE_FILES, TableText
 from hybrid.solve import solve_network
 
 CASES = Path(__file__).resolve().parent.parent / "cases"
@@ -136,11 +139,36 @@ def test_one_feeder_results_folder_is_unchanged(tmp_path):
     assert read_network_summary(out)["feeder_folders"] == {"cigre-mv-demand-response": out}
 
 
-def test_feeder_figures_only_on_request(tmp_path):
-    """A network's folder draws its overview; each feeder's own six figures (and their place
-    in the feeder's report) only with ``feeder_figures=True``."""
+@pytest.fixture(scope="module")
+def two_feeders():
+    """cigre-mv split into its two feeders, two steps, solved and verified."""
     network = load_case(CIGRE).network({"feeder.split": "feeders", "window": [65, 66]})
     result = solve_network(network, n_workers=1)
+    assert result.ok
+    return result
+
+
+def test_combined_tables_are_the_feeders_texts_prefixed(two_feeders, tmp_path):
+    """The combined CSVs, made of the feeders' own texts, are byte for byte the stacked
+    tables written again; feeders whose columns differ in dtype are stacked instead."""
+    result = two_feeders
+    out = write_network_results(result, tmp_path / "out", figures=False)
+    names = [f.feeder.name for f in result.feeders]
+    for name in TABLE_FILES:
+        stacked = csv_text(combined_table(result, name))
+        assert (out / name).read_text(encoding="utf-8") == stacked, name
+        own = [TableText(tuple(TABLE_FILES[name](f).dtypes), csv_text(TABLE_FILES[name](f)))
+               for f in result.feeders]
+        assert combined_text(names, own) == stacked
+        assert combined_text(names, [own[0], own[1]._replace(dtypes=("other",))]) is None
+    quoted_name = TableText(own[0].dtypes, 'a,b\n"x,y",1\n')
+    assert combined_text(names[:1], [quoted_name]) is None  # a quoted field: stack instead
+
+
+def test_feeder_figures_only_on_request(two_feeders, tmp_path):
+    """A network's folder draws its overview; each feeder's own six figures (and their place
+    in the feeder's report) only with ``feeder_figures=True``."""
+    result = two_feeders
     plain = write_network_results(result, tmp_path / "plain")
     full = write_network_results(result, tmp_path / "full", feeder_figures=True)
     for out, drawn in ((plain, False), (full, True)):

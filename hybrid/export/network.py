@@ -37,14 +37,17 @@ from hybrid.export.network_report import network_report_html
 from hybrid.export.network_tables import (
     FEEDERS_FOLDER,
     NETWORK_FILE,
-    combined_tables,
+    combined_table,
+    combined_text,
     feeder_folder,
     network_summary,
     network_table,
 )
 from hybrid.export.writer import (
+    DIAGNOSIS_FILE,
     REPORT_FILE,
     SUMMARY_FILE,
+    TABLE_FILES,
     Progress,
     check_destination,
     check_formats,
@@ -131,12 +134,24 @@ def _network_data(result: NetworkResult, folder: Path, subs: list[Path],
     """The feeders' tables (each feeder's signal is the network's), the combined tables and
     the network's signal (when the whole network is verified)."""
     formats, progress = how
+    texts = []
     for feeder, sub in zip(result.feeders, subs, strict=True):
+        texts.append({})
         write_data(feeder, sub, (),
-                   lambda name, at=sub.name: progress(f"{FEEDERS_FOLDER}/{at}/{name}"))
-    for name, table in combined_tables(result).items():
+                   lambda name, at=sub.name: progress(f"{FEEDERS_FOLDER}/{at}/{name}"),
+                   texts[-1])
+    names = [feeder.feeder.name for feeder in result.feeders]
+    for name in TABLE_FILES:
         progress(name)
-        write_csv(table, folder / name)
+        text = combined_text(names, [own[name] for own in texts])
+        if text is None:
+            write_csv(combined_table(result, name), folder / name)
+        else:
+            (folder / name).write_text(text, encoding="utf-8", newline="")
+    diagnosis = result.diagnosis_table()
+    if diagnosis is not None:
+        progress(DIAGNOSIS_FILE)
+        write_csv(diagnosis, folder / DIAGNOSIS_FILE)
     write_csv(network_table(result), folder / NETWORK_FILE)
     if result.ok:
         progress("signal")

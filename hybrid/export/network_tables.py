@@ -9,7 +9,8 @@ import numpy as np
 import pandas as pd
 
 from hybrid.export import tables as _tables
-from hybrid.export.writer import TABLE_FILES
+from hybrid.export.csv_text import quoted
+from hybrid.export.writer import TABLE_FILES, TableText
 from hybrid.results.network import NetworkResult
 
 NETWORK_FILE = "network.csv"
@@ -30,18 +31,45 @@ def feeder_folder(name: str) -> str:
 def combined_tables(result: NetworkResult) -> dict[str, pd.DataFrame]:
     """Every table of :data:`hybrid.export.writer.TABLE_FILES` over all feeders, a ``feeder``
     column first, and ``diagnosis.csv`` when a diagnosis was made."""
-    tables = {}
-    for name, table in TABLE_FILES.items():
-        frames = []
-        for feeder in result.feeders:
-            frame = table(feeder)
-            frame.insert(0, "feeder", feeder.feeder.name)
-            frames.append(frame)
-        tables[name] = pd.concat(frames, ignore_index=True)
+    tables = {name: combined_table(result, name) for name in TABLE_FILES}
     diagnosis = result.diagnosis_table()
     if diagnosis is not None:
         tables["diagnosis.csv"] = diagnosis
     return tables
+
+
+def combined_table(result: NetworkResult, name: str) -> pd.DataFrame:
+    """Table ``name`` of :data:`hybrid.export.writer.TABLE_FILES` over all feeders, stacked in
+    their order, a ``feeder`` column (the feeder's name) first."""
+    frames = []
+    for feeder in result.feeders:
+        frame = TABLE_FILES[name](feeder)
+        frame.insert(0, "feeder", feeder.feeder.name)
+        frames.append(frame)
+    return pd.concat(frames, ignore_index=True)
+
+
+def combined_text(names: list[str], texts: list[TableText]) -> str | None:
+    """The CSV text of a combined table made of its feeders' own texts (``texts``, one per
+    feeder, named ``names``): the header and every row prefixed by the ``feeder`` field, what
+    :func:`combined_table` written by :func:`hybrid.export.csv_text.csv_text` gives, without
+    formatting every number a second time. ``None`` when the feeders' columns differ in dtype
+    (stacking them changes how a column is written) or a field is quoted (a quoted field may
+    hold a line break): then the table is to be stacked and written again."""
+    dtypes = {item.dtypes for item in texts}
+    if len(dtypes) != 1 or any('"' in item.text for item in texts):
+        return None
+    kinds = next(iter(dtypes))
+    if not kinds or not all(isinstance(d, np.dtype) and d.kind in "fiubO" for d in kinds):
+        return None  # csv_text hands such a table to pandas: stack it, write it again
+    header, _, _ = texts[0].text.partition("\n")
+    parts = [f"feeder,{header}\n"]
+    for name, item in zip(names, texts, strict=True):
+        body = item.text.partition("\n")[2]
+        if body:
+            prefix = quoted(name) + ","
+            parts.append(prefix + body[:-1].replace("\n", "\n" + prefix) + "\n")
+    return "".join(parts)
 
 
 def network_table(result: NetworkResult) -> pd.DataFrame:

@@ -15,6 +15,7 @@ import json
 import os
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 from hybrid.errors import InputError
 from hybrid.export import figures_three_phase  # noqa: F401  (registers its figures)
@@ -24,7 +25,7 @@ from hybrid.export import tables as _tables
 from hybrid.export.atomic import atomic_folder
 from hybrid.export.background import while_drawing
 from hybrid.export.bulk import paused_gc
-from hybrid.export.csv_text import write_csv
+from hybrid.export.csv_text import csv_text, write_csv
 from hybrid.export.figures import write_figures
 from hybrid.export.problem_json import PROBLEM_FILE, problem_document
 from hybrid.results import HybridResult
@@ -43,6 +44,13 @@ TABLE_FILES = {
 DIAGNOSIS_FILE = "diagnosis.csv"
 Progress = Callable[[str], None]
 """A progress callback: called with the name of what is about to be written."""
+
+
+class TableText(NamedTuple):
+    """A table as written: its columns' dtypes and its CSV text (header included)."""
+
+    dtypes: tuple
+    text: str
 
 
 def write_results(result: HybridResult, out_dir: str | Path, *,
@@ -122,11 +130,18 @@ def no_progress(name: str) -> None:
 
 
 def write_data(result: HybridResult, folder: Path, formats: tuple[str, ...],
-                progress: Progress) -> None:
-    """The tables, the broadcast signal (of a verified solution) and ``problem.json``."""
+               progress: Progress, texts: dict[str, TableText] | None = None) -> None:
+    """The tables, the broadcast signal (of a verified solution) and ``problem.json``;
+    ``texts``, when given, receives each table of :data:`TABLE_FILES` as it was written (a
+    network's combined tables are made of them)."""
     for name, table in TABLE_FILES.items():
         progress(name)
-        write_csv(table(result), folder / name)
+        frame = table(result)
+        text = csv_text(frame)
+        with open(folder / name, "w", encoding="utf-8", newline="") as handle:
+            handle.write(text)
+        if texts is not None:
+            texts[name] = TableText(tuple(frame.dtypes), text)
     for name, table in _tables.extra_tables(result).items():
         progress(name)
         write_csv(table, folder / name)
