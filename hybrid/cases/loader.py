@@ -8,6 +8,7 @@ exist, one CSV row per step, no NaN). ``load_case`` runs all three, so a case th
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,7 @@ from pydantic import ValidationError
 
 from hybrid.cases.elements import generation_mw, load_types, loads_of_type
 from hybrid.cases.errors import CaseError, format_validation_error, not_utf8
+from hybrid.cases.feeder_cache import cached_feeders, feeder_key
 from hybrid.cases.natural import base_case_flow
 from hybrid.cases.overrides import apply_overrides
 from hybrid.cases.profiles import Profiles
@@ -244,17 +246,24 @@ def _feeders(case: Case) -> list[Feeder]:
             raise case.error("feeder.source", (
                 f"{spec.source!r} is neither a library feeder ({', '.join(list_feeders())}) "
                 f"nor a pandapower JSON file (looked for {source})"))
+        source = source if library else Path(source)
         try:
-            net, name = read_net(source if library else Path(source))
-            grids = int(net.ext_grid["in_service"].astype(bool).sum())
-            if spec.split == "feeders" or (spec.split == "auto" and grids > 1):
-                feeders = load_feeders(net, name=name, trafo_model=spec.trafo_model)
-            else:
-                feeders = [load(net, name=name, trafo_model=spec.trafo_model)]
+            feeders = cached_feeders(feeder_key(source, spec.trafo_model, spec.split),
+                                     functools.partial(_read_feeders, source, spec))
         except BAD_INPUT as exc:
             raise case.error("feeder.source", str(exc)) from None
         case._feeders[cache_key] = feeders
     return case._feeders[cache_key]
+
+
+def _read_feeders(source: str | Path, spec) -> list[Feeder]:
+    """The feeders of ``source`` (a library name or a file) as ``spec`` (``[feeder]``) splits
+    and converts them: what :func:`hybrid.cases.feeder_cache.cached_feeders` keeps."""
+    net, name = read_net(source)
+    grids = int(net.ext_grid["in_service"].astype(bool).sum())
+    if spec.split == "feeders" or (spec.split == "auto" and grids > 1):
+        return load_feeders(net, name=name, trafo_model=spec.trafo_model)
+    return [load(net, name=name, trafo_model=spec.trafo_model)]
 
 
 def _profiles(case: Case) -> Profiles:
