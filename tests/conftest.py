@@ -25,13 +25,18 @@ See docs/testing.md.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
 import secrets
+import shutil
+import tempfile
 
 import numpy as np
 import pytest
 from hypothesis import is_hypothesis_test, settings
+
+from hybrid.cases.feeder_cache import CACHE_ENV
 
 THOROUGH = "thorough"
 THOROUGH_FACTOR = 10
@@ -61,6 +66,16 @@ class _XdistSeed:
 
 
 @pytest.hookimpl(tryfirst=True)
+def _private_feeder_cache() -> None:
+    """The run's converted-feeder cache in a temporary folder, removed at exit (unless
+    ``HYBRID_FEEDER_CACHE`` is set): tests neither read a user's cache nor fill it."""
+    if CACHE_ENV in os.environ:
+        return
+    folder = tempfile.mkdtemp(prefix="hybrid-feeder-cache-")
+    os.environ[CACHE_ENV] = folder
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+
+
 def pytest_configure(config: pytest.Config) -> None:
     """Choose (or receive) the session seed before hypothesis's plugin reads its option."""
     worker = getattr(config, "workerinput", None)
@@ -71,6 +86,7 @@ def pytest_configure(config: pytest.Config) -> None:
         seed = int(given) if given is not None else secrets.randbelow(2**32)
     config.stash[SESSION_SEED] = seed
     config.option.hypothesis_seed = None  # per-test seeds instead: the database stays on
+    _private_feeder_cache()
     if config.pluginmanager.hasplugin("xdist"):
         config.pluginmanager.register(_XdistSeed(), "hybrid-xdist-seed")
 
