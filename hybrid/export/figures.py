@@ -73,7 +73,7 @@ def _bus_axis(ax, buses: np.ndarray) -> None:
     """Label rows ``0..len(buses)-1`` (drawn top to bottom) with bus indices, thinned."""
     every = max(1, int(np.ceil(len(buses) / MAX_BUS_TICKS)))
     rows = np.arange(0, len(buses), every)
-    ax.set_yticks(rows + 0.5, [str(int(b)) for b in buses[rows]],
+    ax.set_yticks(rows + 0.5, [b if isinstance(b, str) else str(int(b)) for b in buses[rows]],
                   fontsize=7 if len(rows) > 20 else 9)
     ax.set_ylim(len(buses), 0)
     ax.set_ylabel("bus (feeder order)")
@@ -179,8 +179,9 @@ def substation_figure(result: HybridResult) -> Figure:
         title = "substation import against the price"
     ax.set_xlim(edges[0], edges[-1])
     top = float(head.max())
-    if result.mode == "demand_response":
-        top = max(top, float(np.nanmax(np.asarray(result.request_mw, float))))
+    request = np.asarray(result.request_mw, float) if result.mode == "demand_response" else None
+    if request is not None and np.isfinite(request).any():  # a feeder of a request on a sum
+        top = max(top, float(np.nanmax(request)))  # has none of its own
     ax.set_ylim(0.0, 1.08 * top)
     _time_axis(ax, result)
     ax.set_ylabel("power (MW)")

@@ -13,6 +13,7 @@ A network of one feeder is written exactly as a single feeder's result
     <out>/signal.json[.parquet]  every ensemble of every feeder (each names its feeder),
                               only when the whole network is verified
     <out>/feeders/<folder>/   each feeder as a single-feeder results folder without a signal
+                              (its figures only with ``feeder_figures=True``)
 
 Everything is staged in one temporary folder and renamed into place
 (:func:`hybrid.export.atomic.atomic_folder`).
@@ -36,14 +37,17 @@ from hybrid.export.network_report import network_report_html
 from hybrid.export.network_tables import (
     FEEDERS_FOLDER,
     NETWORK_FILE,
-    combined_tables,
+    combined_table,
+    combined_text,
     feeder_folder,
     network_summary,
     network_table,
 )
 from hybrid.export.writer import (
+    DIAGNOSIS_FILE,
     REPORT_FILE,
     SUMMARY_FILE,
+    TABLE_FILES,
     Progress,
     check_destination,
     check_formats,
@@ -58,13 +62,18 @@ from hybrid.results.network import NetworkResult
 
 def write_network_results(result: NetworkResult, out_dir: str | Path, *,
                           formats: Iterable[str] = ("json",), figures: bool = True,
-                          overwrite: bool = True, progress: Progress | None = None) -> Path:
+                          feeder_figures: bool = False, overwrite: bool = True,
+                          progress: Progress | None = None) -> Path:
     """Write ``result`` into ``out_dir`` atomically (see the module docstring) and return it.
 
     ``formats``, ``figures``, ``overwrite``, ``progress`` as
     :func:`hybrid.export.write_results` (a feeder's files reported as
     ``feeders/<folder>/<file>``); the broadcast signal is written only when the whole network
-    is verified (``result.ok``).
+    is verified (``result.ok``). ``figures`` draws the network's ``overview.png``;
+    ``feeder_figures`` (with ``figures``) also every feeder's own figures into its folder:
+    six per feeder, about 3 s each feeder (a network of 14 feeders: 45 s, more than its
+    decomposed solve), so only on request. A network of one feeder is written as that feeder
+    (its figures with ``figures``).
     """
     if len(result.feeders) == 1 and not result.coupled:
         return write_results(result.feeders[0], out_dir, formats=formats, figures=figures,
@@ -72,23 +81,25 @@ def write_network_results(result: NetworkResult, out_dir: str | Path, *,
     chosen = check_formats(formats)
     out_dir = check_destination(out_dir, overwrite)
     with paused_gc(), atomic_folder(out_dir) as staging:
-        _write_network(result, staging, (chosen, figures), progress or no_progress)
+        _write_network(result, staging, (chosen, figures, figures and feeder_figures),
+                       progress or no_progress)
     return out_dir
 
 
-def _write_network(result: NetworkResult, folder: Path, what: tuple[tuple[str, ...], bool],
-                   progress: Progress) -> None:
+def _write_network(result: NetworkResult, folder: Path,
+                   what: tuple[tuple[str, ...], bool, bool], progress: Progress) -> None:
     """Every file of the network's folder: the feeders' folders, the combined tables, the
-    signal, the overview; the figures of every feeder drawn beside the tables
+    signal, the overview; the figures (the overview, and every feeder's with
+    ``feeder_figures``) drawn beside the tables
     (:func:`hybrid.export.background.while_drawing`), the summaries and reports last."""
-    formats, figures = what
+    formats, figures, feeder_figures = what
     subs = [folder / FEEDERS_FOLDER / feeder_folder(f.feeder.name) for f in result.feeders]
     for sub in subs:
         sub.mkdir(parents=True)
     draw = None
     if figures:
         progress("figures")
-        draw = functools.partial(_draw_network, result, folder, subs)
+        draw = functools.partial(_draw_network, result, folder, subs if feeder_figures else [])
     bus_steps = sum(int(f.n_steps) * int(f.feeder.n_buses) for f in result.feeders)
     paths = while_drawing(draw, bus_steps,
                           functools.partial(_network_data, result, folder, subs,
@@ -108,9 +119,10 @@ def _write_network(result: NetworkResult, folder: Path, what: tuple[tuple[str, .
 
 
 def _draw_network(result: NetworkResult, folder: Path, subs: list[Path]) -> list[Path]:
-    """Every feeder's figures into its folder, then the overview into ``folder``."""
+    """The figures of the feeders of ``subs`` (their folders: every feeder's, in order, or
+    none) into their folders, then the overview into ``folder``."""
     paths = []
-    for feeder, sub in zip(result.feeders, subs, strict=True):
+    for feeder, sub in zip(result.feeders[:len(subs)], subs, strict=True):
         paths += write_figures(feeder, sub)
     overview = folder / OVERVIEW_FILE
     overview_figure(result).savefig(overview, dpi=110)
@@ -122,22 +134,35 @@ def _network_data(result: NetworkResult, folder: Path, subs: list[Path],
     """The feeders' tables (each feeder's signal is the network's), the combined tables and
     the network's signal (when the whole network is verified)."""
     formats, progress = how
+    texts = []
     for feeder, sub in zip(result.feeders, subs, strict=True):
+        texts.append({})
         write_data(feeder, sub, (),
-                   lambda name, at=sub.name: progress(f"{FEEDERS_FOLDER}/{at}/{name}"))
-    for name, table in combined_tables(result).items():
+                   lambda name, at=sub.name: progress(f"{FEEDERS_FOLDER}/{at}/{name}"),
+                   texts[-1])
+    names = [feeder.feeder.name for feeder in result.feeders]
+    for name in TABLE_FILES:
         progress(name)
-        write_csv(table, folder / name)
+        text = combined_text(names, [own[name] for own in texts])
+        if text is None:
+            write_csv(combined_table(result, name), folder / name)
+        else:
+            (folder / name).write_text(text, encoding="utf-8", newline="")
+    diagnosis = result.diagnosis_table()
+    if diagnosis is not None:
+        progress(DIAGNOSIS_FILE)
+        write_csv(diagnosis, folder / DIAGNOSIS_FILE)
     write_csv(network_table(result), folder / NETWORK_FILE)
     if result.ok:
         progress("signal")
-        write_signal(network_signal(result), folder, formats)
+        write_signal(network_signal(result, arrays=True), folder, formats)
 
 
-def network_signal(result: NetworkResult) -> dict:
+def network_signal(result: NetworkResult, *, arrays: bool = False) -> dict:
     """The broadcast signal of every feeder's ensembles in one document (each ensemble names
-    its ``feeder``; schema of :mod:`hybrid.export.signal`)."""
-    documents = [_signal.signal_document(f) for f in result.feeders]
+    its ``feeder``; schema of :mod:`hybrid.export.signal`; ``arrays`` as
+    :func:`hybrid.export.signal.signal_document`)."""
+    documents = [_signal.signal_document(f, arrays=arrays) for f in result.feeders]
     document = dict(documents[0])
     document["case"] = result.name
     document["ensembles"] = [item for d in documents for item in d["ensembles"]]
