@@ -55,6 +55,15 @@ def test_registry_names_classes_and_what_solvers_may_use():
         solve_hybrid(problem, HybridOptions(formulation="linear", method="nlp"))
 
 
+@pytest.mark.parametrize("name", formulation_names(3))
+def test_three_phase_formulations_refuse_a_balanced_problem(name):
+    """Each names its balanced counterpart (the error a case file's key gets too)."""
+    cls = formulation_class(name)
+    problem = small_problem(chain_feeder([-1, 0, 1], 0.01, 0.01, [0.0, 0.2, 0.1]), n_steps=2)
+    with pytest.raises(InputError, match=f"is balanced \\(use '{cls.counterpart}'\\)"):
+        cls(problem)
+
+
 def test_case_files_take_the_registered_names(tmp_path):
     path = write_case(tmp_path)
     assert_bad_input(run_check(path, "--set", "formulation=linear"), "solver.formulation",

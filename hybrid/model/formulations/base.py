@@ -31,6 +31,7 @@ from hybrid.errors import InputError
 from hybrid.feasibility import may_violate
 from hybrid.model.builder import Report
 from hybrid.model.maths.branch_flow import BranchFlowData
+from hybrid.problem.three_phase import ThreePhaseProblem
 from hybrid.results import Check, NetworkState
 
 if TYPE_CHECKING:
@@ -105,6 +106,14 @@ class NetworkFormulation(ABC):
 
         self.problem = problem
         self.data = BranchFlowData.from_feeder(problem.feeder)
+
+    @classmethod
+    def require_three_phase(cls, problem: HybridProblem) -> None:
+        """:class:`InputError` unless ``problem`` is on a three-phase feeder (a formulation with
+        ``phases = 3``), naming the balanced ``counterpart`` to use instead."""
+        if not isinstance(problem, ThreePhaseProblem):
+            raise InputError(f"formulation {cls.formulation!r} takes three-phase feeders; "
+                             f"{problem.name!r} is balanced (use {cls.counterpart!r})")
 
     # ------------------------------------------------------------ what subclasses write
     @abstractmethod

@@ -92,9 +92,7 @@ class ThreePhaseIVR(NetworkFormulation):
                "balance per node): the three-phase AC power flow")
 
     def __init__(self, problem: ThreePhaseProblem):
-        if not isinstance(problem, ThreePhaseProblem):
-            raise InputError(f"formulation {self.formulation!r} takes three-phase feeders; "
-                             f"{problem.name!r} is balanced (use 'exact')")
+        self.require_three_phase(problem)
         self.problem = problem
         self.data = _Data.of(problem)
 

@@ -100,9 +100,7 @@ class LinDist3Flow(NetworkFormulation):
                "(a screening model; NLP only)")
 
     def __init__(self, problem: ThreePhaseProblem):
-        if not isinstance(problem, ThreePhaseProblem):
-            raise InputError(f"formulation {self.formulation!r} takes three-phase feeders; "
-                             f"{problem.name!r} is balanced (use 'lindistflow')")
+        self.require_three_phase(problem)
         if problem.vuf_max is not None and not self.holds_vuf:
             raise InputError(f"vuf_max: formulation {self.formulation!r} holds the voltage "
                              "angles at their nominal values and cannot bound the unbalance "
