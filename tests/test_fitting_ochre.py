@@ -209,10 +209,9 @@ def test_replay_errors_are_computed(comparison):
     assert np.isfinite(result["replays"]["fitted-dr"]["predicted_outside_estimated_share"])
 
 
-def test_on_off_plan_is_one_a_thermostat_can_follow():
-    """The on/off-only price plan changes only the mode probabilities: its matrix at every
-    step and state is the natural chain given the mode, reweighted, so the chain's prediction
-    for devices that act on on/off only is the plan itself (to 1e-9 kW per device)."""
+def _water_heater_plan(kind: str):
+    """The compare script's module, the water heaters' fitted ensemble, its on-state mask, the
+    step (minutes) and ``plan_for(kind)``'s (solution, planned, natural)."""
     module = _module()
     module.use("wh")
     data, devices, draws = module.load()
@@ -220,7 +219,14 @@ def test_on_off_plan_is_one_a_thermostat_can_follow():
     _, step, built = module.chains(fitted, data, devices, draws)
     ensemble, _, on = built["fitted"]
     on = np.asarray(on, bool)
-    solution, planned, natural = module.plan_for(ensemble, "price-onoff", step, on)
+    return module, ensemble, on, step, module.plan_for(ensemble, kind, step, on)
+
+
+def test_on_off_plan_is_one_a_thermostat_can_follow():
+    """The on/off-only price plan changes only the mode probabilities: its matrix at every
+    step and state is the natural chain given the mode, reweighted, so the chain's prediction
+    for devices that act on on/off only is the plan itself (to 1e-9 kW per device)."""
+    module, ensemble, on, step, (solution, planned, natural) = _water_heater_plan("price-onoff")
     np.testing.assert_allclose(solution.transitions.sum(axis=1), 1.0, atol=1e-12)
     predicted = module.actuated_prediction(ensemble, solution, on)
     np.testing.assert_allclose(predicted, planned, atol=1e-9)
@@ -234,14 +240,7 @@ def test_on_off_dr_plan_is_one_a_thermostat_can_follow():
     the plan itself (1e-9 kW per device), and it meets the DR target (the natural
     consumption, 30 % less 17-20 h, taken back 20-23 h) to 1 % of the largest planned change
     (the squared-residual weight of the dual leaves a small miss)."""
-    module = _module()
-    module.use("wh")
-    data, devices, draws = module.load()
-    fitted = module.fit(data)
-    _, step, built = module.chains(fitted, data, devices, draws)
-    ensemble, _, on = built["fitted"]
-    on = np.asarray(on, bool)
-    solution, planned, natural = module.plan_for(ensemble, "dr-onoff", step, on)
+    module, ensemble, on, step, (solution, planned, natural) = _water_heater_plan("dr-onoff")
     np.testing.assert_allclose(solution.transitions.sum(axis=1), 1.0, atol=1e-12)
     np.testing.assert_allclose(module.actuated_prediction(ensemble, solution, on), planned,
                                atol=1e-9)

@@ -33,12 +33,12 @@ import hashlib
 import os
 import pickle
 import platform
-import tempfile
 from collections.abc import Callable
 from importlib import metadata
 from pathlib import Path
 
 import networks
+from hybrid.export.atomic import write_bytes_atomic
 from networks.feeder import Feeder
 
 CACHE_ENV = "HYBRID_FEEDER_CACHE"
@@ -109,9 +109,7 @@ def _read(path: Path, key: str) -> list[Feeder] | None:
     try:
         with open(path, "rb") as handle:
             entry = pickle.load(handle)
-    except FileNotFoundError:
-        return None
-    except Exception:  # truncated, corrupt, another format: rebuilt, never used
+    except Exception:  # missing, truncated, corrupt, another format: rebuilt, never used
         return None
     if not isinstance(entry, dict) or entry.get("key") != key:
         return None
@@ -124,18 +122,9 @@ def _read(path: Path, key: str) -> list[Feeder] | None:
 
 def _write(path: Path, key: str, feeders: list[Feeder]) -> None:
     """Write the entry atomically; a folder that cannot be written leaves no cache."""
-    temporary = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile("wb", dir=path.parent, prefix=f".{path.name}.",
-                                         suffix=".tmp", delete=False) as handle:
-            temporary = Path(handle.name)
-            pickle.dump({"key": key, "feeders": feeders}, handle,
-                        protocol=pickle.HIGHEST_PROTOCOL)
-        os.replace(temporary, path)
-        temporary = None
+        write_bytes_atomic(path, pickle.dumps({"key": key, "feeders": feeders},
+                                              protocol=pickle.HIGHEST_PROTOCOL))
     except (OSError, pickle.PicklingError):
         pass  # best effort: no cache
-    finally:
-        if temporary is not None:
-            temporary.unlink(missing_ok=True)

@@ -62,11 +62,7 @@ def voltage_by_phase_figure(result: ThreePhaseHybridResult) -> Figure:
                              vmin=low, vmax=high, shading="flat")
         _hatch_cells(ax, x_edges, at_low, "////", "black")
         _hatch_cells(ax, x_edges, at_high, "\\\\\\\\", "black")
-        every = max(1, int(np.ceil(nodes.size / MAX_ROW_TICKS)))
-        rows = np.arange(0, nodes.size, every)
-        ax.set_yticks(rows + 0.5, [str(result.bus_indices[nodes[r]]) for r in rows],
-                      fontsize=6 if rows.size > 20 else 8)
-        ax.set_ylim(nodes.size, 0)
+        _bus_rows(ax, result, nodes)
         lowest = f", lowest {values.min():.4f}" if values.size else ""
         ax.set_title(f"phase {'abc'[phase - 1]} ({nodes.size} buses{lowest})", fontsize=9)
         _time_axis(ax, result)
@@ -76,6 +72,16 @@ def voltage_by_phase_figure(result: ThreePhaseHybridResult) -> Figure:
                                    f" to {result.v_max_pu[limited].max():g} pu; {at_limit} "
                                    "node-steps at a limit, hatched)"), fontsize=10)
     return figure
+
+
+def _bus_rows(ax, result: ThreePhaseHybridResult, nodes: np.ndarray) -> None:
+    """Label a phase panel's rows (``nodes``, top to bottom) with their buses, at most
+    ``MAX_ROW_TICKS`` labels."""
+    every = max(1, int(np.ceil(nodes.size / MAX_ROW_TICKS)))
+    rows = np.arange(0, nodes.size, every)
+    ax.set_yticks(rows + 0.5, [str(result.bus_indices[nodes[r]]) for r in rows],
+                  fontsize=6 if rows.size > 20 else 8)
+    ax.set_ylim(nodes.size, 0)
 
 
 def unbalance_figure(result: ThreePhaseHybridResult) -> Figure:
@@ -124,11 +130,7 @@ def dlmp_by_phase_figure(result: ThreePhaseHybridResult) -> Figure:
         values = dlmp[:, nodes].T
         mesh = ax.pcolormesh(x_edges, np.arange(nodes.size + 1), values, cmap=DLMP_CMAP,
                              vmin=low, vmax=max(high, low + 1e-6), shading="flat")
-        every = max(1, int(np.ceil(nodes.size / MAX_ROW_TICKS)))
-        rows = np.arange(0, nodes.size, every)
-        ax.set_yticks(rows + 0.5, [str(result.bus_indices[nodes[r]]) for r in rows],
-                      fontsize=6 if rows.size > 20 else 8)
-        ax.set_ylim(nodes.size, 0)
+        _bus_rows(ax, result, nodes)
         top = f", highest {np.nanmax(values):.2f}" if values.size else ""
         ax.set_title(f"phase {'abc'[phase - 1]} ({nodes.size} buses{top})", fontsize=9)
         _time_axis(ax, result)

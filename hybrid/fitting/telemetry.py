@@ -186,35 +186,35 @@ def _readings(frame: pd.DataFrame, where: _Where) -> _Readings:
         times = times.dt.tz_convert(None)
     minutes = (times - times.min()).dt.total_seconds().to_numpy() / 60.0
     temperature = _numbers(frame, "temperature_c", where)
-    low, high = TEMPERATURE_RANGE_C
-    bad = (temperature < low) | (temperature > high)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{where(i)}: temperature_c {temperature[i]:g} is outside "
-                         f"{low:g}..{high:g} degC: is the unit degC (not degF or K)?")
+    _check_range(temperature, "temperature_c", TEMPERATURE_RANGE_C, "degC (not degF or K)",
+                 where)
     on_or_runtime = _on(frame, where)
     power = _numbers(frame, "power_kw", where, allow_missing=True)
-    bad = (power < 0) | (power > MAX_POWER_KW)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{where(i)}: power_kw {power[i]:g} is outside 0..{MAX_POWER_KW:g} kW:"
-                         f" is the unit kW (not W)?")
+    _check_range(power, "power_kw", (0.0, MAX_POWER_KW), "kW (not W)", where)
     outdoor = _numbers(frame, "outdoor_c", where, allow_missing=True)
     return _Readings(times=times, minutes=minutes, on=on_or_runtime,
                      temperature_c=temperature, power_kw=power, outdoor_c=outdoor,
                      first_day=times.min().normalize(), solar_w_m2=_solar(frame, where))
 
 
+def _check_range(values: np.ndarray, column: str, bounds: tuple[float, float], unit: str,
+                 where: _Where) -> None:
+    """:class:`InputError` naming the first row whose ``column`` lies outside ``bounds`` (NaN
+    passes), asking whether its unit is ``unit``."""
+    low, high = bounds
+    bad = (values < low) | (values > high)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{where(i)}: {column} {values[i]:g} is outside {low:g}..{high:g} "
+                         f"{unit.split()[0]}: is the unit {unit}?")
+
+
 def _solar(frame: pd.DataFrame, where: _Where) -> np.ndarray:
     """``(n,)`` irradiance of every row, W/m2 (NaN when absent), within
     :data:`SOLAR_RANGE_W_M2` (negative values read as 0)."""
     solar = _numbers(frame, "solar_w_m2", where, allow_missing=True)
-    low, high = SOLAR_RANGE_W_M2
-    bad = (solar < low) | (solar > high)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise InputError(f"{where(i)}: solar_w_m2 {solar[i]:g} is outside {low:g}..{high:g} "
-                         f"W/m2: is the unit W/m2 (not kW/m2, or an energy per interval)?")
+    _check_range(solar, "solar_w_m2", SOLAR_RANGE_W_M2,
+                 "W/m2 (not kW/m2, or an energy per interval)", where)
     return np.where(np.isnan(solar), solar, np.maximum(solar, 0.0))
 
 

@@ -59,9 +59,7 @@ class Schedule:
 
 def schedule_of_result(result: HybridResult) -> Schedule:
     """The :class:`Schedule` of a solved result (its broadcast, base load and limits)."""
-    if not result.solved:
-        raise InputError(f"result {result.name!r}: status {result.status.value}, no schedule "
-                         f"to simulate")
+    request = solved_request(result)
     feeder = result.feeder
     n = feeder.n_buses
     ensembles = result.ensembles
@@ -71,8 +69,6 @@ def schedule_of_result(result: HybridResult) -> Schedule:
                             else np.zeros((T, 0)), positions, n)
     ensemble_q = sum_by_bus(np.stack([e.q_mvar for e in ensembles], axis=1) if ensembles
                             else np.zeros((T, 0)), positions, n)
-    request = (np.asarray(result.request_mw, float) if result.request_mw is not None
-               else np.full(T, np.nan))
     return Schedule(
         name=result.name, feeder=feeder, step_minutes=float(result.step_minutes),
         start_hour=float(result.start_hour), base_p_mw=result.p_mw - ensemble_p,
@@ -81,12 +77,29 @@ def schedule_of_result(result: HybridResult) -> Schedule:
         p_head_mw=np.asarray(result.p_head_mw, float),
         v_min_pu=np.asarray(result.v_min_pu, float), v_max_pu=np.asarray(result.v_max_pu, float),
         i_max_pu=np.asarray(result.i_max_pu, float),
-        ensembles=tuple(FleetEnsemble(
-            name=e.name, bus=int(e.bus), position=p, n_devices=float(e.n_devices),
-            transitions=np.asarray(e.transitions, float), initial=np.asarray(e.rho[0], float),
-            state_power_kw=np.asarray(e.state_power_kw, float), q_per_p=q_per_p_of(e))
-            for e, p in zip(ensembles, positions, strict=True)),
+        ensembles=tuple(fleet_of(e, int(e.bus), p)
+                        for e, p in zip(ensembles, positions, strict=True)),
         forecast=result.forecast, violation_probability=result.violation_probability)
+
+
+def solved_request(result) -> np.ndarray:
+    """``(T,)`` the request of a solved ``result`` in MW (NaN where none); an
+    :class:`InputError` when it has no schedule."""
+    if not result.solved:
+        raise InputError(f"result {result.name!r}: status {result.status.value}, no schedule "
+                         f"to simulate")
+    return (np.asarray(result.request_mw, float) if result.request_mw is not None
+            else np.full(result.n_steps, np.nan))
+
+
+def fleet_of(ensemble, bus: int | str, position: int) -> FleetEnsemble:
+    """The :class:`FleetEnsemble` of a result's ensemble at ``bus`` (feeder position, or the
+    ensemble's column on three phases ``position``): its broadcast, initial state and powers."""
+    return FleetEnsemble(
+        name=ensemble.name, bus=bus, position=position, n_devices=float(ensemble.n_devices),
+        transitions=np.asarray(ensemble.transitions, float),
+        initial=np.asarray(ensemble.rho[0], float),
+        state_power_kw=np.asarray(ensemble.state_power_kw, float), q_per_p=q_per_p_of(ensemble))
 
 
 def q_per_p_of(ensemble) -> float:

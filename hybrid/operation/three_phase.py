@@ -28,8 +28,8 @@ import numpy as np
 import pandas as pd
 
 from hybrid.errors import InputError
-from hybrid.operation.fleet import FleetEnsemble, fleet_loads, fleet_sizes
-from hybrid.operation.schedule import Schedule, q_per_p_of
+from hybrid.operation.fleet import fleet_loads, fleet_sizes
+from hybrid.operation.schedule import Schedule, fleet_of, solved_request
 from hybrid.operation.simulate import (
     SIMULATION_COLUMNS,
     Simulation,
@@ -81,14 +81,10 @@ class ThreePhaseSchedule(Schedule):
 
 def three_phase_schedule(result: ThreePhaseHybridResult) -> ThreePhaseSchedule:
     """The :class:`ThreePhaseSchedule` of a solved three-phase result."""
-    if not result.solved:
-        raise InputError(f"result {result.name!r}: status {result.status.value}, no schedule "
-                         f"to simulate")
+    request = solved_request(result)
     feeder = result.feeder
     m = feeder.loads.n_entries
     ensembles = result.ensembles
-    request = (np.asarray(result.request_mw, float) if result.request_mw is not None
-               else np.full(result.n_steps, np.nan))
     phases = tuple(e.phase for e in ensembles)
     return ThreePhaseSchedule(
         name=result.name, feeder=feeder, step_minutes=float(result.step_minutes),
@@ -99,11 +95,7 @@ def three_phase_schedule(result: ThreePhaseHybridResult) -> ThreePhaseSchedule:
         p_head_mw=np.asarray(result.p_head_mw, float),
         v_min_pu=np.asarray(result.v_min_pu, float), v_max_pu=np.asarray(result.v_max_pu, float),
         i_max_pu=np.asarray(result.i_max_a, float),
-        ensembles=tuple(FleetEnsemble(
-            name=e.name, bus=str(e.bus), position=c, n_devices=float(e.n_devices),
-            transitions=np.asarray(e.transitions, float), initial=np.asarray(e.rho[0], float),
-            state_power_kw=np.asarray(e.state_power_kw, float), q_per_p=q_per_p_of(e))
-            for c, e in enumerate(ensembles)),
+        ensembles=tuple(fleet_of(e, str(e.bus), c) for c, e in enumerate(ensembles)),
         entries=ensemble_entries(entry_slice(result.all_loads, m), phases),
         phases=phases, limited=np.asarray(result.limited, bool), vuf_max=result.vuf_max,
         vuf_buses=tuple(result.vuf_buses))
